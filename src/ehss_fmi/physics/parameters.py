@@ -128,6 +128,20 @@ class Smoothing(IntEnum):
     TANH = 4
 
 
+class AccelerationSource(IntEnum):
+    """Where the SMC takes dx/dt^2 for the switching function s (eq. 8).
+
+    MEASURED: the plant's measured acceleration (the SMC FMU's input ``a``). Then s is
+        exactly eq. 8 and the sliding dynamics (eq. 17) do not depend on the load mass,
+        which is what the paper's simulations show (Figs. 4 and 10 nearly equal).
+    NOMINAL_MODEL: eq. 1 evaluated at the nominal mass m_n from x, v and P_L (no
+        accelerometer). The sliding surface then depends on m/m_n.
+    """
+
+    MEASURED = 0
+    NOMINAL_MODEL = 1
+
+
 DEFAULT_MU_0 = 20.0
 """Default mu_0 of eq. 16, in A*sqrt(Pa) (the unit of u_o).
 

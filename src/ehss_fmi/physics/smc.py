@@ -120,18 +120,25 @@ def current_from_new_control(p: PlantParameters, u_o: float, P_L: float) -> floa
     return u_o / math.sqrt(max(drop, LAMINAR_FRACTION * p.P_s))
 
 
-def control(c: SmcParameters, x: float, v: float, P_L: float, ref: ReferenceSample) -> SmcOutputs:
+def control(c: SmcParameters, x: float, v: float, P_L: float, ref: ReferenceSample,
+            acceleration: float | None = None) -> SmcOutputs:
     """Evaluate the sliding-mode control law for measured x (m), v (m/s), P_L (Pa).
 
     Eqs. 8, 13, 15, 16 and 7 (corrected, see the module docstring). ``c.nominal`` holds
-    the controller's plant parameters; the mass it uses is ``c.m_n``.
+    the controller's plant parameters; the mass it uses is ``c.m_n``. With a measured
+    ``acceleration`` (m/s^2) the switching function uses it for dx2/dt instead of eq. 1
+    at the nominal mass (note 5), so that s, and the sliding dynamics of eq. 17, no
+    longer depend on the load mass.
     """
     p = c.nominal
     lam, lam0 = c.lambda_, c.lambda_0
     L = lam + lam0
     lam_lam0 = lam * lam0
     m_n = c.m_n
-    s = switching_function(p, m_n, lam, lam0, x, v, P_L, ref)
+    if acceleration is None:
+        s = switching_function(p, m_n, lam, lam0, x, v, P_L, ref)
+    else:
+        s = (acceleration - ref.a) + L * (v - ref.v) + lam_lam0 * (x - ref.x)
     prefactor = p.V_t / (4.0 * p.beta_e * p.Omega * p.K_q)
     gamma_n = prefactor * _bracket(p, m_n, L, lam_lam0, x, v, P_L, ref)
     mass_term = abs(p.b * p.k * x + p.b**2 * v - p.b * p.Omega * P_L) / (m_n * c.m_min)
