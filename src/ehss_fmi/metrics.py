@@ -16,7 +16,7 @@ SETTLING_BAND = 0.01
 """Settling and reaching are judged against 1 % bands (of the step, and of |s(0)|)."""
 
 
-def _first_time_inside_for_good(time: np.ndarray, inside: np.ndarray) -> float:
+def time_inside_for_good(time: np.ndarray, inside: np.ndarray) -> float:
     """The earliest t such that ``inside`` holds at every sample from t on; nan if never."""
     if inside.size == 0 or not inside[-1]:
         return math.nan
@@ -35,7 +35,7 @@ def reaching_time(time: np.ndarray, s: np.ndarray, band: float = SETTLING_BAND) 
     scale = abs(float(s[0])) or float(np.max(np.abs(s)))
     if scale == 0.0:
         return float(time[0])
-    return _first_time_inside_for_good(time, np.abs(s) <= band * scale)
+    return time_inside_for_good(time, np.abs(s) <= band * scale)
 
 
 def last_change(time: np.ndarray, x_ref: np.ndarray) -> tuple[float, float, float]:
@@ -100,7 +100,7 @@ def response_metrics(time: np.ndarray, x: np.ndarray, x_ref: np.ndarray, u: np.n
     after = time >= t_change
     if size != 0.0:
         inside = np.abs(x - final) <= SETTLING_BAND * abs(size)
-        settle = _first_time_inside_for_good(time[after], inside[after]) - t_change
+        settle = time_inside_for_good(time[after], inside[after]) - t_change
         excursion = (x[after] - final) * math.copysign(1.0, size)
         overshoot = max(0.0, float(np.max(excursion))) / abs(size) * 100.0
     else:
