@@ -1,7 +1,7 @@
 /*
  * Minimal native FMI 2.0 co-simulation host used as a test harness.
  *
- * Usage: chost <unpacked-fmu-dir> <modelIdentifier> <guid> <stopTime> <stepSize> <vr>...
+ * Usage: chost [--repeat N] <unpacked-fmu-dir> <modelIdentifier> <guid> <stopTime> <stepSize> <vr>...
  *
  * It dlopens <dir>/binaries/linux64/<modelIdentifier>.so (RTLD_LOCAL, as most
  * native importers do), runs Instantiate / SetupExperiment / Enter- and
@@ -10,6 +10,9 @@
  * variables with the given value references, in "%.17g" format.
  *
  * The host deliberately contains no Python: it is linked without libpython.
+ * With --repeat N the whole cycle (dlopen ... dlclose) is done N times in one
+ * process, as a host that unloads and reloads an FMU does.
+ *
  * Exit codes: 0 success, 2 usage, 3 dlopen/dlsym failure, 4 an FMI call failed.
  */
 #include <dlfcn.h>
@@ -68,7 +71,25 @@ static void *sym(void *lib, const char *name)
         }                                                                   \
     } while (0)
 
+static int run_once(int argc, char **argv);
+
 int main(int argc, char **argv)
+{
+    int repeat = 1;
+    if (argc > 2 && strcmp(argv[1], "--repeat") == 0) {
+        repeat = atoi(argv[2]);
+        argv[2] = argv[0];
+        argv += 2;
+        argc -= 2;
+    }
+    for (int r = 0; r < repeat; ++r) {
+        int rc = run_once(argc, argv);
+        if (rc != 0) return rc;
+    }
+    return 0;
+}
+
+static int run_once(int argc, char **argv)
 {
     char lib_path[PATH_MAX];
     char resource_uri[PATH_MAX + 16];

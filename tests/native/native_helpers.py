@@ -54,11 +54,17 @@ def build_fmu(script: Path, dest: Path) -> Path:
 
 
 def run_chost(
-    chost: Path, fmu: Fmu, workdir: Path, env: Optional[dict] = None, nvr: int = 5
+    chost: Path,
+    fmu: Fmu,
+    workdir: Path,
+    env: Optional[dict] = None,
+    nvr: int = 5,
+    repeat: int = 1,
 ) -> subprocess.CompletedProcess:
     """Run the C host on the unpacked ``fmu``; ``env`` replaces the whole environment."""
     unpacked = fmu.unpack(workdir / fmu.identifier)
-    argv = [str(chost), str(unpacked), fmu.identifier, fmu.guid, repr(STOP), repr(STEP)]
+    argv = [str(chost), "--repeat", str(repeat)]
+    argv += [str(unpacked), fmu.identifier, fmu.guid, repr(STOP), repr(STEP)]
     argv += [str(vr) for vr in range(nvr)]
     return subprocess.run(
         argv, env={} if env is None else env, capture_output=True, text=True, timeout=60

@@ -79,6 +79,17 @@ def test_wrapped_fmu_runs_in_native_host_without_environment(chost, wrapped_ramp
     _assert_ramp(rows, micro=sys.version_info.micro if RUNTIME.libpython else None)
 
 
+def test_wrapped_fmu_can_be_unloaded_and_reloaded_in_native_host(chost, wrapped_ramp, tmp_path):
+    """dlclose finalises the interpreter PythonFMU started; the next load starts it again."""
+    proc = run_chost(chost, wrapped_ramp, tmp_path, env={}, repeat=3)
+    assert proc.returncode == 0, proc.stderr
+    rows = parse_chost(proc.stdout)
+    n = len(expected_times())
+    assert len(rows) == 3 * n
+    for k in range(3):
+        _assert_ramp(rows[k * n:(k + 1) * n], micro=None)
+
+
 def test_bad_override_fails_clearly(chost, wrapped_ramp, tmp_path):
     proc = run_chost(
         chost, wrapped_ramp, tmp_path, env={"EHSS_FMI_LIBPYTHON": "/nonexistent/libpython3.so.1.0"}
@@ -187,8 +198,8 @@ def test_wrapped_fmu_in_statically_linked_python_host_loads_no_libpython(wrapped
 ECOS = find_ecos()
 needs_ecos = pytest.mark.skipif(
     ECOS is None,
-    reason="ecos not on PATH (pip install ecospy==0.7.2; apt-get install libtbb12; put "
-    "<site-packages>/ecospy/binaries on PATH or set EHSS_FMI_ECOS)",
+    reason="ecos not on PATH and EHSS_FMI_ECOS not set (see tests/native/setup_ecos.sh: "
+    "apt-get install libtbb12, pip install ecospy==0.7.2 in its own venv, chmod +x)",
 )
 
 
