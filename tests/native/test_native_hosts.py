@@ -128,6 +128,27 @@ def test_soname_fallback_when_recorded_path_is_missing(chost, stock_ramp, compil
     _assert_ramp(parse_chost(proc.stdout), micro=micro)
 
 
+def test_other_python_version_is_a_last_resort_with_a_warning(chost, stock_ramp, compiler, tmp_path):
+    """Built for 3.(N+1), only 3.N on the target: runs on 3.N and says so in the log."""
+    found = system_libpython(RUNTIME.minor)
+    if found is None or system_libpython(RUNTIME.minor + 1) is not None:
+        pytest.skip(f"needs libpython3.{RUNTIME.minor} and no libpython3.{RUNTIME.minor + 1} "
+                    "known to ldconfig")
+    newer = dataclasses.replace(
+        RUNTIME, minor=RUNTIME.minor + 1, libpython=None, soname=None, executable=None
+    )
+    fmu_path = tmp_path / stock_ramp.path.name
+    shutil.copy2(stock_ramp.path, fmu_path)
+    install_native_loader(
+        fmu_path, runtime=newer, loader=compile_loader_bytes(runtime=newer, compiler=compiler)
+    )
+    proc = run_chost(chost, load_fmu(fmu_path), tmp_path, env={})
+    assert proc.returncode == 0, proc.stderr
+    assert (f"built with Python 3.{RUNTIME.minor + 1} but runs in Python 3.{RUNTIME.minor}"
+            in proc.stderr)
+    _assert_ramp(parse_chost(proc.stdout), micro=found[1])
+
+
 def test_interpreter_home_does_not_come_from_path(chost, wrapped_ramp, tmp_path):
     """A venv of another Python first on PATH must not lend its stdlib to the FMU.
 
