@@ -68,7 +68,8 @@ def test_stock_fmu_fails_in_native_host(chost, stock_ramp, tmp_path):
     proc = run_chost(chost, stock_ramp, tmp_path)
     assert proc.returncode != 0, proc.stdout
     # dlopen refuses it (undefined _Py_* symbol), or the process dies on a signal
-    assert proc.returncode < 0 or "undefined symbol: _Py" in proc.stderr or "Py" in proc.stderr
+    assert proc.returncode < 0 or (proc.returncode == 3 and "undefined symbol: " in proc.stderr)
+    assert proc.returncode < 0 or "Py" in proc.stderr.split("undefined symbol: ")[1]
 
 
 def test_wrapped_fmu_runs_in_native_host_without_environment(chost, wrapped_ramp, tmp_path):

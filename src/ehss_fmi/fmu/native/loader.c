@@ -62,7 +62,7 @@
 #define EHSS_REAL_SUFFIX "_pythonfmu.so"
 #endif
 #ifndef EHSS_OTHER_MINORS_MAX /* newest CPython 3 minor version tried as last resort */
-#define EHSS_OTHER_MINORS_MAX 14
+#define EHSS_OTHER_MINORS_MAX 19
 #endif
 #ifndef EHSS_OTHER_MINORS_MIN
 #define EHSS_OTHER_MINORS_MIN 8

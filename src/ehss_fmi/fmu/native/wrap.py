@@ -201,7 +201,7 @@ def libpython_search_order(runtime: PythonRuntime) -> list[str]:
     order += [
         f"libpython{v}.so.1.0 via the dynamic linker search path",
         f"libpython{v}.so via the dynamic linker search path",
-        "libpython3.14 ... 3.8 .so.1.0 (other versions, with a warning)",
+        "libpython3.19 ... 3.8 .so.1.0 (other versions, with a warning)",
     ]
     return order
 
