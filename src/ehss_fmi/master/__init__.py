@@ -1,0 +1,70 @@
+"""Co-simulation master on FMPy (layers 3-4).
+
+Public API::
+
+    from ehss_fmi.master import (System, Component, Connection, VariableRef,
+                                 Experiment, Algorithm, Execution, simulate,
+                                 Recorder, ProgressReporter)
+
+See ``docs/master.md`` for the stepping semantics.
+"""
+
+from .dependencies import Dependencies, Group, analyze
+from .errors import (
+    AlgebraicLoopError,
+    DefinitionError,
+    FmuCallError,
+    FmuLoadError,
+    MasterError,
+    ParameterRejectedError,
+    Problem,
+    StepDiscarded,
+    StepSizeTooSmall,
+    SystemConsistencyError,
+    TerminationRequested,
+)
+from .execution import Execution, Outcome, simulate
+from .experiment import Algorithm, Experiment, LoopSolver, StepControl
+from .fmi import FmuDescription, FmuInstance, LogMessage, VariableInfo, describe_fmu, open_fmu
+from .observers import Observer, ObserverBinding, ProgressReporter, Recorder
+from .system import Component, Connection, System, UnconnectedInput, ValidationReport, VariableRef
+
+__all__ = [
+    "AlgebraicLoopError",
+    "Algorithm",
+    "Component",
+    "Connection",
+    "DefinitionError",
+    "Dependencies",
+    "Execution",
+    "Experiment",
+    "FmuCallError",
+    "FmuDescription",
+    "FmuInstance",
+    "FmuLoadError",
+    "Group",
+    "LogMessage",
+    "LoopSolver",
+    "MasterError",
+    "Observer",
+    "ObserverBinding",
+    "Outcome",
+    "ParameterRejectedError",
+    "Problem",
+    "ProgressReporter",
+    "Recorder",
+    "StepControl",
+    "StepDiscarded",
+    "StepSizeTooSmall",
+    "System",
+    "SystemConsistencyError",
+    "TerminationRequested",
+    "UnconnectedInput",
+    "ValidationReport",
+    "VariableInfo",
+    "VariableRef",
+    "analyze",
+    "describe_fmu",
+    "open_fmu",
+    "simulate",
+]

@@ -1,0 +1,264 @@
+"""Layer 4: the precomputed schedule of FMI calls (exchange and step phases).
+
+All connections are resolved before the loop into index arrays into one
+float64 value vector ``Y`` (every value read from an FMU lives in ``Y``).
+A schedule is a list of operations ``op(n, t)`` (``n``: macro step index,
+``t``: communication point in s) per phase ``n mod L`` (``L``: least common
+multiple of the step multiples), so that the hot loop only iterates over
+prepared bound methods.
+
+Exchange at communication point ``t_n`` (components active at ``n``):
+
+A. read the outputs of components without direct feedthrough (their outputs
+   at ``t_n`` come from their last step);
+B. in dependency order, for components with direct feedthrough: write
+   inputs, read outputs; algebraic loops are iterated to a fixed point;
+C. write the inputs of the remaining components.
+
+Step from ``t_n`` (Jacobi: every active component; Gauss-Seidel: in order, a
+component first re-reads inputs driven by components that already stepped,
+and components that drive later ones are read right after stepping).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .dependencies import Group
+from .errors import AlgebraicLoopError
+from .experiment import LoopSolver
+from .fmi import FmuInstance
+
+Op = Callable[[int, float], None]
+
+MAX_PHASES = 10_000
+"""Largest accepted least common multiple of the step multiples."""
+
+
+@dataclass(eq=False)
+class Unit:
+    """Runtime data of one component: its instance and its slots in ``Y``."""
+
+    index: int
+    name: str
+    step_multiple: int
+    instance: FmuInstance
+    values: np.ndarray
+    out_start: int
+    out_stop: int
+    in_source: np.ndarray
+    in_values: np.ndarray
+    scale: np.ndarray | None
+    offset: np.ndarray | None
+    feedthrough: bool
+    drivers: frozenset[int] = field(default_factory=frozenset)
+
+    @property
+    def has_inputs(self) -> bool:
+        """True when a connection drives at least one input."""
+        return self.in_source.size > 0
+
+    @property
+    def has_outputs(self) -> bool:
+        """True when at least one variable of this unit is read."""
+        return self.out_stop > self.out_start
+
+    def active(self, n: int) -> bool:
+        """Whether macro step ``n`` is a communication point of this unit."""
+        return n % self.step_multiple == 0
+
+    def pull(self, n: int, t: float) -> None:
+        """Gather the connected inputs from ``Y`` (scale/offset applied) and write them."""
+        np.take(self.values, self.in_source, out=self.in_values, mode="clip")
+        if self.scale is not None:
+            np.multiply(self.in_values, self.scale, out=self.in_values)
+            np.add(self.in_values, self.offset, out=self.in_values)
+        self.instance.write_inputs(t)
+
+    def read(self, n: int, t: float) -> None:
+        """Read this unit's variables into its slice of ``Y``."""
+        self.instance.read_outputs(t)
+
+    def stepper(self, h: float, steps: int) -> Op:
+        """Operation doing this unit's step of ``k * h`` (shortened at the end)."""
+        k = self.step_multiple
+        do_step = self.instance.do_step
+        if k == 1:
+            def step(n: int, t: float) -> None:
+                do_step(t, h)
+        else:
+            def step(n: int, t: float) -> None:
+                do_step(t, min(k, steps - n) * h)
+        return step
+
+
+class LoopSweep:
+    """Fixed-point iteration over the active members of an algebraic loop."""
+
+    def __init__(self, units: Sequence[Unit], group: Group, solver: LoopSolver) -> None:
+        self.units = tuple(units)
+        self.variables = group.variables or group.members
+        self.solver = solver
+        values = units[0].values
+        self.values = values
+        self.index = np.concatenate([np.arange(u.out_start, u.out_stop) for u in units]).astype(np.intp)
+        size = self.index.size
+        self.previous, self.current, self.bound = np.zeros(size), np.zeros(size), np.zeros(size)
+        self.last_change = 0.0
+
+    def __call__(self, n: int, t: float) -> None:
+        s = self.solver
+        for _ in range(max(1, s.max_iterations)):
+            np.take(self.values, self.index, out=self.previous, mode="clip")
+            for u in self.units:
+                if u.has_inputs:
+                    u.pull(n, t)
+                if u.has_outputs:
+                    u.read(n, t)
+            if self._converged():
+                return
+        raise AlgebraicLoopError(
+            self.variables,
+            f"fixed-point iteration did not converge in {s.max_iterations} iterations at "
+            f"t={t:.12g} s (last change {self.last_change:.3g})",
+        )
+
+    def _converged(self) -> bool:
+        np.take(self.values, self.index, out=self.current, mode="clip")
+        np.abs(self.current, out=self.bound)
+        np.multiply(self.bound, self.solver.rel_tolerance, out=self.bound)
+        np.add(self.bound, self.solver.abs_tolerance, out=self.bound)
+        np.subtract(self.current, self.previous, out=self.previous)
+        np.abs(self.previous, out=self.previous)
+        converged = bool(np.all(self.previous <= self.bound))
+        if not converged:
+            self.last_change = float(np.nanmax(self.previous)) if np.any(np.isfinite(self.previous)) else math.inf
+        return converged
+
+
+@dataclass(frozen=True)
+class Plans:
+    """Per-phase operation lists; ``full_exchange`` treats every unit as active."""
+
+    steps: tuple[tuple[Op, ...], ...]
+    exchanges: tuple[tuple[Op, ...], ...]
+    full_exchange: tuple[Op, ...]
+
+    @property
+    def phases(self) -> int:
+        """Number of phases L (least common multiple of the step multiples)."""
+        return len(self.steps)
+
+
+class PlanBuilder:
+    """Builds :class:`Plans` for Jacobi or Gauss-Seidel stepping."""
+
+    def __init__(
+        self,
+        units: Sequence[Unit],
+        groups: Sequence[Group],
+        solver: LoopSolver,
+        step: float,
+        steps: int,
+    ) -> None:
+        self.units = tuple(units)
+        self.by_name = {u.name: u for u in units}
+        self.groups = tuple(groups)
+        self.solver = solver
+        self.h = step
+        self.n_steps = steps
+        self.phases = math.lcm(*(u.step_multiple for u in units)) if units else 1
+        if self.phases > MAX_PHASES:
+            raise ValueError(f"least common multiple of the step multiples is {self.phases} > {MAX_PHASES}")
+        self.steppers = {u.name: u.stepper(step, steps) for u in units}
+        self.sweeps = {g: LoopSweep([self.by_name[m] for m in g.members], g, solver) for g in groups if g.loop}
+
+    # -- exchange phase
+    def exchange(self, active: Callable[[Unit], bool], skip_read: set[str], skip_pull: set[str]) -> tuple[Op, ...]:
+        """Operations A, B, C (see module docstring) for the ``active`` units."""
+        ops: list[Op] = []
+        for u in self.units:  # A
+            if active(u) and not u.feedthrough and u.has_outputs and u.name not in skip_read:
+                ops.append(u.read)
+        evaluated: set[int] = set()
+        late: list[Unit] = []
+        for g in self.groups:  # B
+            members = [self.by_name[m] for m in g.members if active(self.by_name[m])]
+            if g.loop and members:
+                ops.append(self._sweep_for(g, members))
+            elif members and members[0].feedthrough:
+                u = members[0]
+                if u.has_inputs:
+                    ops.append(u.pull)
+                if u.has_outputs:
+                    ops.append(u.read)
+            for u in members:
+                if u.feedthrough:
+                    evaluated.add(u.index)
+        for u in self.units:  # late drivers of feedthrough units must be re-pulled in C
+            if u.index in evaluated and self._fed_after(u):
+                late.append(u)
+        for u in self.units:  # C
+            if not active(u) or not u.has_inputs or u.name in skip_pull:
+                continue
+            if not u.feedthrough or u in late:
+                ops.append(u.pull)
+        return tuple(ops)
+
+    def _sweep_for(self, group: Group, members: list[Unit]) -> Op:
+        sweep = self.sweeps[group]
+        if len(members) == len(group.members):
+            return sweep
+        return LoopSweep(members, group, self.solver)
+
+    def _fed_after(self, unit: Unit) -> bool:
+        order = [m for g in self.groups for m in g.members]
+        position = order.index(unit.name)
+        return any(order.index(self.units[d].name) > position and self.units[d].feedthrough for d in unit.drivers)
+
+    # -- plans
+    def jacobi(self) -> Plans:
+        """Every active unit steps from ``t_n`` with the inputs of the exchange at ``t_n``."""
+        steps, exchanges = [], []
+        for p in range(self.phases):
+            steps.append(tuple(self.steppers[u.name] for u in self.units if u.active(p)))
+            exchanges.append(self.exchange(lambda u, p=p: u.active(p), set(), set()))
+        return Plans(tuple(steps), tuple(exchanges), self.exchange(lambda u: True, set(), set()))
+
+    def gauss_seidel(self, order: Sequence[str]) -> Plans:
+        """Units step in ``order``; later units see the new outputs of earlier ones."""
+        ordered = [self.by_name[name] for name in order]
+        steps, post_read, refreshed = [], [], []
+        for p in range(self.phases):
+            ops, reads, pulls = self._gs_step(ordered, p)
+            steps.append(ops)
+            post_read.append(reads)
+            refreshed.append(pulls)
+        exchanges = []
+        for p in range(self.phases):
+            skip_read = {u.name for u in ordered if u.name in post_read[(p - u.step_multiple) % self.phases]}
+            exchanges.append(self.exchange(lambda u, p=p: u.active(p), skip_read, refreshed[p]))
+        return Plans(tuple(steps), tuple(exchanges), self.exchange(lambda u: True, set(), set()))
+
+    def _gs_step(self, ordered: list[Unit], p: int) -> tuple[tuple[Op, ...], set[str], set[str]]:
+        ops: list[Op] = []
+        stepped: set[int] = set()
+        reads: set[str] = set()
+        pulls: set[str] = set()
+        active = [u for u in ordered if u.active(p)]
+        for i, u in enumerate(active):
+            if u.has_inputs and u.drivers & stepped:
+                ops.append(u.pull)
+                pulls.add(u.name)
+            ops.append(self.steppers[u.name])
+            stepped.add(u.index)
+            later = {v.index for v in active[i + 1:] if u.index in v.drivers}
+            if later and u.has_outputs:
+                ops.append(u.read)
+                if not u.feedthrough:
+                    reads.add(u.name)
+        return tuple(ops), reads, pulls

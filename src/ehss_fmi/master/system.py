@@ -1,0 +1,287 @@
+"""Layer 4: system definition (components, connections) and its validation."""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+
+from .errors import DefinitionError, FmuLoadError, Problem, SystemConsistencyError
+from .fmi import FmuDescription, VariableInfo, describe_fmu
+
+_LOG = logging.getLogger(__name__)
+
+_SETTABLE_CAUSALITIES = frozenset({"parameter", "input"})
+_SOURCE_CAUSALITIES = frozenset({"output"})
+
+
+@dataclass(frozen=True, order=True)
+class VariableRef:
+    """A variable of a component, written ``"component.variable"``.
+
+    Only the first dot separates the component; the variable name may itself
+    contain dots (structured names such as ``"plant.valve.x"``).
+    """
+
+    component: str
+    name: str
+
+    def __post_init__(self) -> None:
+        if not self.component or "." in self.component:
+            raise DefinitionError(f"invalid component name {self.component!r} in variable reference")
+        if not self.name:
+            raise DefinitionError(f"empty variable name in reference to component {self.component!r}")
+
+    @classmethod
+    def parse(cls, text: str | VariableRef) -> VariableRef:
+        """Parse ``"plant.x"``; a :class:`VariableRef` is returned unchanged."""
+        if isinstance(text, VariableRef):
+            return text
+        if not isinstance(text, str):
+            raise DefinitionError(f"variable reference must be a string, got {text!r}")
+        component, dot, name = text.partition(".")
+        if not dot or not component or not name:
+            raise DefinitionError(f"variable reference {text!r} must look like 'component.variable'")
+        return cls(component, name)
+
+    def __str__(self) -> str:
+        return f"{self.component}.{self.name}"
+
+
+@dataclass(frozen=True)
+class Connection:
+    """``target = scale * source + offset`` at every communication point.
+
+    ``scale``/``offset`` express an explicit unit conversion (e.g. ``scale=1e-3``
+    for mm -> m); with them, differing declared units are accepted.
+    """
+
+    source: VariableRef
+    target: VariableRef
+    scale: float = 1.0
+    offset: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "source", VariableRef.parse(self.source))
+        object.__setattr__(self, "target", VariableRef.parse(self.target))
+        for label in ("scale", "offset"):
+            value = getattr(self, label)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise DefinitionError(f"connection {self.source} -> {self.target}: {label} must be a finite number, got {value!r}")
+            object.__setattr__(self, label, float(value))
+
+    @property
+    def converts(self) -> bool:
+        """True when the connection applies a scale or an offset."""
+        return self.scale != 1.0 or self.offset != 0.0
+
+
+@dataclass(frozen=True)
+class Component:
+    """One FMU instance in the system.
+
+    ``parameters`` are set (by variable name) before initialization;
+    ``step_multiple = k`` makes the component step every k macro steps with a
+    step of k * h (multi-rate).
+    """
+
+    name: str
+    fmu_path: Path
+    parameters: Mapping[str, float] | None = None
+    step_multiple: int = 1
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name.isidentifier():
+            raise DefinitionError(f"component name {self.name!r} must be an identifier (no dots)")
+        object.__setattr__(self, "fmu_path", Path(self.fmu_path))
+        params = dict(self.parameters or {})
+        for key, value in params.items():
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise DefinitionError(f"component {self.name}: parameter {key} = {value!r} must be a number")
+        object.__setattr__(self, "parameters", MappingProxyType(params))
+        k = self.step_multiple
+        if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+            raise DefinitionError(f"component {self.name}: step_multiple = {k!r} must be an integer >= 1")
+
+    def replace(self, *, fmu_path: Path | str | None = None, parameters: Mapping[str, float] | None = None) -> Component:
+        """A copy with another FMU and/or parameters (parameters are merged)."""
+        merged = dict(self.parameters or {})
+        merged.update(parameters or {})
+        return Component(self.name, Path(fmu_path) if fmu_path is not None else self.fmu_path, merged, self.step_multiple)
+
+
+@dataclass(frozen=True)
+class UnconnectedInput:
+    """An input no connection drives; it keeps ``start`` (text from the XML, or None)."""
+
+    variable: VariableRef
+    start: str | None
+
+    def __str__(self) -> str:
+        return f"{self.variable} (keeps start value {self.start})"
+
+
+@dataclass(frozen=True)
+class ValidationReport:
+    """Result of a successful :meth:`System.validate`: only warnings remain."""
+
+    warnings: tuple[Problem, ...] = field(default_factory=tuple)
+
+
+class System:
+    """Components and connections; validated before the first step.
+
+    The constructor accepts the whole definition and defers all checks to
+    :meth:`validate` (so that every problem is reported at once); the
+    incremental :meth:`connect` checks immediately that the target is not
+    already driven.
+    """
+
+    def __init__(self, components: Iterable[Component] = (), connections: Iterable[Connection] = ()) -> None:
+        self._components: dict[str, Component] = {}
+        self._duplicate_components: list[str] = []
+        for comp in components:
+            self._add(comp)
+        self._connections: list[Connection] = list(connections)
+        self._descriptions: dict[Path, FmuDescription | FmuLoadError] = {}
+
+    def _add(self, comp: Component) -> None:
+        if comp.name in self._components:
+            self._duplicate_components.append(comp.name)
+        self._components[comp.name] = comp
+
+    # -- building
+    def add_component(self, component: Component) -> None:
+        """Add a component; its name must be new."""
+        if component.name in self._components:
+            raise SystemConsistencyError([Problem(f"components.{component.name}", "component defined twice")])
+        self._components[component.name] = component
+
+    def connect(self, connection: Connection) -> None:
+        """Add a connection; raises if its target input is already driven."""
+        for i, other in enumerate(self._connections):
+            if other.target == connection.target:
+                raise SystemConsistencyError(
+                    [Problem(f"connections[{len(self._connections)}].target", f"{connection.target} is already driven by connections[{i}] ({other.source})")]
+                )
+        self._connections.append(connection)
+
+    @property
+    def components(self) -> tuple[Component, ...]:
+        """Components in definition order."""
+        return tuple(self._components.values())
+
+    @property
+    def connections(self) -> tuple[Connection, ...]:
+        """Connections in definition order (indices match problem paths)."""
+        return tuple(self._connections)
+
+    def component(self, name: str) -> Component:
+        """The component called ``name`` (KeyError if unknown)."""
+        return self._components[name]
+
+    # -- model descriptions
+    def description(self, name: str) -> FmuDescription:
+        """The parsed model description of component ``name`` (cached)."""
+        found = self._describe(self._components[name])
+        if isinstance(found, FmuLoadError):
+            raise found
+        return found
+
+    def _describe(self, comp: Component) -> FmuDescription | FmuLoadError:
+        key = comp.fmu_path.resolve()
+        if key not in self._descriptions:
+            try:
+                self._descriptions[key] = describe_fmu(key)
+            except FmuLoadError as exc:
+                self._descriptions[key] = exc
+        return self._descriptions[key]
+
+    # -- checks
+    def unconnected_inputs(self) -> list[UnconnectedInput]:
+        """Inputs that no connection drives, with the start value they keep."""
+        driven = {c.target for c in self._connections}
+        result = []
+        for comp in self._components.values():
+            desc = self._describe(comp)
+            if isinstance(desc, FmuLoadError):
+                continue
+            for var in desc.inputs():
+                ref = VariableRef(comp.name, var.name)
+                if ref not in driven:
+                    result.append(UnconnectedInput(ref, var.start))
+        return result
+
+    def problems(self) -> tuple[list[Problem], list[Problem]]:
+        """All ``(errors, warnings)`` of the definition, without raising."""
+        errors: list[Problem] = [Problem(f"components.{n}", "component defined twice") for n in self._duplicate_components]
+        for comp in self._components.values():
+            errors.extend(self._component_problems(comp))
+        seen: dict[VariableRef, int] = {}
+        for i, conn in enumerate(self._connections):
+            errors.extend(self._connection_problems(i, conn))
+            if conn.target in seen:
+                errors.append(Problem(f"connections[{i}].target", f"{conn.target} is already driven by connections[{seen[conn.target]}]"))
+            else:
+                seen[conn.target] = i
+        warnings = [Problem(f"components.{u.variable.component}.inputs.{u.variable.name}", f"unconnected input keeps its start value {u.start}") for u in self.unconnected_inputs()]
+        return errors, warnings
+
+    def validate(self) -> ValidationReport:
+        """Check everything at once; raise :class:`SystemConsistencyError` listing all errors.
+
+        Warnings (unconnected inputs with their start values) are logged and returned.
+        """
+        errors, warnings = self.problems()
+        if errors:
+            raise SystemConsistencyError(errors)
+        for w in warnings:
+            _LOG.warning("%s", w)
+        return ValidationReport(tuple(warnings))
+
+    def _component_problems(self, comp: Component) -> list[Problem]:
+        desc = self._describe(comp)
+        if isinstance(desc, FmuLoadError):
+            return [Problem(f"components.{comp.name}.fmu", desc.reason + f" ({desc.path})")]
+        problems = []
+        for pname, value in (comp.parameters or {}).items():
+            path = f"components.{comp.name}.parameters.{pname}"
+            var = desc.variables.get(pname)
+            if var is None:
+                problems.append(Problem(path, f"{desc.model_name} has no variable {pname!r}"))
+            elif var.causality not in _SETTABLE_CAUSALITIES or var.variability == "constant":
+                problems.append(Problem(path, f"{pname!r} is a {var.variability} {var.causality}, not a settable parameter"))
+            elif var.type not in ("Real", "Float64", "Integer", "Boolean", "Enumeration") and not var.type.startswith(("Int", "UInt")):
+                problems.append(Problem(path, f"{pname!r} has type {var.type}, cannot set {value!r}"))
+        return problems
+
+    def _lookup(self, ref: VariableRef, path: str) -> tuple[VariableInfo | None, list[Problem]]:
+        comp = self._components.get(ref.component)
+        if comp is None:
+            return None, [Problem(path, f"unknown component {ref.component!r} in {ref}")]
+        desc = self._describe(comp)
+        if isinstance(desc, FmuLoadError):
+            return None, []  # already reported under components.<name>.fmu
+        var = desc.variables.get(ref.name)
+        if var is None:
+            return None, [Problem(path, f"component {ref.component!r} ({desc.model_name}) has no variable {ref.name!r}")]
+        return var, []
+
+    def _connection_problems(self, i: int, conn: Connection) -> list[Problem]:
+        src, problems = self._lookup(conn.source, f"connections[{i}].source")
+        dst, more = self._lookup(conn.target, f"connections[{i}].target")
+        problems += more
+        if src is not None and src.causality not in _SOURCE_CAUSALITIES:
+            problems.append(Problem(f"connections[{i}].source", f"{conn.source} has causality {src.causality}, expected output"))
+        if dst is not None and dst.causality != "input":
+            problems.append(Problem(f"connections[{i}].target", f"{conn.target} has causality {dst.causality}, expected input"))
+        if src is None or dst is None:
+            return problems
+        if not (src.is_real and dst.is_real):
+            problems.append(Problem(f"connections[{i}]", f"type mismatch or unsupported type: {conn.source} is {src.type}, {conn.target} is {dst.type} (only Real/Float64 are exchanged)"))
+        elif src.unit and dst.unit and src.unit != dst.unit and not conn.converts:
+            problems.append(Problem(f"connections[{i}]", f"unit mismatch: {conn.source} is in {src.unit}, {conn.target} in {dst.unit}; give scale/offset to convert"))
+        return problems
