@@ -201,7 +201,7 @@ class Execution:
 
     def _build_plans(self) -> Plans:
         exp = self.experiment
-        builder = PlanBuilder(self.units, self.dependencies.groups, exp.loop_solver, exp.step, exp.steps)
+        builder = PlanBuilder(self.units, self.dependencies.groups, exp.loop_solver, exp.step, exp.start, exp.steps)
         if exp.algorithm is Algorithm.GAUSS_SEIDEL:
             return builder.gauss_seidel(exp.order or self.dependencies.order)
         return builder.jacobi()
@@ -244,7 +244,7 @@ class Execution:
     def _exchange_all(self, t: float) -> None:
         assert self._plans is not None
         for op in self._plans.full_exchange:
-            op(0, t)
+            op(t)
 
     # -- running
     def run(self) -> Outcome:
@@ -283,11 +283,11 @@ class Execution:
             for n in range(total):
                 t = t0 + n * h
                 for op in steps[n % phases]:
-                    op(n, t)
+                    op(t)
                 m = n + 1
                 t = t0 + m * h
                 for op in exchanges[m % phases] if m < total else final:
-                    op(m, t)
+                    op(t)
                 for obs in observers:
                     obs.observe(m, t)
         except (StepDiscarded, TerminationRequested) as stop:

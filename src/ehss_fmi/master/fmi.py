@@ -24,7 +24,7 @@ import shutil
 import tempfile
 import zipfile
 from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from ctypes import POINTER, byref, c_bool, c_double, c_uint
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -325,18 +325,28 @@ class FmuInstance:
         self._in_values, self._out_values = input_values, output_values
         self._in_ptr = input_values.ctypes.data_as(POINTER(c_double))
         self._out_ptr = output_values.ctypes.data_as(POINTER(c_double))
+        self.write_inputs = self._transfer(self._set_name, self._set_real, self._in_vr, self._n_in, self._in_ptr)
+        self.read_outputs = self._transfer(self._get_name, self._get_real, self._out_vr, self._n_out, self._out_ptr)
 
-    def write_inputs(self, time: float) -> None:
-        """Send the configured input buffer to the FMU (one set call)."""
+    def write_inputs(self, time: float) -> None:  # replaced per instance by configure_io
+        """Send the configured input buffer to the FMU (one set call; ``time`` in s)."""
+        raise RuntimeError("configure_io() first")
+
+    def read_outputs(self, time: float) -> None:  # replaced per instance by configure_io
+        """Fill the configured output buffer from the FMU (one get call; ``time`` in s)."""
+        raise RuntimeError("configure_io() first")
+
+    def _transfer(self, name: str, function: Any, vr: Any, n: int, ptr: Any) -> Callable[[float], None]:
+        """Closure doing one preallocated get/set call (all lookups bound once)."""
         raise NotImplementedError
 
-    def read_outputs(self, time: float) -> None:
-        """Fill the configured output buffer from the FMU (one get call)."""
+    def stepper(self, step: float) -> Callable[[float], None]:
+        """Closure ``f(t)`` doing ``doStep(t, step)`` with the status policy (s)."""
         raise NotImplementedError
 
     def do_step(self, time: float, step: float) -> None:
         """Advance from communication point ``time`` by ``step`` (both in s)."""
-        raise NotImplementedError
+        self.stepper(step)(time)
 
     # -- scalar access (initialization only; allocates)
     def set_value(self, name: str, value: float | int | bool) -> None:
@@ -450,30 +460,34 @@ class Fmi2Instance(FmuInstance):
     def exit_initialization(self) -> None:
         self._call("fmi2ExitInitializationMode", self._c, time=self.time)
 
-    def write_inputs(self, time: float) -> None:
-        try:
-            status = self._set_real(self._c, self._in_vr, self._n_in, self._in_ptr)
-        except FMICallException as exc:
-            raise self._fail("fmi2SetReal", exc.status, time) from None
-        if status:
-            self._warned("fmi2SetReal", time)
+    _set_name, _get_name = "fmi2SetReal", "fmi2GetReal"
 
-    def read_outputs(self, time: float) -> None:
-        try:
-            status = self._get_real(self._c, self._out_vr, self._n_out, self._out_ptr)
-        except FMICallException as exc:
-            raise self._fail("fmi2GetReal", exc.status, time) from None
-        if status:
-            self._warned("fmi2GetReal", time)
+    def _transfer(self, name: str, function: Any, vr: Any, n: int, ptr: Any) -> Callable[[float], None]:
+        c, fail, warned = self._c, self._fail, self._warned
 
-    def do_step(self, time: float, step: float) -> None:
-        self.time = time
-        try:
-            status = self._step(self._c, time, step, 1)
-        except FMICallException as exc:
-            raise self._fail("fmi2DoStep", exc.status, time) from None
-        if status:
-            self._warned("fmi2DoStep", time)
+        def transfer(time: float) -> None:
+            try:
+                status = function(c, vr, n, ptr)
+            except FMICallException as exc:
+                raise fail(name, exc.status, time) from None
+            if status:
+                warned(name, time)
+
+        return transfer
+
+    def stepper(self, step: float) -> Callable[[float], None]:
+        c, fail, warned, do_step, me = self._c, self._fail, self._warned, self._step, self
+
+        def advance(time: float) -> None:
+            me.time = time
+            try:
+                status = do_step(c, time, step, 1)
+            except FMICallException as exc:
+                raise fail("fmi2DoStep", exc.status, time) from None
+            if status:
+                warned("fmi2DoStep", time)
+
+        return advance
 
     def set_value(self, name: str, value: float | int | bool) -> None:
         from fmpy.fmi2 import fmi2Boolean, fmi2Integer, fmi2Real
@@ -559,35 +573,38 @@ class Fmi3Instance(FmuInstance):
     def exit_initialization(self) -> None:
         self._call("fmi3ExitInitializationMode", self._c, time=self.time)
 
-    def write_inputs(self, time: float) -> None:
-        n = self._n_in
-        try:
-            status = self._set_real(self._c, self._in_vr, n, self._in_ptr, n)
-        except FMICallException as exc:
-            raise self._fail("fmi3SetFloat64", exc.status, time) from None
-        if status:
-            self._warned("fmi3SetFloat64", time)
+    _set_name, _get_name = "fmi3SetFloat64", "fmi3GetFloat64"
 
-    def read_outputs(self, time: float) -> None:
-        n = self._n_out
-        try:
-            status = self._get_real(self._c, self._out_vr, n, self._out_ptr, n)
-        except FMICallException as exc:
-            raise self._fail("fmi3GetFloat64", exc.status, time) from None
-        if status:
-            self._warned("fmi3GetFloat64", time)
+    def _transfer(self, name: str, function: Any, vr: Any, n: int, ptr: Any) -> Callable[[float], None]:
+        c, fail, warned = self._c, self._fail, self._warned
 
-    def do_step(self, time: float, step: float) -> None:
-        self.time = time
+        def transfer(time: float) -> None:
+            try:
+                status = function(c, vr, n, ptr, n)
+            except FMICallException as exc:
+                raise fail(name, exc.status, time) from None
+            if status:
+                warned(name, time)
+
+        return transfer
+
+    def stepper(self, step: float) -> Callable[[float], None]:
+        c, fail, warned, do_step, me = self._c, self._fail, self._warned, self._step, self
         e, term, early, last = self._step_refs
-        try:
-            status = self._step(self._c, time, step, True, e, term, early, last)
-        except FMICallException as exc:
-            raise self._fail("fmi3DoStep", exc.status, time) from None
-        if status:
-            self._warned("fmi3DoStep", time)
-        if self._terminate_flag.value:
-            raise TerminationRequested(self.name, time)
+        flag, name = self._terminate_flag, self.name
+
+        def advance(time: float) -> None:
+            me.time = time
+            try:
+                status = do_step(c, time, step, True, e, term, early, last)
+            except FMICallException as exc:
+                raise fail("fmi3DoStep", exc.status, time) from None
+            if status:
+                warned("fmi3DoStep", time)
+            if flag.value:
+                raise TerminationRequested(name, time)
+
+        return advance
 
     def set_value(self, name: str, value: float | int | bool) -> None:
         info = self.description.variables[name]

@@ -19,6 +19,7 @@ import numpy as np
 
 from .errors import DefinitionError
 from .experiment import Experiment, steps_in
+from .schedule import ctypes_view
 from .system import VariableRef
 
 
@@ -78,18 +79,21 @@ class Recorder:
         self._last = exp.steps
         rows = self._last // self._every + 1 + (1 if self._last % self._every else 0)
         self._data = np.full((rows, len(self._names)), np.nan)
-        self._index = np.array([binding.index[v] for v in self._variables], dtype=np.intp)
-        self._values = binding.values
-        self._scratch = np.zeros(len(self._variables))
+        # element-wise copies through ctypes views: no numpy scalars per sample
+        self._flat = ctypes_view(self._data)
+        self._values = ctypes_view(binding.values)
+        self._columns = tuple((j + 1, binding.index[v]) for j, v in enumerate(self._variables))
+        self._width = len(self._names)
         self._rows = 0
 
     def observe(self, n: int, t: float) -> None:
         if n % self._every == 0 or n == self._last:
-            row = self._rows
-            np.take(self._values, self._index, out=self._scratch, mode="clip")
-            self._data[row, 0] = t
-            self._data[row, 1:] = self._scratch
-            self._rows = row + 1
+            flat, values = self._flat, self._values
+            base = self._rows * self._width
+            flat[base] = t
+            for column, i in self._columns:
+                flat[base + column] = values[i]
+            self._rows += 1
 
     def finish(self, n: int, t: float) -> None:
         """Nothing to do; :attr:`result` exposes the rows recorded so far."""

@@ -2,8 +2,8 @@
 
 All connections are resolved before the loop into index arrays into one
 float64 value vector ``Y`` (every value read from an FMU lives in ``Y``).
-A schedule is a list of operations ``op(n, t)`` (``n``: macro step index,
-``t``: communication point in s) per phase ``n mod L`` (``L``: least common
+A schedule is a list of operations ``op(t)`` (``t``: communication point
+in s) per phase ``n mod L`` (``n``: macro step index) (``L``: least common
 multiple of the step multiples), so that the hot loop only iterates over
 prepared bound methods.
 
@@ -22,6 +22,7 @@ and components that drive later ones are read right after stepping).
 
 from __future__ import annotations
 
+import ctypes
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -33,10 +34,18 @@ from .errors import AlgebraicLoopError
 from .experiment import LoopSolver
 from .fmi import FmuInstance
 
-Op = Callable[[int, float], None]
+Op = Callable[[float], None]
 
 MAX_PHASES = 10_000
 """Largest accepted least common multiple of the step multiples."""
+
+NUMPY_GATHER_FROM = 4
+"""Identity inputs gathered with one ``ndarray.take`` from this many on."""
+
+
+def ctypes_view(array: np.ndarray) -> ctypes.Array:
+    """A ctypes double array sharing ``array``'s memory (indexing gives Python floats)."""
+    return (ctypes.c_double * array.size).from_address(array.ctypes.data) if array.size else (ctypes.c_double * 0)()
 
 
 @dataclass(eq=False)
@@ -57,6 +66,37 @@ class Unit:
     feedthrough: bool
     drivers: frozenset[int] = field(default_factory=frozenset)
 
+    def __post_init__(self) -> None:
+        self.read: Op = self.instance.read_outputs  # read this unit's variables into Y
+        self.pull: Op = self._make_pull()
+
+    def _make_pull(self) -> Op:
+        """Closure: gather connected inputs from ``Y`` (scale/offset applied), write them.
+
+        Few or converted inputs are copied element-wise through ctypes views
+        (no numpy scalars); many identity inputs use one ``ndarray.take``.
+        """
+        write = self.instance.write_inputs
+        if self.scale is None and self.in_source.size >= NUMPY_GATHER_FROM:
+            take, source, buf = self.values.take, self.in_source, self.in_values
+
+            def pull(t: float) -> None:
+                take(source, out=buf, mode="clip")
+                write(t)
+
+            return pull
+        y, buf = ctypes_view(self.values), ctypes_view(self.in_values)
+        scale = self.scale if self.scale is not None else np.ones(self.in_source.size)
+        offset = self.offset if self.offset is not None else np.zeros(self.in_source.size)
+        plan = tuple((j, int(i), float(a), float(b)) for j, (i, a, b) in enumerate(zip(self.in_source, scale, offset)))
+
+        def pull_each(t: float) -> None:
+            for j, i, a, b in plan:
+                buf[j] = a * y[i] + b
+            write(t)
+
+        return pull_each
+
     @property
     def has_inputs(self) -> bool:
         """True when a connection drives at least one input."""
@@ -71,28 +111,17 @@ class Unit:
         """Whether macro step ``n`` is a communication point of this unit."""
         return n % self.step_multiple == 0
 
-    def pull(self, n: int, t: float) -> None:
-        """Gather the connected inputs from ``Y`` (scale/offset applied) and write them."""
-        np.take(self.values, self.in_source, out=self.in_values, mode="clip")
-        if self.scale is not None:
-            np.multiply(self.in_values, self.scale, out=self.in_values)
-            np.add(self.in_values, self.offset, out=self.in_values)
-        self.instance.write_inputs(t)
-
-    def read(self, n: int, t: float) -> None:
-        """Read this unit's variables into its slice of ``Y``."""
-        self.instance.read_outputs(t)
-
-    def stepper(self, h: float, steps: int) -> Op:
+    def stepper(self, h: float, start: float, steps: int) -> Op:
         """Operation doing this unit's step of ``k * h`` (shortened at the end)."""
         k = self.step_multiple
-        do_step = self.instance.do_step
         if k == 1:
-            def step(n: int, t: float) -> None:
-                do_step(t, h)
-        else:
-            def step(n: int, t: float) -> None:
-                do_step(t, min(k, steps - n) * h)
+            return self.instance.stepper(h)
+        do_step = self.instance.do_step
+
+        def step(t: float) -> None:
+            remaining = steps - round((t - start) / h)
+            do_step(t, min(k, remaining) * h)
+
         return step
 
 
@@ -110,15 +139,15 @@ class LoopSweep:
         self.previous, self.current, self.bound = np.zeros(size), np.zeros(size), np.zeros(size)
         self.last_change = 0.0
 
-    def __call__(self, n: int, t: float) -> None:
+    def __call__(self, t: float) -> None:
         s = self.solver
         for _ in range(max(1, s.max_iterations)):
-            np.take(self.values, self.index, out=self.previous, mode="clip")
+            self.values.take(self.index, out=self.previous, mode="clip")
             for u in self.units:
                 if u.has_inputs:
-                    u.pull(n, t)
+                    u.pull(t)
                 if u.has_outputs:
-                    u.read(n, t)
+                    u.read(t)
             if self._converged():
                 return
         raise AlgebraicLoopError(
@@ -128,7 +157,7 @@ class LoopSweep:
         )
 
     def _converged(self) -> bool:
-        np.take(self.values, self.index, out=self.current, mode="clip")
+        self.values.take(self.index, out=self.current, mode="clip")
         np.abs(self.current, out=self.bound)
         np.multiply(self.bound, self.solver.rel_tolerance, out=self.bound)
         np.add(self.bound, self.solver.abs_tolerance, out=self.bound)
@@ -163,6 +192,7 @@ class PlanBuilder:
         groups: Sequence[Group],
         solver: LoopSolver,
         step: float,
+        start: float,
         steps: int,
     ) -> None:
         self.units = tuple(units)
@@ -174,7 +204,7 @@ class PlanBuilder:
         self.phases = math.lcm(*(u.step_multiple for u in units)) if units else 1
         if self.phases > MAX_PHASES:
             raise ValueError(f"least common multiple of the step multiples is {self.phases} > {MAX_PHASES}")
-        self.steppers = {u.name: u.stepper(step, steps) for u in units}
+        self.steppers = {u.name: u.stepper(step, start, steps) for u in units}
         self.sweeps = {g: LoopSweep([self.by_name[m] for m in g.members], g, solver) for g in groups if g.loop}
 
     # -- exchange phase

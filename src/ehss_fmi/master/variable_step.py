@@ -75,7 +75,7 @@ class VariableStepper:
         try:
             try:
                 self._jacobi(t, step)
-                np.take(self.values, self.error_index, out=self.full, mode="clip")
+                self.values.take(self.error_index, out=self.full, mode="clip")
                 self._restore(states, t)
                 self._jacobi(t, step / 2)
                 self._jacobi(t + step / 2, step / 2)
@@ -100,7 +100,7 @@ class VariableStepper:
         for u in self.units:
             u.instance.do_step(t, step)
         for op in self.exchange:
-            op(0, t + step)
+            op(t + step)
 
     def _restore(self, states: list[Any], t: float) -> None:
         for unit, state in zip(self.units, states):
@@ -108,10 +108,10 @@ class VariableStepper:
         self.values[:] = self.saved_values
         for u in self.units:
             if u.has_inputs:
-                u.pull(0, t)
+                u.pull(t)
 
     def _error(self) -> float:
-        np.take(self.values, self.error_index, out=self.half, mode="clip")
+        self.values.take(self.error_index, out=self.half, mode="clip")
         if self.half.size == 0:
             return 0.0
         scale = self.control.abs_tolerance + self.control.rel_tolerance * np.abs(self.half)
