@@ -15,7 +15,7 @@ from pathlib import Path
 COMMON = '''
 import math
 from xml.etree.ElementTree import Element, SubElement
-from pythonfmu import Fmi2Slave, Fmi2Causality, Fmi2Variability, Real
+from pythonfmu import Fmi2Slave, Fmi2Causality, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Status
 
 
@@ -33,7 +33,7 @@ def _decorate(root, dependencies, units):
             SubElement(defs, "Unit", name=unit)
         root.insert(1, defs)
         for sv in variables:
-            if sv.get("name") in units:
+            if sv.get("name") in units and sv.find("Real") is not None:
                 sv.find("Real").set("unit", units[sv.get("name")])
     return root
 
@@ -104,7 +104,9 @@ class MockSource(Fmi2Slave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.y, self.a, self.c, self.amp, self.omega, self.t = 0.0, 1.0, 0.0, 0.0, 1.0, 0.0
+        self.count = 0
         self.register_variable(Real("y", causality=Fmi2Causality.output))
+        self.register_variable(Integer("count", causality=Fmi2Causality.output, variability=Fmi2Variability.discrete))
         for name in ("a", "c", "amp", "omega"):
             param(self, name)
 
@@ -122,6 +124,7 @@ class MockSource(Fmi2Slave):
 
     def do_step(self, t, h):
         self.t = t + h
+        self.count += 1
         self._update()
         return True
 ''',

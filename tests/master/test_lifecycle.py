@@ -1,0 +1,161 @@
+"""Status policy, error reporting, freeing, discard handling and variable step."""
+
+from __future__ import annotations
+
+import logging
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from ehss_fmi.master import (
+    Algorithm,
+    Component,
+    Connection,
+    Execution,
+    Experiment,
+    FmuCallError,
+    FmuLoadError,
+    ParameterRejectedError,
+    Recorder,
+    StepControl,
+    StepDiscarded,
+    System,
+    SystemConsistencyError,
+    describe_fmu,
+    open_fmu,
+)
+
+
+def driven(fmus, model: str, params: dict) -> System:
+    return System(
+        [Component("src", fmus["MockSource"], {"a": 1.0}), Component("dut", fmus[model], params)],
+        [Connection("src.y", "dut.u")],
+    )
+
+
+def test_error_mid_run_names_component_function_time_and_log_and_frees(fmus):
+    rec = Recorder(["dut.x"])
+    execution = Execution(driven(fmus, "MockFailing", {"fail_at": 0.5}), Experiment(stop=1.0, step=0.1), [rec])
+    with pytest.raises(FmuCallError) as info:
+        with execution:
+            execution.run()
+    err = info.value
+    assert (err.component, err.function, err.time) == ("dut", "fmi2DoStep", 0.5)
+    assert any("pressure sensor saturated at t=0.500" in line for line in err.log)
+    assert "component 'dut': fmi2DoStep returned" in str(err) and "t=0.5 s" in str(err)
+    assert len(execution.closed_instances) == 2
+    for inst in execution.closed_instances:
+        assert inst.closed and not inst.unzip_dir.exists()
+    assert rec.result["time"][-1] == pytest.approx(0.5)  # data up to the failure kept
+
+
+def test_discard_in_fixed_step_stops_cleanly(fmus, caplog):
+    rec = Recorder(["dut.x"])
+    execution = Execution(driven(fmus, "MockDiscard", {"discard_at": 0.5}), Experiment(stop=1.0, step=0.1), [rec])
+    with caplog.at_level(logging.WARNING), execution:
+        outcome = execution.run()
+    assert not outcome.completed and outcome.steps == 5 and outcome.time == pytest.approx(0.5)
+    assert "component 'dut' discarded fmi2DoStep at t=0.5" in outcome.message
+    assert "rejected" in outcome.message  # the FMU's own log message
+    assert "stopped early" in caplog.text
+    np.testing.assert_allclose(rec.result["time"], np.arange(6) * 0.1, atol=1e-15)
+
+
+def test_variable_step_retries_discarded_steps(fmus):
+    exp = Experiment(stop=1.0, step=0.1, algorithm=Algorithm.VARIABLE_STEP, step_control=StepControl(rel_tolerance=1.0, abs_tolerance=1.0))
+    rec = Recorder(["dut.x"])
+    with Execution(driven(fmus, "MockDiscard", {"discard_at": 1e9, "max_step": 0.03}), exp, [rec]) as execution:
+        outcome = execution.run()
+    assert outcome.completed and outcome.rejected_steps > 0
+    np.testing.assert_allclose(rec.result["time"], np.arange(11) * 0.1, atol=1e-15)
+
+
+def test_variable_step_error_control_and_rollback(fmus):
+    """x' = t with ZOH: a step H loses H^2/2; step doubling keeps the two-half
+    result (loses H^2/4 per step), so x(1) = 1/2 - sum(H_i^2)/4 < 1/2 exactly.
+    Without rollback rejected attempts would be integrated too (x > 1/2)."""
+    ctl = StepControl(rel_tolerance=0.0, abs_tolerance=1e-5, outputs=("integ.x",))
+    exp = Experiment(stop=1.0, step=0.1, algorithm=Algorithm.VARIABLE_STEP, step_control=ctl)
+    system = System([Component("src", fmus["MockSource"], {"a": 1.0}), Component("integ", fmus["MockIntegrator"])],
+                    [Connection("src.y", "integ.u")])
+    rec = Recorder(["integ.x"])
+    with Execution(system, exp, [rec]) as execution:
+        outcome = execution.run()
+    assert outcome.completed and outcome.rejected_steps > 0
+    loss = 0.5 - rec.result["integ.x"][-1]
+    # accepted steps satisfy H^2/4 <= 1e-5 -> H <= 6.3e-3: loss <= 1 * 6.3e-3 / 4
+    assert 0 < loss <= 6.4e-3 / 4
+    assert loss < 0.05 / 10  # the fixed-step (h = 0.1) loss is h/2 = 0.05
+
+
+def test_variable_step_refused_without_get_set_state(fmus):
+    system = System([Component("src", fmus["MockSource"]), Component("integ", fmus["MockIntegratorNoState"])],
+                    [Connection("src.y", "integ.u")])
+    execution = Execution(system, Experiment(stop=1.0, step=0.1, algorithm=Algorithm.VARIABLE_STEP))
+    with pytest.raises(SystemConsistencyError) as info:
+        execution.__enter__()
+    assert [p.path for p in info.value.problems] == ["components.integ"]
+    assert "canGetAndSetFMUstate" in str(info.value)
+    assert execution.instances == []
+
+
+def test_parameter_rejected_at_initialization_is_named(fmus):
+    system = System([Component("gain", fmus["MockGain"], {"k": 1e9})])
+    with pytest.raises(ParameterRejectedError) as info:
+        with Execution(system, Experiment(stop=0.1, step=0.1)):
+            pass
+    text = str(info.value)
+    assert "component 'gain'" in text and "k = 1000000000.0" in text
+    assert "rejected: |k| must be <= 1e6" in text  # the FMU's log message
+
+
+@pytest.mark.parametrize(
+    ("key", "reason"),
+    [("MeOnly", "no CoSimulation interface"), ("NotAZip", "not a zip"), (None, "no such FMU file")],
+)
+def test_bad_fmu_files_are_named(fmus, tmp_path, key, reason):
+    path = fmus[key] if key else tmp_path / "missing.fmu"
+    with pytest.raises(FmuLoadError) as info:
+        describe_fmu(path)
+    assert str(path) in str(info.value) and reason in str(info.value)
+
+
+def test_log_buffer_is_bounded_and_discard_is_reported(fmus):
+    desc = describe_fmu(fmus["MockDiscard"])
+    with open_fmu(desc, "d", log_capacity=2) as inst:
+        inst.set_value("discard_at", 0.0)
+        inst.enter_initialization(0.0, 1.0, None)
+        inst.exit_initialization()
+        for t in (0.0, 0.1, 0.2):
+            with pytest.raises(StepDiscarded, match="discarded fmi2DoStep at t="):
+                inst.do_step(t, 0.1)
+        assert len(inst.log) == 2
+        assert "from t=0.200 rejected" in inst.log.last(1)[0]
+    assert inst.closed and not inst.unzip_dir.exists()
+
+
+def test_fmi3_fmu_behind_the_same_interface(fmus):
+    desc = describe_fmu(fmus["MockGain3"])
+    assert desc.fmi_version == 3
+    with open_fmu(desc, "g3") as inst:
+        inst.set_value("k", 4.0)
+        inst.enter_initialization(0.0, 1.0, None)
+        inst.exit_initialization()
+        u, y = np.array([0.25]), np.zeros(1)
+        inst.configure_io([desc.variables["u"].value_reference], u, [desc.variables["y"].value_reference], y)
+        inst.write_inputs(0.0)
+        inst.read_outputs(0.0)
+        assert y[0] == 1.0
+        inst.do_step(0.0, 0.1)
+        state = inst.get_state()
+        inst.set_state(state)
+        inst.free_state(state)
+        inst.terminate()
+
+
+def test_master_does_not_import_pythonfmu():
+    code = "import sys, ehss_fmi.master; print(sorted(m for m in sys.modules if m.startswith('pythonfmu')))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
