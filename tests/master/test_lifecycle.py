@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import json
 import logging
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,9 +18,7 @@ from ehss_fmi.master import (
     Connection,
     Execution,
     Experiment,
-    FmuCallError,
     FmuLoadError,
-    ParameterRejectedError,
     Recorder,
     StepControl,
     StepDiscarded,
@@ -28,6 +29,9 @@ from ehss_fmi.master import (
 )
 
 
+SRC = Path(__file__).resolve().parents[2] / "src"
+
+
 def driven(fmus, model: str, params: dict) -> System:
     return System(
         [Component("src", fmus["MockSource"], {"a": 1.0}), Component("dut", fmus[model], params)],
@@ -35,20 +39,54 @@ def driven(fmus, model: str, params: dict) -> System:
     )
 
 
-def test_error_mid_run_names_component_function_time_and_log_and_frees(fmus):
+# PythonFMU 0.7.0 corrupts the interpreter (segfaults in a later garbage
+# collection) after a slave raised a Python exception, so the tests in which
+# a mock slave raises run in a child process.
+ISOLATED = r"""
+import json, sys
+from pathlib import Path
+from ehss_fmi.master import *
+fmus = {k: Path(v) for k, v in json.loads(sys.argv[1]).items()}
+case = sys.argv[2]
+report = {}
+if case == "error":
+    system = System([Component("src", fmus["MockSource"], {"a": 1.0}), Component("dut", fmus["MockFailing"], {"fail_at": 0.5})],
+                    [Connection("src.y", "dut.u")])
     rec = Recorder(["dut.x"])
-    execution = Execution(driven(fmus, "MockFailing", {"fail_at": 0.5}), Experiment(stop=1.0, step=0.1), [rec])
-    with pytest.raises(FmuCallError) as info:
+    execution = Execution(system, Experiment(stop=1.0, step=0.1), [rec])
+    try:
         with execution:
             execution.run()
-    err = info.value
-    assert (err.component, err.function, err.time) == ("dut", "fmi2DoStep", 0.5)
-    assert any("pressure sensor saturated at t=0.500" in line for line in err.log)
-    assert "component 'dut': fmi2DoStep returned" in str(err) and "t=0.5 s" in str(err)
-    assert len(execution.closed_instances) == 2
-    for inst in execution.closed_instances:
-        assert inst.closed and not inst.unzip_dir.exists()
-    assert rec.result["time"][-1] == pytest.approx(0.5)  # data up to the failure kept
+    except FmuCallError as err:
+        report = {"type": type(err).__name__, "component": err.component, "function": err.function, "time": err.time,
+                  "log": list(err.log), "text": str(err), "last_time": float(rec.result["time"][-1]),
+                  "freed": [i.closed and not i.unzip_dir.exists() for i in execution.closed_instances]}
+else:
+    try:
+        with Execution(System([Component("gain", fmus["MockGain"], {"k": 1e9})]), Experiment(stop=0.1, step=0.1)):
+            pass
+    except ParameterRejectedError as err:
+        report = {"type": type(err).__name__, "text": str(err)}
+print(json.dumps(report))
+"""
+
+
+def run_isolated(fmus, case: str) -> dict:
+    paths = json.dumps({k: str(v) for k, v in fmus.items()})
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(SRC), os.environ.get("PYTHONPATH", "")])}
+    out = subprocess.run([sys.executable, "-c", ISOLATED, paths, case], capture_output=True, text=True, env=env, timeout=60)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_error_mid_run_names_component_function_time_and_log_and_frees(fmus):
+    err = run_isolated(fmus, "error")
+    assert err["type"] == "FmuCallError"
+    assert (err["component"], err["function"], err["time"]) == ("dut", "fmi2DoStep", 0.5)
+    assert any("pressure sensor saturated at t=0.500" in line for line in err["log"])
+    assert "component 'dut': fmi2DoStep returned" in err["text"] and "t=0.5 s" in err["text"]
+    assert err["freed"] == [True, True]
+    assert err["last_time"] == pytest.approx(0.5)  # data up to the failure kept
 
 
 def test_discard_in_fixed_step_stops_cleanly(fmus, caplog):
@@ -102,13 +140,10 @@ def test_variable_step_refused_without_get_set_state(fmus):
 
 
 def test_parameter_rejected_at_initialization_is_named(fmus):
-    system = System([Component("gain", fmus["MockGain"], {"k": 1e9})])
-    with pytest.raises(ParameterRejectedError) as info:
-        with Execution(system, Experiment(stop=0.1, step=0.1)):
-            pass
-    text = str(info.value)
-    assert "component 'gain'" in text and "k = 1000000000.0" in text
-    assert "rejected: |k| must be <= 1e6" in text  # the FMU's log message
+    err = run_isolated(fmus, "parameter")
+    assert err["type"] == "ParameterRejectedError"
+    assert "component 'gain'" in err["text"] and "k = 1000000000.0" in err["text"]
+    assert "rejected: |k| must be <= 1e6" in err["text"]  # the FMU's log message
 
 
 @pytest.mark.parametrize(

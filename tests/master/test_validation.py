@@ -1,0 +1,129 @@
+"""System definition objects and validate(): every problem at once, with paths."""
+
+from __future__ import annotations
+
+import pytest
+
+from ehss_fmi.master import (
+    Component,
+    Connection,
+    DefinitionError,
+    Execution,
+    Experiment,
+    System,
+    SystemConsistencyError,
+    VariableRef,
+)
+
+
+def test_variable_ref_parsing():
+    assert VariableRef.parse("plant.x") == VariableRef("plant", "x")
+    assert VariableRef.parse("plant.valve.x_v") == VariableRef("plant", "valve.x_v")
+    assert str(VariableRef.parse("plant.valve.x_v")) == "plant.valve.x_v"
+    for bad in ("plantx", ".x", "plant.", ""):
+        with pytest.raises(DefinitionError):
+            VariableRef.parse(bad)
+
+
+def test_definition_objects_are_frozen_and_checked(tmp_path):
+    comp = Component("plant", tmp_path / "p.fmu", {"m": 200.0})
+    with pytest.raises(TypeError):
+        comp.parameters["m"] = 1.0  # read-only mapping, no shared mutable state
+    with pytest.raises(DefinitionError, match="step_multiple"):
+        Component("plant", tmp_path / "p.fmu", step_multiple=0)
+    with pytest.raises(DefinitionError, match="identifier"):
+        Component("pla.nt", tmp_path / "p.fmu")
+    with pytest.raises(DefinitionError, match="scale"):
+        Connection("a.y", "b.u", scale=float("nan"))
+    assert Component("c", tmp_path / "p.fmu").parameters == {}
+    assert comp.replace(parameters={"b": 1.0}).parameters == {"m": 200.0, "b": 1.0}
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"stop": 1.0, "step": -1e-4}, "step = -0.0001: must be > 0"),
+        ({"stop": -1.0, "step": 0.1}, "must be > start"),
+        ({"stop": 1.0, "step": 0.3}, "not a positive integer multiple"),
+    ],
+)
+def test_experiment_rejects_bad_grids(kwargs, match):
+    with pytest.raises(DefinitionError, match=match):
+        Experiment(**kwargs)
+
+
+def test_validate_reports_every_problem_at_once(fmus, tmp_path):
+    system = System(
+        [
+            Component("src", fmus["MockSource"]),
+            Component("gain", fmus["MockGain"], {"nope": 1.0}),
+            Component("integ", fmus["MockIntegrator"]),
+            Component("ghost", tmp_path / "missing.fmu"),
+        ],
+        [
+            Connection("src.y", "gain.u"),          # 0: unit mismatch mm -> m
+            Connection("nobody.y", "integ.u"),      # 1: unknown component
+            Connection("integ.x", "gain.nothing"),  # 2: unknown variable
+            Connection("gain.u", "integ.x"),        # 3: input as source, output as target
+            Connection("src.count", "integ.u"),     # 4: Integer -> Real; integ.u driven twice
+            Connection("src.y", "gain.k"),          # 5: parameter as target
+        ],
+    )
+    with pytest.raises(SystemConsistencyError) as info:
+        system.validate()
+    paths = [p.path for p in info.value.problems]
+    assert paths == [
+        "components.gain.parameters.nope",
+        "components.ghost.fmu",
+        "connections[0]",
+        "connections[1].source",
+        "connections[2].target",
+        "connections[3].source",
+        "connections[3].target",
+        "connections[4]",
+        "connections[4].target",
+        "connections[5].target",
+    ]
+    text = str(info.value)
+    assert "unit mismatch: src.y is in mm, gain.u in m" in text
+    assert "already driven by connections[1]" in text
+    assert "no such FMU file" in text
+    assert "src.count is Integer" in text
+
+
+def test_unit_conversion_makes_a_unit_mismatch_acceptable(fmus):
+    system = System([Component("src", fmus["MockSource"]), Component("gain", fmus["MockGain"])],
+                    [Connection("src.y", "gain.u", scale=1e-3)])
+    report = system.validate()
+    assert report.warnings == ()
+
+
+def test_unconnected_inputs_are_listed_with_their_start_values(fmus):
+    system = System([Component("integ", fmus["MockIntegrator"]), Component("gain", fmus["MockGain"])],
+                    [Connection("integ.x", "gain.u")])
+    assert [str(u) for u in system.unconnected_inputs()] == ["integ.u (keeps start value 0)"]
+    report = system.validate()
+    assert [w.path for w in report.warnings] == ["components.integ.inputs.u"]
+
+
+def test_connect_checks_one_source_per_target_immediately(fmus):
+    system = System([Component("integ", fmus["MockIntegrator"]), Component("gain", fmus["MockGain"])])
+    system.connect(Connection("integ.x", "gain.u"))
+    with pytest.raises(SystemConsistencyError, match=r"connections\[1\].target: gain.u is already driven"):
+        system.connect(Connection("gain.y", "gain.u"))
+    assert len(system.connections) == 1
+
+
+def test_experiment_and_observer_problems_join_the_report(fmus):
+    from ehss_fmi.master import Recorder
+
+    system = System([Component("integ", fmus["MockIntegrator"]), Component("gain", fmus["MockGain"])],
+                    [Connection("integ.x", "gain.u"), Connection("gain.y", "integ.u")])
+    exp = Experiment(stop=0.1, step=0.1, order=("gain", "gain", "nobody"))
+    execution = Execution(system, exp, [Recorder(["gain.zz", "integ.x"])])
+    with pytest.raises(SystemConsistencyError) as info:
+        execution.__enter__()
+    assert [p.path for p in info.value.problems] == [
+        "experiment.order[1]", "experiment.order[2]", "experiment.order", "observers[0].variables[0]",
+    ]
+    assert execution.instances == []
