@@ -1,0 +1,445 @@
+"""Layer 5: scenario files (TOML) parsed and validated once into frozen objects.
+
+Every mistake becomes one line ``<file>: <key path> = <value>: <reason>``;
+all of them are collected and raised together as :class:`ScenarioFormatError`.
+Unknown keys are rejected. FMU paths are relative to the scenario file.
+See docs/master.md for the format.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from .master import (
+    Algorithm,
+    Component,
+    Connection,
+    DefinitionError,
+    Execution,
+    Experiment,
+    LoopSolver,
+    Observer,
+    Recorder,
+    StepControl,
+    System,
+    VariableRef,
+)
+from .master.experiment import steps_in
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+ALGORITHMS = {a.value: a for a in Algorithm}
+
+_TOP_KEYS = {"scenario", "components", "connections", "experiment", "output", "plots"}
+_SCENARIO_KEYS = {"name", "description"}
+_COMPONENT_KEYS = {"fmu", "parameters", "step_multiple"}
+_CONNECTION_KEYS = {"source", "target", "scale", "offset"}
+_EXPERIMENT_KEYS = {
+    "start", "stop", "communication_step", "algorithm", "order",
+    "tolerance", "abs_tolerance", "min_step", "error_outputs",
+    "loop_tolerance", "loop_max_iterations",
+}
+_OUTPUT_KEYS = {"interval", "variables"}
+_PLOT_KEYS = {"name", "x", "y"}
+
+
+@dataclass(frozen=True)
+class FormatProblem:
+    """One mistake in a scenario file."""
+
+    file: str
+    key: str
+    value: Any
+    message: str
+
+    def __str__(self) -> str:
+        if self.value is _MISSING:
+            return f"{self.file}: {self.key}: {self.message}"
+        return f"{self.file}: {self.key} = {_show(self.value)}: {self.message}"
+
+
+class ScenarioFormatError(DefinitionError):
+    """A malformed scenario file; ``problems`` lists every mistake found."""
+
+    def __init__(self, problems: Sequence[FormatProblem]) -> None:
+        self.problems = tuple(problems)
+        super().__init__("\n".join(str(p) for p in self.problems))
+
+
+class _Missing:
+    def __repr__(self) -> str:
+        return "<missing>"
+
+
+_MISSING: Any = _Missing()
+
+
+def _show(value: Any) -> str:
+    if isinstance(value, str):
+        return f'"{value}"'
+    if isinstance(value, float):
+        return repr(value)
+    return repr(value)
+
+
+@dataclass(frozen=True)
+class PlotSpec:
+    """A figure the CLI draws: ``y`` variables against ``x`` (``"time"`` or a variable)."""
+
+    name: str
+    x: str
+    y: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class OutputSpec:
+    """Recorded variables and output interval in s (``None``: every communication step)."""
+
+    variables: tuple[VariableRef, ...]
+    interval: float | None = None
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario. Build runs with :meth:`system`, :meth:`recorder`, :meth:`execution`."""
+
+    name: str
+    description: str
+    source: Path
+    components: tuple[Component, ...]
+    connections: tuple[Connection, ...]
+    experiment: Experiment
+    output: OutputSpec
+    plots: tuple[PlotSpec, ...] = ()
+
+    def component(self, name: str) -> Component:
+        """The component called ``name`` (KeyError if unknown)."""
+        for comp in self.components:
+            if comp.name == name:
+                return comp
+        raise KeyError(name)
+
+    def with_component(
+        self,
+        name: str,
+        *,
+        fmu: str | Path | None = None,
+        parameters: Mapping[str, float] | None = None,
+    ) -> Scenario:
+        """A new scenario with component ``name`` using another FMU and/or parameters.
+
+        ``parameters`` are merged into the existing ones (new values win).
+        """
+        old = self.component(name)
+        new = old.replace(fmu_path=Path(fmu) if fmu is not None else None, parameters=parameters)
+        comps = tuple(new if c.name == name else c for c in self.components)
+        return replace(self, components=comps)
+
+    def with_experiment(self, **changes: Any) -> Scenario:
+        """A new scenario with experiment fields replaced (e.g. ``stop=0.5``)."""
+        return replace(self, experiment=replace(self.experiment, **changes))
+
+    def system(self) -> System:
+        """The :class:`~ehss_fmi.master.System` (checked against the FMUs by ``validate()``)."""
+        return System(self.components, self.connections)
+
+    def recorder(self) -> Recorder:
+        """A recorder for ``[output]``."""
+        return Recorder(self.output.variables, self.output.interval)
+
+    def execution(self, observers: Sequence[Observer] = ()) -> Execution:
+        """An :class:`~ehss_fmi.master.Execution` of this scenario (use ``with``)."""
+        return Execution(self.system(), self.experiment, tuple(observers))
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario file; raise :class:`ScenarioFormatError` listing all mistakes."""
+    file = Path(path)
+    try:
+        text = file.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioFormatError([FormatProblem(file.name, "<file>", _MISSING, f"cannot read: {exc.strerror}")]) from exc
+    return parse_scenario(text, file)
+
+
+def parse_scenario(text: str, file: Path) -> Scenario:
+    """Parse scenario ``text`` as if read from ``file`` (relative FMU paths resolve against it)."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioFormatError([FormatProblem(file.name, "<toml>", _MISSING, str(exc))]) from exc
+    parser = _Parser(file)
+    scenario = parser.scenario(data)
+    if parser.problems:
+        raise ScenarioFormatError(parser.problems)
+    assert scenario is not None
+    return scenario
+
+
+class _Parser:
+    """Collects every problem while building the frozen objects."""
+
+    def __init__(self, file: Path) -> None:
+        self.file = file
+        self.base = file.parent
+        self.problems: list[FormatProblem] = []
+
+    def problem(self, key: str, value: Any, message: str) -> None:
+        self.problems.append(FormatProblem(self.file.name, key, value, message))
+
+    # -- primitive checks
+    def table(self, value: Any, key: str, allowed: set[str]) -> dict:
+        if value is _MISSING:
+            return {}
+        if not isinstance(value, dict):
+            self.problem(key, value, "must be a table")
+            return {}
+        for name in value:
+            if name not in allowed:
+                self.problem(f"{key}.{name}" if key else name, value[name], f"unknown key (allowed: {', '.join(sorted(allowed))})")
+        return value
+
+    def number(self, table: dict, key: str, path: str, default: Any = _MISSING, positive: bool = False) -> float | None:
+        value = table.get(key, _MISSING)
+        if value is _MISSING:
+            if default is _MISSING:
+                self.problem(f"{path}.{key}", _MISSING, "required")
+            return None if default is _MISSING else default
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            self.problem(f"{path}.{key}", value, "must be a finite number")
+            return None
+        if positive and value <= 0:
+            self.problem(f"{path}.{key}", value, "must be > 0")
+            return None
+        return float(value)
+
+    def string(self, table: dict, key: str, path: str, default: Any = _MISSING) -> str | None:
+        value = table.get(key, _MISSING)
+        if value is _MISSING:
+            if default is _MISSING:
+                self.problem(f"{path}.{key}", _MISSING, "required")
+            return None if default is _MISSING else default
+        if not isinstance(value, str) or not value:
+            self.problem(f"{path}.{key}", value, "must be a non-empty string")
+            return None
+        return value
+
+    def ref(self, value: Any, path: str, components: set[str]) -> VariableRef | None:
+        try:
+            ref = VariableRef.parse(value)
+        except DefinitionError:
+            self.problem(path, value, "must be a string 'component.variable'")
+            return None
+        if components and ref.component not in components:
+            self.problem(path, value, f"unknown component {ref.component!r}")
+            return None
+        return ref
+
+    def strings(self, value: Any, path: str) -> list[str] | None:
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+            self.problem(path, value, "must be a list of strings")
+            return None
+        return value
+
+    # -- sections
+    def scenario(self, data: dict) -> Scenario | None:
+        self.table(data, "", _TOP_KEYS)
+        head = self.table(data.get("scenario", _MISSING), "scenario", _SCENARIO_KEYS)
+        if "scenario" not in data:
+            self.problem("scenario", _MISSING, "required table")
+        name = self.string(head, "name", "scenario") if "scenario" in data else None
+        description = self.string(head, "description", "scenario", default="")
+        components = self.components(data.get("components", _MISSING))
+        declared = data.get("components")
+        names = set(declared) if isinstance(declared, dict) else set()  # also the broken ones: no cascades
+        connections = self.connections(data.get("connections", []), names)
+        experiment = self.experiment(data.get("experiment", _MISSING), names)
+        output = self.output(data.get("output", _MISSING), names, experiment)
+        plots = self.plots(data.get("plots", []), names)
+        if self.problems or experiment is None or output is None:
+            return None
+        return Scenario(name or "", description or "", self.file, tuple(components), tuple(connections), experiment, output, tuple(plots))
+
+    def components(self, raw: Any) -> list[Component]:
+        if raw is _MISSING:
+            self.problem("components", _MISSING, "required table (at least one [components.<name>])")
+            return []
+        if not isinstance(raw, dict) or not raw:
+            self.problem("components", raw, "must be a table of [components.<name>] tables")
+            return []
+        result = []
+        for name, spec in raw.items():
+            comp = self.component(name, spec)
+            if comp is not None:
+                result.append(comp)
+        return result
+
+    def component(self, name: str, spec: Any) -> Component | None:
+        path = f"components.{name}"
+        if not name.isidentifier():
+            self.problem(path, _MISSING, "component names must be identifiers (letters, digits, _)")
+            return None
+        table = self.table(spec, path, _COMPONENT_KEYS)
+        if not isinstance(spec, dict):
+            return None
+        fmu = self.string(table, "fmu", path)
+        params = table.get("parameters", {})
+        if not isinstance(params, dict):
+            self.problem(f"{path}.parameters", params, "must be a table of numbers")
+            params = {}
+        for key, value in params.items():
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                self.problem(f"{path}.parameters.{key}", value, "must be a finite number")
+        multiple = table.get("step_multiple", 1)
+        if isinstance(multiple, bool) or not isinstance(multiple, int) or multiple < 1:
+            self.problem(f"{path}.step_multiple", multiple, "must be an integer >= 1")
+            return None
+        if fmu is None:
+            return None
+        try:
+            return Component(name, (self.base / fmu).resolve(), params, multiple)
+        except DefinitionError as exc:
+            self.problem(path, _MISSING, str(exc))
+            return None
+
+    def connections(self, raw: Any, names: set[str]) -> list[Connection]:
+        if not isinstance(raw, list):
+            self.problem("connections", raw, "must be an array of [[connections]] tables")
+            return []
+        result, targets = [], {}
+        for i, spec in enumerate(raw):
+            path = f"connections[{i}]"
+            table = self.table(spec, path, _CONNECTION_KEYS)
+            if not isinstance(spec, dict):
+                continue
+            src = self.ref(table.get("source", _MISSING), f"{path}.source", names) if "source" in table else self._required(f"{path}.source")
+            dst = self.ref(table.get("target", _MISSING), f"{path}.target", names) if "target" in table else self._required(f"{path}.target")
+            scale = self.number(table, "scale", path, default=1.0)
+            offset = self.number(table, "offset", path, default=0.0)
+            if dst is not None and dst in targets:
+                self.problem(f"{path}.target", str(dst), f"already driven by connections[{targets[dst]}]")
+            elif dst is not None:
+                targets[dst] = i
+            if src is not None and dst is not None and scale is not None and offset is not None:
+                result.append(Connection(src, dst, scale, offset))
+        return result
+
+    def _required(self, path: str) -> None:
+        self.problem(path, _MISSING, "required")
+        return None
+
+    def experiment(self, raw: Any, names: set[str]) -> Experiment | None:
+        if raw is _MISSING:
+            self.problem("experiment", _MISSING, "required table")
+            return None
+        table = self.table(raw, "experiment", _EXPERIMENT_KEYS)
+        before = len(self.problems)
+        start = self.number(table, "start", "experiment", default=0.0)
+        stop = self.number(table, "stop", "experiment")
+        step = self.number(table, "communication_step", "experiment", positive=True)
+        algorithm = self.algorithm(table)
+        order = self.order(table, names)
+        control = self.step_control(table, names)
+        loop = self.loop_solver(table)
+        if start is not None and stop is not None and stop <= start:
+            self.problem("experiment.stop", stop, f"must be > experiment.start = {start!r}")
+        elif start is not None and stop is not None and step is not None:
+            try:
+                steps_in(stop - start, step, "stop - start")
+            except DefinitionError:
+                self.problem("experiment.communication_step", step, f"stop - start = {stop - start!r} s must be an integer multiple of it")
+        if len(self.problems) > before:
+            return None
+        return Experiment(stop=stop, step=step, start=start, algorithm=algorithm, order=order,
+                          loop_solver=loop, step_control=control)
+
+    def algorithm(self, table: dict) -> Algorithm:
+        value = table.get("algorithm", "gauss-seidel")
+        if value not in ALGORITHMS:
+            self.problem("experiment.algorithm", value, f"unknown algorithm (use one of {', '.join(ALGORITHMS)})")
+            return Algorithm.GAUSS_SEIDEL
+        return ALGORITHMS[value]
+
+    def order(self, table: dict, names: set[str]) -> tuple[str, ...] | None:
+        if "order" not in table:
+            return None
+        order = self.strings(table["order"], "experiment.order")
+        if order is None:
+            return None
+        for i, name in enumerate(order):
+            if name not in names:
+                self.problem(f"experiment.order[{i}]", name, "unknown component")
+        if sorted(order) != sorted(names):
+            self.problem("experiment.order", order, f"must list every component exactly once ({', '.join(sorted(names))})")
+        return tuple(order)
+
+    def step_control(self, table: dict, names: set[str]) -> StepControl:
+        rel = self.number(table, "tolerance", "experiment", default=StepControl.rel_tolerance, positive=True)
+        atol = self.number(table, "abs_tolerance", "experiment", default=StepControl.abs_tolerance, positive=True)
+        min_step = self.number(table, "min_step", "experiment", default=StepControl.min_step, positive=True)
+        outputs: list[VariableRef] = []
+        if "error_outputs" in table:
+            for i, v in enumerate(self.strings(table["error_outputs"], "experiment.error_outputs") or []):
+                ref = self.ref(v, f"experiment.error_outputs[{i}]", names)
+                if ref is not None:
+                    outputs.append(ref)
+        return StepControl(rel_tolerance=rel or StepControl.rel_tolerance, abs_tolerance=atol or StepControl.abs_tolerance,
+                           min_step=min_step or StepControl.min_step, outputs=tuple(outputs))
+
+    def loop_solver(self, table: dict) -> LoopSolver:
+        tol = self.number(table, "loop_tolerance", "experiment", default=LoopSolver.rel_tolerance, positive=True)
+        iters = table.get("loop_max_iterations", LoopSolver.max_iterations)
+        if isinstance(iters, bool) or not isinstance(iters, int) or iters < 0:
+            self.problem("experiment.loop_max_iterations", iters, "must be an integer >= 0")
+            iters = LoopSolver.max_iterations
+        return LoopSolver(max_iterations=iters, rel_tolerance=tol or LoopSolver.rel_tolerance)
+
+    def output(self, raw: Any, names: set[str], experiment: Experiment | None) -> OutputSpec | None:
+        table = self.table(raw, "output", _OUTPUT_KEYS)
+        interval = self.number(table, "interval", "output", default=None, positive=True)
+        if interval is not None and experiment is not None:
+            try:
+                steps_in(interval, experiment.step, "output.interval")
+            except DefinitionError:
+                self.problem("output.interval", interval, f"must be an integer multiple of experiment.communication_step = {experiment.step!r}")
+        variables: list[VariableRef] = []
+        for i, v in enumerate(self.strings(table.get("variables", []), "output.variables") or []):
+            ref = self.ref(v, f"output.variables[{i}]", names)
+            if ref is not None and ref in variables:
+                self.problem(f"output.variables[{i}]", v, "listed twice")
+            elif ref is not None:
+                variables.append(ref)
+        return OutputSpec(tuple(variables), interval)
+
+    def plots(self, raw: Any, names: set[str]) -> list[PlotSpec]:
+        if not isinstance(raw, list):
+            self.problem("plots", raw, "must be an array of [[plots]] tables")
+            return []
+        result = []
+        for i, spec in enumerate(raw):
+            path = f"plots[{i}]"
+            table = self.table(spec, path, _PLOT_KEYS)
+            name = self.string(table, "name", path)
+            x = self.string(table, "x", path, default="time")
+            ys = self.strings(table.get("y", _MISSING), f"{path}.y") if "y" in table else self._required(f"{path}.y")
+            for j, y in enumerate(ys or []):
+                self.ref(y, f"{path}.y[{j}]", names)
+            if x not in (None, "time"):
+                self.ref(x, f"{path}.x", names)
+            if name and x and ys:
+                result.append(PlotSpec(name, x, tuple(ys)))
+        return result
+
+
+__all__ = ["FormatProblem", "OutputSpec", "PlotSpec", "Scenario", "ScenarioFormatError", "load_scenario", "parse_scenario"]
