@@ -21,7 +21,7 @@ import argparse
 import importlib.util
 import tempfile
 import time
-from ctypes import POINTER, c_double, c_uint
+from ctypes import c_double, c_uint
 from dataclasses import dataclass
 from pathlib import Path
 
