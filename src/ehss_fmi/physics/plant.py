@@ -186,6 +186,10 @@ class PlantIntegrator:
         rtol = self.rtol
         worst = 0.0
         for yi, yn, ei, ni in zip(y, y_new, err, self.nominal):
+            if not (math.isfinite(yn) and math.isfinite(ei)):
+                # An overflowed stage: reject the step (an inf/inf or nan ratio would
+                # otherwise compare False below and the non-finite state be accepted).
+                return math.inf
             scale = rtol * (max(abs(yi), abs(yn)) + ni)
             ratio = abs(ei) / scale
             if ratio > worst:
