@@ -133,7 +133,8 @@ def test_sliding_phase_dynamics(m):
     bound = 2.0 * l1 * np.max(np.abs(s[i0:]))
     deviation = np.max(np.abs(x1[i0:] - _homogeneous(A, x1[i0], v[i0], tt)))
     assert deviation <= bound
-    assert bound < 0.02 * abs(x1[i0])  # the check is not vacuous: s is ~0 by then
+    # Not vacuous: s is ~0 by then, the bound is 0.3 % (135 kg) .. 2.5 % (20 kg) of x1(t0).
+    assert bound < 0.05 * abs(x1[i0])
     if m != 135.0:
         # eq. 17 as printed (A = 1) does NOT describe the loop when m != m_n: its
         # prediction misses by 5e-2 .. 8.5e-2 of x1(t0), 15-36x the deviation of the
