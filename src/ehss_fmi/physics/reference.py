@@ -65,6 +65,8 @@ class PiecewiseConstant:
                  transition: float = 0.0) -> None:
         if len(times) != len(values):
             raise ValueError(f"{len(times)} breakpoint times but {len(values)} values")
+        if not math.isfinite(initial):
+            raise ValueError(f"initial = {initial!r}: must be finite")
         for name, seq in (("times", times), ("values", values)):
             for i, value in enumerate(seq):
                 if not math.isfinite(value):
