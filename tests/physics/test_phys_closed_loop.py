@@ -148,3 +148,27 @@ def test_sliding_phase_dynamics(m):
         k = np.searchsorted(t, 0.4)
         rate = -np.log(x1[k] / x1[j]) / (t[k] - t[j])
         assert rate == pytest.approx(LAM, rel=0.02)
+
+
+@pytest.mark.parametrize("F_ext", (100.0, -500.0))
+def test_constant_external_force_leaves_a_steady_error(F_ext):
+    """A known limitation, documented in docs/model.md: the controller computes dx2/dt
+    from the model with m_n and knows no external force, so its s is
+    s = (m x'' - F_ext)/m_n + L x1' + LL x1. At rest s ~ 0 then needs
+    x1 = (F_ext/m_n + s)/LL ~ F_ext/(m_n LL): 1.23 mm per 100 N, more than the step."""
+    m = 200.0
+    p = PlantParameters(m=m)
+    c = SmcParameters()
+    integ = PlantIntegrator(p)
+    ref = Step(STEP)
+    state = PlantState()
+    for i in range(10000):  # 1 s: the sliding dynamics (slowest ~ -16.9 1/s) have settled
+        out = control(c, state.x, state.v, state.P_L, ref.sample(i * H))
+        state = integ.advance(state, out.u, F_ext, H)
+    x1 = state.x - STEP
+    assert abs(state.v) < 1e-6
+    # exact at rest (v = x'' = 0), up to the ~1e-6 m/s residual velocity times L/LL
+    assert x1 == pytest.approx((F_ext / c.m_n + out.s) / (LAM * LAM0), abs=1e-7)
+    # s does not quite reach 0 (|s| ~ 0.02-0.06 m/s^2, the printed atan's small gain);
+    # the force term dominates: measured x1 = 0.97 F_ext/(m_n LL) for both signs
+    assert x1 == pytest.approx(F_ext / (c.m_n * LAM * LAM0), rel=0.05)
