@@ -162,7 +162,7 @@ def test_printed_bound_with_second_derivative_is_violated():
             + abs(LL * v - L * ref.a - LL * ref.v - ref.a))
         d = abs(_gamma(p, c.m_min, x, v, P_L, ref) - _gamma(p, c.m_n, x, v, P_L, ref))
         violated += d > printed - c.mu_0
-    assert violated > 20  # measured: a large fraction of samples with |j_d| >> |a_d|
+    assert violated > 20  # measured 58 of 200 (those where |j_d| matters)
 
 
 # --- switching term (eq. 15 and its smoothings) -------------------------------------
