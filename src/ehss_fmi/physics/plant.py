@@ -171,11 +171,13 @@ class PlantIntegrator:
     SAFETY = 0.9
     MIN_FACTOR = 0.2
     MAX_FACTOR = 5.0
+    MAX_SUBSTEPS = 200_000
+    """Substeps (accepted or rejected) one ``advance`` may take before it gives up."""
 
     def __init__(self, p: PlantParameters, rtol: float = 1e-10) -> None:
         if not (0.0 < rtol < 1.0):
             raise ValueError(f"rtol = {rtol!r}: must be in (0, 1)")
-        self.p = p
+        self.p = p.validate()
         self.rtol = rtol
         self.nominal = (1e-3, 1e-3, 1e-3 * p.P_s, 1e-3 * p.K_v)
         self.step_hint = 0.0
@@ -216,7 +218,15 @@ class PlantIntegrator:
         dt = self.step_hint if self.step_hint > 0.0 else self._initial_step(h)
         k1 = f(y)
         n = len(y)
+        budget = self.MAX_SUBSTEPS
         while t < h:
+            budget -= 1
+            if budget < 0:
+                raise IntegrationError(
+                    f"plant integrator needed more than {self.MAX_SUBSTEPS} substeps for one "
+                    f"step of {h!r} s with u = {u!r} A, F_ext = {F_ext!r} N (input far outside "
+                    "the plant's range?)"
+                )
             step = h - t
             truncated = dt >= step
             if not truncated:

@@ -19,7 +19,7 @@ With L = lambda + lambda_o, K_q = Cd_w_sqrt_rho*K_v and K_h = 4*beta_e*Omega^2/V
          - L*m*a_d - m*j_d + lambda*lambda_o*m*(v - v_d)
 
 where v_d, a_d, j_d are the first three derivatives of x_d. Departures from the printed
-paper (each checked by finite differences in tests/physics/test_smc.py):
+paper (each checked by finite differences in tests/physics/test_phys_smc.py):
 
 1. G and Gamma_n carry K_q; the paper prints G = 4*Omega*beta_e/(m*V_t), which is
    inconsistent with its own eqs. 6 and 7.
