@@ -281,3 +281,20 @@ def test_overflowing_input_raises_instead_of_returning_nan(u):
     # compared False with the tolerance, and a NaN state was accepted.
     with pytest.raises(IntegrationError, match="underflow"):
         PlantIntegrator(PlantParameters()).advance(PlantState(), u, 0.0, 1e-4)
+
+
+def test_substep_budget_turns_a_stall_into_an_error():
+    """An input far outside the plant's range (1 MA) would need millions of substeps;
+    the integrator stops at its budget with IntegrationError instead of stalling a host."""
+    from ehss_fmi.physics.plant import IntegrationError, PlantIntegrator, PlantState
+    from ehss_fmi.physics.parameters import PlantParameters
+
+    integrator = PlantIntegrator(PlantParameters(), rtol=1e-10)
+    integrator.MAX_SUBSTEPS = 200
+    with pytest.raises(IntegrationError, match="more than 200 substeps"):
+        integrator.advance(PlantState(), 1e6, 0.0, 1e-4)
+    # A normal input over the same step needs only a handful of substeps.
+    integrator = PlantIntegrator(PlantParameters(), rtol=1e-10)
+    integrator.MAX_SUBSTEPS = 200
+    integrator.advance(PlantState(), 0.01, 0.0, 1e-4)
+    assert integrator.steps_accepted + integrator.steps_rejected < 50

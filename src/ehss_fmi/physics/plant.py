@@ -171,7 +171,7 @@ class PlantIntegrator:
     SAFETY = 0.9
     MIN_FACTOR = 0.2
     MAX_FACTOR = 5.0
-    MAX_SUBSTEPS = 200_000
+    MAX_SUBSTEPS = 20_000
     """Substeps (accepted or rejected) one ``advance`` may take before it gives up."""
 
     def __init__(self, p: PlantParameters, rtol: float = 1e-10) -> None:
