@@ -112,3 +112,19 @@ class Instance:
 
     def errors(self) -> List[str]:
         return [m for s, m in self.messages if s >= STATUS["error"]]
+
+
+HERE = Path(__file__).resolve().parent
+
+
+def run_python(code: str, *args: str, timeout: float = 120.0, extra_path: Sequence[str] = ()):
+    """Run ``code`` in a fresh interpreter (this one's executable) with this directory
+    (fmu_harness) and ``extra_path`` importable; returns the CompletedProcess."""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(HERE), *extra_path])
+    return subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,
+                          timeout=timeout, env=env, cwd=str(HERE))
