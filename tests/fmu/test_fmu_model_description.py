@@ -191,3 +191,13 @@ def test_initial_unknowns_depend_only_on_the_declared_knowns(model):
         for o, a, b in zip(outputs, base, new):
             if a != b:
                 assert name in md_deps[o], (o, name)
+
+
+def test_docs_list_every_variable():
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "fmus.md").read_text()
+    for cls in facades.SLAVES:
+        assert f"### {cls.MODEL_NAME}" in text
+        for spec in cls.VARIABLES:
+            assert f"`{spec.name}`" in text, (cls.MODEL_NAME, spec.name)
