@@ -9,6 +9,9 @@ over 4000 instantiations. The bound below allows 2.5 kB per instantiation after 
 from __future__ import annotations
 
 import json
+import sys
+
+import pytest
 
 from ehss_fmi.fmu.build import Model
 from fmu_harness import run_python
@@ -49,6 +52,7 @@ print(json.dumps({"seconds": time.perf_counter() - start, "rss": marks}))
 """
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self/statm")
 def test_thousand_cycles_of_every_fmu_in_one_process(fmus):
     paths = [str(fmus[m]) for m in Model]
     done = run_python(LONG_LIVED_HOST, str(CYCLES), str(WARM_UP), *paths, timeout=300)

@@ -100,3 +100,13 @@ def test_pid_state_includes_the_integral(extracted):
     inst.fmu.freeFMUstate(state)
     assert content["internal"]["integral"] != 0.0
     inst.free()
+
+
+@pytest.mark.parametrize("model", list(Model))
+def test_reset_returns_to_a_fresh_instance(extracted, model):
+    inst = _instance(extracted[model], model)
+    first = _run(inst, 0, 10)
+    inst.fmu.reset()
+    inst.initialize(**PARAMETERS[model])
+    assert _run(inst, 0, 10) == first
+    inst.free()
