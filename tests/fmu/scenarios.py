@@ -25,6 +25,7 @@ def inputs(model: Model, n: int) -> Dict[str, float]:
         return {"u": 0.01 * math.sin(300.0 * t) + 0.004, "F_ext": 50.0 * math.cos(200.0 * t)}
     if model == Model.SMC:
         return {"x": 1e-4 + 1e-3 * t, "v": 1e-3 * math.cos(100 * t), "P_L": 2e4 * math.sin(50 * t),
+                "a": 0.1 * math.cos(70 * t),
                 "x_ref": 1e-3, "v_ref": 0.0, "a_ref": 0.0, "j_ref": 0.0}
     if model == Model.PID:
         return {"x": 2e-4 + 5e-3 * t, "x_ref": 1e-3, "v": 5e-3, "v_ref": 0.0}

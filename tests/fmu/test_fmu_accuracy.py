@@ -12,7 +12,13 @@ from scipy.integrate import solve_ivp
 
 from ehss_fmi.fmu.build import Model
 from ehss_fmi.physics import pid, plant, reference, smc
-from ehss_fmi.physics.parameters import PidParameters, PlantParameters, SmcParameters, Smoothing
+from ehss_fmi.physics.parameters import (
+    AccelerationSource,
+    PidParameters,
+    PlantParameters,
+    SmcParameters,
+    Smoothing,
+)
 from fmu_harness import Instance
 
 # --- requirement 9: an independent reference -------------------------------------------
@@ -114,19 +120,23 @@ def test_plant_fmu_equals_the_core(extracted):
     inst.free()
 
 
+@pytest.mark.parametrize("source", list(AccelerationSource))
 @pytest.mark.parametrize("smoothing", list(Smoothing))
-def test_smc_fmu_equals_the_core(extracted, smoothing):
+def test_smc_fmu_equals_the_core(extracted, smoothing, source):
     c = SmcParameters(smoothing=smoothing, u_max=0.02, m_n=150.0, mu_0=25.0,
                       nominal=PlantParameters(b=2e4))
     inst = Instance(extracted[Model.SMC])
-    inst.initialize(smoothing=int(smoothing), u_max=0.02, m_n=150.0, mu_0=25.0, b=2e4)
+    inst.initialize(smoothing=int(smoothing), acceleration_source=int(source), u_max=0.02,
+                    m_n=150.0, mu_0=25.0, b=2e4)
     rng = random.Random(int(smoothing))
     names = ["u", "s", "u_o", "e", "e_dot", "mu", "gamma_n"]
     for _ in range(40):
         x, v, P_L = rng.uniform(-2e-3, 2e-3), rng.uniform(-0.02, 0.02), rng.uniform(-5e4, 5e4)
+        a = rng.uniform(-1.0, 1.0)
         ref = reference.ReferenceSample(*(rng.uniform(-1, 1) * s for s in (1e-3, 1e-2, 1.0, 50.0)))
-        inst.set(x=x, v=v, P_L=P_L, x_ref=ref.x, v_ref=ref.v, a_ref=ref.a, j_ref=ref.j)
-        expected = smc.control(c, x, v, P_L, ref)
+        inst.set(x=x, v=v, P_L=P_L, a=a, x_ref=ref.x, v_ref=ref.v, a_ref=ref.a, j_ref=ref.j)
+        measured = a if source == AccelerationSource.MEASURED else None
+        expected = smc.control(c, x, v, P_L, ref, measured)
         assert inst.get(names) == [getattr(expected, n) for n in names]
         inst.step(1e-4)
     inst.free()

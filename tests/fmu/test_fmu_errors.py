@@ -20,6 +20,7 @@ BAD_PARAMETERS = [
     (Model.PLANT, {"rtol": 2.0}, "rtol = 2.0"),
     (Model.SMC, {"m_min": 200.0}, "m_min = 200.0"),
     (Model.SMC, {"smoothing": 9}, "smoothing = 9"),
+    (Model.SMC, {"acceleration_source": 5}, "acceleration_source = 5"),
     (Model.PID, {"K_p": -3.0}, "K_p = -3.0"),
     (Model.REFERENCE, {"profile": 1, "t_3": 0.1}, "t_3 = 0.1"),
     (Model.REFERENCE, {"profile": 2, "duration": 0.0}, "duration = 0.0"),
@@ -73,7 +74,7 @@ good.free()
 
 
 @pytest.mark.parametrize("model,name", [(Model.PLANT, "u"), (Model.PLANT, "F_ext"),
-                                        (Model.SMC, "x"), (Model.SMC, "j_ref"),
+                                        (Model.SMC, "x"), (Model.SMC, "j_ref"), (Model.SMC, "a"),
                                         (Model.PID, "x_ref")])
 def test_non_finite_input_is_discarded_at_the_next_step(extracted, model, name):
     inst = Instance(extracted[model])

@@ -13,15 +13,15 @@ from fmpy.validation import validate_fmu
 from ehss_fmi.fmu import facades
 from ehss_fmi.fmu.build import Model
 
-DIMENSIONLESS = {"rtol", "smoothing", "profile", "n_breakpoints"}
-"""The only variables without a unit: a tolerance and three selectors/counters."""
+DIMENSIONLESS = {"rtol", "smoothing", "acceleration_source", "profile", "n_breakpoints"}
+"""The only variables without a unit: a tolerance and four selectors/counters."""
 
 EXPECTED_OUTPUT_DEPENDENCIES = {
     Model.PLANT: {"x": set(), "v": set(), "P_L": set(), "F_L": set(), "a": {"F_ext"},
                   "Q_L": {"u"}, "x_v": {"u"}},
-    Model.SMC: {"u": {"x", "v", "P_L", "x_ref", "v_ref", "a_ref", "j_ref"},
-                "u_o": {"x", "v", "P_L", "x_ref", "v_ref", "a_ref", "j_ref"},
-                "s": {"x", "v", "P_L", "x_ref", "v_ref", "a_ref"},
+    Model.SMC: {"u": {"x", "v", "P_L", "a", "x_ref", "v_ref", "a_ref", "j_ref"},
+                "u_o": {"x", "v", "P_L", "a", "x_ref", "v_ref", "a_ref", "j_ref"},
+                "s": {"x", "v", "P_L", "a", "x_ref", "v_ref", "a_ref"},
                 "e": {"x", "x_ref"}, "e_dot": {"v", "v_ref"},
                 "mu": {"x", "v", "P_L", "v_ref", "a_ref", "j_ref"},
                 "gamma_n": {"x", "v", "P_L", "v_ref", "a_ref", "j_ref"}},
@@ -73,6 +73,7 @@ def test_bounds_where_the_physics_sets_them(extracted):
                  "u_max"):
         assert bounds(Model.SMC, name)[0] == 0.0, name
     assert bounds(Model.SMC, "smoothing") == (0, 4)
+    assert bounds(Model.SMC, "acceleration_source") == (0, 1)
     assert bounds(Model.REFERENCE, "profile") == (0, 3)
     assert bounds(Model.REFERENCE, "n_breakpoints") == (1, facades.N_BREAKPOINTS)
 
@@ -95,10 +96,16 @@ def test_plant_parameters_have_table_1_defaults_and_200_kg(extracted):
             assert float(smc[name].start) == expected[name], name
 
 
-def test_smoothing_description_lists_the_enum(extracted):
-    text = extracted[Model.SMC].variables["smoothing"].description
-    for s in facades.Smoothing:
-        assert f"{s.value} = {s.name}" in text
+def test_selector_descriptions_list_their_enums(extracted):
+    variables = extracted[Model.SMC].variables
+    for name, enum in (("smoothing", facades.Smoothing),
+                       ("acceleration_source", facades.AccelerationSource)):
+        for s in enum:
+            assert f"{s.value} = {s.name}" in variables[name].description
+    text = extracted[Model.REFERENCE].variables["profile"].description
+    for p in facades._reference.Profile:
+        assert f"{p.value} = {p.name}" in text
+    assert int(variables["acceleration_source"].start) == facades.AccelerationSource.MEASURED
 
 
 @pytest.mark.parametrize("model", list(Model))
@@ -117,13 +124,18 @@ def test_model_structure_lists_the_declared_dependencies(extracted, model):
 
 BASE_INPUTS = {
     Model.PLANT: {"u": 0.013, "F_ext": 120.0},
-    Model.SMC: {"x": 3e-4, "v": 2e-3, "P_L": 2.1e4, "x_ref": 1e-3, "v_ref": 1e-3,
+    Model.SMC: {"x": 3e-4, "v": 2e-3, "P_L": 2.1e4, "a": 0.3, "x_ref": 1e-3, "v_ref": 1e-3,
                 "a_ref": 0.2, "j_ref": 3.0},
     Model.PID: {"x": 3e-4, "x_ref": 1e-3, "v": 2e-3, "v_ref": 1e-3},
     Model.REFERENCE: {},
 }
-PARAMETERS = {Model.PID: {"K_d": 0.5, "K_i": 3.0}, Model.PLANT: {"x0": 2e-4, "v0": 1e-3,
-                                                                 "P_L0": 1.5e4}}
+PARAMETER_SETS = {
+    Model.PID: [{"K_d": 0.5, "K_i": 3.0}],
+    Model.PLANT: [{"x0": 2e-4, "v0": 1e-3, "P_L0": 1.5e4}],
+    # The declared dependencies are the union over both acceleration sources.
+    Model.SMC: [{"acceleration_source": 0}, {"acceleration_source": 1}],
+    Model.REFERENCE: [{"profile": p} for p in range(4)],
+}
 
 
 def _slave(model, **parameters):
@@ -144,30 +156,49 @@ def _read(slave, vr, names):
     return [slave.get_real([vr[n]])[0] for n in names]
 
 
-@pytest.mark.parametrize("model", list(Model))
-def test_outputs_depend_on_exactly_the_declared_inputs(model):
-    slave, vr = _slave(model, **PARAMETERS.get(model, {}))
+def _changed_outputs(model, parameters):
+    """input -> the outputs that change when only that input changes."""
+    slave, vr = _slave(model, **parameters)
     slave.exit_initialization_mode()
     if model == Model.PLANT:  # leave the initial state, so that every output is generic
         slave.set_real([vr["u"]], [0.02])
         assert slave.do_step(0.0, 1e-3)
     for name, value in BASE_INPUTS[model].items():
         slave.set_real([vr[name]], [value])
-    expected = EXPECTED_OUTPUT_DEPENDENCIES[model]
-    outputs = sorted(expected)
+    outputs = sorted(EXPECTED_OUTPUT_DEPENDENCIES[model])
     base = _read(slave, vr, outputs)
+    changes = {}
     for name, value in BASE_INPUTS[model].items():
         slave.set_real([vr[name]], [value * 1.37 + 1e-6])
-        changed = {o for o, a, b in zip(outputs, base, _read(slave, vr, outputs)) if a != b}
+        changes[name] = {o for o, a, b in zip(outputs, base, _read(slave, vr, outputs)) if a != b}
         slave.set_real([vr[name]], [value])
-        declared = {o for o in outputs if name in expected[o]}
-        assert changed == declared, name
     assert _read(slave, vr, outputs) == base
+    return changes
 
 
 @pytest.mark.parametrize("model", list(Model))
-def test_initial_unknowns_depend_only_on_the_declared_knowns(model):
-    slave, vr = _slave(model, **PARAMETERS.get(model, {}))
+def test_outputs_depend_on_exactly_the_declared_inputs(model):
+    expected = EXPECTED_OUTPUT_DEPENDENCIES[model]
+    changed = {name: set() for name in BASE_INPUTS[model]}
+    for parameters in PARAMETER_SETS[model]:
+        for name, outputs in _changed_outputs(model, parameters).items():
+            changed[name] |= outputs
+    for name in BASE_INPUTS[model]:
+        assert changed[name] == {o for o in expected if name in expected[o]}, name
+
+
+def test_smc_s_uses_the_measured_acceleration_or_the_nominal_model():
+    measured = _changed_outputs(Model.SMC, {"acceleration_source": 0})
+    nominal = _changed_outputs(Model.SMC, {"acceleration_source": 1})
+    assert "s" in measured["a"] and "s" not in measured["P_L"]
+    assert "s" in nominal["P_L"] and not nominal["a"]
+
+
+@pytest.mark.parametrize("model", list(Model))
+@pytest.mark.parametrize("set_index", [0, 1])
+def test_initial_unknowns_depend_only_on_the_declared_knowns(model, set_index):
+    sets = PARAMETER_SETS[model]
+    slave, vr = _slave(model, **sets[set_index % len(sets)])
     for name, value in BASE_INPUTS[model].items():
         slave.set_real([vr[name]], [value])
     specs = {s.name: s for s in slave.VARIABLES}
@@ -193,11 +224,10 @@ def test_initial_unknowns_depend_only_on_the_declared_knowns(model):
                 assert name in md_deps[o], (o, name)
 
 
-def test_docs_list_every_variable():
+def test_docs_show_the_current_variable_tables():
     from pathlib import Path
 
+    from ehss_fmi.fmu.build import variable_tables
+
     text = (Path(__file__).resolve().parents[2] / "docs" / "fmus.md").read_text()
-    for cls in facades.SLAVES:
-        assert f"### {cls.MODEL_NAME}" in text
-        for spec in cls.VARIABLES:
-            assert f"`{spec.name}`" in text, (cls.MODEL_NAME, spec.name)
+    assert variable_tables() in text

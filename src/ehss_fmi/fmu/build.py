@@ -253,8 +253,9 @@ def _model_description(model: Model, bundle: Dict[str, bytes], info: BuildInfo,
                 slave = getattr(facades, model.identifier)(
                     instance_name="modelDescription", resources=str(resources))
                 slave.version = f"{__version__}+{info.source_hash[:12]}"
-                slave.generation_tool = (f"ehss-fmi {__version__} with PythonFMU "
-                                         f"{pythonfmu.__version__}")
+                # "PythonFMU" first: the binary is PythonFMU's (fmu.native checks this).
+                slave.generation_tool = (f"PythonFMU {pythonfmu.__version__} "
+                                         f"(ehss-fmi {__version__} builder)")
                 slave.generation_date_and_time = datetime.datetime.fromtimestamp(
                     epoch, datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
                 slave.guid = uuid.UUID(int=0)
@@ -369,3 +370,26 @@ def ensure_built(out_dir: PathLike, *, source_root: Optional[PathLike] = None,
                              needs_execution_tool=needs_execution_tool, check=check)
         out[m] = path
     return out
+
+
+def variable_tables() -> str:
+    """Markdown tables of every FMU's variables, as docs/fmus.md shows them."""
+    from . import facades
+
+    def fmt(value: object) -> str:
+        return "" if value is None else facades._fmt(value)
+
+    lines: List[str] = []
+    for cls in facades.SLAVES:
+        lines += [f"### {cls.MODEL_NAME}", "",
+                  "| name | causality | unit | start | min | max | depends on | description |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for s in cls.VARIABLES:
+            output = s.causality.name == "output"
+            deps = (", ".join(s.depends_on) or "(none)") if output else ""
+            name = f"`{s.name}`" + (" (Integer)" if s.integer else "")
+            lines.append(f"| {name} | {s.causality.name} | {s.unit or ''} | "
+                         f"{'' if output else fmt(s.start)} | {fmt(s.min)} | {fmt(s.max)} | "
+                         f"{deps} | {s.description.replace('|', '/')} |")
+        lines.append("")
+    return "\n".join(lines)

@@ -39,6 +39,7 @@ from ..physics import plant as _plant
 from ..physics import reference as _reference
 from ..physics import smc as _smc
 from ..physics.parameters import (
+    AccelerationSource,
     ParameterError,
     PidParameters,
     PlantParameters,
@@ -173,7 +174,7 @@ class EhssSlave(Fmi2Slave):
     """1.5 s is the paper's horizon; 1e-4 s a communication step at which the sampled
     SMC loop still slides (docs/model.md)."""
 
-    generation_tool: ClassVar[str] = "ehss-fmi (PythonFMU 0.7.0)"
+    generation_tool: ClassVar[str] = "PythonFMU 0.7.0 (ehss-fmi)"
     """Written as generationTool; the builder overrides it with the exact versions."""
 
     def __init__(self, **kwargs: Any) -> None:
@@ -683,8 +684,9 @@ class EhssPlant(EhssSlave):
 
 _SMC_DEFAULTS = SmcParameters()
 _SMC_NOMINAL_NAMES = tuple(n for n in _PLANT_PARAMETER_TEXT if n != "tau_v")
-_SMC_INPUTS = ("x", "v", "P_L", "x_ref", "v_ref", "a_ref", "j_ref")
+_SMC_INPUTS = ("x", "v", "P_L", "a", "x_ref", "v_ref", "a_ref", "j_ref")
 _SMOOTHING_TEXT = ", ".join(f"{s.value} = {s.name}" for s in Smoothing)
+_ACCELERATION_TEXT = ", ".join(f"{s.value} = {s.name}" for s in AccelerationSource)
 
 
 class SmcController(EhssSlave):
@@ -700,13 +702,16 @@ class SmcController(EhssSlave):
         _input("x", "m", "measured load position x"),
         _input("v", "m/s", "measured load velocity v"),
         _input("P_L", "Pa", "measured load pressure P_L (x3)"),
+        _input("a", "m/s2", "measured load acceleration (used by s if acceleration_source = "
+                            "MEASURED)"),
         _input("x_ref", "m", "desired position x_d"),
         _input("v_ref", "m/s", "desired velocity dx_d/dt"),
         _input("a_ref", "m/s2", "desired acceleration d2x_d/dt2"),
         _input("j_ref", "m/s3", "desired jerk d3x_d/dt3"),
         _output("u", "A", "valve current u (eq. 7), limited to u_max if u_max > 0", _SMC_INPUTS),
-        _output("s", "m/s2", "switching function s (eq. 8), with the nominal mass m_n",
-                ("x", "v", "P_L", "x_ref", "v_ref", "a_ref")),
+        _output("s", "m/s2", "switching function s (eq. 8), with the measured acceleration a "
+                             "or eq. 1 at the nominal mass m_n (acceleration_source)",
+                ("x", "v", "P_L", "a", "x_ref", "v_ref", "a_ref")),
         _output("u_o", "A.sqrt(Pa)", "new control u_o = -Gamma_n - smoothed mu*sgn(s) (eq. 15)",
                 _SMC_INPUTS),
         _output("e", "m", "position error e = x1 = x - x_d", ("x", "x_ref")),
@@ -732,11 +737,17 @@ class SmcController(EhssSlave):
                "gain k of the smoothing (boundary layer 1/k for saturation) (> 0)", min=0.0),
         _param("u_max", _SMC_DEFAULTS.u_max, "A", "current limit |u| <= u_max; 0: no limit",
                min=0.0),
+        _param("acceleration_source", int(AccelerationSource.MEASURED), None,
+               f"where s takes d2x/dt2 from: {_ACCELERATION_TEXT} (0: the input a; 1: eq. 1 "
+               "at the nominal mass m_n from x, v and P_L)",
+               min=min(int(s) for s in AccelerationSource),
+               max=max(int(s) for s in AccelerationSource), integer=True),
     ) + _plant_parameter_vars(_SMC_NOMINAL_NAMES, "controller's nominal ")
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self._c = _SMC_DEFAULTS
+        self._source = AccelerationSource.MEASURED
 
     def _parameters(self) -> SmcParameters:
         v = self._values
@@ -751,12 +762,25 @@ class SmcController(EhssSlave):
     def _initialize(self) -> None:
         c = self._parameters().validate()
         self._c = dataclasses.replace(c, smoothing=Smoothing(c.smoothing))
+        self._source = self._acceleration_source()
+
+    def _acceleration_source(self) -> AccelerationSource:
+        value = self._values["acceleration_source"]
+        try:
+            return AccelerationSource(value)
+        except ValueError:
+            raise ParameterError("acceleration_source", value,
+                                 f"must be one of {_ACCELERATION_TEXT}") from None
 
     def _compute_outputs(self) -> Dict[str, float]:
-        c = self._c if self._initialized else self._parameters()
+        if self._initialized:
+            c, source = self._c, self._source
+        else:
+            c, source = self._parameters(), self._acceleration_source()
         v = self._values
         ref = _reference.ReferenceSample(v["x_ref"], v["v_ref"], v["a_ref"], v["j_ref"])
-        out = _smc.control(c, v["x"], v["v"], v["P_L"], ref)
+        measured = v["a"] if source == AccelerationSource.MEASURED else None
+        out = _smc.control(c, v["x"], v["v"], v["P_L"], ref, measured)
         return out._asdict()
 
 
