@@ -209,7 +209,6 @@ class EhssSlave(Fmi2Slave):
         self._initialized = False
         self._failure: Optional[str] = None
         self._outputs_stale = True
-        self._aborting = False
 
     # --- the parts a model provides -----------------------------------------------------
 
@@ -280,12 +279,18 @@ class EhssSlave(Fmi2Slave):
         self._failure = str(error)
         self._log(Fmi2Status.error, f"invalid parameter {error.name} = {error.value!r}: "
                                     f"{error.requirement}; initialization rejected")
-        if self._hosted and not self._aborting:
-            self._aborting = True
-            import ctypes
+        if self._hosted:  # every exception costs one release, so balance every one
+            try:
+                import ctypes
 
+                incref = ctypes.pythonapi.Py_IncRef
+            except (ImportError, AttributeError):
+                # Raising now could crash the host later; refuse every step instead.
+                self._log(Fmi2Status.error, "ctypes unavailable: initialization returns "
+                                            "fmi2OK, but every step will be refused")
+                return
             for obj in (self, type(self), self.log_queue):
-                ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
+                incref(ctypes.py_object(obj))
         raise error
 
     # --- FMI callbacks ------------------------------------------------------------------
