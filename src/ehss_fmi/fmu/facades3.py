@@ -194,11 +194,6 @@ _INITIAL_STATE_VARS = (
 )
 
 
-class _Ref:
-    """Picklable-free callables for pythonfmu3 getters/setters that hold no reference to
-    the model instance (no reference cycle)."""
-
-
 class _Get:
     __slots__ = ("_values", "_name")
 
