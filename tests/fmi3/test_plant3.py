@@ -88,3 +88,36 @@ def test_bad_parameter_gives_error_status_naming_it(plant_fmu, fmi_type, name, v
     assert info.value.status >= 3  # fmi3Error or worse (pythonfmu3 reports fmi3Fatal)
     errors = [m for s, m in messages if s == 3]
     assert any(f"invalid parameter {name} = {value!r}" in m for m in errors), messages
+
+
+def test_co_simulation_fmu_state_replays_bit_identically(plant_fmu, tmp_path):
+    from fmpy import extract, read_model_description
+    from fmpy.fmi3 import FMU3Slave
+
+    md = read_model_description(str(plant_fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    fmu = FMU3Slave(guid=md.guid, unzipDirectory=extract(str(plant_fmu), str(tmp_path)),
+                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="s")
+    fmu.instantiate()
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    fmu.setFloat64([vr["u"]], [0.01])
+    t, h = 0.0, 1e-3
+    for _ in range(5):
+        fmu.doStep(t, h)
+        t += h
+    state = fmu.getFMUState()
+    blob = fmu.serializeFMUState(state)
+    first = []
+    for _ in range(5):
+        fmu.doStep(t + len(first) * h, h)
+        first.append(fmu.getFloat64([vr["x"], vr["P_L"]]))
+    fmu.setFMUState(fmu.deserializeFMUState(blob))
+    again = []
+    for _ in range(5):
+        fmu.doStep(t + len(again) * h, h)
+        again.append(fmu.getFloat64([vr["x"], vr["P_L"]]))
+    assert again == first
+    fmu.freeFMUState(state)
+    fmu.terminate()
+    fmu.freeInstance()
