@@ -49,6 +49,123 @@ def _add_build_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(handler=_build)
 
 
+class _ProgressBars:
+    """tqdm bars on stderr, one per run, advanced in simulation time (s)."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+
+    def __call__(self, name: str):
+        if not self.enabled:
+            return None
+        from tqdm import tqdm
+
+        bar = tqdm(total=100, desc=f"{name:<24}", file=sys.stderr, leave=True, mininterval=0.5,
+                   bar_format="{desc} {percentage:3.0f}%|{bar:20}| [{elapsed}<{remaining}]")
+
+        def update(t: float, fraction: float) -> None:
+            bar.update(round(fraction * 100) - bar.n)
+            if fraction >= 1.0:
+                bar.close()
+
+        return update
+
+
+def _user_errors() -> tuple:
+    """The exceptions a bad scenario, FMU or parameter raises: reported in one line each."""
+    from .master import MasterError
+    from .reproduce import ScenarioDirectoryError
+    from .run import RunFailed
+
+    return (MasterError, RunFailed, ScenarioDirectoryError, OSError)
+
+
+def _report_error(command: str, error: BaseException) -> int:
+    print(f"ehss-fmi {command}: error: {error}", file=sys.stderr)
+    log = getattr(error, "log", None)
+    if log:
+        print("FMU log (last messages):", file=sys.stderr)
+        for line in list(log)[-10:]:
+            print(f"  {line}", file=sys.stderr)
+    return 1
+
+
+def _run(args: argparse.Namespace) -> int:
+    import json
+
+    from .run import run_scenario
+    from .scenario import load_scenario
+
+    bars = _ProgressBars(not (args.quiet or args.json))
+    try:
+        scenario = load_scenario(args.scenario)
+        out = args.out if args.out is not None else Path("out") / scenario.name
+        outputs = run_scenario(scenario, out, bars(scenario.name))
+    except _user_errors() as error:
+        return _report_error("run", error)
+    if args.json:
+        print(json.dumps({**outputs.summary, "files": [str(f) for f in outputs.files]}, indent=2))
+    elif not args.quiet:
+        metrics = outputs.summary["metrics"] or {}
+        print(f"{scenario.name}: {outputs.outcome.steps} steps to t = {outputs.outcome.time:g} s "
+              f"in {outputs.outcome.wall_time:.2f} s")
+        for key, value in metrics.items():
+            print(f"  {key:<20} {value}")
+        print(f"files in {out}/: " + ", ".join(str(f.relative_to(out)) for f in outputs.files))
+    return 0
+
+
+def _add_run_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "run", help="run one scenario (TOML)",
+        description="Run one scenario: build missing or stale FMUs, co-simulate, write "
+                    "results.csv, summary.json and figures.")
+    parser.add_argument("scenario", type=Path, help="scenario file (.toml)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="output directory (default: out/<scenario name>/)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+    parser.add_argument("--json", action="store_true", help="print summary.json to stdout")
+    parser.set_defaults(handler=_run)
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    import json
+
+    from .reproduce import reproduce
+
+    bars = _ProgressBars(not (args.quiet or args.json))
+    try:
+        result = reproduce(args.out, args.scenarios, bars)
+    except _user_errors() as error:
+        return _report_error("reproduce", error)
+    if args.json:
+        print(json.dumps({"passed": result.passed, "report": str(result.report),
+                          "claims": [c.__dict__ for c in result.claims],
+                          "comparison": list(result.comparison)}, indent=2))
+    elif not args.quiet:
+        width = max(len(c.key) for c in result.claims)
+        for c in result.claims:
+            print(f"{'PASS' if c.passed else 'FAIL'}  {c.key:<{width}}  {c.figure:<11} {c.measured}")
+        passed = sum(c.passed for c in result.claims)
+        print(f"{passed}/{len(result.claims)} claims pass; report: {result.report}")
+    return 0 if result.passed else 1
+
+
+def _add_reproduce_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "reproduce", help="reproduce the paper: every scenario, figures, report.md",
+        description="Run every paper scenario (SMC at 200 and 75 kg, piecewise profile, "
+                    "PID baselines), draw the paper's figures and judge every claim in "
+                    "DIR/report.md. Exit status 1 if a claim fails.")
+    parser.add_argument("--out", type=Path, default=Path("out") / "reproduce",
+                        help="output directory (default: out/reproduce/)")
+    parser.add_argument("--scenarios", type=Path, default=None,
+                        help="directory of the paper scenarios (default: the shipped ones)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars, no claim list")
+    parser.add_argument("--json", action="store_true", help="print the claims as JSON")
+    parser.set_defaults(handler=_reproduce)
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ehss-fmi",
@@ -56,6 +173,8 @@ def make_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"ehss-fmi {__version__}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     _add_build_parser(subparsers)
+    _add_run_parser(subparsers)
+    _add_reproduce_parser(subparsers)
     return parser
 
 
@@ -63,6 +182,11 @@ def main(argv: Optional[List[str]] = None) -> int:
     """Entry point of the ``ehss-fmi`` script; returns the exit code."""
     parser = make_parser()
     args = parser.parse_args(argv)
+    import logging
+
+    quiet = getattr(args, "quiet", False) or getattr(args, "json", False)
+    logging.basicConfig(level=logging.ERROR if quiet else logging.WARNING,
+                        format="ehss-fmi: %(levelname)s: %(message)s", stream=sys.stderr)
     handler = getattr(args, "handler", None)
     if handler is None:
         parser.print_help()

@@ -18,14 +18,13 @@ that fails leaves no results file behind.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
 
+from .atomic import write_text
 from .figures import paper_figures, scenario_plot
 from .master import Outcome, ProgressReporter
 from .metrics import response_metrics
@@ -74,19 +73,6 @@ def prepare_fmus(scenario: Scenario) -> list[Path]:
                 continue
         built.append(build_fmu(model, path.parent))
     return built
-
-
-def _write_atomic(path: Path, write: Callable[[Path], None]) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}-", dir=path.parent)
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
 
 
 def summarize(scenario: Scenario, result: np.ndarray, outcome: Outcome) -> dict:
@@ -154,9 +140,7 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
         out.mkdir(parents=True, exist_ok=True)
         recorder.write_csv(out / "results.csv")  # temporary name, then rename
         files.append(out / "results.csv")
-        files.append(_write_atomic(
-            out / "summary.json",
-            lambda p: p.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")))
+        files.append(write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n"))
         if figures:
             files.extend(draw_figures(scenario, result, out))
     return RunOutputs(scenario, result, outcome, summary, tuple(files))

@@ -8,8 +8,6 @@ consistent. Observers read values, never write them.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,6 +15,7 @@ from typing import Protocol
 
 import numpy as np
 
+from ..atomic import atomic_path
 from .errors import DefinitionError
 from .experiment import Experiment, steps_in
 from .schedule import ctypes_view
@@ -112,17 +111,10 @@ class Recorder:
 
     def write_csv(self, path: str | Path) -> Path:
         """Write the result as CSV atomically (temp file in the same folder, then rename)."""
-        target = Path(path)
         header = ",".join(f'"{n}"' for n in self._names)
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as handle:
-                np.savetxt(handle, self._data[: self._rows], delimiter=",", header=header, comments="", fmt="%.17g")
-            os.replace(tmp, target)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return target
+        with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8", newline="\n") as handle:
+            np.savetxt(handle, self._data[: self._rows], delimiter=",", header=header, comments="", fmt="%.17g")
+        return Path(path)
 
 
 class ProgressReporter:
