@@ -1,0 +1,148 @@
+"""The ``ehss-fmi sweep`` subcommand (wired into ``ehss_fmi.cli`` by the lead).
+
+Usage::
+
+    ehss-fmi sweep SPEC [--workers N] [--scheduler ADDRESS] [--resume] [--out DIR]
+                        [--retry-failed] [--max-runs K] [--max-in-flight M]
+                        [--quiet] [--no-figures] [--dry-run] [--runner MODULE:FUNC]
+
+Exit status: 0 when every requested run was stored (failed runs included: they are
+results), 1 for an unusable spec, store or runner, 130 when interrupted (the store
+keeps every finished run; ``--resume`` continues).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import shutil
+import sys
+from pathlib import Path
+
+from .errors import SweepError
+
+DEFAULT_OUT = Path("results") / "sweeps"
+"""Default parent of a sweep's output directory (``results/sweeps/<sweep name>``)."""
+
+EXIT_OK = 0
+EXIT_ERROR = 1
+EXIT_INTERRUPTED = 130
+
+
+def add_sweep_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register ``sweep`` on the CLI's subparsers (sets ``handler=run_sweep_command``)."""
+    parser = subparsers.add_parser(
+        "sweep", help="parameter sweeps and Monte Carlo studies on Dask",
+        description="Run a sweep spec (grids, Monte Carlo draws, controller variants) on "
+                    "a Dask cluster, appending each run's metrics to OUT/results.csv "
+                    "as it arrives, then draw the figures into OUT/figures/.")
+    parser.add_argument("spec", type=Path, metavar="SPEC", help="sweep spec (TOML)")
+    parser.add_argument("--workers", type=int, default=None, metavar="N",
+                        help="worker processes of the embedded LocalCluster "
+                             "(default: number of CPUs)")
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="use an existing Dask cluster (e.g. tcp://host:8786); its "
+                             "workers need ehss-fmi installed and the scenario files")
+    parser.add_argument("--resume", action="store_true",
+                        help="skip the runs already stored in OUT/results.csv")
+    parser.add_argument("--retry-failed", action="store_true",
+                        help="with --resume, run the stored failed runs again")
+    parser.add_argument("--out", type=Path, default=None, metavar="DIR",
+                        help=f"output directory (default: {DEFAULT_OUT}/<sweep name>)")
+    parser.add_argument("--max-runs", type=int, default=None, metavar="K",
+                        help="run at most K of the remaining runs (e.g. a CI subset)")
+    parser.add_argument("--max-in-flight", type=int, default=None, metavar="M",
+                        help="tasks submitted at a time (default: the cluster's threads)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--no-figures", action="store_true", help="do not draw figures")
+    parser.add_argument("--dry-run", action="store_true",
+                        help="validate the spec, print the run count and exit")
+    parser.add_argument("--runner", default=None, metavar="MODULE:FUNC",
+                        help="run function (default: ehss_fmi.sweep.runner:run_case)")
+    parser.add_argument("--worker-path", action="append", default=None, metavar="DIR",
+                        help="directory to put on the workers' sys.path (repeatable)")
+    parser.set_defaults(handler=run_sweep_command)
+    return parser
+
+
+def _load_runner(text: str | None) -> object:
+    if text is None:
+        return None
+    module, _, name = text.partition(":")
+    if not module or not name:
+        raise SweepError(f"--runner {text!r}: expected MODULE:FUNCTION")
+    try:
+        function = getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as exc:
+        raise SweepError(f"--runner {text!r}: {exc}") from None
+    if not callable(function):
+        raise SweepError(f"--runner {text!r}: not callable")
+    return function
+
+
+def run_sweep_command(args: argparse.Namespace) -> int:
+    """Run the sweep described by parsed arguments; returns the exit status."""
+    from .cases import expand
+    from .execute import run_sweep
+    from .spec import load_spec
+    from .store import ResultStore, summarise
+
+    def say(text: str) -> None:
+        if not args.quiet:
+            print(text, file=sys.stderr)
+
+    try:
+        spec = load_spec(args.spec)
+        cases = expand(spec)
+        if args.dry_run:
+            print(f"{spec.name}: {len(cases)} runs ({len(spec.variants)} variant(s) x "
+                  f"{spec.grid_points} grid point(s) x "
+                  f"{spec.monte_carlo.draws if spec.monte_carlo else 1} draw(s))")
+            return EXIT_OK
+        runner = _load_runner(args.runner)
+        out = args.out if args.out is not None else DEFAULT_OUT / spec.name
+        out.mkdir(parents=True, exist_ok=True)
+        store = ResultStore(out / "results.csv", spec.varied, spec.metrics)
+        if args.workers is not None and args.workers < 1:
+            raise SweepError(f"--workers {args.workers}: need at least one worker")
+        shutil.copyfile(args.spec, out / "spec.toml")
+        say(f"{spec.name}: {len(cases)} runs -> {store.path}")
+        outcome = run_sweep(cases, store, runner, workers=args.workers,
+                            scheduler=args.scheduler, resume=args.resume,
+                            retry_failed=args.retry_failed, max_runs=args.max_runs,
+                            max_in_flight=args.max_in_flight, progress=not args.quiet,
+                            worker_paths=args.worker_path)
+    except KeyboardInterrupt:
+        print("ehss-fmi sweep: interrupted; finished runs are stored, continue with "
+              "--resume", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except SweepError as exc:
+        print(f"ehss-fmi sweep: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    rows = list(store.latest().values())
+    counts = summarise(rows)
+    summary = {
+        "name": spec.name, "runs": len(cases), "stored": len(rows), **counts,
+        "this_invocation": {"skipped": outcome.skipped, "ok": outcome.ok,
+                            "failed": outcome.failed,
+                            "wall_time_s": round(outcome.wall_time_s, 3)},
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    figures: list[Path] = []
+    if not args.no_figures:
+        from .figures import plot_sweep
+
+        figures = plot_sweep(spec, rows, out / "figures")
+    say(f"{spec.name}: {counts['ok']} ok, {counts['failed']} failed of {len(cases)} runs "
+        f"({outcome.skipped} skipped, {outcome.runs} run in {outcome.wall_time_s:.1f} s); "
+        f"{len(figures)} figure(s) in {out / 'figures'}")
+    return EXIT_OK
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Stand-alone entry point (``python -m ehss_fmi.sweep``) until the lead wires it."""
+    parser = argparse.ArgumentParser(prog="ehss-fmi")
+    add_sweep_parser(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    return args.handler(args)

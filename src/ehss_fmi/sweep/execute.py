@@ -1,0 +1,317 @@
+"""Running the cases of a sweep on Dask, storing each result as it arrives.
+
+The client submits at most ``max_in_flight`` tasks at a time (``client.submit`` +
+``distributed.as_completed``) and tops the window up as results arrive, so a sweep of
+thousands of runs never floods the scheduler. Each task runs
+:func:`execute_case`, which turns a runner's exception or non-finite metrics into a
+failed result; a run that kills its worker process comes back as ``KilledWorker``
+(after ``allowed-failures`` + 1 attempts) and is stored as failed too.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import numbers
+import os
+import sys
+import time
+import uuid
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
+
+from distributed.diagnostics.plugin import WorkerPlugin
+
+from .cases import Case
+from .errors import SweepError
+from .store import ResultStore, RunResult, Status, one_line
+
+Runner = Callable[[Case], Mapping[str, object]]
+"""A run function: a case in, metric name -> value out (module-level, picklable)."""
+
+Callback = Callable[[Case, RunResult], None]
+
+ALLOWED_FAILURES = 1
+"""``distributed.scheduler.allowed-failures`` of the embedded cluster: a case that kills
+its worker is tried twice, then recorded as failed."""
+
+log = logging.getLogger(__name__)
+
+
+# --------------------------------------------------------------------------- in the worker
+
+
+def _plain(value: object) -> float | int | None:
+    """A metric value as a Python float/int (numpy scalars included) or None."""
+    if value is None:
+        return None
+    if isinstance(value, bool):
+        return int(value)
+    if isinstance(value, numbers.Integral):
+        return int(value)
+    if isinstance(value, numbers.Real):
+        return float(value)
+    raise TypeError(f"not a number: {value!r}")
+
+
+def _worker_address() -> str | None:
+    try:
+        from distributed import get_worker
+
+        return get_worker().address
+    except ValueError:  # not inside a Dask worker (direct call)
+        return None
+
+
+def execute_case(runner: Runner, case: Case) -> RunResult:
+    """Run one case with ``runner`` and judge the outcome (this is the Dask task).
+
+    A run fails when the runner raises, when it returns no value for a requested
+    metric, or when a metric is not finite (nan or +-inf: the simulation diverged).
+    ``None`` is a valid value (undefined, e.g. no reaching time for a PID run).
+    """
+    start = time.perf_counter()
+    worker = _worker_address()
+
+    def failed(reason: str) -> RunResult:
+        return RunResult(case.run_id, Status.FAILED, one_line(reason),
+                         time.perf_counter() - start, worker, {})
+
+    try:
+        values = runner(case)
+    # Any error of a run (FMU, master, scenario, physics, ...) is that run's result:
+    # it is recorded and the sweep goes on. SystemExit too (sys.exit in a model).
+    except (Exception, SystemExit) as exc:
+        return failed(f"{type(exc).__name__}: {exc}")
+    wall = time.perf_counter() - start
+    missing = [name for name in case.metrics if name not in values]
+    if missing:
+        return failed(f"runner returned no value for metric(s) {', '.join(missing)}")
+    metrics: dict[str, float | int | None] = {}
+    for name in case.metrics:
+        try:
+            metrics[name] = _plain(values[name])
+        except TypeError as exc:
+            return failed(f"metric {name}: {exc}")
+    bad = [f"{k}={v!r}" for k, v in metrics.items()
+           if isinstance(v, float) and not math.isfinite(v)]
+    if bad:
+        return failed("diverged: non-finite metric(s) " + ", ".join(bad))
+    return RunResult(case.run_id, Status.OK, None, wall, worker, metrics)
+
+
+# --------------------------------------------------------------------------- the cluster
+
+
+class SysPathPlugin(WorkerPlugin):
+    """A worker plugin that puts directories on each worker's ``sys.path`` (so that a
+    runner defined outside the installed package, e.g. in ``tests/``, is importable)."""
+
+    name = "ehss-sweep-sys-path"
+
+    def __init__(self, paths: Sequence[str]) -> None:
+        self.paths = tuple(str(p) for p in paths)
+
+    def setup(self, worker: object) -> None:
+        for path in reversed(self.paths):
+            if path not in sys.path:
+                sys.path.insert(0, path)
+
+    def teardown(self, worker: object) -> None:
+        """Nothing to undo."""
+
+
+@contextlib.contextmanager
+def open_client(workers: int | None = None, scheduler: str | None = None,
+                worker_paths: Sequence[str] | None = None, quiet: bool = False
+                ) -> Iterator[object]:
+    """A ``distributed.Client``: to ``scheduler`` if given, else to an embedded
+    ``LocalCluster`` of ``workers`` single-threaded worker processes (default: the
+    number of CPUs). Python FMUs share their interpreter, so threads would not run
+    cases in parallel; processes do.
+    """
+    import dask
+    from distributed import Client, LocalCluster
+
+    paths = list(worker_paths or ())
+    if scheduler is not None:
+        with Client(scheduler) as client:
+            if paths:
+                client.register_plugin(SysPathPlugin(paths), name=SysPathPlugin.name)
+            yield client
+        return
+    n = workers or os.cpu_count() or 1
+    if n < 1:
+        raise SweepError(f"workers = {n}: need at least one worker")
+    config = {"distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
+              "distributed.worker.daemon": False}
+    with dask.config.set(config):
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                               dashboard_address=None,
+                               silence_logs=logging.CRITICAL if quiet else logging.ERROR)
+        try:
+            with Client(cluster) as client:
+                if paths:
+                    client.register_plugin(SysPathPlugin(paths),
+                                           name=SysPathPlugin.name)
+                yield client
+        finally:
+            cluster.close()
+
+
+# --------------------------------------------------------------------------- the sweep
+
+
+@dataclass(frozen=True)
+class SweepOutcome:
+    """Counts of one invocation of :func:`run_sweep`.
+
+    Attributes:
+        total: cases in the sweep.
+        skipped: cases already in the store (resume).
+        ok: runs stored ok by this invocation.
+        failed: runs stored failed by this invocation.
+        wall_time_s: wall time of the invocation, s.
+    """
+
+    total: int
+    skipped: int
+    ok: int
+    failed: int
+    wall_time_s: float
+
+    @property
+    def runs(self) -> int:
+        return self.ok + self.failed
+
+
+def _killed_result(case: Case, exc: BaseException) -> RunResult:
+    return RunResult(case.run_id, Status.FAILED,
+                     one_line(f"worker process died while running this case "
+                              f"({type(exc).__name__}): {exc}"), None, None, {})
+
+
+def run_sweep(cases: Sequence[Case], store: ResultStore, runner: Runner | None = None,
+              *, client: object | None = None, workers: int | None = None,
+              scheduler: str | None = None, resume: bool = False,
+              retry_failed: bool = False, max_in_flight: int | None = None,
+              max_runs: int | None = None, progress: bool = True,
+              on_result: Callback | None = None,
+              worker_paths: Sequence[str] | None = None) -> SweepOutcome:
+    """Run ``cases`` on Dask and append each result to ``store`` as it arrives.
+
+    Args:
+        cases: the expanded sweep (:func:`~ehss_fmi.sweep.cases.expand`).
+        store: where results go; it must be empty unless ``resume``.
+        runner: the run function (default: :func:`ehss_fmi.sweep.runner.run_case`).
+        client: an existing ``distributed.Client`` (then ``workers``, ``scheduler`` and
+            ``worker_paths`` are ignored); default: one from :func:`open_client`.
+        resume: skip the cases already stored (ok or failed).
+        retry_failed: with ``resume``, run the failed cases again.
+        max_in_flight: tasks submitted at a time (default: the cluster's thread count,
+            so that a worker holds one task at a time and a crash hits only it).
+        max_runs: run at most this many of the remaining cases.
+        progress: show a tqdm bar (completed, failed, remaining, ETA).
+        on_result: called in the client after each stored result (may raise
+            ``KeyboardInterrupt`` to stop: runs in flight are cancelled, not stored).
+
+    Raises:
+        StoreError: a non-empty store without ``resume``, or one of another spec.
+    """
+    from .store import StoreError
+
+    started = time.perf_counter()
+    if runner is None:
+        from .runner import run_case as runner
+    done: set[str] = set()
+    if store.exists() and store.rows():
+        if not resume:
+            raise StoreError(f"{store.path} already holds results: resume the sweep "
+                             f"(--resume) or choose another output directory")
+        done = store.completed_ids(include_failed=not retry_failed)
+    pending = [c for c in cases if c.run_id not in done]
+    skipped = len(cases) - len(pending)
+    if max_runs is not None:
+        pending = pending[:max(0, max_runs)]
+    counts = {Status.OK: 0, Status.FAILED: 0}
+    store.open()
+    try:
+        if pending:
+            if client is None:
+                with open_client(workers, scheduler, worker_paths,
+                                 quiet=not progress) as own:
+                    _drive(own, pending, store, runner, counts, max_in_flight, progress,
+                           on_result)
+            else:
+                _drive(client, pending, store, runner, counts, max_in_flight, progress,
+                       on_result)
+    finally:
+        store.close()
+    return SweepOutcome(len(cases), skipped, counts[Status.OK], counts[Status.FAILED],
+                        time.perf_counter() - started)
+
+
+def _drive(client: object, pending: Sequence[Case], store: ResultStore, runner: Runner,
+           counts: dict[Status, int], max_in_flight: int | None, progress: bool,
+           on_result: Callback | None) -> None:
+    from concurrent.futures import CancelledError
+
+    from distributed import as_completed
+    from distributed.scheduler import KilledWorker
+    from tqdm.auto import tqdm
+
+    window = max_in_flight or max(1, sum(client.nthreads().values()))
+    token = uuid.uuid4().hex[:8]
+    queue = iter(pending)
+    by_key: dict[str, tuple[Case, object]] = {}
+    futures = as_completed()
+
+    def submit_next() -> None:
+        case = next(queue, None)
+        if case is None:
+            return
+        future = client.submit(execute_case, runner, case, pure=False,
+                               key=f"ehss-run-{case.run_id}-{token}")
+        by_key[future.key] = (case, future)
+        futures.add(future)
+
+    for _ in range(window):
+        submit_next()
+    bar = tqdm(total=len(pending), unit="run", disable=not progress, dynamic_ncols=True,
+               desc="sweep")
+    try:
+        for future in futures:
+            case, _ = by_key.pop(future.key)
+            try:
+                result = future.result()
+            except KilledWorker as exc:
+                result = _killed_result(case, exc)
+            except CancelledError:
+                log.warning("run %s was cancelled by the cluster; not stored",
+                            case.run_id)
+                submit_next()
+                continue
+            # The result could not come back (e.g. it failed to unpickle): still a
+            # result of this run, recorded, and the sweep goes on.
+            except Exception as exc:  # noqa: BLE001
+                result = RunResult(case.run_id, Status.FAILED,
+                                   one_line(f"{type(exc).__name__}: {exc}"), None, None, {})
+            future.release()
+            store.append(case, result)
+            counts[result.status] += 1
+            bar.update(1)
+            bar.set_postfix(ok=counts[Status.OK], failed=counts[Status.FAILED],
+                            left=len(pending) - counts[Status.OK] - counts[Status.FAILED],
+                            refresh=False)
+            if on_result is not None:
+                on_result(case, result)
+            submit_next()
+    except BaseException:
+        outstanding = [f for _, f in by_key.values()]
+        futures.clear()
+        if outstanding:
+            client.cancel(outstanding)
+        raise
+    finally:
+        bar.close()
