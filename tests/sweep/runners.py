@@ -43,9 +43,9 @@ def analytic(case: Case) -> dict[str, float | int | None]:
 
 
 def slow(case: Case) -> dict[str, float | int | None]:
-    """:func:`analytic` after 0.15 s of sleep (runs stay in flight long enough to be
+    """:func:`analytic` after 0.05 s of sleep (runs stay in flight long enough to be
     interrupted)."""
-    time.sleep(0.15)
+    time.sleep(0.05)
     return analytic(case)
 
 
@@ -95,3 +95,10 @@ def physics(case: Case) -> dict[str, float | int | None]:
             pid.advance(state.x, ref, h)
     t, x, xr, u, pl, fl = (np.array(c) for c in zip(*rows))
     return response_metrics(t, x, xr, u, pl, fl).to_dict()
+
+
+def crashing_no_kill(case: Case) -> dict[str, float | int | None]:
+    """:func:`crashing` without the kill: m = FAIL_MASS raises, m = NAN_MASS diverges."""
+    if float(case.overrides().get("plant.m", 200.0)) == CRASH_MASS:
+        return analytic(case)
+    return crashing(case)

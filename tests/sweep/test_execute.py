@@ -1,0 +1,175 @@
+"""Distribution mechanics on a real 2-process LocalCluster: crashes, interruption,
+resume, progress. The runners are in ``runners.py`` (imported by the workers)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+import runners
+from ehss_fmi.sweep.cases import expand
+from ehss_fmi.sweep.errors import StoreError
+from ehss_fmi.sweep.execute import execute_case, run_sweep
+from ehss_fmi.sweep.spec import load_spec
+from ehss_fmi.sweep.store import ResultStore, Status
+
+GRID = """
+[sweep]
+name = "crash"
+base = "base.toml"
+seed = 3
+metrics = ["reaching_time", "settling_time", "max_abs_u", "chattering_index", "u_sign_changes"]
+[grid]
+"plant.m" = [20.0, 75.0, 135.0, 200.0, 250.0]
+[[variants]]
+name = "smc"
+[[variants]]
+name = "pid"
+"""
+
+MC = """
+[sweep]
+name = "mc"
+base = "base.toml"
+seed = 99
+metrics = ["reaching_time", "settling_time", "max_abs_u", "chattering_index"]
+[grid]
+"plant.m" = [20.0, 200.0]
+[monte_carlo]
+draws = 10
+[monte_carlo.parameters]
+"plant.beta_e" = { distribution = "uniform", low = 500e6, high = 900e6 }
+[[variants]]
+name = "smc"
+[[variants]]
+name = "pid"
+"""
+
+
+def store_for(spec, path: Path) -> ResultStore:
+    return ResultStore(path, spec.varied, spec.metrics, fsync=False)
+
+
+def as_set(store: ResultStore, metrics) -> set:
+    """The store's content, order-independent: (run id, status, metric values)."""
+    return {(r["run_id"], r["status"], r["error"]) + tuple(r[m] for m in metrics)
+            for r in store.latest().values()}
+
+
+def test_execute_case_judges_outcomes(write_spec):
+    spec_cases = [c for c in expand(load_spec(write_spec(GRID))) if c.variant == "smc"]
+    by_mass = {dict(c.parameters)["plant.m"]: c for c in spec_cases}
+    good = execute_case(runners.crashing, by_mass[20.0])
+    assert good.status is Status.OK and good.error is None and good.wall_time_s >= 0.0
+    assert good.metrics == {k: runners.analytic(by_mass[20.0])[k] for k in good.metrics}
+    boom = execute_case(runners.crashing, by_mass[135.0])
+    assert boom.status is Status.FAILED and boom.metrics == {}
+    assert boom.error == "FloatingPointError: solver blew up at m = 135.0 kg"
+    nan = execute_case(runners.crashing, by_mass[250.0])
+    assert nan.status is Status.FAILED and nan.error == "diverged: non-finite metric(s) max_abs_u=nan"
+    missing = execute_case(lambda case: {"settling_time": 1.0}, by_mass[20.0])
+    assert missing.status is Status.FAILED and "reaching_time" in missing.error
+
+
+def test_a_killed_worker_is_recorded_and_the_sweep_goes_on(client, write_spec, tmp_path):
+    spec = load_spec(write_spec(GRID, "grid.toml"))
+    cases = expand(spec)
+    store = store_for(spec, tmp_path / "crash.csv")
+    outcome = run_sweep(cases, store, runners.crashing, client=client, progress=False)
+    rows = store.latest()
+    assert set(rows) == {c.run_id for c in cases}  # every run stored, ok or failed
+    assert (outcome.ok, outcome.failed, outcome.skipped) == (4, 6, 0)
+    for c in cases:
+        row, m = rows[c.run_id], dict(c.parameters)["plant.m"]
+        if m == runners.CRASH_MASS:
+            assert row["status"] == "failed"
+            assert row["error"].startswith("worker process died while running this case "
+                                           "(KilledWorker)")
+            assert row["wall_time_s"] is None
+        elif m == runners.FAIL_MASS:
+            assert row["status"] == "failed" and "FloatingPointError" in row["error"]
+        elif m == runners.NAN_MASS:
+            assert row["status"] == "failed" and row["error"].startswith("diverged")
+        else:
+            expected = runners.analytic(c)
+            assert row["status"] == "ok" and row["error"] is None
+            assert all(row[k] == expected[k] for k in spec.metrics)
+    # the cluster recovered: both worker processes are back
+    client.wait_for_workers(2, timeout=30)
+
+
+def test_os_exit_in_a_run_is_recorded(client, write_spec, tmp_path):
+    spec = load_spec(write_spec(GRID.replace('name = "pid"', 'name = "pid2"'), "g.toml"))
+    cases = [c for c in expand(spec) if c.variant == "smc"]
+    store = store_for(spec, tmp_path / "exit.csv")
+    run_sweep(cases, store, runners.exiting, client=client, progress=False)
+    failed = {r["plant.m"]: r["error"] for r in store.latest().values()
+              if r["status"] == "failed"}
+    assert list(failed) == [runners.CRASH_MASS]
+    assert "KilledWorker" in failed[runners.CRASH_MASS]
+    assert len(store.rows()) == 5
+
+
+def test_resume_after_an_interruption_gives_the_same_store(client, write_spec, tmp_path):
+    spec = load_spec(write_spec(MC, "mc.toml"))
+    cases = expand(spec)
+    assert len(cases) == 40
+    reference = store_for(spec, tmp_path / "reference.csv")
+    run_sweep(cases, reference, runners.slow, client=client, progress=False)
+
+    interrupted = store_for(spec, tmp_path / "interrupted.csv")
+    stored = []
+
+    def stop_after_seven(case, result):
+        stored.append(case.run_id)
+        if len(stored) == 7:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(cases, interrupted, runners.slow, client=client, progress=False,
+                  on_result=stop_after_seven)
+    # runs in flight at the interruption are lost, finished ones are all there
+    assert [r["run_id"] for r in interrupted.rows()] == stored
+
+    with pytest.raises(StoreError, match="--resume"):
+        run_sweep(cases, interrupted, runners.slow, client=client, progress=False)
+    second = run_sweep(cases, interrupted, runners.slow, client=client, progress=False,
+                       resume=True, max_runs=10)
+    assert (second.skipped, second.runs) == (7, 10)
+    third = run_sweep(cases, interrupted, runners.slow, client=client, progress=False,
+                      resume=True)
+    assert (third.skipped, third.runs) == (17, 23)
+    nothing = run_sweep(cases, interrupted, runners.slow, client=client, progress=False,
+                        resume=True)
+    assert (nothing.skipped, nothing.runs) == (40, 0)
+
+    assert len(interrupted.rows()) == 40  # no run stored twice
+    assert as_set(interrupted, spec.metrics) == as_set(reference, spec.metrics)
+    assert len(as_set(reference, spec.metrics)) == 40
+    assert [r["run_id"] for r in interrupted.rows()] != [r["run_id"] for r in reference.rows()]
+
+
+def test_retry_failed_reruns_only_failures(client, write_spec, tmp_path):
+    spec = load_spec(write_spec(GRID, "grid.toml"))
+    cases = [c for c in expand(spec) if c.variant == "pid"]
+    store = store_for(spec, tmp_path / "retry.csv")
+    # first pass: m = 135 raises; second pass with a healthy runner fixes it
+    run_sweep(cases, store, runners.crashing_no_kill, client=client, progress=False)
+    assert sum(r["status"] == "failed" for r in store.latest().values()) == 2
+    again = run_sweep(cases, store, runners.analytic, client=client, progress=False,
+                      resume=True, retry_failed=True)
+    assert (again.skipped, again.runs, again.failed) == (3, 2, 0)
+    assert all(r["status"] == "ok" for r in store.latest().values())
+
+
+def test_progress_bar_shows_counts(client, write_spec, tmp_path, capsys):
+    spec = load_spec(write_spec(GRID, "grid.toml"))
+    cases = [c for c in expand(spec) if c.variant == "smc"]
+    store = store_for(spec, tmp_path / "p.csv")
+    run_sweep(cases, store, runners.crashing_no_kill, client=client, progress=True)
+    err = capsys.readouterr().err
+    assert "5/5" in err and "ok=3" in err and "failed=2" in err and "left=0" in err
+    quiet = store_for(spec, tmp_path / "q.csv")
+    run_sweep(cases, quiet, runners.crashing_no_kill, client=client, progress=False)
+    assert capsys.readouterr().err == ""
