@@ -85,7 +85,7 @@ def test_a_killed_worker_is_recorded_and_the_sweep_goes_on(client, write_spec, t
         if m == runners.CRASH_MASS:
             assert row["status"] == "failed"
             assert row["error"].startswith("worker process died while running this case "
-                                           "(KilledWorker)")
+                                           "(KilledWorker, 2 submission(s))")
             assert row["wall_time_s"] is None
         elif m == runners.FAIL_MASS:
             assert row["status"] == "failed" and "FloatingPointError" in row["error"]
@@ -109,6 +109,7 @@ def test_os_exit_in_a_run_is_recorded(client, write_spec, tmp_path):
     assert list(failed) == [runners.CRASH_MASS]
     assert "KilledWorker" in failed[runners.CRASH_MASS]
     assert len(store.rows()) == 5
+    client.wait_for_workers(2, timeout=30)
 
 
 def test_resume_after_an_interruption_gives_the_same_store(client, write_spec, tmp_path):

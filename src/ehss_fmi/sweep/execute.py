@@ -36,6 +36,17 @@ ALLOWED_FAILURES = 1
 """``distributed.scheduler.allowed-failures`` of the embedded cluster: a case that kills
 its worker is tried twice, then recorded as failed."""
 
+KILLED_SUBMISSIONS = 2
+"""How often a case whose task ended in ``KilledWorker`` is submitted in all before it is
+recorded failed. A worker that dies takes every task it holds with it, so a healthy case
+queued behind a crashing one can be blamed; a fresh submission clears its count, while a
+case that really kills its worker does so again."""
+
+WINDOW_PER_THREAD = 4
+"""Default tasks in flight per worker thread. More than 2 per thread makes Dask treat
+the tasks as root tasks and queue them on the scheduler (``worker-saturation`` 1.0 in
+the embedded cluster), so a worker holds one task at a time."""
+
 log = logging.getLogger(__name__)
 
 
@@ -145,6 +156,7 @@ def open_client(workers: int | None = None, scheduler: str | None = None,
     if n < 1:
         raise SweepError(f"workers = {n}: need at least one worker")
     config = {"distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
+              "distributed.scheduler.worker-saturation": 1.0,
               "distributed.worker.daemon": False}
     with dask.config.set(config):
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
@@ -186,10 +198,11 @@ class SweepOutcome:
         return self.ok + self.failed
 
 
-def _killed_result(case: Case, exc: BaseException) -> RunResult:
+def _killed_result(case: Case, exc: BaseException, submissions: int) -> RunResult:
     return RunResult(case.run_id, Status.FAILED,
                      one_line(f"worker process died while running this case "
-                              f"({type(exc).__name__}): {exc}"), None, None, {})
+                              f"({type(exc).__name__}, {submissions} submission(s)): {exc}"),
+                     None, None, {})
 
 
 def run_sweep(cases: Sequence[Case], store: ResultStore, runner: Runner | None = None,
@@ -209,8 +222,8 @@ def run_sweep(cases: Sequence[Case], store: ResultStore, runner: Runner | None =
             ``worker_paths`` are ignored); default: one from :func:`open_client`.
         resume: skip the cases already stored (ok or failed).
         retry_failed: with ``resume``, run the failed cases again.
-        max_in_flight: tasks submitted at a time (default: the cluster's thread count,
-            so that a worker holds one task at a time and a crash hits only it).
+        max_in_flight: tasks submitted at a time (default: :data:`WINDOW_PER_THREAD`
+            per worker thread of the cluster).
         max_runs: run at most this many of the remaining cases.
         progress: show a tqdm bar (completed, failed, remaining, ETA).
         on_result: called in the client after each stored result (may raise
@@ -261,20 +274,25 @@ def _drive(client: object, pending: Sequence[Case], store: ResultStore, runner: 
     from distributed.scheduler import KilledWorker
     from tqdm.auto import tqdm
 
-    window = max_in_flight or max(1, sum(client.nthreads().values()))
+    window = max_in_flight or WINDOW_PER_THREAD * max(1, sum(client.nthreads().values()))
     token = uuid.uuid4().hex[:8]
     queue = iter(pending)
     by_key: dict[str, tuple[Case, object]] = {}
+    submissions: dict[str, int] = {}
     futures = as_completed()
+
+    def submit(case: Case) -> None:
+        n = submissions.get(case.run_id, 0) + 1
+        submissions[case.run_id] = n
+        future = client.submit(execute_case, runner, case, pure=False,
+                               key=f"ehss-run-{case.run_id}-{token}-{n}")
+        by_key[future.key] = (case, future)
+        futures.add(future)
 
     def submit_next() -> None:
         case = next(queue, None)
-        if case is None:
-            return
-        future = client.submit(execute_case, runner, case, pure=False,
-                               key=f"ehss-run-{case.run_id}-{token}")
-        by_key[future.key] = (case, future)
-        futures.add(future)
+        if case is not None:
+            submit(case)
 
     for _ in range(window):
         submit_next()
@@ -286,7 +304,13 @@ def _drive(client: object, pending: Sequence[Case], store: ResultStore, runner: 
             try:
                 result = future.result()
             except KilledWorker as exc:
-                result = _killed_result(case, exc)
+                if submissions[case.run_id] < KILLED_SUBMISSIONS:
+                    log.warning("run %s: its worker died; submitting it again",
+                                case.run_id)
+                    future.release()
+                    submit(case)
+                    continue
+                result = _killed_result(case, exc, submissions[case.run_id])
             except CancelledError:
                 log.warning("run %s was cancelled by the cluster; not stored",
                             case.run_id)
