@@ -61,7 +61,8 @@ def add_sweep_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
     parser.add_argument("--runner", default=None, metavar="MODULE:FUNC",
                         help="run function (default: ehss_fmi.sweep.runner:run_case)")
     parser.add_argument("--worker-path", action="append", default=None, metavar="DIR",
-                        help="directory to put on the workers' sys.path (repeatable)")
+                        help="directory to put on sys.path of the workers (and of this process, "
+                             "to import --runner); repeatable")
     parser.set_defaults(handler=run_sweep_command)
     return parser
 
@@ -100,6 +101,9 @@ def run_sweep_command(args: argparse.Namespace) -> int:
                   f"{spec.grid_points} grid point(s) x "
                   f"{spec.monte_carlo.draws if spec.monte_carlo else 1} draw(s))")
             return EXIT_OK
+        for path in reversed(args.worker_path or ()):
+            if str(Path(path).resolve()) not in sys.path:
+                sys.path.insert(0, str(Path(path).resolve()))
         runner = _load_runner(args.runner)
         out = args.out if args.out is not None else DEFAULT_OUT / spec.name
         out.mkdir(parents=True, exist_ok=True)
@@ -112,7 +116,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
                             scheduler=args.scheduler, resume=args.resume,
                             retry_failed=args.retry_failed, max_runs=args.max_runs,
                             max_in_flight=args.max_in_flight, progress=not args.quiet,
-                            worker_paths=args.worker_path)
+                            worker_paths=[str(Path(p).resolve()) for p in args.worker_path or ()])
     except KeyboardInterrupt:
         print("ehss-fmi sweep: interrupted; finished runs are stored, continue with "
               "--resume", file=sys.stderr)

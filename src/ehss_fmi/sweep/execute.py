@@ -325,8 +325,8 @@ def _drive(client: object, pending: Sequence[Case], store: ResultStore, runner: 
             store.append(case, result)
             counts[result.status] += 1
             bar.update(1)
-            bar.set_postfix(ok=counts[Status.OK], failed=counts[Status.FAILED],
-                            left=len(pending) - counts[Status.OK] - counts[Status.FAILED],
+            bar.set_postfix({"ok": counts[Status.OK], "failed": counts[Status.FAILED],
+                             "left": len(pending) - counts[Status.OK] - counts[Status.FAILED]},
                             refresh=False)
             if on_result is not None:
                 on_result(case, result)

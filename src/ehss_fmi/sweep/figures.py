@@ -62,6 +62,7 @@ def plot_against(rows: Sequence[Mapping[str, object]], axis: str, metric: str,
     """The metric against one parameter, a line per variant; ``None`` if nothing to draw."""
     figure, ax = _new_figure()
     drawn = False
+    banded = False
     failed = 0
     for variant in variants:
         by_x: dict[float, list[float]] = defaultdict(list)
@@ -87,6 +88,7 @@ def plot_against(rows: Sequence[Mapping[str, object]], axis: str, metric: str,
             low = np.array([np.percentile(s, 5) for s in samples])
             high = np.array([np.percentile(s, 95) for s in samples])
             ax.fill_between(xs, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
+            banded = True
         drawn = True
     if not drawn:
         return None
@@ -94,7 +96,7 @@ def plot_against(rows: Sequence[Mapping[str, object]], axis: str, metric: str,
     ax.set_ylabel(_label(metric))
     ax.grid(True, alpha=0.3)
     ax.legend()
-    title = f"{metric} against {axis}"
+    title = f"{metric} against {axis}" + (": median, 5-95 % band" if banded else "")
     ax.set_title(title + (f" ({failed} failed runs not shown)" if failed else ""),
                  fontsize="medium")
     figure.savefig(path, dpi=120)
