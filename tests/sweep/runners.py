@@ -102,3 +102,12 @@ def crashing_no_kill(case: Case) -> dict[str, float | int | None]:
     if float(case.overrides().get("plant.m", 200.0)) == CRASH_MASS:
         return analytic(case)
     return crashing(case)
+
+
+def fmu_error(case: Case) -> dict[str, float | int | None]:
+    """:func:`analytic`, except m = FAIL_MASS raises the master's ``FmuCallError``."""
+    from ehss_fmi.master.errors import FmuCallError
+
+    if float(case.overrides().get("plant.m", 200.0)) == FAIL_MASS:
+        raise FmuCallError("plant", "fmi2DoStep", 3, 0.25, ["EhssPlant: step failed"])
+    return analytic(case)

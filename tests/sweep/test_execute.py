@@ -174,3 +174,19 @@ def test_progress_bar_shows_counts(client, write_spec, tmp_path, capsys):
     quiet = store_for(spec, tmp_path / "q.csv")
     run_sweep(cases, quiet, runners.crashing_no_kill, client=client, progress=False)
     assert capsys.readouterr().err == ""
+
+
+def test_a_worker_is_restarted_after_an_fmu_error(client, write_spec, tmp_path):
+    spec = load_spec(write_spec(GRID, "grid.toml"))
+    cases = [c for c in expand(spec) if c.variant == "smc"]
+    store = store_for(spec, tmp_path / "fmu.csv")
+    run_sweep(cases, store, runners.fmu_error, client=client, progress=False)
+    rows = {r["plant.m"]: r for r in store.rows()}
+    failed = rows[runners.FAIL_MASS]
+    assert failed["status"] == "failed"
+    assert failed["error"].startswith("FmuCallError: component 'plant': fmi2DoStep returned "
+                                      "error at t=0.25 s")
+    assert sum(r["status"] == "ok" for r in rows.values()) == 4
+    client.wait_for_workers(2, timeout=30)
+    assert failed["worker"].startswith("tcp://")
+    assert failed["worker"] not in client.scheduler_info()["workers"]  # a new process

@@ -75,6 +75,16 @@ def _worker_address() -> str | None:
         return None
 
 
+def _taints_process(exc: BaseException) -> bool:
+    """Whether an error came out of an FMU call (``ehss_fmi.master.FmuCallError`` and
+    ``StepDiscarded``): a PythonFMU slave that raised can leave the interpreter corrupted
+    (docs/master.md), so its worker process is restarted."""
+    errors = sys.modules.get("ehss_fmi.master.errors")
+    if errors is None:
+        return False
+    return isinstance(exc, (errors.FmuCallError, errors.StepDiscarded))
+
+
 def execute_case(runner: Runner, case: Case) -> RunResult:
     """Run one case with ``runner`` and judge the outcome (this is the Dask task).
 
@@ -85,16 +95,16 @@ def execute_case(runner: Runner, case: Case) -> RunResult:
     start = time.perf_counter()
     worker = _worker_address()
 
-    def failed(reason: str) -> RunResult:
+    def failed(reason: str, restart: bool = False) -> RunResult:
         return RunResult(case.run_id, Status.FAILED, one_line(reason),
-                         time.perf_counter() - start, worker, {})
+                         time.perf_counter() - start, worker, {}, restart)
 
     try:
         values = runner(case)
     # Any error of a run (FMU, master, scenario, physics, ...) is that run's result:
     # it is recorded and the sweep goes on. SystemExit too (sys.exit in a model).
     except (Exception, SystemExit) as exc:
-        return failed(f"{type(exc).__name__}: {exc}")
+        return failed(f"{type(exc).__name__}: {exc}", _taints_process(exc))
     wall = time.perf_counter() - start
     missing = [name for name in case.metrics if name not in values]
     if missing:
@@ -265,6 +275,18 @@ def run_sweep(cases: Sequence[Case], store: ResultStore, runner: Runner | None =
                         time.perf_counter() - started)
 
 
+def _restart(client: object, worker: str) -> None:
+    """Restart a worker process through its nanny (a task it picked up meanwhile is
+    rescheduled); a worker without a nanny is left alone, with a warning."""
+    try:
+        status = client.restart_workers([worker], timeout=60, raise_for_error=False)
+    except (OSError, ValueError, TimeoutError) as exc:
+        log.warning("could not restart worker %s after an FMU error: %s", worker, exc)
+        return
+    if status.get(worker) != "OK":
+        log.warning("could not restart worker %s after an FMU error: %s", worker, status)
+
+
 def _drive(client: object, pending: Sequence[Case], store: ResultStore, runner: Runner,
            counts: dict[Status, int], max_in_flight: int | None, progress: bool,
            on_result: Callback | None) -> None:
@@ -323,6 +345,8 @@ def _drive(client: object, pending: Sequence[Case], store: ResultStore, runner: 
                                    one_line(f"{type(exc).__name__}: {exc}"), None, None, {})
             future.release()
             store.append(case, result)
+            if result.restart_worker and result.worker is not None:
+                _restart(client, result.worker)
             counts[result.status] += 1
             bar.update(1)
             bar.set_postfix({"ok": counts[Status.OK], "failed": counts[Status.FAILED],

@@ -6,14 +6,13 @@ simulates it with the master recording the signals the metrics need, checks that
 are finite and returns :func:`ehss_fmi.metrics.response_metrics` as a dict.
 
 It is a module-level function of an installed module, so Dask pickles it by reference.
-Everything it needs from the scenario layer goes through :func:`load_system`, the one
-seam to ``ehss_fmi.scenario``.
+Everything it needs from the scenario layer goes through :func:`load_scenario`, the
+one seam to ``ehss_fmi.scenario``.
 """
 
 from __future__ import annotations
 
 from collections import defaultdict
-from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,66 +38,70 @@ class Signals:
     s: str | None = "controller.s"
 
 
-def load_system(path: str | Path) -> tuple[object, object, Signals]:
-    """The (``master.System``, ``master.Experiment``, :class:`Signals`) of a scenario file.
+def load_scenario(path: str | Path) -> object:
+    """The validated ``ehss_fmi.scenario.Scenario`` of a file (the seam to layer 5).
 
     Raises:
-        RunFailed: the scenario layer is missing, or the scenario cannot be loaded.
+        RunFailed: the scenario layer is missing.
+        ehss_fmi.scenario.ScenarioFormatError: the file is not a valid scenario.
     """
     try:
-        from .. import scenario as scenario_layer
+        from ..scenario import load_scenario as load
     except ImportError as exc:
         raise RunFailed(f"the scenario layer (ehss_fmi.scenario) is not available: {exc}"
                         ) from None
-    loaded = scenario_layer.load_scenario(Path(path))
-    system = loaded.system
-    experiment = loaded.experiment
-    components = {c.name for c in system.components}
-    s = "controller.s" if _has_output(system, "controller", "s") else None
-    signals = Signals(s=s)
-    missing = [name for name in (signals.x, signals.x_ref, signals.u, signals.P_L,
-                                 signals.F_L) if name.split(".")[0] not in components]
-    if missing:
-        raise RunFailed(f"{path}: the scenario has no component for {', '.join(missing)}")
-    return system, experiment, signals
+    return load(Path(path))
 
 
-def _has_output(system: object, component: str, variable: str) -> bool:
+def _has_variable(scenario: object, component: str, variable: str) -> bool:
+    """Whether ``component``'s FMU declares ``variable`` (e.g. the SMC's ``s``)."""
     try:
-        description = system.description(component)
+        description = scenario.system().description(component)
     except KeyError:
         return False
-    names = getattr(description, "variables", None)
-    if isinstance(names, Mapping):
-        return variable in names
-    return any(getattr(v, "name", None) == variable for v in (names or ()))
+    return variable in description.variables
 
 
-def apply_case(system: object, case: Case) -> object:
-    """A new ``System`` with the case's FMU swaps and parameter overrides applied.
+def signals_of(scenario: object) -> Signals:
+    """The :class:`Signals` of a scenario: ``s`` only when the controller has one.
 
     Raises:
-        RunFailed: an override or FMU swap names a component the system does not have.
+        RunFailed: a component the metrics need is missing.
     """
-    from ..master import System
+    names = {c.name for c in scenario.components}
+    signals = Signals(s="controller.s" if _has_variable(scenario, "controller", "s") else None)
+    missing = [name for name in (signals.x, signals.x_ref, signals.u, signals.P_L,
+                                 signals.F_L) if name.split(".")[0] not in names]
+    if missing:
+        raise RunFailed(f"{scenario.source}: no component for {', '.join(missing)} "
+                        f"(components: {', '.join(sorted(names))})")
+    return signals
 
-    by_name = {c.name: c for c in system.components}
+
+def apply_case(scenario: object, case: Case) -> object:
+    """A new scenario with the case's FMU swaps and parameter overrides applied
+    (``Scenario.with_component``; FMU paths relative to the spec's directory).
+
+    Raises:
+        RunFailed: an override or FMU swap names a component the scenario lacks.
+    """
+    names = [c.name for c in scenario.components]
     params: dict[str, dict[str, object]] = defaultdict(dict)
     for name, value in case.overrides().items():
         component, _, parameter = name.partition(".")
         params[component][parameter] = value
-    base_dir = Path(case.base_dir) if case.base_dir else Path(case.scenario).parent
-    unknown = sorted((set(params) | {c for c, _ in case.fmus}) - set(by_name))
+    unknown = sorted((set(params) | {c for c, _ in case.fmus}) - set(names))
     if unknown:
         raise RunFailed(f"no component {', '.join(map(repr, unknown))} in {case.scenario} "
-                        f"(components: {', '.join(by_name)})")
+                        f"(components: {', '.join(names)})")
+    base_dir = Path(case.base_dir) if case.base_dir else Path(case.scenario).parent
     for component, fmu in case.fmus:
         path = Path(fmu)
-        by_name[component] = by_name[component].replace(
-            fmu_path=path if path.is_absolute() else base_dir / path)
+        scenario = scenario.with_component(
+            component, fmu=path if path.is_absolute() else (base_dir / path).resolve())
     for component, values in params.items():
-        by_name[component] = by_name[component].replace(parameters=values)
-    return System(by_name.values(), system.connections)
+        scenario = scenario.with_component(component, parameters=values)
+    return scenario
 
 
 def run_case(case: Case) -> dict[str, float | int | None]:
@@ -112,13 +115,13 @@ def run_case(case: Case) -> dict[str, float | int | None]:
     from ..master import Recorder, simulate
     from ..metrics import response_metrics
 
-    system, experiment, signals = load_system(case.scenario)
-    system = apply_case(system, case)
+    scenario = apply_case(load_scenario(case.scenario), case)
+    signals = signals_of(scenario)
     names = [signals.x, signals.x_ref, signals.u, signals.P_L, signals.F_L]
     if signals.s is not None:
         names.append(signals.s)
     recorder = Recorder(names)
-    outcome = simulate(system, experiment, [recorder])
+    outcome = simulate(scenario.system(), scenario.experiment, [recorder])
     if not outcome.completed:
         raise RunFailed(f"the run stopped at t = {outcome.time} s: {outcome.message}")
     data = recorder.result

@@ -49,6 +49,9 @@ class RunResult:
         wall_time_s: wall time of the run in its worker, s (``None`` if the worker died).
         worker: the worker's address, or ``None``.
         metrics: metric name -> value (``None``: undefined); empty for failed runs.
+        restart_worker: the run's failure may have left its worker process unusable
+            (an FMU error: PythonFMU can leave the interpreter corrupted), so the
+            worker should be restarted. Not stored.
     """
 
     run_id: str
@@ -57,6 +60,7 @@ class RunResult:
     wall_time_s: float | None
     worker: str | None
     metrics: Mapping[str, float | int | None]
+    restart_worker: bool = False
 
 
 def one_line(text: str) -> str:
