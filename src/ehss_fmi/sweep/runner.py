@@ -1,0 +1,138 @@
+"""The real run function: one case through the scenario layer and the master.
+
+:func:`run_case` loads the case's scenario, swaps the variant's FMUs, applies the
+parameter overrides (``component.parameter``, SI units) to the system's components,
+simulates it with the master recording the signals the metrics need, checks that they
+are finite and returns :func:`ehss_fmi.metrics.response_metrics` as a dict.
+
+It is a module-level function of an installed module, so Dask pickles it by reference.
+Everything it needs from the scenario layer goes through :func:`load_scenario`, the
+one seam to ``ehss_fmi.scenario``.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .cases import Case
+from .errors import DivergenceError, RunFailed
+
+
+@dataclass(frozen=True)
+class Signals:
+    """Which recorded variables (``component.variable``) feed the metrics.
+
+    ``s`` (the SMC's switching function) is ``None`` for controllers without one.
+    Defaults are the FMU variable names of issue 2 with the usual component names.
+    """
+
+    x: str = "plant.x"
+    x_ref: str = "reference.x_ref"
+    u: str = "controller.u"
+    P_L: str = "plant.P_L"
+    F_L: str = "plant.F_L"
+    s: str | None = "controller.s"
+
+
+def load_scenario(path: str | Path) -> object:
+    """The validated ``ehss_fmi.scenario.Scenario`` of a file (the seam to layer 5).
+
+    Raises:
+        RunFailed: the scenario layer is missing.
+        ehss_fmi.scenario.ScenarioFormatError: the file is not a valid scenario.
+    """
+    try:
+        from ..scenario import load_scenario as load
+    except ImportError as exc:
+        raise RunFailed(f"the scenario layer (ehss_fmi.scenario) is not available: {exc}"
+                        ) from None
+    return load(Path(path))
+
+
+def _has_variable(scenario: object, component: str, variable: str) -> bool:
+    """Whether ``component``'s FMU declares ``variable`` (e.g. the SMC's ``s``)."""
+    try:
+        description = scenario.system().description(component)
+    except KeyError:
+        return False
+    return variable in description.variables
+
+
+def signals_of(scenario: object) -> Signals:
+    """The :class:`Signals` of a scenario: ``s`` only when the controller has one.
+
+    Raises:
+        RunFailed: a component the metrics need is missing.
+    """
+    names = {c.name for c in scenario.components}
+    signals = Signals(s="controller.s" if _has_variable(scenario, "controller", "s") else None)
+    missing = [name for name in (signals.x, signals.x_ref, signals.u, signals.P_L,
+                                 signals.F_L) if name.split(".")[0] not in names]
+    if missing:
+        raise RunFailed(f"{scenario.source}: no component for {', '.join(missing)} "
+                        f"(components: {', '.join(sorted(names))})")
+    return signals
+
+
+def apply_case(scenario: object, case: Case) -> object:
+    """A new scenario with the case's FMU swaps and parameter overrides applied
+    (``Scenario.with_component``; FMU paths relative to the spec's directory).
+
+    Raises:
+        RunFailed: an override or FMU swap names a component the scenario lacks.
+    """
+    names = [c.name for c in scenario.components]
+    params: dict[str, dict[str, object]] = defaultdict(dict)
+    for name, value in case.overrides().items():
+        component, _, parameter = name.partition(".")
+        params[component][parameter] = value
+    unknown = sorted((set(params) | {c for c, _ in case.fmus}) - set(names))
+    if unknown:
+        raise RunFailed(f"no component {', '.join(map(repr, unknown))} in {case.scenario} "
+                        f"(components: {', '.join(names)})")
+    base_dir = Path(case.base_dir) if case.base_dir else Path(case.scenario).parent
+    for component, fmu in case.fmus:
+        path = Path(fmu)
+        scenario = scenario.with_component(
+            component, fmu=path if path.is_absolute() else (base_dir / path).resolve())
+    for component, values in params.items():
+        scenario = scenario.with_component(component, parameters=values)
+    return scenario
+
+
+def run_case(case: Case) -> dict[str, float | int | None]:
+    """Run one case and return its response metrics (``ResponseMetrics.to_dict()``).
+
+    Raises:
+        RunFailed: the scenario cannot be loaded or the run did not complete.
+        DivergenceError: a recorded signal is not finite.
+        ehss_fmi.master.MasterError: FMU errors (recorded as the run's failure).
+    """
+    from ..master import Recorder, simulate
+    from ..metrics import response_metrics
+
+    scenario = apply_case(load_scenario(case.scenario), case)
+    signals = signals_of(scenario)
+    names = [signals.x, signals.x_ref, signals.u, signals.P_L, signals.F_L]
+    if signals.s is not None:
+        names.append(signals.s)
+    recorder = Recorder(names)
+    outcome = simulate(scenario.system(), scenario.experiment, [recorder])
+    if not outcome.completed:
+        raise RunFailed(f"the run stopped at t = {outcome.time} s: {outcome.message}")
+    data = recorder.result
+    columns = {name: np.asarray(data[name]) for name in names}
+    bad = [name for name, values in columns.items() if not np.all(np.isfinite(values))]
+    if bad:
+        first = min(int(np.argmax(~np.isfinite(columns[name]))) for name in bad)
+        raise DivergenceError(f"non-finite {', '.join(bad)} from t = "
+                              f"{float(data['time'][first])} s")
+    metrics = response_metrics(np.asarray(data["time"]), columns[signals.x],
+                               columns[signals.x_ref], columns[signals.u],
+                               columns[signals.P_L], columns[signals.F_L],
+                               columns[signals.s] if signals.s is not None else None)
+    return metrics.to_dict()
