@@ -175,6 +175,9 @@ def make_parser() -> argparse.ArgumentParser:
     _add_build_parser(subparsers)
     _add_run_parser(subparsers)
     _add_reproduce_parser(subparsers)
+    from .sweep.cli import add_sweep_parser
+
+    add_sweep_parser(subparsers)
     return parser
 
 

@@ -105,7 +105,9 @@ def test_selector_descriptions_list_their_enums(extracted):
     text = extracted[Model.REFERENCE].variables["profile"].description
     for p in facades._reference.Profile:
         assert f"{p.value} = {p.name}" in text
-    assert int(variables["acceleration_source"].start) == facades.AccelerationSource.MEASURED
+    # default: eq. 1 at m_n, which needs no input beyond x, v and P_L (an unconnected a
+    # would silently read 0); the paper scenarios select MEASURED and connect plant.a
+    assert int(variables["acceleration_source"].start) == facades.AccelerationSource.NOMINAL_MODEL
 
 
 @pytest.mark.parametrize("model", list(Model))

@@ -742,7 +742,7 @@ class SmcController(EhssSlave):
                "gain k of the smoothing (boundary layer 1/k for saturation) (> 0)", min=0.0),
         _param("u_max", _SMC_DEFAULTS.u_max, "A", "current limit |u| <= u_max; 0: no limit",
                min=0.0),
-        _param("acceleration_source", int(AccelerationSource.MEASURED), None,
+        _param("acceleration_source", int(AccelerationSource.NOMINAL_MODEL), None,
                f"where s takes d2x/dt2 from: {_ACCELERATION_TEXT} (0: the input a; 1: eq. 1 "
                "at the nominal mass m_n from x, v and P_L)",
                min=min(int(s) for s in AccelerationSource),
@@ -752,7 +752,7 @@ class SmcController(EhssSlave):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self._c = _SMC_DEFAULTS
-        self._source = AccelerationSource.MEASURED
+        self._source = AccelerationSource.NOMINAL_MODEL
 
     def _parameters(self) -> SmcParameters:
         v = self._values
