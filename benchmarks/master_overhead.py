@@ -151,17 +151,31 @@ def _bare_loop(order, fmus, comps, io, out, steps, h, record) -> float:
     rec = [where[r] for r in record]
     bufs = {n: io[n]["out"] for n in order}
     began = time.perf_counter()
+    # Exchange at t_k: read the components without direct feedthrough (reference,
+    # plant), then write and read the controller (direct feedthrough), then write the
+    # plant's input: the controller acts on the plant outputs at t_k.
+    reads_first = [n for n in order if n != "controller"]
+    writes_last = [n for n in order if n != "controller" and io[n]["in_src"]]
+
+    def write(n: str) -> None:
+        d = io[n]
+        inp = d["in"]
+        for j, (src, i, scale) in enumerate(sources[n]):
+            inp[j] = scale * bufs[src][i]
+        fmus[n].fmi2SetReal(comps[n], d["in_vr"], len(inp), inp)
+
+    def read(n: str) -> None:
+        d = io[n]
+        fmus[n].fmi2GetReal(comps[n], d["out_vr"], len(d["out"]), d["out"])
+
     for k in range(steps + 1):
         t = k * h
-        for n in order:  # exchange in feedthrough order
-            d = io[n]
-            if d["in_src"]:
-                inp = d["in"]
-                for j, (src, i, scale) in enumerate(sources[n]):
-                    inp[j] = scale * bufs[src][i]
-                fmus[n].fmi2SetReal(comps[n], d["in_vr"], len(inp), inp)
-            if len(d["out"]):
-                fmus[n].fmi2GetReal(comps[n], d["out_vr"], len(d["out"]), d["out"])
+        for n in reads_first:
+            read(n)
+        write("controller")
+        read("controller")
+        for n in writes_last:
+            write(n)
         row = out[k]
         row[0] = t
         for j, (src, i) in enumerate(rec):

@@ -1,19 +1,26 @@
 """Layer 4: direct-feedthrough dependency analysis and algebraic-loop detection.
 
 The graph has an edge ``i -> j`` when a connection drives an input ``u`` of
-component ``j`` from an output of ``i`` and some output of ``j`` depends
-directly on ``u`` (ModelStructure ``dependencies``; missing information counts
-as "depends on every input"). Strongly connected components of that graph with
-more than one member, or with a self edge, are algebraic loops.
+component ``j`` from an output of ``i`` and some output of ``j`` that itself
+drives a connection depends directly on ``u`` (ModelStructure ``dependencies``;
+missing information counts as "depends on every input"). Strongly connected
+components of that graph with more than one member, or with a self edge, are
+algebraic loops. Outputs that drive no connection cannot close a loop: a plant
+whose flow output depends on its valve current is not in a loop with its
+controller unless that flow is fed back.
+
+An output that is only observed (recorded) but depends directly on a connected
+input is read once more after all inputs are written (``reread``), so that
+observers see it consistent with the inputs at the same communication point.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 from .fmi import FmuDescription
-from .system import Connection
+from .system import Connection, VariableRef
 
 
 @dataclass(frozen=True)
@@ -35,6 +42,7 @@ class Dependencies:
 
     groups: tuple[Group, ...]
     feedthrough: Mapping[str, bool]
+    reread: Mapping[str, bool]
 
     @property
     def order(self) -> tuple[str, ...]:
@@ -51,18 +59,30 @@ def analyze(
     names: Sequence[str],
     connections: Sequence[Connection],
     descriptions: Mapping[str, FmuDescription],
+    observed: Iterable[VariableRef] = (),
 ) -> Dependencies:
-    """Order ``names`` for the exchange phase and find algebraic loops."""
+    """Order ``names`` for the exchange phase and find algebraic loops.
+
+    ``observed`` are variables read for observers (recorded), which need a
+    second read when they depend directly on a connected input of a component
+    that is not otherwise evaluated after its inputs.
+    """
     edges: dict[str, set[str]] = {n: set() for n in names}
     feeding: list[Connection] = []
     feedthrough = {n: False for n in names}
+    driving = {(c.source.component, c.source.name) for c in connections}
+    watched = {(ref.component, ref.name) for ref in observed}
+    late = {n: False for n in names}
     for conn in connections:
         dst = conn.target
         desc = descriptions[dst.component]
-        if any(desc.depends_on(out.name, dst.name) for out in desc.outputs()):
+        dependent = [out.name for out in desc.outputs() if desc.depends_on(out.name, dst.name)]
+        if any((dst.component, out) in driving for out in dependent):
             edges[conn.source.component].add(dst.component)
             feeding.append(conn)
             feedthrough[dst.component] = True
+        elif any((dst.component, out) in watched for out in dependent):
+            late[dst.component] = True
     sccs = _strongly_connected(names, edges)
     groups = []
     for scc in _topological(names, sccs, edges):
@@ -72,7 +92,8 @@ def analyze(
             f"{c.source}->{c.target}" for c in feeding if c.source.component in scc and c.target.component in scc
         ) if is_loop else ()
         groups.append(Group(members, is_loop, variables))
-    return Dependencies(tuple(groups), feedthrough)
+    reread = {n: late[n] and not feedthrough[n] for n in names}
+    return Dependencies(tuple(groups), feedthrough, reread)
 
 
 def _strongly_connected(names: Sequence[str], edges: Mapping[str, set[str]]) -> list[frozenset[str]]:

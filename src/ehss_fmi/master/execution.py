@@ -80,7 +80,9 @@ class Execution:
     def open(self) -> None:
         """Validate, instantiate, set parameters and initialize (dependency order)."""
         descriptions = self._validate()
-        self.dependencies = analyze([c.name for c in self.system.components], self.system.connections, descriptions)
+        observed = [ref for obs in self.observers for ref in obs.variables()]
+        self.dependencies = analyze([c.name for c in self.system.components], self.system.connections,
+                                    descriptions, observed)
         if self.experiment.loop_solver.max_iterations == 0 and self.dependencies.loops:
             loop = self.dependencies.loops[0]
             raise AlgebraicLoopError(loop.variables, "algebraic loop not allowed (loop_solver.max_iterations = 0)")
@@ -197,7 +199,7 @@ class Execution:
         names = [c.name for c in self.system.components]
         drivers = frozenset(names.index(c.source.component) for c in incoming)
         return Unit(i, name, k, instance, self.values, start, stop, source, in_values, scale, offset,
-                    self.dependencies.feedthrough[name], drivers)
+                    self.dependencies.feedthrough[name], drivers, self.dependencies.reread[name])
 
     def _build_plans(self) -> Plans:
         exp = self.experiment

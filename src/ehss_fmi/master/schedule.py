@@ -13,7 +13,9 @@ A. read the outputs of components without direct feedthrough (their outputs
    at ``t_n`` come from their last step);
 B. in dependency order, for components with direct feedthrough: write
    inputs, read outputs; algebraic loops are iterated to a fixed point;
-C. write the inputs of the remaining components.
+C. write the inputs of the remaining components;
+D. read again the components whose observed (recorded) outputs depend
+   directly on an input written in C.
 
 Step from ``t_n`` (Jacobi: every active component; Gauss-Seidel: in order, a
 component first re-reads inputs driven by components that already stepped,
@@ -65,6 +67,8 @@ class Unit:
     offset: np.ndarray | None
     feedthrough: bool
     drivers: frozenset[int] = field(default_factory=frozenset)
+    reread: bool = False
+    """Read again after the exchange: an observed output depends on a written input."""
 
     def __post_init__(self) -> None:
         self.read: Op = self.instance.read_outputs  # read this unit's variables into Y
@@ -237,6 +241,9 @@ class PlanBuilder:
                 continue
             if not u.feedthrough or u in late:
                 ops.append(u.pull)
+        for u in self.units:  # D
+            if active(u) and u.reread and u.has_inputs and u.name not in skip_pull:
+                ops.append(u.read)
         return tuple(ops)
 
     def _sweep_for(self, group: Group, members: list[Unit]) -> Op:
