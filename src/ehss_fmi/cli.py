@@ -18,15 +18,18 @@ DEFAULT_FMU_DIR = Path("fmus")
 
 def _build(args: argparse.Namespace) -> int:
     from .fmu.build import BuildError, Model, build_all
+    from .fmu.build3 import build_fmi3
 
     models = None if not args.model else [Model[name.upper()] for name in args.model]
     try:
-        paths = build_all(args.out, needs_execution_tool=args.needs_execution_tool,
-                          check=args.validate, models=models)
+        paths = list(build_all(args.out, needs_execution_tool=args.needs_execution_tool,
+                               check=args.validate, models=models).values())
+        if args.fmi3:
+            paths += build_fmi3(args.out / "fmi3", check=args.validate)
     except BuildError as error:
         print(f"ehss-fmi build: {error}", file=sys.stderr)
         return 1
-    for path in paths.values():
+    for path in paths:
         print(path)
     return 0
 
@@ -43,6 +46,9 @@ def _add_build_parser(subparsers: argparse._SubParsersAction) -> None:
                              "false; the FMU needs a Python runtime, not a tool; see docs/fmus.md)")
     parser.add_argument("--validate", action=argparse.BooleanOptionalAction, default=True,
                         help="validate each FMU with FMPy after building (default: on)")
+    parser.add_argument("--fmi3", action=argparse.BooleanOptionalAction, default=True,
+                        help="also build the FMI 3.0 FMUs (EhssPlant, EhssClosedLoop: model "
+                             "exchange) into OUT/fmi3/ (default: on)")
     parser.add_argument("--model", action="append",
                         choices=["plant", "smc", "pid", "reference"],
                         help="build only this model (repeatable; default: all)")
@@ -80,14 +86,25 @@ def _user_errors() -> tuple:
     return (MasterError, RunFailed, ScenarioDirectoryError, OSError)
 
 
-def _report_error(command: str, error: BaseException) -> int:
-    print(f"ehss-fmi {command}: error: {error}", file=sys.stderr)
-    log = getattr(error, "log", None)
-    if log:
-        print("FMU log (last messages):", file=sys.stderr)
-        for line in list(log)[-10:]:
-            print(f"  {line}", file=sys.stderr)
+def _report_error(command: str, error: BaseException, source: Optional[Path] = None) -> int:
+    """One message on stderr (prefixed with the scenario file it concerns); exit code 1.
+
+    FMU call errors already carry the FMU's last log messages in their text.
+    """
+    text = str(error)
+    if source is not None and source.name not in text:
+        text = f"{source}: {text}"
+    print(f"ehss-fmi {command}: error: {text}", file=sys.stderr)
     return 1
+
+
+class _DropFmuErrors:
+    """Logging filter: FMU error/fatal messages reach the user inside the raised error."""
+
+    def filter(self, record) -> bool:
+        import logging
+
+        return record.levelno < logging.ERROR
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -102,7 +119,7 @@ def _run(args: argparse.Namespace) -> int:
         out = args.out if args.out is not None else Path("out") / scenario.name
         outputs = run_scenario(scenario, out, bars(scenario.name))
     except _user_errors() as error:
-        return _report_error("run", error)
+        return _report_error("run", error, args.scenario)
     if args.json:
         print(json.dumps({**outputs.summary, "files": [str(f) for f in outputs.files]}, indent=2))
     elif not args.quiet:
@@ -190,6 +207,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     quiet = getattr(args, "quiet", False) or getattr(args, "json", False)
     logging.basicConfig(level=logging.ERROR if quiet else logging.WARNING,
                         format="ehss-fmi: %(levelname)s: %(message)s", stream=sys.stderr)
+    logging.getLogger("ehss_fmi.master.fmi").addFilter(_DropFmuErrors())
     handler = getattr(args, "handler", None)
     if handler is None:
         parser.print_help()

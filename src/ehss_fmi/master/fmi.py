@@ -220,6 +220,42 @@ class LogBuffer:
         return len(self._messages)
 
 
+class _LogRouter:
+    """Routes FMI 2 log messages to the buffer of the instance that sent them.
+
+    FMPy's variadic-formatting proxy (``fmpy.logging.addLoggerProxy``) keeps ONE
+    logger per process: the one installed last receives the messages of every
+    instance. So every instance installs the same router and identifies itself
+    through ``componentEnvironment`` (a small integer key), which FMI passes back
+    with each message.
+    """
+
+    def __init__(self) -> None:
+        self._sinks: dict[int, LogBuffer] = {}
+        self._next = 1
+
+    def register(self, sink: LogBuffer) -> int:
+        key = self._next
+        self._next += 1
+        self._sinks[key] = sink
+        return key
+
+    def unregister(self, key: int) -> None:
+        self._sinks.pop(key, None)
+
+    def __call__(self, env: int | None, name: bytes | None, status: int, category: bytes,
+                 message: bytes) -> None:
+        sink = self._sinks.get(env or 0)
+        if sink is None:  # an FMU that does not pass its environment back
+            _LOG.log(_PY_LEVEL.get(status, logging.ERROR), "%s: [%s] %s: %s", _decode(name),
+                     status, _decode(category), _decode(message))
+            return
+        sink.append(status, category, message)
+
+
+_ROUTER = _LogRouter()
+
+
 def _decode(raw: bytes | None) -> str:
     if raw is None:
         return ""
@@ -400,6 +436,7 @@ class FmuInstance:
                 self._instantiated = False
                 self._fmu.freeInstance()
         finally:
+            _ROUTER.unregister(getattr(self, "_log_key", 0))
             shutil.rmtree(self.unzip_dir, ignore_errors=True)
 
     def __enter__(self) -> FmuInstance:
@@ -431,13 +468,10 @@ class Fmi2Instance(FmuInstance):
             fmi2CallbackLoggerTYPE,
         )
 
-        log = self.log
-
-        def logger(_env: object, _name: bytes, status: int, category: bytes, message: bytes) -> None:
-            log.append(status, category, message)
-
+        self._log_key = _ROUTER.register(self.log)
         callbacks = fmi2CallbackFunctions()
-        callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+        callbacks.logger = fmi2CallbackLoggerTYPE(_ROUTER)
+        callbacks.componentEnvironment = self._log_key
         callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
         _add_logger_proxy(callbacks)
