@@ -24,7 +24,7 @@ def _build(args: argparse.Namespace) -> int:
     try:
         paths = list(build_all(args.out, needs_execution_tool=args.needs_execution_tool,
                                check=args.validate, models=models).values())
-        if args.fmi3:
+        if args.fmi3 and models is None:
             paths += build_fmi3(args.out / "fmi3", check=args.validate)
     except BuildError as error:
         print(f"ehss-fmi build: {error}", file=sys.stderr)
@@ -48,7 +48,7 @@ def _add_build_parser(subparsers: argparse._SubParsersAction) -> None:
                         help="validate each FMU with FMPy after building (default: on)")
     parser.add_argument("--fmi3", action=argparse.BooleanOptionalAction, default=True,
                         help="also build the FMI 3.0 FMUs (EhssPlant, EhssClosedLoop: model "
-                             "exchange) into OUT/fmi3/ (default: on)")
+                             "exchange) into OUT/fmi3/ (default: on unless --model is given)")
     parser.add_argument("--model", action="append",
                         choices=["plant", "smc", "pid", "reference"],
                         help="build only this model (repeatable; default: all)")

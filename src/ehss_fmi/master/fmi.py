@@ -282,6 +282,7 @@ class FmuInstance:
         self._instantiated = False
         self._closed = False
         self._failed = False
+        self._fatal = False
         try:
             fmpy.extract(str(description.path), unzipdir=str(self.unzip_dir))
             self._fmu = self._load()
@@ -316,6 +317,7 @@ class FmuInstance:
         if status == DISCARD:
             return StepDiscarded(self.name, function, time if time is not None else float("nan"), log)
         self._failed = True
+        self._fatal = self._fatal or status >= FATAL
         return FmuCallError(self.name, function, status, time, log)
 
     def _warned(self, function: str, time: float | None) -> None:
@@ -425,14 +427,16 @@ class FmuInstance:
     def close(self) -> None:
         """Free the FMI instance and the library, remove the extraction directory.
 
-        Safe after errors: after fmi2Error/fmi2Fatal no terminate is attempted,
-        only the instance is freed.
+        Safe after errors: after fmi2Error no terminate is attempted, only the
+        instance is freed; after fmi2Fatal not even that (FMI 2.0, section 2.1.3).
         """
         if self._closed:
             return
         self._closed = True
         try:
-            if self._fmu is not None and self._instantiated:
+            # After fmi2Fatal/fmi3Fatal the standard allows no further call, not even
+            # freeInstance: the instance is abandoned (a leak, not a crash of the host).
+            if self._fmu is not None and self._instantiated and not self._fatal:
                 self._instantiated = False
                 self._fmu.freeInstance()
         finally:
