@@ -1,0 +1,79 @@
+"""run_scenario: recorded values consistent at each communication point, files, logs."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from ehss_fmi.physics.parameters import PlantParameters
+from ehss_fmi.physics.plant import valve_flow
+from ehss_fmi.run import prepare_fmus, run_scenario
+from ehss_fmi.scenario import load_scenario
+
+from conftest import scenario_copy, run_cli
+
+
+def short(text: str) -> str:
+    return text.replace("stop = 1.5", "stop = 0.05")
+
+
+def test_recorded_feedthrough_output_matches_the_current_of_the_same_point(project_fmus, tmp_path):
+    """Q_L depends directly on u: recorded at t_n it must be eq. 3 with u(t_n), P_L(t_n)."""
+    scenario = load_scenario(scenario_copy(tmp_path, "paper_step_200kg", project_fmus, short))
+    result = run_scenario(scenario, None, build=False).result
+    p = PlantParameters(m=200.0)
+    expected = [valve_flow(p, p.K_v * u, P_L) for u, P_L in zip(result["controller.u"], result["plant.P_L"])]
+    # exact: the FMU evaluates the same function of the same two doubles
+    assert np.array_equal(result["plant.Q_L"], np.array(expected))
+
+
+def test_run_writes_results_summary_and_figures(project_fmus, tmp_path):
+    scenario = load_scenario(scenario_copy(tmp_path, "paper_step_200kg", project_fmus, short))
+    out = tmp_path / "out"
+    outputs = run_scenario(scenario, out, build=False)
+    header = (out / "results.csv").read_text().splitlines()[0]
+    assert header.split(",")[:3] == ['"time"', '"plant.x"', '"plant.v"']
+    data = np.genfromtxt(out / "results.csv", delimiter=",", names=True)
+    assert np.array_equal(data["time"], outputs.result["time"])
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["scenario"] == "paper_step_200kg"
+    assert summary["outcome"]["completed"] is True and summary["outcome"]["steps"] == 500
+    assert summary["metrics"]["max_abs_u"] == pytest.approx(float(np.max(np.abs(outputs.result["controller.u"]))))
+    for stem in ("s", "x1", "x", "phase", "P_L", "F_L", "u", "overview", "position"):
+        assert (out / "figures" / f"{stem}.png").stat().st_size > 1000
+    assert not list(out.rglob(".*.tmp"))  # no temporary files left behind
+
+
+def test_rejected_parameter_is_attributed_to_its_own_component(project_fmus, tmp_path):
+    """FMPy's log proxy keeps one logger per process: messages must still reach the
+    instance that sent them (the plant's rejection was once logged as the reference's)."""
+    done = run_cli("run", str(scenario_copy(tmp_path, "paper_step_200kg", project_fmus,
+                                            lambda t: t.replace("m = 200.0", "m = -1.0"))),
+                   "--out", str(tmp_path / "out"))
+    assert done.returncode == 1
+    assert "component 'plant'" in done.stderr
+    assert "EhssPlant: invalid parameter m = -1.0" in done.stderr
+    assert "reference: [error]" not in done.stderr
+
+
+def test_vendor_fmu_with_a_project_name_is_never_rebuilt(project_fmus, tmp_path):
+    """prepare_fmus rebuilds only FMUs that are missing or carry our (stale) build record."""
+    import shutil
+    import zipfile
+
+    fmus = tmp_path / "fmus"
+    fmus.mkdir()
+    for name in ("SmcController.fmu", "Reference.fmu"):
+        shutil.copy(project_fmus / name, fmus / name)
+    with zipfile.ZipFile(project_fmus / "EhssPlant.fmu") as src, zipfile.ZipFile(fmus / "EhssPlant.fmu", "w") as dst:
+        for item in src.infolist():
+            if not item.filename.endswith("ehss_build.json"):
+                dst.writestr(item, src.read(item.filename))
+    vendor_bytes = (fmus / "EhssPlant.fmu").read_bytes()
+    scenario = load_scenario(scenario_copy(tmp_path, "paper_step_200kg", fmus))
+    assert prepare_fmus(scenario) == []
+    assert (fmus / "EhssPlant.fmu").read_bytes() == vendor_bytes
+    (fmus / "Reference.fmu").unlink()
+    assert prepare_fmus(scenario) == [fmus / "Reference.fmu"]
