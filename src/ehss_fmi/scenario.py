@@ -133,15 +133,28 @@ class Scenario:
         *,
         fmu: str | Path | None = None,
         parameters: Mapping[str, float] | None = None,
+        replace_parameters: bool = False,
     ) -> Scenario:
         """A new scenario with component ``name`` using another FMU and/or parameters.
 
-        ``parameters`` are merged into the existing ones (new values win).
+        ``parameters`` are merged into the existing ones (new values win), or replace
+        them all with ``replace_parameters`` (swapping in an FMU with other parameters).
         """
         old = self.component(name)
+        if replace_parameters:
+            old = Component(old.name, old.fmu_path, {}, old.step_multiple)
         new = old.replace(fmu_path=Path(fmu) if fmu is not None else None, parameters=parameters)
         comps = tuple(new if c.name == name else c for c in self.components)
         return replace(self, components=comps)
+
+    def with_connections(self, connections: Sequence[Connection]) -> Scenario:
+        """A new scenario with these connections (checked when the system is validated)."""
+        return replace(self, connections=tuple(connections))
+
+    def with_outputs(self, variables: Sequence[VariableRef | str], interval: float | None = None) -> Scenario:
+        """A new scenario recording ``variables`` (``interval``: None keeps the current one)."""
+        refs = tuple(v if isinstance(v, VariableRef) else VariableRef.parse(v) for v in variables)
+        return replace(self, output=OutputSpec(refs, interval if interval is not None else self.output.interval))
 
     def with_experiment(self, **changes: Any) -> Scenario:
         """A new scenario with experiment fields replaced (e.g. ``stop=0.5``)."""
