@@ -1,0 +1,245 @@
+"""``ehss-fmi info FMU``: the interface and capabilities of any FMU (FMI 1, 2 or 3).
+
+For every FMU: FMI version, model name, generation tool, guid/instantiationToken, the
+interfaces (co-simulation, model exchange) with their capability flags, the default
+experiment, and the inputs, outputs and parameters with type, unit and start value.
+For an ehss-fmi FMU also what the target machine needs to run it (Python, how libpython
+is found: :func:`ehss_fmi.fmu.native.describe_python_requirements`) and the build
+record (source hash: :func:`ehss_fmi.fmu.build.read_build_info`).
+
+    from ehss_fmi.info import fmu_info, format_info
+    info = fmu_info("fmus/EhssPlant.fmu")      # a dict, JSON-serializable
+    print(format_info(info))
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import zipfile
+from pathlib import Path
+from typing import Any, Optional, Union
+
+PathLike = Union[str, Path]
+
+CAPABILITIES = (
+    "needsExecutionTool",
+    "canHandleVariableCommunicationStepSize",
+    "canGetAndSetFMUstate",
+    "canSerializeFMUstate",
+    "canBeInstantiatedOnlyOncePerProcess",
+    "canInterpolateInputs",
+    "providesDirectionalDerivative",
+    "maxOutputDerivativeOrder",
+    "canRunAsynchronuously",
+    "completedIntegratorStepNotNeeded",
+    "canNotUseMemoryManagementFunctions",
+    "hasEventMode",
+    "fixedInternalStepSize",
+)
+BUILD_RECORD = "resources/ehss_build.json"
+
+
+class FmuInfoError(Exception):
+    """The file is missing, not a zip archive, or not an FMU (no readable modelDescription.xml)."""
+
+    def __init__(self, path: PathLike, reason: str) -> None:
+        self.path = str(path)
+        self.reason = reason
+        super().__init__(f"{self.path}: {reason}")
+
+
+def _capabilities(interface: Any) -> dict[str, Any]:
+    out: dict[str, Any] = {"modelIdentifier": interface.modelIdentifier}
+    for name in CAPABILITIES:
+        if hasattr(interface, name):
+            value = getattr(interface, name)
+            if value is not None:
+                out[name] = value
+    return out
+
+
+def _variable(v: Any) -> dict[str, Any]:
+    unit = v.unit
+    if unit is None and v.declaredType is not None:
+        unit = getattr(v.declaredType, "unit", None)
+    return {
+        "name": v.name,
+        "type": v.type,
+        "causality": v.causality,
+        "variability": v.variability,
+        "unit": unit,
+        "start": v.start,
+        "min": getattr(v, "min", None),
+        "max": getattr(v, "max", None),
+        "description": v.description,
+    }
+
+
+def _build_record(path: Path, zf: zipfile.ZipFile) -> Optional[dict[str, Any]]:
+    if BUILD_RECORD not in zf.namelist():
+        return None
+    from .fmu.build import read_build_info
+
+    info = read_build_info(path)
+    if info is not None:
+        return dict(info.__dict__)
+    try:  # FMI 3 builds write another set of keys
+        data = json.loads(zf.read(BUILD_RECORD).decode("utf-8"))
+    except (ValueError, UnicodeDecodeError):
+        return {"error": f"{BUILD_RECORD} is not valid JSON"}
+    return data if isinstance(data, dict) else {"error": f"{BUILD_RECORD} is not a JSON object"}
+
+
+def _python_requirements(path: Path, md: Any, tool: str) -> Optional[dict[str, Any]]:
+    if md.fmiVersion.split(".")[0] != "2" or md.coSimulation is None or not tool.startswith("PythonFMU"):
+        return None
+    from .fmu.native import NativeLoaderError, describe_python_requirements
+
+    try:
+        return describe_python_requirements(path)
+    except NativeLoaderError as exc:
+        return {"error": str(exc)}
+
+
+def fmu_info(path: PathLike) -> dict[str, Any]:
+    """Everything ``ehss-fmi info`` prints, as a JSON-serializable dict.
+
+    Raises:
+        FmuInfoError: no such file, not a zip archive, or no readable model description.
+    """
+    import fmpy
+
+    fmu = Path(path)
+    if not fmu.exists():
+        raise FmuInfoError(fmu, "no such file")
+    if not fmu.is_file():
+        raise FmuInfoError(fmu, "not a file (an FMU is a zip archive)")
+    if not zipfile.is_zipfile(fmu):
+        raise FmuInfoError(fmu, "not an FMU (not a zip archive)")
+    with zipfile.ZipFile(fmu) as zf:
+        if "modelDescription.xml" not in zf.namelist():
+            raise FmuInfoError(fmu, "not an FMU (the archive has no modelDescription.xml)")
+        record = _build_record(fmu, zf)
+        platforms = sorted({n.split("/")[1] for n in zf.namelist()
+                            if n.startswith("binaries/") and n.count("/") >= 2 and n.split("/")[2]})
+    try:
+        md = fmpy.read_model_description(str(fmu), validate=False)
+    except Exception as exc:  # noqa: BLE001 - FMPy/lxml raise plain Exception and XML errors
+        raise FmuInfoError(fmu, f"unreadable modelDescription.xml: {exc}") from exc
+    tool = md.generationTool or ""
+    interfaces = {}
+    if md.coSimulation is not None:
+        interfaces["CoSimulation"] = _capabilities(md.coSimulation)
+    if md.modelExchange is not None:
+        interfaces["ModelExchange"] = _capabilities(md.modelExchange)
+    if getattr(md, "scheduledExecution", None) is not None:
+        interfaces["ScheduledExecution"] = _capabilities(md.scheduledExecution)
+    variables = [_variable(v) for v in md.modelVariables]
+    de = md.defaultExperiment
+    info: dict[str, Any] = {
+        "file": str(fmu),
+        "fmiVersion": md.fmiVersion,
+        "modelName": md.modelName,
+        "description": md.description,
+        "generationTool": md.generationTool,
+        "generationDateAndTime": md.generationDateAndTime,
+        "version": getattr(md, "version", None),
+        "guid": md.guid,
+        "interfaces": interfaces,
+        "platforms": platforms,
+        "defaultExperiment": None if de is None else {
+            "startTime": de.startTime, "stopTime": de.stopTime,
+            "tolerance": de.tolerance, "stepSize": de.stepSize},
+        "inputs": [v for v in variables if v["causality"] == "input"],
+        "outputs": [v for v in variables if v["causality"] == "output"],
+        "parameters": [v for v in variables if v["causality"] in ("parameter", "structuralParameter")],
+        "ehss_fmi": None,
+    }
+    if record is not None:
+        info["ehss_fmi"] = {"build": record, "python": _python_requirements(fmu, md, tool)}
+    return info
+
+
+def _table(rows: list[dict[str, Any]], with_start: bool) -> list[str]:
+    if not rows:
+        return ["  (none)"]
+    lines = []
+    width = max(len(r["name"]) for r in rows)
+    for r in rows:
+        unit = f"[{r['unit']}]" if r["unit"] else "[-]"
+        start = f" start={r['start']}" if with_start and r["start"] is not None else ""
+        desc = f"  {r['description']}" if r["description"] else ""
+        lines.append(f"  {r['name']:<{width}}  {r['type']:<8} {unit:<14}{start}{desc}")
+    return lines
+
+
+def format_info(info: dict[str, Any]) -> str:
+    """:func:`fmu_info` as text."""
+    lines = [
+        f"FMU: {info['file']}",
+        f"model: {info['modelName']} (FMI {info['fmiVersion']}, generated by {info['generationTool'] or 'unknown'})",
+    ]
+    if info["description"]:
+        lines.append(f"description: {info['description']}")
+    lines.append(f"guid: {info['guid']}")
+    lines.append(f"binaries: {', '.join(info['platforms']) or '(none)'}")
+    for name, caps in info["interfaces"].items():
+        flags = ", ".join(f"{k}={str(v).lower() if isinstance(v, bool) else v}"
+                          for k, v in caps.items() if k != "modelIdentifier")
+        lines.append(f"{name} (modelIdentifier {caps['modelIdentifier']}): {flags}")
+    if not info["interfaces"]:
+        lines.append("interfaces: none declared")
+    de = info["defaultExperiment"]
+    if de:
+        lines.append("default experiment: " + ", ".join(f"{k}={v}" for k, v in de.items() if v is not None))
+    lines.append(f"inputs ({len(info['inputs'])}):")
+    lines += _table(info["inputs"], True)
+    lines.append(f"outputs ({len(info['outputs'])}):")
+    lines += _table(info["outputs"], False)
+    lines.append(f"parameters ({len(info['parameters'])}):")
+    lines += _table(info["parameters"], True)
+    ours = info.get("ehss_fmi")
+    if ours:
+        b = ours["build"]
+        lines.append("ehss-fmi build record:")
+        lines += [f"  {k}: {v}" for k, v in sorted(b.items())]
+        py = ours.get("python")
+        if py and "error" not in py:
+            from .fmu.native import format_python_requirements
+
+            lines.append("target machine:")
+            lines += ["  " + ln for ln in format_python_requirements(py).splitlines()]
+        elif py:
+            lines.append(f"target machine: {py['error']}")
+        else:
+            lines.append("target machine: see docs/fmi3.md (FMI 3.0 build)")
+    return "\n".join(lines)
+
+
+def _info_command(args: Any) -> int:
+    try:
+        info = fmu_info(args.fmu)
+    except FmuInfoError as exc:
+        print(f"ehss-fmi info: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(info, indent=2, default=str))
+    else:
+        print(format_info(info))
+    return 0
+
+
+def add_info_parser(subparsers: Any) -> None:
+    """Register ``ehss-fmi info FMU [--json]``."""
+    parser = subparsers.add_parser(
+        "info", help="show an FMU's interface, units, capabilities and requirements",
+        description="Print the interface of any FMU (FMI 1/2/3): inputs, outputs, parameters "
+                    "with units and start values, capabilities; for ehss-fmi FMUs also the "
+                    "build record and what the target machine needs.")
+    parser.add_argument("fmu", type=Path, help="the .fmu file")
+    parser.add_argument("--json", action="store_true", help="print JSON (for scripts)")
+    parser.set_defaults(handler=_info_command)
+
+
+__all__ = ["FmuInfoError", "add_info_parser", "fmu_info", "format_info"]
