@@ -321,17 +321,35 @@ def _scenario_annotation(parent: etree._Element, scenario: Any) -> None:
         p.set("y", " ".join(plot.y))
 
 
+def _units_element(parent: etree._Element, prefix: str, units: Mapping[str, SspUnit]) -> None:
+    units_el = _sub(parent, prefix, "Units")
+    for name in sorted(units):
+        u = units[name]
+        base = _sub(_sub(units_el, "ssc", "Unit", name=name), "ssc", "BaseUnit")
+        for key, exp in zip(_BASE_UNITS, u.exponents):
+            if exp:
+                base.set(key, str(exp))
+        if u.factor != 1.0:
+            base.set("factor", _fmt(u.factor))
+        if u.offset != 0.0:
+            base.set("offset", _fmt(u.offset))
+
+
 def _ssv_document(set_name: str, values: Mapping[str, Any], desc: FmuDescription) -> bytes:
     root = etree.Element(_Q["ssv"]("ParameterSet"), nsmap={"ssv": NS_SSV, "ssc": NS_SSC})
     root.set("version", "1.0")
     root.set("name", set_name)
     params = _sub(root, "ssv", "Parameters")
+    defined, used = _unit_definitions(desc), {}
     for pname, value in values.items():
         var = desc.variables.get(pname)
         kind = _type_of(var.type) if var is not None else ("Real" if isinstance(value, float) else "Integer")
         p = _sub(params, "ssv", "Parameter", name=pname)
         if kind == "Real":
-            _sub(p, "ssv", "Real", value=_fmt(value), unit=var.unit if var is not None else None)
+            unit = var.unit if var is not None and defined.get(var.unit or "") else None
+            _sub(p, "ssv", "Real", value=_fmt(value), unit=unit)
+            if unit:
+                used[unit] = defined[unit]  # type: ignore[assignment]
         elif kind == "Integer":
             if float(value) != int(value):
                 raise SspExportError(f"parameter {pname} = {value!r}: the FMU variable is an Integer")
@@ -340,6 +358,8 @@ def _ssv_document(set_name: str, values: Mapping[str, Any], desc: FmuDescription
             _sub(p, "ssv", "Boolean", value="true" if value else "false")
         else:
             raise SspExportError(f"parameter {pname}: cannot export a {var.type if var else kind} value")
+    if used:
+        _units_element(root, "ssv", used)
     return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
 
 
@@ -473,18 +493,7 @@ def export_ssp(scenario: Any, out: PathLike, *, build: bool = True, native_loade
                     el.set("suppressUnitConversion", "true")
                 _sub(el, "ssc", "LinearTransformation", factor=_fmt(c.scale), offset=_fmt(c.offset))
     if units:
-        units_el = _sub(root, "ssd", "Units")
-        for name in sorted(units):
-            u = units[name]
-            uel = _sub(units_el, "ssc", "Unit", name=name)
-            base = _sub(uel, "ssc", "BaseUnit")
-            for key, exp in zip(_BASE_UNITS, u.exponents):
-                if exp:
-                    base.set(key, str(exp))
-            if u.factor != 1.0:
-                base.set("factor", _fmt(u.factor))
-            if u.offset != 0.0:
-                base.set("offset", _fmt(u.offset))
+        _units_element(root, "ssd", units)
     de = _sub(root, "ssd", "DefaultExperiment", startTime=_fmt(scenario.experiment.start),
               stopTime=_fmt(scenario.experiment.stop))
     _scenario_annotation(de, scenario)
