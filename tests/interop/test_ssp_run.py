@@ -14,7 +14,6 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from ehss_fmi.master import Algorithm, Connection
 from ehss_fmi.run import run_scenario
