@@ -23,7 +23,8 @@ def _build(args: argparse.Namespace) -> int:
     models = None if not args.model else [Model[name.upper()] for name in args.model]
     try:
         paths = list(build_all(args.out, needs_execution_tool=args.needs_execution_tool,
-                               check=args.validate, models=models).values())
+                               check=args.validate, models=models,
+                               native_loader=args.native_loader).values())
         if args.fmi3 and models is None:
             paths += build_fmi3(args.out / "fmi3", check=args.validate)
     except BuildError as error:
@@ -46,6 +47,9 @@ def _add_build_parser(subparsers: argparse._SubParsersAction) -> None:
                              "false; the FMU needs a Python runtime, not a tool; see docs/fmus.md)")
     parser.add_argument("--validate", action=argparse.BooleanOptionalAction, default=True,
                         help="validate each FMU with FMPy after building (default: on)")
+    parser.add_argument("--native-loader", action=argparse.BooleanOptionalAction, default=True,
+                        help="put the loader for native (C/C++) FMI hosts into each FMU's "
+                             "binary (needs a C compiler; default: on; see docs/native-hosts.md)")
     parser.add_argument("--fmi3", action=argparse.BooleanOptionalAction, default=True,
                         help="also build the FMI 3.0 FMUs (EhssPlant, EhssClosedLoop: model "
                              "exchange) into OUT/fmi3/ (default: on unless --model is given)")
@@ -82,8 +86,9 @@ def _user_errors() -> tuple:
     from .master import MasterError
     from .reproduce import ScenarioDirectoryError
     from .run import RunFailed
+    from .ssp import SspError
 
-    return (MasterError, RunFailed, ScenarioDirectoryError, OSError)
+    return (MasterError, RunFailed, ScenarioDirectoryError, SspError, OSError)
 
 
 def _report_error(command: str, error: BaseException, source: Optional[Path] = None) -> int:
@@ -115,9 +120,16 @@ def _run(args: argparse.Namespace) -> int:
 
     bars = _ProgressBars(not (args.quiet or args.json))
     try:
-        scenario = load_scenario(args.scenario)
-        out = args.out if args.out is not None else Path("out") / scenario.name
-        outputs = run_scenario(scenario, out, bars(scenario.name))
+        if args.scenario.suffix.lower() == ".ssp":
+            from .ssp import run_ssp
+
+            out = args.out if args.out is not None else Path("out") / args.scenario.stem
+            outputs = run_ssp(args.scenario, out, bars(args.scenario.stem))
+            scenario = outputs.scenario
+        else:
+            scenario = load_scenario(args.scenario)
+            out = args.out if args.out is not None else Path("out") / scenario.name
+            outputs = run_scenario(scenario, out, bars(scenario.name))
     except _user_errors() as error:
         return _report_error("run", error, args.scenario)
     if args.json:
@@ -137,7 +149,8 @@ def _add_run_parser(subparsers: argparse._SubParsersAction) -> None:
         "run", help="run one scenario (TOML)",
         description="Run one scenario: build missing or stale FMUs, co-simulate, write "
                     "results.csv, summary.json and figures.")
-    parser.add_argument("scenario", type=Path, help="scenario file (.toml)")
+    parser.add_argument("scenario", type=Path,
+                        help="scenario file (.toml) or SSP archive (.ssp, e.g. from export-ssp)")
     parser.add_argument("--out", type=Path, default=None,
                         help="output directory (default: out/<scenario name>/)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
@@ -192,9 +205,13 @@ def make_parser() -> argparse.ArgumentParser:
     _add_build_parser(subparsers)
     _add_run_parser(subparsers)
     _add_reproduce_parser(subparsers)
+    from .info import add_info_parser
+    from .ssp import add_export_ssp_parser
     from .sweep.cli import add_sweep_parser
 
     add_sweep_parser(subparsers)
+    add_export_ssp_parser(subparsers)
+    add_info_parser(subparsers)
     return parser
 
 

@@ -294,7 +294,8 @@ def validate(fmu: PathLike) -> List[str]:
 
 
 def build_fmu(model: Model, out_dir: PathLike, *, source_root: Optional[PathLike] = None,
-              needs_execution_tool: bool = False, check: bool = True) -> Path:
+              needs_execution_tool: bool = False, check: bool = True,
+              native_loader: bool = True, loader: Optional[bytes] = None) -> Path:
     """Build one FMU into ``out_dir`` (created if missing) and return its path.
 
     Args:
@@ -306,6 +307,10 @@ def build_fmu(model: Model, out_dir: PathLike, *, source_root: Optional[PathLike
             docs/fmus.md for why False is the default).
         check: run FMPy's validation on the result and raise :class:`BuildError` on any
             problem.
+        native_loader: put the native-host loader into the FMU's binary (see
+            docs/native-hosts.md) so that C/C++ hosts can load it; skipped with a
+            warning where no C compiler is available. The modelDescription is unchanged.
+        loader: the loader's bytes compiled already (to build it once for many FMUs).
     """
     hash_ = source_hash(source_root)
     epoch = _epoch()
@@ -321,6 +326,10 @@ def build_fmu(model: Model, out_dir: PathLike, *, source_root: Optional[PathLike
     out.mkdir(parents=True, exist_ok=True)
     path = fmu_path(out, model)
     _write_zip(path, files, epoch)
+    if native_loader:
+        from .native import install_native_loader_if_possible
+
+        install_native_loader_if_possible(path, loader=loader)
     if check:
         problems = validate(path)
         if problems:
@@ -330,11 +339,27 @@ def build_fmu(model: Model, out_dir: PathLike, *, source_root: Optional[PathLike
 
 def build_all(out_dir: PathLike, *, source_root: Optional[PathLike] = None,
               needs_execution_tool: bool = False, check: bool = True,
-              models: Optional[Iterable[Model]] = None) -> Dict[Model, Path]:
-    """Build every FMU (or ``models``) into ``out_dir``; returns model -> path."""
+              models: Optional[Iterable[Model]] = None,
+              native_loader: bool = True) -> Dict[Model, Path]:
+    """Build every FMU (or ``models``) into ``out_dir``; returns model -> path.
+
+    The native loader is compiled once for all of them (when a compiler is there).
+    """
+    loader = _compiled_loader() if native_loader else None
     return {m: build_fmu(m, out_dir, source_root=source_root,
-                         needs_execution_tool=needs_execution_tool, check=check)
+                         needs_execution_tool=needs_execution_tool, check=check,
+                         native_loader=native_loader, loader=loader)
             for m in (Model if models is None else models)}
+
+
+def _compiled_loader() -> Optional[bytes]:
+    """The native loader's bytes, or None where it cannot be built (each FMU then warns)."""
+    from .native import NativeLoaderError, compile_loader_bytes
+
+    try:
+        return compile_loader_bytes()
+    except NativeLoaderError:
+        return None
 
 
 def read_build_info(fmu: PathLike) -> Optional[BuildInfo]:
