@@ -513,6 +513,21 @@ NOMINAL_MODEL = 1
 closed-loop FMU computes it (it has no measured-acceleration option)."""
 
 
+def retarget(scenario, fmu_dir: Path, plant_fmu: Optional[Path] = None):
+    """``scenario`` with the project's FMI 2.0 FMUs taken from ``fmu_dir`` (by file name)
+    and, if given, ``plant_fmu`` as the plant."""
+    from .fmu.build import Model
+
+    ours = {m.filename for m in Model}
+    for comp in scenario.components:
+        if Path(comp.fmu_path).name in ours:
+            scenario = scenario.with_component(
+                comp.name, fmu=(Path(fmu_dir) / Path(comp.fmu_path).name).resolve())
+    if plant_fmu is not None:
+        scenario = scenario.with_component("plant", fmu=Path(plant_fmu).resolve())
+    return scenario
+
+
 def closed_loop_start_values(scenario, mass: float) -> Tuple[Dict[str, float], List[str]]:
     """EhssClosedLoop parameters equivalent to ``scenario`` (plant, controller, reference
     components) at load mass ``mass``, and the differences that cannot be mirrored."""
@@ -590,9 +605,8 @@ def closed_loop_study(settings: Settings, progress: Callable[[str], None] = lamb
     from .master import Algorithm
     from .scenario import load_scenario
 
-    base = load_scenario(_find(Path(settings.scenario)))
-    if settings.plant_fmu is not None:
-        base = base.with_component("plant", fmu=Path(settings.plant_fmu).resolve())
+    base = retarget(load_scenario(_find(Path(settings.scenario))), settings.fmu_dir,
+                    settings.plant_fmu)
     fmu3 = Path(settings.fmu_dir) / "fmi3" / "EhssClosedLoop.fmu"
     steps = tuple(sorted(settings.steps, reverse=True))
     finest = steps[-1]
@@ -672,7 +686,7 @@ def pid_reference(scenario, K_i: float, stop: float, step: float) -> Dict[str, n
 
     n = int(round(stop / step))
     times = np.arange(n + 1) * step
-    sol = solve_ivp(rhs, (0.0, stop), [0.0, 0.0, 0.0, 0.0, 0.0], method="DOP853", rtol=1e-12,
+    sol = solve_ivp(rhs, (0.0, max(stop, float(times[-1]))), [0.0, 0.0, 0.0, 0.0, 0.0], method="DOP853", rtol=1e-12,
                     atol=[1e-15, 1e-13, 1e-6, 1e-15, 1e-16], t_eval=times)
     if not sol.success:
         raise RuntimeError(f"pid_reference: {sol.message}")
@@ -685,9 +699,8 @@ def pid_pair(settings: Settings, progress: Callable[[str], None] = lambda s: Non
     from .master import Algorithm
     from .scenario import load_scenario
 
-    base = load_scenario(_find(Path(settings.pid_scenario)))
-    if settings.plant_fmu is not None:
-        base = base.with_component("plant", fmu=Path(settings.plant_fmu).resolve())
+    base = retarget(load_scenario(_find(Path(settings.pid_scenario))), settings.fmu_dir,
+                    settings.plant_fmu)
     scenario = base.with_component("controller", parameters={"K_i": settings.pid_K_i})
     steps = tuple(sorted(settings.pid_steps, reverse=True))
     ref = pid_reference(scenario, settings.pid_K_i, settings.stop, steps[-1])
