@@ -122,8 +122,8 @@ def full_settings(**changes) -> Settings:
 
 
 def quick_settings(**changes) -> Settings:
-    """The reduced CI form (``--quick``): one mass (250 kg), three steps, 0.3 s."""
-    base = Settings(plant_stop=0.3, masses=(250.0,), steps=(5e-4, 2.5e-4, 1.25e-4), stop=0.3,
+    """The reduced CI form (``--quick``): 20 and 250 kg, three steps, 0.3 s."""
+    base = Settings(plant_stop=0.3, masses=(20.0, 250.0), steps=(5e-4, 2.5e-4, 1.25e-4), stop=0.3,
                     pid_steps=(5e-4, 2.5e-4, 1.25e-4), quick=True)
     return replace(base, **changes)
 
@@ -336,21 +336,30 @@ def _find(path: Path) -> Path:
 
 
 def prepare_fmus(settings: Settings) -> List[Path]:
-    """Rebuild the project's FMUs that are missing or stale; returns every FMU to validate."""
+    """Rebuild the project's FMUs that are missing or stale; returns every FMU to validate.
+
+    A file that carries no ehss-fmi build record (a vendor's FMU put in place of ours,
+    under our file name) is never rebuilt or overwritten, as in ``ehss-fmi run``.
+    """
     fmu_dir = Path(settings.fmu_dir)
     if settings.build:
         from .fmu import build, build3
 
-        build.ensure_built(fmu_dir, check=False)
+        for model in build.Model:
+            path = build.fmu_path(fmu_dir, model)
+            if path.exists() and build.read_build_info(path) is None:
+                continue  # not ours
+            if build.is_stale(path):
+                build.build_fmu(model, fmu_dir, check=False)
         fmi3 = fmu_dir / "fmi3"
         current = build3.source_hash()
-        stale = []
         for identifier, _short in build3.MODELS:
             path = fmi3 / f"{identifier}.fmu"
-            if _fmi3_hash(path) != current:
-                stale.append(identifier)
-        for identifier in stale:
-            build3.build_fmu3(identifier, fmi3, check=False)
+            recorded = _fmi3_hash(path)
+            if path.exists() and recorded is None:
+                continue  # not ours
+            if recorded != current:
+                build3.build_fmu3(identifier, fmi3, check=False)
     paths = sorted(fmu_dir.glob("*.fmu")) + sorted((fmu_dir / "fmi3").glob("*.fmu"))
     if settings.plant_fmu is not None and Path(settings.plant_fmu).resolve() not in {
             p.resolve() for p in paths}:
@@ -1053,8 +1062,8 @@ def add_validate_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--out", type=Path, default=Path("out/validation"),
                         help="output directory (default: out/validation/)")
     parser.add_argument("--quick", action="store_true",
-                        help="reduced form for CI: one mass (250 kg), steps 5e-4..1.25e-4 s, "
-                             "0.3 s")
+                        help="reduced form for CI: 20 and 250 kg, steps 5e-4, 2.5e-4, 1.25e-4 s, "
+                             "0.3 s simulated")
     parser.add_argument("--quiet", action="store_true", help="no progress output")
     parser.add_argument("--fmus", type=Path, default=Path("fmus"),
                         help="FMU directory (FMI 2.0 FMUs, FMI 3.0 ones under fmi3/; "

@@ -39,7 +39,7 @@ def test_quick_validation_end_to_end(fmu_dir, tmp_path, capsys):
     assert "**PASSED** (4/4 checks)" in text
     for section in SECTIONS:
         assert section in text
-    assert "### SMC 250 kg" in text and "### PID 200 kg" in text
+    assert "### SMC 20 kg" in text and "### SMC 250 kg" in text and "### PID 200 kg" in text
     assert (out / "figures" / "convergence.png").stat().st_size > 10_000
     assert (out / "figures" / "plant.png").stat().st_size > 10_000
     # no temporary files left behind by the atomic writes
@@ -138,3 +138,19 @@ def test_failing_plant_run_is_a_failed_check_not_a_crash(fmu_dir, tmp_path, monk
     assert status == 1
     text = (tmp_path / "validation.md").read_text(encoding="utf-8")
     assert "FAIL: run failed" in text
+
+
+def test_fmus_without_our_build_record_are_never_rebuilt(fmu_dir, tmp_path):
+    # A vendor's plant under our file name: validated (and here failing), not overwritten.
+    fmus = tmp_path / "fmus"
+    shutil.copytree(fmu_dir, fmus)
+    vendor = fmus / "EhssPlant.fmu"
+    vendor.write_bytes(b"vendor bytes")
+    stale = fmus / "Reference.fmu"
+    stale.unlink()  # missing: rebuilt
+    paths = validation.prepare_fmus(validation.Settings(fmu_dir=fmus))
+    assert vendor.read_bytes() == b"vendor bytes"
+    assert stale.stat().st_size > 10_000
+    assert vendor in paths and stale in paths
+    problems = validation.validate_fmus([vendor])
+    assert not validation.evaluate_fmu_problems(problems).passed
