@@ -212,6 +212,9 @@ def make_parser() -> argparse.ArgumentParser:
     add_sweep_parser(subparsers)
     add_export_ssp_parser(subparsers)
     add_info_parser(subparsers)
+    from .validation import add_validate_parser
+
+    add_validate_parser(subparsers)
     return parser
 
 

@@ -40,14 +40,17 @@ def test_our_fmi2_plant(fmu_dir, capsys):
     from ehss_fmi.fmu.build import source_hash
 
     assert info["ehss_fmi"]["build"]["source_hash"] == source_hash()
+    from ehss_fmi.fmu.native import find_c_compiler
+
     py = info["ehss_fmi"]["python"]
-    assert py["native_loader"] is False  # the builder alone does not install it (yet)
+    # the builder installs the native-host loader wherever a C compiler is available
+    assert py["native_loader"] is (find_c_compiler() is not None)
     code, out, _ = _cli(["info", str(fmu)], capsys)
     assert code == 0
     assert "CoSimulation (modelIdentifier EhssPlant): needsExecutionTool=false" in out
     assert re.search(r"^  m +Real +\[kg\] +start=200.0  load mass m", out, re.M)
     assert f"source_hash: {source_hash()}" in out
-    assert "native loader: NOT installed" in out
+    assert ("native loader: NOT installed" in out) is (find_c_compiler() is None)
     code, out, _ = _cli(["info", "--json", str(fmu)], capsys)
     assert code == 0 and json.loads(out)["modelName"] == "EhssPlant"
 
