@@ -27,7 +27,8 @@ def _copy_sources(dest: Path) -> Path:
     shutil.copytree(SOURCE_ROOT / "physics", root / "physics",
                     ignore=shutil.ignore_patterns("__pycache__"))
     (root / "fmu").mkdir(parents=True)
-    shutil.copy2(SOURCE_ROOT / "fmu" / "facades.py", root / "fmu" / "facades.py")
+    for name in ("facades.py", "units.py"):
+        shutil.copy2(SOURCE_ROOT / "fmu" / name, root / "fmu" / name)
     return root
 
 

@@ -103,20 +103,38 @@ def default_source_root() -> Path:
     return Path(__file__).resolve().parents[1]
 
 
-def bundled_sources(source_root: Optional[PathLike] = None) -> List[Tuple[str, Path]]:
+FACADES = "fmu/facades.py"
+SHARED_FMU_MODULES = ("fmu/units.py",)
+"""Standard-library modules of ``fmu/`` bundled with every facade (FMI 2 and 3)."""
+
+
+def bundled_sources(source_root: Optional[PathLike] = None,
+                    facades: str = FACADES) -> List[Tuple[str, Path]]:
     """(path inside the core package, file) for every bundled source, sorted.
 
-    The physics package (every ``*.py`` below ``physics/``) and ``fmu/facades.py``.
+    The physics package (every ``*.py`` below ``physics/``), the shared FMU modules and
+    the facades module (``fmu/facades.py``; the FMI 3 builder passes ``fmu/facades3.py``).
     """
     root = Path(source_root) if source_root is not None else default_source_root()
     physics = root / "physics"
-    facades = root / "fmu" / "facades.py"
-    if not (physics / "__init__.py").is_file() or not facades.is_file():
-        raise BuildError(f"{root} does not hold physics/__init__.py and fmu/facades.py")
+    wanted = [facades, *SHARED_FMU_MODULES]
+    missing = [name for name in ["physics/__init__.py", *wanted] if not (root / name).is_file()]
+    if missing:
+        raise BuildError(f"{root} does not hold {', '.join(missing)}")
     files = [(p.relative_to(root).as_posix(), p) for p in physics.rglob("*.py")
              if "__pycache__" not in p.parts]
-    files.append(("fmu/facades.py", facades))
+    files += [(name, root / name) for name in wanted]
     return sorted(files)
+
+
+def hash_sources(tag: str, sources: List[Tuple[str, Path]], builder: Path) -> str:
+    """SHA-256 (hex) of a tag (bundle format, tool version), the sources and the builder."""
+    digest = hashlib.sha256()
+    digest.update(tag.encode() + b"\0")
+    for name, path in sources:
+        digest.update(name.encode() + b"\0" + path.read_bytes() + b"\0")
+    digest.update(b"builder\0" + builder.read_bytes())
+    return digest.hexdigest()
 
 
 def source_hash(source_root: Optional[PathLike] = None) -> str:
@@ -125,12 +143,8 @@ def source_hash(source_root: Optional[PathLike] = None) -> str:
     Any change to a file that ends up in an FMU, or to how the FMU is assembled, changes
     it; an FMU whose recorded hash differs is stale (:func:`is_stale`).
     """
-    digest = hashlib.sha256()
-    digest.update(f"ehss-fmi bundle {BUNDLE_FORMAT}; pythonfmu {pythonfmu.__version__}\0".encode())
-    for name, path in bundled_sources(source_root):
-        digest.update(name.encode() + b"\0" + path.read_bytes() + b"\0")
-    digest.update(b"builder\0" + Path(__file__).read_bytes())
-    return digest.hexdigest()
+    return hash_sources(f"ehss-fmi bundle {BUNDLE_FORMAT}; pythonfmu {pythonfmu.__version__}",
+                        bundled_sources(source_root), Path(__file__))
 
 
 def package_name(hash_: str) -> str:
@@ -216,8 +230,8 @@ def _binaries(model: Model) -> Dict[str, bytes]:
 
 
 @contextlib.contextmanager
-def _import_bundle(resources: Path, pkg: str) -> Iterator[object]:
-    """Import the bundled facades from ``resources`` and forget them afterwards."""
+def _import_bundle(resources: Path, pkg: str, facades: str = "facades") -> Iterator[object]:
+    """Import the bundled ``fmu.<facades>`` from ``resources`` and forget them afterwards."""
     ours = [k for k in sys.modules if k == pkg or k.startswith(pkg + ".")]
     saved = {k: sys.modules.pop(k) for k in ours}
     try:
@@ -226,7 +240,7 @@ def _import_bundle(resources: Path, pkg: str) -> Iterator[object]:
         module = importlib.util.module_from_spec(spec)
         sys.modules[pkg] = module
         spec.loader.exec_module(module)
-        yield importlib.import_module(f"{pkg}.fmu.facades")
+        yield importlib.import_module(f"{pkg}.fmu.{facades}")
     finally:
         for k in [k for k in sys.modules if k == pkg or k.startswith(pkg + ".")]:
             del sys.modules[k]

@@ -22,21 +22,19 @@ with the fixed zip timestamps of :mod:`.build`, byte-identical FMUs).
 from __future__ import annotations
 
 import ast
-import contextlib
 import hashlib
-import importlib
-import importlib.util
 import json
 import sys
 import tempfile
 import uuid
 from pathlib import Path
-from typing import Dict, Iterator, List, Optional, Tuple
+from typing import Dict, List, Optional, Tuple
 
 import pythonfmu3
 
 from .. import __version__
-from .build import BuildError, PathLike, _epoch, _serialize, _write_zip, package_name, validate
+from . import build as _build
+from .build import BuildError, PathLike, _epoch, _import_bundle, _serialize, _write_zip, package_name, validate
 
 BUNDLE_FORMAT = 1
 """Version of the FMI 3 bundle layout; part of the source hash."""
@@ -60,26 +58,13 @@ def default_source_root() -> Path:
 
 def bundled_sources(source_root: Optional[PathLike] = None) -> List[Tuple[str, Path]]:
     """(path inside the core package, file) for every bundled source, sorted."""
-    root = Path(source_root) if source_root is not None else default_source_root()
-    physics = root / "physics"
-    facades = root / FACADES
-    if not (physics / "__init__.py").is_file() or not facades.is_file():
-        raise BuildError(f"{root} does not hold physics/__init__.py and {FACADES}")
-    files = [(p.relative_to(root).as_posix(), p) for p in physics.rglob("*.py")
-             if "__pycache__" not in p.parts]
-    files.append((FACADES, facades))
-    return sorted(files)
+    return _build.bundled_sources(source_root, FACADES)
 
 
 def source_hash(source_root: Optional[PathLike] = None) -> str:
     """SHA-256 (hex) of the bundled sources, this builder and the pythonfmu3 version."""
-    digest = hashlib.sha256()
-    digest.update(f"ehss-fmi fmi3 bundle {BUNDLE_FORMAT}; pythonfmu3 "
-                  f"{pythonfmu3.__version__}\0".encode())
-    for name, path in bundled_sources(source_root):
-        digest.update(name.encode() + b"\0" + path.read_bytes() + b"\0")
-    digest.update(b"builder\0" + Path(__file__).read_bytes())
-    return digest.hexdigest()
+    return _build.hash_sources(f"ehss-fmi fmi3 bundle {BUNDLE_FORMAT}; pythonfmu3 {pythonfmu3.__version__}",
+                               bundled_sources(source_root), Path(__file__))
 
 
 def script_module_name(short: str, hash_: str) -> str:
@@ -127,24 +112,6 @@ def _binaries(identifier: str) -> Dict[str, bytes]:
     return out
 
 
-@contextlib.contextmanager
-def _import_bundle(resources: Path, pkg: str) -> Iterator[object]:
-    """Import the bundled facades3 from ``resources`` and forget them afterwards."""
-    ours = [k for k in sys.modules if k == pkg or k.startswith(pkg + ".")]
-    saved = {k: sys.modules.pop(k) for k in ours}
-    try:
-        spec = importlib.util.spec_from_file_location(
-            pkg, resources / pkg / "__init__.py", submodule_search_locations=[str(resources / pkg)])
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[pkg] = module
-        spec.loader.exec_module(module)
-        yield importlib.import_module(f"{pkg}.fmu.facades3")
-    finally:
-        for k in [k for k in sys.modules if k == pkg or k.startswith(pkg + ".")]:
-            del sys.modules[k]
-        sys.modules.update(saved)
-
-
 def _model_description(identifier: str, bundle: Dict[str, bytes], pkg: str,
                        hash_: str) -> bytes:
     with tempfile.TemporaryDirectory(prefix="ehss_bundle3_") as tmp:
@@ -156,7 +123,7 @@ def _model_description(identifier: str, bundle: Dict[str, bytes], pkg: str,
         dont_write = sys.dont_write_bytecode
         sys.dont_write_bytecode = True
         try:
-            with _import_bundle(resources, pkg) as facades:
+            with _import_bundle(resources, pkg, "facades3") as facades:
                 model = getattr(facades, identifier)(
                     instance_name="modelDescription", resources=str(resources))
                 model.generation_tool = (f"ehss-fmi {__version__} with pythonfmu3 "

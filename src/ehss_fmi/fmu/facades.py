@@ -58,34 +58,8 @@ TIME_EPSILON = 1e-9
 # Units: name -> SI base-unit exponents (kg, m, s, A), or None when an exponent would
 # be fractional (FMI 2.0 BaseUnit exponents are integers).
 
-UNITS: Dict[str, Optional[Dict[str, int]]] = {
-    "m": {"m": 1},
-    "m/s": {"m": 1, "s": -1},
-    "m/s2": {"m": 1, "s": -2},
-    "m/s3": {"m": 1, "s": -3},
-    "s": {"s": 1},
-    "1/s": {"s": -1},
-    "Hz": {"s": -1},
-    "rad": {"rad": 1},
-    "kg": {"kg": 1},
-    "N": {"kg": 1, "m": 1, "s": -2},
-    "Pa": {"kg": 1, "m": -1, "s": -2},
-    "A": {"A": 1},
-    "m2": {"m": 2},
-    "m3": {"m": 3},
-    "m3/s": {"m": 3, "s": -1},
-    "N.s/m": {"kg": 1, "s": -1},
-    "N/m": {"kg": 1, "s": -2},
-    "m5/(N.s)": {"kg": -1, "m": 4, "s": 1},
-    "m/A": {"m": 1, "A": -1},
-    "s2/m": {"m": -1, "s": 2},
-    "A/m": {"A": 1, "m": -1},
-    "A/(m.s)": {"A": 1, "m": -1, "s": -1},
-    "A.s/m": {"A": 1, "m": -1, "s": 1},
-    "A.sqrt(Pa)": None,  # A*kg^0.5*m^-0.5*s^-1
-    "m2.sqrt(m/kg)": None,  # kg^-0.5*m^2.5
-}
-_BASE_UNIT_ORDER = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
+from .units import BASE_UNIT_ORDER as _BASE_UNIT_ORDER  # noqa: E402
+from .units import UNITS  # noqa: E402
 
 
 # --------------------------------------------------------------------------------------
@@ -861,7 +835,7 @@ N_BREAKPOINTS = 8
 
 _BREAK_TIMES = (0.0, 0.4, 0.8, 1.2, 1.6, 2.0, 2.4, 2.8)
 _BREAK_VALUES = (1e-3, 2e-3, 0.5e-3, 1.5e-3, 0.0, 1e-3, -1e-3, 0.0)
-_PROFILE_TEXT = ", ".join(f"{p.value} = {p.name}" for p in _reference.Profile)
+_PROFILE_TEXT = _reference.PROFILE_TEXT
 _REFERENCE_PARAMETERS = (
     ("profile", "amplitude", "offset", "step_time", "duration", "frequency", "phase",
      "transition", "n_breakpoints")
@@ -914,37 +888,10 @@ class Reference(EhssSlave):
         self._profile: Any = None
 
     def _build(self) -> Any:
-        v = self._values
-        profile = v["profile"]
-        try:
-            kind = _reference.Profile(profile)
-        except ValueError:
-            raise ParameterError("profile", profile, f"must be one of {_PROFILE_TEXT}") from None
-        if kind == _reference.Profile.STEP:
-            return _reference.Step(v["amplitude"], v["step_time"], v["offset"])
-        if kind == _reference.Profile.SMOOTH_STEP:
-            if not v["duration"] > 0.0:
-                raise ParameterError("duration", v["duration"], "must be > 0 for SMOOTH_STEP")
-            return _reference.SmoothStep(v["amplitude"], v["step_time"], v["duration"], v["offset"])
-        if kind == _reference.Profile.SINE:
-            return _reference.Sine(v["amplitude"], v["frequency"], v["phase"], v["offset"])
-        n = v["n_breakpoints"]
-        if not 1 <= n <= N_BREAKPOINTS:
-            raise ParameterError("n_breakpoints", n, f"must be in 1..{N_BREAKPOINTS}")
-        times = [v[f"t_{i}"] for i in range(1, n + 1)]
-        for i in range(1, n):
-            if not times[i] > times[i - 1]:
-                raise ParameterError(f"t_{i + 1}", times[i], f"must be > t_{i} = {times[i - 1]!r}")
-        values = [v[f"x_{i}"] for i in range(1, n + 1)]
-        return _reference.PiecewiseConstant(times, values, v["offset"], v["transition"])
+        return _reference.profile_from_parameters(self._values, N_BREAKPOINTS)
 
     def _initialize(self) -> None:
-        try:
-            self._profile = self._build()
-        except ValueError as error:
-            if isinstance(error, ParameterError):
-                raise
-            raise ParameterError("profile", self._values["profile"], str(error)) from None
+        self._profile = self._build()  # ParameterError names the parameter at fault
 
     def _compute_outputs(self) -> Dict[str, float]:
         profile = self._profile if self._initialized else self._build()

@@ -12,7 +12,9 @@ from __future__ import annotations
 import bisect
 import math
 from enum import IntEnum
-from typing import NamedTuple, Sequence
+from typing import Any, Mapping, NamedTuple, Sequence, Union
+
+from .parameters import ParameterError
 
 
 class ReferenceSample(NamedTuple):
@@ -141,3 +143,46 @@ class Sine:
         arg = w * t + self.phase
         sin, cos = math.sin(arg), math.cos(arg)
         return ReferenceSample(self.offset + A * sin, A * w * cos, -A * w * w * sin, -A * w**3 * cos)
+
+
+Reference = Union[PiecewiseConstant, Sine]
+"""Any reference signal: an object with ``sample(t) -> ReferenceSample``."""
+
+PROFILE_TEXT = ", ".join(f"{p.value} = {p.name}" for p in Profile)
+
+
+def profile_from_parameters(v: Mapping[str, Any], max_breakpoints: int) -> Reference:
+    """The reference described by the Reference FMUs' parameters.
+
+    Keys: ``profile`` (a :class:`Profile` value), ``amplitude`` (m), ``offset`` (m),
+    ``step_time`` (s), ``duration`` (s), ``frequency`` (Hz), ``phase`` (rad),
+    ``transition`` (s), ``n_breakpoints`` and ``t_1..``/``x_1..`` (s, m). Raises
+    :class:`ParameterError` naming the parameter at fault.
+    """
+    profile = v["profile"]
+    try:
+        kind = Profile(profile)
+    except ValueError:
+        raise ParameterError("profile", profile, f"must be one of {PROFILE_TEXT}") from None
+    try:
+        if kind == Profile.STEP:
+            return Step(v["amplitude"], v["step_time"], v["offset"])
+        if kind == Profile.SMOOTH_STEP:
+            if not v["duration"] > 0.0:
+                raise ParameterError("duration", v["duration"], "must be > 0 for SMOOTH_STEP")
+            return SmoothStep(v["amplitude"], v["step_time"], v["duration"], v["offset"])
+        if kind == Profile.SINE:
+            return Sine(v["amplitude"], v["frequency"], v["phase"], v["offset"])
+        n = v["n_breakpoints"]
+        if not 1 <= n <= max_breakpoints:
+            raise ParameterError("n_breakpoints", n, f"must be in 1..{max_breakpoints}")
+        times = [v[f"t_{i}"] for i in range(1, n + 1)]
+        for i in range(1, n):
+            if not times[i] > times[i - 1]:
+                raise ParameterError(f"t_{i + 1}", times[i], f"must be > t_{i} = {times[i - 1]!r}")
+        values = [v[f"x_{i}"] for i in range(1, n + 1)]
+        return PiecewiseConstant(times, values, v["offset"], v["transition"])
+    except ParameterError:
+        raise
+    except ValueError as error:
+        raise ParameterError("profile", profile, str(error)) from None
