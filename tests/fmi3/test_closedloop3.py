@@ -119,3 +119,22 @@ def test_bad_parameter_gives_error_status_naming_it(closed_loop_fmu, name, value
                      start_values=start, logger=logger)
     assert info.value.status >= 3
     assert any(text in m for s, m in messages if s == 3), messages
+
+
+def test_measured_acceleration_makes_the_response_independent_of_the_mass(closed_loop_fmu):
+    """acceleration_source = 0 (as the paper scenarios): s is exactly eq. 8 and the
+    sliding dynamics (eq. 17) do not depend on m, so 75 kg and 200 kg responses differ
+    only in the short reaching phase (measured 2.8 um); with the nominal-model
+    acceleration the sliding surface scales with m/m_n (measured 109 um)."""
+    import fmpy
+
+    def x(mass: float, source: int) -> np.ndarray:
+        return fmpy.simulate_fmu(str(closed_loop_fmu), fmi_type="ModelExchange", solver="CVode",
+                                 relative_tolerance=1e-10, stop_time=1.5, output_interval=1e-3,
+                                 start_values={"m": mass, "acceleration_source": source},
+                                 output=["x"])["x"]
+
+    measured = np.max(np.abs(x(75.0, 0) - x(200.0, 0)))
+    nominal = np.max(np.abs(x(75.0, 1) - x(200.0, 1)))
+    assert measured < 1e-5          # < 1 % of the 1 mm step
+    assert nominal > 5e-5           # > 5 % of the step: the option changes the system

@@ -60,7 +60,8 @@ from pythonfmu3.enums import Fmi3Causality, Fmi3Initial, Fmi3Variability
 from ..physics import plant as _plant
 from ..physics import reference as _reference
 from ..physics import smc as _smc
-from ..physics.parameters import ParameterError, PlantParameters, SmcParameters, Smoothing
+from ..physics.parameters import (AccelerationSource, ParameterError, PlantParameters,
+                                  SmcParameters, Smoothing)
 
 # --------------------------------------------------------------------------------------
 # Units: name -> SI base-unit exponents, or None where an exponent would be fractional
@@ -623,6 +624,7 @@ _BREAK_VALUES = (1e-3, 2e-3, 0.5e-3, 1.5e-3, 0.0, 1e-3, -1e-3, 0.0)
 _PROFILE_TEXT = _reference.PROFILE_TEXT
 _SMOOTHING_TEXT = ", ".join(f"{s.value} = {s.name}" for s in Smoothing)
 _SMC_DEFAULTS = SmcParameters()
+_ACCELERATION_TEXT = ", ".join(f"{s.value} = {s.name}" for s in AccelerationSource)
 
 
 def build_reference(v: Dict[str, Any]) -> Any:
@@ -652,7 +654,7 @@ class EhssClosedLoop(_Model):
         _output("x_v", "m", "servo-valve spool displacement x_v (eq. 4, or K_v*u if tau_v = 0)"),
         _output("u", "A", "valve current u (eq. 7), limited to u_max if u_max > 0"),
         _output("u_o", "A.sqrt(Pa)", "new control u_o = -Gamma_n - smoothed mu*sgn(s) (eq. 15)"),
-        _output("s", "m/s2", "switching function s (eq. 8), with the nominal mass m_n"),
+        _output("s", "m/s2", "switching function s (eq. 8), acceleration per acceleration_source"),
         _output("e", "m", "position error e = x1 = x - x_d"),
         _output("e_dot", "m/s", "velocity error x2 = v - dx_d/dt"),
         _output("x_ref", "m", "desired position x_d(t)"),
@@ -676,6 +678,11 @@ class EhssClosedLoop(_Model):
                "gain k of the smoothing (boundary layer 1/k for saturation) (> 0)", min=0.0),
         _param("u_max", _SMC_DEFAULTS.u_max, "A", "current limit |u| <= u_max; 0: no limit",
                min=0.0),
+        _param("acceleration_source", int(AccelerationSource.NOMINAL_MODEL), None,
+               f"where s takes d2x/dt2 from: {_ACCELERATION_TEXT} (0: the plant's acceleration, "
+               "as a measured one; 1: eq. 1 at the nominal mass m_n), as in SmcController",
+               min=min(int(s) for s in AccelerationSource),
+               max=max(int(s) for s in AccelerationSource), integer=True),
         _param("profile", int(_reference.Profile.STEP), None,
                f"reference profile: {_PROFILE_TEXT}",
                min=min(int(p) for p in _reference.Profile),
@@ -706,6 +713,7 @@ class EhssClosedLoop(_Model):
         super().__init__(**kwargs)
         self._p = _PLANT_DEFAULTS
         self._c = _SMC_DEFAULTS
+        self._measured_acceleration = False
         self._reference: Any = None
         self._event_times: Tuple[float, ...] = ()
         self._latched_time: Optional[float] = None
@@ -723,6 +731,12 @@ class EhssClosedLoop(_Model):
             m_max=v["m_max"], mu_0=v["mu_0"], smoothing=smoothing,
             smoothing_gain=v["smoothing_gain"], u_max=v["u_max"], nominal=self._p,
         ).validate()
+        try:
+            source = AccelerationSource(v["acceleration_source"])
+        except ValueError:
+            raise ParameterError("acceleration_source", v["acceleration_source"],
+                                 f"must be one of {_ACCELERATION_TEXT}") from None
+        self._measured_acceleration = source == AccelerationSource.MEASURED
         self._reference = build_reference(v)
         jumps = (isinstance(self._reference, _reference.PiecewiseConstant)
                  and self._reference.transition == 0.0)
@@ -749,7 +763,9 @@ class EhssClosedLoop(_Model):
         p, F_ext = self._p, self._values["F_ext"]
         state = _plant.PlantState(*self._state)
         ref = self._reference_sample()
-        ctl = _smc.control(self._c, state.x, state.v, state.P_L, ref)
+        # The acceleration (eq. 1) does not depend on u: "measuring" it is explicit.
+        a = _plant.outputs(p, state, 0.0, F_ext).a if self._measured_acceleration else None
+        ctl = _smc.control(self._c, state.x, state.v, state.P_L, ref, a)
         d = _plant.derivatives(p, state, ctl.u, F_ext)
         out = _plant.outputs(p, state, ctl.u, F_ext)._asdict()
         out.update({f"der({n})": value for n, value in zip(STATE_NAMES, d)})
