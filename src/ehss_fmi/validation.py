@@ -560,9 +560,11 @@ def closed_loop_start_values(scenario, mass: float) -> Tuple[Dict[str, float], L
     source = controller.get("acceleration_source", 0)
     if source != NOMINAL_MODEL:
         notes.append("the scenario's SmcController takes d2x/dt2 in s from the plant's measured "
-                     "acceleration (acceleration_source = 0); EhssClosedLoop has no such option "
-                     "(eq. 1 at m_n), so the comparison sets acceleration_source = 1 on the "
-                     "co-simulation side")
+                     "acceleration (acceleration_source = 0); the convergence study runs both "
+                     "sides with acceleration_source = 1 (eq. 1 at m_n), whose sampled loop is "
+                     "in its asymptotic range from 5e-4 s at every mass; the shipped "
+                     "configuration is compared with EhssClosedLoop(acceleration_source = 0) "
+                     "at the finest step below")
     for name in sorted(set(controller) - set(CLOSED_LOOP_CONTROLLER) - set(NOMINAL_NAMES)
                        - {"acceleration_source"}):
         notes.append(f"controller parameter {name} has no EhssClosedLoop counterpart")
@@ -655,11 +657,15 @@ def closed_loop_study(settings: Settings, progress: Callable[[str], None] = lamb
         series.append(sj)
         pairs.append(AlgorithmPair(f"SMC {mass:g} kg", sj, sg, diff, stateless=True))
         if settings.shipped_config:
+            # the shipped configuration against EhssClosedLoop configured the same way
+            source = base.component("controller").parameters.get("acceleration_source", NOMINAL_MODEL)
+            shipped_ref = run_me(fmu3, settings.stop, finest, settings.rtol,
+                                 dict(values, acceleration_source=source), None, ("x", "u", "s"))
             shipped_sc = base.with_component("plant", parameters={"m": mass})
             res, _ = run_cosim(shipped_sc, finest, settings.stop, Algorithm.JACOBI, variables)
-            idx = _subsample(ref["time"], finest, finest, len(res))
-            shipped[mass] = (finest, _max_abs(res["plant.x"], ref["x"][idx]),
-                             _max_abs(res["controller.u"], ref["u"][idx]))
+            idx = _subsample(shipped_ref["time"], finest, finest, len(res))
+            shipped[mass] = (finest, _max_abs(res["plant.x"], shipped_ref["x"][idx]),
+                             _max_abs(res["controller.u"], shipped_ref["u"][idx]))
             progress(f"closed loop {mass:g} kg: shipped configuration")
     if settings.pid_scenario is not None:
         pairs.append(pid_pair(settings, progress))
@@ -929,9 +935,9 @@ def render_report(report: Report, fmu_problems: Mapping[str, Sequence[str]],
             lines += series_table(series)
         if loop.shipped:
             lines += ["", "### The scenario as shipped (measured acceleration in s)", "",
-                      "Same runs with the SmcController's default acceleration_source = 0 "
-                      "(s uses the plant's measured acceleration, i.e. the true mass) against "
-                      "the same CVode reference (eq. 1 at m_n):", ""]
+                      "The scenario's own acceleration_source (0: s uses the plant's measured "
+                      "acceleration) against EhssClosedLoop with the same acceleration_source, "
+                      "at the finest step:", ""]
             lines += _table(["m (kg)", "step (s)", "max \\|Δx\\| (m)", "max \\|Δu\\| (A)"],
                             [[f"{m:g}", f"{v[0]:g}", _g(v[1]), _g(v[2])]
                              for m, v in loop.shipped.items()])
