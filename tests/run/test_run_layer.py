@@ -77,3 +77,33 @@ def test_vendor_fmu_with_a_project_name_is_never_rebuilt(project_fmus, tmp_path)
     assert (fmus / "EhssPlant.fmu").read_bytes() == vendor_bytes
     (fmus / "Reference.fmu").unlink()
     assert prepare_fmus(scenario) == [fmus / "Reference.fmu"]
+
+
+def test_fmi3_plant_swapped_in_by_editing_the_scenario_only(project_fmus, tmp_path):
+    """scenarios/paper_step_200kg_fmi3_plant.toml differs from the FMI 2.0 scenario only in
+    the plant's fmu path; both plants integrate with the same PlantIntegrator, so the
+    results agree to the integrator's round-off (measured: identical)."""
+    fmi2 = load_scenario(scenario_copy(tmp_path, "paper_step_200kg", project_fmus, short))
+    fmi3 = load_scenario(scenario_copy(tmp_path, "paper_step_200kg_fmi3_plant", project_fmus, short))
+    assert str(fmi3.component("plant").fmu_path).endswith("fmi3/EhssPlant.fmu")
+    a = run_scenario(fmi2, None, build=False).result
+    b = run_scenario(fmi3, None, build=False).result
+    assert np.array_equal(a["time"], b["time"])
+    for name in ("plant.x", "plant.P_L", "controller.u"):
+        scale = np.max(np.abs(a[name]))
+        assert np.max(np.abs(a[name] - b[name])) <= 1e-12 * scale, name
+
+
+def test_result_works_with_fmpy_plot_result(project_fmus, tmp_path):
+    """fmpy.util.plot_result draws with create_plotly_figure; our structured result
+    (``time`` first, ``component.variable`` columns) goes in unchanged. (plot_result
+    itself then shows the figure or writes an image, which needs a browser here.)"""
+    pytest.importorskip("plotly", reason="plotly (test extra) draws fmpy's result plots")
+    from fmpy.util import create_plotly_figure
+
+    scenario = load_scenario(scenario_copy(tmp_path, "paper_step_200kg", project_fmus, short))
+    result = run_scenario(scenario, None, build=False).result
+    figure = create_plotly_figure(result, names=["plant.x", "controller.u"])
+    assert [trace.name for trace in figure.data] == ["plant.x", "controller.u"]
+    assert np.array_equal(np.asarray(figure.data[0].x), result["time"])
+    assert np.array_equal(np.asarray(figure.data[0].y), result["plant.x"])
