@@ -228,6 +228,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     logging.basicConfig(level=logging.ERROR if quiet else logging.WARNING,
                         format="ehss-fmi: %(levelname)s: %(message)s", stream=sys.stderr)
     logging.getLogger("ehss_fmi.master.fmi").addFilter(_DropFmuErrors())
+    logging.getLogger("distributed").setLevel(logging.WARNING)  # Dask's cluster chatter
     handler = getattr(args, "handler", None)
     if handler is None:
         parser.print_help()

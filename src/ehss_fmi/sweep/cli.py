@@ -22,8 +22,8 @@ from pathlib import Path
 
 from .errors import SweepError
 
-DEFAULT_OUT = Path("results") / "sweeps"
-"""Default parent of a sweep's output directory (``results/sweeps/<sweep name>``)."""
+DEFAULT_OUT = Path("out") / "sweeps"
+"""Default parent of a sweep's output directory (``out/sweeps/<sweep name>``)."""
 
 EXIT_OK = 0
 EXIT_ERROR = 1
