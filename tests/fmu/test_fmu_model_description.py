@@ -25,7 +25,7 @@ EXPECTED_OUTPUT_DEPENDENCIES = {
                 "e": {"x", "x_ref"}, "e_dot": {"v", "v_ref"},
                 "mu": {"x", "v", "P_L", "v_ref", "a_ref", "j_ref"},
                 "gamma_n": {"x", "v", "P_L", "v_ref", "a_ref", "j_ref"}},
-    Model.PID: {"u": {"x", "x_ref", "v", "v_ref"}},
+    Model.PID: {"u": {"x", "x_ref", "v", "v_ref"}, "e": {"x", "x_ref"}, "e_dot": {"v", "v_ref"}},
     Model.REFERENCE: {"x_ref": set(), "v_ref": set(), "a_ref": set(), "j_ref": set()},
 }
 

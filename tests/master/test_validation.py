@@ -101,9 +101,13 @@ def test_unit_conversion_makes_a_unit_mismatch_acceptable(fmus):
 def test_unconnected_inputs_are_listed_with_their_start_values(fmus):
     system = System([Component("integ", fmus["MockIntegrator"]), Component("gain", fmus["MockGain"])],
                     [Connection("integ.x", "gain.u")])
-    assert [str(u) for u in system.unconnected_inputs()] == ["integ.u (keeps start value 0)"]
+    assert [str(u) for u in system.unconnected_inputs()] == ["integ.u (keeps value 0)"]
     report = system.validate()
     assert [w.path for w in report.warnings] == ["components.integ.inputs.u"]
+    # an input the scenario sets as a constant keeps that value, and the warning says so
+    constant = System([Component("integ", fmus["MockIntegrator"], {"u": 2.5}), Component("gain", fmus["MockGain"])],
+                      [Connection("integ.x", "gain.u")])
+    assert [str(u) for u in constant.unconnected_inputs()] == ["integ.u (keeps value 2.5)"]
 
 
 def test_connect_checks_one_source_per_target_immediately(fmus):

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import ROOT, run_cli, scenario_copy
+from run_helpers import ROOT, run_cli, scenario_copy
 
 MOCKBUILD = ROOT / "tests" / "master" / "mockbuild.py"
 

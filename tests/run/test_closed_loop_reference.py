@@ -21,7 +21,7 @@ from ehss_fmi.physics.reference import Step
 from ehss_fmi.run import run_scenario
 from ehss_fmi.scenario import load_scenario
 
-from conftest import scenario_copy
+from run_helpers import scenario_copy
 
 STOP = 0.5
 """The transient and the sliding phase (x within 1 % from 0.29 s); keeps the test short."""

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 
-from conftest import ROOT
+from run_helpers import ROOT
 
 
 def test_swap_controller_example(tmp_path):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import shutil
 
-from conftest import ROOT, run_cli
+from run_helpers import ROOT, run_cli
 
 CLAIMS = {"200 kg.reaching", "200 kg.error", "200 kg.position", "200 kg.pressure",
           "200 kg.smooth_current", "75 kg.reaching", "75 kg.position", "robustness.mass",

@@ -12,7 +12,7 @@ from ehss_fmi.physics.plant import valve_flow
 from ehss_fmi.run import prepare_fmus, run_scenario
 from ehss_fmi.scenario import load_scenario
 
-from conftest import scenario_copy, run_cli
+from run_helpers import scenario_copy, run_cli
 
 
 def short(text: str) -> str:

@@ -786,6 +786,10 @@ class PidController(EhssSlave):
         _input("v_ref", "m/s", "desired velocity dx_d/dt (used if K_d > 0)"),
         _output("u", "A", "valve current u", _PID_INPUTS,
                 _PID_INPUTS + ("K_p", "K_i", "K_d", "u_max")),
+        _output("e", "m", "position error e = x1 = x - x_d (as the SMC's e)", ("x", "x_ref"),
+                ("x", "x_ref")),
+        _output("e_dot", "m/s", "velocity error x2 = v - dx_d/dt (as the SMC's e_dot)",
+                ("v", "v_ref"), ("v", "v_ref")),
         _param("K_p", _PID_DEFAULTS.K_p, "A/m", "proportional gain (>= 0)", min=0.0),
         _param("K_i", _PID_DEFAULTS.K_i, "A/(m.s)", "integral gain (>= 0)", min=0.0),
         _param("K_d", _PID_DEFAULTS.K_d, "A.s/m", "derivative gain on v_ref - v (>= 0)", min=0.0),
@@ -814,7 +818,8 @@ class PidController(EhssSlave):
     def _compute_outputs(self) -> Dict[str, float]:
         controller = self._pid if self._initialized else _pid.PidController(self._parameters())
         x, x_ref, v, v_ref = self._inputs()
-        return {"u": controller.output(x, x_ref, v, v_ref)}
+        e, e_dot = controller.tracking_errors(x, x_ref, v, v_ref)
+        return {"u": controller.output(x, x_ref, v, v_ref), "e": e, "e_dot": e_dot}
 
     def _advance(self, h: float) -> None:
         x, x_ref, v, v_ref = self._inputs()

@@ -115,13 +115,14 @@ class Component:
 
 @dataclass(frozen=True)
 class UnconnectedInput:
-    """An input no connection drives; it keeps ``start`` (text from the XML, or None)."""
+    """An input no connection drives; it keeps ``start`` (text: the scenario's value for it,
+    else the start value from the XML; None if neither)."""
 
     variable: VariableRef
     start: str | None
 
     def __str__(self) -> str:
-        return f"{self.variable} (keeps start value {self.start})"
+        return f"{self.variable} (keeps value {self.start})"
 
 
 @dataclass(frozen=True)
@@ -202,17 +203,20 @@ class System:
 
     # -- checks
     def unconnected_inputs(self) -> list[UnconnectedInput]:
-        """Inputs that no connection drives, with the start value they keep."""
+        """Inputs that no connection drives, with the value they keep: the component's
+        parameter value when the scenario sets the input as a constant, else the FMU's start."""
         driven = {c.target for c in self._connections}
         result = []
         for comp in self._components.values():
             desc = self._describe(comp)
             if isinstance(desc, FmuLoadError):
                 continue
+            given = comp.parameters or {}
             for var in desc.inputs():
                 ref = VariableRef(comp.name, var.name)
                 if ref not in driven:
-                    result.append(UnconnectedInput(ref, var.start))
+                    value = repr(given[var.name]) if var.name in given else var.start
+                    result.append(UnconnectedInput(ref, value))
         return result
 
     def problems(self) -> tuple[list[Problem], list[Problem]]:
@@ -227,7 +231,8 @@ class System:
                 errors.append(Problem(f"connections[{i}].target", f"{conn.target} is already driven by connections[{seen[conn.target]}]"))
             else:
                 seen[conn.target] = i
-        warnings = [Problem(f"components.{u.variable.component}.inputs.{u.variable.name}", f"unconnected input keeps its start value {u.start}") for u in self.unconnected_inputs()]
+        warnings = [Problem(f"components.{u.variable.component}.inputs.{u.variable.name}",
+                            f"unconnected input keeps the value {u.start}") for u in self.unconnected_inputs()]
         return errors, warnings
 
     def validate(self) -> ValidationReport:

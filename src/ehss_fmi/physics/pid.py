@@ -40,6 +40,12 @@ class PidController:
         c = self.c
         return c.K_p * (x_ref - x) + c.K_i * self.integral + c.K_d * (v_ref - v)
 
+    @staticmethod
+    def tracking_errors(x: float, x_ref: float, v: float = 0.0, v_ref: float = 0.0) -> tuple[float, float]:
+        """(x - x_ref, v - v_ref): the error states x1, x2 of eq. 6, in m and m/s, so that a
+        PID run records the same e and e_dot as an SMC run (note: the PID acts on -x1)."""
+        return x - x_ref, v - v_ref
+
     def output(self, x: float, x_ref: float, v: float = 0.0, v_ref: float = 0.0) -> float:
         """Valve current u (A) for position x (m), reference x_ref (m), velocities (m/s)."""
         u = self._unclamped(x, x_ref, v, v_ref)
