@@ -27,8 +27,10 @@ def _copy_sources(dest: Path) -> Path:
     shutil.copytree(SOURCE_ROOT / "physics", root / "physics",
                     ignore=shutil.ignore_patterns("__pycache__"))
     (root / "fmu").mkdir(parents=True)
-    for name in ("facades.py", "units.py"):
-        shutil.copy2(SOURCE_ROOT / "fmu" / name, root / "fmu" / name)
+    from ehss_fmi.fmu.build import FACADES, SHARED_FMU_MODULES
+
+    for name in (FACADES, *SHARED_FMU_MODULES):
+        shutil.copy2(SOURCE_ROOT / name, root / name)
     return root
 
 

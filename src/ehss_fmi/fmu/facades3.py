@@ -57,6 +57,7 @@ from pythonfmu3 import (
 from pythonfmu3.default_experiment import DefaultExperiment
 from pythonfmu3.enums import Fmi3Causality, Fmi3Initial, Fmi3Variability
 
+from . import interface as _interface
 from ..physics import plant as _plant
 from ..physics import reference as _reference
 from ..physics import smc as _smc
@@ -137,30 +138,17 @@ _STATE_VARS = (
 )
 
 _PLANT_DEFAULTS = PlantParameters()
-_PLANT_PARAMETER_TEXT = {
-    "m": ("kg", "load mass m (the paper uses 20-250 kg)"),
-    "b": ("N.s/m", "viscous damping coefficient b (Table 1)"),
-    "Omega": ("m2", "ram area of the cylinder Omega (Table 1)"),
-    "V_t": ("m3", "total volume of cylinder and hoses V_t (Table 1)"),
-    "C_tm": ("m5/(N.s)", "total internal leakage coefficient C_tm (Table 1)"),
-    "k": ("N/m", "spring stiffness k (Table 1)"),
-    "beta_e": ("Pa", "effective bulk modulus beta_e (Table 1)"),
-    "Cd_w_sqrt_rho": ("m2.sqrt(m/kg)", "valve coefficient C_d*w/sqrt(rho) (Table 1)"),
-    "P_s": ("Pa", "supply pressure P_s (Table 1)"),
-    "K_v": ("m/A", "servo-valve gain K_v, spool metres per ampere (Table 1)"),
-    "tau_v": ("s", "servo-valve time constant tau_v (eq. 4); 0 gives x_v = K_v*u (eq. 5)"),
-}
-_PLANT_NAMES = tuple(_PLANT_PARAMETER_TEXT)
-_POSITIVE_PLANT = ("m", "Omega", "V_t", "beta_e", "P_s", "Cd_w_sqrt_rho", "K_v")
+_PLANT_NAMES = tuple(_interface.PLANT_PARAMETER_TEXT)
+
+
+def _spec(spec: _interface.ParameterSpec) -> Var:
+    """A parameter variable from its shared declaration (:mod:`.interface`)."""
+    return _param(spec.name, spec.start, spec.unit, spec.description, min=spec.min,
+                  max=spec.max, integer=spec.integer)
 
 
 def _plant_parameter_vars() -> Tuple[Var, ...]:
-    out = []
-    for name in _PLANT_NAMES:
-        unit, text = _PLANT_PARAMETER_TEXT[name]
-        out.append(_param(name, getattr(_PLANT_DEFAULTS, name), unit,
-                          text + (" (> 0)" if name in _POSITIVE_PLANT else " (>= 0)"), min=0.0))
-    return tuple(out)
+    return tuple(_spec(_interface.plant_parameter(name)) for name in _PLANT_NAMES)
 
 
 _INITIAL_STATE_VARS = (
@@ -615,13 +603,9 @@ class EhssPlant(_Model, CoSimulation):
 # --------------------------------------------------------------------------------------
 # The closed loop
 
-N_BREAKPOINTS = 8
+N_BREAKPOINTS = _interface.N_BREAKPOINTS
 """Breakpoint parameters t_1..t_8, x_1..x_8 of the piecewise-constant profile."""
 
-# The FMI 2.0 Reference FMU's parameters and defaults (mirrored, same names).
-_BREAK_TIMES = (0.0, 0.4, 0.8, 1.2, 1.6, 2.0, 2.4, 2.8)
-_BREAK_VALUES = (1e-3, 2e-3, 0.5e-3, 1.5e-3, 0.0, 1e-3, -1e-3, 0.0)
-_PROFILE_TEXT = _reference.PROFILE_TEXT
 _SMOOTHING_TEXT = ", ".join(f"{s.value} = {s.name}" for s in Smoothing)
 _SMC_DEFAULTS = SmcParameters()
 _ACCELERATION_TEXT = ", ".join(f"{s.value} = {s.name}" for s in AccelerationSource)
@@ -659,55 +643,8 @@ class EhssClosedLoop(_Model):
         _output("e_dot", "m/s", "velocity error x2 = v - dx_d/dt"),
         _output("x_ref", "m", "desired position x_d(t)"),
         _output("v_ref", "m/s", "desired velocity dx_d/dt"),
-    ) + _STATE_VARS[3:] + _plant_parameter_vars() + _INITIAL_STATE_VARS + (
-        _param("lambda", _SMC_DEFAULTS.lambda_, "1/s", "lambda of eq. 8 (> 0)", min=0.0),
-        _param("lambda_0", _SMC_DEFAULTS.lambda_0, "1/s", "lambda_o of eq. 8 (> 0)", min=0.0),
-        _param("m_n", _SMC_DEFAULTS.m_n, "kg", "controller's nominal mass m_n used in Gamma_n "
-                                                "and s (m_min <= m_n <= m_max)", min=0.0),
-        _param("m_min", _SMC_DEFAULTS.m_min, "kg", "lower bound of the load mass (> 0)", min=0.0),
-        _param("m_max", _SMC_DEFAULTS.m_max, "kg", "upper bound of the load mass", min=0.0),
-        _param("mu_0", _SMC_DEFAULTS.mu_0, "A.sqrt(Pa)", "mu_o of eq. 16 (> 0)", min=0.0),
-        _param("smoothing", int(_SMC_DEFAULTS.smoothing), None,
-               f"replacement of sgn(s) in eq. 15: {_SMOOTHING_TEXT} "
-               "(0: mu/(2 pi)*atan(k s) as printed; 1: 2 mu/pi*atan(k s); 2: mu*sgn(s), "
-               "discontinuous, no event indicator; 3: mu*sat(k s); 4: mu*tanh(k s); "
-               "k = smoothing_gain)",
-               min=min(int(s) for s in Smoothing), max=max(int(s) for s in Smoothing),
-               integer=True),
-        _param("smoothing_gain", _SMC_DEFAULTS.smoothing_gain, "s2/m",
-               "gain k of the smoothing (boundary layer 1/k for saturation) (> 0)", min=0.0),
-        _param("u_max", _SMC_DEFAULTS.u_max, "A", "current limit |u| <= u_max; 0: no limit",
-               min=0.0),
-        _param("acceleration_source", int(AccelerationSource.NOMINAL_MODEL), None,
-               f"where s takes d2x/dt2 from: {_ACCELERATION_TEXT} (0: the plant's acceleration, "
-               "as a measured one; 1: eq. 1 at the nominal mass m_n), as in SmcController",
-               min=min(int(s) for s in AccelerationSource),
-               max=max(int(s) for s in AccelerationSource), integer=True),
-        _param("profile", int(_reference.Profile.STEP), None,
-               f"reference profile: {_PROFILE_TEXT}",
-               min=min(int(p) for p in _reference.Profile),
-               max=max(int(p) for p in _reference.Profile), integer=True),
-        _param("amplitude", 1e-3, "m", "step height (STEP, SMOOTH_STEP) or sine amplitude (SINE)"),
-        _param("offset", 0.0, "m", "value before the step or first breakpoint; sine offset"),
-        _param("step_time", 0.0, "s", "time of the step (STEP) or start of the smooth step "
-                                     "(SMOOTH_STEP)"),
-        _param("duration", 0.05, "s", "duration of the smooth step (SMOOTH_STEP) (> 0)", min=0.0),
-        _param("frequency", 1.0, "Hz", "sine frequency (SINE) (>= 0)", min=0.0),
-        _param("phase", 0.0, "rad", "sine phase at t = 0 (SINE)"),
-        _param("transition", 0.0, "s", "PIECEWISE: 0 for ideal jumps (time events), else the "
-                                       "duration of a smooth step at each breakpoint (>= 0)",
-               min=0.0),
-        _param("n_breakpoints", 4, None, f"number of breakpoints used by PIECEWISE "
-                                         f"(1..{N_BREAKPOINTS})",
-               min=1, max=N_BREAKPOINTS, integer=True),
-    ) + tuple(
-        _param(f"t_{i}", _BREAK_TIMES[i - 1], "s",
-               f"PIECEWISE: time of breakpoint {i} (strictly increasing)")
-        for i in range(1, N_BREAKPOINTS + 1)
-    ) + tuple(
-        _param(f"x_{i}", _BREAK_VALUES[i - 1], "m", f"PIECEWISE: x_d from t_{i} on")
-        for i in range(1, N_BREAKPOINTS + 1)
-    )
+    ) + _STATE_VARS[3:] + _plant_parameter_vars() + _INITIAL_STATE_VARS + tuple(
+        _spec(spec) for spec in _interface.SMC_PARAMETERS + _interface.REFERENCE_PARAMETERS)
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
