@@ -121,7 +121,9 @@ def test_fmpy_reads_the_exported_ssd(step_ssp, tmp_path):
     assert len(ssd.system.connections) == 9
     (binding,) = comps["plant"].parameterBindings
     (pset,) = binding.parameterValues  # FMPy resolved and schema-validated the .ssv file
-    assert [(p.name, p.type, p.value, p.unit) for p in pset.parameters] == [("m", "Real", "200.0", "kg")]
+    # the scenario's plant values: the mass, and the external force held at 0 N
+    assert [(p.name, p.type, p.value, p.unit) for p in pset.parameters] == [
+        ("m", "Real", "200.0", "kg"), ("F_ext", "Real", "0.0", "N")]
 
 
 def test_cli_export(tmp_path, scenario_dir, capsys):

@@ -108,6 +108,7 @@ def test_unconnected_inputs_are_listed_with_their_start_values(fmus):
     constant = System([Component("integ", fmus["MockIntegrator"], {"u": 2.5}), Component("gain", fmus["MockGain"])],
                       [Connection("integ.x", "gain.u")])
     assert [str(u) for u in constant.unconnected_inputs()] == ["integ.u (keeps value 2.5)"]
+    assert constant.validate().warnings == ()  # a deliberate constant is not warned about
 
 
 def test_connect_checks_one_source_per_target_immediately(fmus):

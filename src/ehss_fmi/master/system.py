@@ -231,8 +231,12 @@ class System:
                 errors.append(Problem(f"connections[{i}].target", f"{conn.target} is already driven by connections[{seen[conn.target]}]"))
             else:
                 seen[conn.target] = i
+        # An input the scenario sets to a value is a deliberate constant: listed by
+        # unconnected_inputs(), but no warning.
         warnings = [Problem(f"components.{u.variable.component}.inputs.{u.variable.name}",
-                            f"unconnected input keeps the value {u.start}") for u in self.unconnected_inputs()]
+                            f"unconnected input keeps the value {u.start}")
+                    for u in self.unconnected_inputs()
+                    if u.variable.name not in (self._components[u.variable.component].parameters or {})]
         return errors, warnings
 
     def validate(self) -> ValidationReport:
