@@ -12,8 +12,7 @@ from ehss_fmi.sweep.spec import load_spec
 SWEEPS = Path(__file__).resolve().parents[2] / "scenarios" / "sweeps"
 BASES = [SWEEPS.parent / "paper_step_200kg.toml", SWEEPS.parent / "paper_step_200kg_pid.toml"]
 absent = [p.name for p in BASES if not p.is_file()]
-pytestmark = pytest.mark.skipif(bool(absent), reason=f"base scenarios not on this branch "
-                                                     f"yet: {absent}")
+assert not absent, f"base scenarios missing: {absent}"
 
 
 @pytest.mark.parametrize("name, runs", [("mass_grid_smc_pid", 48),
@@ -28,3 +27,14 @@ def test_shipped_spec(name, runs):
         masses = sorted({dict(c.parameters)["plant.m"] for c in cases})
         assert masses[0] == 20.0 and masses[-1] == 250.0 and len(masses) == 24
         assert [v.name for v in spec.variants] == ["smc", "pid"]
+
+
+def test_any_prefix_of_the_monte_carlo_is_paired():
+    """Variants are innermost: the first 2k runs are k draws, each with SMC and with PID
+    on the same plant (what --max-runs and an interrupted sweep keep)."""
+    cases = expand(load_spec(SWEEPS / "monte_carlo_plant.toml"))
+    head = cases[:20]
+    assert [c.variant for c in head] == ["smc", "pid"] * 10
+    assert [c.draw for c in head] == [j for j in range(10) for _ in (0, 1)]
+    for smc, pid in zip(head[::2], head[1::2]):
+        assert smc.parameters == pid.parameters

@@ -91,7 +91,11 @@ def run_seed(spec_seed: int, index: int) -> int:
 
 
 def expand(spec: SweepSpec) -> tuple[Case, ...]:
-    """All cases of a spec: variants x grid points x draws, in that nesting order."""
+    """All cases of a spec: grid points x draws x variants, in that nesting order.
+
+    The variants are innermost, so that any prefix of the run list (``--max-runs``, an
+    interrupted sweep) holds every variant of the same plants: SMC and PID stay paired.
+    """
     draws = spec.monte_carlo.draws if spec.monte_carlo else 0
     draw_table = [draw_values(spec, j) for j in range(draws)] or [()]
     draw_ids: list[int | None] = list(range(draws)) if draws else [None]
@@ -99,9 +103,9 @@ def expand(spec: SweepSpec) -> tuple[Case, ...]:
     points = list(itertools.product(*axes)) if axes else [()]
     base_dir = str(spec.file.parent) if spec.file is not None else None
     cases: list[Case] = []
-    for variant in spec.variants:
-        for point in points:
-            for draw, values in zip(draw_ids, draw_table):
+    for point in points:
+        for draw, values in zip(draw_ids, draw_table):
+            for variant in spec.variants:
                 parameters = tuple(point) + values
                 index = len(cases)
                 cases.append(Case(
