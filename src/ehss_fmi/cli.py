@@ -228,7 +228,11 @@ def main(argv: Optional[List[str]] = None) -> int:
     logging.basicConfig(level=logging.ERROR if quiet else logging.WARNING,
                         format="ehss-fmi: %(levelname)s: %(message)s", stream=sys.stderr)
     logging.getLogger("ehss_fmi.master.fmi").addFilter(_DropFmuErrors())
-    logging.getLogger("distributed").setLevel(logging.WARNING)  # Dask's cluster chatter
+    # Dask's cluster chatter: distributed sets its loggers' levels from its config when it
+    # is imported (here and in worker processes, which inherit the environment).
+    import os
+
+    os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "warning")
     handler = getattr(args, "handler", None)
     if handler is None:
         parser.print_help()
