@@ -146,3 +146,9 @@ def test_whole_system_ssp_in_ecos(wrapped_dir, step_scenario, tmp_path):
     rel = np.max(np.abs(p_ours - p_ecos)) / np.max(np.abs(p_ours))
     assert 1e-3 < rel < 3e-2, rel  # measured 1.4e-2 at 0.05 s
     assert np.max(np.abs(ours["plant.x"][:500] - cols["plant.x"])) < 5e-6  # measured 2.2e-6 m of 3.3e-4 m
+    # (3) our master configured like ecos (Algorithm.JACOBI_DELAYED): the printed digits
+    from ehss_fmi.master import Algorithm
+
+    delayed = run_ssp(ssp, None, figures=False, variables=names, algorithm=Algorithm.JACOBI_DELAYED).result
+    for name in names:
+        assert np.max(np.abs(delayed[name][:500] - cols[name])) <= ECOS_PRINT_TOL, name

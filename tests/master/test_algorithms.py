@@ -55,6 +55,25 @@ def test_feedback_loop_matches_sampled_exponential(fmus, algorithm):
     assert np.max(np.abs(r["integ.x"] - np.exp(-k * r["time"]))) < 2e-2
 
 
+def test_jacobi_delayed_adds_one_step_of_delay_on_feedthrough(fmus):
+    """JACOBI_DELAYED (masters such as ecos): the gain's output reaches the integrator one
+    step late: u_n = -k x_{n-1} (u_0 = -k x_0 from the ordered initial exchange), so
+    x_{n+1} = x_n - k h x_{n-1}; the exact recurrence, not the sampled exponential."""
+    k, h = 3.0, 0.01
+    r = run(feedback_loop(fmus, k), Experiment(stop=1.0, step=h, algorithm=Algorithm.JACOBI_DELAYED),
+            ["integ.x", "gain.y"])
+    x = np.empty(101)
+    x[0] = 1.0
+    x[1] = x[0] - k * h * x[0]
+    for n in range(1, 100):
+        x[n + 1] = x[n] - k * h * x[n - 1]
+    np.testing.assert_allclose(r["integ.x"], x, rtol=0, atol=ROUNDING)
+    # recorded: the gain's output for its input of t_n (the integrator got the previous one)
+    np.testing.assert_allclose(r["gain.y"], -k * r["integ.x"], rtol=0, atol=ROUNDING)
+    # and it is not the undelayed loop (differs by ~1e-3 here)
+    assert np.max(np.abs(r["integ.x"] - (1 - k * h) ** np.arange(101))) > 1e-4
+
+
 @pytest.mark.parametrize("gain", ["MockPlainGain", "MockGain3"])
 def test_missing_dependency_info_is_conservative_but_exact(fmus, gain):
     """No ModelStructure dependencies (PythonFMU default; FMI 3 mock): the gain

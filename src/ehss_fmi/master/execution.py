@@ -206,6 +206,8 @@ class Execution:
         builder = PlanBuilder(self.units, self.dependencies.groups, exp.loop_solver, exp.step, exp.start, exp.steps)
         if exp.algorithm is Algorithm.GAUSS_SEIDEL:
             return builder.gauss_seidel(exp.order or self.dependencies.order)
+        if exp.algorithm is Algorithm.JACOBI_DELAYED:
+            return builder.jacobi_delayed()
         return builder.jacobi()
 
     def _initialize(self) -> None:
@@ -276,7 +278,8 @@ class Execution:
         exp = self.experiment
         plans = self._plans
         assert plans is not None
-        steps, exchanges, final = plans.steps, plans.exchanges, plans.full_exchange
+        steps, exchanges = plans.steps, plans.exchanges
+        final = plans.final_exchange or plans.full_exchange
         phases = plans.phases
         t0, h, total = exp.start, exp.step, exp.steps
         observers = self.observers

@@ -18,6 +18,11 @@ class Algorithm(enum.Enum):
 
     GAUSS_SEIDEL = "gauss-seidel"
     JACOBI = "jacobi"
+    JACOBI_DELAYED = "jacobi-delayed"
+    """Jacobi without resolving direct feedthrough in the exchange: after a step every
+    output is read, then every input written, so a feedthrough path (controller u from
+    plant x) reaches its target one communication step late. Offered to reproduce masters
+    that work this way (ecos, for example); not recommended for feedback loops."""
     VARIABLE_STEP = "variable-step"
 
 

@@ -180,6 +180,8 @@ class Plans:
     steps: tuple[tuple[Op, ...], ...]
     exchanges: tuple[tuple[Op, ...], ...]
     full_exchange: tuple[Op, ...]
+    final_exchange: tuple[Op, ...] | None = None
+    """The exchange at the stop time (None: ``full_exchange``)."""
 
     @property
     def phases(self) -> int:
@@ -265,6 +267,25 @@ class PlanBuilder:
             steps.append(tuple(self.steppers[u.name] for u in self.units if u.active(p)))
             exchanges.append(self.exchange(lambda u, p=p: u.active(p), set(), set()))
         return Plans(tuple(steps), tuple(exchanges), self.exchange(lambda u: True, set(), set()))
+
+    def jacobi_delayed(self) -> Plans:
+        """Every active unit steps; then all outputs are read and all inputs written, with
+        no feedthrough ordering (initialization still uses the full, ordered exchange).
+        Units with inputs or direct feedthrough are read once more after the inputs are
+        written, so that observers see the inputs of t_n and the outputs for them (as ecos
+        logs them), while the targets received the outputs of the previous point."""
+        def unordered(units: Sequence[Unit]) -> tuple[Op, ...]:
+            return tuple([u.read for u in units if u.has_outputs]
+                         + [u.pull for u in units if u.has_inputs]
+                         + [u.read for u in units if u.has_outputs and (u.has_inputs or u.feedthrough)])
+
+        steps, exchanges = [], []
+        for p in range(self.phases):
+            active = [u for u in self.units if u.active(p)]
+            steps.append(tuple(self.steppers[u.name] for u in active))
+            exchanges.append(unordered(active))
+        return Plans(tuple(steps), tuple(exchanges), self.exchange(lambda u: True, set(), set()),
+                     unordered(self.units))
 
     def gauss_seidel(self, order: Sequence[str]) -> Plans:
         """Units step in ``order``; later units see the new outputs of earlier ones."""
