@@ -107,3 +107,31 @@ def test_result_works_with_fmpy_plot_result(project_fmus, tmp_path):
     assert [trace.name for trace in figure.data] == ["plant.x", "controller.u"]
     assert np.array_equal(np.asarray(figure.data[0].x), result["time"])
     assert np.array_equal(np.asarray(figure.data[0].y), result["plant.x"])
+
+
+def test_variable_step_mode_with_the_project_fmus_approaches_the_continuous_loop(project_fmus, tmp_path):
+    """VARIABLE_STEP (step doubling, rollback through FMU state) with the real FMUs: the
+    controller is then updated inside each communication step, so the co-simulation comes
+    closer to the continuous closed loop (EhssClosedLoop under CVode) than the fixed
+    1e-4 s run (measured to 0.3 s: 1.1e-7 m against 8.6e-7 m)."""
+    import fmpy
+
+    from ehss_fmi.master import Algorithm, StepControl
+
+    stop = 0.1
+    scenario = load_scenario(scenario_copy(tmp_path, "paper_step_200kg", project_fmus,
+                                           lambda t: t.replace("stop = 1.5", f"stop = {stop}")))
+    continuous = fmpy.simulate_fmu(str(project_fmus / "fmi3" / "EhssClosedLoop.fmu"),
+                                   fmi_type="ModelExchange", solver="CVode", relative_tolerance=1e-10,
+                                   stop_time=stop, output_interval=1e-4,
+                                   start_values={"m": 200.0, "acceleration_source": 0}, output=["x"])
+    fixed = run_scenario(scenario, None, build=False)
+    variable = run_scenario(scenario.with_experiment(
+        algorithm=Algorithm.VARIABLE_STEP,
+        step_control=StepControl(rel_tolerance=1e-3, abs_tolerance=1e-9)), None, build=False)
+    assert np.array_equal(variable.result["time"], fixed.result["time"])  # same output grid
+    n = len(fixed.result)
+    error_fixed = np.max(np.abs(fixed.result["plant.x"] - continuous["x"][:n]))
+    error_variable = np.max(np.abs(variable.result["plant.x"] - continuous["x"][:n]))
+    assert error_variable < 0.5 * error_fixed, (error_variable, error_fixed)
+    assert variable.outcome.rejected_steps > 0  # the error control did act
