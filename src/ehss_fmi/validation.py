@@ -519,7 +519,8 @@ PLANT_NAMES = ("m", "b", "Omega", "V_t", "C_tm", "k", "beta_e", "Cd_w_sqrt_rho",
 NOMINAL_NAMES = ("b", "Omega", "V_t", "C_tm", "k", "beta_e", "Cd_w_sqrt_rho", "P_s", "K_v")
 NOMINAL_MODEL = 1
 """SmcController ``acceleration_source`` = NOMINAL_MODEL: s from eq. 1 at m_n, as the
-closed-loop FMU computes it (it has no measured-acceleration option)."""
+closed-loop FMU does by default: the convergence study runs both sides this way, because
+the measured-acceleration loop at 20 kg chatters at steps of 2.5e-4 s and above."""
 
 
 def retarget(scenario, fmu_dir: Path, plant_fmu: Optional[Path] = None):
