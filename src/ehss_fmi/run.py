@@ -49,45 +49,13 @@ class RunOutputs:
     files: tuple[Path, ...]
 
 
-def _recorded_source_hash(path: Path) -> str | None:
-    """The source hash in an FMU's ehss-fmi build record; None for FMUs not built by us."""
-    import zipfile
-
-    try:
-        with zipfile.ZipFile(path) as archive:
-            record = json.loads(archive.read("resources/ehss_build.json").decode("utf-8"))
-    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
-        return None
-    value = record.get("source_hash") if isinstance(record, dict) else None
-    return value if isinstance(value, str) else None
-
-
 def prepare_fmus(scenario: Scenario) -> list[Path]:
-    """Build the project FMUs a scenario refers to when they are missing or stale.
+    """Build the project FMUs a scenario refers to when they are missing or stale
+    (:func:`ehss_fmi.fmu.build.refresh_project_fmu`: a vendor's FMU under a project name
+    is never touched). Returns the paths that were (re)built."""
+    from .fmu.build import refresh_project_fmu
 
-    An FMU counts as ours when its file name is one of the project's model identifiers
-    (``EhssPlant.fmu``, ...; FMI 3.0 ones in a folder named ``fmi3``) and it is either
-    missing or carries our build record. A file of that name without our record (a
-    vendor's FMU) is never touched. Returns the paths that were (re)built.
-    """
-    from .fmu import build, build3
-
-    fmi2 = {f"{m.identifier}.fmu": m for m in build.Model}
-    fmi3 = {f"{identifier}.fmu" for identifier, _ in build3.MODELS}
-    built = []
-    for component in scenario.components:
-        path = Path(component.fmu_path)
-        is_fmi3 = path.parent.name == "fmi3"
-        if path.name not in (fmi3 if is_fmi3 else fmi2):
-            continue
-        current = build3.source_hash() if is_fmi3 else build.source_hash()
-        if path.exists() and _recorded_source_hash(path) in (None, current):
-            continue
-        if is_fmi3:
-            built.append(build3.build_fmu3(path.stem, path.parent))
-        else:
-            built.append(build.build_fmu(fmi2[path.name], path.parent))
-    return built
+    return [Path(c.fmu_path) for c in scenario.components if refresh_project_fmu(c.fmu_path)]
 
 
 def summarize(scenario: Scenario, result: np.ndarray, outcome: Outcome) -> dict:

@@ -364,8 +364,9 @@ def _ssv_document(set_name: str, values: Mapping[str, Any], desc: FmuDescription
 
 
 def _is_ours(fmu: Path) -> bool:
-    with zipfile.ZipFile(fmu) as zf:
-        return "resources/ehss_build.json" in zf.namelist()
+    from .fmu.build import recorded_source_hash
+
+    return recorded_source_hash(fmu) is not None
 
 
 def _fmu_for_archive(path: Path, desc: FmuDescription, native_loader: bool, tmp: Path,

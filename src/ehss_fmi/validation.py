@@ -345,36 +345,14 @@ def prepare_fmus(settings: Settings) -> List[Path]:
     if settings.build:
         from .fmu import build, build3
 
-        for model in build.Model:
-            path = build.fmu_path(fmu_dir, model)
-            if path.exists() and build.read_build_info(path) is None:
-                continue  # not ours
-            if build.is_stale(path):
-                build.build_fmu(model, fmu_dir, check=False)
-        fmi3 = fmu_dir / "fmi3"
-        current = build3.source_hash()
-        for identifier, _short in build3.MODELS:
-            path = fmi3 / f"{identifier}.fmu"
-            recorded = _fmi3_hash(path)
-            if path.exists() and recorded is None:
-                continue  # not ours
-            if recorded != current:
-                build3.build_fmu3(identifier, fmi3, check=False)
+        for path in [build.fmu_path(fmu_dir, m) for m in build.Model] + [
+                fmu_dir / "fmi3" / f"{identifier}.fmu" for identifier, _ in build3.MODELS]:
+            build.refresh_project_fmu(path, check=False)  # check 1 validates them all
     paths = sorted(fmu_dir.glob("*.fmu")) + sorted((fmu_dir / "fmi3").glob("*.fmu"))
     if settings.plant_fmu is not None and Path(settings.plant_fmu).resolve() not in {
             p.resolve() for p in paths}:
         paths.append(Path(settings.plant_fmu))
     return paths
-
-
-def _fmi3_hash(path: Path) -> Optional[str]:
-    import zipfile
-
-    try:
-        with zipfile.ZipFile(path) as zf:
-            return json.loads(zf.read("resources/ehss_build.json").decode())["source_hash"]
-    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
-        return None
 
 
 def validate_fmus(paths: Sequence[Path]) -> Dict[str, List[str]]:

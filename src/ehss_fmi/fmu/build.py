@@ -217,15 +217,17 @@ def _bundle_files(model: Model, hash_: str, source_root: Optional[PathLike],
     return {f"resources/{k}": v for k, v in files.items()}
 
 
-def _binaries(model: Model) -> Dict[str, bytes]:
-    src = _PYTHONFMU_DIR / "resources" / "binaries"
+def tool_binaries(tool_dir: Path, identifier: str) -> Dict[str, bytes]:
+    """The export tool's (PythonFMU's or pythonfmu3's) binaries, named for ``identifier``:
+    ``binaries/<platform>/<identifier>.<so|dll|dylib>`` -> bytes."""
+    src = tool_dir / "resources" / "binaries"
     out = {}
     for path in sorted(src.rglob("*")):
         if path.suffix in (".so", ".dll", ".dylib"):
             platform = path.parent.relative_to(src).as_posix()
-            out[f"binaries/{platform}/{model.identifier}{path.suffix}"] = path.read_bytes()
+            out[f"binaries/{platform}/{identifier}{path.suffix}"] = path.read_bytes()
     if not out:
-        raise BuildError(f"no PythonFMU binaries found under {src}")
+        raise BuildError(f"no {tool_dir.name} binaries found under {src}")
     return out
 
 
@@ -335,7 +337,7 @@ def build_fmu(model: Model, out_dir: PathLike, *, source_root: Optional[PathLike
     )
     files = _bundle_files(model, hash_, source_root, info)
     files["modelDescription.xml"] = _model_description(model, files, info, epoch)
-    files.update(_binaries(model))
+    files.update(tool_binaries(_PYTHONFMU_DIR, model.identifier))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     path = fmu_path(out, model)
@@ -376,14 +378,56 @@ def _compiled_loader() -> Optional[bytes]:
         return None
 
 
-def read_build_info(fmu: PathLike) -> Optional[BuildInfo]:
-    """The build record of an FMU file, or None if it has none (or is unreadable)."""
+def _read_record(fmu: PathLike) -> Optional[dict]:
+    """The raw build record (FMI 2 or FMI 3) of an FMU file, or None."""
     try:
         with zipfile.ZipFile(fmu) as zf:
             data = json.loads(zf.read(f"resources/{BUILD_INFO}").decode("utf-8"))
-        return BuildInfo(**data)
-    except (OSError, KeyError, ValueError, TypeError, zipfile.BadZipFile):
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
         return None
+    return data if isinstance(data, dict) else None
+
+
+def read_build_info(fmu: PathLike) -> Optional[BuildInfo]:
+    """The build record of an FMI 2.0 FMU file, or None if it has none (or is unreadable)."""
+    data = _read_record(fmu)
+    try:
+        return BuildInfo(**data) if data is not None else None
+    except TypeError:
+        return None
+
+
+def recorded_source_hash(fmu: PathLike) -> Optional[str]:
+    """The source hash an ehss-fmi build recorded in ``fmu`` (FMI 2 or 3), None for an FMU
+    this project did not build (a vendor's) or an unreadable file."""
+    data = _read_record(fmu)
+    value = data.get("source_hash") if data is not None else None
+    return value if isinstance(value, str) else None
+
+
+def refresh_project_fmu(path: PathLike, *, check: bool = True) -> bool:
+    """Build the project FMU at ``path`` if it is missing or was built from other sources.
+
+    ``path`` names a project FMU by its file name (``EhssPlant.fmu``, ...; the FMI 3.0
+    ones in a folder named ``fmi3``); other names are left alone, and so is a file of a
+    project name that carries no ehss-fmi build record (a vendor's FMU put in place of
+    ours). Returns True when it (re)built the file.
+    """
+    from . import build3
+
+    path = Path(path)
+    fmi3 = path.parent.name == "fmi3"
+    models = {m.identifier: m for m in Model}
+    if path.stem not in (dict(build3.MODELS) if fmi3 else models) or path.suffix != ".fmu":
+        return False
+    current = build3.source_hash() if fmi3 else source_hash()
+    if path.exists() and recorded_source_hash(path) in (None, current):
+        return False
+    if fmi3:
+        build3.build_fmu3(path.stem, path.parent, check=check)
+    else:
+        build_fmu(models[path.stem], path.parent, check=check)
+    return True
 
 
 def is_stale(fmu: PathLike, *, source_root: Optional[PathLike] = None,

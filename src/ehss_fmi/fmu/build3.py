@@ -100,18 +100,6 @@ def _bundle_files(identifier: str, short: str, hash_: str,
     return {f"resources/{k}": v for k, v in files.items()}
 
 
-def _binaries(identifier: str) -> Dict[str, bytes]:
-    src = _PYTHONFMU3_DIR / "resources" / "binaries"
-    out = {}
-    for path in sorted(src.rglob("*")):
-        if path.suffix in (".so", ".dll", ".dylib"):
-            platform = path.parent.relative_to(src).as_posix()
-            out[f"binaries/{platform}/{identifier}{path.suffix}"] = path.read_bytes()
-    if not out:
-        raise BuildError(f"no pythonfmu3 binaries found under {src}")
-    return out
-
-
 def _model_description(identifier: str, bundle: Dict[str, bytes], pkg: str,
                        hash_: str) -> bytes:
     with tempfile.TemporaryDirectory(prefix="ehss_bundle3_") as tmp:
@@ -151,7 +139,7 @@ def build_fmu3(identifier: str, out_dir: PathLike, *,
             "bundle_format": BUNDLE_FORMAT}
     files = _bundle_files(identifier, shorts[identifier], hash_, source_root, info)
     files["modelDescription.xml"] = _model_description(identifier, files, pkg, hash_)
-    files.update(_binaries(identifier))
+    files.update(_build.tool_binaries(_PYTHONFMU3_DIR, identifier))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"{identifier}.fmu"

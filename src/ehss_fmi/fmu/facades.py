@@ -25,7 +25,6 @@ Error statuses (measured on the PythonFMU 0.7.0 binary, see docs/fmus.md):
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import xml.etree.ElementTree as ET
 from typing import Any, ClassVar, Dict, List, Optional, Sequence, Tuple
@@ -390,13 +389,8 @@ class EhssSlave(Fmi2Slave):
         self._restore_internal_state(state["internal"])
         self._outputs_stale = True
 
-    @staticmethod
-    def _fmu_state_to_bytes(state: Dict[str, Any]) -> bytes:
-        return json.dumps(state, sort_keys=True).encode("utf-8")
-
-    @staticmethod
-    def _fmu_state_from_bytes(state: bytes) -> Dict[str, Any]:
-        return json.loads(state.decode("utf-8"))
+    _fmu_state_to_bytes = staticmethod(_interface.state_to_bytes)
+    _fmu_state_from_bytes = staticmethod(_interface.state_from_bytes)
 
     # --- model description ------------------------------------------------------------
 

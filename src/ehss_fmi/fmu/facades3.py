@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import bisect
 import dataclasses
-import json
 import math
 import uuid
 import xml.etree.ElementTree as ET
@@ -411,13 +410,8 @@ class _Model(Fmi3SlaveBase, ModelExchange):
         self._restore_internal_state(state["internal"])
         self._cache_key = None
 
-    @staticmethod
-    def _fmu_state_to_bytes(state: Dict[str, Any]) -> bytes:
-        return json.dumps(state, sort_keys=True).encode("utf-8")
-
-    @staticmethod
-    def _fmu_state_from_bytes(state: bytes) -> Dict[str, Any]:
-        return json.loads(state.decode("utf-8"))
+    _fmu_state_to_bytes = staticmethod(_interface.state_to_bytes)
+    _fmu_state_from_bytes = staticmethod(_interface.state_from_bytes)
 
     # --- model description ------------------------------------------------------------
 

@@ -8,7 +8,8 @@ Bundled into every FMU, so standard library only (and relative imports of ``phys
 
 from __future__ import annotations
 
-from typing import NamedTuple, Optional, Tuple
+import json
+from typing import Any, Dict, NamedTuple, Optional, Tuple
 
 from ..physics import reference as _reference
 from ..physics.parameters import AccelerationSource, PlantParameters, SmcParameters, Smoothing
@@ -113,3 +114,13 @@ REFERENCE_PARAMETERS: Tuple[ParameterSpec, ...] = (
     for i in range(1, N_BREAKPOINTS + 1)
 )
 """The reference generator's parameters (:func:`physics.reference.profile_from_parameters`)."""
+
+
+def state_to_bytes(state: Dict[str, Any]) -> bytes:
+    """A facade's FMU state as serialized bytes (canonical JSON: equal states, equal bytes)."""
+    return json.dumps(state, sort_keys=True).encode("utf-8")
+
+
+def state_from_bytes(data: bytes) -> Dict[str, Any]:
+    """The inverse of :func:`state_to_bytes`."""
+    return json.loads(data.decode("utf-8"))
