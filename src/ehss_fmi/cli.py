@@ -2,6 +2,12 @@
 
 Each subcommand registers itself with an ``_add_<name>_parser(subparsers)`` function
 that sets ``handler`` (``(args) -> int``) as a default; :func:`main` dispatches on it.
+
+The error boundary: every error reaches the user as one line
+``ehss-fmi <command>: error: <file>: <reason>`` (exit status 1); ``--debug`` also prints
+the traceback. SIGINT and SIGTERM stop a simulation at its next communication point
+(:mod:`ehss_fmi.interrupts`): ``ehss-fmi <command>: interrupted at t = ... s``, exit
+status 130 or 143, nothing written. ``sweep`` keeps its own interrupt handling.
 """
 
 from __future__ import annotations
@@ -84,23 +90,106 @@ class _ProgressBars:
 def _user_errors() -> tuple:
     """The exceptions a bad scenario, FMU or parameter raises: reported in one line each."""
     from .master import MasterError
+    from .names import UnsafeNameError
     from .reproduce import ScenarioDirectoryError
     from .run import RunFailed
     from .ssp import SspError
 
-    return (MasterError, RunFailed, ScenarioDirectoryError, SspError, OSError)
+    return (MasterError, RunFailed, ScenarioDirectoryError, SspError, UnsafeNameError,
+            OSError, UnicodeError, MemoryError, OverflowError)
+
+
+_DEBUG = False  # --debug: tracebacks with the error lines
+
+
+def _library(error: BaseException) -> Optional[str]:
+    """The third-party package an exception comes from (raised in or defined by it)."""
+    names = [type(error).__module__ or ""]
+    tb = error.__traceback__
+    while tb is not None:
+        names.append(tb.tb_frame.f_globals.get("__name__", ""))
+        tb = tb.tb_next
+    for package in ("distributed", "dask", "numpy", "matplotlib", "fmpy", "lxml", "tornado"):
+        if any(n == package or n.startswith(package + ".") for n in names):
+            return package
+    return None
+
+
+def describe_error(error: BaseException, source: Optional[Path] = None) -> str:
+    """``<file>: <reason>`` for any exception (the text after ``error:``)."""
+    from .atomic import OutputError
+
+    where = str(source) if source is not None else None
+    if isinstance(error, OutputError):
+        return str(error)
+    if isinstance(error, OSError) and (error.filename is not None or error.strerror):
+        reason = error.strerror or str(error)
+        if error.filename2 is not None:
+            reason = f"{reason} (-> {error.filename2})"
+        where = str(error.filename) if error.filename is not None else where
+        text = reason
+    elif isinstance(error, UnicodeDecodeError):
+        text = (f"not {error.encoding.upper()} text (byte {error.object[error.start]:#04x} at "
+                f"offset {error.start}: {error.reason})")
+    elif isinstance(error, MemoryError):
+        text = f"out of memory{': ' + str(error) if str(error) else ''}"
+    else:
+        text = str(error) or type(error).__name__
+        package = _library(error)
+        if package in ("distributed", "dask", "tornado"):
+            text = f"Dask: {type(error).__name__}: {text}"
+            if type(error).__name__ in ("CommClosedError", "KilledWorker", "TimeoutError"):
+                text += " (a worker or the scheduler went away; finished runs are stored, "
+                text += "continue with --resume)"
+        elif package is not None:
+            text = f"{package}: {type(error).__name__}: {text}"
+        elif not isinstance(error, _user_errors()):
+            text = f"internal error: {type(error).__name__}: {text} (--debug shows the traceback)"
+    text = " ".join(text.split("\n")[:1]) if text.count("\n") > 50 else text
+    if where is not None and not (where in text or f"{Path(where).name}:" in text):
+        text = f"{where}: {text}"
+    return text
 
 
 def _report_error(command: str, error: BaseException, source: Optional[Path] = None) -> int:
-    """One message on stderr (prefixed with the scenario file it concerns); exit code 1.
+    """One message on stderr (prefixed with the file it concerns); exit code 1.
 
     FMU call errors already carry the FMU's last log messages in their text.
     """
-    text = str(error)
-    if source is not None and source.name not in text:
-        text = f"{source}: {text}"
-    print(f"ehss-fmi {command}: error: {text}", file=sys.stderr)
+    if _DEBUG:
+        import traceback
+
+        traceback.print_exception(type(error), error, error.__traceback__, file=sys.stderr)
+    print(f"ehss-fmi {command}: error: {describe_error(error, source)}", file=sys.stderr)
     return 1
+
+
+def _report_interrupt(command: str, stop: BaseException, out: Optional[Path] = None) -> int:
+    """``interrupted at t = ... s`` on stderr; exit status 128 + the signal number."""
+    from .interrupts import Interrupted
+
+    if _DEBUG:
+        import traceback
+
+        traceback.print_exception(type(stop), stop, stop.__traceback__, file=sys.stderr)
+    if not isinstance(stop, Interrupted):
+        import signal
+
+        stop = Interrupted(signal.SIGINT)
+    at = f" at t = {stop.time:.6g} s" if stop.time is not None else ""
+    left = f"; {out} was left as it was" if out is not None else ""
+    print(f"ehss-fmi {command}: interrupted{at} ({stop.signal_name}){left}", file=sys.stderr)
+    return stop.exit_code
+
+
+def _note_earlier_run(command: str, out: Optional[Path]) -> None:
+    """After a failed run: say that ``out`` still holds an earlier run, untouched."""
+    from .atomic import describe_run
+
+    earlier = describe_run(out) if out is not None else None
+    if earlier is not None:
+        print(f"ehss-fmi {command}: note: {out} still holds an earlier run ({earlier}), "
+              "left unchanged", file=sys.stderr)
 
 
 class _DropFmuErrors:
@@ -119,6 +208,7 @@ def _run(args: argparse.Namespace) -> int:
     from .scenario import load_scenario
 
     bars = _ProgressBars(not (args.quiet or args.json))
+    out = args.out
     try:
         if args.scenario.suffix.lower() == ".ssp":
             from .ssp import run_ssp
@@ -130,8 +220,12 @@ def _run(args: argparse.Namespace) -> int:
             scenario = load_scenario(args.scenario)
             out = args.out if args.out is not None else Path("out") / scenario.name
             outputs = run_scenario(scenario, out, bars(scenario.name))
+    except KeyboardInterrupt as stop:
+        return _report_interrupt("run", stop, out if out is not None and out.exists() else None)
     except _user_errors() as error:
-        return _report_error("run", error, args.scenario)
+        code = _report_error("run", error, args.scenario)
+        _note_earlier_run("run", out)
+        return code
     if args.json:
         print(json.dumps({**outputs.summary, "files": [str(f) for f in outputs.files]}, indent=2))
     elif not args.quiet:
@@ -166,8 +260,12 @@ def _reproduce(args: argparse.Namespace) -> int:
     bars = _ProgressBars(not (args.quiet or args.json))
     try:
         result = reproduce(args.out, args.scenarios, bars)
+    except KeyboardInterrupt as stop:
+        return _report_interrupt("reproduce", stop, args.out if args.out.exists() else None)
     except _user_errors() as error:
-        return _report_error("reproduce", error)
+        code = _report_error("reproduce", error)
+        _note_earlier_run("reproduce", args.out)
+        return code
     if args.json:
         print(json.dumps({"passed": result.passed, "report": str(result.report),
                           "claims": [c.__dict__ for c in result.claims],
@@ -201,6 +299,8 @@ def make_parser() -> argparse.ArgumentParser:
         prog="ehss-fmi",
         description="Electro-hydraulic servo system with sliding-mode control as FMI units.")
     parser.add_argument("--version", action="version", version=f"ehss-fmi {__version__}")
+    parser.add_argument("--debug", action="store_true",
+                        help="print the traceback with an error message")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     _add_build_parser(subparsers)
     _add_run_parser(subparsers)
@@ -215,6 +315,9 @@ def make_parser() -> argparse.ArgumentParser:
     from .validation import add_validate_parser
 
     add_validate_parser(subparsers)
+    for sub in subparsers.choices.values():  # also accepted after the subcommand
+        sub.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                         help="print the traceback with an error message")
     return parser
 
 
@@ -237,7 +340,35 @@ def main(argv: Optional[List[str]] = None) -> int:
     if handler is None:
         parser.print_help()
         return 2
-    return handler(args)
+    global _DEBUG
+    _DEBUG = bool(getattr(args, "debug", False) or os.environ.get("EHSS_FMI_DEBUG"))
+    return _call(handler, args)
+
+
+def _source(args: argparse.Namespace) -> Optional[Path]:
+    """The input file a command is about (named in its error lines)."""
+    for name in ("scenario", "spec", "fmu", "path"):
+        value = getattr(args, name, None)
+        if isinstance(value, (str, Path)):
+            return Path(value)
+    return None
+
+
+def _call(handler, args: argparse.Namespace) -> int:
+    """Run a subcommand inside the error boundary (and, but for sweeps, the signal handlers)."""
+    from contextlib import nullcontext
+
+    from .interrupts import handle_signals
+
+    command = args.command
+    signals = nullcontext() if command == "sweep" else handle_signals()
+    try:
+        with signals:
+            return handler(args)
+    except KeyboardInterrupt as stop:
+        return _report_interrupt(command, stop)
+    except Exception as error:  # the boundary: one line, never a traceback (but --debug)
+        return _report_error(command, error, _source(args))
 
 
 def entry() -> None:

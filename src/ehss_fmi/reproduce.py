@@ -12,14 +12,14 @@ from __future__ import annotations
 import datetime
 import os
 import platform
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
 from . import __version__
-from .atomic import write_text
+from .atomic import OutputDirectory, write_text
 from .claims import Claim, piecewise_claims, robustness_claim, step_claims
 from .figures import overlay
 from .run import RunOutputs, run_scenario
@@ -166,9 +166,24 @@ def render_report(reproduction_claims: Sequence[Claim], comparison: Sequence[dic
 
 def reproduce(out_dir: str | Path | None, scenario_dir: str | Path | None = None,
               progress: ScenarioProgress | None = None) -> Reproduction:
-    """Run every paper scenario and judge every claim; with ``out_dir`` write all files."""
+    """Run every paper scenario and judge every claim; with ``out_dir`` write all files.
+
+    ``out_dir`` is published as a whole (:class:`ehss_fmi.atomic.OutputDirectory`): it
+    holds a complete reproduction, or what it held before.
+    """
     directory = Path(scenario_dir) if scenario_dir is not None else shipped_scenario_dir()
-    out = Path(out_dir) if out_dir is not None else None
+    if out_dir is None:
+        return _reproduce(directory, None, progress)
+    out = Path(out_dir)
+    with OutputDirectory(out, info={"source": str(directory), "scenario": "reproduce"}) as output:
+        with output.staging() as stage:
+            done = _reproduce(directory, stage, progress)
+    runs = {name: replace(run, files=tuple(out / f.relative_to(stage) for f in run.files))
+            for name, run in done.runs.items()}
+    return Reproduction(runs, done.claims, done.comparison, out / "report.md")
+
+
+def _reproduce(directory: Path, out: Path | None, progress: ScenarioProgress | None) -> Reproduction:
     runs: dict[str, RunOutputs] = {}
     for name in PAPER_SCENARIOS:
         scenario = load_scenario(directory / f"{name}.toml")

@@ -10,25 +10,33 @@ This is what ``ehss-fmi run SCENARIO`` does, as a Python function::
     outputs.result["plant.x"]          # numpy structured array, 'time' first
     outputs.summary["metrics"]         # what summary.json holds
 
-Files in the output directory: ``results.csv``, ``summary.json`` and PNG figures. Each
-is written to a temporary name and renamed, so a file that exists is complete; a run
-that fails leaves no results file behind.
+Files in the output directory: ``results.csv``, ``summary.json``, PNG figures and
+``manifest.json`` (written last: every file with its size and SHA-256). The directory is
+published as a whole (:class:`ehss_fmi.atomic.OutputDirectory`): the files are written
+into a hidden sibling that replaces the directory by a rename, so it holds a complete
+run or what it held before; one run at a time may write it (a second one is refused,
+naming the first). A run that fails, is interrupted or killed leaves it unchanged.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
 
-from .atomic import write_text
+from .atomic import OutputDirectory, write_text
 from .figures import paper_figures, scenario_plot
-from .master import Outcome, ProgressReporter
+from .interrupts import Interrupted
+from .master import Outcome, ProgressReporter, Recorder
 from .metrics import response_metrics
+from .names import check_name
 from .scenario import Scenario
+
+_LOG = logging.getLogger(__name__)
 
 ProgressCallback = Callable[[float, float], None]
 """Called with (simulation time in s, fraction done in [0, 1])."""
@@ -52,10 +60,25 @@ class RunOutputs:
 def prepare_fmus(scenario: Scenario) -> list[Path]:
     """Build the project FMUs a scenario refers to when they are missing or stale
     (:func:`ehss_fmi.fmu.build.refresh_project_fmu`: a vendor's FMU under a project name
-    is never touched). Returns the paths that were (re)built."""
+    is never touched). Returns the paths that were (re)built.
+
+    A missing file is built only in an existing folder, never over a (dangling or
+    looping) symbolic link, and a warning says so: a typo in a path must not go unnoticed.
+    """
     from .fmu.build import refresh_project_fmu
 
-    return [Path(c.fmu_path) for c in scenario.components if refresh_project_fmu(c.fmu_path)]
+    built = []
+    for comp in scenario.components:
+        path = Path(comp.fmu_path)
+        missing = not path.exists()
+        if missing and (path.is_symlink() or not path.parent.is_dir()):
+            continue  # the master reports "no such FMU file" for this component
+        if refresh_project_fmu(path):
+            built.append(path)
+            if missing:
+                _LOG.warning("%s: components.%s.fmu = %s did not exist: built the project's "
+                             "%s FMU there", scenario.source, comp.name, path, path.stem)
+    return built
 
 
 def summarize(scenario: Scenario, result: np.ndarray, outcome: Outcome) -> dict:
@@ -105,28 +128,61 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
         ehss_fmi.master.MasterError subclasses: invalid system, FMU errors (with the FMU's
             log), rejected parameters.
     """
+    if out_dir is None:
+        return _simulate(scenario, progress, build)[0]
+    check_output_names(scenario)
+    out = Path(out_dir)
+    with OutputDirectory(out, info={"source": str(scenario.source), "scenario": scenario.name}) as output:
+        outputs, recorder = _simulate(scenario, progress, build)
+        with output.staging() as stage:
+            files = write_outputs(outputs, recorder, stage, figures)
+        files = [out / f.relative_to(stage) for f in files]
+    return RunOutputs(outputs.scenario, outputs.result, outputs.outcome, outputs.summary, tuple(files))
+
+
+def check_output_names(scenario: Scenario) -> None:
+    """Refuse plot names that would become paths outside the output directory
+    (:mod:`ehss_fmi.names`; scenario files are checked, with their key, when loaded)."""
+    for i, plot in enumerate(scenario.plots):
+        check_name(plot.name, f"{scenario.source}: plots[{i}].name")
+
+
+def _simulate(scenario: Scenario, progress: ProgressCallback | None, build: bool) -> tuple[RunOutputs, Recorder]:
     if build:
         prepare_fmus(scenario)
     recorder = scenario.recorder()
     observers: list = [recorder]
     if progress is not None:
         observers.append(ProgressReporter(progress))
-    with scenario.execution(observers) as execution:
-        outcome = execution.run()
+    outcome = None
+    try:
+        with scenario.execution(observers) as execution:
+            outcome = execution.run()
+    except Interrupted as stop:  # SIGINT/SIGTERM: FMUs freed, nothing written
+        if stop.time is None and outcome is not None:
+            stop.time = outcome.time
+        raise
     if not outcome.completed:
         raise RunFailed(f"{scenario.source}: run stopped at t = {outcome.time:g} s: {outcome.message}")
     result = recorder.result
     summary = summarize(scenario, result, outcome)
+    return RunOutputs(scenario, result, outcome, summary, ()), recorder
+
+
+def write_outputs(outputs: RunOutputs, recorder: Recorder, out: Path, figures: bool = True) -> list[Path]:
+    """results.csv, summary.json and (``figures``) the figures of a run, into ``out``."""
     files: list[Path] = []
-    if out_dir is not None:
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        recorder.write_csv(out / "results.csv")  # temporary name, then rename
+    try:
+        recorder.write_csv(out / "results.csv")
         files.append(out / "results.csv")
-        files.append(write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n"))
+        files.append(write_text(out / "summary.json", json.dumps(outputs.summary, indent=2) + "\n"))
         if figures:
-            files.extend(draw_figures(scenario, result, out))
-    return RunOutputs(scenario, result, outcome, summary, tuple(files))
+            files.extend(draw_figures(outputs.scenario, outputs.result, out))
+    except Interrupted as stop:
+        if stop.time is None:
+            stop.time = outputs.outcome.time
+        raise
+    return files
 
 
 def draw_figures(scenario: Scenario, result: np.ndarray, out_dir: Path) -> Sequence[Path]:

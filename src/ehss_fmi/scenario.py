@@ -30,6 +30,7 @@ from .master import (
     VariableRef,
 )
 from .master.experiment import steps_in
+from .names import name_problem
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -183,6 +184,9 @@ def load_scenario(path: str | Path) -> Scenario:
         text = file.read_text(encoding="utf-8")
     except OSError as exc:
         raise ScenarioFormatError([FormatProblem(file.name, "<file>", _MISSING, f"cannot read: {exc.strerror}")]) from exc
+    except UnicodeDecodeError as exc:
+        raise ScenarioFormatError([FormatProblem(file.name, "<file>", _MISSING,
+                                                 f"not UTF-8 text (byte {exc.object[exc.start]:#04x} at offset {exc.start})")]) from exc
     return parse_scenario(text, file)
 
 
@@ -272,6 +276,8 @@ class _Parser:
         if "scenario" not in data:
             self.problem("scenario", _MISSING, "required table")
         name = self.string(head, "name", "scenario") if "scenario" in data else None
+        if name is not None and name_problem(name):
+            self.problem("scenario.name", name, name_problem(name))
         description = self.string(head, "description", "scenario", default="")
         components = self.components(data.get("components", _MISSING))
         declared = data.get("components")
@@ -300,8 +306,8 @@ class _Parser:
 
     def component(self, name: str, spec: Any) -> Component | None:
         path = f"components.{name}"
-        if not name.isidentifier():
-            self.problem(path, _MISSING, "component names must be identifiers (letters, digits, _)")
+        if not name.isidentifier() or name_problem(name):
+            self.problem(path, _MISSING, "component names must be identifiers (ASCII letters, digits, _)")
             return None
         table = self.table(spec, path, _COMPONENT_KEYS)
         if not isinstance(spec, dict):
@@ -324,7 +330,9 @@ class _Parser:
             return Component(name, (self.base / fmu).resolve(), params, multiple)
         except DefinitionError as exc:
             self.problem(path, _MISSING, str(exc))
-            return None
+        except (OSError, RuntimeError) as exc:  # RuntimeError: symlink loop (Python < 3.13)
+            self.problem(f"{path}.fmu", fmu, f"cannot resolve the path: {getattr(exc, 'strerror', None) or exc}")
+        return None
 
     def connections(self, raw: Any, names: set[str]) -> list[Connection]:
         if not isinstance(raw, list):
@@ -444,6 +452,9 @@ class _Parser:
             path = f"plots[{i}]"
             table = self.table(spec, path, _PLOT_KEYS)
             name = self.string(table, "name", path)
+            if name is not None and name_problem(name):
+                self.problem(f"{path}.name", name, name_problem(name))
+                name = None
             x = self.string(table, "x", path, default="time")
             ys = self.strings(table.get("y", _MISSING), f"{path}.y") if "y" in table else self._required(f"{path}.y")
             for j, y in enumerate(ys or []):

@@ -10,6 +10,7 @@ from types import TracebackType
 
 import numpy as np
 
+from .. import interrupts
 from .dependencies import Dependencies, analyze
 from .errors import (
     AlgebraicLoopError,
@@ -66,15 +67,23 @@ class Execution:
 
     # -- context manager
     def __enter__(self) -> Execution:
+        # SIGINT/SIGTERM are only recorded while FMUs exist (ehss_fmi.interrupts); the
+        # loops stop at the next communication point.
+        self._deferral = interrupts.deferred()
+        self._deferral.__enter__()
         try:
             self.open()
-        except BaseException:
+        except BaseException as error:
             self.close()
+            self._deferral.__exit__(type(error), error, error.__traceback__)
             raise
         return self
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
-        self.close()
+        try:
+            self.close()
+        finally:
+            self._deferral.__exit__(exc_type, exc, tb)
 
     # -- set-up
     def open(self) -> None:
@@ -284,6 +293,8 @@ class Execution:
         t0, h, total = exp.start, exp.step, exp.steps
         observers = self.observers
         n = 0
+        if interrupts.requested():
+            raise interrupts.take(t0)
         try:
             for n in range(total):
                 t = t0 + n * h
@@ -295,6 +306,8 @@ class Execution:
                     op(t)
                 for obs in observers:
                     obs.observe(m, t)
+                if interrupts.requested():
+                    raise interrupts.take(t)
         except (StepDiscarded, TerminationRequested) as stop:
             return Outcome(False, t0 + n * h, n, str(stop))
         return Outcome(True, t0 + total * h, total)
@@ -303,11 +316,15 @@ class Execution:
         exp = self.experiment
         stepper = VariableStepper(self.units, self.values, self._plans.full_exchange, exp, self.index)  # type: ignore[union-attr]
         n = 0
+        if interrupts.requested():
+            raise interrupts.take(exp.start)
         try:
             for n in range(exp.steps):
                 stepper.advance_interval(exp.time(n), exp.time(n + 1))
                 for obs in self.observers:
                     obs.observe(n + 1, exp.time(n + 1))
+                if interrupts.requested():
+                    raise interrupts.take(exp.time(n + 1))
         except TerminationRequested as stop:
             return Outcome(False, exp.time(n), n, str(stop), rejected_steps=stepper.rejected)
         return Outcome(True, exp.stop, exp.steps, rejected_steps=stepper.rejected)

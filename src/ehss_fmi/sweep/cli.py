@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
-import shutil
 import sys
 from pathlib import Path
 
@@ -87,12 +86,15 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     from .cases import expand
     from .execute import run_sweep
     from .spec import load_spec
-    from .store import ResultStore, summarise
+    from .store import ResultStore
 
     def say(text: str) -> None:
         if not args.quiet:
             print(text, file=sys.stderr)
 
+    from ..atomic import OutputDirectory, write_text
+
+    lock = None
     try:
         spec = load_spec(args.spec)
         cases = expand(spec)
@@ -106,11 +108,16 @@ def run_sweep_command(args: argparse.Namespace) -> int:
                 sys.path.insert(0, str(Path(path).resolve()))
         runner = _load_runner(args.runner)
         out = args.out if args.out is not None else DEFAULT_OUT / spec.name
-        out.mkdir(parents=True, exist_ok=True)
-        store = ResultStore(out / "results.csv", spec.varied, spec.metrics)
         if args.workers is not None and args.workers < 1:
             raise SweepError(f"--workers {args.workers}: need at least one worker")
-        shutil.copyfile(args.spec, out / "spec.toml")
+        # One writer at a time (a second sweep into OUT is refused, naming the first);
+        # the store grows run by run (--resume), summary.json is written last.
+        lock = OutputDirectory(out, replace=False)
+        lock.acquire()
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "summary.json").unlink(missing_ok=True)
+        store = ResultStore(out / "results.csv", spec.varied, spec.metrics)
+        write_text(out / "spec.toml", Path(args.spec).read_text(encoding="utf-8"))
         say(f"{spec.name}: {len(cases)} runs -> {store.path}")
         outcome = run_sweep(cases, store, runner, workers=args.workers,
                             scheduler=args.scheduler, resume=args.resume,
@@ -118,12 +125,30 @@ def run_sweep_command(args: argparse.Namespace) -> int:
                             max_in_flight=args.max_in_flight, progress=not args.quiet,
                             worker_paths=[str(Path(p).resolve()) for p in args.worker_path or ()])
     except KeyboardInterrupt:
+        if lock is not None:
+            lock.release()
         print("ehss-fmi sweep: interrupted; finished runs are stored, continue with "
               "--resume", file=sys.stderr)
         return EXIT_INTERRUPTED
     except SweepError as exc:
-        print(f"ehss-fmi sweep: {exc}", file=sys.stderr)
+        if lock is not None:
+            lock.release()
+        print(f"ehss-fmi sweep: error: {exc}", file=sys.stderr)
         return EXIT_ERROR
+    except BaseException:
+        if lock is not None:
+            lock.release()
+        raise
+    try:
+        return _finish(args, spec, cases, store, outcome, out, say)
+    finally:
+        lock.release()
+
+
+def _finish(args: argparse.Namespace, spec, cases, store, outcome, out: Path, say) -> int:
+    from ..atomic import write_text
+    from .store import summarise
+
     rows = list(store.latest().values())
     counts = summarise(rows)
     summary = {
@@ -132,12 +157,12 @@ def run_sweep_command(args: argparse.Namespace) -> int:
                             "failed": outcome.failed,
                             "wall_time_s": round(outcome.wall_time_s, 3)},
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     figures: list[Path] = []
     if not args.no_figures:
         from .figures import plot_sweep
 
         figures = plot_sweep(spec, rows, out / "figures")
+    write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")  # last: complete
     say(f"{spec.name}: {counts['ok']} ok, {counts['failed']} failed of {len(cases)} runs "
         f"({outcome.skipped} skipped, {outcome.runs} run in {outcome.wall_time_s:.1f} s); "
         f"{len(figures)} figure(s) in {out / 'figures'}")

@@ -20,6 +20,7 @@ from typing import Union
 
 import numpy as np
 
+from ..names import name_problem
 from ..metrics import ResponseMetrics
 from .errors import SweepSpecError
 
@@ -38,7 +39,6 @@ MAX_RUNS = 1_000_000
 """Upper bound on the number of runs of one spec (guards against typos like 1e9 draws)."""
 
 _PARAMETER_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*\.[A-Za-z_][A-Za-z0-9_]*$")
-_VARIANT_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
 
 
@@ -142,7 +142,10 @@ def _parameter_name(ctx: _Ctx, name: str, value: object) -> str:
 
 def _existing_file(ctx: _Ctx, value: object, directory: Path) -> Path:
     text = _string(ctx, value)
-    path = (directory / text).resolve()
+    try:
+        path = (directory / text).resolve()
+    except (OSError, RuntimeError) as exc:  # RuntimeError: symlink loop (Python < 3.13)
+        raise ctx.error(value, f"cannot resolve the path: {getattr(exc, 'strerror', None) or exc}") from None
     if not path.is_file():
         raise ctx.error(value, f"no such file: {path}")
     return path
@@ -214,6 +217,8 @@ def _parse_axis(ctx: _Ctx, name: str, value: object) -> GridAxis:
     start = _real(here.child(0), raw[0])
     stop = _real(here.child(1), raw[1])
     count = _integer(here.child(2), raw[2], 1)
+    if count > MAX_RUNS:  # before numpy allocates the axis
+        raise here.child(2).error(raw[2], f"more than {MAX_RUNS} values (the limit of runs of one spec)")
     if count > 1 and start == stop:
         raise here.error(raw, "start == stop would repeat one value")
     if kind is AxisKind.GEOMSPACE:
@@ -392,8 +397,8 @@ def _parse_variant(ctx: _Ctx, value: object, base: Path, directory: Path) -> Var
     table = _table(ctx, value)
     _reject_unknown(ctx, table, ("name", "scenario", "parameters", "fmus"))
     name = _string(ctx.child("name"), _require(ctx, table, "name"))
-    if not _VARIANT_NAME.match(name):
-        raise ctx.child("name").error(name, "use letters, digits, '_', '-', '.'")
+    if name_problem(name) is not None:
+        raise ctx.child("name").error(name, name_problem(name))
     scenario = base
     if "scenario" in table:
         scenario = _existing_file(ctx.child("scenario"), table["scenario"], directory)
@@ -476,8 +481,8 @@ def parse_spec(data: Mapping[str, object], file: str | Path = "<string>",
     sweep = _table(sctx, _require(root, data, "sweep"))
     _reject_unknown(sctx, sweep, _SWEEP_KEYS)
     name = _string(sctx.child("name"), _require(sctx, sweep, "name"))
-    if not _VARIANT_NAME.match(name):
-        raise sctx.child("name").error(name, "use letters, digits, '_', '-', '.'")
+    if name_problem(name) is not None:
+        raise sctx.child("name").error(name, name_problem(name))
     base = _existing_file(sctx.child("base"), _require(sctx, sweep, "base"), directory)
     seed = _integer(sctx.child("seed"), _require(sctx, sweep, "seed"), 0)
     metrics: tuple[str, ...] = METRIC_NAMES
@@ -551,6 +556,11 @@ def load_spec(path: str | Path) -> SweepSpec:
         raise SweepSpecError(path, "<root>", None, "no such file") from None
     except tomllib.TOMLDecodeError as exc:
         raise SweepSpecError(path, "<root>", None, f"not valid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise SweepSpecError(path, "<root>", None, f"not UTF-8 text (byte "
+                             f"{exc.object[exc.start]:#04x} at offset {exc.start})") from None
+    except OSError as exc:
+        raise SweepSpecError(path, "<root>", None, f"cannot read: {exc.strerror or exc}") from None
     return parse_spec(data, path)
 
 

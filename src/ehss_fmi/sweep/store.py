@@ -123,8 +123,7 @@ class ResultStore:
         """All complete rows, decoded (numbers as int/float, empty fields as None)."""
         if not self.exists():
             return []
-        with self.path.open("r", newline="", encoding="utf-8") as stream:
-            text = stream.read()
+        text = self._text(self.path.read_bytes())
         if not text.endswith("\n"):  # a row cut short by an interruption
             text = text[: text.rfind("\n") + 1]
         reader = csv.reader(io.StringIO(text))
@@ -133,7 +132,7 @@ class ResultStore:
             return []
         self._check_header(header)
         out = []
-        for record in reader:
+        for record in self._records(reader):
             if len(record) != len(self.columns):
                 raise StoreError(f"{self.path}: line {reader.line_num}: {len(record)} "
                                  f"fields, expected {len(self.columns)}")
@@ -155,10 +154,29 @@ class ResultStore:
         return {rid for rid, row in self.latest().items()
                 if include_failed or row["status"] == Status.OK.value}
 
+    def _text(self, data: bytes) -> str:
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise StoreError(f"{self.path}: not a results store of ehss-fmi sweep (not UTF-8 "
+                             f"text: byte {data[exc.start]:#04x} at offset {exc.start}); "
+                             "use another --out") from None
+        if "\x00" in text:
+            raise StoreError(f"{self.path}: not a results store of ehss-fmi sweep (NUL bytes); "
+                             "use another --out")
+        return text
+
+    def _records(self, reader: Iterable[list[str]]) -> Iterable[list[str]]:
+        try:
+            yield from reader
+        except csv.Error as exc:
+            raise StoreError(f"{self.path}: not a valid CSV results store: {exc}") from None
+
     def _check_header(self, header: list[str]) -> None:
         if tuple(header) != self.columns:
+            shown = header if len(str(header)) <= 400 else str(header)[:400] + "..."
             raise StoreError(
-                f"{self.path}: its columns {header} are not those of this sweep "
+                f"{self.path}: its columns {shown} are not those of this sweep "
                 f"{list(self.columns)}; it was written by another spec (use another --out)")
 
     # ------------------------------------------------------------------ writing
@@ -171,11 +189,13 @@ class ResultStore:
             with self.path.open("rb+") as raw:
                 data = raw.read()
                 header_end = data.find(b"\n")
-                if header_end < 0:
+                text = self._text(data[:header_end] if header_end >= 0 else data)
+                expected = ",".join(self.columns)
+                if header_end < 0 and expected.startswith(text):  # header cut short
                     raw.seek(0)
                     raw.truncate()
                 else:
-                    self._check_header(next(csv.reader([data[:header_end].decode()])))
+                    self._check_header(next(self._records(csv.reader([text])), []))
                     if not data.endswith(b"\n"):
                         raw.truncate(data.rfind(b"\n") + 1)
         new = not self.exists()
