@@ -294,6 +294,11 @@ def _add_reproduce_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(handler=_reproduce)
 
 
+_MAX_UNPACKED_HELP = ("largest uncompressed size of an FMU or SSP archive, and of each entry, "
+                      "e.g. 2GiB (default: 512 MiB in total, 256 MiB per entry; see "
+                      "$EHSS_FMI_MAX_UNPACKED)")
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ehss-fmi",
@@ -301,6 +306,7 @@ def make_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"ehss-fmi {__version__}")
     parser.add_argument("--debug", action="store_true",
                         help="print the traceback with an error message")
+    parser.add_argument("--max-unpacked", metavar="SIZE", default=None, help=_MAX_UNPACKED_HELP)
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     _add_build_parser(subparsers)
     _add_run_parser(subparsers)
@@ -318,6 +324,8 @@ def make_parser() -> argparse.ArgumentParser:
     for sub in subparsers.choices.values():  # also accepted after the subcommand
         sub.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                          help="print the traceback with an error message")
+        sub.add_argument("--max-unpacked", metavar="SIZE", default=argparse.SUPPRESS,
+                         help=_MAX_UNPACKED_HELP)
     return parser
 
 
@@ -342,6 +350,14 @@ def main(argv: Optional[List[str]] = None) -> int:
         return 2
     global _DEBUG
     _DEBUG = bool(getattr(args, "debug", False) or os.environ.get("EHSS_FMI_DEBUG"))
+    if getattr(args, "max_unpacked", None) is not None:
+        from .archive_limits import ENTRY_ENV, TOTAL_ENV, parse_size
+
+        try:
+            size = parse_size(args.max_unpacked)
+        except ValueError as exc:
+            parser.error(f"--max-unpacked: {exc}")
+        os.environ[TOTAL_ENV] = os.environ[ENTRY_ENV] = str(size)  # Dask workers inherit it
     return _call(handler, args)
 
 

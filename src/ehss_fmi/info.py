@@ -20,6 +20,8 @@ import zipfile
 from pathlib import Path
 from typing import Any, Optional, Union
 
+from .archive_limits import ArchiveLimitError, check_zip
+
 PathLike = Union[str, Path]
 
 CAPABILITIES = (
@@ -118,6 +120,10 @@ def fmu_info(path: PathLike) -> dict[str, Any]:
     if not zipfile.is_zipfile(fmu):
         raise FmuInfoError(fmu, "not an FMU (not a zip archive)")
     with zipfile.ZipFile(fmu) as zf:
+        try:
+            check_zip(fmu, zf)  # names and uncompressed sizes, before anything is read
+        except ArchiveLimitError as exc:
+            raise FmuInfoError(fmu, f"{exc.entry}: {exc.reason}" if exc.entry else exc.reason) from exc
         if "modelDescription.xml" not in zf.namelist():
             raise FmuInfoError(fmu, "not an FMU (the archive has no modelDescription.xml)")
         record = _build_record(fmu, zf)

@@ -20,6 +20,7 @@ style functions on ctypes arrays and numpy buffers prepared once by
 from __future__ import annotations
 
 import logging
+import re
 import shutil
 import tempfile
 import zipfile
@@ -36,6 +37,7 @@ import numpy as np
 from fmpy.fmi1 import FMICallException
 from fmpy.model_description import ModelDescription, ValidationError
 
+from ..archive_limits import ArchiveLimitError, check_archive, extract_zip
 from .errors import FmuCallError, FmuLoadError, StepDiscarded, TerminationRequested
 
 _LOG = logging.getLogger(__name__)
@@ -114,6 +116,11 @@ def describe_fmu(path: str | Path) -> FmuDescription:
         raise FmuLoadError(fmu_path, "no such FMU file")
     if not zipfile.is_zipfile(fmu_path):
         raise FmuLoadError(fmu_path, "not an FMU (not a zip archive)")
+    try:  # sizes and names, before anything is read from it
+        check_archive(fmu_path)
+    except (ArchiveLimitError, zipfile.BadZipFile, OSError) as exc:
+        where = f"{exc.entry}: " if getattr(exc, "entry", None) else ""
+        raise FmuLoadError(fmu_path, where + (getattr(exc, "reason", None) or str(exc))) from exc
     md = _read_model_description(fmu_path)
     if md.fmiMajorVersion not in (2, 3):
         raise FmuLoadError(fmu_path, f"FMI {md.fmiVersion} is not supported (need 2.0 or 3.0)")
@@ -265,6 +272,12 @@ def _decode(raw: bytes | None) -> str:
 # --------------------------------------------------------------------------- instances
 
 
+def _safe(name: str) -> str:
+    """A component name as part of a folder name (any character outside [A-Za-z0-9_.-]
+    becomes '_', so that a name from an SSD never becomes a path)."""
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", name)[:40] or "fmu"
+
+
 class FmuInstance:
     """One instantiated co-simulation FMU (base class; use :func:`open_fmu`).
 
@@ -277,15 +290,18 @@ class FmuInstance:
         self.name = name
         self.log = LogBuffer(name, log_capacity)
         self.time: float | None = None  # last communication point seen
-        self.unzip_dir = Path(tempfile.mkdtemp(prefix=f"ehss_{name}_"))
+        self.unzip_dir = Path(tempfile.mkdtemp(prefix=f"ehss_{_safe(name)}_"))
         self._fmu: Any = None
         self._instantiated = False
         self._closed = False
         self._failed = False
         self._fatal = False
         try:
-            fmpy.extract(str(description.path), unzipdir=str(self.unzip_dir))
+            extract_zip(description.path, self.unzip_dir)  # checked: names, sizes
             self._fmu = self._load()
+        except ArchiveLimitError as exc:
+            self.close()
+            raise FmuLoadError(description.path, f"cannot extract: {exc.reason}") from exc
         except (OSError, zipfile.BadZipFile) as exc:
             self.close()
             raise FmuLoadError(description.path, f"cannot extract: {exc}") from exc

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any, Optional, Sequence
 from xml.etree import ElementTree
 
+from ...atomic import file_mode
 from .loader import (
     DEBUG_ENV,
     LIBPYTHON_ENV,
@@ -130,6 +131,7 @@ def install_native_loader(
             "debug_env": DEBUG_ENV,
         }
         fd, tmp_name = tempfile.mkstemp(prefix=f".{fmu_path.name}.", suffix=".tmp", dir=fmu_path.parent)
+        os.fchmod(fd, file_mode())  # the umask's mode, not mkstemp's 0600
         os.close(fd)
         tmp = Path(tmp_name)
         try:
