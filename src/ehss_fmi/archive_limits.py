@@ -12,8 +12,8 @@ Limits (bytes; suffixes K, M, G, T, KiB... accepted):
 - ``EHSS_FMI_MAX_UNPACKED``: total per archive, default 512 MiB;
 - ``EHSS_FMI_MAX_UNPACKED_ENTRY``: one entry, default 256 MiB;
 
-or ``ehss-fmi --max-unpacked SIZE ...`` (sets both for the command). The project's own
-FMUs expand to about 2.6 MB. Standard library only.
+or ``ehss-fmi --max-unpacked SIZE ...`` (sets both for the command). Each of the project's
+FMUs expands to about 0.8 MB. Standard library only.
 """
 
 from __future__ import annotations

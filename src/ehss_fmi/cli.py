@@ -160,7 +160,11 @@ def _report_error(command: str, error: BaseException, source: Optional[Path] = N
         import traceback
 
         traceback.print_exception(type(error), error, error.__traceback__, file=sys.stderr)
-    print(f"ehss-fmi {command}: error: {describe_error(error, source)}", file=sys.stderr)
+    try:
+        text = describe_error(error, source)
+    except Exception:  # noqa: BLE001 - the boundary must not fail itself
+        text = f"{source + ': ' if source else ''}{type(error).__name__}: {error}"
+    print(f"ehss-fmi {command}: error: {text}", file=sys.stderr)
     return 1
 
 
@@ -190,6 +194,23 @@ def _note_earlier_run(command: str, out: Optional[Path]) -> None:
     if earlier is not None:
         print(f"ehss-fmi {command}: note: {out} still holds an earlier run ({earlier}), "
               "left unchanged", file=sys.stderr)
+
+
+class _OneLineRecords:
+    """Logging filter: records of Dask, Tornado and asyncio (e.g. CommClosedError after a
+    worker restart) are shown as one line, without their traceback (``--debug``: with)."""
+
+    PREFIXES = ("distributed", "dask", "tornado", "asyncio")
+
+    def filter(self, record) -> bool:
+        if not _DEBUG and record.name.split(".")[0] in self.PREFIXES and record.exc_info:
+            exc = record.exc_info[1]
+            record.msg = f"{record.getMessage()} ({type(exc).__name__}: {exc})" if exc else record.getMessage()
+            record.args = ()
+            record.exc_info = None
+            record.exc_text = None
+            record.stack_info = None
+        return True
 
 
 class _DropFmuErrors:
@@ -339,6 +360,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     logging.basicConfig(level=logging.ERROR if quiet else logging.WARNING,
                         format="ehss-fmi: %(levelname)s: %(message)s", stream=sys.stderr)
     logging.getLogger("ehss_fmi.master.fmi").addFilter(_DropFmuErrors())
+    for handler in logging.getLogger().handlers:
+        handler.addFilter(_OneLineRecords())
     # Dask's cluster chatter: distributed sets its loggers' levels from its config when it
     # is imported (here and in worker processes, which inherit the environment).
     import os

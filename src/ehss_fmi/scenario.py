@@ -186,7 +186,8 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ScenarioFormatError([FormatProblem(file.name, "<file>", _MISSING, f"cannot read: {exc.strerror}")]) from exc
     except UnicodeDecodeError as exc:
         raise ScenarioFormatError([FormatProblem(file.name, "<file>", _MISSING,
-                                                 f"not UTF-8 text (byte {exc.object[exc.start]:#04x} at offset {exc.start})")]) from exc
+                                                 f"not UTF-8 text (byte {exc.object[exc.start]:#04x} at line "
+                                                 f"{exc.object.count(10, 0, exc.start) + 1}, offset {exc.start})")]) from exc
     return parse_scenario(text, file)
 
 

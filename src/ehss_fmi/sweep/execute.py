@@ -18,6 +18,7 @@ import os
 import sys
 import time
 import uuid
+import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 
@@ -168,7 +169,9 @@ def open_client(workers: int | None = None, scheduler: str | None = None,
     config = {"distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
               "distributed.scheduler.worker-saturation": 1.0,
               "distributed.worker.daemon": False}
-    with dask.config.set(config):
+    with dask.config.set(config), warnings.catch_warnings():
+        # Another cluster on the machine holds the dashboard port: not the user's concern.
+        warnings.filterwarnings("ignore", message=r"Port \d+ is already in use", category=UserWarning)
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                dashboard_address=None,
                                silence_logs=logging.CRITICAL if quiet else logging.ERROR)
