@@ -104,7 +104,7 @@ def default_source_root() -> Path:
 
 
 FACADES = "fmu/facades.py"
-SHARED_FMU_MODULES = ("fmu/interface.py", "fmu/units.py")
+SHARED_FMU_MODULES = ("fmu/interface.py", "fmu/runtime.py", "fmu/units.py")
 """Standard-library modules of ``fmu/`` bundled with every facade (FMI 2 and 3)."""
 
 

@@ -34,6 +34,7 @@ from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Causality, Fmi2Status, Fmi2Variability
 
 from . import interface as _interface
+from . import runtime as _rt
 from ..physics import pid as _pid
 from ..physics import plant as _plant
 from ..physics import reference as _reference
@@ -183,6 +184,9 @@ class EhssSlave(Fmi2Slave):
         self._initialized = False
         self._failure: Optional[str] = None
         self._outputs_stale = True
+        # the side channel to the native loader that fronts this FMU (fmi2Error etc.)
+        self._rt_channel = _rt.Channel.open(kwargs.get("resources"), self.MODEL_NAME,
+                                            hosted=self._hosted)
 
     # --- the parts a model provides -----------------------------------------------------
 
@@ -243,40 +247,34 @@ class EhssSlave(Fmi2Slave):
                 if not math.isfinite(self._values[n])]
 
     def _abort(self, error: ParameterError) -> None:
-        """Reject the initialization: log an fmi2Error message, then raise (fmi2Fatal).
-
-        PythonFMU 0.7.0 turns the exception into fmi2Fatal and, in doing so, releases
-        the instance, its class and its log queue once; fmi2FreeInstance releases them
-        again. Each gets one extra reference first so that the host survives a later
-        fmi2FreeInstance (if the host never frees the instance, it is leaked instead).
-        """
+        """Reject the initialization: fmi2Error through the native loader (see
+        :mod:`.runtime`), naming the parameter and its value; every later step is refused."""
         self._failure = str(error)
-        self._log(Fmi2Status.error, f"invalid parameter {error.name} = {error.value!r}: "
-                                    f"{error.requirement}; initialization rejected")
-        if self._hosted:  # every exception costs one release, so balance every one
-            try:
-                import ctypes
+        raise _rt.FmuStatusError(_rt.Status.ERROR, f"invalid parameter {error.name} = "
+                                 f"{error.value!r}: {error.requirement}; initialization rejected")
 
-                incref = ctypes.pythonapi.Py_IncRef
-            except (ImportError, AttributeError):
-                # Raising now could crash the host later; refuse every step instead.
-                self._log(Fmi2Status.error, "ctypes unavailable: initialization returns "
-                                            "fmi2OK, but every step will be refused")
-                return
-            for obj in (self, type(self), self.log_queue):
-                incref(ctypes.py_object(obj))
-        raise error
+    def _reject_step(self, message: str) -> bool:
+        """End do_step with fmi2Discard and a message (the state stays where it was)."""
+        self._rt_channel.report(self, _rt.Status.DISCARD, message)
+        return False
+
+    def _rt_log(self, status: "_rt.Status", message: str) -> None:
+        """How :mod:`.runtime` logs without the loader (through PythonFMU's log queue)."""
+        self._log(Fmi2Status(int(status)), message)
 
     # --- FMI callbacks ------------------------------------------------------------------
 
+    @_rt.entry_point()
     def setup_experiment(self, start_time: float, stop_time: Optional[float] = None,
                          tolerance: Optional[float] = None) -> None:
         self._time = float(start_time)
         self._outputs_stale = True
 
+    @_rt.entry_point()
     def enter_initialization_mode(self) -> None:
         self._outputs_stale = True
 
+    @_rt.entry_point(raise_without_loader=True)
     def exit_initialization_mode(self) -> None:
         try:
             self._check_parameters_finite()
@@ -287,34 +285,28 @@ class EhssSlave(Fmi2Slave):
         self._initialized = True
         self._outputs_stale = True
 
+    @_rt.entry_point(fallback=False)
     def do_step(self, current_time: float, step_size: float) -> bool:
         if self._failure is not None:
-            self._log(Fmi2Status.error, f"cannot step: {self._failure}")
-            return False
+            return self._reject_step(f"cannot step: {self._failure}")
         if not self._initialized:
-            self._log(Fmi2Status.error, "do_step before exit_initialization_mode")
-            return False
+            return self._reject_step("do_step before exit_initialization_mode")
         if not (math.isfinite(step_size) and step_size > 0.0 and math.isfinite(current_time)):
-            self._log(Fmi2Status.error, f"do_step(t = {current_time!r}, h = {step_size!r}) "
-                                        "rejected: t must be finite and h finite and > 0")
-            return False
+            return self._reject_step(f"do_step(t = {current_time!r}, h = {step_size!r}) "
+                                     "rejected: t must be finite and h finite and > 0")
         tol = TIME_EPSILON * max(abs(self._time), abs(current_time), step_size)
         if abs(current_time - self._time) > tol:
-            self._log(Fmi2Status.error,
-                      f"currentCommunicationPoint = {current_time!r} s but the FMU is at "
-                      f"t = {self._time!r} s; step rejected")
-            return False
+            return self._reject_step(f"currentCommunicationPoint = {current_time!r} s but the "
+                                     f"FMU is at t = {self._time!r} s; step rejected")
         bad = self._nonfinite_inputs()
         if bad:
-            self._log(Fmi2Status.error, f"non-finite input {', '.join(bad)} at t = "
-                                        f"{current_time!r} s; step rejected")
-            return False
+            return self._reject_step(f"non-finite input {', '.join(bad)} at t = "
+                                     f"{current_time!r} s; step rejected")
         try:
             self._advance(step_size)
         except (ValueError, ArithmeticError) as error:
-            self._log(Fmi2Status.error, f"step from t = {current_time!r} s over "
-                                        f"h = {step_size!r} s failed: {error}")
-            return False
+            return self._reject_step(f"step from t = {current_time!r} s over "
+                                     f"h = {step_size!r} s failed: {error}")
         self._time = current_time + step_size
         self._outputs_stale = True
         return True
@@ -330,10 +322,12 @@ class EhssSlave(Fmi2Slave):
             outputs = {n: math.nan for n in self._names(Fmi2Causality.output)}
         self._values.update(outputs)
 
+    @_rt.entry_point(fallback=lambda self, vrs: [math.nan] * len(vrs))
     def get_real(self, vrs: List[int]) -> List[float]:
         self._refresh_outputs()
         return super().get_real(vrs)
 
+    @_rt.entry_point(fallback=lambda self, vrs: [0] * len(vrs))
     def get_integer(self, vrs: List[int]) -> List[int]:
         self._refresh_outputs()
         return super().get_integer(vrs)
@@ -353,14 +347,17 @@ class EhssSlave(Fmi2Slave):
                 self._values[name] = old
         self._outputs_stale = True
 
+    @_rt.entry_point()
     def set_real(self, vrs: List[int], values: List[float]) -> None:
         self._set(vrs, [float(v) for v in values], super().set_real)
 
+    @_rt.entry_point()
     def set_integer(self, vrs: List[int], values: List[int]) -> None:
         self._set(vrs, [int(v) for v in values], super().set_integer)
 
     # --- FMU state --------------------------------------------------------------------
 
+    @_rt.entry_point()
     def _get_fmu_state(self) -> Dict[str, Any]:
         return {
             "format": STATE_FORMAT,
@@ -372,11 +369,12 @@ class EhssSlave(Fmi2Slave):
             "internal": self._internal_state(),
         }
 
+    @_rt.entry_point()
     def _set_fmu_state(self, state: Dict[str, Any]) -> None:
         if not (isinstance(state, dict) and state.get("format") == STATE_FORMAT
                 and state.get("model") == self.MODEL_NAME):
-            self._log(Fmi2Status.error, "FMU state of another model or format ignored")
-            return
+            raise _rt.FmuStatusError(_rt.Status.ERROR, "FMU state of another model or format "
+                                                       "refused")
         self._values.update(state["values"])
         self._time = state["time"]
         self._initialized = state["initialized"]
@@ -391,6 +389,12 @@ class EhssSlave(Fmi2Slave):
 
     _fmu_state_to_bytes = staticmethod(_interface.state_to_bytes)
     _fmu_state_from_bytes = staticmethod(_interface.state_from_bytes)
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        # bytes that are not a state of this model decode to None: fmi2Error in the loader
+        cls._fmu_state_from_bytes = staticmethod(_rt.state_decoder(
+            _interface.state_from_bytes, cls.MODEL_NAME, STATE_FORMAT))
 
     # --- model description ------------------------------------------------------------
 

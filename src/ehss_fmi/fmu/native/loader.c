@@ -61,6 +61,9 @@
 #ifndef EHSS_REAL_SUFFIX
 #define EHSS_REAL_SUFFIX "_pythonfmu.so"
 #endif
+#ifndef EHSS_TABLE_SUFFIX /* the variable table written by install_native_loader */
+#define EHSS_TABLE_SUFFIX "_variables.txt"
+#endif
 #ifndef EHSS_OTHER_MINORS_MAX /* newest CPython 3 minor version tried as last resort */
 #define EHSS_OTHER_MINORS_MAX 19
 #endif
@@ -390,32 +393,142 @@ static void ehss_configure_interpreter(void *libpython)
 }
 
 /* ---- loading the real library --------------------------------------------- */
-static int ehss_real_library_path(char *out, size_t size)
+/* ---- the model's variables (binaries/linux64/<id>_variables.txt) -------------
+ *
+ * Written by ehss_fmi.fmu.native.install_native_loader from modelDescription.xml:
+ *   guid <guid>
+ *   model <modelName>
+ *   var <vr> <R|I|B|S> <causality> <variability> <name>
+ * Without the file the loader checks no value references (and says so at debug level).
+ */
+enum { EHSS_C_PARAMETER, EHSS_C_CALCULATED, EHSS_C_INPUT, EHSS_C_OUTPUT, EHSS_C_LOCAL,
+       EHSS_C_INDEPENDENT };
+enum { EHSS_V_CONSTANT, EHSS_V_FIXED, EHSS_V_TUNABLE, EHSS_V_DISCRETE, EHSS_V_CONTINUOUS };
+static const char *const ehss_causality_names[] = {"parameter", "calculatedParameter", "input",
+                                                   "output",    "local",               "independent"};
+static const char *const ehss_variability_names[] = {"constant", "fixed", "tunable", "discrete",
+                                                     "continuous"};
+typedef struct {
+    fmi2ValueReference vr;
+    char type; /* R, I, B, S */
+    unsigned char causality, variability;
+    char name[128];
+} ehss_var;
+
+static ehss_var *ehss_vars;
+static size_t ehss_nvars;
+static int ehss_have_table;
+static char ehss_guid[128];
+static char ehss_model[128];
+
+static int ehss_lookup_name(const char *const *names, int n, const char *word)
+{
+    for (int i = 0; i < n; ++i)
+        if (strcmp(names[i], word) == 0) return i;
+    return -1;
+}
+
+static int ehss_var_cmp(const void *a, const void *b)
+{
+    const ehss_var *x = a, *y = b;
+    if (x->type != y->type) return x->type < y->type ? -1 : 1;
+    return x->vr < y->vr ? -1 : (x->vr > y->vr ? 1 : 0);
+}
+
+static const ehss_var *ehss_find_var(char type, fmi2ValueReference vr)
+{
+    ehss_var key;
+    key.type = type;
+    key.vr = vr;
+    return bsearch(&key, ehss_vars, ehss_nvars, sizeof key, ehss_var_cmp);
+}
+
+static const ehss_var *ehss_find_any_type(fmi2ValueReference vr)
+{
+    static const char types[] = "RIBS";
+    for (int i = 0; i < 4; ++i) {
+        const ehss_var *v = ehss_find_var(types[i], vr);
+        if (v) return v;
+    }
+    return NULL;
+}
+
+static void ehss_load_table(const char *path)
+{
+    FILE *f = fopen(path, "r");
+    char line[512];
+    size_t cap = 0;
+    if (f == NULL) {
+        ehss_trace("no variable table %s: value references are not checked", path);
+        return;
+    }
+    while (fgets(line, sizeof line, f) != NULL) {
+        unsigned vr;
+        char type, caus[32], var[32], name[128];
+        if (strncmp(line, "guid ", 5) == 0) {
+            sscanf(line + 5, "%127s", ehss_guid);
+        } else if (strncmp(line, "model ", 6) == 0) {
+            sscanf(line + 6, "%127s", ehss_model);
+        } else if (sscanf(line, "var %u %c %31s %31s %127s", &vr, &type, caus, var, name) == 5) {
+            int c = ehss_lookup_name(ehss_causality_names, 6, caus);
+            int v = ehss_lookup_name(ehss_variability_names, 5, var);
+            if (c < 0 || v < 0 || strchr("RIBS", type) == NULL) continue;
+            if (ehss_nvars == cap) {
+                size_t ncap = cap ? 2 * cap : 64;
+                ehss_var *p = realloc(ehss_vars, ncap * sizeof *p);
+                if (p == NULL) break;
+                ehss_vars = p;
+                cap = ncap;
+            }
+            ehss_vars[ehss_nvars].vr = vr;
+            ehss_vars[ehss_nvars].type = type;
+            ehss_vars[ehss_nvars].causality = (unsigned char)c;
+            ehss_vars[ehss_nvars].variability = (unsigned char)v;
+            snprintf(ehss_vars[ehss_nvars].name, sizeof ehss_vars[ehss_nvars].name, "%s", name);
+            ++ehss_nvars;
+        }
+    }
+    fclose(f);
+    qsort(ehss_vars, ehss_nvars, sizeof *ehss_vars, ehss_var_cmp);
+    ehss_have_table = 1;
+    ehss_trace("%zu variables read from %s", ehss_nvars, path);
+}
+
+/* <path of this library minus ".so"><suffix>, e.g. the renamed PythonFMU library. */
+static int ehss_sibling_path(const char *suffix, char *out, size_t size)
 {
     Dl_info info;
     char self[PATH_MAX];
     size_t n;
-    if (dladdr((void *)&ehss_real_library_path, &info) == 0 || info.dli_fname == NULL) {
+    if (dladdr((void *)&ehss_sibling_path, &info) == 0 || info.dli_fname == NULL) {
         snprintf(ehss_error, sizeof ehss_error, "dladdr() cannot locate the loader library");
         return 0;
     }
     if (realpath(info.dli_fname, self) == NULL) snprintf(self, sizeof self, "%s", info.dli_fname);
     n = strlen(self);
     if (n > 3 && strcmp(self + n - 3, ".so") == 0) self[n - 3] = '\0';
-    if ((size_t)snprintf(out, size, "%s%s", self, EHSS_REAL_SUFFIX) >= size) {
+    if ((size_t)snprintf(out, size, "%s%s", self, suffix) >= size) {
         snprintf(ehss_error, sizeof ehss_error, "path of the loader library is too long");
         return 0;
     }
     return 1;
 }
 
+static void ehss_load_table(const char *path);
+static void (*ehss_py_set_interrupt)(void);
+static void *ehss_py_none;
+
 static int ehss_load_locked(void)
 {
     char real_path[PATH_MAX + 64];
     int major, minor;
 
+    char table_path[PATH_MAX + 64];
+
     ehss_error[0] = ehss_notes[0] = ehss_warning[0] = '\0';
-    if (!ehss_real_library_path(real_path, sizeof real_path)) return 0;
+    if (!ehss_sibling_path(EHSS_REAL_SUFFIX, real_path, sizeof real_path)) return 0;
+    if (!ehss_sibling_path(EHSS_TABLE_SUFFIX, table_path, sizeof table_path)) return 0;
+    if (!ehss_have_table) ehss_load_table(table_path);
 
     if (ehss_process_has_python()) {
         ehss_trace("the process already provides Python; using it");
@@ -480,6 +593,9 @@ static int ehss_load_locked(void)
     EHSS_FMI2_FUNCTIONS(EHSS_LOOKUP_X)
 #undef EHSS_LOOKUP_X
 #undef EHSS_LOOKUP
+    /* the Python runtime's pieces the loader uses itself (libpython is global by now) */
+    *(void **)(&ehss_py_set_interrupt) = dlsym(RTLD_DEFAULT, "PyErr_SetInterrupt");
+    ehss_py_none = dlsym(RTLD_DEFAULT, "_Py_NoneStruct");
     return 1;
 }
 
@@ -511,6 +627,296 @@ __attribute__((destructor)) static void ehss_unload(void)
     }
 }
 
+/* ---- instances, FMU states and the FMI state machine ----------------------- */
+enum { EHSS_INSTANTIATED, EHSS_INIT_MODE, EHSS_STEP_COMPLETE, EHSS_TERMINATED, EHSS_ERROR,
+       EHSS_FATAL };
+static const char *const ehss_mode_names[] = {"instantiated", "initializationMode", "stepComplete",
+                                              "terminated",   "error",              "fatal"};
+#define M(x) (1u << (x))
+#define EHSS_ANY_BUT_FATAL \
+    (M(EHSS_INSTANTIATED) | M(EHSS_INIT_MODE) | M(EHSS_STEP_COMPLETE) | M(EHSS_TERMINATED) | M(EHSS_ERROR))
+#define EHSS_INSTANCE_MAGIC 0x45485353u /* "EHSS" */
+#define EHSS_STATE_MAGIC 0x53544154u    /* "STAT" */
+#define EHSS_SERIAL_MAGIC "EHSSFMU\x01"
+#define EHSS_SERIAL_HEADER 9 /* 8 bytes magic, 1 byte mode */
+
+struct ehss_fmustate;
+typedef struct ehss_instance {
+    unsigned magic;
+    fmi2Component real;
+    char name[256];
+    fmi2CallbackLogger logger;
+    fmi2ComponentEnvironment env;
+    int logging_on;
+    int mode;
+    struct ehss_instance *next;
+} ehss_instance;
+
+typedef struct ehss_fmustate {
+    unsigned magic;
+    ehss_instance *owner;
+    void *real; /* PythonFMU's state (a Python object) */
+    int mode;   /* the instance's mode when the state was taken */
+    struct ehss_fmustate *next;
+} ehss_fmustate;
+
+static pthread_mutex_t ehss_registry_lock = PTHREAD_MUTEX_INITIALIZER;
+static ehss_instance *ehss_instances;
+static ehss_fmustate *ehss_states;
+
+/* One forwarded call in progress on this thread (what the Python side reports into). */
+typedef struct {
+    ehss_instance *inst;
+    const char *function;
+    int status;
+    int interrupt;
+} ehss_call;
+static __thread ehss_call *ehss_current;
+
+
+static const char *ehss_category(fmi2Status s)
+{
+    switch (s) {
+    case fmi2Warning: return "logStatusWarning";
+    case fmi2Discard: return "logStatusDiscard";
+    case fmi2Error: return "logStatusError";
+    case fmi2Fatal: return "logStatusFatal";
+    default: return "logAll";
+    }
+}
+
+/* Log through the host's logger. Warnings and worse always (as the Reference FMUs do);
+   fmi2OK messages only with logging on. */
+static void ehss_log(ehss_instance *inst, fmi2Status s, const char *fmt, ...)
+    __attribute__((format(printf, 3, 4)));
+static void ehss_log(ehss_instance *inst, fmi2Status s, const char *fmt, ...)
+{
+    char msg[1024];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(msg, sizeof msg, fmt, ap);
+    va_end(ap);
+    ehss_trace("%s", msg);
+    if (inst == NULL || inst->logger == NULL) return;
+    if (s == fmi2OK && !inst->logging_on) return;
+    inst->logger(inst->env, inst->name, s, ehss_category(s), "%s", msg);
+}
+
+static const char *ehss_model_name(void) { return ehss_model[0] ? ehss_model : "FMU"; }
+
+/* The instance behind c, or NULL (c NULL, freed or not from this FMU). */
+static ehss_instance *ehss_instance_of(fmi2Component c, const char *function)
+{
+    ehss_instance *p;
+    if (c == NULL) {
+        ehss_trace("%s: fmi2Component is NULL", function);
+        return NULL;
+    }
+    pthread_mutex_lock(&ehss_registry_lock);
+    for (p = ehss_instances; p != NULL && (void *)p != c; p = p->next) {
+    }
+    pthread_mutex_unlock(&ehss_registry_lock);
+    if (p == NULL) ehss_trace("%s: %p is not a live instance of this FMU", function, c);
+    return p;
+}
+
+/* The live FMU state s (of any instance of this FMU), or NULL. */
+static ehss_fmustate *ehss_state_of(void *s)
+{
+    ehss_fmustate *p;
+    pthread_mutex_lock(&ehss_registry_lock);
+    for (p = ehss_states; p != NULL && (void *)p != s; p = p->next) {
+    }
+    pthread_mutex_unlock(&ehss_registry_lock);
+    return p;
+}
+
+static void ehss_unlink_state(ehss_fmustate *s)
+{
+    ehss_fmustate **pp;
+    pthread_mutex_lock(&ehss_registry_lock);
+    for (pp = &ehss_states; *pp != NULL; pp = &(*pp)->next)
+        if (*pp == s) {
+            *pp = s->next;
+            break;
+        }
+    pthread_mutex_unlock(&ehss_registry_lock);
+}
+
+/* Check that `function` may be called in the instance's current mode. */
+static fmi2Status ehss_allowed(ehss_instance *inst, const char *function, unsigned allowed)
+{
+    if (inst->mode == EHSS_FATAL) {
+        ehss_log(inst, fmi2Fatal, "%s: the instance was corrupted by an earlier fatal error; only "
+                 "fmi2FreeInstance is possible", function);
+        return fmi2Fatal;
+    }
+    if (allowed & M(inst->mode)) return fmi2OK;
+    {
+        char list[256] = "";
+        for (int m = 0; m <= EHSS_ERROR; ++m)
+            if (allowed & M(m))
+                ehss_append(list, sizeof list, "%s%s", list[0] ? ", " : "", ehss_mode_names[m]);
+        ehss_log(inst, fmi2Error, "%s called in state %s; allowed in: %s (FMI 2.0 state machine)",
+                 function, ehss_mode_names[inst->mode], list);
+    }
+    return fmi2Error;
+}
+
+#define EHSS_BEGIN(fn, allowed)                                                   \
+    ehss_instance *inst = ehss_instance_of(c, fn);                                \
+    if (inst == NULL) return fmi2Error;                                           \
+    {                                                                             \
+        fmi2Status a_ = ehss_allowed(inst, fn, allowed);                          \
+        if (a_ != fmi2OK) return a_;                                              \
+    }                                                                             \
+    if (real.fmi2Instantiate == NULL) return fmi2Error
+
+/* Run a call into PythonFMU with the call record set, then merge what the Python side
+   reported (ehss_loader_report) into the status, and re-deliver a deferred SIGINT. */
+#define EHSS_FORWARD_CALL(inst_, fn, status_var, expr)                               \
+    do {                                                                             \
+        ehss_call call_ = {(inst_), (fn), 0, 0};                                     \
+        ehss_call *saved_ = ehss_current;                                            \
+        ehss_current = &call_;                                                       \
+        status_var = (expr);                                                         \
+        ehss_current = saved_;                                                       \
+        status_var = ehss_merge((inst_), (fn), status_var, &call_);                  \
+        if (call_.interrupt) ehss_pending_interrupt = 1;                             \
+    } while (0)
+
+static __thread int ehss_pending_interrupt;
+
+static fmi2Status ehss_merge(ehss_instance *inst, const char *fn, fmi2Status st, ehss_call *call)
+{
+    if (st == fmi2Fatal) {
+        /* a Python exception escaped the FMU's runtime: PythonFMU has released the
+           instance's Python objects, so nothing but freeing (leaking) it is safe */
+        inst->mode = EHSS_FATAL;
+        ehss_log(inst, fmi2Fatal, "%s: the Python side of %s failed (see the messages above); "
+                 "the instance is unusable", fn, ehss_model_name());
+        return fmi2Fatal;
+    }
+    if (st == fmi2Pending) return st;
+    if (call->status > (int)st) st = (fmi2Status)call->status;
+    if (st == fmi2Error) inst->mode = EHSS_ERROR;
+    return st;
+}
+
+/* The host sees a SIGINT that arrived during the call only now, in its own code. */
+static void ehss_deliver_interrupt(void)
+{
+    if (ehss_pending_interrupt) {
+        ehss_pending_interrupt = 0;
+        if (ehss_py_set_interrupt != NULL) ehss_py_set_interrupt();
+    }
+}
+
+#define EHSS_RETURN(st)            \
+    do {                           \
+        fmi2Status r_ = (st);      \
+        ehss_deliver_interrupt();  \
+        return r_;                 \
+    } while (0)
+
+/* ---- the side channel of the FMU's Python runtime (fmu/runtime.py) ----------- */
+
+/* The status the current call returns is at least `status`; `message` (may be NULL) is
+   logged at once through the host's logger. Ignored outside a forwarded call. */
+EHSS_EXPORT void ehss_loader_report(int status, const char *message)
+{
+    ehss_call *call = ehss_current;
+    if (call == NULL) return;
+    if (status < fmi2OK) status = fmi2OK;
+    if (status > fmi2Error) status = fmi2Error; /* fatal is for a corrupted instance only */
+    if (status > call->status) call->status = status;
+    if (message != NULL && message[0] != '\0') ehss_log(call->inst, (fmi2Status)status, "%s", message);
+}
+
+/* A SIGINT arrived while the FMU's Python code ran: re-deliver it after the call. */
+EHSS_EXPORT void ehss_loader_request_interrupt(void)
+{
+    if (ehss_current != NULL) ehss_current->interrupt = 1;
+}
+
+/* 1 inside a forwarded call on this thread (the runtime checks that it found the right library). */
+EHSS_EXPORT int ehss_loader_in_call(void) { return ehss_current != NULL; }
+
+/* ---- argument checks ------------------------------------------------------- */
+static const char *ehss_type_name(char t)
+{
+    switch (t) {
+    case 'R': return "Real";
+    case 'I': return "Integer";
+    case 'B': return "Boolean";
+    default: return "String";
+    }
+}
+
+static fmi2Status ehss_check_array(ehss_instance *inst, const char *fn, const void *vr, size_t nvr,
+                                   const void *values)
+{
+    if (nvr == 0) return fmi2OK;
+    if (nvr > (size_t)INT_MAX) {
+        ehss_log(inst, fmi2Error, "%s: nvr = %zu is not a valid number of variables", fn, nvr);
+        return fmi2Error;
+    }
+    if (vr == NULL || values == NULL) {
+        ehss_log(inst, fmi2Error, "%s: nvr = %zu but the %s array is NULL", fn, nvr,
+                 vr == NULL ? "value reference" : "value");
+        return fmi2Error;
+    }
+    return fmi2OK;
+}
+
+/* Every vr must name a variable of `type`; for a set also one that may be set now. */
+static fmi2Status ehss_check_vrs(ehss_instance *inst, const char *fn, char type,
+                                 const fmi2ValueReference vr[], size_t nvr, const void *values,
+                                 int set)
+{
+    fmi2Status st = ehss_check_array(inst, fn, vr, nvr, values);
+    if (st != fmi2OK || !ehss_have_table) return st;
+    for (size_t i = 0; i < nvr; ++i) {
+        const ehss_var *v = ehss_find_var(type, vr[i]);
+        if (v == NULL) {
+            const ehss_var *other = ehss_find_any_type(vr[i]);
+            if (other != NULL)
+                ehss_log(inst, fmi2Error, "%s: value reference %u (vr[%zu]) is the %s variable %s, "
+                         "not a %s", fn, vr[i], i, ehss_type_name(other->type), other->name,
+                         ehss_type_name(type));
+            else
+                ehss_log(inst, fmi2Error, "%s: unknown value reference %u (vr[%zu]): %s has no %s "
+                         "variable with it", fn, vr[i], i, ehss_model_name(), ehss_type_name(type));
+            return fmi2Error;
+        }
+        if (!set) continue;
+        switch (v->causality) {
+        case EHSS_C_INPUT:
+            break;
+        case EHSS_C_PARAMETER:
+            if (v->variability == EHSS_V_FIXED && inst->mode != EHSS_INSTANTIATED &&
+                inst->mode != EHSS_INIT_MODE) {
+                ehss_log(inst, fmi2Error, "%s: %s (vr %u) is a fixed parameter: set it before "
+                         "fmi2ExitInitializationMode (the instance is in state %s)", fn, v->name,
+                         vr[i], ehss_mode_names[inst->mode]);
+                return fmi2Error;
+            }
+            if (v->variability == EHSS_V_CONSTANT) {
+                ehss_log(inst, fmi2Error, "%s: %s (vr %u) is a constant", fn, v->name, vr[i]);
+                return fmi2Error;
+            }
+            break;
+        default:
+            ehss_log(inst, fmi2Error, "%s: %s (vr %u) is %s %s; only inputs and parameters can be "
+                     "set", fn, v->name, vr[i],
+                     v->causality == EHSS_C_OUTPUT || v->causality == EHSS_C_INPUT ? "an" : "a",
+                     ehss_causality_names[v->causality]);
+            return fmi2Error;
+        }
+    }
+    return fmi2OK;
+}
+
 /* ---- exported FMI 2.0 API ------------------------------------------------- */
 EHSS_EXPORT const char *fmi2GetTypesPlatform(void) { return "default"; }
 EHSS_EXPORT const char *fmi2GetVersion(void) { return "2.0"; }
@@ -520,35 +926,530 @@ EHSS_EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
                                           const fmi2CallbackFunctions *functions,
                                           fmi2Boolean visible, fmi2Boolean loggingOn)
 {
-    fmi2CallbackLogger log = functions ? functions->logger : NULL;
-    fmi2ComponentEnvironment env = functions ? functions->componentEnvironment : NULL;
+    ehss_instance tmp, *inst;
+    fmi2Status st;
+    memset(&tmp, 0, sizeof tmp);
+    tmp.logger = functions ? functions->logger : NULL;
+    tmp.env = functions ? functions->componentEnvironment : NULL;
+    tmp.logging_on = loggingOn != 0;
+    snprintf(tmp.name, sizeof tmp.name, "%s", instanceName ? instanceName : "");
     if (!ehss_ensure_loaded()) {
-        if (log != NULL)
-            log(env, instanceName, fmi2Error, "logStatusError", "ehss-fmi native loader: %s",
-                ehss_error);
+        if (tmp.logger != NULL)
+            tmp.logger(tmp.env, tmp.name, fmi2Error, "logStatusError",
+                       "ehss-fmi native loader: %s", ehss_error);
         else
             fprintf(stderr, "ehss-fmi native loader: %s\n", ehss_error);
         return NULL;
     }
-    if (log != NULL && ehss_warning[0] != '\0')
-        log(env, instanceName, fmi2Warning, "logStatusWarning", "ehss-fmi native loader: %s",
-            ehss_warning);
-    if (log != NULL && loggingOn && ehss_notes[0] != '\0')
-        log(env, instanceName, fmi2OK, "logAll", "ehss-fmi native loader: %s", ehss_notes);
-    return real.fmi2Instantiate(instanceName, fmuType, guid, resourceLocation, functions, visible,
-                                loggingOn);
+    if (functions == NULL || functions->logger == NULL) {
+        fprintf(stderr, "ehss-fmi native loader: fmi2Instantiate(%s): the callback functions or "
+                "their logger are NULL (FMI 2.0 requires a logger)\n", tmp.name);
+        return NULL;
+    }
+    if (instanceName == NULL || instanceName[0] == '\0') {
+        ehss_log(&tmp, fmi2Error, "fmi2Instantiate: instanceName is %s",
+                 instanceName ? "empty" : "NULL");
+        return NULL;
+    }
+    if (fmuType != fmi2CoSimulation) {
+        ehss_log(&tmp, fmi2Error, "fmi2Instantiate: fmuType = %d: %s is a co-simulation FMU only",
+                 (int)fmuType, ehss_model_name());
+        return NULL;
+    }
+    if (guid == NULL || (ehss_guid[0] != '\0' && strcmp(guid, ehss_guid) != 0)) {
+        ehss_log(&tmp, fmi2Error, "fmi2Instantiate: GUID %s does not match this FMU's %s",
+                 guid ? guid : "NULL", ehss_guid);
+        return NULL;
+    }
+    if (resourceLocation == NULL) {
+        ehss_log(&tmp, fmi2Error, "fmi2Instantiate: fmuResourceLocation is NULL");
+        return NULL;
+    }
+    if (ehss_warning[0] != '\0')
+        ehss_log(&tmp, fmi2Warning, "ehss-fmi native loader: %s", ehss_warning);
+    if (ehss_notes[0] != '\0') ehss_log(&tmp, fmi2OK, "ehss-fmi native loader: %s", ehss_notes);
+
+    inst = calloc(1, sizeof *inst);
+    if (inst == NULL) {
+        ehss_log(&tmp, fmi2Error, "fmi2Instantiate: out of memory");
+        return NULL;
+    }
+    *inst = tmp;
+    inst->magic = EHSS_INSTANCE_MAGIC;
+    inst->mode = EHSS_INSTANTIATED;
+    {
+        ehss_call call_ = {inst, "fmi2Instantiate", 0, 0};
+        ehss_call *saved_ = ehss_current;
+        ehss_current = &call_;
+        inst->real = real.fmi2Instantiate(instanceName, fmuType, guid, resourceLocation, functions,
+                                          visible, loggingOn);
+        ehss_current = saved_;
+        if (call_.interrupt) ehss_pending_interrupt = 1;
+        st = (fmi2Status)call_.status;
+    }
+    if (inst->real == NULL || st >= fmi2Error) {
+        ehss_log(inst, fmi2Error, "fmi2Instantiate: %s could not be instantiated%s",
+                 ehss_model_name(), inst->real == NULL ? " (see the messages above)" : "");
+        if (inst->real != NULL) real.fmi2FreeInstance(inst->real);
+        free(inst);
+        ehss_deliver_interrupt();
+        return NULL;
+    }
+    pthread_mutex_lock(&ehss_registry_lock);
+    inst->next = ehss_instances;
+    ehss_instances = inst;
+    pthread_mutex_unlock(&ehss_registry_lock);
+    ehss_deliver_interrupt();
+    return inst;
+}
+
+static void ehss_release_state(ehss_fmustate *s)
+{
+    ehss_unlink_state(s);
+    if (s->real != NULL && s->owner->mode != EHSS_FATAL && real.fmi2FreeFMUstate != NULL) {
+        void *r = s->real;
+        real.fmi2FreeFMUstate(s->owner->real, &r);
+    }
+    s->magic = 0;
+    free(s);
 }
 
 EHSS_EXPORT void fmi2FreeInstance(fmi2Component c)
 {
-    if (real.fmi2FreeInstance != NULL) real.fmi2FreeInstance(c);
+    ehss_instance *inst = ehss_instance_of(c, "fmi2FreeInstance"), **pp;
+    ehss_fmustate *s;
+    if (inst == NULL) return;
+    /* its FMU states go with it (FMI 2.0: fmi2FreeInstance frees all memory) */
+    for (;;) {
+        pthread_mutex_lock(&ehss_registry_lock);
+        for (s = ehss_states; s != NULL && s->owner != inst; s = s->next) {
+        }
+        pthread_mutex_unlock(&ehss_registry_lock);
+        if (s == NULL) break;
+        ehss_release_state(s);
+    }
+    pthread_mutex_lock(&ehss_registry_lock);
+    for (pp = &ehss_instances; *pp != NULL; pp = &(*pp)->next)
+        if (*pp == inst) {
+            *pp = inst->next;
+            break;
+        }
+    pthread_mutex_unlock(&ehss_registry_lock);
+    if (inst->mode != EHSS_FATAL && real.fmi2FreeInstance != NULL) {
+        ehss_call call_ = {inst, "fmi2FreeInstance", 0, 0};
+        ehss_call *saved_ = ehss_current;
+        ehss_current = &call_;
+        real.fmi2FreeInstance(inst->real);
+        ehss_current = saved_;
+        if (call_.interrupt) ehss_pending_interrupt = 1;
+    }
+    /* after fmi2Fatal PythonFMU has already released the instance's Python objects once;
+       freeing it again would release them twice, so it is leaked instead */
+    inst->magic = 0;
+    free(inst);
+    ehss_deliver_interrupt();
 }
 
-#define EHSS_FORWARD(name, ret, err, params, args)          \
-    EHSS_EXPORT ret name params                             \
-    {                                                       \
-        if (real.name == NULL) return err;                  \
-        return real.name args;                              \
+EHSS_EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n,
+                                           const fmi2String cats[])
+{
+    fmi2Status st;
+    EHSS_BEGIN("fmi2SetDebugLogging", EHSS_ANY_BUT_FATAL);
+    if (n > 0 && cats == NULL) {
+        ehss_log(inst, fmi2Error, "fmi2SetDebugLogging: nCategories = %zu but categories is NULL", n);
+        return fmi2Error;
     }
-EHSS_FMI2_FUNCTIONS(EHSS_FORWARD)
-#undef EHSS_FORWARD
+    for (size_t i = 0; i < n; ++i)
+        if (cats[i] == NULL) {
+            ehss_log(inst, fmi2Error, "fmi2SetDebugLogging: categories[%zu] is NULL", i);
+            return fmi2Error;
+        }
+    inst->logging_on = on != 0;
+    EHSS_FORWARD_CALL(inst, "fmi2SetDebugLogging", st, real.fmi2SetDebugLogging(inst->real, on, n, cats));
+    EHSS_RETURN(st);
+}
+
+EHSS_EXPORT fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean tolDef, fmi2Real tol,
+                                           fmi2Real t0, fmi2Boolean stopDef, fmi2Real t1)
+{
+    fmi2Status st;
+    EHSS_BEGIN("fmi2SetupExperiment", M(EHSS_INSTANTIATED));
+    if (!(t0 == t0) || t0 - t0 != 0.0) {
+        ehss_log(inst, fmi2Error, "fmi2SetupExperiment: startTime = %g is not finite", t0);
+        return fmi2Error;
+    }
+    if (stopDef && !(t1 >= t0)) {
+        ehss_log(inst, fmi2Error, "fmi2SetupExperiment: stopTime = %.17g is before startTime = %.17g",
+                 t1, t0);
+        return fmi2Error;
+    }
+    EHSS_FORWARD_CALL(inst, "fmi2SetupExperiment", st,
+                      real.fmi2SetupExperiment(inst->real, tolDef, tol, t0, stopDef, t1));
+    EHSS_RETURN(st);
+}
+
+EHSS_EXPORT fmi2Status fmi2EnterInitializationMode(fmi2Component c)
+{
+    fmi2Status st;
+    EHSS_BEGIN("fmi2EnterInitializationMode", M(EHSS_INSTANTIATED));
+    EHSS_FORWARD_CALL(inst, "fmi2EnterInitializationMode", st,
+                      real.fmi2EnterInitializationMode(inst->real));
+    if (st <= fmi2Warning) inst->mode = EHSS_INIT_MODE;
+    EHSS_RETURN(st);
+}
+
+EHSS_EXPORT fmi2Status fmi2ExitInitializationMode(fmi2Component c)
+{
+    fmi2Status st;
+    EHSS_BEGIN("fmi2ExitInitializationMode", M(EHSS_INIT_MODE));
+    EHSS_FORWARD_CALL(inst, "fmi2ExitInitializationMode", st,
+                      real.fmi2ExitInitializationMode(inst->real));
+    if (st <= fmi2Warning) inst->mode = EHSS_STEP_COMPLETE;
+    EHSS_RETURN(st);
+}
+
+EHSS_EXPORT fmi2Status fmi2Terminate(fmi2Component c)
+{
+    fmi2Status st;
+    EHSS_BEGIN("fmi2Terminate", M(EHSS_STEP_COMPLETE));
+    EHSS_FORWARD_CALL(inst, "fmi2Terminate", st, real.fmi2Terminate(inst->real));
+    if (st <= fmi2Warning) inst->mode = EHSS_TERMINATED;
+    EHSS_RETURN(st);
+}
+
+EHSS_EXPORT fmi2Status fmi2Reset(fmi2Component c)
+{
+    fmi2Status st;
+    EHSS_BEGIN("fmi2Reset", EHSS_ANY_BUT_FATAL);
+    EHSS_FORWARD_CALL(inst, "fmi2Reset", st, real.fmi2Reset(inst->real));
+    if (st <= fmi2Warning) inst->mode = EHSS_INSTANTIATED;
+    EHSS_RETURN(st);
+}
+
+#define EHSS_GET_MODES (M(EHSS_INIT_MODE) | M(EHSS_STEP_COMPLETE) | M(EHSS_TERMINATED) | M(EHSS_ERROR))
+#define EHSS_SET_MODES (M(EHSS_INSTANTIATED) | M(EHSS_INIT_MODE) | M(EHSS_STEP_COMPLETE))
+
+#define EHSS_GETTER(fname, ctype, tchar)                                                      \
+    EHSS_EXPORT fmi2Status fname(fmi2Component c, const fmi2ValueReference vr[], size_t n,    \
+                                 ctype v[])                                                   \
+    {                                                                                         \
+        fmi2Status st;                                                                        \
+        EHSS_BEGIN(#fname, EHSS_GET_MODES);                                                   \
+        if (ehss_check_vrs(inst, #fname, tchar, vr, n, v, 0) != fmi2OK) return fmi2Error;     \
+        if (n == 0) return fmi2OK;                                                            \
+        EHSS_FORWARD_CALL(inst, #fname, st, real.fname(inst->real, vr, n, v));                \
+        EHSS_RETURN(st);                                                                      \
+    }
+#define EHSS_SETTER(fname, ctype, tchar)                                                      \
+    EHSS_EXPORT fmi2Status fname(fmi2Component c, const fmi2ValueReference vr[], size_t n,    \
+                                 const ctype v[])                                             \
+    {                                                                                         \
+        fmi2Status st;                                                                        \
+        EHSS_BEGIN(#fname, EHSS_SET_MODES);                                                   \
+        if (ehss_check_vrs(inst, #fname, tchar, vr, n, v, 1) != fmi2OK) return fmi2Error;     \
+        if (n == 0) return fmi2OK;                                                            \
+        EHSS_FORWARD_CALL(inst, #fname, st, real.fname(inst->real, vr, n, v));                \
+        EHSS_RETURN(st);                                                                      \
+    }
+EHSS_GETTER(fmi2GetReal, fmi2Real, 'R')
+EHSS_GETTER(fmi2GetInteger, fmi2Integer, 'I')
+EHSS_GETTER(fmi2GetBoolean, fmi2Boolean, 'B')
+EHSS_GETTER(fmi2GetString, fmi2String, 'S')
+EHSS_SETTER(fmi2SetReal, fmi2Real, 'R')
+EHSS_SETTER(fmi2SetInteger, fmi2Integer, 'I')
+EHSS_SETTER(fmi2SetBoolean, fmi2Boolean, 'B')
+
+EHSS_EXPORT fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                                     const fmi2String v[])
+{
+    fmi2Status st;
+    EHSS_BEGIN("fmi2SetString", EHSS_SET_MODES);
+    if (ehss_check_vrs(inst, "fmi2SetString", 'S', vr, n, v, 1) != fmi2OK) return fmi2Error;
+    for (size_t i = 0; i < n; ++i)
+        if (v[i] == NULL) {
+            ehss_log(inst, fmi2Error, "fmi2SetString: value[%zu] is NULL", i);
+            return fmi2Error;
+        }
+    if (n == 0) return fmi2OK;
+    EHSS_FORWARD_CALL(inst, "fmi2SetString", st, real.fmi2SetString(inst->real, vr, n, v));
+    EHSS_RETURN(st);
+}
+
+/* ---- FMU states: the loader hands out its own handles ----------------------- */
+#define EHSS_STATE_MODES EHSS_ANY_BUT_FATAL
+
+/* The live state behind s for instance inst, or NULL with an error logged. */
+static ehss_fmustate *ehss_checked_state(ehss_instance *inst, const char *fn, void *s)
+{
+    ehss_fmustate *st;
+    if (s == NULL) {
+        ehss_log(inst, fmi2Error, "%s: the FMU state is NULL", fn);
+        return NULL;
+    }
+    st = ehss_state_of(s);
+    if (st == NULL) {
+        ehss_log(inst, fmi2Error, "%s: %p is not a live FMU state of %s (freed already, or taken "
+                 "from another FMU)", fn, s, ehss_model_name());
+        return NULL;
+    }
+    return st;
+}
+
+EHSS_EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s)
+{
+    fmi2Status st;
+    ehss_fmustate *reuse = NULL, *h;
+    void *r = NULL;
+    EHSS_BEGIN("fmi2GetFMUstate", EHSS_STATE_MODES);
+    if (s == NULL) {
+        ehss_log(inst, fmi2Error, "fmi2GetFMUstate: the FMUstate pointer is NULL");
+        return fmi2Error;
+    }
+    if (*s != NULL) { /* FMI 2.0: a previously returned state to overwrite */
+        reuse = ehss_checked_state(inst, "fmi2GetFMUstate", *s);
+        if (reuse == NULL) return fmi2Error;
+    }
+    EHSS_FORWARD_CALL(inst, "fmi2GetFMUstate", st, real.fmi2GetFMUstate(inst->real, &r));
+    if (st > fmi2Warning || r == NULL) {
+        if (r != NULL && st != fmi2Fatal) real.fmi2FreeFMUstate(inst->real, &r);
+        EHSS_RETURN(st > fmi2Warning ? st : fmi2Error);
+    }
+    if (reuse != NULL) {
+        void *old = reuse->real;
+        if (old != NULL && reuse->owner->mode != EHSS_FATAL)
+            real.fmi2FreeFMUstate(reuse->owner->real, &old);
+        reuse->owner = inst;
+        reuse->real = r;
+        reuse->mode = inst->mode;
+        EHSS_RETURN(st);
+    }
+    h = calloc(1, sizeof *h);
+    if (h == NULL) {
+        real.fmi2FreeFMUstate(inst->real, &r);
+        ehss_log(inst, fmi2Error, "fmi2GetFMUstate: out of memory");
+        EHSS_RETURN(fmi2Error);
+    }
+    h->magic = EHSS_STATE_MAGIC;
+    h->owner = inst;
+    h->real = r;
+    h->mode = inst->mode;
+    pthread_mutex_lock(&ehss_registry_lock);
+    h->next = ehss_states;
+    ehss_states = h;
+    pthread_mutex_unlock(&ehss_registry_lock);
+    *s = h;
+    EHSS_RETURN(st);
+}
+
+EHSS_EXPORT fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate s)
+{
+    fmi2Status st;
+    ehss_fmustate *h;
+    EHSS_BEGIN("fmi2SetFMUstate", EHSS_STATE_MODES);
+    h = ehss_checked_state(inst, "fmi2SetFMUstate", s);
+    if (h == NULL) return fmi2Error;
+    if (h->mode < 0 || h->mode > EHSS_TERMINATED) {
+        ehss_log(inst, fmi2Error, "fmi2SetFMUstate: the state was taken in state %s and cannot be "
+                 "restored", h->mode >= 0 && h->mode <= EHSS_FATAL ? ehss_mode_names[h->mode] : "?");
+        return fmi2Error;
+    }
+    EHSS_FORWARD_CALL(inst, "fmi2SetFMUstate", st, real.fmi2SetFMUstate(inst->real, h->real));
+    if (st <= fmi2Warning) inst->mode = h->mode;
+    EHSS_RETURN(st);
+}
+
+EHSS_EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s)
+{
+    ehss_fmustate *h;
+    EHSS_BEGIN("fmi2FreeFMUstate", EHSS_STATE_MODES);
+    if (s == NULL) {
+        ehss_log(inst, fmi2Error, "fmi2FreeFMUstate: the FMUstate pointer is NULL");
+        return fmi2Error;
+    }
+    if (*s == NULL) return fmi2OK; /* FMI 2.0: nothing to free */
+    h = ehss_checked_state(inst, "fmi2FreeFMUstate", *s);
+    if (h == NULL) return fmi2Error;
+    ehss_release_state(h);
+    *s = NULL;
+    EHSS_RETURN(fmi2OK);
+}
+
+EHSS_EXPORT fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate s, size_t *n)
+{
+    fmi2Status st;
+    ehss_fmustate *h;
+    size_t inner = 0;
+    EHSS_BEGIN("fmi2SerializedFMUstateSize", EHSS_STATE_MODES);
+    if (n == NULL) {
+        ehss_log(inst, fmi2Error, "fmi2SerializedFMUstateSize: size is NULL");
+        return fmi2Error;
+    }
+    h = ehss_checked_state(inst, "fmi2SerializedFMUstateSize", s);
+    if (h == NULL) return fmi2Error;
+    EHSS_FORWARD_CALL(inst, "fmi2SerializedFMUstateSize", st,
+                      real.fmi2SerializedFMUstateSize(inst->real, h->real, &inner));
+    if (st <= fmi2Warning) *n = inner + EHSS_SERIAL_HEADER;
+    EHSS_RETURN(st);
+}
+
+EHSS_EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fmi2Byte b[],
+                                             size_t n)
+{
+    fmi2Status st;
+    ehss_fmustate *h;
+    size_t inner = 0;
+    EHSS_BEGIN("fmi2SerializeFMUstate", EHSS_STATE_MODES);
+    h = ehss_checked_state(inst, "fmi2SerializeFMUstate", s);
+    if (h == NULL) return fmi2Error;
+    if (b == NULL) {
+        ehss_log(inst, fmi2Error, "fmi2SerializeFMUstate: the byte array is NULL");
+        return fmi2Error;
+    }
+    EHSS_FORWARD_CALL(inst, "fmi2SerializeFMUstate", st,
+                      real.fmi2SerializedFMUstateSize(inst->real, h->real, &inner));
+    if (st > fmi2Warning) EHSS_RETURN(st);
+    if (n < inner + EHSS_SERIAL_HEADER) {
+        ehss_log(inst, fmi2Error, "fmi2SerializeFMUstate: size = %zu but the state needs %zu bytes "
+                 "(fmi2SerializedFMUstateSize)", n, inner + EHSS_SERIAL_HEADER);
+        EHSS_RETURN(fmi2Error);
+    }
+    memcpy(b, EHSS_SERIAL_MAGIC, 8);
+    b[8] = (fmi2Byte)h->mode;
+    EHSS_FORWARD_CALL(inst, "fmi2SerializeFMUstate", st,
+                      real.fmi2SerializeFMUstate(inst->real, h->real, b + EHSS_SERIAL_HEADER, inner));
+    EHSS_RETURN(st);
+}
+
+EHSS_EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t n,
+                                               fmi2FMUstate *s)
+{
+    fmi2Status st;
+    ehss_fmustate *reuse = NULL, *h;
+    void *r = NULL;
+    int mode, mode0;
+    EHSS_BEGIN("fmi2DeSerializeFMUstate", EHSS_STATE_MODES);
+    mode0 = inst->mode;
+    if (s == NULL || (b == NULL && n > 0)) {
+        ehss_log(inst, fmi2Error, "fmi2DeSerializeFMUstate: the %s is NULL",
+                 s == NULL ? "FMUstate pointer" : "byte array");
+        return fmi2Error;
+    }
+    if (n < EHSS_SERIAL_HEADER || memcmp(b, EHSS_SERIAL_MAGIC, 8) != 0 ||
+        (mode = (unsigned char)b[8]) > EHSS_TERMINATED) {
+        ehss_log(inst, fmi2Error, "fmi2DeSerializeFMUstate: the %zu bytes are not an FMU state "
+                 "serialized by %s (no ehss-fmi state header)", n, ehss_model_name());
+        return fmi2Error;
+    }
+    if (*s != NULL) {
+        reuse = ehss_checked_state(inst, "fmi2DeSerializeFMUstate", *s);
+        if (reuse == NULL) return fmi2Error;
+    }
+    EHSS_FORWARD_CALL(inst, "fmi2DeSerializeFMUstate", st,
+                      real.fmi2DeSerializeFMUstate(inst->real, b + EHSS_SERIAL_HEADER,
+                                                   n - EHSS_SERIAL_HEADER, &r));
+    if (st <= fmi2Warning && (r == NULL || r == ehss_py_none)) {
+        /* the FMU's runtime rejected the bytes (it logged why) */
+        ehss_log(inst, fmi2Error, "fmi2DeSerializeFMUstate: the %zu bytes are not a valid FMU "
+                 "state of %s", n, ehss_model_name());
+        st = fmi2Error;
+    }
+    if (st > fmi2Warning) {
+        if (r != NULL && st != fmi2Fatal) real.fmi2FreeFMUstate(inst->real, &r);
+        if (st == fmi2Error) inst->mode = mode0; /* bad bytes leave the instance as it was */
+        EHSS_RETURN(st);
+    }
+    if (reuse != NULL) {
+        void *old = reuse->real;
+        if (old != NULL && reuse->owner->mode != EHSS_FATAL)
+            real.fmi2FreeFMUstate(reuse->owner->real, &old);
+        reuse->owner = inst;
+        reuse->real = r;
+        reuse->mode = mode;
+        EHSS_RETURN(st);
+    }
+    h = calloc(1, sizeof *h);
+    if (h == NULL) {
+        real.fmi2FreeFMUstate(inst->real, &r);
+        ehss_log(inst, fmi2Error, "fmi2DeSerializeFMUstate: out of memory");
+        EHSS_RETURN(fmi2Error);
+    }
+    h->magic = EHSS_STATE_MAGIC;
+    h->owner = inst;
+    h->real = r;
+    h->mode = mode;
+    pthread_mutex_lock(&ehss_registry_lock);
+    h->next = ehss_states;
+    ehss_states = h;
+    pthread_mutex_unlock(&ehss_registry_lock);
+    *s = h;
+    EHSS_RETURN(st);
+}
+
+/* ---- stepping and status ----------------------------------------------------- */
+EHSS_EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior)
+{
+    fmi2Status st;
+    EHSS_BEGIN("fmi2DoStep", M(EHSS_STEP_COMPLETE));
+    EHSS_FORWARD_CALL(inst, "fmi2DoStep", st, real.fmi2DoStep(inst->real, t, h, noSetPrior));
+    EHSS_RETURN(st);
+}
+
+EHSS_EXPORT fmi2Status fmi2CancelStep(fmi2Component c)
+{
+    EHSS_BEGIN("fmi2CancelStep", EHSS_ANY_BUT_FATAL);
+    ehss_log(inst, fmi2Error, "fmi2CancelStep: %s steps synchronously (canRunAsynchronuously = "
+             "false); there is no step to cancel", ehss_model_name());
+    return fmi2Error;
+}
+
+static fmi2Status ehss_unsupported(fmi2Component c, const char *fn, const char *flag)
+{
+    EHSS_BEGIN(fn, EHSS_ANY_BUT_FATAL);
+    ehss_log(inst, fmi2Error, "%s: not supported by %s (%s)", fn, ehss_model_name(), flag);
+    return fmi2Error;
+}
+
+EHSS_EXPORT fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference u[],
+                                                    size_t nu, const fmi2ValueReference z[],
+                                                    size_t nz, const fmi2Real dv[], fmi2Real dz[])
+{
+    (void)u; (void)nu; (void)z; (void)nz; (void)dv; (void)dz;
+    return ehss_unsupported(c, "fmi2GetDirectionalDerivative", "providesDirectionalDerivative = false");
+}
+
+EHSS_EXPORT fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[],
+                                                   size_t n, const fmi2Integer o[], const fmi2Real v[])
+{
+    (void)vr; (void)n; (void)o; (void)v;
+    return ehss_unsupported(c, "fmi2SetRealInputDerivatives", "canInterpolateInputs = false");
+}
+
+EHSS_EXPORT fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[],
+                                                    size_t n, const fmi2Integer o[], fmi2Real v[])
+{
+    (void)vr; (void)n; (void)o; (void)v;
+    return ehss_unsupported(c, "fmi2GetRealOutputDerivatives", "maxOutputDerivativeOrder = 0");
+}
+
+#define EHSS_STATUS_GETTER(fname, ctype)                                                     \
+    EHSS_EXPORT fmi2Status fname(fmi2Component c, const fmi2StatusKind k, ctype *v)          \
+    {                                                                                        \
+        fmi2Status st;                                                                       \
+        EHSS_BEGIN(#fname, EHSS_ANY_BUT_FATAL);                                              \
+        if (v == NULL) {                                                                     \
+            ehss_log(inst, fmi2Error, "%s: the value pointer is NULL", #fname);              \
+            return fmi2Error;                                                                \
+        }                                                                                    \
+        {                                                                                    \
+            int mode_ = inst->mode; /* an unsupported status kind is no error of the      \
+                                       instance: it keeps its state */                     \
+            EHSS_FORWARD_CALL(inst, #fname, st, real.fname(inst->real, k, v));               \
+            if (st == fmi2Error || st == fmi2Discard) inst->mode = mode_;                    \
+        }                                                                                    \
+        EHSS_RETURN(st);                                                                     \
+    }
+EHSS_STATUS_GETTER(fmi2GetStatus, fmi2Status)
+EHSS_STATUS_GETTER(fmi2GetRealStatus, fmi2Real)
+EHSS_STATUS_GETTER(fmi2GetIntegerStatus, fmi2Integer)
+EHSS_STATUS_GETTER(fmi2GetBooleanStatus, fmi2Boolean)
+EHSS_STATUS_GETTER(fmi2GetStringStatus, fmi2String)

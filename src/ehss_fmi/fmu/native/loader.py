@@ -23,9 +23,11 @@ from typing import Any, Optional, Sequence
 
 LOADER_SOURCE = Path(__file__).with_name("loader.c")
 #: Bumped whenever loader.c changes behaviour; recorded in each wrapped FMU.
-LOADER_VERSION = 1
+LOADER_VERSION = 2
 #: Suffix appended to the model identifier for the renamed PythonFMU library.
 REAL_LIBRARY_SUFFIX = "_pythonfmu.so"
+#: Suffix of the variable table the loader reads next to itself (see wrap.variable_table).
+TABLE_SUFFIX = "_variables.txt"
 #: Environment variable a user may set on the target machine to force a libpython.
 LIBPYTHON_ENV = "EHSS_FMI_LIBPYTHON"
 #: Environment variable that makes the loader trace its search on stderr.
@@ -130,6 +132,7 @@ def loader_defines(runtime: PythonRuntime) -> list[str]:
         f"-DEHSS_LIBPYTHON_PATH={_c_string(runtime.libpython)}",
         f"-DEHSS_PYTHON_EXECUTABLE={_c_string(runtime.executable)}",
         f"-DEHSS_REAL_SUFFIX={_c_string(REAL_LIBRARY_SUFFIX)}",
+        f"-DEHSS_TABLE_SUFFIX={_c_string(TABLE_SUFFIX)}",
     ]
 
 

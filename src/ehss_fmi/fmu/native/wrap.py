@@ -23,6 +23,7 @@ from xml.etree import ElementTree
 
 from .loader import (
     DEBUG_ENV,
+    TABLE_SUFFIX,
     LIBPYTHON_ENV,
     LOADER_VERSION,
     REAL_LIBRARY_SUFFIX,
@@ -67,6 +68,29 @@ def _model_identifier(zf: zipfile.ZipFile, fmu_path: Path) -> tuple[str, str]:
     return cs.get("modelIdentifier", ""), root.get("generationTool", "")
 
 
+_TYPE_CODES = {"Real": "R", "Integer": "I", "Enumeration": "I", "Boolean": "B", "String": "S"}
+
+
+def variable_table(model_description: bytes) -> str:
+    """The loader's view of a model description: its guid, model name and, per variable,
+    value reference, type, causality, variability and name (``<id>_variables.txt``), so
+    that the loader checks value references, types and causality before any Python runs."""
+    root = ElementTree.fromstring(model_description)
+    lines = [f"guid {root.get('guid', '')}", f"model {root.get('modelName', '')}"]
+    for sv in root.iter("ScalarVariable"):
+        typed = next((child for child in sv if child.tag in _TYPE_CODES), None)
+        if typed is None:
+            continue
+        name = sv.get("name", "")
+        if any(ch.isspace() for ch in name):
+            raise NativeLoaderError(f"variable name {name!r} contains white space")
+        causality = sv.get("causality", "local")
+        variability = sv.get("variability") or ("continuous" if typed.tag == "Real" else "discrete")
+        lines.append(f"var {int(sv.get('valueReference'))} {_TYPE_CODES[typed.tag]} "
+                     f"{causality} {variability} {name}")
+    return "\n".join(lines) + "\n"
+
+
 def _read_manifest(zf: zipfile.ZipFile) -> Optional[dict[str, Any]]:
     try:
         return json.loads(zf.read(MANIFEST_NAME).decode("utf-8"))
@@ -106,6 +130,8 @@ def install_native_loader(
         ident, tool = _model_identifier(zin, fmu_path)
         lib_name = f"{PLATFORM_DIR}/{ident}.so"
         real_name = f"{PLATFORM_DIR}/{ident}{REAL_LIBRARY_SUFFIX}"
+        table_name = f"{PLATFORM_DIR}/{ident}{TABLE_SUFFIX}"
+        table = variable_table(zin.read("modelDescription.xml"))
         names = zin.namelist()
         already = real_name in names
         if lib_name not in names:
@@ -124,6 +150,7 @@ def install_native_loader(
             "model_identifier": ident,
             "library": lib_name,
             "real_library": real_name,
+            "variable_table": table_name,
             "python": runtime.as_dict(),
             "libpython_search": libpython_search_order(runtime),
             "override_env": LIBPYTHON_ENV,
@@ -135,7 +162,8 @@ def install_native_loader(
         try:
             with zipfile.ZipFile(tmp, "w") as zout:
                 for info in zin.infolist():
-                    if info.filename == MANIFEST_NAME or (already and info.filename == real_name):
+                    if info.filename in (MANIFEST_NAME, table_name) or (
+                            already and info.filename == real_name):
                         continue
                     if info.filename == lib_name:
                         real_bytes = zin.read(real_name if already else lib_name)
@@ -151,6 +179,10 @@ def install_native_loader(
                         man_info.compress_type = zipfile.ZIP_DEFLATED
                         man_info.external_attr = (0o100644 << 16)
                         zout.writestr(man_info, json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+                        table_info = zipfile.ZipInfo(table_name, date_time=lib_info.date_time)
+                        table_info.compress_type = zipfile.ZIP_DEFLATED
+                        table_info.external_attr = (0o100644 << 16)
+                        zout.writestr(table_info, table)
                         continue
                     zout.writestr(info, zin.read(info.filename))
             os.replace(tmp, fmu_path)

@@ -1,0 +1,306 @@
+"""The Python side of every FMU call: statuses, errors and interrupts (standard library only).
+
+This module is bundled into every FMU next to the bindings (see docs/fmus.md, "Errors and
+statuses"). PythonFMU's binary can return only fmi2OK, fmi2Discard (``do_step`` returned
+False) or fmi2Fatal (any exception, after which it releases the instance's Python objects
+once too often). So no exception may reach it: every method the binary calls is wrapped by
+:func:`entry_point`, which turns an exception into a logged message, a status for the native
+loader (``fmu/native/loader.c``, which fronts every call and returns that status to the host)
+and a fallback return value.
+
+The side channel to the loader (:class:`Channel`) is two exported C functions of the FMU's own
+loader library, found with ``ctypes`` from the resources directory:
+``ehss_loader_report(status, message)`` (the status the current call returns is at least
+``status``; the loader logs ``message`` through the host's logger, also with logging off) and
+``ehss_loader_request_interrupt()`` (a SIGINT arrived during the call: the loader re-delivers it
+with ``PyErr_SetInterrupt()`` once the call is back in C, so the host's interpreter raises
+KeyboardInterrupt in the host's code, never in the FMU's).
+"""
+
+from __future__ import annotations
+
+import enum
+import functools
+import os
+import signal
+import sys
+import threading
+from typing import Any, Callable, Optional
+
+__all__ = ["Status", "FmuStatusError", "Channel", "entry_point", "warn", "state_decoder"]
+
+
+class Status(enum.IntEnum):
+    """FMI statuses; the numbers are the same in FMI 2.0 (fmi2Status) and 3.0 (fmi3Status)."""
+
+    OK = 0
+    WARNING = 1
+    DISCARD = 2
+    ERROR = 3
+    FATAL = 4
+
+
+class FmuStatusError(Exception):
+    """Raised by model code to end the current FMU call with ``status`` and log ``message``."""
+
+    def __init__(self, status: Status, message: str) -> None:
+        super().__init__(message)
+        self.status = Status(status)
+        self.message = message
+
+
+# --------------------------------------------------------------------------------------
+# The channel to the native loader
+
+
+class Channel:
+    """The link between one slave instance and the native loader that fronts its FMU.
+
+    ``native`` is False (and :meth:`report` only logs through the slave) when the FMU has no
+    loader: in the builder, in plain Python, in FMUs built without a C compiler and in the FMI
+    3.0 FMUs (pythonfmu3's binary, no loader).
+    """
+
+    __slots__ = ("native", "prefix", "_report", "_interrupt")
+
+    def __init__(self, prefix: str = "", report: Any = None, interrupt: Any = None) -> None:
+        self.prefix = prefix
+        self._report = report
+        self._interrupt = interrupt
+        self.native = report is not None
+
+    @classmethod
+    def open(cls, resources: Optional[str], model_identifier: str, *, hosted: bool = True,
+             prefix: Optional[str] = None) -> "Channel":
+        """The channel of the FMU whose resources folder is ``resources``; never raises.
+
+        The loader is ``<resources>/../binaries/linux64/<model_identifier>.so``, looked up
+        among the libraries already loaded (``RTLD_NOLOAD``): nothing new is ever loaded.
+        """
+        prefix = model_identifier if prefix is None else prefix
+        if not hosted or not resources or sys.platform != "linux":
+            return cls(prefix)
+        path = os.path.join(os.path.dirname(os.path.normpath(resources)), "binaries", "linux64",
+                            f"{model_identifier}.so")
+        try:
+            import ctypes
+
+            lib = ctypes.CDLL(path, mode=os.RTLD_NOLOAD | os.RTLD_LAZY)
+            report = lib.ehss_loader_report
+            interrupt = lib.ehss_loader_request_interrupt
+            in_call = lib.ehss_loader_in_call
+        except (ImportError, OSError, AttributeError):
+            return cls(prefix)
+        report.argtypes = (ctypes.c_int, ctypes.c_char_p)
+        report.restype = None
+        interrupt.argtypes = ()
+        interrupt.restype = None
+        in_call.restype = ctypes.c_int
+        # The instance is created inside the loader's fmi2Instantiate: if the loader does not
+        # see a call in progress, this is not the library that fronts us.
+        if not in_call():
+            return cls(prefix)
+        return cls(prefix, report, interrupt)
+
+    def report(self, slave: Any, status: Status, message: str) -> None:
+        """Log ``message`` (prefixed with the model name) and make the current call return at
+        least ``status`` (with the loader; without it the message is only logged)."""
+        text = f"{self.prefix}: {message}" if self.prefix else message
+        if self._report is not None:
+            self._report(int(status), text.encode("utf-8", "replace"))
+        else:
+            slave._rt_log(status, message)
+
+    def request_interrupt(self) -> bool:
+        """Ask the loader to re-deliver a deferred SIGINT after the call; False without one."""
+        if self._interrupt is None:
+            return False
+        self._interrupt()
+        return True
+
+
+_NO_CHANNEL = Channel()
+
+
+def _channel(slave: Any) -> Channel:
+    return getattr(slave, "_rt_channel", None) or _NO_CHANNEL
+
+
+def warn(slave: Any, message: str) -> None:
+    """Log a warning (e.g. a clamp) and let the call return at least fmi2Warning; the call
+    goes on."""
+    _channel(slave).report(slave, Status.WARNING, message)
+
+
+# --------------------------------------------------------------------------------------
+# SIGINT deferral, shared by every copy of this module in the process (each FMU bundles its
+# own copy under a hash-named package; one handler and one depth counter serve them all)
+
+_SHARED_NAME = "_ehss_fmi_runtime_sigint_v1"
+
+
+def _shared() -> Any:
+    shared = sys.modules.get(_SHARED_NAME)
+    if shared is None:
+        import types
+
+        shared = types.ModuleType(_SHARED_NAME, "SIGINT deferral of ehss-fmi FMUs")
+        shared.depth = [0]          # FMU calls in progress on the main thread
+        shared.pending = [False]    # a SIGINT arrived during one
+        shared.previous = [None]    # the host's handler, called outside FMU calls
+
+        def handler(signum: int, frame: Any) -> None:
+            if shared.depth[0] > 0:
+                shared.pending[0] = True
+                return
+            previous = shared.previous[0]
+            if callable(previous):
+                previous(signum, frame)
+            else:
+                raise KeyboardInterrupt
+
+        handler._ehss_deferring = True  # type: ignore[attr-defined]
+        shared.handler = handler
+        sys.modules[_SHARED_NAME] = shared
+    return shared
+
+
+_S = _shared()
+_MAIN_IDENT = threading.main_thread().ident
+_get_ident = threading.get_ident
+_getsignal = signal.getsignal
+_SIGINT = signal.SIGINT
+
+
+def _install_handler() -> None:
+    """Put the deferring handler in front of the host's Python SIGINT handler (if it has one:
+    SIG_DFL and SIG_IGN are left alone, there is nothing to defer then)."""
+    current = _getsignal(_SIGINT)
+    if current is _S.handler or not callable(current):
+        return
+    _S.previous[0] = current
+    try:
+        signal.signal(_SIGINT, _S.handler)
+    except (ValueError, OSError):  # not the main thread of the main interpreter
+        pass
+
+
+def _deliver_later(channel: Channel) -> None:
+    """Re-deliver a deferred SIGINT to the host once the FMU call has returned."""
+    if channel.request_interrupt():
+        return
+    # No loader: interrupt the main thread from a helper thread shortly after; the handler
+    # defers it again if the main thread is in another FMU call by then.
+    import _thread
+
+    def later() -> None:
+        import time
+
+        time.sleep(0.001)
+        _thread.interrupt_main()
+
+    threading.Thread(target=later, name="ehss-fmi deferred SIGINT", daemon=True).start()
+
+
+# --------------------------------------------------------------------------------------
+# The entry-point guard
+
+
+def _fallback_value(fallback: Any, slave: Any, args: tuple) -> Any:
+    return fallback(slave, *args) if callable(fallback) else fallback
+
+
+def entry_point(fallback: Any = None, *, raise_without_loader: bool = False
+                ) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """Decorate a slave method that PythonFMU's binary calls.
+
+    - :class:`FmuStatusError` ends the call with its status: the message is logged and the
+      status reported to the loader, and the method returns ``fallback`` (a value, or a
+      callable ``fallback(self, *args)``, e.g. a list of NaN for ``get_real``).
+    - Any other exception is an internal error: logged with its type and text, reported as
+      fmi2Error, ``fallback`` returned.
+    - Without a loader, an error of an entry point with ``raise_without_loader`` re-raises
+      (PythonFMU then returns fmi2Fatal; see :func:`_raise_balanced`).
+    - SIGINT during the call is deferred and re-delivered after it (see the module doc).
+    """
+
+    def decorate(method: Callable[..., Any]) -> Callable[..., Any]:
+        name = method.__name__
+
+        @functools.wraps(method)
+        def guarded(self: Any, *args: Any) -> Any:
+            main = _get_ident() == _MAIN_IDENT
+            if main:
+                if _getsignal(_SIGINT) is not _S.handler:
+                    _install_handler()
+                _S.depth[0] += 1
+            try:
+                return method(self, *args)
+            except FmuStatusError as error:
+                return _failed(self, name, error.status, error.message, error, fallback, args,
+                               raise_without_loader)
+            except KeyboardInterrupt as error:  # the host's own handler raised it in here
+                _S.pending[0] = True
+                return _failed(self, name, Status.ERROR, f"{name} interrupted before it "
+                               "finished; the interrupt is passed on to the host", error,
+                               fallback, args, False)
+            except Exception as error:  # noqa: BLE001 - nothing may reach PythonFMU's binary
+                return _failed(self, name, Status.ERROR,
+                               f"internal error in {name}: {type(error).__name__}: {error}",
+                               error, fallback, args, raise_without_loader)
+            finally:
+                if main:
+                    _S.depth[0] -= 1
+                    if _S.depth[0] == 0 and _S.pending[0]:
+                        _S.pending[0] = False
+                        _deliver_later(_channel(self))
+
+        guarded._rt_entry_point = True  # type: ignore[attr-defined]
+        return guarded
+
+    return decorate
+
+
+def _failed(slave: Any, name: str, status: Status, message: str, error: BaseException,
+            fallback: Any, args: tuple, raise_without_loader: bool) -> Any:
+    channel = _channel(slave)
+    channel.report(slave, status, message)
+    if raise_without_loader and not channel.native and status >= Status.ERROR:
+        _raise_balanced(slave, error)
+    return _fallback_value(fallback, slave, args)
+
+
+def _raise_balanced(slave: Any, error: BaseException) -> None:
+    """Without the loader the only way to report an error is an exception (fmi2Fatal).
+    PythonFMU then releases the instance, its class and its log queue once, and
+    fmi2FreeInstance releases them again: take one extra reference to each first, so that
+    freeing after fmi2Fatal is safe (a host that never frees leaks one instance)."""
+    if not getattr(slave, "_hosted", False):
+        raise error
+    try:
+        import ctypes
+
+        incref = ctypes.pythonapi.Py_IncRef
+    except (ImportError, AttributeError):
+        return  # raising could crash the host later: report nothing more
+    for obj in (slave, type(slave), slave.log_queue):
+        incref(ctypes.py_object(obj))
+    raise error
+
+
+def state_decoder(decode: Callable[[bytes], Any], model_name: str, state_format: int
+                  ) -> Callable[[bytes], Any]:
+    """A ``_fmu_state_from_bytes`` that returns None for bytes that are not a state of
+    ``model_name`` in ``state_format`` (never raises). The loader turns None into fmi2Error."""
+
+    def from_bytes(data: bytes) -> Any:
+        try:
+            state = decode(data)
+        except Exception:  # noqa: BLE001 - garbage of any kind
+            return None
+        if not (isinstance(state, dict) and state.get("model") == model_name
+                and state.get("format") == state_format):
+            return None
+        return state
+
+    return from_bytes
