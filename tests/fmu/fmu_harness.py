@@ -113,6 +113,9 @@ class Instance:
     def errors(self) -> List[str]:
         return [m for s, m in self.messages if s >= STATUS["error"]]
 
+    def discards(self) -> List[str]:
+        return [m for s, m in self.messages if s == STATUS["discard"]]
+
 
 HERE = Path(__file__).resolve().parent
 

@@ -1,18 +1,30 @@
-"""Requirement 8: bad parameters, non-finite inputs and communication-point drift are
-rejected with an FMI status and a log message naming the culprit; the host survives.
-
-PythonFMU 0.7.0 can return only fmi2Fatal from exitInitializationMode (any Python
-exception) and only fmi2Discard from doStep (do_step returning False), see docs/fmus.md.
+"""FMI 2.0 statuses in FMPy: bad parameters, misuse of the API (unknown value references,
+NULL arrays and components, set on an output, calls out of order, freed and foreign FMU
+states, garbage to deserialize) are fmi2Error with a log message naming the culprit;
+non-finite inputs and communication-point drift are fmi2Discard; nothing is fmi2Fatal, and
+after an error the instance can be freed and a new one works (docs/fmus.md, "Errors and
+statuses"). The native loader checks the arguments before any Python runs; errors only the
+Python side can see reach it through fmu/runtime.py's side channel.
 """
 
 from __future__ import annotations
 
+import ctypes
 import math
 
 import pytest
+from fmpy.fmi2 import fmi2FMUstate
 
 from ehss_fmi.fmu.build import Model
 from fmu_harness import STATUS, FMICallException, Instance, run_python
+
+
+def _status(call, *args) -> int:
+    try:
+        call(*args)
+    except FMICallException as error:
+        return error.status
+    return STATUS["ok"]
 
 BAD_PARAMETERS = [
     (Model.PLANT, {"m": -1.0}, "m = -1.0"),
@@ -35,15 +47,40 @@ def test_invalid_parameter_is_rejected_at_initialization(extracted, model, param
     inst.set(**parameters)
     with pytest.raises(FMICallException) as info:
         inst.fmu.exitInitializationMode()
-    assert info.value.status == STATUS["fatal"]  # the only error status PythonFMU allows here
+    assert info.value.status == STATUS["error"]
     errors = [m for s, m in inst.messages if s == STATUS["error"]]
     assert any(text in m and "invalid parameter" in m for m in errors), inst.messages
-    inst.fmu.freeInstance()  # not allowed by FMI after fmi2Fatal, but it must not crash
+    # FMI 2.0 error state: no step, but the values can be read and the instance freed
+    assert _status(inst.fmu.doStep, 0.0, 1e-3) == STATUS["error"]
+    assert any("fmi2DoStep called in state error" in m for m in errors + inst.errors())
+    inst.fmu.freeInstance()
+    # a new instance in the same process works
+    good = Instance(extracted[model])
+    good.initialize()
+    good.step(1e-4)
+    assert all(math.isfinite(v) for v in good.outputs())
+    good.free()
+
+
+def test_reset_after_an_error_gives_a_working_instance(extracted):
+    inst = Instance(extracted[Model.PLANT])
+    inst.fmu.setupExperiment(startTime=0.0)
+    inst.fmu.enterInitializationMode()
+    inst.set(m=-1.0)
+    assert _status(inst.fmu.exitInitializationMode) == STATUS["error"]
+    inst.fmu.reset()
+    inst.initialize(m=100.0)
+    inst.set(u=0.01)
+    inst.step(1e-3)
+    x = inst.get(["x"])[0]
+    assert x > 0.0 and inst.get(["m"]) == [100.0]
+    inst.free()
 
 
 def test_many_rejected_initializations_do_not_crash_the_host(fmus):
-    """PythonFMU releases the instance twice after a Python exception; the facade balances
-    that, so that freeing after fmi2Fatal is safe however often it happens."""
+    """300 rejected initializations, each freed, then a good instance: the errors cost no
+    Python exception in PythonFMU's binary (which releases the instance twice), so nothing
+    is corrupted however often it happens."""
     code = """
 import sys
 from pathlib import Path
@@ -57,7 +94,7 @@ for i in range(300):
     try:
         inst.fmu.exitInitializationMode()
     except FMICallException as e:
-        assert e.status == 4
+        assert e.status == 3, e.status
     inst.fmu.freeInstance()
     if i % 50 == 0:
         import gc; gc.collect()
@@ -85,7 +122,7 @@ def test_non_finite_input_is_discarded_at_the_next_step(extracted, model, name):
     with pytest.raises(FMICallException) as info:
         inst.step(1e-4)
     assert info.value.status == STATUS["discard"]
-    assert any(f"{name} = nan" in m for m in inst.errors()), inst.messages
+    assert any(f"{name} = nan" in m for m in inst.discards()), inst.messages
     # The FMU stayed at the last good point: with a finite input it steps on from there.
     inst.set(**{name: 0.0})
     inst.step(1e-4)
@@ -100,7 +137,7 @@ def test_infinite_input_is_discarded(extracted):
     with pytest.raises(FMICallException) as info:
         inst.step(1e-4)
     assert info.value.status == STATUS["discard"]
-    assert any("u = inf" in m for m in inst.errors())
+    assert any("u = inf" in m for m in inst.discards())
     inst.free()
 
 
@@ -113,7 +150,7 @@ def test_communication_point_drift_is_rejected(extracted, model):
         inst.fmu.doStep(currentCommunicationPoint=1.5e-3, communicationStepSize=1e-3)
     assert info.value.status == STATUS["discard"]
     assert any("currentCommunicationPoint = 0.0015" in m and "t = 0.001" in m
-               for m in inst.errors()), inst.messages
+               for m in inst.discards()), inst.messages
     # Rounding-level differences (far below the relative epsilon) are accepted.
     inst.fmu.doStep(currentCommunicationPoint=1e-3 * (1.0 + 1e-13), communicationStepSize=1e-3)
     inst.free()
@@ -126,18 +163,89 @@ def test_step_before_the_start_time_and_bad_step_sizes_are_rejected(extracted):
         with pytest.raises(FMICallException) as info:
             inst.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
         assert info.value.status == STATUS["discard"]
-    assert len(inst.errors()) == 4
+    assert len(inst.discards()) == 4 and inst.errors() == []
     inst.fmu.doStep(currentCommunicationPoint=0.5, communicationStepSize=1e-3)
     inst.free()
 
 
-def test_fixed_parameter_set_after_initialization_is_refused(extracted):
+def test_fixed_parameter_set_after_initialization_is_an_error(extracted):
     inst = Instance(extracted[Model.PLANT])
     inst.initialize(m=100.0)
-    inst.set(m=50.0)
+    with pytest.raises(FMICallException) as info:
+        inst.set(m=50.0)
+    assert info.value.status == STATUS["error"]
     assert inst.get(["m"]) == [100.0]
-    assert any("m is a fixed parameter" in m for m in inst.errors())
+    vr = extracted[Model.PLANT].vr("m")
+    assert any(f"m (vr {vr}) is a fixed parameter" in m for m in inst.errors()), inst.messages
+    inst.step(1e-4)  # the refused call changed nothing: the instance goes on
     inst.free()
+
+
+@pytest.mark.parametrize("model", list(Model))
+def test_misuse_of_the_api_is_an_error_and_changes_nothing(extracted, fmus, model):
+    ex = extracted[model]
+    inst = Instance(ex)
+    inst.initialize()
+    output = ex.names("output")[0]
+    vr_out = ex.vr(output)
+    fmu = inst.fmu
+    cases = {
+        "unknown value reference": lambda: fmu.getReal([99999]),
+        "getInteger of a Real": lambda: fmu.getInteger([vr_out]),
+        "setReal on an output": lambda: fmu.setReal([vr_out], [1.0]),
+        "enterInitializationMode after it": fmu.enterInitializationMode,
+        "exitInitializationMode twice": fmu.exitInitializationMode,
+        "setupExperiment after initialization": lambda: fmu.setupExperiment(startTime=0.0),
+        "NULL value array": lambda: fmu.fmi2GetReal(fmu.component, (ctypes.c_uint * 1)(vr_out),
+                                                      1, None),
+        "NULL component": lambda: fmu.fmi2GetReal(None, (ctypes.c_uint * 1)(vr_out), 1,
+                                                   (ctypes.c_double * 1)()),
+        "garbage to deserialize": lambda: fmu.deSerializeFMUstate(b"certainly not a state"),
+    }
+    for case, call in cases.items():
+        assert _status(call) == STATUS["error"], case
+    text = inst.errors()
+    for needle in ("unknown value reference 99999", f"is the Real variable {output}, not an Integer",
+                   f"fmi2SetReal: {output} (vr {vr_out}) is an output",
+                   "fmi2EnterInitializationMode called in state stepComplete",
+                   "nvr = 1 but the value array is NULL",
+                   "not an FMU state serialized by"):
+        assert any(needle in m for m in text), (needle, inst.messages)
+    # nothing changed: the instance still steps and reads
+    inst.step(1e-4)
+    assert all(math.isfinite(v) for v in inst.outputs())
+    inst.free()
+
+
+def test_freed_foreign_and_other_model_states_are_errors(extracted):
+    plant = Instance(extracted[Model.PLANT])
+    plant.initialize()
+    pid = Instance(extracted[Model.PID])
+    pid.initialize()
+    state = plant.fmu.getFMUstate()
+    stale = fmi2FMUstate(state.value)
+    plant.fmu.freeFMUstate(state)
+    assert _status(plant.fmu.setFMUstate, stale) == STATUS["error"]  # freed
+    assert _status(plant.fmu.freeFMUstate, stale) == STATUS["error"]  # freed twice
+    foreign = pid.fmu.getFMUstate()
+    assert _status(plant.fmu.setFMUstate, foreign) == STATUS["error"]  # another FMU's
+    # the bytes of another model's state (a valid header) are refused by the runtime
+    blob = pid.fmu.serializeFMUstate(foreign)
+    assert _status(plant.fmu.deSerializeFMUstate, blob) == STATUS["error"]
+    # (FMPy's logger proxy hands every message to the last instance's callback)
+    errors = plant.errors() + pid.errors()
+    assert sum("is not a live FMU state of EhssPlant" in m for m in errors) == 3, errors
+    assert any("are not a valid FMU state of EhssPlant" in m for m in errors), errors
+    # a state of the right model still works, and the instance steps on
+    own = plant.fmu.getFMUstate()
+    restored = plant.fmu.deSerializeFMUstate(plant.fmu.serializeFMUstate(own))
+    plant.fmu.setFMUstate(restored)
+    plant.step(1e-4)
+    for s in (own, restored):
+        plant.fmu.freeFMUstate(s)
+    pid.fmu.freeFMUstate(foreign)
+    plant.free()
+    pid.free()
 
 
 def test_log_messages_escape_percent_signs_for_the_printf_style_logger():

@@ -13,6 +13,14 @@ from scenarios import H, PARAMETERS, inputs
 
 N_BEFORE = 30
 N_AFTER = 40
+LOADER_HEADER = b"EHSSFMU\x01"
+"""The native loader prefixes 8 magic bytes and the FMI state (1 byte) to the JSON."""
+
+
+def _content(blob) -> dict:
+    data = bytes(blob)
+    assert data[:8] == LOADER_HEADER and data[8] == 2  # taken in stepComplete
+    return json.loads(data[9:].decode("utf-8"))  # JSON, as documented
 
 
 def _run(inst: Instance, n0: int, n: int):
@@ -67,7 +75,7 @@ def test_serialized_state_round_trips_into_a_fresh_instance(extracted, model):
     reference = _run(inst, N_BEFORE, N_AFTER)
     inst.free()
 
-    content = json.loads(bytes(blob).decode("utf-8"))  # JSON, as documented
+    content = _content(blob)
     assert content["model"] == model.identifier and content["time"] == pytest.approx(t)
 
     fresh = _instance(extracted[model], model, "fresh")
@@ -85,7 +93,7 @@ def test_plant_state_includes_the_integrator_step_hint(extracted):
     inst = _instance(extracted[Model.PLANT], Model.PLANT)
     _run(inst, 0, 5)
     state = inst.fmu.getFMUstate()
-    content = json.loads(bytes(inst.fmu.serializeFMUstate(state)).decode("utf-8"))
+    content = _content(inst.fmu.serializeFMUstate(state))
     inst.fmu.freeFMUstate(state)
     assert content["internal"]["step_hint"] > 0.0
     assert len(content["internal"]["state"]) == 4
@@ -96,7 +104,7 @@ def test_pid_state_includes_the_integral(extracted):
     inst = _instance(extracted[Model.PID], Model.PID)
     _run(inst, 0, 5)
     state = inst.fmu.getFMUstate()
-    content = json.loads(bytes(inst.fmu.serializeFMUstate(state)).decode("utf-8"))
+    content = _content(inst.fmu.serializeFMUstate(state))
     inst.fmu.freeFMUstate(state)
     assert content["internal"]["integral"] != 0.0
     inst.free()

@@ -14,6 +14,12 @@
  * process, as a host that unloads and reloads an FMU does.
  *
  * Exit codes: 0 success, 2 usage, 3 dlopen/dlsym failure, 4 an FMI call failed.
+ *
+ * With --status-cases <unpacked-fmu-dir> <modelIdentifier> <guid> <vr input> <vr output>
+ * <vr parameter> <bad parameter value> it instead runs the misuse cases of the FMI status
+ * tests (unknown value reference, NULL arrays and component, set on an output, calls out
+ * of order, an invalid parameter, freed and foreign FMU states, garbage to deserialize,
+ * free after an error and a new instance after it) and prints "<case> <status>" per case.
  */
 #include <dlfcn.h>
 #include <limits.h>
@@ -72,10 +78,12 @@ static void *sym(void *lib, const char *name)
     } while (0)
 
 static int run_once(int argc, char **argv);
+static int status_cases(int argc, char **argv);
 
 int main(int argc, char **argv)
 {
     int repeat = 1;
+    if (argc > 1 && strcmp(argv[1], "--status-cases") == 0) return status_cases(argc - 1, argv + 1);
     if (argc > 2 && strcmp(argv[1], "--repeat") == 0) {
         repeat = atoi(argv[2]);
         argv[2] = argv[0];
@@ -156,5 +164,122 @@ static int run_once(int argc, char **argv)
     dlclose(lib);
     free(vrs);
     free(vals);
+    return 0;
+}
+
+typedef void *fmi2FMUstate;
+typedef char fmi2Byte;
+
+#define CASE(name, call) printf("%s %d\n", name, (int)(call)); fflush(stdout)
+
+static int status_cases(int argc, char **argv)
+{
+    char lib_path[PATH_MAX];
+    char resource_uri[PATH_MAX + 16];
+    if (argc < 8) {
+        fprintf(stderr, "usage: chost --status-cases <fmu-dir> <id> <guid> <vr-in> <vr-out> <vr-par> <bad>\n");
+        return 2;
+    }
+    const char *dir = argv[1], *ident = argv[2], *guid = argv[3];
+    fmi2ValueReference vin = (fmi2ValueReference)strtoul(argv[4], NULL, 10);
+    fmi2ValueReference vout = (fmi2ValueReference)strtoul(argv[5], NULL, 10);
+    fmi2ValueReference vpar = (fmi2ValueReference)strtoul(argv[6], NULL, 10);
+    double bad = strtod(argv[7], NULL);
+    snprintf(lib_path, sizeof lib_path, "%s/binaries/linux64/%s.so", dir, ident);
+    snprintf(resource_uri, sizeof resource_uri, "file://%s/resources", dir);
+    void *lib = dlopen(lib_path, RTLD_NOW | RTLD_LOCAL);
+    if (lib == NULL) {
+        fprintf(stderr, "chost: dlopen failed: %s\n", dlerror());
+        return 3;
+    }
+    fmi2Component (*Instantiate)(fmi2String, fmi2Type, fmi2String, fmi2String,
+                                 const fmi2CallbackFunctions *, fmi2Boolean, fmi2Boolean) =
+        sym(lib, "fmi2Instantiate");
+    fmi2Status (*SetupExperiment)(fmi2Component, fmi2Boolean, fmi2Real, fmi2Real, fmi2Boolean, fmi2Real) =
+        sym(lib, "fmi2SetupExperiment");
+    fmi2Status (*EnterInit)(fmi2Component) = sym(lib, "fmi2EnterInitializationMode");
+    fmi2Status (*ExitInit)(fmi2Component) = sym(lib, "fmi2ExitInitializationMode");
+    fmi2Status (*DoStep)(fmi2Component, fmi2Real, fmi2Real, fmi2Boolean) = sym(lib, "fmi2DoStep");
+    fmi2Status (*GetReal)(fmi2Component, const fmi2ValueReference *, size_t, fmi2Real *) =
+        sym(lib, "fmi2GetReal");
+    fmi2Status (*GetInteger)(fmi2Component, const fmi2ValueReference *, size_t, int *) =
+        sym(lib, "fmi2GetInteger");
+    fmi2Status (*SetReal)(fmi2Component, const fmi2ValueReference *, size_t, const fmi2Real *) =
+        sym(lib, "fmi2SetReal");
+    fmi2Status (*GetState)(fmi2Component, fmi2FMUstate *) = sym(lib, "fmi2GetFMUstate");
+    fmi2Status (*SetState)(fmi2Component, fmi2FMUstate) = sym(lib, "fmi2SetFMUstate");
+    fmi2Status (*FreeState)(fmi2Component, fmi2FMUstate *) = sym(lib, "fmi2FreeFMUstate");
+    fmi2Status (*DeSerialize)(fmi2Component, const fmi2Byte *, size_t, fmi2FMUstate *) =
+        sym(lib, "fmi2DeSerializeFMUstate");
+    fmi2Status (*Reset)(fmi2Component) = sym(lib, "fmi2Reset");
+    fmi2Status (*Terminate)(fmi2Component) = sym(lib, "fmi2Terminate");
+    void (*FreeInstance)(fmi2Component) = sym(lib, "fmi2FreeInstance");
+
+    /* logging off: error messages must reach the logger all the same */
+    fmi2CallbackFunctions cb = {host_logger, calloc, free, NULL, NULL};
+    fmi2Component c = Instantiate("cases", fmi2CoSimulation, guid, resource_uri, &cb, 0, 0);
+    if (c == NULL) {
+        fprintf(stderr, "chost: fmi2Instantiate returned NULL\n");
+        return 4;
+    }
+    fmi2Real v = 0.0, one = 1.0;
+    fmi2ValueReference unknown = 99999;
+    int iv = 0;
+    CASE("instantiate_wrong_guid", Instantiate("x", fmi2CoSimulation, "{wrong}", resource_uri, &cb, 0, 0) == NULL ? 3 : 0);
+    CASE("do_step_before_init", DoStep(c, 0.0, 1e-3, 1));
+    CASE("get_real_before_init", GetReal(c, &vout, 1, &v));
+    CASE("setup_experiment", SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0));
+    CASE("enter_init", EnterInit(c));
+    CASE("set_real_output", SetReal(c, &vout, 1, &one));
+    CASE("get_real_unknown_vr", GetReal(c, &unknown, 1, &v));
+    CASE("get_integer_of_real", GetInteger(c, &vout, 1, &iv));
+    CASE("get_real_null_values", GetReal(c, &vout, 1, NULL));
+    CASE("get_real_null_vrs", GetReal(c, NULL, 2, &v));
+    CASE("get_real_null_component", GetReal(NULL, &vout, 1, &v));
+    CASE("get_real_freed_component", GetReal((fmi2Component)&cb, &vout, 1, &v));
+    CASE("set_bad_parameter", SetReal(c, &vpar, 1, &bad));
+    CASE("exit_init_bad_parameter", ExitInit(c));
+    CASE("do_step_after_error", DoStep(c, 0.0, 1e-3, 1));
+    CASE("reset_after_error", Reset(c));
+    CASE("enter_init_after_reset", EnterInit(c));
+    CASE("exit_init_after_reset", ExitInit(c));
+    CASE("set_input", SetReal(c, &vin, 1, &one));
+    CASE("do_step", DoStep(c, 0.0, 1e-3, 1));
+    CASE("set_fixed_parameter_after_init", SetReal(c, &vpar, 1, &one));
+    fmi2FMUstate s = NULL, stale;
+    CASE("get_state", GetState(c, &s));
+    stale = s;
+    CASE("free_state", FreeState(c, &s));
+    CASE("set_freed_state", SetState(c, stale));
+    CASE("free_freed_state", FreeState(c, &stale));
+    CASE("set_foreign_state", SetState(c, (fmi2FMUstate)&cb));
+    CASE("set_null_state", SetState(c, NULL));
+    {
+        static const fmi2Byte garbage[] = "certainly not an FMU state";
+        fmi2FMUstate d = NULL;
+        CASE("deserialize_garbage", DeSerialize(c, garbage, sizeof garbage, &d));
+    }
+    CASE("do_step_still_works", DoStep(c, 1e-3, 1e-3, 1));
+    CASE("terminate", Terminate(c));
+    CASE("do_step_after_terminate", DoStep(c, 2e-3, 1e-3, 1));
+    FreeInstance(c);
+    FreeInstance(c); /* a freed instance: ignored */
+    /* a new instance after all that, with the invalid parameter again, freed after the error */
+    c = Instantiate("second", fmi2CoSimulation, guid, resource_uri, &cb, 0, 0);
+    CASE("second_instance", c == NULL ? 3 : 0);
+    if (c == NULL) return 4;
+    SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0);
+    EnterInit(c);
+    SetReal(c, &vpar, 1, &bad);
+    CASE("second_exit_init_bad_parameter", ExitInit(c));
+    FreeInstance(c);
+    c = Instantiate("third", fmi2CoSimulation, guid, resource_uri, &cb, 0, 0);
+    SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0);
+    EnterInit(c);
+    CASE("third_exit_init", ExitInit(c));
+    CASE("third_do_step", DoStep(c, 0.0, 1e-3, 1));
+    CASE("third_get_real", GetReal(c, &vout, 1, &v));
+    FreeInstance(c);
+    dlclose(lib);
     return 0;
 }

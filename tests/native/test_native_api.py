@@ -67,7 +67,8 @@ def test_install_keeps_every_other_entry_and_is_idempotent(stock_ramp, tmp_path,
     after = _entries(fmu)
     assert after[real] == before[lib]
     assert after[lib] == loader_bytes
-    assert set(after) == set(before) | {real, MANIFEST_NAME}
+    table = f"binaries/linux64/{ident}_variables.txt"
+    assert set(after) == set(before) | {real, MANIFEST_NAME, table}
     for name, data in before.items():
         if name != lib:
             assert after[name] == data, name

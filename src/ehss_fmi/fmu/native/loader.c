@@ -882,8 +882,8 @@ static fmi2Status ehss_check_vrs(ehss_instance *inst, const char *fn, char type,
             const ehss_var *other = ehss_find_any_type(vr[i]);
             if (other != NULL)
                 ehss_log(inst, fmi2Error, "%s: value reference %u (vr[%zu]) is the %s variable %s, "
-                         "not a %s", fn, vr[i], i, ehss_type_name(other->type), other->name,
-                         ehss_type_name(type));
+                         "not a%s %s", fn, vr[i], i, ehss_type_name(other->type), other->name,
+                         type == 'I' ? "n" : "", ehss_type_name(type));
             else
                 ehss_log(inst, fmi2Error, "%s: unknown value reference %u (vr[%zu]): %s has no %s "
                          "variable with it", fn, vr[i], i, ehss_model_name(), ehss_type_name(type));
