@@ -17,6 +17,8 @@ import sys
 
 import pytest
 
+from cfmus.fixtures import cfmu_kit  # noqa: F401  (the C test FMU kit, tests/cfmus/README.md)
+
 _STATUS: dict[str, int] = {}
 
 
