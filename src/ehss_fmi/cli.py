@@ -196,6 +196,94 @@ def _add_reproduce_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(handler=_reproduce)
 
 
+def _export_ssp(args: argparse.Namespace) -> int:
+    from .scenario import load_scenario
+    from .ssp import export_ssp
+
+    try:
+        scenario = load_scenario(args.scenario)
+        if args.stop is not None:
+            scenario = scenario.with_experiment(stop=args.stop)
+        path = export_ssp(scenario, args.output, build=args.build, native_loader=args.native_loader)
+    except _user_errors() as error:
+        return _report_error("export-ssp", error, args.scenario)
+    print(path)
+    return 0
+
+
+def _add_export_ssp_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "export-ssp", help="write a scenario as an SSP 1.0 archive (.ssp)",
+        description="Export a scenario (TOML) as an SSP 1.0 archive: SystemStructure.ssd, the "
+                    "FMUs under resources/, one parameter set (.ssv) per component.")
+    parser.add_argument("scenario", type=Path, help="scenario file (.toml)")
+    parser.add_argument("-o", "--output", type=Path, required=True, help="archive to write (.ssp)")
+    parser.add_argument("--stop", type=float, default=None, help="override the stop time (s)")
+    parser.add_argument("--build", action=argparse.BooleanOptionalAction, default=True,
+                        help="rebuild missing or stale project FMUs first (default: on)")
+    parser.add_argument("--native-loader", action=argparse.BooleanOptionalAction, default=True,
+                        help="put the native loader into the archive's copies of the project's "
+                             "FMUs, for native hosts such as ecos (default: on)")
+    parser.set_defaults(handler=_export_ssp)
+
+
+def _validate(args: argparse.Namespace) -> int:
+    from . import validation
+
+    make = validation.quick_settings if args.quick else validation.full_settings
+    changes = {"fmu_dir": args.fmus, "build": args.build}
+    if args.plant is not None:
+        changes["plant_fmu"] = args.plant
+    settings = make(**changes)
+    bar = None
+    if not args.quiet:
+        from tqdm import tqdm
+
+        bar = tqdm(total=validation.task_count(settings), file=sys.stderr, unit="run",
+                   desc="validate", dynamic_ncols=True)
+
+    def progress(text: str) -> None:
+        if bar is not None:
+            bar.set_postfix_str(text, refresh=False)
+            bar.update(1)
+
+    try:
+        report = validation.run_validation(settings, args.out, progress)
+    finally:
+        if bar is not None:
+            bar.close()
+    if not args.quiet:
+        for check in report.checks:
+            print(f"{'pass' if check.passed else 'FAIL'}  {check.title}", file=sys.stderr)
+            for failure in check.failures:
+                print(f"      {failure}", file=sys.stderr)
+    print(report.path)
+    return 0 if report.passed else 1
+
+
+def _add_validate_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "validate", help="validate the FMUs (FMPy), the plant and the closed loop against "
+                         "CVode, convergence study",
+        description="Run the validation checks and write DIR/validation.md with tables and "
+                    "figures; exit status 1 if a check fails (docs/validation.md).")
+    parser.add_argument("--out", type=Path, default=Path("out/validation"),
+                        help="output directory (default: out/validation/)")
+    parser.add_argument("--quick", action="store_true",
+                        help="reduced form for CI: 20 and 250 kg, steps 5e-4, 2.5e-4, 1.25e-4 s, "
+                             "0.3 s simulated")
+    parser.add_argument("--quiet", action="store_true", help="no progress output")
+    parser.add_argument("--fmus", type=Path, default=Path("fmus"),
+                        help="FMU directory (FMI 2.0 FMUs, FMI 3.0 ones under fmi3/; "
+                             "default: fmus/)")
+    parser.add_argument("--plant", type=Path, default=None,
+                        help="an FMI 2.0 co-simulation plant FMU (e.g. a vendor's) to check "
+                             "instead of FMUS/EhssPlant.fmu")
+    parser.add_argument("--build", action=argparse.BooleanOptionalAction, default=True,
+                        help="(re)build missing or stale project FMUs first (default: on)")
+    parser.set_defaults(handler=_validate)
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ehss-fmi",
@@ -206,15 +294,12 @@ def make_parser() -> argparse.ArgumentParser:
     _add_run_parser(subparsers)
     _add_reproduce_parser(subparsers)
     from .info import add_info_parser
-    from .ssp import add_export_ssp_parser
     from .sweep.cli import add_sweep_parser
 
     add_sweep_parser(subparsers)
-    add_export_ssp_parser(subparsers)
+    _add_export_ssp_parser(subparsers)
     add_info_parser(subparsers)
-    from .validation import add_validate_parser
-
-    add_validate_parser(subparsers)
+    _add_validate_parser(subparsers)
     return parser
 
 

@@ -7,8 +7,9 @@ from pathlib import Path
 import pytest
 from lxml import etree
 
-from ehss_fmi.ssp import (ANNOTATION_TYPE, NS_SSC, NS_SSD, NS_SSV, SSD_NAME, add_export_ssp_parser,
-                          export_ssp, schema_errors)
+from ehss_fmi.cli import main
+from ehss_fmi.ssp import (ANNOTATION_TYPE, NS_SSC, NS_SSD, NS_SSV, SSD_NAME, export_ssp,
+                          schema_errors)
 
 NS = {"ssd": NS_SSD, "ssc": NS_SSC, "ssv": NS_SSV}
 
@@ -127,17 +128,12 @@ def test_fmpy_reads_the_exported_ssd(step_ssp, tmp_path):
 
 
 def test_cli_export(tmp_path, scenario_dir, capsys):
-    import argparse
-
-    parser = argparse.ArgumentParser()
-    add_export_ssp_parser(parser.add_subparsers())
     out = tmp_path / "cli.ssp"
-    args = parser.parse_args(["export-ssp", str(scenario_dir / "paper_step_200kg.toml"), "-o", str(out),
-                              "--no-build", "--stop", "0.01"])
-    assert args.handler(args) == 0
+    assert main(["export-ssp", str(scenario_dir / "paper_step_200kg.toml"), "-o", str(out),
+                 "--no-build", "--stop", "0.01"]) == 0
     assert capsys.readouterr().out.strip() == str(out)
     de = _ssd(out).find("ssd:DefaultExperiment", NS)
     assert float(de.get("stopTime")) == 0.01
-    args = parser.parse_args(["export-ssp", str(tmp_path / "missing.toml"), "-o", str(out), "--no-build"])
-    assert args.handler(args) == 1
-    assert "missing.toml" in capsys.readouterr().err
+    assert main(["export-ssp", str(tmp_path / "missing.toml"), "-o", str(out), "--no-build"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("ehss-fmi export-ssp: error: ") and "missing.toml" in err

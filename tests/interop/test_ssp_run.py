@@ -15,9 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ehss_fmi.cli import main
 from ehss_fmi.master import Algorithm, Connection
 from ehss_fmi.run import run_scenario
-from ehss_fmi.ssp import SSD_NAME, export_ssp, open_ssp, run_ssp, run_ssp_command
+from ehss_fmi.ssp import SSD_NAME, export_ssp, open_ssp, run_ssp
 
 
 def _assert_identical(a: np.ndarray, b: np.ndarray) -> None:
@@ -115,6 +116,6 @@ def test_recorded_outputs_can_be_overridden(step_ssp):
 def test_run_command_reports_errors(tmp_path, capsys):
     bad = tmp_path / "bad.ssp"
     bad.write_bytes(b"not a zip")
-    assert run_ssp_command(bad, None) == 1
+    assert main(["run", str(bad), "--quiet"]) == 1
     err = capsys.readouterr().err
     assert str(bad) in err and "not a zip" in err

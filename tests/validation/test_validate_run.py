@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 
 from ehss_fmi import validation
+from ehss_fmi.cli import main as cli_main
 from ehss_fmi.validation import (
     PLANT_SCHEDULE,
     PlantStudy,
     closed_loop_start_values,
     evaluate_plant,
     input_signal,
-    main,
     relative_error,
     run_me,
     run_plant_cs,
@@ -32,7 +32,7 @@ SECTIONS = ("## 1. FMPy validation", "## 2. Plant", "## 3. Closed loop",
 
 def test_quick_validation_end_to_end(fmu_dir, tmp_path, capsys):
     out = tmp_path / "report"
-    status = main(["--quick", "--quiet", "--out", str(out), "--fmus", str(fmu_dir)])
+    status = cli_main(["validate", "--quick", "--quiet", "--out", str(out), "--fmus", str(fmu_dir)])
     text = (out / "validation.md").read_text(encoding="utf-8")
     assert status == 0, text
     assert capsys.readouterr().out.strip() == str(out / "validation.md")
@@ -120,7 +120,7 @@ def test_failing_check_gives_nonzero_exit(fmu_dir, tmp_path, monkeypatch, capsys
     (fmus / "Broken.fmu").write_bytes(b"not a zip file")
     monkeypatch.setattr(validation, "quick_settings", lambda **kw: _tiny(**kw))
     out = tmp_path / "report"
-    status = main(["--quick", "--out", str(out), "--fmus", str(fmus)])
+    status = cli_main(["validate", "--quick", "--out", str(out), "--fmus", str(fmus)])
     assert status == 1
     text = (out / "validation.md").read_text(encoding="utf-8")
     assert "**FAILED** (3/4 checks)" in text
@@ -133,7 +133,7 @@ def test_failing_check_gives_nonzero_exit(fmu_dir, tmp_path, monkeypatch, capsys
 def test_failing_plant_run_is_a_failed_check_not_a_crash(fmu_dir, tmp_path, monkeypatch):
     monkeypatch.setattr(validation, "quick_settings", lambda **kw: _tiny(**kw))
     missing = tmp_path / "NoSuchPlant.fmu"
-    status = main(["--quick", "--quiet", "--out", str(tmp_path), "--fmus", str(fmu_dir),
+    status = cli_main(["validate", "--quick", "--quiet", "--out", str(tmp_path), "--fmus", str(fmu_dir),
                    "--plant", str(missing)])
     assert status == 1
     text = (tmp_path / "validation.md").read_text(encoding="utf-8")

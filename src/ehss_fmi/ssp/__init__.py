@@ -1,0 +1,58 @@
+"""SSP 1.0 archives: export a scenario as ``SYSTEM.ssp``, read and run any SSP archive.
+
+Export (``ehss-fmi export-ssp SCENARIO -o SYSTEM.ssp``)::
+
+    from ehss_fmi.scenario import load_scenario
+    from ehss_fmi.ssp import export_ssp, run_ssp
+
+    export_ssp(load_scenario("scenarios/paper_step_200kg.toml"), "paper.ssp")
+    outputs = run_ssp("paper.ssp", "out/paper_ssp")      # a run.RunOutputs
+
+The archive holds ``SystemStructure.ssd`` (components with their connectors and units,
+connections with ``ssc:LinearTransformation`` for the scenario's scale/offset, the
+default experiment), the FMUs under ``resources/`` and one SSP parameter set per
+component with parameters (``resources/<component>.ssv``) bound to it by an
+``ssd:ParameterBinding``. What SSP 1.0 cannot say (communication step, algorithm,
+Gauss-Seidel order, recorded outputs, plots) travels in an ``ssc:Annotation`` of type
+:data:`ANNOTATION_TYPE` in the DefaultExperiment, which other tools ignore.
+
+Import treats the archive as untrusted: every entry is checked before anything is
+written (no absolute paths, no ``..``, no symlinks, no duplicates, bounded size), files
+are extracted only into a fresh temporary folder that is removed afterwards, the XML is
+parsed without entities, DTDs or network access and validated against the SSP 1.0
+schemas that FMPy ships, and every reference (component source, parameter set,
+connection end) is resolved before the run. Errors name the archive and the entry.
+See docs/interop.md.
+
+The parts:
+
+- :mod:`.schema`: namespaces, entry names, MIME types, the safe XML parser, schema checks;
+- :mod:`.errors`: :class:`SspError` and its subclasses;
+- :mod:`.model`: the system read from an archive (:class:`SspSystem` and its parts);
+- :mod:`.archive`: archive safety (which zip entries are refused; extraction);
+- :mod:`.write`: export (:func:`export_ssp`);
+- :mod:`.read`: import (:func:`read_ssd`, :func:`open_ssp`);
+- :mod:`.run`: running an archive (:func:`to_scenario`, :func:`run_ssp`).
+
+The command line (``export-ssp``, ``run SYSTEM.ssp``) is wired in :mod:`ehss_fmi.cli`.
+"""
+
+from __future__ import annotations
+
+from .archive import DEFAULT_MAX_BYTES, check_entries
+from .errors import SspError, SspExportError, SspFormatError, UnsafeArchiveError
+from .model import ScenarioSettings, SspComponent, SspConnection, SspConnector, SspSystem, SspUnit
+from .read import open_ssp, read_ssd
+from .run import run_ssp, to_scenario
+from .schema import (ANNOTATION_TYPE, FMU_MIME, NS_EHSS, NS_SSC, NS_SSD, NS_SSM, NS_SSV, SSD_NAME, SSV_MIME,
+                     schema_errors)
+from .write import export_ssp
+
+
+__all__ = [
+    "ANNOTATION_TYPE", "DEFAULT_MAX_BYTES", "FMU_MIME", "NS_EHSS", "NS_SSC", "NS_SSD", "NS_SSM",
+    "NS_SSV", "SSD_NAME", "SSV_MIME", "ScenarioSettings", "SspComponent", "SspConnection",
+    "SspConnector", "SspError", "SspExportError", "SspFormatError", "SspSystem", "SspUnit",
+    "UnsafeArchiveError", "check_entries", "export_ssp", "open_ssp", "read_ssd", "run_ssp",
+    "schema_errors", "to_scenario",
+]

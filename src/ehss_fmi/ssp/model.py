@@ -1,0 +1,110 @@
+"""An SSP system as read from an archive: components, connectors, connections, units,
+the ehss-fmi scenario settings."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional, Union
+
+from ..master import Algorithm, VariableRef
+
+
+@dataclass(frozen=True)
+class SspConnector:
+    """A component connector: ``kind`` input/output/parameter/..., ``type`` Real/Integer/..."""
+
+    name: str
+    kind: str
+    type: str
+    unit: Optional[str] = None
+
+
+@dataclass(frozen=True)
+class SspComponent:
+    """An ``ssd:Component``: ``source`` is the entry name, ``fmu`` the extracted file."""
+
+    name: str
+    source: str
+    fmu: Optional[Path]
+    connectors: tuple[SspConnector, ...]
+    parameters: Mapping[str, Union[float, int]] = field(default_factory=dict)
+    step_multiple: int = 1
+
+    def connector(self, name: str) -> Optional[SspConnector]:
+        for c in self.connectors:
+            if c.name == name:
+                return c
+        return None
+
+
+@dataclass(frozen=True)
+class SspConnection:
+    """Data flows from ``source`` (an output) to ``target`` (an input): ``t = factor*s + offset``."""
+
+    source: VariableRef
+    target: VariableRef
+    factor: float = 1.0
+    offset: float = 0.0
+
+
+@dataclass(frozen=True)
+class SspUnit:
+    """An ``ssc:Unit``: SI exponents (kg, m, s, A, K, mol, cd, rad), factor and offset."""
+
+    name: str
+    exponents: tuple[int, ...]
+    factor: float = 1.0
+    offset: float = 0.0
+
+
+@dataclass(frozen=True)
+class ScenarioSettings:
+    """What the ehss-fmi annotation carries (all optional in a foreign archive)."""
+
+    step: Optional[float] = None
+    algorithm: Optional[Algorithm] = None
+    order: Optional[tuple[str, ...]] = None
+    tolerance: Optional[float] = None
+    abs_tolerance: Optional[float] = None
+    min_step: Optional[float] = None
+    error_outputs: tuple[str, ...] = ()
+    loop_tolerance: Optional[float] = None
+    loop_max_iterations: Optional[int] = None
+    output_interval: Optional[float] = None
+    output_variables: Optional[tuple[str, ...]] = None
+    plots: tuple[tuple[str, str, tuple[str, ...]], ...] = ()
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class SspSystem:
+    """An SSP archive read and checked: what :func:`run_ssp` runs."""
+
+    archive: Path
+    name: str
+    components: tuple[SspComponent, ...]
+    connections: tuple[SspConnection, ...]
+    start: Optional[float]
+    stop: Optional[float]
+    settings: ScenarioSettings
+    units: Mapping[str, SspUnit] = field(default_factory=dict)
+
+    def component(self, name: str) -> SspComponent:
+        for c in self.components:
+            if c.name == name:
+                return c
+        raise KeyError(name)
+
+    def default_outputs(self) -> tuple[VariableRef, ...]:
+        """All connected outputs plus every other Real output connector, in SSD order."""
+        refs: list[VariableRef] = []
+        for comp in self.components:
+            for con in comp.connectors:
+                if con.kind == "output" and con.type == "Real":
+                    refs.append(VariableRef(comp.name, con.name))
+        for conn in self.connections:
+            if conn.source not in refs:
+                refs.append(conn.source)
+        return tuple(refs)

@@ -1,0 +1,91 @@
+"""Running an SSP archive: the scenario it describes, run through the ehss-fmi master."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, Callable, Optional
+
+from ..master import (Algorithm, Component, Connection, Experiment, LoopSolver, StepControl, VariableRef,
+                      describe_fmu)
+from .archive import DEFAULT_MAX_BYTES
+from .errors import SspFormatError
+from .model import SspSystem
+from .read import open_ssp
+from .schema import SSD_NAME, PathLike
+
+
+def _default_step(system: SspSystem) -> Optional[float]:
+    steps = []
+    for comp in system.components:
+        de = describe_fmu(comp.fmu).model_description.defaultExperiment
+        if de is not None and de.stepSize is not None:
+            steps.append(float(de.stepSize))
+    return min(steps) if steps else None
+
+
+def to_scenario(system: SspSystem, *, variables: Optional[Sequence[str]] = None,
+                step: Optional[float] = None, stop: Optional[float] = None,
+                start: Optional[float] = None, algorithm: Optional[Algorithm] = None) -> Any:
+    """A :class:`~ehss_fmi.scenario.Scenario` for an opened archive (FMU paths in its temp folder).
+
+    Defaults come from the SSD (DefaultExperiment, the ehss-fmi annotation), then from the
+    FMUs (the smallest DefaultExperiment stepSize). Recorded variables: the annotation's
+    list, else :meth:`SspSystem.default_outputs`; ``variables`` overrides both.
+    """
+    from ..scenario import OutputSpec, PlotSpec, Scenario
+
+    s = system.settings
+    start = start if start is not None else (system.start if system.start is not None else 0.0)
+    stop = stop if stop is not None else system.stop
+    step = step if step is not None else (s.step if s.step is not None else _default_step(system))
+    if stop is None:
+        raise SspFormatError(system.archive, SSD_NAME, "no DefaultExperiment stopTime: give a stop time")
+    if step is None:
+        raise SspFormatError(system.archive, SSD_NAME, "no communication step in the archive or its FMUs: give a step")
+    components = tuple(Component(c.name, c.fmu, dict(c.parameters), c.step_multiple) for c in system.components)
+    connections = tuple(Connection(c.source, c.target, c.factor, c.offset) for c in system.connections)
+    control = StepControl(
+        rel_tolerance=s.tolerance or StepControl.rel_tolerance,
+        abs_tolerance=s.abs_tolerance or StepControl.abs_tolerance,
+        min_step=s.min_step or StepControl.min_step,
+        outputs=tuple(VariableRef.parse(o) for o in s.error_outputs))
+    loop = LoopSolver(max_iterations=LoopSolver.max_iterations if s.loop_max_iterations is None else s.loop_max_iterations,
+                      rel_tolerance=s.loop_tolerance or LoopSolver.rel_tolerance)
+    experiment = Experiment(stop=stop, step=step, start=start,
+                            algorithm=algorithm or s.algorithm or Algorithm.GAUSS_SEIDEL,
+                            order=s.order, loop_solver=loop, step_control=control)
+    if variables is not None:
+        refs = tuple(VariableRef.parse(v) for v in variables)
+    elif s.output_variables is not None:
+        refs = tuple(VariableRef.parse(v) for v in s.output_variables)
+    else:
+        refs = system.default_outputs()
+    interval = s.output_interval if variables is None else None
+    plots = tuple(PlotSpec(n, x, y) for n, x, y in s.plots)
+    return Scenario(system.name or system.archive.stem, s.description, system.archive, components,
+                    connections, experiment, OutputSpec(refs, interval), plots)
+
+
+ProgressCallback = Callable[[float, float], None]
+
+
+def run_ssp(path: PathLike, out_dir: Optional[PathLike] = None, progress: Optional[ProgressCallback] = None, *,
+            variables: Optional[Sequence[str]] = None, step: Optional[float] = None,
+            stop: Optional[float] = None, algorithm: Optional[Algorithm] = None,
+            figures: bool = True, max_bytes: int = DEFAULT_MAX_BYTES) -> Any:
+    """Run an SSP archive through the ehss-fmi master, like ``run_scenario`` for a TOML file.
+
+    Returns a :class:`ehss_fmi.run.RunOutputs` whose ``scenario.source`` is the archive
+    (its FMU paths pointed into a temporary folder that no longer exists). With
+    ``out_dir``: results.csv, summary.json, figures. Overrides: ``variables`` (recorded
+    outputs), ``step``, ``stop``, ``algorithm``.
+
+    Raises:
+        UnsafeArchiveError, SspFormatError: see :func:`open_ssp`.
+        ehss_fmi.run.RunFailed, ehss_fmi.master.MasterError: as ``run_scenario``.
+    """
+    from ..run import run_scenario
+
+    with open_ssp(path, max_bytes=max_bytes) as system:
+        scenario = to_scenario(system, variables=variables, step=step, stop=stop, algorithm=algorithm)
+        return run_scenario(scenario, out_dir, progress, figures=figures, build=False)

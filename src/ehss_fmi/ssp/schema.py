@@ -1,0 +1,63 @@
+"""SSP 1.0 names (namespaces, entry names, MIME types) and the schemas: the safe XML
+parser and :func:`schema_errors` against the SSP 1.0 XSDs that FMPy ships."""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+from typing import Union
+
+from lxml import etree
+
+
+PathLike = Union[str, Path]
+
+NS_SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
+NS_SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
+NS_SSV = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
+NS_SSM = "http://ssp-standard.org/SSP1/SystemStructureParameterMapping"
+NS_EHSS = "urn:ehss-fmi:ssp-annotation:1"
+ANNOTATION_TYPE = "org.ehss-fmi.scenario"
+"""``ssc:Annotation/@type`` of the scenario settings SSP 1.0 has no element for."""
+
+SSD_NAME = "SystemStructure.ssd"
+FMU_MIME = "application/x-fmu-sharedlibrary"
+SSV_MIME = "application/x-ssp-parameter-set"
+
+_NSMAP_SSD = {"ssd": NS_SSD, "ssc": NS_SSC, "ssv": NS_SSV}
+_Q = {p: (lambda ns: (lambda tag: f"{{{ns}}}{tag}"))(ns) for p, ns in
+      (("ssd", NS_SSD), ("ssc", NS_SSC), ("ssv", NS_SSV), ("ssm", NS_SSM), ("ehss", NS_EHSS))}
+_TYPE_TAGS = ("Real", "Integer", "Boolean", "String", "Enumeration", "Binary")
+_BASE_UNITS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
+"""The SI base units of ``ssc:BaseUnit`` (and of FMI's ``BaseUnit``), in exponent order."""
+
+
+def _schema_dir() -> Path:
+    import fmpy
+
+    return Path(fmpy.__file__).resolve().parent / "ssp" / "schema"
+
+
+@functools.lru_cache(maxsize=None)
+def _schema(filename: str) -> etree.XMLSchema:
+    return etree.XMLSchema(etree.parse(str(_schema_dir() / filename)))
+
+
+def _parser() -> etree.XMLParser:
+    # untrusted input: no entities, no DTD, no network, no huge trees
+    return etree.XMLParser(resolve_entities=False, no_network=True, load_dtd=False,
+                           huge_tree=False, remove_comments=True)
+
+
+def schema_errors(xml: bytes, kind: str) -> list[str]:
+    """Schema problems of an ``.ssd`` (``kind="ssd"``) or ``.ssv`` (``"ssv"``) document.
+
+    Raises :class:`etree.XMLSyntaxError` if ``xml`` is not well-formed XML.
+    """
+    filename = {"ssd": "SystemStructureDescription.xsd",
+                "ssv": "SystemStructureParameterValues.xsd"}[kind]
+    root = etree.fromstring(xml, _parser())
+    schema = _schema(filename)
+    if schema.validate(root):
+        return []
+    return [f"line {e.line}: {e.message}" for e in schema.error_log]

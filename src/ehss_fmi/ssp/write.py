@@ -1,0 +1,308 @@
+"""SSP export: a scenario as an SSP 1.0 archive (``SystemStructure.ssd``, the FMUs,
+one ``.ssv`` parameter set per component), written deterministically and atomically."""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import stat
+import tempfile
+import warnings
+import zipfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Optional
+
+from lxml import etree
+
+from ..master.fmi import FmuDescription
+from ..master import SystemConsistencyError
+from .errors import SspExportError
+from .model import SspUnit
+from .schema import (ANNOTATION_TYPE, FMU_MIME, NS_EHSS, NS_SSC, NS_SSV, SSD_NAME, SSV_MIME, _BASE_UNITS,
+                     _NSMAP_SSD, _Q, PathLike, schema_errors)
+
+
+_LOG = logging.getLogger(__name__)
+ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
+
+
+def _fmt(value: float) -> str:
+    """Shortest text that reads back as the same double."""
+    return repr(float(value))
+
+
+def _sub(parent: etree._Element, prefix: str, tag: str, **attrs: Any) -> etree._Element:
+    el = etree.SubElement(parent, _Q[prefix](tag))
+    for key, value in attrs.items():
+        if value is not None:
+            el.set(key, value)
+    return el
+
+
+def _type_of(var_type: str) -> str:
+    if var_type in ("Real", "Float64", "Float32"):
+        return "Real"
+    if var_type.startswith(("Int", "UInt")):
+        return "Integer"
+    if var_type in ("Boolean", "String", "Enumeration"):
+        return var_type
+    return "Binary"
+
+
+def _unit_definitions(desc: FmuDescription) -> dict[str, Optional[SspUnit]]:
+    units: dict[str, Optional[SspUnit]] = {}
+    for unit in desc.model_description.unitDefinitions or []:
+        b = unit.baseUnit
+        if b is None:
+            units[unit.name] = None
+            continue
+        units[unit.name] = SspUnit(unit.name, tuple(int(getattr(b, k) or 0) for k in _BASE_UNITS),
+                                   float(b.factor if b.factor is not None else 1.0),
+                                   float(b.offset if b.offset is not None else 0.0))
+    return units
+
+
+def _scenario_annotation(parent: etree._Element, scenario: Any) -> None:
+    exp = scenario.experiment
+    annotations = _sub(parent, "ssd", "Annotations")
+    annotation = _sub(annotations, "ssc", "Annotation", type=ANNOTATION_TYPE)
+    el = etree.SubElement(annotation, _Q["ehss"]("Scenario"), nsmap={"ehss": NS_EHSS})
+    el.set("communicationStep", _fmt(exp.step))
+    el.set("algorithm", exp.algorithm.value)
+    if exp.order is not None:
+        el.set("order", " ".join(exp.order))
+    sc, loop = exp.step_control, exp.loop_solver
+    el.set("tolerance", _fmt(sc.rel_tolerance))
+    el.set("absTolerance", _fmt(sc.abs_tolerance))
+    el.set("minStep", _fmt(sc.min_step))
+    if sc.outputs:
+        el.set("errorOutputs", " ".join(str(o) for o in sc.outputs))
+    el.set("loopTolerance", _fmt(loop.rel_tolerance))
+    el.set("loopMaxIterations", str(loop.max_iterations))
+    if scenario.description:
+        el.set("description", scenario.description)
+    out = etree.SubElement(el, _Q["ehss"]("Output"))
+    if scenario.output.interval is not None:
+        out.set("interval", _fmt(scenario.output.interval))
+    for ref in scenario.output.variables:
+        etree.SubElement(out, _Q["ehss"]("Variable")).set("name", str(ref))
+    for plot in scenario.plots:
+        p = etree.SubElement(el, _Q["ehss"]("Plot"))
+        p.set("name", plot.name)
+        p.set("x", plot.x)
+        p.set("y", " ".join(plot.y))
+
+
+def _units_element(parent: etree._Element, prefix: str, units: Mapping[str, SspUnit]) -> None:
+    units_el = _sub(parent, prefix, "Units")
+    for name in sorted(units):
+        u = units[name]
+        base = _sub(_sub(units_el, "ssc", "Unit", name=name), "ssc", "BaseUnit")
+        for key, exp in zip(_BASE_UNITS, u.exponents):
+            if exp:
+                base.set(key, str(exp))
+        if u.factor != 1.0:
+            base.set("factor", _fmt(u.factor))
+        if u.offset != 0.0:
+            base.set("offset", _fmt(u.offset))
+
+
+def _ssv_document(set_name: str, values: Mapping[str, Any], desc: FmuDescription) -> bytes:
+    root = etree.Element(_Q["ssv"]("ParameterSet"), nsmap={"ssv": NS_SSV, "ssc": NS_SSC})
+    root.set("version", "1.0")
+    root.set("name", set_name)
+    params = _sub(root, "ssv", "Parameters")
+    defined, used = _unit_definitions(desc), {}
+    for pname, value in values.items():
+        var = desc.variables.get(pname)
+        kind = _type_of(var.type) if var is not None else ("Real" if isinstance(value, float) else "Integer")
+        p = _sub(params, "ssv", "Parameter", name=pname)
+        if kind == "Real":
+            unit = var.unit if var is not None and defined.get(var.unit or "") else None
+            _sub(p, "ssv", "Real", value=_fmt(value), unit=unit)
+            if unit:
+                used[unit] = defined[unit]  # type: ignore[assignment]
+        elif kind == "Integer":
+            if float(value) != int(value):
+                raise SspExportError(f"parameter {pname} = {value!r}: the FMU variable is an Integer")
+            _sub(p, "ssv", "Integer", value=str(int(value)))
+        elif kind == "Boolean":
+            _sub(p, "ssv", "Boolean", value="true" if value else "false")
+        else:
+            raise SspExportError(f"parameter {pname}: cannot export a {var.type if var else kind} value")
+    if used:
+        _units_element(root, "ssv", used)
+    return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
+
+
+def _is_ours(fmu: Path) -> bool:
+    from ..fmu.build import recorded_source_hash
+
+    return recorded_source_hash(fmu) is not None
+
+
+def _fmu_for_archive(path: Path, desc: FmuDescription, native_loader: bool, tmp: Path,
+                     loader_cache: dict) -> bytes:
+    """The bytes to put in the archive: the FMU, with the native loader if it is ours."""
+    if not native_loader or desc.fmi_version != 2 or not _is_ours(path):
+        return path.read_bytes()
+    from ..fmu.native import (CompilerNotFoundError, MANIFEST_NAME, NativeLoaderError,
+                             NativeLoaderWarning, UnsupportedPlatformError, compile_loader_bytes,
+                             install_native_loader)
+
+    with zipfile.ZipFile(path) as zf:
+        if MANIFEST_NAME in zf.namelist():
+            return path.read_bytes()
+    if "bytes" not in loader_cache:
+        try:
+            loader_cache["bytes"] = compile_loader_bytes()
+        except (CompilerNotFoundError, UnsupportedPlatformError) as exc:
+            warnings.warn(f"{path}: native loader not installed in the archive ({exc}); the FMU "
+                          "then runs only in Python hosts", NativeLoaderWarning, stacklevel=3)
+            loader_cache["bytes"] = None
+    if loader_cache["bytes"] is None:
+        return path.read_bytes()
+    copy = tmp / f"{len(list(tmp.iterdir()))}_{path.name}"
+    shutil.copyfile(path, copy)
+    try:
+        install_native_loader(copy, loader=loader_cache["bytes"])
+    except NativeLoaderError as exc:
+        _LOG.warning("%s: native loader not installed: %s", path, exc)
+        return path.read_bytes()
+    return copy.read_bytes()
+
+
+def export_ssp(scenario: Any, out: PathLike, *, build: bool = True, native_loader: bool = True) -> Path:
+    """Write ``scenario`` (a :class:`~ehss_fmi.scenario.Scenario`) as an SSP 1.0 archive.
+
+    Args:
+        build: first (re)build the project FMUs that are missing or stale
+            (:func:`ehss_fmi.run.prepare_fmus`).
+        native_loader: put the native loader into the archive's copies of the project's
+            FMI 2.0 FMUs that lack it (the originals are not touched), so that native
+            hosts such as ecos run them; without a C compiler this only warns.
+
+    The archive is written to a temporary name and renamed; its bytes depend only on the
+    scenario and the FMUs (sorted entries, fixed timestamps). Returns ``out``.
+
+    Raises:
+        SspExportError: an FMU is unusable or the system is inconsistent.
+    """
+    if build:
+        from ..run import prepare_fmus
+
+        prepare_fmus(scenario)
+    system = scenario.system()
+    try:
+        system.validate()
+    except SystemConsistencyError as exc:
+        raise SspExportError(f"{scenario.source}: {exc}") from exc
+    descs = {c.name: system.description(c.name) for c in scenario.components}
+
+    files: dict[str, bytes] = {}
+    sources: dict[str, str] = {}
+    by_path: dict[Path, str] = {}
+    with tempfile.TemporaryDirectory(prefix="ehss_ssp_export_") as tmp_name:
+        tmp, loader_cache = Path(tmp_name), {}
+        for comp in scenario.components:
+            key = Path(comp.fmu_path).resolve()
+            if key not in by_path:
+                entry = f"resources/{key.name}"
+                if entry in files:
+                    entry = f"resources/{comp.name}_{key.name}"
+                files[entry] = _fmu_for_archive(key, descs[comp.name], native_loader, tmp, loader_cache)
+                by_path[key] = entry
+            sources[comp.name] = by_path[key]
+
+    root = etree.Element(_Q["ssd"]("SystemStructureDescription"), nsmap=_NSMAP_SSD)
+    root.set("version", "1.0")
+    root.set("name", scenario.name)
+    root.set("generationTool", f"ehss-fmi {_version()}")
+    system_el = _sub(root, "ssd", "System", name=scenario.name,
+                     description=scenario.description or None)
+    elements = _sub(system_el, "ssd", "Elements")
+    units: dict[str, SspUnit] = {}
+    for comp in scenario.components:
+        desc = descs[comp.name]
+        defined = _unit_definitions(desc)
+        el = _sub(elements, "ssd", "Component", name=comp.name, type=FMU_MIME, source=sources[comp.name])
+        connectors = _sub(el, "ssd", "Connectors")
+        params = dict(comp.parameters or {})
+        for var in desc.variables.values():
+            if var.causality in ("input", "output"):
+                kind = var.causality
+            elif var.name in params:
+                kind = "parameter"
+            else:
+                continue
+            con = _sub(connectors, "ssd", "Connector", name=var.name, kind=kind)
+            ctype = _type_of(var.type)
+            unit = var.unit if ctype == "Real" and var.unit and defined.get(var.unit) else None
+            if ctype == "Enumeration":
+                ctype = "Integer"  # SSP needs an ssc:Enumerations entry; the value is an integer
+            _sub(con, "ssc", ctype, unit=unit)
+            if unit:
+                units[unit] = defined[unit]  # type: ignore[assignment]
+        if params:
+            entry = f"resources/{comp.name}.ssv"
+            files[entry] = _ssv_document(scenario.name, params, desc)
+            bindings = _sub(el, "ssd", "ParameterBindings")
+            _sub(bindings, "ssd", "ParameterBinding", type=SSV_MIME, source=entry)
+        if comp.step_multiple != 1:
+            ann = _sub(_sub(el, "ssd", "Annotations"), "ssc", "Annotation", type=ANNOTATION_TYPE)
+            sub = etree.SubElement(ann, _Q["ehss"]("Component"), nsmap={"ehss": NS_EHSS})
+            sub.set("stepMultiple", str(comp.step_multiple))
+    if scenario.connections:
+        conns = _sub(system_el, "ssd", "Connections")
+        for i, c in enumerate(scenario.connections):
+            src_unit = descs[c.source.component].variables[c.source.name].unit
+            dst_unit = descs[c.target.component].variables[c.target.name].unit
+            el = _sub(conns, "ssd", "Connection", startElement=c.source.component,
+                      startConnector=c.source.name, endElement=c.target.component,
+                      endConnector=c.target.name)
+            if c.converts:
+                # the scale/offset of the scenario is the whole conversion
+                if src_unit != dst_unit:
+                    el.set("suppressUnitConversion", "true")
+                _sub(el, "ssc", "LinearTransformation", factor=_fmt(c.scale), offset=_fmt(c.offset))
+    if units:
+        _units_element(root, "ssd", units)
+    de = _sub(root, "ssd", "DefaultExperiment", startTime=_fmt(scenario.experiment.start),
+              stopTime=_fmt(scenario.experiment.stop))
+    _scenario_annotation(de, scenario)
+    ssd = etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
+    files[SSD_NAME] = ssd
+
+    for entry, content in files.items():
+        if entry.endswith((".ssd", ".ssv")):
+            problems = schema_errors(content, entry[-3:])
+            if problems:  # a bug here, not a user error
+                raise SspExportError(f"{entry} does not validate: " + "; ".join(problems))
+    return _write_zip(Path(out), files)
+
+
+def _version() -> str:
+    from .. import __version__
+
+    return __version__
+
+
+def _write_zip(path: Path, files: Mapping[str, bytes]) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        with zipfile.ZipFile(tmp, "w") as zf:
+            for name in sorted(files, key=lambda n: (n != SSD_NAME, n)):
+                info = zipfile.ZipInfo(name, ZIP_EPOCH)
+                info.compress_type = zipfile.ZIP_DEFLATED
+                info.external_attr = (stat.S_IFREG | 0o644) << 16
+                info.create_system = 3
+                zf.writestr(info, files[name])
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path

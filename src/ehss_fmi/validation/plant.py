@@ -1,0 +1,131 @@
+"""Check 2: the FMI 2.0 co-simulation plant against the FMI 3.0 model-exchange plant
+under FMPy's CVode, driven by a piecewise-constant schedule."""
+
+from __future__ import annotations
+
+import shutil
+import time as _time
+from pathlib import Path
+from typing import Callable, Mapping, Optional, Sequence
+
+import numpy as np
+
+from .settings import P_S_DEFAULT, Segment, Settings
+from .verdicts import PlantStudy, relative_error
+
+
+def schedule_value(schedule: Sequence[Segment], t: float) -> Segment:
+    """The segment in force at ``t`` (the last one starting at or before it)."""
+    current = schedule[0]
+    for seg in schedule:
+        if seg.time <= t + 1e-12:
+            current = seg
+    return current
+
+
+def input_signal(schedule: Sequence[Segment], stop: float) -> np.ndarray:
+    """FMPy input table for ``schedule``: each breakpoint repeated (old value, new value),
+    so FMPy's ``Input`` makes a true step there (an input event, after which CVode is
+    re-initialized) instead of interpolating linearly between samples."""
+    rows = []
+    for i, seg in enumerate(schedule):
+        if i > 0:
+            prev = schedule[i - 1]
+            rows.append((seg.time, prev.u, prev.F_ext))
+        rows.append((seg.time, seg.u, seg.F_ext))
+    rows.append((stop, schedule[-1].u, schedule[-1].F_ext))
+    return np.array(rows, dtype=[("time", float), ("u", float), ("F_ext", float)])
+
+
+def run_plant_cs(fmu: Path, schedule: Sequence[Segment], step: float, stop: float,
+                 start_values: Optional[Mapping[str, float]] = None,
+                 outputs: Sequence[str] = ("x", "v", "P_L")) -> np.ndarray:
+    """An FMI 2.0 CS plant stepped with FMPy's low-level API, inputs from ``schedule``
+    set at each communication point t_n = n*step and held over the step (zero-order
+    hold, as the master does). Returns an (N+1, 1+len(outputs)) array: time, outputs."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    md = read_model_description(str(fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    unzipped = extract(str(fmu))
+    n = int(round(stop / step))
+    out = np.full((n + 1, 1 + len(outputs)), np.nan)
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=unzipped,
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="plant")
+    try:
+        slave.instantiate()
+        try:
+            slave.setupExperiment(startTime=0.0)
+            slave.enterInitializationMode()
+            for name, value in (start_values or {}).items():
+                slave.setReal([vr[name]], [float(value)])
+            slave.exitInitializationMode()
+            out_vrs = [vr[name] for name in outputs]
+            in_vrs = [vr["u"], vr["F_ext"]]
+            for i in range(n + 1):
+                t = i * step
+                out[i, 0] = t
+                out[i, 1:] = slave.getReal(out_vrs)
+                if i == n:
+                    break
+                seg = schedule_value(schedule, t)
+                slave.setReal(in_vrs, [seg.u, seg.F_ext])
+                slave.doStep(currentCommunicationPoint=t, communicationStepSize=step)
+            slave.terminate()
+        finally:
+            slave.freeInstance()
+    finally:
+        shutil.rmtree(unzipped, ignore_errors=True)
+    return out
+
+
+def run_me(fmu: Path, stop: float, interval: float, rtol: float,
+           start_values: Optional[Mapping[str, float]] = None,
+           signal: Optional[np.ndarray] = None, outputs: Sequence[str] = ("x",)) -> np.ndarray:
+    """An FMI 3.0 ME FMU under FMPy's CVode; results every ``interval`` (events not recorded)."""
+    from fmpy import simulate_fmu
+
+    return simulate_fmu(str(fmu), fmi_type="ModelExchange", solver="CVode",
+                        relative_tolerance=rtol, stop_time=stop, output_interval=interval,
+                        start_values=dict(start_values or {}), input=signal,
+                        output=list(outputs), record_events=False)
+
+
+def _subsample(ref_time: np.ndarray, step: float, ref_step: float, n_points: int) -> np.ndarray:
+    """Indices of the reference grid at t_n = n*step (``step`` a multiple of ``ref_step``)."""
+    k = int(round(step / ref_step))
+    if abs(k * ref_step - step) > 1e-9 * step:
+        raise ValueError(f"step {step!r} is not a multiple of {ref_step!r}")
+    idx = np.arange(n_points) * k
+    if idx[-1] >= len(ref_time):
+        raise ValueError(f"reference has {len(ref_time)} points, need {idx[-1] + 1}")
+    return idx
+
+
+def plant_study(settings: Settings, progress: Callable[[str], None] = lambda s: None
+                ) -> PlantStudy:
+    """Check 2's runs: one CVode reference on the finest grid, one CS run per step."""
+    fmu2 = Path(settings.plant_fmu or Path(settings.fmu_dir) / "EhssPlant.fmu")
+    fmu3 = Path(settings.fmu_dir) / "fmi3" / "EhssPlant.fmu"
+    schedule, stop = settings.plant_schedule, settings.plant_stop
+    finest = min(settings.plant_steps)
+    start = {"m": settings.plant_mass}
+    ref = run_me(fmu3, stop, finest, settings.rtol, start, input_signal(schedule, stop),
+                 ("x", "v", "P_L"))
+    progress("plant: CVode reference")
+    errors, wall = {}, {}
+    curves = {"time": ref["time"], "x": ref["x"], "P_L": ref["P_L"]}
+    for step in settings.plant_steps:
+        t0 = _time.perf_counter()
+        cs = run_plant_cs(fmu2, schedule, step, stop, start)
+        wall[step] = _time.perf_counter() - t0
+        idx = _subsample(ref["time"], step, finest, len(cs))
+        if np.max(np.abs(ref["time"][idx] - cs[:, 0])) > 1e-9:
+            raise RuntimeError("reference and co-simulation grids disagree")
+        errors[step] = {name: relative_error(cs[:, j + 1], ref[name][idx])
+                        for j, name in enumerate(("x", "v", "P_L"))}
+        progress(f"plant: step {step:g} s")
+    p_s = P_S_DEFAULT
+    max_ratio = float(np.max(np.abs(ref["P_L"]))) / p_s
+    return PlantStudy(errors, max_ratio, wall, curves)
