@@ -16,6 +16,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from ehss_fmi.roles import Role  # noqa: E402
 from ehss_fmi.run import run_scenario  # noqa: E402
 from ehss_fmi.scenario import load_scenario  # noqa: E402
 
@@ -36,11 +37,15 @@ def main(argv: list[str] | None = None) -> Path:
     pid = pid.with_connections([c for c in smc.connections
                                 if c.target.component != "controller" or c.target.name in ("x", "x_ref", "v", "v_ref")])
     pid = pid.with_outputs([v for v in smc.output.variables if v.component != "controller" or v.name == "u"])
+    # The PID has no switching function s (nor e, e_dot outputs here): drop those roles;
+    # the summary then names reaching_time as not computed (no role switching_function).
+    pid = pid.with_roles({r: v for r, v in smc.roles.items()
+                          if v.component != "controller" or r is Role.CURRENT})
 
     runs = {name: run_scenario(s, args.out / name) for name, s in (("SMC", smc), ("PID", pid))}
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     for name, run in runs.items():
-        ax.plot(run.result["time"], run.result["plant.x"] * 1e3, label=f"{name}: settles in "
+        ax.plot(run.signals.time, run.signals[Role.POSITION] * 1e3, label=f"{name}: settles in "
                 f"{run.summary['metrics']['settling_time']:.3f} s")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("x [mm]")

@@ -2,8 +2,9 @@
 
 Each claim of the seed paper (docs/model.md, "What the paper claims") becomes a
 :class:`Claim` with the figure it refers to, a stated criterion, the value measured on
-our results and a verdict. Results are numpy structured arrays with a ``time`` column
-and ``component.variable`` columns, as the master records them.
+our results and a verdict. Each check reads a run's role signals
+(:class:`~ehss_fmi.roles.RoleSignals`: the scenario's ``[roles]``, in SI units), so the
+claims hold for any component names and any units the FMUs use.
 """
 
 from __future__ import annotations
@@ -13,7 +14,8 @@ from typing import Mapping
 
 import numpy as np
 
-from .metrics import SETTLING_BAND, reaching_time, response_metrics, time_inside_for_good
+from .metrics import SETTLING_BAND, chattering_index, reaching_time, sign_changes_of_slope, time_inside_for_good
+from .roles import Role, RoleSignals
 
 STEP = 1e-3
 """The paper's desired position for the step scenarios, m."""
@@ -52,18 +54,25 @@ class Claim:
     passed: bool
 
 
-def _columns(result: np.ndarray, *names: str) -> list[np.ndarray]:
-    missing = [n for n in names if n not in result.dtype.names]
+class MissingRoleError(KeyError):
+    """A claim needs a role the run's scenario does not map."""
+
+
+def _signals(signals: RoleSignals, what: str, *roles: Role) -> list[np.ndarray]:
+    missing = signals.missing(*roles)
     if missing:
-        raise KeyError(f"result has no column(s) {', '.join(missing)}; it has {result.dtype.names}")
-    return [np.asarray(result[n], dtype=float) for n in names]
+        raise MissingRoleError(f"{what} needs the role(s) {', '.join(r.key for r in missing)}; the "
+                               f"scenario maps {', '.join(r.key for r in signals.bindings) or 'none'}")
+    return [signals.time] + [signals[r] for r in roles]
 
 
-def step_claims(label: str, result: np.ndarray, figures: Mapping[str, str]) -> list[Claim]:
-    """Claims of Figs. 2-8 (200 kg) or 9-10 (75 kg) on one step result."""
-    t, x, s, e, P_L, F_L, u = _columns(
-        result, "time", "plant.x", "controller.s", "controller.e", "plant.P_L", "plant.F_L",
-        "controller.u")
+def step_claims(label: str, signals: RoleSignals, figures: Mapping[str, str]) -> list[Claim]:
+    """Claims of Figs. 2-8 (200 kg) or 9-10 (75 kg) on one step run's signals.
+
+    Needs the roles position and switching_function, and error, load_pressure with
+    load_force, and current for the figures ``e``, ``P_L`` and ``u``.
+    """
+    t, x, s = _signals(signals, f"{label} claims", Role.POSITION, Role.SWITCHING_FUNCTION)
     claims = []
     t_reach = reaching_time(t, s)
     claims.append(Claim(
@@ -72,6 +81,7 @@ def step_claims(label: str, result: np.ndarray, figures: Mapping[str, str]) -> l
         f"|s| < {SETTLING_BAND:.0%} of |s(0)| from t_reach on, t_reach <= {REACHING_LIMIT:g} s",
         f"t_reach = {t_reach:.4f} s", bool(t_reach <= REACHING_LIMIT)))
     if "e" in figures:
+        _, e = _signals(signals, f"{label}.error", Role.ERROR)
         t_err = time_inside_for_good(t, np.abs(e) <= SETTLING_BAND * STEP)
         claims.append(Claim(
             f"{label}.error", figures["e"],
@@ -85,6 +95,7 @@ def step_claims(label: str, result: np.ndarray, figures: Mapping[str, str]) -> l
         f"|x(end) - 1 mm| <= {SETTLING_BAND:.0%} of the step",
         f"x(end) = {x[-1] * 1e3:.6f} mm", bool(final_error <= SETTLING_BAND * STEP)))
     if "P_L" in figures:
+        _, P_L, F_L = _signals(signals, f"{label}.pressure", Role.LOAD_PRESSURE, Role.LOAD_FORCE)
         limit = PRESSURE_LIMIT_FRACTION * SUPPLY_PRESSURE
         claims.append(Claim(
             f"{label}.pressure", figures["P_L"],
@@ -93,20 +104,21 @@ def step_claims(label: str, result: np.ndarray, figures: Mapping[str, str]) -> l
             f"max|P_L| = {np.max(np.abs(P_L)) / 1e3:.1f} kPa, max|F_L| = {np.max(np.abs(F_L)):.1f} N",
             bool(np.max(np.abs(P_L)) <= limit and np.max(np.abs(F_L)) <= limit * OMEGA)))
     if "u" in figures:
-        m = response_metrics(t, x, np.full_like(x, STEP), u, P_L, F_L, s)
+        _, u = _signals(signals, f"{label}.smooth_current", Role.CURRENT)
+        index = chattering_index(u)
         claims.append(Claim(
             f"{label}.smooth_current", figures["u"],
             f"{label}: the current u is smooth, without chattering",
             f"chattering index (total variation / 2 max|u|) <= {CHATTERING_LIMIT:g}",
-            f"index = {m.chattering_index:.3f}, slope sign changes = {m.u_sign_changes}",
-            bool(m.chattering_index <= CHATTERING_LIMIT)))
+            f"index = {index:.3f}, slope sign changes = {sign_changes_of_slope(u)}",
+            bool(index <= CHATTERING_LIMIT)))
     return claims
 
 
-def robustness_claim(heavy: np.ndarray, light: np.ndarray, figure: str) -> Claim:
+def robustness_claim(heavy: RoleSignals, light: RoleSignals, figure: str) -> Claim:
     """Figs. 4 and 10: the responses at 200 kg and 75 kg are nearly equal."""
-    t_h, x_h = _columns(heavy, "time", "plant.x")
-    t_l, x_l = _columns(light, "time", "plant.x")
+    t_h, x_h = _signals(heavy, "robustness.mass", Role.POSITION)
+    t_l, x_l = _signals(light, "robustness.mass", Role.POSITION)
     if t_h.shape != t_l.shape or not np.array_equal(t_h, t_l):
         raise ValueError("the 200 kg and 75 kg results are not on the same time grid")
     difference = float(np.max(np.abs(x_h - x_l)))
@@ -118,13 +130,14 @@ def robustness_claim(heavy: np.ndarray, light: np.ndarray, figure: str) -> Claim
         bool(difference <= SAME_RESPONSE_FRACTION * STEP))
 
 
-def piecewise_claims(result: np.ndarray, settle_within: float) -> list[Claim]:
+def piecewise_claims(signals: RoleSignals, settle_within: float) -> list[Claim]:
     """Figs. 11-13: a piecewise-constant desired position tracked with very small error.
 
     Each level is judged on its own: x settles within 1 % of the jump within
     ``settle_within`` seconds of the breakpoint and stays there until the next one.
     """
-    t, x, x_ref, P_L = _columns(result, "time", "plant.x", "reference.x_ref", "plant.P_L")
+    t, x, x_ref, P_L = _signals(signals, "piecewise claims", Role.POSITION, Role.REFERENCE,
+                                Role.LOAD_PRESSURE)
     changes = np.flatnonzero(np.diff(x_ref) != 0.0) + 1
     starts = np.concatenate(([0], changes))
     ends = np.concatenate((changes, [t.size]))

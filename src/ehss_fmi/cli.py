@@ -135,13 +135,27 @@ def _run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({**outputs.summary, "files": [str(f) for f in outputs.files]}, indent=2))
     elif not args.quiet:
-        metrics = outputs.summary["metrics"] or {}
         print(f"{scenario.name}: {outputs.outcome.steps} steps to t = {outputs.outcome.time:g} s "
               f"in {outputs.outcome.wall_time:.2f} s")
-        for key, value in metrics.items():
-            print(f"  {key:<20} {value}")
+        print(_metrics_text(outputs.summary))
         print(f"files in {out}/: " + ", ".join(str(f.relative_to(out)) for f in outputs.files))
     return 0
+
+
+def _metrics_text(summary: dict) -> str:
+    """The metrics of a summary.json, one a line with units; those not computed name the
+    roles they lack."""
+    from .metrics import format_metric
+
+    lines = []
+    missing = summary.get("metrics_missing_roles", {})
+    for key, value in summary["metrics"].items():
+        if key in missing:
+            text = f"not computed: no role {', '.join(missing[key])} in [roles]"
+        else:
+            text = format_metric(key, value)
+        lines.append(f"  {key:<20} {text}")
+    return "\n".join(lines)
 
 
 def _add_run_parser(subparsers: argparse._SubParsersAction) -> None:

@@ -1,8 +1,9 @@
 """Figures of recorded results (matplotlib, Agg backend: no display needed).
 
 ``paper_figures`` draws the paper's set (s(t), x1(t), x(t), the (x1, x2) phase plot,
-P_L(t), F_L(t), u(t)) from one result; ``overlay`` draws one variable of several runs
-on one axis (200 kg against 75 kg, SMC against PID).
+P_L(t), F_L(t), u(t)) from one run's role signals (:class:`~ehss_fmi.roles.RoleSignals`,
+SI units, so a vendor FMU's mm or mA show as the same panels); ``overlay`` draws one role
+of several runs on one axis (200 kg against 75 kg, SMC against PID).
 """
 
 from __future__ import annotations
@@ -18,32 +19,47 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .atomic import atomic_path  # noqa: E402
+from .roles import Role, RoleSignals  # noqa: E402
+
+
+TIME = None
+"""A panel's x axis when it is time."""
 
 
 @dataclass(frozen=True)
 class Panel:
-    """One paper figure: y against x, scaled for reading (e.g. m -> mm)."""
+    """One paper figure: role y against role x (or time), scaled for reading (m -> mm)."""
 
     file_stem: str
     title: str
-    x: str
-    y: str
+    x: Role | None
+    y: Role
     x_label: str
     y_label: str
     x_scale: float = 1.0
     y_scale: float = 1.0
 
+    @property
+    def roles(self) -> tuple[Role, ...]:
+        return (self.y,) if self.x is None else (self.x, self.y)
+
 
 PAPER_PANELS = (
-    Panel("s", "Switching function s(t)", "time", "controller.s", "t [s]", "s [m/s$^2$]"),
-    Panel("x1", "Position error x1(t)", "time", "controller.e", "t [s]", "x1 [mm]", y_scale=1e3),
-    Panel("x", "Position x(t)", "time", "plant.x", "t [s]", "x [mm]", y_scale=1e3),
-    Panel("phase", "Error phase plot (x1, x2)", "controller.e", "controller.e_dot", "x1 [mm]",
+    Panel("s", "Switching function s(t)", TIME, Role.SWITCHING_FUNCTION, "t [s]", "s [m/s$^2$]"),
+    Panel("x1", "Position error x1(t)", TIME, Role.ERROR, "t [s]", "x1 [mm]", y_scale=1e3),
+    Panel("x", "Position x(t)", TIME, Role.POSITION, "t [s]", "x [mm]", y_scale=1e3),
+    Panel("phase", "Error phase plot (x1, x2)", Role.ERROR, Role.ERROR_RATE, "x1 [mm]",
           "x2 [mm/s]", x_scale=1e3, y_scale=1e3),
-    Panel("P_L", "Load pressure P_L(t)", "time", "plant.P_L", "t [s]", "P_L [kPa]", y_scale=1e-3),
-    Panel("F_L", "Hydraulic force F_L(t) = P_L*Omega", "time", "plant.F_L", "t [s]", "F_L [N]"),
-    Panel("u", "Control current u(t)", "time", "controller.u", "t [s]", "u [mA]", y_scale=1e3),
+    Panel("P_L", "Load pressure P_L(t)", TIME, Role.LOAD_PRESSURE, "t [s]", "P_L [kPa]", y_scale=1e-3),
+    Panel("F_L", "Hydraulic force F_L(t) = P_L*Omega", TIME, Role.LOAD_FORCE, "t [s]", "F_L [N]"),
+    Panel("u", "Control current u(t)", TIME, Role.CURRENT, "t [s]", "u [mA]", y_scale=1e3),
 )
+
+
+def missing_panels(signals: RoleSignals) -> dict[str, list[str]]:
+    """Paper panels that cannot be drawn: file stem -> the keys of the roles they lack."""
+    return {p.file_stem: [r.key for r in signals.missing(*p.roles)]
+            for p in PAPER_PANELS if signals.missing(*p.roles)}
 
 
 def save_figure(fig: plt.Figure, path: Path) -> Path:
@@ -56,19 +72,19 @@ def save_figure(fig: plt.Figure, path: Path) -> Path:
     return path
 
 
-def paper_figures(result: np.ndarray, out_dir: Path, title: str) -> list[Path]:
+def paper_figures(signals: RoleSignals, out_dir: Path, title: str) -> list[Path]:
     """The paper's figures for one run, one PNG per panel plus an overview; returns paths.
 
-    Panels whose columns the result lacks (e.g. s for a PID run) are skipped.
+    Panels whose roles the scenario does not map (e.g. s for a PID run) are skipped
+    (:func:`missing_panels` names them).
     """
-    names = set(result.dtype.names)
-    panels = [p for p in PAPER_PANELS if p.x in names and p.y in names]
+    panels = [p for p in PAPER_PANELS if not signals.missing(*p.roles)]
     written = []
     for panel in panels:
         fig, ax = plt.subplots(figsize=(6.4, 4.0))
-        _draw(ax, result, panel)
-        if panel.y == "plant.x" and "reference.x_ref" in names:
-            ax.plot(result["time"], np.asarray(result["reference.x_ref"]) * panel.y_scale, "--",
+        _draw(ax, signals, panel)
+        if panel.y is Role.POSITION and Role.REFERENCE in signals:
+            ax.plot(signals.time, signals[Role.REFERENCE] * panel.y_scale, "--",
                     color="0.5", label="x_ref")
             ax.legend()
         ax.set_title(f"{panel.title} - {title}")
@@ -79,7 +95,7 @@ def paper_figures(result: np.ndarray, out_dir: Path, title: str) -> list[Path]:
         rows = (len(panels) + 1) // cols
         fig, axes = plt.subplots(rows, cols, figsize=(11, 2.8 * rows))
         for ax, panel in zip(np.ravel(axes), panels):
-            _draw(ax, result, panel)
+            _draw(ax, signals, panel)
             ax.set_title(panel.title, fontsize=9)
         for ax in np.ravel(axes)[len(panels):]:
             ax.axis("off")
@@ -89,19 +105,21 @@ def paper_figures(result: np.ndarray, out_dir: Path, title: str) -> list[Path]:
     return written
 
 
-def _draw(ax: plt.Axes, result: np.ndarray, panel: Panel) -> None:
-    ax.plot(np.asarray(result[panel.x]) * panel.x_scale, np.asarray(result[panel.y]) * panel.y_scale)
+def _draw(ax: plt.Axes, signals: RoleSignals, panel: Panel) -> None:
+    x = signals.time if panel.x is None else signals[panel.x]
+    ax.plot(x * panel.x_scale, signals[panel.y] * panel.y_scale)
     ax.set_xlabel(panel.x_label)
     ax.set_ylabel(panel.y_label)
     ax.grid(True, alpha=0.3)
 
 
-def overlay(results: Mapping[str, np.ndarray], variable: str, path: Path, title: str,
+def overlay(runs: Mapping[str, RoleSignals], role: Role, path: Path, title: str,
             y_label: str, y_scale: float = 1.0) -> Path:
-    """One variable of several runs against time, one line per label."""
+    """One role of several runs against time (in the role's SI unit times ``y_scale``),
+    one line per label."""
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
-    for label, result in results.items():
-        ax.plot(result["time"], np.asarray(result[variable]) * y_scale, label=label)
+    for label, signals in runs.items():
+        ax.plot(signals.time, signals[role] * y_scale, label=label)
     ax.set_xlabel("t [s]")
     ax.set_ylabel(y_label)
     ax.set_title(title)

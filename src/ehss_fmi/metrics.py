@@ -2,7 +2,9 @@
 
 These are the quantities of ``summary.json``: reaching time of s, settling time,
 overshoot, steady-state error, peak current, load pressure and force, and a chattering
-measure of the current. Every function takes plain numpy arrays on one time grid.
+measure of the current. Every function takes plain numpy arrays on one time grid;
+:func:`role_metrics` takes a run's :class:`~ehss_fmi.roles.RoleSignals` and computes each
+metric whose roles the scenario maps, naming the missing roles of the others.
 """
 
 from __future__ import annotations
@@ -11,6 +13,8 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
+
+from .roles import Role, RoleSignals
 
 SETTLING_BAND = 0.01
 """Settling and reaching are judged against 1 % bands (of the step, and of |s(0)|)."""
@@ -93,9 +97,8 @@ def sign_changes_of_slope(u: np.ndarray, relative_threshold: float = 1e-6) -> in
     return int(np.count_nonzero(np.diff(np.sign(significant)) != 0))
 
 
-def response_metrics(time: np.ndarray, x: np.ndarray, x_ref: np.ndarray, u: np.ndarray,
-                     P_L: np.ndarray, F_L: np.ndarray, s: np.ndarray | None = None) -> ResponseMetrics:
-    """Metrics of a run; ``s`` (the SMC's switching function) may be absent (PID)."""
+def tracking_metrics(time: np.ndarray, x: np.ndarray, x_ref: np.ndarray) -> dict[str, float]:
+    """Settling time (s), overshoot (%) and steady-state error (m) of x following x_ref."""
     t_change, size, final = last_change(time, x_ref)
     after = time >= t_change
     if size != 0.0:
@@ -105,14 +108,110 @@ def response_metrics(time: np.ndarray, x: np.ndarray, x_ref: np.ndarray, u: np.n
         overshoot = max(0.0, float(np.max(excursion))) / abs(size) * 100.0
     else:
         settle, overshoot = math.nan, math.nan
+    return {"settling_time": settle, "overshoot_percent": overshoot,
+            "steady_state_error": float(abs(x[-1] - x_ref[-1]))}
+
+
+def current_metrics(u: np.ndarray) -> dict[str, float | int]:
+    """Peak |u| (A), chattering index and slope sign changes of the control current."""
+    return {"max_abs_u": float(np.max(np.abs(u))), "chattering_index": chattering_index(u),
+            "u_sign_changes": sign_changes_of_slope(u)}
+
+
+def response_metrics(time: np.ndarray, x: np.ndarray, x_ref: np.ndarray, u: np.ndarray,
+                     P_L: np.ndarray, F_L: np.ndarray, s: np.ndarray | None = None) -> ResponseMetrics:
+    """Metrics of a run; ``s`` (the SMC's switching function) may be absent (PID)."""
     return ResponseMetrics(
         reaching_time=reaching_time(time, s) if s is not None else math.nan,
-        settling_time=settle,
-        overshoot_percent=overshoot,
-        steady_state_error=float(abs(x[-1] - x_ref[-1])),
-        max_abs_u=float(np.max(np.abs(u))),
+        **tracking_metrics(time, x, x_ref),
         max_abs_P_L=float(np.max(np.abs(P_L))),
         max_abs_F_L=float(np.max(np.abs(F_L))),
-        chattering_index=chattering_index(u),
-        u_sign_changes=sign_changes_of_slope(u),
+        **current_metrics(u),
     )
+
+
+METRIC_ROLES: dict[str, tuple[Role, ...]] = {
+    "reaching_time": (Role.SWITCHING_FUNCTION,),
+    "settling_time": (Role.POSITION, Role.REFERENCE),
+    "overshoot_percent": (Role.POSITION, Role.REFERENCE),
+    "steady_state_error": (Role.POSITION, Role.REFERENCE),
+    "max_abs_u": (Role.CURRENT,),
+    "max_abs_P_L": (Role.LOAD_PRESSURE,),
+    "max_abs_F_L": (Role.LOAD_FORCE,),
+    "chattering_index": (Role.CURRENT,),
+    "u_sign_changes": (Role.CURRENT,),
+}
+"""The roles each metric needs (the fields of :class:`ResponseMetrics`, in order)."""
+
+METRIC_UNITS: dict[str, str] = {
+    "reaching_time": "s", "settling_time": "s", "overshoot_percent": "%",
+    "steady_state_error": "m", "max_abs_u": "A", "max_abs_P_L": "Pa", "max_abs_F_L": "N",
+    "chattering_index": "", "u_sign_changes": "",
+}
+"""The SI unit of each metric ("" for dimensionless numbers and counts)."""
+
+
+@dataclass(frozen=True)
+class RoleMetrics:
+    """The metrics of one run computed from its roles.
+
+    ``values``: every metric name -> value (None when undefined or not computable);
+    ``missing``: metric name -> the roles it needs that the scenario does not map.
+    """
+
+    values: dict[str, float | int | None]
+    missing: dict[str, tuple[Role, ...]]
+
+    def to_dict(self) -> dict:
+        """The metric values for JSON (nan becomes None), in :data:`METRIC_ROLES` order."""
+        return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in self.values.items()}
+
+    def missing_roles(self) -> dict[str, list[str]]:
+        """For JSON: metric name -> the keys of its missing roles."""
+        return {k: [r.key for r in roles] for k, roles in self.missing.items()}
+
+
+def role_metrics(signals: RoleSignals) -> RoleMetrics:
+    """Every metric whose roles ``signals`` has; the others are None and listed as missing.
+
+    The numbers are those of :func:`response_metrics` on the same arrays.
+    """
+    computed: dict[str, float | int] = {}
+    t = signals.time
+    if not signals.missing(Role.SWITCHING_FUNCTION):
+        computed["reaching_time"] = reaching_time(t, signals[Role.SWITCHING_FUNCTION])
+    if not signals.missing(Role.POSITION, Role.REFERENCE):
+        computed.update(tracking_metrics(t, signals[Role.POSITION], signals[Role.REFERENCE]))
+    if not signals.missing(Role.LOAD_PRESSURE):
+        computed["max_abs_P_L"] = float(np.max(np.abs(signals[Role.LOAD_PRESSURE])))
+    if not signals.missing(Role.LOAD_FORCE):
+        computed["max_abs_F_L"] = float(np.max(np.abs(signals[Role.LOAD_FORCE])))
+    if not signals.missing(Role.CURRENT):
+        computed.update(current_metrics(signals[Role.CURRENT]))
+    values = {name: computed.get(name) for name in METRIC_ROLES}
+    missing = {name: tuple(signals.missing(*roles)) for name, roles in METRIC_ROLES.items()
+               if name not in computed}
+    return RoleMetrics(values, missing)
+
+
+_PREFIXES = ((1e6, "M"), (1e3, "k"), (1.0, ""), (1e-3, "m"), (1e-6, "u"), (1e-9, "n"))
+_PREFIXED_UNITS = {"m", "A", "Pa", "N"}
+
+
+def format_metric(name: str, value: float | int | None, digits: int = 4) -> str:
+    """``value`` of metric ``name`` for reading: ``digits`` significant digits and its unit,
+    with an SI prefix for lengths, currents, pressures and forces (``13.46 mA``,
+    ``35.5 kPa``); counts as integers; ``undefined`` for None or nan."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "undefined"
+    if isinstance(value, int) and not isinstance(value, bool):
+        return str(value)
+    unit = METRIC_UNITS.get(name, "")
+    if unit in _PREFIXED_UNITS and value != 0.0 and math.isfinite(value):
+        magnitude = abs(value)
+        for scale, prefix in _PREFIXES:
+            if magnitude >= scale * 0.9995:  # 999.96 um reads as 1 mm, not 1000 um
+                return f"{value / scale:.{digits}g} {prefix}{unit}"
+        return f"{value:.{digits - 1}e} {unit}"
+    text = f"{value:.{digits}g}"
+    return f"{text} {unit}" if unit else text

@@ -22,6 +22,7 @@ from . import __version__
 from .atomic import write_text
 from .claims import Claim, piecewise_claims, robustness_claim, step_claims
 from .figures import overlay
+from .roles import Role, RoleSignals
 from .run import RunOutputs, run_scenario
 from .scenario import load_scenario
 
@@ -77,15 +78,21 @@ class Reproduction:
         return all(c.passed for c in self.claims)
 
 
+def _signals(run: RunOutputs) -> RoleSignals:
+    if run.signals is not None:
+        return run.signals
+    return RoleSignals(run.result, run.scenario.role_bindings())
+
+
 def evaluate(runs: Mapping[str, RunOutputs]) -> tuple[Claim, ...]:
-    """Every claim of the paper, judged on the paper scenarios' results."""
-    heavy = runs["paper_step_200kg"].result
-    light = runs["paper_step_75kg"].result
+    """Every claim of the paper, judged on the paper scenarios' role signals."""
+    heavy = _signals(runs["paper_step_200kg"])
+    light = _signals(runs["paper_step_75kg"])
     claims = step_claims("200 kg", heavy, {"s": "Fig. 2", "e": "Fig. 3", "x": "Fig. 4",
                                             "P_L": "Figs. 6-7", "u": "Fig. 8"})
     claims += step_claims("75 kg", light, {"s": "Fig. 9", "x": "Fig. 10"})
     claims.append(robustness_claim(heavy, light, "Figs. 4, 10"))
-    claims += piecewise_claims(runs["paper_piecewise_200kg"].result, PIECEWISE_SETTLE_WITHIN)
+    claims += piecewise_claims(_signals(runs["paper_piecewise_200kg"]), PIECEWISE_SETTLE_WITHIN)
     return tuple(claims)
 
 
@@ -95,7 +102,7 @@ def compare_controllers(runs: Mapping[str, RunOutputs]) -> tuple[dict, ...]:
     for controller, suffix in (("SMC", ""), ("PID", "_pid")):
         heavy = runs[f"paper_step_200kg{suffix}"]
         light = runs[f"paper_step_75kg{suffix}"]
-        difference = float(np.max(np.abs(heavy.result["plant.x"] - light.result["plant.x"])))
+        difference = float(np.max(np.abs(_signals(heavy)[Role.POSITION] - _signals(light)[Role.POSITION])))
         for mass, run in (("200 kg", heavy), ("75 kg", light)):
             rows.append({"controller": controller, "mass": mass, **run.summary["metrics"],
                          "max_x_difference_75_200": difference})
@@ -179,14 +186,14 @@ def reproduce(out_dir: str | Path | None, scenario_dir: str | Path | None = None
     report = None
     if out is not None:
         figures = out / "figures"
-        overlay({"200 kg": runs["paper_step_200kg"].result, "75 kg": runs["paper_step_75kg"].result},
-                "plant.x", figures / "x_smc_200_75.png", "SMC: position for 200 and 75 kg",
+        overlay({"200 kg": _signals(runs["paper_step_200kg"]), "75 kg": _signals(runs["paper_step_75kg"])},
+                Role.POSITION, figures / "x_smc_200_75.png", "SMC: position for 200 and 75 kg",
                 "x [mm]", 1e3)
-        overlay({f"{c} {m} kg": runs[f"paper_step_{m}kg{s}"].result
+        overlay({f"{c} {m} kg": _signals(runs[f"paper_step_{m}kg{s}"])
                  for c, s in (("SMC", ""), ("PID", "_pid")) for m in (200, 75)},
-                "plant.x", figures / "x_smc_pid.png", "SMC against PID: position", "x [mm]", 1e3)
-        overlay({f"{c} 200 kg": runs[f"paper_step_200kg{s}"].result
+                Role.POSITION, figures / "x_smc_pid.png", "SMC against PID: position", "x [mm]", 1e3)
+        overlay({f"{c} 200 kg": _signals(runs[f"paper_step_200kg{s}"])
                  for c, s in (("SMC", ""), ("PID", "_pid"))},
-                "controller.u", figures / "u_smc_pid.png", "SMC against PID: current", "u [mA]", 1e3)
+                Role.CURRENT, figures / "u_smc_pid.png", "SMC against PID: current", "u [mA]", 1e3)
         report = write_text(out / "report.md", render_report(claims, comparison, runs, out))
     return Reproduction(runs, claims, comparison, report)

@@ -9,6 +9,7 @@ This is what ``ehss-fmi run SCENARIO`` does, as a Python function::
     outputs = run_scenario(scenario, "out/paper_step_200kg")
     outputs.result["plant.x"]          # numpy structured array, 'time' first
     outputs.summary["metrics"]         # what summary.json holds
+    outputs.signals[Role.POSITION]     # the [roles] signals, in SI units
 
 Files in the output directory: ``results.csv``, ``summary.json`` and PNG figures. Each
 is written to a temporary name and renamed, so a file that exists is complete; a run
@@ -25,9 +26,10 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .atomic import write_text
-from .figures import paper_figures, scenario_plot
+from .figures import missing_panels, paper_figures, scenario_plot
 from .master import Outcome, ProgressReporter
-from .metrics import response_metrics
+from .metrics import role_metrics
+from .roles import RoleSignals
 from .scenario import Scenario
 
 ProgressCallback = Callable[[float, float], None]
@@ -47,6 +49,8 @@ class RunOutputs:
     outcome: Outcome
     summary: dict
     files: tuple[Path, ...]
+    signals: RoleSignals | None = None
+    """The result's ``[roles]`` signals in SI units (:class:`~ehss_fmi.roles.RoleSignals`)."""
 
 
 def prepare_fmus(scenario: Scenario) -> list[Path]:
@@ -58,20 +62,20 @@ def prepare_fmus(scenario: Scenario) -> list[Path]:
     return [Path(c.fmu_path) for c in scenario.components if refresh_project_fmu(c.fmu_path)]
 
 
-def summarize(scenario: Scenario, result: np.ndarray, outcome: Outcome) -> dict:
-    """The content of ``summary.json``: scenario, outcome and response metrics."""
-    names = set(result.dtype.names)
+def summarize(scenario: Scenario, result: np.ndarray, outcome: Outcome,
+              bindings: dict | None = None) -> dict:
+    """The content of ``summary.json``: scenario, outcome, roles and response metrics.
 
-    def column(name: str) -> np.ndarray | None:
-        return np.asarray(result[name], dtype=float) if name in names else None
-
-    needed = ("plant.x", "reference.x_ref", "controller.u", "plant.P_L", "plant.F_L")
-    missing = [n for n in needed if n not in names]
-    metrics = None
-    if not missing and len(result) > 1:
-        metrics = response_metrics(
-            column("time"), column("plant.x"), column("reference.x_ref"), column("controller.u"),
-            column("plant.P_L"), column("plant.F_L"), column("controller.s")).to_dict()
+    ``metrics`` holds every metric (None when undefined or not computable);
+    ``metrics_missing_roles`` names, for each metric that could not be computed, the
+    roles the scenario's ``[roles]`` table does not map (``panels_missing_roles`` the
+    same for the paper's figure panels). ``bindings``: the scenario's
+    resolved roles (:meth:`Scenario.role_bindings` when not given).
+    """
+    if bindings is None:
+        bindings = scenario.role_bindings()
+    signals = RoleSignals(result, bindings)
+    metrics = role_metrics(signals)
     return {
         "scenario": scenario.name,
         "description": scenario.description,
@@ -89,8 +93,10 @@ def summarize(scenario: Scenario, result: np.ndarray, outcome: Outcome) -> dict:
             "wall_time_s": outcome.wall_time,
             "message": outcome.message,
         },
-        "metrics": metrics,
-        "metrics_missing_columns": missing,
+        "roles": {role.key: binding.to_dict() for role, binding in bindings.items()},
+        "metrics": metrics.to_dict(),
+        "metrics_missing_roles": metrics.missing_roles(),
+        "panels_missing_roles": missing_panels(signals),
         "parameters": {c.name: dict(c.parameters) for c in scenario.components},
     }
 
@@ -107,6 +113,7 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
     """
     if build:
         prepare_fmus(scenario)
+    bindings = scenario.role_bindings()  # bad [roles] or [[plots]]: refused before the run
     recorder = scenario.recorder()
     observers: list = [recorder]
     if progress is not None:
@@ -116,7 +123,8 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
     if not outcome.completed:
         raise RunFailed(f"{scenario.source}: run stopped at t = {outcome.time:g} s: {outcome.message}")
     result = recorder.result
-    summary = summarize(scenario, result, outcome)
+    signals = RoleSignals(result, bindings)
+    summary = summarize(scenario, result, outcome, bindings)
     files: list[Path] = []
     if out_dir is not None:
         out = Path(out_dir)
@@ -125,17 +133,18 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
         files.append(out / "results.csv")
         files.append(write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n"))
         if figures:
-            files.extend(draw_figures(scenario, result, out))
-    return RunOutputs(scenario, result, outcome, summary, tuple(files))
+            files.extend(draw_figures(scenario, result, out, signals))
+    return RunOutputs(scenario, result, outcome, summary, tuple(files), signals)
 
 
-def draw_figures(scenario: Scenario, result: np.ndarray, out_dir: Path) -> Sequence[Path]:
-    """The paper's panels (those the result has columns for) and the scenario's own plots."""
-    files = list(paper_figures(result, out_dir / "figures", scenario.name))
-    names = set(result.dtype.names)
+def draw_figures(scenario: Scenario, result: np.ndarray, out_dir: Path,
+                 signals: RoleSignals | None = None) -> Sequence[Path]:
+    """The paper's panels (those whose roles the scenario maps) and the scenario's own plots
+    (their variables are recorded and checked by :meth:`Scenario.role_bindings`)."""
+    if signals is None:
+        signals = RoleSignals(result, scenario.role_bindings())
+    files = list(paper_figures(signals, out_dir / "figures", scenario.name))
     for plot in scenario.plots:
-        ys = [y for y in plot.y if y in names]
-        if plot.x in names and ys:
-            files.append(scenario_plot(result, plot.x, ys, out_dir / "figures" / f"{plot.name}.png",
-                                       f"{plot.name} - {scenario.name}"))
+        files.append(scenario_plot(result, plot.x, list(plot.y), out_dir / "figures" / f"{plot.name}.png",
+                                   f"{plot.name} - {scenario.name}"))
     return files

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import sys
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +30,7 @@ from .master import (
     VariableRef,
 )
 from .master.experiment import steps_in
+from .roles import ROLE_KEYS, Role, RoleBinding, resolve_roles, variable_problem
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -38,7 +39,7 @@ else:  # pragma: no cover - Python 3.10
 
 ALGORITHMS = {a.value: a for a in Algorithm}
 
-_TOP_KEYS = {"scenario", "components", "connections", "experiment", "output", "plots"}
+_TOP_KEYS = {"scenario", "components", "connections", "experiment", "output", "plots", "roles"}
 _SCENARIO_KEYS = {"name", "description"}
 _COMPONENT_KEYS = {"fmu", "parameters", "step_multiple"}
 _CONNECTION_KEYS = {"source", "target", "scale", "offset"}
@@ -119,6 +120,8 @@ class Scenario:
     experiment: Experiment
     output: OutputSpec
     plots: tuple[PlotSpec, ...] = ()
+    roles: Mapping[Role, VariableRef] = field(default_factory=dict)
+    """``[roles]``: which variable is the position, the current, ... (:mod:`ehss_fmi.roles`)."""
 
     def component(self, name: str) -> Component:
         """The component called ``name`` (KeyError if unknown)."""
@@ -164,9 +167,47 @@ class Scenario:
         """The :class:`~ehss_fmi.master.System` (checked against the FMUs by ``validate()``)."""
         return System(self.components, self.connections)
 
+    def with_roles(self, roles: Mapping[Role | str, VariableRef | str]) -> Scenario:
+        """A new scenario with these roles (keys: :class:`Role` or its key, e.g. ``"current"``)."""
+        parsed = {r if isinstance(r, Role) else Role.from_key(r):
+                  v if isinstance(v, VariableRef) else VariableRef.parse(v) for r, v in roles.items()}
+        return replace(self, roles=parsed)
+
+    def recorded_variables(self) -> tuple[VariableRef, ...]:
+        """``[output]`` variables, then those of ``[roles]`` and ``[[plots]]`` not listed there."""
+        variables = list(self.output.variables)
+        extra = list(self.roles.values())
+        extra += [VariableRef.parse(n) for p in self.plots for n in (p.x, *p.y) if n != "time"]
+        for ref in extra:
+            if ref not in variables:
+                variables.append(ref)
+        return tuple(variables)
+
+    def role_bindings(self) -> dict[Role, RoleBinding]:
+        """``[roles]`` resolved against the FMUs: each role's variable, unit and conversion.
+
+        Raises:
+            ScenarioFormatError: a role or a ``[[plots]]`` entry names a variable the FMU
+                lacks (or one that is not Real), or a role's variable has a unit that does
+                not convert to the role's; one line per problem (file, key, value, why).
+        """
+        system = self.system()
+        bindings, found = resolve_roles(self.roles, system)
+        problems = [FormatProblem(self.source.name, p.key, p.value, p.message) for p in found]
+        for i, plot in enumerate(self.plots):
+            named = [(f"plots[{i}].x", plot.x)] if plot.x != "time" else []
+            named += [(f"plots[{i}].y[{j}]", y) for j, y in enumerate(plot.y)]
+            for key, name in named:
+                why = variable_problem(system, VariableRef.parse(name))
+                if why is not None:
+                    problems.append(FormatProblem(self.source.name, key, name, why))
+        if problems:
+            raise ScenarioFormatError(problems)
+        return bindings
+
     def recorder(self) -> Recorder:
-        """A recorder for ``[output]``."""
-        return Recorder(self.output.variables, self.output.interval)
+        """A recorder for ``[output]`` (and the variables of ``[roles]`` and ``[[plots]]``)."""
+        return Recorder(self.recorded_variables(), self.output.interval)
 
     def execution(self, observers: Sequence[Observer] = ()) -> Execution:
         """An :class:`~ehss_fmi.master.Execution` of this scenario (use ``with``)."""
@@ -280,9 +321,10 @@ class _Parser:
         experiment = self.experiment(data.get("experiment", _MISSING), names)
         output = self.output(data.get("output", _MISSING), names, experiment)
         plots = self.plots(data.get("plots", []), names)
+        roles = self.roles(data.get("roles", {}), names)
         if self.problems or experiment is None or output is None:
             return None
-        return Scenario(name or "", description or "", self.file, tuple(components), tuple(connections), experiment, output, tuple(plots))
+        return Scenario(name or "", description or "", self.file, tuple(components), tuple(connections), experiment, output, tuple(plots), roles)
 
     def components(self, raw: Any) -> list[Component]:
         if raw is _MISSING:
@@ -452,6 +494,20 @@ class _Parser:
                 self.ref(x, f"{path}.x", names)
             if name and x and ys:
                 result.append(PlotSpec(name, x, tuple(ys)))
+        return result
+
+    def roles(self, raw: Any, names: set[str]) -> dict[Role, VariableRef]:
+        if not isinstance(raw, dict):
+            self.problem("roles", raw, "must be a table of role = \"component.variable\"")
+            return {}
+        result = {}
+        for key, value in raw.items():
+            if key not in ROLE_KEYS:
+                self.problem(f"roles.{key}", value, f"unknown role (roles: {', '.join(ROLE_KEYS)})")
+                continue
+            ref = self.ref(value, f"roles.{key}", names)
+            if ref is not None:
+                result[Role.from_key(key)] = ref
         return result
 
 

@@ -7,8 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from ehss_fmi.claims import piecewise_claims, robustness_claim, step_claims
-from ehss_fmi.metrics import chattering_index, reaching_time, response_metrics, time_inside_for_good
+from ehss_fmi.claims import MissingRoleError, piecewise_claims, robustness_claim, step_claims
+from ehss_fmi.master import VariableRef
+from ehss_fmi.metrics import (METRIC_ROLES, chattering_index, format_metric, reaching_time,
+                              response_metrics, role_metrics, time_inside_for_good)
+from ehss_fmi.roles import Role, RoleBinding, RoleSignals
 
 T = np.arange(0, 15001) * 1e-4  # the paper scenarios' grid
 
@@ -17,13 +20,21 @@ def first_order(tau: float, amplitude: float = 1e-3) -> np.ndarray:
     return amplitude * (1.0 - np.exp(-T / tau))
 
 
-def result(**columns: np.ndarray) -> np.ndarray:
+COLUMN_ROLES = {"plant.x": Role.POSITION, "reference.x_ref": Role.REFERENCE, "controller.u": Role.CURRENT,
+                "plant.P_L": Role.LOAD_PRESSURE, "plant.F_L": Role.LOAD_FORCE,
+                "controller.s": Role.SWITCHING_FUNCTION, "controller.e": Role.ERROR}
+
+
+def result(**columns: np.ndarray) -> RoleSignals:
+    """Role signals (SI units) of a result with these columns (``plant__x`` is plant.x)."""
     dtype = [("time", float)] + [(k.replace("__", "."), float) for k in columns]
     out = np.zeros(T.size, dtype=dtype)
     out["time"] = T
     for k, v in columns.items():
         out[k.replace("__", ".")] = v
-    return out
+    bindings = {COLUMN_ROLES[n]: RoleBinding(COLUMN_ROLES[n], VariableRef.parse(n), COLUMN_ROLES[n].unit)
+                for n in out.dtype.names[1:]}
+    return RoleSignals(out, bindings)
 
 
 def test_time_inside_for_good():
@@ -90,3 +101,48 @@ def test_piecewise_claims_judge_each_level():
     stuck = result(plant__x=np.where(T < 0.75, x, 1e-3), reference__x_ref=x_ref, plant__P_L=np.full(T.size, 8e6))
     tracking, pressure = piecewise_claims(stuck, 0.5)
     assert not tracking.passed and not pressure.passed
+
+
+def test_role_metrics_equal_response_metrics_and_convert_units():
+    """Metrics by role are response_metrics's numbers; a vendor's mm and mA convert to m and A."""
+    x, s, u = first_order(0.05), -0.6 * np.exp(-T / 0.004), np.exp(-T / 0.05) * 0.01
+    si = result(plant__x=x, reference__x_ref=np.full(T.size, 1e-3), controller__u=u,
+                plant__P_L=x * 1e7, plant__F_L=x * 1e4, controller__s=s)
+    by_role = role_metrics(si)
+    assert by_role.missing == {}
+    expected = response_metrics(T, x, np.full(T.size, 1e-3), u, x * 1e7, x * 1e4, s).to_dict()
+    assert by_role.to_dict() == expected  # same arithmetic: bit-identical
+    data = np.zeros(T.size, dtype=[("time", float), ("vendor.pos_mm", float), ("ref.sp_mm", float),
+                                   ("vendor.i_mA", float)])
+    data["time"], data["vendor.pos_mm"], data["ref.sp_mm"], data["vendor.i_mA"] = T, x * 1e3, 1.0, u * 1e3
+    vendor = RoleSignals(data, {
+        Role.POSITION: RoleBinding(Role.POSITION, VariableRef.parse("vendor.pos_mm"), "mm", 1e-3),
+        Role.REFERENCE: RoleBinding(Role.REFERENCE, VariableRef.parse("ref.sp_mm"), "mm", 1e-3),
+        Role.CURRENT: RoleBinding(Role.CURRENT, VariableRef.parse("vendor.i_mA"), "mA", 1e-3)})
+    m = role_metrics(vendor)
+    for key in ("settling_time", "overshoot_percent", "max_abs_u", "chattering_index", "u_sign_changes"):
+        # mm -> m and mA -> A each round once: relative 1 ulp-level differences at most
+        assert m.values[key] == pytest.approx(expected[key], rel=1e-12, abs=1e-15), key
+    assert m.values["steady_state_error"] == pytest.approx(expected["steady_state_error"], rel=1e-6)
+    # the roles the vendor scenario lacks are named, per metric
+    assert m.missing_roles() == {"reaching_time": ["switching_function"], "max_abs_P_L": ["load_pressure"],
+                                 "max_abs_F_L": ["load_force"]}
+    assert m.values["reaching_time"] is None and set(m.values) == set(METRIC_ROLES)
+
+
+def test_format_metric_units_and_precision():
+    assert format_metric("settling_time", 0.286912) == "0.2869 s"
+    assert format_metric("max_abs_u", 0.0134567) == "13.46 mA"
+    assert format_metric("max_abs_P_L", 35512.3) == "35.51 kPa"
+    assert format_metric("max_abs_F_L", 197.123) == "197.1 N"
+    assert format_metric("steady_state_error", 1.05e-11) == "1.050e-11 m"
+    assert format_metric("steady_state_error", 2.5e-7) == "250 nm"
+    assert format_metric("u_sign_changes", 3) == "3"
+    assert format_metric("chattering_index", 0.97213) == "0.9721"
+    assert format_metric("reaching_time", None) == "undefined"
+
+
+def test_claims_name_the_missing_role():
+    no_s = result(plant__x=first_order(0.05))
+    with pytest.raises(MissingRoleError, match="200 kg claims needs the role.s. switching_function"):
+        step_claims("200 kg", no_s, FIGS)

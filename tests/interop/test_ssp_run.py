@@ -108,7 +108,8 @@ def test_foreign_style_archive_inline_and_system_bindings_default_outputs(step_s
 
 def test_recorded_outputs_can_be_overridden(step_ssp):
     out = run_ssp(step_ssp, None, figures=False, variables=["plant.P_L", "reference.x_ref"])
-    assert out.result.dtype.names == ("time", "plant.P_L", "reference.x_ref")
+    # the variables asked for, then those the archive's plots need (its "position" plot: plant.x)
+    assert out.result.dtype.names == ("time", "plant.P_L", "reference.x_ref", "plant.x")
     assert float(out.result["reference.x_ref"][-1]) == 1e-3
 
 

@@ -35,6 +35,13 @@ communication_step = 1e-4
 order = ["reference", "controller", "plant"]
 [output]
 variables = ["plant.x", "controller.u"]
+[roles]
+position = "plant.x"
+reference = "reference.x_ref"
+current = "controller.u"
+load_pressure = "plant.P_L"
+load_force = "plant.F_L"
+switching_function = "controller.s"
 """
 
 
@@ -57,6 +64,7 @@ def study(tmp_path_factory):
     smc = SMC_SCENARIO.format(fmus=fmus, stop=0.1, connections=connections(
         ("x", "v", "P_L"), ("x_ref", "v_ref", "a_ref", "j_ref")))
     pid = smc.replace("SmcController", "PidController").replace("step_smc", "step_pid")
+    pid = pid.replace('switching_function = "controller.s"\n', "")  # the PID has no s
     pid = pid.replace(connections(("x", "v", "P_L"), ("x_ref", "v_ref", "a_ref", "j_ref")),
                       connections(("x", "v"), ("x_ref", "v_ref")))
     (root / "smc.toml").write_text(smc)

@@ -2,8 +2,10 @@
 
 :func:`run_case` loads the case's scenario, swaps the variant's FMUs, applies the
 parameter overrides (``component.parameter``, SI units) to the system's components,
-simulates it with the master recording the signals the metrics need, checks that they
-are finite and returns :func:`ehss_fmi.metrics.response_metrics` as a dict.
+simulates it with the master recording the variables of the scenario's ``[roles]``
+(:mod:`ehss_fmi.roles`), checks that they are finite and returns
+:func:`ehss_fmi.metrics.role_metrics` as a dict: a metric whose roles the scenario does
+not map is ``None`` (undefined, as the reaching time of a PID run: no switching function).
 
 It is a module-level function of an installed module, so Dask pickles it by reference.
 Everything it needs from the scenario layer goes through :func:`load_scenario`, the
@@ -13,29 +15,12 @@ one seam to ``ehss_fmi.scenario``.
 from __future__ import annotations
 
 from collections import defaultdict
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .cases import Case
 from .errors import DivergenceError, RunFailed
-
-
-@dataclass(frozen=True)
-class Signals:
-    """Which recorded variables (``component.variable``) feed the metrics.
-
-    ``s`` (the SMC's switching function) is ``None`` for controllers without one.
-    Defaults are the FMU variable names of issue 2 with the usual component names.
-    """
-
-    x: str = "plant.x"
-    x_ref: str = "reference.x_ref"
-    u: str = "controller.u"
-    P_L: str = "plant.P_L"
-    F_L: str = "plant.F_L"
-    s: str | None = "controller.s"
 
 
 def load_scenario(path: str | Path) -> object:
@@ -51,31 +36,6 @@ def load_scenario(path: str | Path) -> object:
         raise RunFailed(f"the scenario layer (ehss_fmi.scenario) is not available: {exc}"
                         ) from None
     return load(Path(path))
-
-
-def _has_variable(scenario: object, component: str, variable: str) -> bool:
-    """Whether ``component``'s FMU declares ``variable`` (e.g. the SMC's ``s``)."""
-    try:
-        description = scenario.system().description(component)
-    except KeyError:
-        return False
-    return variable in description.variables
-
-
-def signals_of(scenario: object) -> Signals:
-    """The :class:`Signals` of a scenario: ``s`` only when the controller has one.
-
-    Raises:
-        RunFailed: a component the metrics need is missing.
-    """
-    names = {c.name for c in scenario.components}
-    signals = Signals(s="controller.s" if _has_variable(scenario, "controller", "s") else None)
-    missing = [name for name in (signals.x, signals.x_ref, signals.u, signals.P_L,
-                                 signals.F_L) if name.split(".")[0] not in names]
-    if missing:
-        raise RunFailed(f"{scenario.source}: no component for {', '.join(missing)} "
-                        f"(components: {', '.join(sorted(names))})")
-    return signals
 
 
 def apply_case(scenario: object, case: Case) -> object:
@@ -105,7 +65,7 @@ def apply_case(scenario: object, case: Case) -> object:
 
 
 def run_case(case: Case) -> dict[str, float | int | None]:
-    """Run one case and return its response metrics (``ResponseMetrics.to_dict()``).
+    """Run one case and return its response metrics (``RoleMetrics.to_dict()``).
 
     Raises:
         RunFailed: the scenario cannot be loaded or the run did not complete.
@@ -113,13 +73,15 @@ def run_case(case: Case) -> dict[str, float | int | None]:
         ehss_fmi.master.MasterError: FMU errors (recorded as the run's failure).
     """
     from ..master import Recorder, simulate
-    from ..metrics import response_metrics
+    from ..metrics import METRIC_ROLES, role_metrics
+    from ..roles import RoleSignals
 
     scenario = apply_case(load_scenario(case.scenario), case)
-    signals = signals_of(scenario)
-    names = [signals.x, signals.x_ref, signals.u, signals.P_L, signals.F_L]
-    if signals.s is not None:
-        names.append(signals.s)
+    needed = {role for roles in METRIC_ROLES.values() for role in roles}
+    bindings = {r: b for r, b in scenario.role_bindings().items() if r in needed}
+    names = list(dict.fromkeys(str(b.variable) for b in bindings.values()))
+    if not names:
+        raise RunFailed(f"{case.scenario}: the scenario maps no [roles]: no metric can be computed")
     recorder = Recorder(names)
     outcome = simulate(scenario.system(), scenario.experiment, [recorder])
     if not outcome.completed:
@@ -131,8 +93,4 @@ def run_case(case: Case) -> dict[str, float | int | None]:
         first = min(int(np.argmax(~np.isfinite(columns[name]))) for name in bad)
         raise DivergenceError(f"non-finite {', '.join(bad)} from t = "
                               f"{float(data['time'][first])} s")
-    metrics = response_metrics(np.asarray(data["time"]), columns[signals.x],
-                               columns[signals.x_ref], columns[signals.u],
-                               columns[signals.P_L], columns[signals.F_L],
-                               columns[signals.s] if signals.s is not None else None)
-    return metrics.to_dict()
+    return role_metrics(RoleSignals(data, bindings)).to_dict()
