@@ -34,6 +34,10 @@ def test_ssp_run_is_bit_identical_to_the_scenario(step_scenario, step_ssp, tmp_p
     _assert_identical(direct.result, via_ssp.result)
     assert via_ssp.summary["source"] == str(step_ssp)
     assert via_ssp.summary["experiment"]["algorithm"] == "jacobi"
+    # the [roles] travel in the ehss-fmi annotation: the same metrics, bit for bit
+    assert via_ssp.scenario.roles == step_scenario.roles and len(step_scenario.roles) == 10
+    assert via_ssp.summary["metrics"] == direct.summary["metrics"]
+    assert via_ssp.summary["metrics_missing_roles"] == {}
     assert (tmp_path / "out" / "results.csv").is_file()
     # the run is not trivial: the load moved and the controller acted
     assert 3e-4 < float(np.max(direct.result["plant.x"])) < 1e-3
@@ -109,8 +113,11 @@ def test_foreign_style_archive_inline_and_system_bindings_default_outputs(step_s
 
 def test_recorded_outputs_can_be_overridden(step_ssp):
     out = run_ssp(step_ssp, None, figures=False, variables=["plant.P_L", "reference.x_ref"])
-    # the variables asked for, then those the archive's plots need (its "position" plot: plant.x)
-    assert out.result.dtype.names == ("time", "plant.P_L", "reference.x_ref", "plant.x")
+    # the variables asked for, then those the archive's [roles] and plots need
+    names = out.result.dtype.names
+    assert names[:3] == ("time", "plant.P_L", "reference.x_ref")
+    assert set(names[3:]) == {str(v) for v in out.scenario.roles.values()} - {"plant.P_L", "reference.x_ref"}
+    assert len(names) == len(set(names))
     assert float(out.result["reference.x_ref"][-1]) == 1e-3
 
 

@@ -76,6 +76,8 @@ class ScenarioSettings:
     output_variables: Optional[tuple[str, ...]] = None
     plots: tuple[tuple[str, str, tuple[str, ...]], ...] = ()
     description: str = ""
+    roles: tuple[tuple[str, str], ...] = ()
+    """``[roles]`` as (role key, ``component.variable``) pairs."""
 
 
 @dataclass(frozen=True)

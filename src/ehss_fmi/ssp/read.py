@@ -145,6 +145,7 @@ def _read_settings(archive: Path, entry: str, de: Optional[etree._Element]) -> S
         plots=tuple((p.get("name", ""), p.get("x", "time"), tuple((p.get("y") or "").split()))
                     for p in el.findall(_Q["ehss"]("Plot"))),
         description=el.get("description", ""),
+        roles=tuple((r.get("name", ""), r.get("variable", "")) for r in el.findall(_Q["ehss"]("Role"))),
     )
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any, Callable, Optional
 
-from ..master import (Algorithm, Component, Connection, Experiment, LoopSolver, StepControl, VariableRef,
+from ..master import (Algorithm, Component, Connection, DefinitionError, Experiment, LoopSolver, StepControl, VariableRef,
                       describe_fmu)
 from .archive import DEFAULT_MAX_BYTES
 from .errors import SspFormatError
@@ -63,7 +63,24 @@ def to_scenario(system: SspSystem, *, variables: Optional[Sequence[str]] = None,
     interval = s.output_interval if variables is None else None
     plots = tuple(PlotSpec(n, x, y) for n, x, y in s.plots)
     return Scenario(system.name or system.archive.stem, s.description, system.archive, components,
-                    connections, experiment, OutputSpec(refs, interval), plots)
+                    connections, experiment, OutputSpec(refs, interval), plots, _roles(system))
+
+
+def _roles(system: SspSystem) -> dict:
+    """The annotation's ``ehss:Role`` entries as ``Scenario.roles``."""
+    from ..roles import ROLE_KEYS, Role
+
+    roles = {}
+    for key, variable in system.settings.roles:
+        if key not in ROLE_KEYS:
+            raise SspFormatError(system.archive, SSD_NAME, f"ehss-fmi annotation: unknown role {key!r} "
+                                                           f"(roles: {', '.join(ROLE_KEYS)})")
+        try:
+            roles[Role.from_key(key)] = VariableRef.parse(variable)
+        except DefinitionError:
+            raise SspFormatError(system.archive, SSD_NAME, f"ehss-fmi annotation: role {key} = {variable!r}: "
+                                                           "must be 'component.variable'") from None
+    return roles
 
 
 ProgressCallback = Callable[[float, float], None]

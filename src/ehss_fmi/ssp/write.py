@@ -93,6 +93,10 @@ def _scenario_annotation(parent: etree._Element, scenario: Any) -> None:
         p.set("name", plot.name)
         p.set("x", plot.x)
         p.set("y", " ".join(plot.y))
+    for role, ref in scenario.roles.items():  # [roles]: what metrics and figures read
+        r = etree.SubElement(el, _Q["ehss"]("Role"))
+        r.set("name", role.key)
+        r.set("variable", str(ref))
 
 
 def _units_element(parent: etree._Element, prefix: str, units: Mapping[str, SspUnit]) -> None:
