@@ -19,6 +19,7 @@ that fails leaves no results file behind.
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
@@ -31,6 +32,8 @@ from .master import Outcome, ProgressReporter
 from .metrics import role_metrics
 from .roles import RoleSignals
 from .scenario import Scenario
+
+_LOG = logging.getLogger(__name__)
 
 ProgressCallback = Callable[[float, float], None]
 """Called with (simulation time in s, fraction done in [0, 1])."""
@@ -101,6 +104,17 @@ def summarize(scenario: Scenario, result: np.ndarray, outcome: Outcome,
     }
 
 
+def warn_unitless_roles(scenario: Scenario, bindings: dict) -> list[str]:
+    """Log (and return) a warning for each role whose variable has no unit at all: its
+    values are taken as already in the role's SI unit, which a vendor's mA would not be."""
+    warnings = [f"{scenario.source.name}: roles.{role.key} = \"{b.variable}\" has no unit (its FMU "
+                f"declares none and the scenario gives none): taken as {role.unit}"
+                for role, b in bindings.items() if b.unit is None]
+    for text in warnings:
+        _LOG.warning("%s", text)
+    return warnings
+
+
 def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
                  progress: ProgressCallback | None = None, figures: bool = True,
                  build: bool = True) -> RunOutputs:
@@ -114,6 +128,7 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
     if build:
         prepare_fmus(scenario)
     bindings = scenario.role_bindings()  # bad [roles] or [[plots]]: refused before the run
+    warn_unitless_roles(scenario, bindings)
     recorder = scenario.recorder()
     observers: list = [recorder]
     if progress is not None:

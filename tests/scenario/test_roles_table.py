@@ -74,6 +74,10 @@ def test_units_convert_to_the_role_unit_and_unitless_is_taken_as_si(folder):
     bindings = scenario.role_bindings()
     assert (bindings[Role.POSITION].unit, bindings[Role.POSITION].factor) == ("mm", 1e-3)
     assert bindings[Role.REFERENCE].unit is None and not bindings[Role.REFERENCE].converts
+    from ehss_fmi.run import warn_unitless_roles
+    assert warn_unitless_roles(scenario, bindings) == [
+        'ramp.toml: roles.reference = "integ.x" has no unit (its FMU declares none and the scenario '
+        'gives none): taken as m']
     recorder = scenario.recorder()  # [output] has source.y; the role adds integ.x
     assert [str(v) for v in recorder.variables()] == ["source.y", "integ.x"]
     assert simulate(scenario.system(), scenario.experiment, [recorder]).completed

@@ -103,6 +103,9 @@ def test_real_runner_sweep_on_one_worker(study):
                         worker_paths=[str(ROOT / "src")])
     rows = {(r["variant"], r["plant.m"]): r for r in store.rows()}
     assert (outcome.ok, outcome.failed) == (6, 3)
+    # named before the sweep runs: the PID's scenario maps no switching function
+    from ehss_fmi.sweep.runner import metrics_missing_roles
+    assert metrics_missing_roles(cases) == {"pid": {"reaching_time": ["switching_function"]}}
     for m in (20.0, 135.0, 250.0):
         smc, pid, bad = rows["smc", m], rows["pid", m], rows["smc_no_mass", m]
         assert smc["status"] == pid["status"] == "ok"

@@ -112,6 +112,14 @@ def run_sweep_command(args: argparse.Namespace) -> int:
             raise SweepError(f"--workers {args.workers}: need at least one worker")
         shutil.copyfile(args.spec, out / "spec.toml")
         say(f"{spec.name}: {len(cases)} runs -> {store.path}")
+        missing_roles = {}
+        if runner is None:  # the default runner computes metrics from the scenarios' [roles]
+            from .runner import metrics_missing_roles
+
+            missing_roles = metrics_missing_roles(cases)
+            for variant, metrics in missing_roles.items():
+                say(f"{spec.name}: variant {variant}: not computed (empty): " + ", ".join(
+                    f"{m} (no role {', '.join(r)})" for m, r in metrics.items()))
         outcome = run_sweep(cases, store, runner, workers=args.workers,
                             scheduler=args.scheduler, resume=args.resume,
                             retry_failed=args.retry_failed, max_runs=args.max_runs,
@@ -128,6 +136,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     counts = summarise(rows)
     summary = {
         "name": spec.name, "runs": len(cases), "stored": len(rows), **counts,
+        "metrics_missing_roles": missing_roles,
         "this_invocation": {"skipped": outcome.skipped, "ok": outcome.ok,
                             "failed": outcome.failed,
                             "wall_time_s": round(outcome.wall_time_s, 3)},

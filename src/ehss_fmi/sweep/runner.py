@@ -15,6 +15,7 @@ one seam to ``ehss_fmi.scenario``.
 from __future__ import annotations
 
 from collections import defaultdict
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -62,6 +63,31 @@ def apply_case(scenario: object, case: Case) -> object:
     for component, values in params.items():
         scenario = scenario.with_component(component, parameters=values)
     return scenario
+
+
+def metrics_missing_roles(cases: Sequence[Case]) -> dict[str, dict[str, list[str]]]:
+    """For each variant, the requested metrics its scenario's ``[roles]`` cannot feed:
+    variant -> metric -> the missing role keys (variants with none are left out). Reads
+    each variant's scenario once (no FMU is run); one that does not load is left to its
+    runs to report."""
+    from ..master import MasterError
+    from ..metrics import METRIC_ROLES
+
+    found: dict[str, dict[str, list[str]]] = {}
+    seen: set[str] = set()
+    for case in cases:
+        if case.variant in seen:
+            continue
+        seen.add(case.variant)
+        try:
+            roles = set(load_scenario(case.scenario).roles)
+        except (MasterError, RunFailed, OSError):  # reported by the variant's runs
+            continue
+        missing = {m: [r.key for r in METRIC_ROLES[m] if r not in roles] for m in case.metrics
+                   if m in METRIC_ROLES and any(r not in roles for r in METRIC_ROLES[m])}
+        if missing:
+            found[case.variant] = missing
+    return found
 
 
 def run_case(case: Case) -> dict[str, float | int | None]:
