@@ -130,7 +130,8 @@ def _default_value(type_: str, index: int) -> Any:
 
 
 def _zero(type_: str) -> Any:
-    return {"Boolean": False, "String": "", "Binary": b""}.get(type_, 0.0 if type_ in ("Real", "Float64", "Float32") else 0)
+    return {"Boolean": False, "String": "", "Binary": b"", "Enumeration": 1}.get(
+        type_, 0.0 if type_ in ("Real", "Float64", "Float32") else 0)
 
 
 def feedthrough(fmi_version: int = 2, *, clock: bool = False) -> Model:

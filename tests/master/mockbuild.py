@@ -20,7 +20,9 @@ from pythonfmu.enums import Fmi2Status
 
 
 def _decorate(root, dependencies, units):
-    """Add dependencies="..." to ModelStructure outputs and unit="..." to Reals."""
+    """Add dependencies="..." to ModelStructure outputs and unit="..." to Reals; declare
+    needsExecutionTool="false" like the project FMUs (docs/fmus.md)."""
+    root.find("CoSimulation").set("needsExecutionTool", "false")
     variables = root.find("ModelVariables")
     index = {sv.get("name"): str(i + 1) for i, sv in enumerate(variables)}
     for unknown in root.find("ModelStructure").iter("Unknown"):

@@ -10,6 +10,7 @@ from types import TracebackType
 
 import numpy as np
 
+from . import capabilities
 from .dependencies import Dependencies, analyze
 from .errors import (
     AlgebraicLoopError,
@@ -117,6 +118,9 @@ class Execution:
                 problems += self._readable(ref, f"observers[{i}].variables[{j}]")
         if self.experiment.algorithm is Algorithm.VARIABLE_STEP:
             problems += self._variable_step_problems()
+        problems += capabilities.experiment_problems(
+            self.system.components, self.system.describe_or_error,
+            self.experiment.algorithm is Algorithm.VARIABLE_STEP, self.experiment.steps)
         return problems
 
     def _readable(self, ref: VariableRef, path: str) -> list[Problem]:
@@ -136,17 +140,8 @@ class Execution:
     def _variable_step_problems(self) -> list[Problem]:
         problems = []
         for comp in self.system.components:
-            path = f"components.{comp.name}"
-            try:
-                desc = self.system.description(comp.name)
-            except FmuLoadError:  # reported under components.<name>.fmu
-                continue
-            if not desc.can_get_set_state:
-                problems.append(Problem(path, f"variable-step needs rollback, but {desc.path.name} lacks canGetAndSetFMUstate"))
-            if not desc.can_handle_variable_step:
-                problems.append(Problem(path, f"{desc.path.name} lacks canHandleVariableCommunicationStepSize"))
             if comp.step_multiple != 1:
-                problems.append(Problem(f"{path}.step_multiple", "multi-rate is not supported with variable-step"))
+                problems.append(Problem(f"components.{comp.name}.step_multiple", "multi-rate is not supported with variable-step"))
         for i, ref in enumerate(self.experiment.step_control.outputs):
             problems += self._readable(ref, f"experiment.step_control.outputs[{i}]")
         return problems

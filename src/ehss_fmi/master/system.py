@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections.abc import Iterable, Mapping
@@ -9,6 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
 
+from . import capabilities
 from .errors import DefinitionError, FmuLoadError, Problem, SystemConsistencyError
 from .fmi import FmuDescription, VariableInfo, describe_fmu
 
@@ -85,13 +87,20 @@ class Component:
 
     ``parameters`` are set (by variable name) before initialization;
     ``step_multiple = k`` makes the component step every k macro steps with a
-    step of k * h (multi-rate).
+    step of k * h (multi-rate). ``units`` declares units for variables the FMU gives
+    none (``{"i_cmd": "mA"}``; see :mod:`ehss_fmi.master.units`), ``descriptions``
+    describes them. ``event_mode``/``early_return`` ask an FMI 3.0 FMU for event mode
+    and early return from doStep (never asked otherwise).
     """
 
     name: str
     fmu_path: Path
     parameters: Mapping[str, float] | None = None
     step_multiple: int = 1
+    units: Mapping[str, str] | None = None
+    descriptions: Mapping[str, str] | None = None
+    event_mode: bool = False
+    early_return: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.isidentifier():
@@ -105,12 +114,22 @@ class Component:
         k = self.step_multiple
         if isinstance(k, bool) or not isinstance(k, int) or k < 1:
             raise DefinitionError(f"component {self.name}: step_multiple = {k!r} must be an integer >= 1")
+        for label in ("units", "descriptions"):
+            table = dict(getattr(self, label) or {})
+            for key, text in table.items():
+                if not isinstance(key, str) or not isinstance(text, str):
+                    raise DefinitionError(f"component {self.name}: {label}.{key} = {text!r} must be a string")
+            object.__setattr__(self, label, MappingProxyType(table))
+        for label in ("event_mode", "early_return"):
+            if not isinstance(getattr(self, label), bool):
+                raise DefinitionError(f"component {self.name}: {label} = {getattr(self, label)!r} must be true or false")
 
     def replace(self, *, fmu_path: Path | str | None = None, parameters: Mapping[str, float] | None = None) -> Component:
         """A copy with another FMU and/or parameters (parameters are merged)."""
         merged = dict(self.parameters or {})
         merged.update(parameters or {})
-        return Component(self.name, Path(fmu_path) if fmu_path is not None else self.fmu_path, merged, self.step_multiple)
+        return dataclasses.replace(self, fmu_path=Path(fmu_path) if fmu_path is not None else self.fmu_path,
+                                   parameters=merged)
 
 
 @dataclass(frozen=True)
@@ -192,6 +211,10 @@ class System:
             raise found
         return found
 
+    def describe_or_error(self, comp: Component) -> FmuDescription | FmuLoadError:
+        """The description of ``comp``'s FMU, or the load error (cached; never raises it)."""
+        return self._describe(comp)
+
     def _describe(self, comp: Component) -> FmuDescription | FmuLoadError:
         key = comp.fmu_path.resolve()
         if key not in self._descriptions:
@@ -237,7 +260,8 @@ class System:
                             f"unconnected input keeps the value {u.start}")
                     for u in self.unconnected_inputs()
                     if u.variable.name not in (self._components[u.variable.component].parameters or {})]
-        return errors, warnings
+        more_errors, more_warnings = capabilities.system_problems(self._components.values(), self._describe)
+        return errors + more_errors, warnings + more_warnings
 
     def validate(self) -> ValidationReport:
         """Check everything at once; raise :class:`SystemConsistencyError` listing all errors.
