@@ -40,7 +40,7 @@ ALGORITHMS = {a.value: a for a in Algorithm}
 
 _TOP_KEYS = {"scenario", "components", "connections", "experiment", "output", "plots"}
 _SCENARIO_KEYS = {"name", "description"}
-_COMPONENT_KEYS = {"fmu", "parameters", "step_multiple"}
+_COMPONENT_KEYS = {"fmu", "parameters", "step_multiple", "units", "descriptions", "event_mode", "early_return"}
 _CONNECTION_KEYS = {"source", "target", "scale", "offset"}
 _EXPERIMENT_KEYS = {
     "start", "stop", "communication_step", "algorithm", "order",
@@ -142,7 +142,7 @@ class Scenario:
         """
         old = self.component(name)
         if replace_parameters:
-            old = Component(old.name, old.fmu_path, {}, old.step_multiple)
+            old = replace(old, parameters={})
         new = old.replace(fmu_path=Path(fmu) if fmu is not None else None, parameters=parameters)
         comps = tuple(new if c.name == name else c for c in self.components)
         return replace(self, components=comps)
@@ -259,6 +259,20 @@ class _Parser:
             return None
         return ref
 
+    def text_table(self, table: dict, key: str, path: str) -> dict[str, str]:
+        """``key = { variable = "text", ... }`` (units, descriptions of variables)."""
+        value = table.get(key, {})
+        if not isinstance(value, dict):
+            self.problem(f"{path}.{key}", value, 'must be a table like { variable = "text" }')
+            return {}
+        good = {}
+        for name, text in value.items():
+            if not isinstance(text, str) or not text:
+                self.problem(f"{path}.{key}.{name}", text, "must be a non-empty string")
+            else:
+                good[name] = text
+        return good
+
     def strings(self, value: Any, path: str) -> list[str] | None:
         if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
             self.problem(path, value, "must be a list of strings")
@@ -318,10 +332,19 @@ class _Parser:
         if isinstance(multiple, bool) or not isinstance(multiple, int) or multiple < 1:
             self.problem(f"{path}.step_multiple", multiple, "must be an integer >= 1")
             return None
+        units = self.text_table(table, "units", path)
+        descriptions = self.text_table(table, "descriptions", path)
+        flags = {}
+        for key in ("event_mode", "early_return"):
+            flags[key] = table.get(key, False)
+            if not isinstance(flags[key], bool):
+                self.problem(f"{path}.{key}", flags[key], "must be true or false")
+                return None
         if fmu is None:
             return None
         try:
-            return Component(name, (self.base / fmu).resolve(), params, multiple)
+            return Component(name, (self.base / fmu).resolve(), params, multiple, units=units,
+                             descriptions=descriptions, **flags)
         except DefinitionError as exc:
             self.problem(path, _MISSING, str(exc))
             return None
@@ -338,13 +361,15 @@ class _Parser:
                 continue
             src = self.ref(table.get("source", _MISSING), f"{path}.source", names) if "source" in table else self._required(f"{path}.source")
             dst = self.ref(table.get("target", _MISSING), f"{path}.target", names) if "target" in table else self._required(f"{path}.target")
-            scale = self.number(table, "scale", path, default=1.0)
-            offset = self.number(table, "offset", path, default=0.0)
+            # absent scale/offset: None, the master converts by units; given: an override
+            scale = self.number(table, "scale", path) if "scale" in table else None
+            offset = self.number(table, "offset", path) if "offset" in table else None
+            bad = ("scale" in table and scale is None) or ("offset" in table and offset is None)
             if dst is not None and dst in targets:
                 self.problem(f"{path}.target", str(dst), f"already driven by connections[{targets[dst]}]")
             elif dst is not None:
                 targets[dst] = i
-            if src is not None and dst is not None and scale is not None and offset is not None:
+            if src is not None and dst is not None and not bad:
                 result.append(Connection(src, dst, scale, offset))
         return result
 

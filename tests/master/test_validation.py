@@ -61,7 +61,7 @@ def test_validate_reports_every_problem_at_once(fmus, tmp_path):
             Component("ghost", tmp_path / "missing.fmu"),
         ],
         [
-            Connection("src.y", "gain.u"),          # 0: unit mismatch mm -> m
+            Connection("src.y", "gain.u"),          # 0: mm -> m: converted, no problem (test_units.py)
             Connection("nobody.y", "integ.u"),      # 1: unknown component
             Connection("integ.x", "gain.nothing"),  # 2: unknown variable
             Connection("gain.u", "integ.x"),        # 3: input as source, output as target
@@ -75,7 +75,6 @@ def test_validate_reports_every_problem_at_once(fmus, tmp_path):
     assert paths == [
         "components.gain.parameters.nope",
         "components.ghost.fmu",
-        "connections[0]",
         "connections[1].source",
         "connections[2].target",
         "connections[3].source",
@@ -85,7 +84,6 @@ def test_validate_reports_every_problem_at_once(fmus, tmp_path):
         "connections[5].target",
     ]
     text = str(info.value)
-    assert "unit mismatch: src.y is in mm, gain.u in m" in text
     assert "already driven by connections[1]" in text
     assert "no such FMU file" in text
     assert "src.count is Integer" in text
@@ -103,12 +101,14 @@ def test_unconnected_inputs_are_listed_with_their_start_values(fmus):
                     [Connection("integ.x", "gain.u")])
     assert [str(u) for u in system.unconnected_inputs()] == ["integ.u (keeps value 0)"]
     report = system.validate()
-    assert [w.path for w in report.warnings] == ["components.integ.inputs.u"]
+    # (integ.x has no unit, gain.u is in m: also a one-sided unit warning, test_units.py)
+    assert [w.path for w in report.warnings] == ["components.integ.inputs.u", "connections[0]"]
     # an input the scenario sets as a constant keeps that value, and the warning says so
     constant = System([Component("integ", fmus["MockIntegrator"], {"u": 2.5}), Component("gain", fmus["MockGain"])],
                       [Connection("integ.x", "gain.u")])
     assert [str(u) for u in constant.unconnected_inputs()] == ["integ.u (keeps value 2.5)"]
-    assert constant.validate().warnings == ()  # a deliberate constant is not warned about
+    # a deliberate constant is not warned about
+    assert [w.path for w in constant.validate().warnings] == ["connections[0]"]
 
 
 def test_connect_checks_one_source_per_target_immediately(fmus):

@@ -171,6 +171,7 @@ class Execution:
         self._reads = reads
 
     def _instantiate(self, descriptions: dict[str, FmuDescription]) -> None:
+        self._converted = self.system.converted_connections()  # unit conversions, once
         for i, comp in enumerate(self.system.components):
             desc = descriptions[comp.name]
             instance = open_fmu(desc, comp.name)
@@ -178,7 +179,7 @@ class Execution:
             self.units.append(self._unit(i, comp.name, comp.step_multiple, instance, desc))
 
     def _unit(self, i: int, name: str, k: int, instance: FmuInstance, desc: FmuDescription) -> Unit:
-        incoming = [c for c in self.system.connections if c.target.component == name]
+        incoming = [c for c in self._converted if c.target.component == name]
         start, stop = self._slices[name]
         source = np.array([self.index[c.source] for c in incoming], dtype=np.intp)
         in_values = np.zeros(len(incoming))

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
 
-from . import capabilities
+from . import capabilities, units
 from .errors import DefinitionError, FmuLoadError, Problem, SystemConsistencyError
 from .fmi import FmuDescription, VariableInfo, describe_fmu
 
@@ -57,18 +57,25 @@ class VariableRef:
 class Connection:
     """``target = scale * source + offset`` at every communication point.
 
-    ``scale``/``offset`` express an explicit unit conversion (e.g. ``scale=1e-3``
-    for mm -> m); with them, differing declared units are accepted.
+    ``scale``/``offset`` given explicitly (e.g. ``scale=1e-3`` for mm -> m) override
+    the declared units (:attr:`explicit`); left out (None), the master derives them
+    from the units of both ends (:mod:`ehss_fmi.master.units`,
+    :meth:`System.converted_connections`). After construction both are floats.
     """
 
     source: VariableRef
     target: VariableRef
-    scale: float = 1.0
-    offset: float = 0.0
+    scale: float | None = None
+    offset: float | None = None
+
+    explicit: bool = field(init=False, default=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "source", VariableRef.parse(self.source))
         object.__setattr__(self, "target", VariableRef.parse(self.target))
+        object.__setattr__(self, "explicit", self.scale is not None or self.offset is not None)
+        object.__setattr__(self, "scale", 1.0 if self.scale is None else self.scale)
+        object.__setattr__(self, "offset", 0.0 if self.offset is None else self.offset)
         for label in ("scale", "offset"):
             value = getattr(self, label)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
@@ -248,8 +255,16 @@ class System:
         for comp in self._components.values():
             errors.extend(self._component_problems(comp))
         seen: dict[VariableRef, int] = {}
+        unit_warnings: list[Problem] = []
         for i, conn in enumerate(self._connections):
-            errors.extend(self._connection_problems(i, conn))
+            found = self._connection_problems(i, conn)
+            errors.extend(found)
+            if not found and self._resolvable(conn):
+                decided = self._connection_units(conn)
+                if decided.error:
+                    errors.append(Problem(f"connections[{i}]", decided.error))
+                if decided.warning:
+                    unit_warnings.append(Problem(f"connections[{i}]", decided.warning))
             if conn.target in seen:
                 errors.append(Problem(f"connections[{i}].target", f"{conn.target} is already driven by connections[{seen[conn.target]}]"))
             else:
@@ -261,7 +276,7 @@ class System:
                     for u in self.unconnected_inputs()
                     if u.variable.name not in (self._components[u.variable.component].parameters or {})]
         more_errors, more_warnings = capabilities.system_problems(self._components.values(), self._describe)
-        return errors + more_errors, warnings + more_warnings
+        return errors + more_errors, warnings + unit_warnings + more_warnings
 
     def validate(self) -> ValidationReport:
         """Check everything at once; raise :class:`SystemConsistencyError` listing all errors.
@@ -279,7 +294,7 @@ class System:
         desc = self._describe(comp)
         if isinstance(desc, FmuLoadError):
             return [Problem(f"components.{comp.name}.fmu", desc.reason + f" ({desc.path})")]
-        problems = []
+        problems = self._declaration_problems(comp, desc)
         for pname, value in (comp.parameters or {}).items():
             path = f"components.{comp.name}.parameters.{pname}"
             var = desc.variables.get(pname)
@@ -290,6 +305,85 @@ class System:
             elif var.type not in ("Real", "Float64", "Integer", "Boolean", "Enumeration") and not var.type.startswith(("Int", "UInt")):
                 problems.append(Problem(path, f"{pname!r} has type {var.type}, cannot set {value!r}"))
         return problems
+
+    # -- units (ehss_fmi.master.units)
+    def variable_unit(self, ref: VariableRef) -> units.VariableUnit:
+        """The unit of ``ref``: the FMU's, else the one the component declares
+        (``Component.units``), with its definition (None when unknown)."""
+        comp = self._components[ref.component]
+        desc = self._describe(comp)
+        if isinstance(desc, FmuLoadError):
+            return units.VariableUnit(str(ref), None, None)
+        info = _variable_of(desc, ref.name)
+        declared = (comp.units or {}).get(ref.name) if info is None else (comp.units or {}).get(info.name)
+        name = info.unit if info is not None and info.unit else declared
+        defs = self._unit_definitions(desc)
+        relative = False
+        if info is not None:
+            raw = next((v for v in desc.model_description.modelVariables if v.name == info.name), None)
+            relative = bool(getattr(raw, "relativeQuantity", False))
+        return units.VariableUnit(str(ref), name or None, units.resolve(name, defs) if name else None,
+                                  declared=bool(declared) and not (info is not None and info.unit), relative=relative)
+
+    def _unit_definitions(self, desc: FmuDescription) -> dict[str, units.UnitDefinition | None]:
+        key = desc.path
+        cache = self.__dict__.setdefault("_unit_defs", {})
+        if key not in cache:
+            cache[key] = units.fmu_unit_definitions(desc.model_description)
+        return cache[key]
+
+    def _declaration_problems(self, comp: Component, desc: FmuDescription) -> list[Problem]:
+        problems = []
+        defs = self._unit_definitions(desc)
+        for vname, unit in (comp.units or {}).items():
+            path = f"components.{comp.name}.units.{vname}"
+            info = desc.variables.get(vname)
+            if info is None:
+                problems.append(Problem(path, f"{desc.model_name} has no variable {vname!r}"))
+            elif info.type not in ("Real", "Float64", "Float32"):
+                problems.append(Problem(path, f"{vname!r} is {info.type}; units apply to Real/Float variables"))
+            elif info.unit and info.unit != unit:
+                problems.append(Problem(path, f"{unit!r} conflicts with the unit {info.unit!r} that {desc.path.name} declares for {vname!r}"))
+            elif units.resolve(unit, defs) is None:
+                problems.append(Problem(path, f"unknown unit {unit!r}: use one the FMU defines or one of "
+                                        f"{', '.join(units.KNOWN_UNITS)}"))
+        for vname in comp.descriptions or {}:
+            if vname not in desc.variables:
+                problems.append(Problem(f"components.{comp.name}.descriptions.{vname}", f"{desc.model_name} has no variable {vname!r}"))
+        return problems
+
+    def _connection_units(self, conn: Connection) -> units.ConnectionUnits:
+        return units.connection_units(self.variable_unit(conn.source), self.variable_unit(conn.target),
+                                      conn.explicit, conn.scale, conn.offset)
+
+    def _resolvable(self, conn: Connection) -> bool:
+        for ref in (conn.source, conn.target):
+            comp = self._components.get(ref.component)
+            if comp is None:
+                return False
+            desc = self._describe(comp)
+            if isinstance(desc, FmuLoadError) or _variable_of(desc, ref.name) is None:
+                return False
+        return True
+
+    def converted_connections(self) -> tuple[Connection, ...]:
+        """The connections with the scale/offset the units ask for (explicit ones as
+        given); in definition order. Call after :meth:`validate`."""
+        result = []
+        for i, conn in enumerate(self._connections):
+            if conn.explicit or not self._resolvable(conn):
+                result.append(conn)
+                continue
+            decided = self._connection_units(conn)
+            if decided.error:
+                raise SystemConsistencyError([Problem(f"connections[{i}]", decided.error)])
+            if (decided.scale, decided.offset) == (1.0, 0.0):
+                result.append(conn)
+            else:
+                converted = dataclasses.replace(conn, scale=decided.scale, offset=decided.offset)
+                object.__setattr__(converted, "explicit", False)
+                result.append(converted)
+        return tuple(result)
 
     def _lookup(self, ref: VariableRef, path: str) -> tuple[VariableInfo | None, list[Problem]]:
         comp = self._components.get(ref.component)
@@ -315,6 +409,12 @@ class System:
             return problems
         if not (src.is_real and dst.is_real):
             problems.append(Problem(f"connections[{i}]", f"type mismatch or unsupported type: {conn.source} is {src.type}, {conn.target} is {dst.type} (only Real/Float64 are exchanged)"))
-        elif src.unit and dst.unit and src.unit != dst.unit and not conn.converts:
-            problems.append(Problem(f"connections[{i}]", f"unit mismatch: {conn.source} is in {src.unit}, {conn.target} in {dst.unit}; give scale/offset to convert"))
         return problems
+
+
+def _variable_of(desc: FmuDescription, name: str) -> VariableInfo | None:
+    """The variable ``name`` names, or the array an element reference (``A[2,3]``) names."""
+    info = desc.variables.get(name)
+    if info is None and name.endswith("]") and "[" in name:
+        info = desc.variables.get(name[: name.index("[")])
+    return info
