@@ -29,6 +29,12 @@ def test_conversion_factors_by_hand(source, target, scale, offset):
     assert s == pytest.approx(scale, rel=1e-15) and o == pytest.approx(offset, rel=1e-15, abs=1e-12)
 
 
+def test_conversion_by_unit_names():
+    assert conversion("mm", "m") == (1e-3, 0.0) and conversion("degC", "K") == (1.0, 273.15)
+    with pytest.raises(UnitError, match=r"unknown unit 'furlong'"):
+        conversion("furlong", "m")
+
+
 def test_conversion_refuses_other_dimensions():
     with pytest.raises(UnitError, match=r"dimensions differ: mm is m, mA is A"):
         conversion(KNOWN_UNITS["mm"], KNOWN_UNITS["mA"])

@@ -58,8 +58,8 @@ def test_unmapped_roles_are_named_in_summary_and_cli(project_fmus, tmp_path):
     (lambda t: t.replace('position = "plant.x"', 'position = "plant.xx"'),
      "paper_step_200kg.toml: roles.position = \"plant.xx\": component 'plant' has no variable 'xx'"),
     (lambda t: t.replace('load_pressure = "plant.P_L"', 'load_pressure = "plant.x"'),
-     "paper_step_200kg.toml: roles.load_pressure = \"plant.x\": plant.x is in m: m is not a unit of Pa "
-     "(the role load_pressure is in Pa)"),
+     "paper_step_200kg.toml: roles.load_pressure = \"plant.x\": plant.x is in m: dimensions differ: m is m, "
+     "Pa is kg.m-1.s-2 (the role load_pressure is in Pa)"),
     (lambda t: t.replace('y = ["plant.x", "reference.x_ref"]', 'y = ["plant.x", "reference.x_rf"]'),
      "paper_step_200kg.toml: plots[0].y[1] = \"reference.x_rf\": component 'reference' has no variable 'x_rf'"),
     (lambda t: t.replace('x = "time"', 'x = "plant.nope"'),

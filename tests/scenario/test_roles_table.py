@@ -98,7 +98,7 @@ def test_a_role_on_an_integer_variable_is_refused(folder):
 def test_conversion_table():
     assert conversion_to("bar", "Pa") == (1e5, 0.0)
     assert conversion_to("mA", "A") == (1e-3, 0.0)
-    with pytest.raises(UnitConversionError, match="mA is not a unit of Pa"):
+    with pytest.raises(UnitConversionError, match="dimensions differ: mA is A, Pa is kg.m-1.s-2"):
         conversion_to("mA", "Pa")
     with pytest.raises(UnitConversionError, match="unknown unit 'furlong'"):
         conversion_to("furlong", "m")

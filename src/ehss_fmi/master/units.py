@@ -108,10 +108,21 @@ def resolve(name: str, fmu_units: Mapping[str, UnitDefinition | None]) -> UnitDe
     return KNOWN_UNITS.get(name)
 
 
-def conversion(source: UnitDefinition, target: UnitDefinition, relative: bool = False) -> tuple[float, float]:
+def _definition(unit: UnitDefinition | str) -> UnitDefinition:
+    if isinstance(unit, UnitDefinition):
+        return unit
+    found = KNOWN_UNITS.get(unit)
+    if found is None:
+        raise UnitError(f"unknown unit {unit!r} (known: {', '.join(KNOWN_UNITS)})")
+    return found
+
+
+def conversion(source: UnitDefinition | str, target: UnitDefinition | str, relative: bool = False) -> tuple[float, float]:
     """``(scale, offset)`` with ``value_in_target = scale * value_in_source + offset``;
-    :class:`UnitError` when the dimensions differ. ``relative``: a difference quantity
-    (offsets do not apply)."""
+    units as definitions or as names of :data:`KNOWN_UNITS`. :class:`UnitError` when the
+    dimensions differ or a name is unknown. ``relative``: a difference quantity (offsets
+    do not apply)."""
+    source, target = _definition(source), _definition(target)
     if source.exponents != target.exponents:
         raise UnitError(f"dimensions differ: {source.name} is {source.dimension}, {target.name} is {target.dimension}")
     scale = source.factor / target.factor
