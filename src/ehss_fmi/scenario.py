@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import sys
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +31,7 @@ from .master import (
 )
 from .master.experiment import steps_in
 from .names import name_problem
+from .roles import ROLE_KEYS, Role, RoleBinding, resolve_roles, variable_problem
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -39,9 +40,9 @@ else:  # pragma: no cover - Python 3.10
 
 ALGORITHMS = {a.value: a for a in Algorithm}
 
-_TOP_KEYS = {"scenario", "components", "connections", "experiment", "output", "plots"}
+_TOP_KEYS = {"scenario", "components", "connections", "experiment", "output", "plots", "roles"}
 _SCENARIO_KEYS = {"name", "description"}
-_COMPONENT_KEYS = {"fmu", "parameters", "step_multiple"}
+_COMPONENT_KEYS = {"fmu", "parameters", "step_multiple", "units", "descriptions", "event_mode", "early_return"}
 _CONNECTION_KEYS = {"source", "target", "scale", "offset"}
 _EXPERIMENT_KEYS = {
     "start", "stop", "communication_step", "algorithm", "order",
@@ -120,6 +121,8 @@ class Scenario:
     experiment: Experiment
     output: OutputSpec
     plots: tuple[PlotSpec, ...] = ()
+    roles: Mapping[Role, VariableRef] = field(default_factory=dict)
+    """``[roles]``: which variable is the position, the current, ... (:mod:`ehss_fmi.roles`)."""
 
     def component(self, name: str) -> Component:
         """The component called ``name`` (KeyError if unknown)."""
@@ -143,7 +146,7 @@ class Scenario:
         """
         old = self.component(name)
         if replace_parameters:
-            old = Component(old.name, old.fmu_path, {}, old.step_multiple)
+            old = replace(old, parameters={})
         new = old.replace(fmu_path=Path(fmu) if fmu is not None else None, parameters=parameters)
         comps = tuple(new if c.name == name else c for c in self.components)
         return replace(self, components=comps)
@@ -165,9 +168,47 @@ class Scenario:
         """The :class:`~ehss_fmi.master.System` (checked against the FMUs by ``validate()``)."""
         return System(self.components, self.connections)
 
+    def with_roles(self, roles: Mapping[Role | str, VariableRef | str]) -> Scenario:
+        """A new scenario with these roles (keys: :class:`Role` or its key, e.g. ``"current"``)."""
+        parsed = {r if isinstance(r, Role) else Role.from_key(r):
+                  v if isinstance(v, VariableRef) else VariableRef.parse(v) for r, v in roles.items()}
+        return replace(self, roles=parsed)
+
+    def recorded_variables(self) -> tuple[VariableRef, ...]:
+        """``[output]`` variables, then those of ``[roles]`` and ``[[plots]]`` not listed there."""
+        variables = list(self.output.variables)
+        extra = list(self.roles.values())
+        extra += [VariableRef.parse(n) for p in self.plots for n in (p.x, *p.y) if n != "time"]
+        for ref in extra:
+            if ref not in variables:
+                variables.append(ref)
+        return tuple(variables)
+
+    def role_bindings(self) -> dict[Role, RoleBinding]:
+        """``[roles]`` resolved against the FMUs: each role's variable, unit and conversion.
+
+        Raises:
+            ScenarioFormatError: a role or a ``[[plots]]`` entry names a variable the FMU
+                lacks (or one that is not Real), or a role's variable has a unit that does
+                not convert to the role's; one line per problem (file, key, value, why).
+        """
+        system = self.system()
+        bindings, found = resolve_roles(self.roles, system)
+        problems = [FormatProblem(self.source.name, p.key, p.value, p.message) for p in found]
+        for i, plot in enumerate(self.plots):
+            named = [(f"plots[{i}].x", plot.x)] if plot.x != "time" else []
+            named += [(f"plots[{i}].y[{j}]", y) for j, y in enumerate(plot.y)]
+            for key, name in named:
+                why = variable_problem(system, VariableRef.parse(name))
+                if why is not None:
+                    problems.append(FormatProblem(self.source.name, key, name, why))
+        if problems:
+            raise ScenarioFormatError(problems)
+        return bindings
+
     def recorder(self) -> Recorder:
-        """A recorder for ``[output]``."""
-        return Recorder(self.output.variables, self.output.interval)
+        """A recorder for ``[output]`` (and the variables of ``[roles]`` and ``[[plots]]``)."""
+        return Recorder(self.recorded_variables(), self.output.interval)
 
     def execution(self, observers: Sequence[Observer] = ()) -> Execution:
         """An :class:`~ehss_fmi.master.Execution` of this scenario (use ``with``)."""
@@ -264,6 +305,20 @@ class _Parser:
             return None
         return ref
 
+    def text_table(self, table: dict, key: str, path: str) -> dict[str, str]:
+        """``key = { variable = "text", ... }`` (units, descriptions of variables)."""
+        value = table.get(key, {})
+        if not isinstance(value, dict):
+            self.problem(f"{path}.{key}", value, 'must be a table like { variable = "text" }')
+            return {}
+        good = {}
+        for name, text in value.items():
+            if not isinstance(text, str) or not text:
+                self.problem(f"{path}.{key}.{name}", text, "must be a non-empty string")
+            else:
+                good[name] = text
+        return good
+
     def strings(self, value: Any, path: str) -> list[str] | None:
         if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
             self.problem(path, value, "must be a list of strings")
@@ -287,9 +342,10 @@ class _Parser:
         experiment = self.experiment(data.get("experiment", _MISSING), names)
         output = self.output(data.get("output", _MISSING), names, experiment)
         plots = self.plots(data.get("plots", []), names)
+        roles = self.roles(data.get("roles", {}), names)
         if self.problems or experiment is None or output is None:
             return None
-        return Scenario(name or "", description or "", self.file, tuple(components), tuple(connections), experiment, output, tuple(plots))
+        return Scenario(name or "", description or "", self.file, tuple(components), tuple(connections), experiment, output, tuple(plots), roles)
 
     def components(self, raw: Any) -> list[Component]:
         if raw is _MISSING:
@@ -325,10 +381,19 @@ class _Parser:
         if isinstance(multiple, bool) or not isinstance(multiple, int) or multiple < 1:
             self.problem(f"{path}.step_multiple", multiple, "must be an integer >= 1")
             return None
+        units = self.text_table(table, "units", path)
+        descriptions = self.text_table(table, "descriptions", path)
+        flags = {}
+        for key in ("event_mode", "early_return"):
+            flags[key] = table.get(key, False)
+            if not isinstance(flags[key], bool):
+                self.problem(f"{path}.{key}", flags[key], "must be true or false")
+                return None
         if fmu is None:
             return None
         try:
-            return Component(name, (self.base / fmu).resolve(), params, multiple)
+            return Component(name, (self.base / fmu).resolve(), params, multiple, units=units,
+                             descriptions=descriptions, **flags)
         except DefinitionError as exc:
             self.problem(path, _MISSING, str(exc))
         except (OSError, RuntimeError) as exc:  # RuntimeError: symlink loop (Python < 3.13)
@@ -347,13 +412,15 @@ class _Parser:
                 continue
             src = self.ref(table.get("source", _MISSING), f"{path}.source", names) if "source" in table else self._required(f"{path}.source")
             dst = self.ref(table.get("target", _MISSING), f"{path}.target", names) if "target" in table else self._required(f"{path}.target")
-            scale = self.number(table, "scale", path, default=1.0)
-            offset = self.number(table, "offset", path, default=0.0)
+            # absent scale/offset: None, the master converts by units; given: an override
+            scale = self.number(table, "scale", path) if "scale" in table else None
+            offset = self.number(table, "offset", path) if "offset" in table else None
+            bad = ("scale" in table and scale is None) or ("offset" in table and offset is None)
             if dst is not None and dst in targets:
                 self.problem(f"{path}.target", str(dst), f"already driven by connections[{targets[dst]}]")
             elif dst is not None:
                 targets[dst] = i
-            if src is not None and dst is not None and scale is not None and offset is not None:
+            if src is not None and dst is not None and not bad:
                 result.append(Connection(src, dst, scale, offset))
         return result
 
@@ -464,6 +531,20 @@ class _Parser:
                 self.ref(x, f"{path}.x", names)
             if name and x and ys:
                 result.append(PlotSpec(name, x, tuple(ys)))
+        return result
+
+    def roles(self, raw: Any, names: set[str]) -> dict[Role, VariableRef]:
+        if not isinstance(raw, dict):
+            self.problem("roles", raw, "must be a table of role = \"component.variable\"")
+            return {}
+        result = {}
+        for key, value in raw.items():
+            if key not in ROLE_KEYS:
+                self.problem(f"roles.{key}", value, f"unknown role (roles: {', '.join(ROLE_KEYS)})")
+                continue
+            ref = self.ref(value, f"roles.{key}", names)
+            if ref is not None:
+                result[Role.from_key(key)] = ref
         return result
 
 

@@ -35,6 +35,13 @@ communication_step = 1e-4
 order = ["reference", "controller", "plant"]
 [output]
 variables = ["plant.x", "controller.u"]
+[roles]
+position = "plant.x"
+reference = "reference.x_ref"
+current = "controller.u"
+load_pressure = "plant.P_L"
+load_force = "plant.F_L"
+switching_function = "controller.s"
 """
 
 
@@ -57,6 +64,7 @@ def study(tmp_path_factory):
     smc = SMC_SCENARIO.format(fmus=fmus, stop=0.1, connections=connections(
         ("x", "v", "P_L"), ("x_ref", "v_ref", "a_ref", "j_ref")))
     pid = smc.replace("SmcController", "PidController").replace("step_smc", "step_pid")
+    pid = pid.replace('switching_function = "controller.s"\n', "")  # the PID has no s
     pid = pid.replace(connections(("x", "v", "P_L"), ("x_ref", "v_ref", "a_ref", "j_ref")),
                       connections(("x", "v"), ("x_ref", "v_ref")))
     (root / "smc.toml").write_text(smc)
@@ -95,6 +103,9 @@ def test_real_runner_sweep_on_one_worker(study):
                         worker_paths=[str(ROOT / "src")])
     rows = {(r["variant"], r["plant.m"]): r for r in store.rows()}
     assert (outcome.ok, outcome.failed) == (6, 3)
+    # named before the sweep runs: the PID's scenario maps no switching function
+    from ehss_fmi.sweep.runner import metrics_missing_roles
+    assert metrics_missing_roles(cases) == {"pid": {"reaching_time": ["switching_function"]}}
     for m in (20.0, 135.0, 250.0):
         smc, pid, bad = rows["smc", m], rows["pid", m], rows["smc_no_mass", m]
         assert smc["status"] == pid["status"] == "ok"
