@@ -115,9 +115,11 @@ def _nested_size(archive: PathLike, zf: zipfile.ZipFile, info: zipfile.ZipInfo, 
     """Uncompressed size of the archive stored in entry ``info`` (its own entries)."""
     try:
         with zf.open(info) as stream, zipfile.ZipFile(stream) as inner:
-            return check_zip(f"{archive} [{info.filename}]", inner, limits, nested=False)
+            return check_zip(archive, inner, limits, nested=False)
     except zipfile.BadZipFile:
         return info.file_size  # not an archive: counted as a file (describe_fmu says why)
+    except ArchiveLimitError as exc:  # name the nested FMU and its entry
+        raise ArchiveLimitError(archive, f"{info.filename} [{exc.entry}]", exc.reason) from None
 
 
 def check_zip(archive: PathLike, zf: zipfile.ZipFile, limits: Optional[Limits] = None,

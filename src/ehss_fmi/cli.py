@@ -65,8 +65,12 @@ def _add_build_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(handler=_build)
 
 
+_OPEN_BARS: list = []  # closed before an error or interrupt line is printed
+
+
 class _ProgressBars:
-    """tqdm bars on stderr, one per run, advanced in simulation time (s)."""
+    """tqdm bars on stderr, one per run, advanced in simulation time (s); a bar appears
+    with the run's first communication point (not for a run refused before it starts)."""
 
     def __init__(self, enabled: bool) -> None:
         self.enabled = enabled
@@ -76,15 +80,26 @@ class _ProgressBars:
             return None
         from tqdm import tqdm
 
-        bar = tqdm(total=100, desc=f"{name:<24}", file=sys.stderr, leave=True, mininterval=0.5,
-                   bar_format="{desc} {percentage:3.0f}%|{bar:20}| [{elapsed}<{remaining}]")
+        bars: list = []
 
         def update(t: float, fraction: float) -> None:
+            if not bars:
+                bars.append(tqdm(total=100, desc=f"{name:<24}", file=sys.stderr, leave=True,
+                                 mininterval=0.5,
+                                 bar_format="{desc} {percentage:3.0f}%|{bar:20}| [{elapsed}<{remaining}]"))
+                _OPEN_BARS.append(bars[0])
+            bar = bars[0]
             bar.update(round(fraction * 100) - bar.n)
             if fraction >= 1.0:
                 bar.close()
+                _OPEN_BARS.remove(bar)
 
         return update
+
+
+def _close_bars() -> None:
+    while _OPEN_BARS:
+        _OPEN_BARS.pop().close()
 
 
 def _user_errors() -> tuple:
@@ -156,6 +171,7 @@ def _report_error(command: str, error: BaseException, source: Optional[Path] = N
 
     FMU call errors already carry the FMU's last log messages in their text.
     """
+    _close_bars()
     if _DEBUG:
         import traceback
 
@@ -172,6 +188,7 @@ def _report_interrupt(command: str, stop: BaseException, out: Optional[Path] = N
     """``interrupted at t = ... s`` on stderr; exit status 128 + the signal number."""
     from .interrupts import Interrupted
 
+    _close_bars()
     if _DEBUG:
         import traceback
 

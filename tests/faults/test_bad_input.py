@@ -282,3 +282,43 @@ def test_dask_errors_are_one_line():
         text = describe_error(exc, Path("case.toml"))
     assert text.startswith("case.toml: ") and "\n" not in text
     assert os.linesep not in text
+
+
+def _ssp_with(fmus, tmp_path, replace_plant=None):
+    """An SSP of the short scenario (exported through the API), its plant FMU optionally
+    replaced by another file."""
+    from ehss_fmi.scenario import load_scenario
+    from ehss_fmi.ssp import export_ssp
+
+    path = export_ssp(load_scenario(write_scenario(tmp_path, fmus)), tmp_path / "system.ssp",
+                      build=False, native_loader=False)
+    if replace_plant is None:
+        return path
+    rebuilt = tmp_path / "bomb.ssp"
+    with zipfile.ZipFile(path) as src, zipfile.ZipFile(rebuilt, "w", zipfile.ZIP_DEFLATED) as dst:
+        for info in src.infolist():
+            data = replace_plant.read_bytes() if info.filename.endswith("EhssPlant.fmu") else src.read(info)
+            dst.writestr(info, data)
+    return rebuilt
+
+
+def test_an_fmu_inside_an_ssp_counts_with_its_uncompressed_size(fmus, tmp_path):
+    (tmp_path / "b").mkdir()
+    bomb = zip_with_zeros(fmus / "EhssPlant.fmu", tmp_path / "b" / "EhssPlant.fmu", 300 * 1024**2)
+    ssp = _ssp_with(fmus, tmp_path, bomb)
+    with zipfile.ZipFile(ssp) as zf:  # the archive itself declares only a few MB
+        assert sum(i.file_size for i in zf.infolist()) < 5_000_000
+    done = cli("run", str(ssp), "--out", "out", "--quiet", cwd=tmp_path)
+    _one_error(done, "run", r"bomb\.ssp", r"EhssPlant\.fmu \[resources/zeros\.bin\]",
+               r"expands to 300 MiB")
+    assert not list((tmp_path / ".tmp").iterdir()) and not looks_like_results(tmp_path / "out")
+
+
+def test_the_ssp_total_counts_the_nested_fmus_content(fmus, tmp_path):
+    ssp = _ssp_with(fmus, tmp_path)
+    with zipfile.ZipFile(ssp) as zf:
+        declared = sum(i.file_size for i in zf.infolist())
+    assert declared < 2 * 1024**2  # three FMUs of ~0.25 MB compressed, ~0.78 MB unpacked each
+    done = cli("run", str(ssp), "--out", "out", "--quiet", cwd=tmp_path, env={"EHSS_FMI_MAX_UNPACKED": "2MiB"})
+    _one_error(done, "run", r"system\.ssp", r"the archive expands to more than 2 MiB")
+    assert cli("run", str(ssp), "--out", "out", "--quiet", cwd=tmp_path).returncode == 0

@@ -9,6 +9,7 @@ import zipfile
 from collections.abc import Sequence
 from pathlib import Path, PurePosixPath
 
+from ..archive_limits import ArchiveLimitError, Limits, check_zip
 from .errors import UnsafeArchiveError
 from .schema import PathLike
 
@@ -45,7 +46,20 @@ def check_entries(archive: PathLike, zf: zipfile.ZipFile, max_bytes: int = DEFAU
         if total > max_bytes:
             raise UnsafeArchiveError(archive, name, f"archive expands to more than {max_bytes} bytes")
         names.append(name)
+    _check_unpacked(archive, zf, max_bytes)
     return names
+
+
+def _check_unpacked(archive: PathLike, zf: zipfile.ZipFile, max_bytes: int) -> None:
+    """The uncompressed size limits of :mod:`ehss_fmi.archive_limits`, FMUs in the archive
+    counted by their own content (not their compressed size)."""
+    limits = Limits.from_env()
+    if max_bytes != DEFAULT_MAX_BYTES:  # an explicit limit of the caller
+        limits = Limits(entry=min(limits.entry, max_bytes), total=max_bytes)
+    try:
+        check_zip(archive, zf, limits, nested=True)
+    except ArchiveLimitError as exc:
+        raise UnsafeArchiveError(archive, exc.entry, exc.reason) from exc
 
 
 def _extract(archive: Path, zf: zipfile.ZipFile, names: Sequence[str], dest: Path) -> None:

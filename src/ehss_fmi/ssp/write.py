@@ -4,7 +4,6 @@ one ``.ssv`` parameter set per component), written deterministically and atomica
 from __future__ import annotations
 
 import logging
-import os
 import shutil
 import stat
 import tempfile
@@ -294,19 +293,13 @@ def _version() -> str:
 
 
 def _write_zip(path: Path, files: Mapping[str, bytes]) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        with zipfile.ZipFile(tmp, "w") as zf:
-            for name in sorted(files, key=lambda n: (n != SSD_NAME, n)):
-                info = zipfile.ZipInfo(name, ZIP_EPOCH)
-                info.compress_type = zipfile.ZIP_DEFLATED
-                info.external_attr = (stat.S_IFREG | 0o644) << 16
-                info.create_system = 3
-                zf.writestr(info, files[name])
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    from ..atomic import atomic_path
+
+    with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w") as zf:  # mode: the umask's
+        for name in sorted(files, key=lambda n: (n != SSD_NAME, n)):
+            info = zipfile.ZipInfo(name, ZIP_EPOCH)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = (stat.S_IFREG | 0o644) << 16
+            info.create_system = 3
+            zf.writestr(info, files[name])
     return path
