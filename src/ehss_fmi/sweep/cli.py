@@ -132,28 +132,22 @@ def run_sweep_command(args: argparse.Namespace) -> int:
                             retry_failed=args.retry_failed, max_runs=args.max_runs,
                             max_in_flight=args.max_in_flight, progress=not args.quiet,
                             worker_paths=[str(Path(p).resolve()) for p in args.worker_path or ()])
+        return _finish(args, spec, cases, store, outcome, out, say, missing_roles)
     except KeyboardInterrupt:
-        if lock is not None:
-            lock.release()
         print("ehss-fmi sweep: interrupted; finished runs are stored, continue with "
               "--resume", file=sys.stderr)
         return EXIT_INTERRUPTED
     except SweepError as exc:
-        if lock is not None:
-            lock.release()
         print(f"ehss-fmi sweep: error: {exc}", file=sys.stderr)
         return EXIT_ERROR
-    except BaseException:
+    finally:
         if lock is not None:
             lock.release()
-        raise
-    try:
-        return _finish(args, spec, cases, store, outcome, out, say)
-    finally:
-        lock.release()
 
 
-def _finish(args: argparse.Namespace, spec, cases, store, outcome, out: Path, say) -> int:
+def _finish(args: argparse.Namespace, spec, cases, store, outcome, out: Path, say,
+            missing_roles: dict) -> int:
+    """summary.json (written last: its presence marks a complete invocation) and figures."""
     from ..atomic import write_text
     from .store import summarise
 
