@@ -29,7 +29,8 @@ class SspComponent:
     source: str
     fmu: Optional[Path]
     connectors: tuple[SspConnector, ...]
-    parameters: Mapping[str, Union[float, int]] = field(default_factory=dict)
+    parameters: Mapping[str, Union[float, int, str]] = field(default_factory=dict)
+    """Values by variable name; a ``str`` is a String value or an Enumeration item name."""
     step_multiple: int = 1
 
     def connector(self, name: str) -> Optional[SspConnector]:
@@ -59,6 +60,12 @@ class SspUnit:
     offset: float = 0.0
 
 
+def unit_conversion(source: SspUnit, target: SspUnit) -> tuple[float, float]:
+    """``(factor, offset)`` converting a value in ``source`` to ``target`` (same SI
+    dimensions): SI = factor_u * v + offset_u for each unit, as in SSP and FMI."""
+    return source.factor / target.factor, (source.offset - target.offset) / target.factor
+
+
 @dataclass(frozen=True)
 class ScenarioSettings:
     """What the ehss-fmi annotation carries (all optional in a foreign archive)."""
@@ -76,6 +83,8 @@ class ScenarioSettings:
     output_variables: Optional[tuple[str, ...]] = None
     plots: tuple[tuple[str, str, tuple[str, ...]], ...] = ()
     description: str = ""
+    step_multiples: tuple[tuple[str, int], ...] = ()
+    """``(component, multiple)`` for components stepped every ``multiple`` communication steps."""
 
 
 @dataclass(frozen=True)
@@ -90,6 +99,11 @@ class SspSystem:
     stop: Optional[float]
     settings: ScenarioSettings
     units: Mapping[str, SspUnit] = field(default_factory=dict)
+    vendor_step: Optional[float] = None
+    """The communication step of another tool's annotation (OMSimulator's
+    ``oms:FixedStepMaster stepSize``), used when the ehss-fmi annotation gives none."""
+    notes: tuple[str, ...] = ()
+    """What was read but ignored (annotations of other tools, parts of them), one line each."""
 
     def component(self, name: str) -> SspComponent:
         for c in self.components:

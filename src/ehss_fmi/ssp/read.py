@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import contextlib
+import logging
 import math
 import tempfile
 import zipfile
@@ -16,9 +17,12 @@ from lxml import etree
 from ..master import Algorithm, FmuLoadError, VariableRef, describe_fmu
 from .archive import DEFAULT_MAX_BYTES, _extract, check_entries
 from .errors import SspFormatError, UnsafeArchiveError
-from .model import ScenarioSettings, SspComponent, SspConnection, SspConnector, SspSystem, SspUnit
-from .schema import (ANNOTATION_TYPE, FMU_MIME, NS_SSC, SSD_NAME, SSV_MIME, _BASE_UNITS, _Q, _TYPE_TAGS,
-                     PathLike, _parser, schema_errors)
+from .model import (ScenarioSettings, SspComponent, SspConnection, SspConnector, SspSystem, SspUnit,
+                    unit_conversion)
+from .schema import (ANNOTATION_TYPE, FMU_MIME, NS_OMS, NS_SSC, OMS_ANNOTATION_TYPE, SSD_NAME, SSV_MIME,
+                     _BASE_UNITS, _Q, _TYPE_TAGS, PathLike, _parser, schema_errors)
+
+_LOG = logging.getLogger(__name__)
 
 
 def _resolve_entry(archive: Path, referrer: str, uri: str, names: set[str]) -> str:
@@ -62,8 +66,10 @@ def _parse_xml(archive: Path, entry: str, data: bytes, kind: str) -> etree._Elem
     return etree.fromstring(data, _parser())
 
 
-def _parameter_set(archive: Path, entry: str, root: etree._Element) -> dict[str, Union[float, int]]:
-    values: dict[str, Union[float, int]] = {}
+def _parameter_set(archive: Path, entry: str, root: etree._Element) -> dict[str, Union[float, int, str]]:
+    """Parameter values by name: Real as float, Integer and Boolean as int, String and
+    Enumeration (an item name, resolved against the FMU when the archive is run) as str."""
+    values: dict[str, Union[float, int, str]] = {}
     for p in root.iter(_Q["ssv"]("Parameter")):
         name = p.get("name")
         typed = next((c for c in p if isinstance(c.tag, str) and etree.QName(c).localname in _TYPE_TAGS), None)
@@ -72,18 +78,28 @@ def _parameter_set(archive: Path, entry: str, root: etree._Element) -> dict[str,
         if kind == "Real":
             values[name] = _float(archive, entry, typed, "value")
         elif kind == "Integer":
-            values[name] = int(text)
+            try:
+                values[name] = int(text)
+            except (TypeError, ValueError):
+                raise SspFormatError(archive, entry, f"line {typed.sourceline}: parameter {name!r}: "
+                                     f"value = {text!r} is not an integer") from None
         elif kind == "Boolean":
+            if text not in ("true", "false", "1", "0"):
+                raise SspFormatError(archive, entry, f"line {typed.sourceline}: parameter {name!r}: "
+                                     f"value = {text!r} is not a boolean")
             values[name] = 1 if text in ("true", "1") else 0
+        elif kind in ("String", "Enumeration") and text is not None:
+            values[name] = text
         else:
             raise SspFormatError(archive, entry, f"line {p.sourceline}: parameter {name!r}: "
-                                 f"{kind} values are not supported (Real, Integer, Boolean)")
+                                 f"{kind} values are not supported (Real, Integer, Boolean, String, "
+                                 "Enumeration)")
     return values
 
 
 def _bindings(archive: Path, entry: str, owner: etree._Element, files: Mapping[str, bytes],
-              names: set[str]) -> dict[str, Union[float, int]]:
-    values: dict[str, Union[float, int]] = {}
+              names: set[str]) -> dict[str, Union[float, int, str]]:
+    values: dict[str, Union[float, int, str]] = {}
     block = owner.find(_Q["ssd"]("ParameterBindings"))
     if block is None:
         return values
@@ -133,6 +149,13 @@ def _read_settings(archive: Path, entry: str, de: Optional[etree._Element]) -> S
     out = el.find(_Q["ehss"]("Output"))
     variables = None if out is None else tuple(v.get("name", "") for v in out.findall(_Q["ehss"]("Variable")))
     iters = el.get("loopMaxIterations")
+    multiples = []
+    for c in el.findall(_Q["ehss"]("Component")):
+        text = c.get("stepMultiple") or ""
+        if not text.isdigit() or int(text) < 1:
+            raise SspFormatError(archive, entry, f"line {c.sourceline}: component {c.get('name')!r}: "
+                                 f"stepMultiple = {text!r} is not a positive integer")
+        multiples.append((c.get("name", ""), int(text)))
     return ScenarioSettings(
         step=num("communicationStep"), algorithm=algorithm,
         order=tuple(el.get("order").split()) if el.get("order") else None,
@@ -145,7 +168,47 @@ def _read_settings(archive: Path, entry: str, de: Optional[etree._Element]) -> S
         plots=tuple((p.get("name", ""), p.get("x", "time"), tuple((p.get("y") or "").split()))
                     for p in el.findall(_Q["ehss"]("Plot"))),
         description=el.get("description", ""),
+        step_multiples=tuple(multiples),
     )
+
+
+_OMS = f"{{{NS_OMS}}}"
+
+
+def _where(el: etree._Element) -> str:
+    return f"{SSD_NAME} line {el.sourceline}"
+
+
+def _vendor_annotations(system: etree._Element, root: etree._Element) -> tuple[Optional[float], list[str]]:
+    """The communication step of OMSimulator's system annotation (``oms:FixedStepMaster
+    stepSize``), and a note for every annotation, or part of one, that is ignored."""
+    step: Optional[float] = None
+    notes: list[str] = []
+    for ann in root.iter(_Q["ssc"]("Annotation")):
+        kind = ann.get("type")
+        owner_el = ann.getparent().getparent()  # ssc:Annotation in ssd:Annotations in its owner
+        if kind == ANNOTATION_TYPE and etree.QName(owner_el).localname == "DefaultExperiment":
+            continue
+        if kind != OMS_ANNOTATION_TYPE or owner_el is not system:
+            owner = etree.QName(owner_el).localname
+            notes.append(f"{_where(ann)}: annotation of type {kind!r} on {owner} ignored")
+            continue
+        for child in ann.iter():
+            if not isinstance(child.tag, str) or not child.tag.startswith(_OMS):
+                continue
+            local = child.tag[len(_OMS):]
+            if local in ("Annotations", "SimulationInformation"):
+                continue
+            if local == "FixedStepMaster" and child.get("stepSize") is not None:
+                try:
+                    value = float(child.get("stepSize"))
+                except ValueError:
+                    value = math.nan
+                if math.isfinite(value) and value > 0:
+                    step = value
+                    continue
+            notes.append(f"{_where(child)}: OMSimulator annotation oms:{local} ignored")
+    return step, notes
 
 
 def _read_units(root: etree._Element) -> dict[str, SspUnit]:
@@ -170,9 +233,7 @@ def _conversion(archive: Path, where: str, src: SspConnector, dst: SspConnector,
                              "defined in ssd:Units: add an ssc:LinearTransformation or suppressUnitConversion")
     if a.exponents != b.exponents:
         raise SspFormatError(archive, where, f"incompatible units {src.unit} -> {dst.unit}")
-    # SI value = factor*v + offset
-    factor = a.factor / b.factor
-    return factor, (a.offset - b.offset) / b.factor
+    return unit_conversion(a, b)
 
 
 def read_ssd(archive: Path, files: Mapping[str, bytes], extracted: Optional[Path]) -> SspSystem:
@@ -215,9 +276,6 @@ def read_ssd(archive: Path, files: Mapping[str, bytes], extracted: Optional[Path
             unit = typed.get("unit") if typed is not None else None
             connectors.append(SspConnector(con.get("name"), con.get("kind"), ctype, unit))
         step_multiple = 1
-        ann = el.find(f"{_Q['ssd']('Annotations')}/{_Q['ssc']('Annotation')}[@type='{ANNOTATION_TYPE}']/{_Q['ehss']('Component')}")
-        if ann is not None and (ann.get("stepMultiple") or "1").isdigit():
-            step_multiple = max(1, int(ann.get("stepMultiple")))
         params = _bindings(archive, entry, el, files, names)
         components.append(SspComponent(name, source, (extracted / source) if extracted else None,
                                        tuple(connectors), params, step_multiple))
@@ -233,6 +291,14 @@ def read_ssd(archive: Path, files: Mapping[str, bytes], extracted: Optional[Path
         merged = dict(comp.parameters)
         merged[var] = value
         by_name[comp_name] = SspComponent(comp.name, comp.source, comp.fmu, comp.connectors, merged, comp.step_multiple)
+    settings = _read_settings(archive, entry, root.find(_Q["ssd"]("DefaultExperiment")))
+    for comp_name, multiple in settings.step_multiples:
+        comp = by_name.get(comp_name)
+        if comp is None:
+            raise SspFormatError(archive, entry, f"{ANNOTATION_TYPE} annotation: stepMultiple of "
+                                 f"{comp_name!r}, which is no component")
+        by_name[comp_name] = SspComponent(comp.name, comp.source, comp.fmu, comp.connectors,
+                                          comp.parameters, multiple)
     components = [by_name[c.name] for c in components]
 
     connections: list[SspConnection] = []
@@ -279,8 +345,9 @@ def read_ssd(archive: Path, files: Mapping[str, bytes], extracted: Optional[Path
     de = root.find(_Q["ssd"]("DefaultExperiment"))
     start = _float(archive, entry, de, "startTime") if de is not None else None
     stop = _float(archive, entry, de, "stopTime") if de is not None else None
+    vendor_step, notes = _vendor_annotations(system, root)
     return SspSystem(archive, root.get("name"), tuple(components), tuple(connections), start, stop,
-                     _read_settings(archive, entry, de), units)
+                     settings, units, vendor_step, tuple(notes))
 
 
 @contextlib.contextmanager
@@ -309,4 +376,6 @@ def open_ssp(path: PathLike, *, max_bytes: int = DEFAULT_MAX_BYTES) -> Iterator[
                 describe_fmu(comp.fmu)
             except FmuLoadError as exc:
                 raise SspFormatError(archive, comp.source, f"component {comp.name!r}: {exc.reason}") from exc
+        for note in system.notes:
+            _LOG.warning("%s: %s", archive, note)
         yield system

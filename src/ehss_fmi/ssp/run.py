@@ -9,7 +9,7 @@ from ..master import (Algorithm, Component, Connection, Experiment, LoopSolver, 
                       describe_fmu)
 from .archive import DEFAULT_MAX_BYTES
 from .errors import SspFormatError
-from .model import SspSystem
+from .model import SspComponent, SspSystem
 from .read import open_ssp
 from .schema import SSD_NAME, PathLike
 
@@ -21,6 +21,26 @@ def _default_step(system: SspSystem) -> Optional[float]:
         if de is not None and de.stepSize is not None:
             steps.append(float(de.stepSize))
     return min(steps) if steps else None
+
+
+def _typed_parameters(system: SspSystem, comp: SspComponent) -> dict[str, Any]:
+    """``comp``'s parameters with Enumeration item names replaced by their values (from
+    the FMU's type definitions)."""
+    desc = describe_fmu(comp.fmu)
+    variables = {v.name: v for v in desc.model_description.modelVariables}
+    values: dict[str, Any] = {}
+    for name, value in comp.parameters.items():
+        var = variables.get(name)
+        declared = getattr(var, "declaredType", None)
+        if var is not None and var.type == "Enumeration" and isinstance(value, str):
+            items = {i.name: int(i.value) for i in (declared.items if declared is not None else [])}
+            if value not in items:
+                raise SspFormatError(system.archive, comp.source, f"component {comp.name!r}: parameter "
+                                     f"{name} = {value!r} is not an item of its enumeration "
+                                     f"({', '.join(items) or 'none declared'})")
+            value = items[value]
+        values[name] = value
+    return values
 
 
 def to_scenario(system: SspSystem, *, variables: Optional[Sequence[str]] = None,
@@ -37,12 +57,16 @@ def to_scenario(system: SspSystem, *, variables: Optional[Sequence[str]] = None,
     s = system.settings
     start = start if start is not None else (system.start if system.start is not None else 0.0)
     stop = stop if stop is not None else system.stop
-    step = step if step is not None else (s.step if s.step is not None else _default_step(system))
+    for value in (s.step, system.vendor_step):
+        if step is None:
+            step = value
+    step = step if step is not None else _default_step(system)
     if stop is None:
         raise SspFormatError(system.archive, SSD_NAME, "no DefaultExperiment stopTime: give a stop time")
     if step is None:
         raise SspFormatError(system.archive, SSD_NAME, "no communication step in the archive or its FMUs: give a step")
-    components = tuple(Component(c.name, c.fmu, dict(c.parameters), c.step_multiple) for c in system.components)
+    components = tuple(Component(c.name, c.fmu, _typed_parameters(system, c), c.step_multiple)
+                       for c in system.components)
     connections = tuple(Connection(c.source, c.target, c.factor, c.offset) for c in system.connections)
     control = StepControl(
         rel_tolerance=s.tolerance or StepControl.rel_tolerance,

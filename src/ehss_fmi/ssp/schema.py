@@ -19,14 +19,19 @@ NS_SSM = "http://ssp-standard.org/SSP1/SystemStructureParameterMapping"
 NS_EHSS = "urn:ehss-fmi:ssp-annotation:1"
 ANNOTATION_TYPE = "org.ehss-fmi.scenario"
 """``ssc:Annotation/@type`` of the scenario settings SSP 1.0 has no element for."""
+NS_OMS = "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd"
+"""The namespace OMSimulator declares for its ``oms:`` elements (its Snapshot.cpp)."""
+OMS_ANNOTATION_TYPE = "org.openmodelica"
+"""``ssc:Annotation/@type`` of OMSimulator's vendor annotations."""
 
 SSD_NAME = "SystemStructure.ssd"
 FMU_MIME = "application/x-fmu-sharedlibrary"
 SSV_MIME = "application/x-ssp-parameter-set"
 
-_NSMAP_SSD = {"ssd": NS_SSD, "ssc": NS_SSC, "ssv": NS_SSV}
+_NSMAP_SSD = {"ssd": NS_SSD, "ssc": NS_SSC, "ssv": NS_SSV, "oms": NS_OMS}
 _Q = {p: (lambda ns: (lambda tag: f"{{{ns}}}{tag}"))(ns) for p, ns in
-      (("ssd", NS_SSD), ("ssc", NS_SSC), ("ssv", NS_SSV), ("ssm", NS_SSM), ("ehss", NS_EHSS))}
+      (("ssd", NS_SSD), ("ssc", NS_SSC), ("ssv", NS_SSV), ("ssm", NS_SSM), ("ehss", NS_EHSS),
+       ("oms", NS_OMS))}
 _TYPE_TAGS = ("Real", "Integer", "Boolean", "String", "Enumeration", "Binary")
 _BASE_UNITS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
 """The SI base units of ``ssc:BaseUnit`` (and of FMI's ``BaseUnit``), in exponent order."""

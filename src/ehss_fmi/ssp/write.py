@@ -16,11 +16,12 @@ from typing import Any, Optional
 
 from lxml import etree
 
+from ..master import Algorithm, SystemConsistencyError, VariableRef
 from ..master.fmi import FmuDescription
-from ..master import SystemConsistencyError
 from .errors import SspExportError
-from .model import SspUnit
-from .schema import (ANNOTATION_TYPE, FMU_MIME, NS_EHSS, NS_SSC, NS_SSV, SSD_NAME, SSV_MIME, _BASE_UNITS,
+from .model import SspUnit, unit_conversion
+from .schema import (ANNOTATION_TYPE, FMU_MIME, NS_EHSS, NS_SSC, NS_SSV, OMS_ANNOTATION_TYPE, SSD_NAME,
+                     SSV_MIME, _BASE_UNITS,
                      _NSMAP_SSD, _Q, PathLike, schema_errors)
 
 
@@ -41,14 +42,42 @@ def _sub(parent: etree._Element, prefix: str, tag: str, **attrs: Any) -> etree._
     return el
 
 
-def _type_of(var_type: str) -> str:
+def _type_of(var_type: str) -> Optional[str]:
+    """The SSP 1.0 connector type (``ssc:Real`` ...) of an FMI 2.0/3.0 variable type.
+
+    FMI 3.0's Float32/Float64 are ``Real``, its (U)Int8..64 ``Integer``; ``None`` for a
+    Clock, which is not a value the master exchanges.
+    """
     if var_type in ("Real", "Float64", "Float32"):
         return "Real"
     if var_type.startswith(("Int", "UInt")):
         return "Integer"
-    if var_type in ("Boolean", "String", "Enumeration"):
+    if var_type in ("Boolean", "String", "Enumeration", "Binary"):
         return var_type
-    return "Binary"
+    return None
+
+
+def _enumerations(desc: FmuDescription) -> dict[str, dict[str, tuple[tuple[str, int], ...]]]:
+    """``{variable: {type name: ((item, value), ...)}}`` of the FMU's Enumeration variables."""
+    found: dict[str, dict[str, tuple[tuple[str, int], ...]]] = {}
+    for mv in desc.model_description.modelVariables:
+        declared = getattr(mv, "declaredType", None)
+        if mv.type == "Enumeration" and declared is not None and declared.items:
+            found[mv.name] = {declared.name: tuple((i.name, int(i.value)) for i in declared.items)}
+    return found
+
+
+def _enumeration_value(pname: str, value: Any, items: tuple[tuple[str, int], ...]) -> int:
+    """An Enumeration parameter's integer value (from its item name or its number)."""
+    if isinstance(value, str):
+        for name, number in items:
+            if name == value:
+                return number
+        raise SspExportError(f"parameter {pname} = {value!r}: not an item of its enumeration "
+                             f"({', '.join(n for n, _ in items)})")
+    if isinstance(value, bool) or float(value) != int(value):
+        raise SspExportError(f"parameter {pname} = {value!r}: an Enumeration needs an integer or an item name")
+    return int(value)
 
 
 def _unit_definitions(desc: FmuDescription) -> dict[str, Optional[SspUnit]]:
@@ -62,6 +91,33 @@ def _unit_definitions(desc: FmuDescription) -> dict[str, Optional[SspUnit]]:
                                    float(b.factor if b.factor is not None else 1.0),
                                    float(b.offset if b.offset is not None else 0.0))
     return units
+
+
+OMS_FIXED_STEP = "oms-ma"
+"""OMSimulator's fixed-step master for weakly coupled (co-simulation) systems."""
+OMS_VARIABLE_STEP = "oms-mav"
+"""OMSimulator's variable-step master for weakly coupled systems."""
+
+
+def _oms_annotation(system_el: etree._Element, experiment: Any) -> None:
+    """OMSimulator's system annotation: the system is weakly coupled (co-simulation) and
+    stepped by its fixed-step (or, for a variable-step experiment, variable-step) master.
+
+    OMSimulator takes a system's type from this annotation and refuses a system without
+    it ("Unable to add System"); it looks the elements up by their prefixed names
+    (``oms:FixedStepMaster``), so the prefix ``oms`` is declared on the root element.
+    """
+    annotation = _sub(_sub(system_el, "ssd", "Annotations"), "ssc", "Annotation", type=OMS_ANNOTATION_TYPE)
+    info = _sub(_sub(annotation, "oms", "Annotations"), "oms", "SimulationInformation")
+    sc = experiment.step_control
+    tolerance = experiment.tolerance if experiment.tolerance is not None else sc.rel_tolerance
+    if experiment.algorithm is Algorithm.VARIABLE_STEP:
+        _sub(info, "oms", "VariableStepMaster", description=OMS_VARIABLE_STEP,
+             initialStepSize=_fmt(experiment.step), minimumStepSize=_fmt(sc.min_step),
+             maximumStepSize=_fmt(experiment.step), relativeTolerance=_fmt(tolerance))
+    else:
+        _sub(info, "oms", "FixedStepMaster", description=OMS_FIXED_STEP,
+             stepSize=_fmt(experiment.step), relativeTolerance=_fmt(tolerance))
 
 
 def _scenario_annotation(parent: etree._Element, scenario: Any) -> None:
@@ -93,6 +149,12 @@ def _scenario_annotation(parent: etree._Element, scenario: Any) -> None:
         p.set("name", plot.name)
         p.set("x", plot.x)
         p.set("y", " ".join(plot.y))
+    for comp in scenario.components:
+        # here, not on the ssd:Component: OMSimulator refuses annotations on components
+        if comp.step_multiple != 1:
+            c = etree.SubElement(el, _Q["ehss"]("Component"))
+            c.set("name", comp.name)
+            c.set("stepMultiple", str(comp.step_multiple))
 
 
 def _units_element(parent: etree._Element, prefix: str, units: Mapping[str, SspUnit]) -> None:
@@ -110,28 +172,39 @@ def _units_element(parent: etree._Element, prefix: str, units: Mapping[str, SspU
 
 
 def _ssv_document(set_name: str, values: Mapping[str, Any], desc: FmuDescription) -> bytes:
+    """One component's parameter set. Enumeration values are written as ``ssv:Integer``
+    (the FMI value): OMSimulator applies only Real, Integer and Boolean parameters, and
+    FMPy's SSP runner sets an Enumeration from an integer, not from an item name."""
     root = etree.Element(_Q["ssv"]("ParameterSet"), nsmap={"ssv": NS_SSV, "ssc": NS_SSC})
     root.set("version", "1.0")
     root.set("name", set_name)
     params = _sub(root, "ssv", "Parameters")
     defined, used = _unit_definitions(desc), {}
+    enumerations = _enumerations(desc)
     for pname, value in values.items():
         var = desc.variables.get(pname)
-        kind = _type_of(var.type) if var is not None else ("Real" if isinstance(value, float) else "Integer")
+        if var is None:  # system.validate() refuses these; a bug if reached
+            raise SspExportError(f"parameter {pname}: the FMU has no such variable")
+        kind = _type_of(var.type)
         p = _sub(params, "ssv", "Parameter", name=pname)
         if kind == "Real":
-            unit = var.unit if var is not None and defined.get(var.unit or "") else None
+            unit = var.unit if defined.get(var.unit or "") else None
             _sub(p, "ssv", "Real", value=_fmt(value), unit=unit)
             if unit:
                 used[unit] = defined[unit]  # type: ignore[assignment]
         elif kind == "Integer":
-            if float(value) != int(value):
+            if isinstance(value, bool) or float(value) != int(value):
                 raise SspExportError(f"parameter {pname} = {value!r}: the FMU variable is an Integer")
             _sub(p, "ssv", "Integer", value=str(int(value)))
+        elif kind == "Enumeration":
+            items = next(iter(enumerations.get(pname, {}).values()), ())
+            _sub(p, "ssv", "Integer", value=str(_enumeration_value(pname, value, items)))
         elif kind == "Boolean":
             _sub(p, "ssv", "Boolean", value="true" if value else "false")
+        elif kind == "String":
+            _sub(p, "ssv", "String", value=str(value))
         else:
-            raise SspExportError(f"parameter {pname}: cannot export a {var.type if var else kind} value")
+            raise SspExportError(f"parameter {pname}: cannot export a {var.type} value")
     if used:
         _units_element(root, "ssv", used)
     return etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
@@ -174,7 +247,8 @@ def _fmu_for_archive(path: Path, desc: FmuDescription, native_loader: bool, tmp:
     return copy.read_bytes()
 
 
-def export_ssp(scenario: Any, out: PathLike, *, build: bool = True, native_loader: bool = True) -> Path:
+def export_ssp(scenario: Any, out: PathLike, *, build: bool = True, native_loader: bool = True,
+               check: bool = True) -> Path:
     """Write ``scenario`` (a :class:`~ehss_fmi.scenario.Scenario`) as an SSP 1.0 archive.
 
     Args:
@@ -183,12 +257,16 @@ def export_ssp(scenario: Any, out: PathLike, *, build: bool = True, native_loade
         native_loader: put the native loader into the archive's copies of the project's
             FMI 2.0 FMUs that lack it (the originals are not touched), so that native
             hosts such as ecos run them; without a C compiler this only warns.
+        check: first instantiate and initialize the system with its parameters, as a run
+            does; an FMU that rejects a value raises before anything is written.
 
     The archive is written to a temporary name and renamed; its bytes depend only on the
     scenario and the FMUs (sorted entries, fixed timestamps). Returns ``out``.
 
     Raises:
         SspExportError: an FMU is unusable or the system is inconsistent.
+        ehss_fmi.master.MasterError: (``check``) an FMU rejected a parameter or failed to
+            initialize; the message names the component, the parameters and the FMU's log.
     """
     if build:
         from ..run import prepare_fmus
@@ -199,6 +277,12 @@ def export_ssp(scenario: Any, out: PathLike, *, build: bool = True, native_loade
         system.validate()
     except SystemConsistencyError as exc:
         raise SspExportError(f"{scenario.source}: {exc}") from exc
+    if check:
+        # Instantiate and initialize every FMU with its parameters, as a run does, so that
+        # values an FMU rejects (a negative mass) are refused here with the run's message
+        # instead of travelling in an archive; the FMUs are freed on leaving the block.
+        with scenario.execution():
+            pass
     descs = {c.name: system.description(c.name) for c in scenario.components}
 
     files: dict[str, bytes] = {}
@@ -224,9 +308,12 @@ def export_ssp(scenario: Any, out: PathLike, *, build: bool = True, native_loade
                      description=scenario.description or None)
     elements = _sub(system_el, "ssd", "Elements")
     units: dict[str, SspUnit] = {}
+    enumerations: dict[str, tuple[tuple[str, int], ...]] = {}
+    connector_units: dict[VariableRef, Optional[str]] = {}
     for comp in scenario.components:
         desc = descs[comp.name]
         defined = _unit_definitions(desc)
+        declared = _enumerations(desc)
         el = _sub(elements, "ssd", "Component", name=comp.name, type=FMU_MIME, source=sources[comp.name])
         connectors = _sub(el, "ssd", "Connectors")
         params = dict(comp.parameters or {})
@@ -237,36 +324,52 @@ def export_ssp(scenario: Any, out: PathLike, *, build: bool = True, native_loade
                 kind = "parameter"
             else:
                 continue
-            con = _sub(connectors, "ssd", "Connector", name=var.name, kind=kind)
             ctype = _type_of(var.type)
-            unit = var.unit if ctype == "Real" and var.unit and defined.get(var.unit) else None
-            if ctype == "Enumeration":
-                ctype = "Integer"  # SSP needs an ssc:Enumerations entry; the value is an integer
-            _sub(con, "ssc", ctype, unit=unit)
-            if unit:
-                units[unit] = defined[unit]  # type: ignore[assignment]
+            if ctype is None:
+                continue  # a Clock
+            con = _sub(connectors, "ssd", "Connector", name=var.name, kind=kind)
+            if ctype == "Real":
+                unit = var.unit if var.unit and defined.get(var.unit) else None
+                _sub(con, "ssc", "Real", unit=unit)
+                connector_units[VariableRef(comp.name, var.name)] = unit
+                if unit:
+                    units[unit] = defined[unit]  # type: ignore[assignment]
+            elif ctype == "Enumeration" and var.name in declared:
+                (type_name, items), = declared[var.name].items()
+                if enumerations.get(type_name, items) != items:  # same name, other items
+                    type_name = f"{comp.name}.{type_name}"
+                enumerations[type_name] = items
+                _sub(con, "ssc", "Enumeration", name=type_name)
+            elif ctype == "Enumeration":  # no type definition to name: its integer value
+                _sub(con, "ssc", "Integer")
+            else:
+                _sub(con, "ssc", ctype)
         if params:
             entry = f"resources/{comp.name}.ssv"
             files[entry] = _ssv_document(scenario.name, params, desc)
             bindings = _sub(el, "ssd", "ParameterBindings")
             _sub(bindings, "ssd", "ParameterBinding", type=SSV_MIME, source=entry)
-        if comp.step_multiple != 1:
-            ann = _sub(_sub(el, "ssd", "Annotations"), "ssc", "Annotation", type=ANNOTATION_TYPE)
-            sub = etree.SubElement(ann, _Q["ehss"]("Component"), nsmap={"ehss": NS_EHSS})
-            sub.set("stepMultiple", str(comp.step_multiple))
     if scenario.connections:
         conns = _sub(system_el, "ssd", "Connections")
-        for i, c in enumerate(scenario.connections):
-            src_unit = descs[c.source.component].variables[c.source.name].unit
-            dst_unit = descs[c.target.component].variables[c.target.name].unit
+        for c in scenario.connections:
             el = _sub(conns, "ssd", "Connection", startElement=c.source.component,
                       startConnector=c.source.name, endElement=c.target.component,
                       endConnector=c.target.name)
-            if c.converts:
+            src_unit, dst_unit = connector_units.get(c.source), connector_units.get(c.target)
+            if c.converts and not _is_unit_conversion(c, src_unit, dst_unit, units):
                 # the scale/offset of the scenario is the whole conversion
                 if src_unit != dst_unit:
                     el.set("suppressUnitConversion", "true")
                 _sub(el, "ssc", "LinearTransformation", factor=_fmt(c.scale), offset=_fmt(c.offset))
+            # else: exactly SSP's own unit conversion between the connectors' units (which
+            # OMSimulator also applies; it does not read ssc:LinearTransformation from an SSD)
+    _oms_annotation(system_el, scenario.experiment)
+    if enumerations:
+        enum_el = _sub(root, "ssd", "Enumerations")
+        for type_name in sorted(enumerations):
+            e = _sub(enum_el, "ssc", "Enumeration", name=type_name)
+            for item, number in enumerations[type_name]:
+                _sub(e, "ssc", "Item", name=item, value=str(number))
     if units:
         _units_element(root, "ssd", units)
     de = _sub(root, "ssd", "DefaultExperiment", startTime=_fmt(scenario.experiment.start),
@@ -281,6 +384,16 @@ def export_ssp(scenario: Any, out: PathLike, *, build: bool = True, native_loade
             if problems:  # a bug here, not a user error
                 raise SspExportError(f"{entry} does not validate: " + "; ".join(problems))
     return _write_zip(Path(out), files)
+
+
+def _is_unit_conversion(connection: Any, src_unit: Optional[str], dst_unit: Optional[str],
+                        units: Mapping[str, SspUnit]) -> bool:
+    """Whether ``connection``'s scale and offset are exactly (bit for bit) the conversion
+    SSP prescribes between two different units of the same dimensions."""
+    a, b = units.get(src_unit or ""), units.get(dst_unit or "")
+    if a is None or b is None or src_unit == dst_unit or a.exponents != b.exponents:
+        return False
+    return (connection.scale, connection.offset) == unit_conversion(a, b)
 
 
 def _version() -> str:
