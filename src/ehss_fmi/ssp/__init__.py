@@ -44,14 +44,14 @@ from .errors import SspError, SspExportError, SspFormatError, UnsafeArchiveError
 from .model import ScenarioSettings, SspComponent, SspConnection, SspConnector, SspSystem, SspUnit
 from .read import open_ssp, read_ssd
 from .run import run_ssp, to_scenario
-from .schema import (ANNOTATION_TYPE, FMU_MIME, NS_EHSS, NS_SSC, NS_SSD, NS_SSM, NS_SSV, SSD_NAME, SSV_MIME,
-                     schema_errors)
+from .schema import (ANNOTATION_TYPE, FMU_MIME, NS_EHSS, NS_OMS, NS_SSC, NS_SSD, NS_SSM, NS_SSV,
+                     OMS_ANNOTATION_TYPE, SSD_NAME, SSV_MIME, schema_errors)
 from .write import export_ssp
 
 
 __all__ = [
-    "ANNOTATION_TYPE", "DEFAULT_MAX_BYTES", "FMU_MIME", "NS_EHSS", "NS_SSC", "NS_SSD", "NS_SSM",
-    "NS_SSV", "SSD_NAME", "SSV_MIME", "ScenarioSettings", "SspComponent", "SspConnection",
+    "ANNOTATION_TYPE", "DEFAULT_MAX_BYTES", "FMU_MIME", "NS_EHSS", "NS_OMS", "NS_SSC", "NS_SSD", "NS_SSM",
+    "NS_SSV", "OMS_ANNOTATION_TYPE", "SSD_NAME", "SSV_MIME", "ScenarioSettings", "SspComponent", "SspConnection",
     "SspConnector", "SspError", "SspExportError", "SspFormatError", "SspSystem", "SspUnit",
     "UnsafeArchiveError", "check_entries", "export_ssp", "open_ssp", "read_ssd", "run_ssp",
     "schema_errors", "to_scenario",
