@@ -80,7 +80,7 @@ def summarize(scenario: Scenario, result: np.ndarray, outcome: Outcome) -> dict:
             "start": scenario.experiment.start,
             "stop": scenario.experiment.stop,
             "communication_step": scenario.experiment.step,
-            "algorithm": scenario.experiment.algorithm.name.lower(),
+            "algorithm": scenario.experiment.algorithm.value,
         },
         "outcome": {
             "completed": outcome.completed,

@@ -143,3 +143,13 @@ def test_unknown_fmu_variables_surface_from_system_validation(folder):
 def test_missing_file_is_named(tmp_path):
     with pytest.raises(ScenarioFormatError, match="nope.toml"):
         load_scenario(tmp_path / "nope.toml")
+
+
+def test_with_experiment_takes_the_algorithm_enum_only(folder):
+    from ehss_fmi.master import DefinitionError
+
+    scenario = load_scenario(write(folder, GOOD))
+    assert scenario.with_experiment(algorithm=Algorithm.JACOBI).experiment.algorithm is Algorithm.JACOBI
+    with pytest.raises(DefinitionError, match=r"algorithm = 'jacobi': must be an ehss_fmi.master.Algorithm, "
+                                              r"one of Algorithm.GAUSS_SEIDEL, .*\(Algorithm.JACOBI is 'jacobi'\)"):
+        scenario.with_experiment(algorithm="jacobi")

@@ -119,7 +119,9 @@ class Experiment:
         if stop <= start:
             raise DefinitionError(f"stop = {self.stop!r}: must be > start = {self.start!r}")
         if not isinstance(self.algorithm, Algorithm):
-            raise DefinitionError(f"algorithm = {self.algorithm!r}: must be an Algorithm")
+            hint = next((f" (Algorithm.{a.name} is {a.value!r})" for a in Algorithm if a.value == self.algorithm), "")
+            raise DefinitionError(f"algorithm = {self.algorithm!r}: must be an ehss_fmi.master.Algorithm, "
+                                  f"one of {', '.join('Algorithm.' + a.name for a in Algorithm)}{hint}")
         if self.order is not None:
             object.__setattr__(self, "order", tuple(self.order))
         if self.tolerance is not None and _finite("tolerance", self.tolerance) <= 0:

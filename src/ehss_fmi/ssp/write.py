@@ -57,6 +57,11 @@ def _type_of(var_type: str) -> Optional[str]:
     return None
 
 
+def _arrays(desc: FmuDescription) -> set[str]:
+    """Names of the FMU's array variables (FMI 3.0 ``Dimension``s)."""
+    return {mv.name for mv in desc.model_description.modelVariables if getattr(mv, "dimensions", None)}
+
+
 def _enumerations(desc: FmuDescription) -> dict[str, dict[str, tuple[tuple[str, int], ...]]]:
     """``{variable: {type name: ((item, value), ...)}}`` of the FMU's Enumeration variables."""
     found: dict[str, dict[str, tuple[tuple[str, int], ...]]] = {}
@@ -314,6 +319,7 @@ def export_ssp(scenario: Any, out: PathLike, *, build: bool = True, native_loade
         desc = descs[comp.name]
         defined = _unit_definitions(desc)
         declared = _enumerations(desc)
+        arrays = _arrays(desc)
         el = _sub(elements, "ssd", "Component", name=comp.name, type=FMU_MIME, source=sources[comp.name])
         connectors = _sub(el, "ssd", "Connectors")
         params = dict(comp.parameters or {})
@@ -325,8 +331,8 @@ def export_ssp(scenario: Any, out: PathLike, *, build: bool = True, native_loade
             else:
                 continue
             ctype = _type_of(var.type)
-            if ctype is None:
-                continue  # a Clock
+            if ctype is None or var.name in arrays:
+                continue  # a Clock; an array (SSP 1.0 connectors are scalars)
             con = _sub(connectors, "ssd", "Connector", name=var.name, kind=kind)
             if ctype == "Real":
                 unit = var.unit if var.unit and defined.get(var.unit) else None
@@ -349,6 +355,11 @@ def export_ssp(scenario: Any, out: PathLike, *, build: bool = True, native_loade
             files[entry] = _ssv_document(scenario.name, params, desc)
             bindings = _sub(el, "ssd", "ParameterBindings")
             _sub(bindings, "ssd", "ParameterBinding", type=SSV_MIME, source=entry)
+    for i, c in enumerate(scenario.connections):
+        for end in (c.source, c.target):
+            if end.name in _arrays(descs[end.component]):
+                raise SspExportError(f"{scenario.source}: connections[{i}]: {end} is an array; SSP 1.0 "
+                                     "connectors are scalars, so the connection cannot be exported")
     if scenario.connections:
         conns = _sub(system_el, "ssd", "Connections")
         for c in scenario.connections:

@@ -156,8 +156,8 @@ def closed_loop_study(settings: Settings, progress: Callable[[str], None] = lamb
                 ch.append(_chatter(res["time"], res["controller.s"], settings.chatter_after))
                 wall.append(w)
                 results.append(res)
-                progress(f"closed loop {mass:g} kg: {algorithm.name.lower()} {step:g} s")
-            runs[algorithm] = (Series(f"SMC {mass:g} kg ({algorithm.name.lower()})", steps,
+                progress(f"closed loop {mass:g} kg: {algorithm.value} {step:g} s")
+            runs[algorithm] = (Series(f"SMC {mass:g} kg ({algorithm.value})", steps,
                                       tuple(ex), tuple(eu), tuple(ch), tuple(wall)), results)
         (sj, rj), (sg, rg) = runs[Algorithm.JACOBI], runs[Algorithm.GAUSS_SEIDEL]
         sj.label = f"SMC {mass:g} kg"
@@ -239,8 +239,8 @@ def pid_pair(settings: Settings, progress: Callable[[str], None] = lambda s: Non
             eu.append(_max_abs(res["controller.u"], ref["u"][idx]))
             wall.append(w)
             res_list.append(res)
-            progress(f"PID: {algorithm.name.lower()} {step:g} s")
-        out[algorithm] = Series(f"PID K_i = {settings.pid_K_i:g} ({algorithm.name.lower()})",
+            progress(f"PID: {algorithm.value} {step:g} s")
+        out[algorithm] = Series(f"PID K_i = {settings.pid_K_i:g} ({algorithm.value})",
                                 steps, tuple(ex), tuple(eu), (), tuple(wall))
         results[algorithm] = res_list
     diff = max(_max_abs(a["plant.x"], b["plant.x"]) + _max_abs(a["controller.u"], b["controller.u"])

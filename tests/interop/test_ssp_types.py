@@ -1,0 +1,128 @@
+"""SSP connectors of every FMI type, taken from the FMUs' model descriptions.
+
+The FMUs are the C test kit's ``KitFeedthrough`` (FMI 2.0: Real, Integer, Boolean,
+String, Enumeration) and ``KitFeedthrough3`` (FMI 3.0: Float32/64, (U)Int8..64, Boolean,
+String, Binary, Enumeration, arrays, and a Clock), see tests/cfmus/README.md. The
+expected SSP type of each variable is derived here from FMPy's reading of the model
+description, independently of the exporter.
+"""
+from __future__ import annotations
+
+import zipfile
+
+import numpy as np
+import pytest
+from fmpy import read_model_description
+from lxml import etree
+
+from ehss_fmi.run import run_scenario
+from ehss_fmi.scenario import load_scenario
+from ehss_fmi.ssp import NS_SSC, NS_SSD, NS_SSV, SSD_NAME, export_ssp, open_ssp, run_ssp, schema_errors
+from omsimulator_check import check_archive
+
+NS = {"ssd": NS_SSD, "ssc": NS_SSC, "ssv": NS_SSV}
+SSP_TYPE = {"Real": "Real", "Float32": "Real", "Float64": "Real", "Boolean": "Boolean",
+            "String": "String", "Binary": "Binary", "Enumeration": "Enumeration",
+            **{t: "Integer" for t in ("Integer", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32",
+                                      "Int64", "UInt64")}}
+
+
+@pytest.fixture(scope="module")
+def typed(cfmu_kit, tmp_path_factory):
+    """Two FMI 2.0 kit FMUs and one FMI 3.0: Integer and Enumeration parameters, a Real
+    connection (the types the master exchanges today are Real/Float64)."""
+    f2, f3 = cfmu_kit.feedthrough(2), cfmu_kit.feedthrough(3, clock=True)
+    folder = tmp_path_factory.mktemp("typed")
+    toml = folder / "typed.toml"
+    toml.write_text(f'''
+[scenario]
+name = "typed"
+[components.a]
+fmu = "{f2}"
+parameters = {{ Integer_parameter = 7, Enumeration_parameter = 3, Real_parameter = 0.25 }}
+[components.b]
+fmu = "{f2}"
+[components.c]
+fmu = "{f3}"
+[[connections]]
+source = "a.Real_parameter_output"
+target = "b.Real_input"
+[experiment]
+stop = 0.01
+communication_step = 1e-3
+[output]
+variables = ["b.Real_output", "b.Real_integral", "c.Float64_integral"]
+''', encoding="utf-8")
+    scenario = load_scenario(toml)
+    return scenario, export_ssp(scenario, folder / "typed.ssp", build=False), {"a": f2, "b": f2, "c": f3}
+
+
+def _ssd(path):
+    with zipfile.ZipFile(path) as zf:
+        return etree.fromstring(zf.read(SSD_NAME)), {n: zf.read(n) for n in zf.namelist() if n.endswith(".ssv")}
+
+
+def test_every_scalar_input_and_output_is_a_typed_connector(typed):
+    scenario, ssp, fmus = typed
+    root, _ = _ssd(ssp)
+    for comp in ("a", "b", "c"):
+        md = read_model_description(str(fmus[comp]))
+        expected = {v.name: SSP_TYPE[v.type] for v in md.modelVariables
+                    if v.causality in ("input", "output") and v.type != "Clock" and not v.dimensions}
+        (el,) = root.findall(f"ssd:System/ssd:Elements/ssd:Component[@name='{comp}']", NS)
+        found = {}
+        for con in el.findall("ssd:Connectors/ssd:Connector", NS):
+            if con.get("kind") in ("input", "output"):
+                (typed_el,) = [t for t in con if etree.QName(t).namespace == NS_SSC]
+                found[con.get("name")] = etree.QName(typed_el).localname
+        assert found == expected, comp
+    # FMI 3.0 covers the types FMI 2.0 lacks; the Clock and the arrays have no connector
+    c = {con.get("name") for con in root.findall("ssd:System/ssd:Elements/ssd:Component[@name='c']"
+                                                 "/ssd:Connectors/ssd:Connector", NS)}
+    assert {"Binary_input", "UInt64_output", "Float32_input"} <= c
+    assert not c & {"clock", "Float64_matrix_input", "Float64_vector_output"}
+
+
+def test_enumerations_and_typed_parameters(typed):
+    scenario, ssp, fmus = typed
+    root, ssv = _ssd(ssp)
+    assert schema_errors(etree.tostring(root), "ssd") == []
+    md = read_model_description(str(fmus["a"]))
+    (option,) = [t for t in md.typeDefinitions if t.type == "Enumeration"]
+    (enum,) = root.findall("ssd:Enumerations/ssc:Enumeration", NS)
+    assert enum.get("name") == option.name
+    assert [(i.get("name"), int(i.get("value"))) for i in enum.findall("ssc:Item", NS)] == \
+        [(i.name, int(i.value)) for i in option.items]
+    con = root.find("ssd:System/ssd:Elements/ssd:Component[@name='a']/ssd:Connectors/"
+                    "ssd:Connector[@name='Enumeration_parameter']", NS)
+    assert con.get("kind") == "parameter" and con.find("ssc:Enumeration", NS).get("name") == option.name
+    pset = etree.fromstring(ssv["resources/a.ssv"])
+    assert schema_errors(ssv["resources/a.ssv"], "ssv") == []
+    values = {p.get("name"): (etree.QName(p[0]).localname, p[0].get("value"))
+              for p in pset.findall("ssv:Parameters/ssv:Parameter", NS)}
+    # an Enumeration as its integer value: what OMSimulator and FMPy's SSP runner apply
+    assert values == {"Integer_parameter": ("Integer", "7"), "Enumeration_parameter": ("Integer", "3"),
+                      "Real_parameter": ("Real", "0.25")}
+
+
+def test_omsimulator_accepts_all_but_string_and_binary_connectors(typed):
+    _, ssp, _ = typed
+    problems = check_archive(ssp).problems
+    refused = sorted({p.split(" with type ")[1] for p in problems})
+    assert refused == ["'Binary'", "'String'"]
+    assert all(p.startswith("Failed to import connector ") for p in problems)
+    assert len(problems) == 3 * 3 + 3  # String in/out/parameter-out in a, b, c; Binary in c
+
+
+def test_typed_round_trip_is_bit_identical(typed):
+    scenario, ssp, _ = typed
+    with open_ssp(ssp) as system:
+        assert dict(system.component("a").parameters) == {"Integer_parameter": 7, "Enumeration_parameter": 3,
+                                                          "Real_parameter": 0.25}
+    direct = run_scenario(scenario, None, figures=False, build=False)
+    via = run_ssp(ssp, None, figures=False)
+    assert direct.result.dtype.names == via.result.dtype.names
+    for name in direct.result.dtype.names:
+        assert np.array_equal(direct.result[name], via.result[name]), name
+    assert via.result["b.Real_output"][-1] == 0.25
+    assert via.result["b.Real_integral"][-1] == pytest.approx(0.25 * 0.01, rel=1e-12)
