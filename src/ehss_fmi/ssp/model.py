@@ -85,6 +85,8 @@ class ScenarioSettings:
     description: str = ""
     step_multiples: tuple[tuple[str, int], ...] = ()
     """``(component, multiple)`` for components stepped every ``multiple`` communication steps."""
+    roles: tuple[tuple[str, str], ...] = ()
+    """``[roles]`` as (role key, ``component.variable``) pairs."""
 
 
 @dataclass(frozen=True)

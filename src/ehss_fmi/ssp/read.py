@@ -169,6 +169,7 @@ def _read_settings(archive: Path, entry: str, de: Optional[etree._Element]) -> S
                     for p in el.findall(_Q["ehss"]("Plot"))),
         description=el.get("description", ""),
         step_multiples=tuple(multiples),
+        roles=tuple((r.get("name", ""), r.get("variable", "")) for r in el.findall(_Q["ehss"]("Role"))),
     )
 
 

@@ -160,6 +160,10 @@ def _scenario_annotation(parent: etree._Element, scenario: Any) -> None:
             c = etree.SubElement(el, _Q["ehss"]("Component"))
             c.set("name", comp.name)
             c.set("stepMultiple", str(comp.step_multiple))
+    for role, ref in scenario.roles.items():  # [roles]: what metrics and figures read
+        r = etree.SubElement(el, _Q["ehss"]("Role"))
+        r.set("name", role.key)
+        r.set("variable", str(ref))
 
 
 def _units_element(parent: etree._Element, prefix: str, units: Mapping[str, SspUnit]) -> None:
