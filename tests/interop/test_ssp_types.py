@@ -126,3 +126,45 @@ def test_typed_round_trip_is_bit_identical(typed):
         assert np.array_equal(direct.result[name], via.result[name]), name
     assert via.result["b.Real_output"][-1] == 0.25
     assert via.result["b.Real_integral"][-1] == pytest.approx(0.25 * 0.01, rel=1e-12)
+
+
+def test_declared_units_travel_and_convert_the_same(cfmu_kit, scenario_dir, fmu_dir, tmp_path):
+    """A unit-less vendor FMU whose scenario declares mm: the connector carries the
+    declared unit, SSP's unit conversion (m -> mm) replaces the master's, bit for bit,
+    and the imported component declares the unit again."""
+    plain = cfmu_kit.units(2, units={})  # a_in..d_in -> a_out..d_out, no units at all
+    toml = tmp_path / "declared.toml"
+    toml.write_text(f'''
+[scenario]
+name = "declared"
+[components.reference]
+fmu = "{fmu_dir / 'Reference.fmu'}"
+parameters = {{ amplitude = 1.5e-3 }}
+[components.vendor]
+fmu = "{plain}"
+units = {{ a_in = "mm", a_out = "mm" }}
+[[connections]]
+source = "reference.x_ref"
+target = "vendor.a_in"
+[experiment]
+stop = 0.002
+communication_step = 1e-3
+[output]
+variables = ["reference.x_ref", "vendor.a_out"]
+''', encoding="utf-8")
+    scenario = load_scenario(toml)
+    ssp = export_ssp(scenario, tmp_path / "declared.ssp", build=False)
+    root, _ = _ssd(ssp)
+    units = {u.get("name"): dict(u.find("ssc:BaseUnit", NS).attrib) for u in root.findall("ssd:Units/ssc:Unit", NS)}
+    assert units["mm"] == {"m": "1", "factor": "0.001"} and units["m"] == {"m": "1"}
+    (conn,) = root.findall("ssd:System/ssd:Connections/ssd:Connection", NS)
+    assert list(conn) == [] and conn.get("suppressUnitConversion") is None  # SSP converts
+    with open_ssp(ssp) as system:
+        (c,) = system.connections
+        assert (c.factor, c.offset) == (1.0 / 0.001, 0.0)
+    direct = run_scenario(scenario, None, figures=False, build=False)
+    via = run_ssp(ssp, None, figures=False)
+    for name in direct.result.dtype.names:
+        assert np.array_equal(direct.result[name], via.result[name]), name
+    assert via.result["vendor.a_out"][-1] == 1.5e-3 * (1.0 / 0.001)  # 1.5 mm
+    assert dict(via.scenario.component("vendor").units) == {"a_in": "mm", "a_out": "mm"}

@@ -43,6 +43,14 @@ def _typed_parameters(system: SspSystem, comp: SspComponent) -> dict[str, Any]:
     return values
 
 
+def _declared_units(comp: SspComponent) -> dict[str, str]:
+    """Units the archive gives Real connectors whose FMU variable has none: declared for
+    the component (``Component.units``), as the scenario that was exported declared them."""
+    variables = describe_fmu(comp.fmu).variables
+    return {c.name: c.unit for c in comp.connectors
+            if c.type == "Real" and c.unit and c.name in variables and not variables[c.name].unit}
+
+
 def to_scenario(system: SspSystem, *, variables: Optional[Sequence[str]] = None,
                 step: Optional[float] = None, stop: Optional[float] = None,
                 start: Optional[float] = None, algorithm: Optional[Algorithm] = None) -> Any:
@@ -65,8 +73,8 @@ def to_scenario(system: SspSystem, *, variables: Optional[Sequence[str]] = None,
         raise SspFormatError(system.archive, SSD_NAME, "no DefaultExperiment stopTime: give a stop time")
     if step is None:
         raise SspFormatError(system.archive, SSD_NAME, "no communication step in the archive or its FMUs: give a step")
-    components = tuple(Component(c.name, c.fmu, _typed_parameters(system, c), c.step_multiple)
-                       for c in system.components)
+    components = tuple(Component(c.name, c.fmu, _typed_parameters(system, c), c.step_multiple,
+                                 units=_declared_units(c)) for c in system.components)
     connections = tuple(Connection(c.source, c.target, c.factor, c.offset) for c in system.connections)
     control = StepControl(
         rel_tolerance=s.tolerance or StepControl.rel_tolerance,

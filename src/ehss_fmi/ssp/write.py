@@ -321,7 +321,6 @@ def export_ssp(scenario: Any, out: PathLike, *, build: bool = True, native_loade
     connector_units: dict[VariableRef, Optional[str]] = {}
     for comp in scenario.components:
         desc = descs[comp.name]
-        defined = _unit_definitions(desc)
         declared = _enumerations(desc)
         arrays = _arrays(desc)
         el = _sub(elements, "ssd", "Component", name=comp.name, type=FMU_MIME, source=sources[comp.name])
@@ -339,11 +338,13 @@ def export_ssp(scenario: Any, out: PathLike, *, build: bool = True, native_loade
                 continue  # a Clock; an array (SSP 1.0 connectors are scalars)
             con = _sub(connectors, "ssd", "Connector", name=var.name, kind=kind)
             if ctype == "Real":
-                unit = var.unit if var.unit and defined.get(var.unit) else None
+                # the FMU's unit, else the one the scenario declares (Component.units); written
+                # only with a definition (SI exponents), which ssc:Unit requires
+                unit, definition = _connector_unit(system, VariableRef(comp.name, var.name))
                 _sub(con, "ssc", "Real", unit=unit)
                 connector_units[VariableRef(comp.name, var.name)] = unit
                 if unit:
-                    units[unit] = defined[unit]  # type: ignore[assignment]
+                    units[unit] = definition
             elif ctype == "Enumeration" and var.name in declared:
                 (type_name, items), = declared[var.name].items()
                 if enumerations.get(type_name, items) != items:  # same name, other items
@@ -366,18 +367,19 @@ def export_ssp(scenario: Any, out: PathLike, *, build: bool = True, native_loade
                                      "connectors are scalars, so the connection cannot be exported")
     if scenario.connections:
         conns = _sub(system_el, "ssd", "Connections")
-        for c in scenario.connections:
+        # the scale/offset the master applies: explicit ones as given, else the units' own
+        for c, used in zip(scenario.connections, system.converted_connections()):
             el = _sub(conns, "ssd", "Connection", startElement=c.source.component,
                       startConnector=c.source.name, endElement=c.target.component,
                       endConnector=c.target.name)
             src_unit, dst_unit = connector_units.get(c.source), connector_units.get(c.target)
-            if c.converts and not _is_unit_conversion(c, src_unit, dst_unit, units):
-                # the scale/offset of the scenario is the whole conversion
-                if src_unit != dst_unit:
-                    el.set("suppressUnitConversion", "true")
-                _sub(el, "ssc", "LinearTransformation", factor=_fmt(c.scale), offset=_fmt(c.offset))
-            # else: exactly SSP's own unit conversion between the connectors' units (which
-            # OMSimulator also applies; it does not read ssc:LinearTransformation from an SSD)
+            ssp_converts = bool(src_unit and dst_unit and src_unit != dst_unit)
+            if ssp_converts and _is_unit_conversion(used, src_unit, dst_unit, units):
+                continue  # exactly SSP's own unit conversion, which OMSimulator also applies
+            if ssp_converts:
+                el.set("suppressUnitConversion", "true")  # the transformation is the whole conversion
+            if used.converts:
+                _sub(el, "ssc", "LinearTransformation", factor=_fmt(used.scale), offset=_fmt(used.offset))
     _oms_annotation(system_el, scenario.experiment)
     if enumerations:
         enum_el = _sub(root, "ssd", "Enumerations")
@@ -399,6 +401,17 @@ def export_ssp(scenario: Any, out: PathLike, *, build: bool = True, native_loade
             if problems:  # a bug here, not a user error
                 raise SspExportError(f"{entry} does not validate: " + "; ".join(problems))
     return _write_zip(Path(out), files)
+
+
+def _connector_unit(system: Any, ref: VariableRef) -> tuple[Optional[str], Optional[SspUnit]]:
+    """The unit of a Real connector and its definition (the FMU's unit, else the one the
+    scenario declares, with the FMU's or the master's known definition), or ``(None,
+    None)`` when it has none or its definition is unknown (``ssc:Unit`` needs one)."""
+    found = system.variable_unit(ref)
+    d = found.definition
+    if not found.name or d is None or any(float(e) != int(e) for e in d.exponents):
+        return None, None  # ssc:BaseUnit has integer exponents only
+    return found.name, SspUnit(found.name, tuple(int(e) for e in d.exponents), float(d.factor), float(d.offset))
 
 
 def _is_unit_conversion(connection: Any, src_unit: Optional[str], dst_unit: Optional[str],
