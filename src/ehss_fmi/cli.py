@@ -298,6 +298,33 @@ def _add_validate_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(handler=_validate)
 
 
+def _info(args: argparse.Namespace) -> int:
+    import json
+
+    from .info import FmuInfoError, fmu_info, format_info
+
+    try:
+        info = fmu_info(args.fmu)
+    except FmuInfoError as error:
+        return _report_error("info", error)
+    if args.json:
+        print(json.dumps(info, indent=2, default=str))
+    else:
+        print(format_info(info))
+    return 0
+
+
+def _add_info_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "info", help="show an FMU's interface, units, capabilities and requirements",
+        description="Print the interface of any FMU (FMI 1/2/3): inputs, outputs, parameters "
+                    "with units and start values, capabilities; for ehss-fmi FMUs also the "
+                    "build record and what the target machine needs.")
+    parser.add_argument("fmu", type=Path, help="the .fmu file")
+    parser.add_argument("--json", action="store_true", help="print JSON (for scripts)")
+    parser.set_defaults(handler=_info)
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ehss-fmi",
@@ -307,12 +334,11 @@ def make_parser() -> argparse.ArgumentParser:
     _add_build_parser(subparsers)
     _add_run_parser(subparsers)
     _add_reproduce_parser(subparsers)
-    from .info import add_info_parser
     from .sweep.cli import add_sweep_parser
 
     add_sweep_parser(subparsers)
     _add_export_ssp_parser(subparsers)
-    add_info_parser(subparsers)
+    _add_info_parser(subparsers)
     _add_validate_parser(subparsers)
     return parser
 

@@ -15,7 +15,6 @@ record (source hash: :func:`ehss_fmi.fmu.build.read_build_info`).
 from __future__ import annotations
 
 import json
-import sys
 import zipfile
 from pathlib import Path
 from typing import Any, Optional, Union
@@ -217,29 +216,4 @@ def format_info(info: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _info_command(args: Any) -> int:
-    try:
-        info = fmu_info(args.fmu)
-    except FmuInfoError as exc:
-        print(f"ehss-fmi info: {exc}", file=sys.stderr)
-        return 1
-    if args.json:
-        print(json.dumps(info, indent=2, default=str))
-    else:
-        print(format_info(info))
-    return 0
-
-
-def add_info_parser(subparsers: Any) -> None:
-    """Register ``ehss-fmi info FMU [--json]``."""
-    parser = subparsers.add_parser(
-        "info", help="show an FMU's interface, units, capabilities and requirements",
-        description="Print the interface of any FMU (FMI 1/2/3): inputs, outputs, parameters "
-                    "with units and start values, capabilities; for ehss-fmi FMUs also the "
-                    "build record and what the target machine needs.")
-    parser.add_argument("fmu", type=Path, help="the .fmu file")
-    parser.add_argument("--json", action="store_true", help="print JSON (for scripts)")
-    parser.set_defaults(handler=_info_command)
-
-
-__all__ = ["FmuInfoError", "add_info_parser", "fmu_info", "format_info"]
+__all__ = ["FmuInfoError", "fmu_info", "format_info"]

@@ -1,7 +1,6 @@
 """ehss-fmi info: any FMU's interface, capabilities and (for ours) requirements."""
 from __future__ import annotations
 
-import argparse
 import json
 import re
 import sys
@@ -10,16 +9,14 @@ from pathlib import Path
 
 import pytest
 
-from ehss_fmi.info import FmuInfoError, add_info_parser, fmu_info, format_info
+from ehss_fmi.cli import main
+from ehss_fmi.info import FmuInfoError, fmu_info, format_info
 
 NATIVE_MODELS = Path(__file__).resolve().parents[1] / "native" / "models"
 
 
 def _cli(argv, capsys):
-    parser = argparse.ArgumentParser()
-    add_info_parser(parser.add_subparsers())
-    args = parser.parse_args(argv)
-    code = args.handler(args)
+    code = main(argv)
     out = capsys.readouterr()
     return code, out.out, out.err
 
@@ -115,4 +112,4 @@ def test_errors(tmp_path, capsys):
     with pytest.raises(FmuInfoError, match="unreadable modelDescription.xml"):
         fmu_info(broken)
     code, _, err = _cli(["info", str(missing)], capsys)
-    assert code == 1 and err.strip() == f"ehss-fmi info: {missing}: no such file"
+    assert code == 1 and err.strip() == f"ehss-fmi info: error: {missing}: no such file"
