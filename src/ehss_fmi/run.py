@@ -107,25 +107,30 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
     """
     if build:
         prepare_fmus(scenario)
-    recorder = scenario.recorder()
+    # rows are streamed to a temporary file beside results.csv (memory stays bounded)
+    recorder = scenario.recorder(Path(out_dir) / "results.csv" if out_dir is not None else None)
     observers: list = [recorder]
     if progress is not None:
         observers.append(ProgressReporter(progress))
-    with scenario.execution(observers) as execution:
-        outcome = execution.run()
-    if not outcome.completed:
-        raise RunFailed(f"{scenario.source}: run stopped at t = {outcome.time:g} s: {outcome.message}")
-    result = recorder.result
-    summary = summarize(scenario, result, outcome)
-    files: list[Path] = []
-    if out_dir is not None:
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        recorder.write_csv(out / "results.csv")  # temporary name, then rename
-        files.append(out / "results.csv")
-        files.append(write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n"))
-        if figures:
-            files.extend(draw_figures(scenario, result, out))
+    try:
+        with scenario.execution(observers) as execution:
+            outcome = execution.run()
+        if not outcome.completed:
+            raise RunFailed(f"{scenario.source}: run stopped at t = {outcome.time:g} s: {outcome.message}")
+        # a result too large for memory is only on disk: no metrics, no figures
+        result = recorder.result if recorder.in_memory else recorder.empty_result()
+        summary = summarize(scenario, result, outcome)
+        files: list[Path] = []
+        if out_dir is not None:
+            out = Path(out_dir)
+            out.mkdir(parents=True, exist_ok=True)
+            recorder.write_csv(out / "results.csv")  # the streamed temporary file, renamed
+            files.append(out / "results.csv")
+            files.append(write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n"))
+            if figures and recorder.in_memory:
+                files.extend(draw_figures(scenario, result, out))
+    finally:
+        recorder.discard()
     return RunOutputs(scenario, result, outcome, summary, tuple(files))
 
 

@@ -29,7 +29,7 @@ from .master import (
     System,
     VariableRef,
 )
-from .master.experiment import steps_in
+from .master.experiment import StepLimitError, steps_in
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -41,7 +41,7 @@ ALGORITHMS = {a.value: a for a in Algorithm}
 _TOP_KEYS = {"scenario", "components", "connections", "experiment", "output", "plots"}
 _SCENARIO_KEYS = {"name", "description"}
 _COMPONENT_KEYS = {"fmu", "parameters", "step_multiple"}
-_CONNECTION_KEYS = {"source", "target", "scale", "offset"}
+_CONNECTION_KEYS = {"source", "target", "scale", "offset", "convert"}
 _EXPERIMENT_KEYS = {
     "start", "stop", "communication_step", "algorithm", "order",
     "tolerance", "abs_tolerance", "min_step", "error_outputs",
@@ -80,6 +80,21 @@ class _Missing:
 
 
 _MISSING: Any = _Missing()
+
+
+def _parameter_value_problem(value: Any) -> str | None:
+    """Why a parameter value cannot be right whatever its variable's type (None: fine)."""
+    if isinstance(value, list):
+        for item in value:
+            reason = _parameter_value_problem(item)
+            if reason:
+                return reason
+        return None if value else "must not be an empty list"
+    if isinstance(value, bool) or isinstance(value, str):
+        return None
+    if isinstance(value, (int, float)):
+        return None if math.isfinite(value) else "must be a finite number"
+    return "must be a number, boolean, string (String, enumeration item, hex Binary) or a list (array)"
 
 
 def _show(value: Any) -> str:
@@ -164,9 +179,9 @@ class Scenario:
         """The :class:`~ehss_fmi.master.System` (checked against the FMUs by ``validate()``)."""
         return System(self.components, self.connections)
 
-    def recorder(self) -> Recorder:
-        """A recorder for ``[output]``."""
-        return Recorder(self.output.variables, self.output.interval)
+    def recorder(self, stream_to: str | Path | None = None) -> Recorder:
+        """A recorder for ``[output]`` (``stream_to``: the CSV file rows are streamed to)."""
+        return Recorder(self.output.variables, self.output.interval, stream_to=stream_to)
 
     def execution(self, observers: Sequence[Observer] = ()) -> Execution:
         """An :class:`~ehss_fmi.master.Execution` of this scenario (use ``with``)."""
@@ -309,11 +324,13 @@ class _Parser:
         fmu = self.string(table, "fmu", path)
         params = table.get("parameters", {})
         if not isinstance(params, dict):
-            self.problem(f"{path}.parameters", params, "must be a table of numbers")
+            self.problem(f"{path}.parameters", params, "must be a table of values")
             params = {}
         for key, value in params.items():
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                self.problem(f"{path}.parameters.{key}", value, "must be a finite number")
+            # the type of each value is checked against the FMU's variable by System.validate()
+            reason = _parameter_value_problem(value)
+            if reason:
+                self.problem(f"{path}.parameters.{key}", value, reason)
         multiple = table.get("step_multiple", 1)
         if isinstance(multiple, bool) or not isinstance(multiple, int) or multiple < 1:
             self.problem(f"{path}.step_multiple", multiple, "must be an integer >= 1")
@@ -340,12 +357,16 @@ class _Parser:
             dst = self.ref(table.get("target", _MISSING), f"{path}.target", names) if "target" in table else self._required(f"{path}.target")
             scale = self.number(table, "scale", path, default=1.0)
             offset = self.number(table, "offset", path, default=0.0)
+            convert = table.get("convert", False)
+            if not isinstance(convert, bool):
+                self.problem(f"{path}.convert", convert, "must be true or false")
+                convert = False
             if dst is not None and dst in targets:
                 self.problem(f"{path}.target", str(dst), f"already driven by connections[{targets[dst]}]")
             elif dst is not None:
                 targets[dst] = i
             if src is not None and dst is not None and scale is not None and offset is not None:
-                result.append(Connection(src, dst, scale, offset))
+                result.append(Connection(src, dst, scale, offset, convert))
         return result
 
     def _required(self, path: str) -> None:
@@ -370,6 +391,8 @@ class _Parser:
         elif start is not None and stop is not None and step is not None:
             try:
                 steps_in(stop - start, step, "stop - start")
+            except StepLimitError as exc:
+                self.problem("experiment.communication_step", step, str(exc))
             except DefinitionError:
                 self.problem("experiment.communication_step", step, f"stop - start = {stop - start!r} s must be an integer multiple of it")
         if len(self.problems) > before:

@@ -27,6 +27,7 @@ from ehss_fmi.master import (
     describe_fmu,
     open_fmu,
 )
+from ehss_fmi.master.fmi import Channel
 
 
 SRC = Path(__file__).resolve().parents[2] / "src"
@@ -179,7 +180,9 @@ def test_fmi3_fmu_behind_the_same_interface(fmus):
         inst.enter_initialization(0.0, 1.0, None)
         inst.exit_initialization()
         u, y = np.array([0.25]), np.zeros(1)
-        inst.configure_io([desc.variables["u"].value_reference], u, [desc.variables["y"].value_reference], y)
+        real = desc.variables["u"].fmi_type
+        inst.configure_io([Channel(real, [desc.variables["u"].value_reference], u)],
+                          [Channel(real, [desc.variables["y"].value_reference], y)])
         inst.write_inputs(0.0)
         inst.read_outputs(0.0)
         assert y[0] == 1.0

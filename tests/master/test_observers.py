@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from fmpy.util import read_csv, write_csv
 
+from ehss_fmi.master import observers
 from ehss_fmi.master import (
     Component,
     Connection,
@@ -54,11 +55,10 @@ def test_write_csv_is_atomic(ramp, tmp_path, monkeypatch):
     target = tmp_path / "out.csv"
     target.write_text("previous complete result\n")
 
-    def broken_savetxt(handle, *args, **kwargs):
-        handle.write('"time","src.y"\n0,0\n')  # partial content, then failure
+    def broken_rows(*args, **kwargs):  # the header is written already: partial content, then failure
         raise OSError("disk full")
 
-    monkeypatch.setattr(np, "savetxt", broken_savetxt)
+    monkeypatch.setattr(observers, "_format_rows", broken_rows)
     with pytest.raises(OSError, match="disk full"):
         rec.write_csv(target)
     assert target.read_text() == "previous complete result\n"

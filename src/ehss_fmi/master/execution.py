@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import logging
+import math
 import time as _clock
 from collections.abc import Sequence
 from dataclasses import dataclass
 from types import TracebackType
+from typing import Any
 
 import numpy as np
 
@@ -22,10 +24,10 @@ from .errors import (
     TerminationRequested,
 )
 from .experiment import Algorithm, Experiment
-from .fmi import FmuDescription, FmuInstance, open_fmu
+from .fmi import Channel, FmiType, FmuDescription, FmuInstance, Kind, VariableInfo, open_fmu
 from .observers import Observer, ObserverBinding
-from .schedule import PlanBuilder, Plans, Unit
-from .system import System, VariableRef
+from .schedule import Feed, PlanBuilder, Plans, Slot, Unit
+from .system import System, VariableRef, resolve
 from .variable_step import VariableStepper
 
 _LOG = logging.getLogger(__name__)
@@ -120,17 +122,21 @@ class Execution:
         return problems
 
     def _readable(self, ref: VariableRef, path: str) -> list[Problem]:
+        comp = next((c for c in self.system.components if c.name == ref.component), None)
+        if comp is None:
+            return [Problem(path, f"unknown component {ref.component!r} in {ref}")]
         try:
             desc = self.system.description(ref.component)
-        except KeyError:
-            return [Problem(path, f"unknown component {ref.component!r} in {ref}")]
         except FmuLoadError:  # reported under components.<name>.fmu
             return []
-        var = desc.variables.get(ref.name)
-        if var is None:
+        found = resolve(desc, ref.name, comp.parameters)
+        if found is None:
             return [Problem(path, f"component {ref.component!r} has no variable {ref.name!r}")]
-        if not var.is_real:
-            return [Problem(path, f"{ref} is {var.type}; only Real/Float64 can be observed")]
+        if isinstance(found, str):
+            return [Problem(path, f"{ref}: {found}")]
+        if found.type is None:
+            return [Problem(path, f"{ref} is a {found.variable.type} variable; the master does not support "
+                                  f"{found.variable.type} variables")]
         return []
 
     def _variable_step_problems(self) -> list[Problem]:
@@ -151,29 +157,75 @@ class Execution:
             problems += self._readable(ref, f"experiment.step_control.outputs[{i}]")
         return problems
 
-    def _read_lists(self, descriptions: dict[str, FmuDescription]) -> dict[str, list[str]]:
-        reads: dict[str, list[str]] = {c.name: [] for c in self.system.components}
-        wanted = [c.source for c in self.system.connections]
+    def _layout(self, descriptions: dict[str, FmuDescription]) -> None:
+        """Give every variable read or written a slot in a value store (one per FMI buffer
+        type, outputs and inputs apart), grouped per component and FMI type so that each
+        component makes one get and one set call per type."""
+        system = self.system
+        comps = system.components
+        targets = {c.target.component: [] for c in system.connections}  # type: dict[str, list[str]]
+        for c in system.connections:
+            base = system.resolve(c.target).variable.name
+            if base not in targets[c.target.component]:
+                targets[c.target.component].append(base)
+        reads: dict[str, list[str]] = {c.name: [] for c in comps}
+        wanted = [c.source for c in system.connections]
         wanted += [ref for obs in self.observers for ref in obs.variables()]
         if self.experiment.algorithm is Algorithm.VARIABLE_STEP:
             wanted += list(self.experiment.step_control.outputs)
         for ref in wanted:
-            if ref.name not in reads[ref.component]:
-                reads[ref.component].append(ref.name)
-        return reads
+            base = system.resolve(ref).variable.name
+            if base in targets.get(ref.component, ()) or base in reads[ref.component]:
+                continue  # connected inputs are recorded from what was sent
+            reads[ref.component].append(base)
+        sizes: dict[tuple[str, str], int] = {}
+        groups: list[tuple[str, str, FmiType, list[str], int]] = []  # (component, side, type, names, start)
+        for comp in comps:
+            desc = descriptions[comp.name]
+            for side, names in (("out", reads[comp.name]), ("in", targets.get(comp.name, []))):
+                by_function: dict[str, list[str]] = {}
+                for name in names:
+                    t = desc.variables[name].fmi_type
+                    by_function.setdefault(t.set if side == "in" else t.get, []).append(name)  # type: ignore[union-attr]
+                for members in by_function.values():
+                    t = desc.variables[members[0]].fmi_type
+                    key = (side, t.store)  # type: ignore[union-attr]
+                    groups.append((comp.name, side, t, members, sizes.get(key, 0)))  # type: ignore[arg-type]
+                    sizes[key] = sizes.get(key, 0) + sum(desc.size(m, comp.parameters) for m in members)
+        self.stores = {key: _new_store(key[1], n) for key, n in sizes.items()}
+        self.slots: dict[tuple[str, str, str], Slot] = {}
+        self._channels: dict[str, dict[str, list[Channel]]] = {c.name: {"in": [], "out": []} for c in comps}
+        for name, side, t, members, start in groups:
+            desc = descriptions[name]
+            params = system.component(name).parameters
+            store = self.stores[(side, t.store)]
+            position = start
+            for m in members:
+                shape = desc.shape(m, params)
+                self.slots[(name, side, m)] = Slot(store, position, math.prod(shape), t, shape)
+                position += math.prod(shape)
+            vrs = [desc.variables[m].value_reference for m in members]
+            values = store[start:position] if t.numeric else store
+            self._channels[name][side].append(Channel(t, vrs, values, position - start, 0 if t.numeric else start))
+            if side == "in":
+                for m in members:
+                    _fill_start(self.slots[(name, side, m)], desc.variables[m], (params or {}).get(m))
+        floats = self.stores.get(("out", np.dtype(np.float64).str))
+        self.values = floats if floats is not None else np.zeros(0)
+        for ref in wanted:
+            slot = self.slot(ref)
+            if slot.store is self.values and slot.size == 1:
+                self.index.setdefault(ref, slot.index)
 
-    def _layout(self, descriptions: dict[str, FmuDescription]) -> None:
-        reads = self._read_lists(descriptions)
-        position = 0
-        self._slices: dict[str, tuple[int, int]] = {}
-        for comp in self.system.components:
-            names = reads[comp.name]
-            self._slices[comp.name] = (position, position + len(names))
-            for k, name in enumerate(names):
-                self.index[VariableRef(comp.name, name)] = position + k
-            position += len(names)
-        self.values = np.zeros(position)
-        self._reads = reads
+    def slot(self, ref: VariableRef) -> Slot:
+        """Where the values of ``ref`` live: the value sent for connected inputs, else the
+        value read from the FMU."""
+        found = self.system.resolve(ref)
+        base = found.variable.name
+        whole = self.slots.get((ref.component, "in", base)) or self.slots[(ref.component, "out", base)]
+        if found.element is None:
+            return whole
+        return Slot(whole.store, whole.index + found.element, 1, whole.type, ())
 
     def _instantiate(self, descriptions: dict[str, FmuDescription]) -> None:
         for i, comp in enumerate(self.system.components):
@@ -184,21 +236,16 @@ class Execution:
 
     def _unit(self, i: int, name: str, k: int, instance: FmuInstance, desc: FmuDescription) -> Unit:
         incoming = [c for c in self.system.connections if c.target.component == name]
-        start, stop = self._slices[name]
-        source = np.array([self.index[c.source] for c in incoming], dtype=np.intp)
-        in_values = np.zeros(len(incoming))
-        converts = any(c.converts for c in incoming)
-        scale = np.array([c.scale for c in incoming]) if converts else None
-        offset = np.array([c.offset for c in incoming]) if converts else None
-        instance.configure_io(
-            [desc.variables[c.target.name].value_reference for c in incoming],
-            in_values,
-            [desc.variables[v].value_reference for v in self._reads[name]],
-            self.values[start:stop],
-        )
+        feeds = []
+        for c in incoming:
+            src, dst = self.slot(c.source), self.slot(c.target)
+            feeds += [Feed(Slot(dst.store, dst.index + j, 1, dst.type), Slot(src.store, src.index + j, 1, src.type),
+                           c.scale, c.offset) for j in range(dst.size)]
+        instance.configure_io(self._channels[name]["in"], self._channels[name]["out"])
+        outputs = tuple(slot for (comp, side, _), slot in self.slots.items() if comp == name and side == "out")
         names = [c.name for c in self.system.components]
         drivers = frozenset(names.index(c.source.component) for c in incoming)
-        return Unit(i, name, k, instance, self.values, start, stop, source, in_values, scale, offset,
+        return Unit(i, name, k, instance, outputs, tuple(feeds),
                     self.dependencies.feedthrough[name], drivers, self.dependencies.reread[name])
 
     def _build_plans(self) -> Plans:
@@ -221,18 +268,23 @@ class Execution:
             self._guard_parameters(comp.name, comp.parameters or {}, instance.exit_initialization)
         self._initialized = True
         self._exchange_all(exp.start)
-        binding = ObserverBinding(self.values, dict(self.index), exp)
+        binding = ObserverBinding({ref: self.slot(ref) for obs in self.observers for ref in obs.variables()}, exp)
         for obs in self.observers:
             obs.start(binding)
             obs.observe(0, exp.start)
 
     def _set_parameters(self, name: str, parameters: dict, instance: FmuInstance) -> None:
-        for pname, value in parameters.items():
-            try:
+        structural, others = self.system.parameter_values(name)
+        pname, value = "", None
+        try:
+            instance.configure(structural)
+            for pname, value in others.items():
                 instance.set_value(pname, value)
-            except FmuCallError as exc:
-                raise ParameterRejectedError(name, exc.function, exc.status, exc.time, exc.log,
-                                             f"rejected parameter {pname} = {value!r}") from exc
+        except FmuCallError as exc:
+            what = f"parameter {pname} = {value!r}" if pname else "structural parameters " + ", ".join(
+                f"{k} = {v!r}" for k, v in structural.items())
+            raise ParameterRejectedError(name, exc.function, exc.status, exc.time, exc.log,
+                                         f"rejected {what}") from exc
 
     @staticmethod
     def _guard_parameters(name: str, parameters: dict, call: object) -> None:
@@ -301,7 +353,8 @@ class Execution:
 
     def _run_variable(self) -> Outcome:
         exp = self.experiment
-        stepper = VariableStepper(self.units, self.values, self._plans.full_exchange, exp, self.index)  # type: ignore[union-attr]
+        others = [store for (side, _), store in self.stores.items() if side == "out" and store is not self.values]
+        stepper = VariableStepper(self.units, self.values, self._plans.full_exchange, exp, self.index, others)  # type: ignore[union-attr]
         n = 0
         try:
             for n in range(exp.steps):
@@ -340,6 +393,43 @@ def simulate(system: System, experiment: Experiment, observers: Sequence[Observe
     """Validate, initialize, run and free: ``with Execution(...) as e: return e.run()``."""
     with Execution(system, experiment, observers) as execution:
         return execution.run()
+
+
+def _new_store(key: str, size: int) -> Any:
+    """A value store: a numpy array of dtype ``key``, or a list for String/Binary."""
+    if key == Kind.STRING.value:
+        return [""] * size
+    if key == Kind.BINARY.value:
+        return [b""] * size
+    return np.zeros(size, dtype=np.dtype(key))
+
+
+def _fill_start(slot: Slot, var: VariableInfo, given: Any) -> None:
+    """Initial content of an input slot: the scenario's value, else the XML start value
+    (elements of an array input that no connection drives keep it)."""
+    values: list[Any]
+    if given is not None:
+        values = list(given) if isinstance(given, (list, tuple)) else [given]
+    elif var.start is not None:
+        values = var.start.split() if slot.type.kind is not Kind.STRING else [var.start]
+    else:
+        return
+    kind = slot.type.kind
+    for j, raw in enumerate(values[: slot.size]):
+        try:
+            if kind is Kind.BOOLEAN:
+                value: Any = raw if isinstance(raw, bool) else str(raw).lower() in ("true", "1")
+            elif kind is Kind.FLOAT:
+                value = float(raw)
+            elif kind is Kind.INTEGER:
+                value = int(float(raw))
+            elif kind is Kind.BINARY:
+                value = raw if isinstance(raw, bytes) else bytes.fromhex(str(raw))
+            else:
+                value = str(raw)
+        except ValueError:
+            continue  # an enumeration item name or an odd start: keep zero
+        slot.store[slot.index + j] = value
 
 
 __all__ = ["Dependencies", "Execution", "Outcome", "simulate"]

@@ -32,9 +32,24 @@ def _finite(label: str, value: object) -> float:
     return float(value)
 
 
+MAX_STEPS = 10**9
+"""Most communication steps (or output rows) one run may have: at a few microseconds per
+step and FMU, 1e9 steps already take hours; more is a mistyped step size."""
+
+
+class StepLimitError(DefinitionError):
+    """An interval that would need more than :data:`MAX_STEPS` steps (refused up front)."""
+
+
 def steps_in(span: float, step: float, label: str) -> int:
-    """The integer ``n`` with ``span == n * step``; raise :class:`DefinitionError` otherwise."""
-    n = round(span / step)
+    """The integer ``n`` with ``span == n * step``; raise :class:`DefinitionError` otherwise
+    (:class:`StepLimitError` above :data:`MAX_STEPS`)."""
+    ratio = span / step if step > 0 else math.inf
+    if not math.isfinite(ratio) or ratio > MAX_STEPS:
+        raise StepLimitError(
+            f"{label}: {span!r} s in steps of {step!r} s is {ratio:.3g} steps, more than the limit of "
+            f"{MAX_STEPS:.0e}; use a larger step")
+    n = round(ratio)
     if n < 1 or abs(n * step - span) > GRID_TOLERANCE * max(abs(span), step):
         raise DefinitionError(f"{label}: {span!r} s is not a positive integer multiple of {step!r} s")
     return n

@@ -1,7 +1,10 @@
 """Layer 3: FMI plumbing on FMPy.
 
-One small interface, :class:`FmuInstance`, hides whether an FMU is an FMI 2.0
-(``fmpy.fmi2.FMU2Slave``) or FMI 3.0 (``fmpy.fmi3.FMU3Slave``) co-simulation FMU.
+One class, :class:`FmuInstance`, drives FMI 2.0 (``fmpy.fmi2.FMU2Slave``) and FMI 3.0
+(``fmpy.fmi3.FMU3Slave``) co-simulation FMUs. What differs between variable types and
+FMI versions is data, not code: :data:`FMI2_TYPES` and :data:`FMI3_TYPES` give for each
+type the FMI get/set functions, the ctypes element type and the numpy dtype; the same
+closures read, write and record every type in both versions.
 
 Status policy (the single choke point is :meth:`FmuInstance._fail`):
 
@@ -13,19 +16,42 @@ Status policy (the single choke point is :meth:`FmuInstance._fail`):
 
 The hot-path calls (:meth:`FmuInstance.write_inputs`, :meth:`FmuInstance.read_outputs`,
 :meth:`FmuInstance.do_step`) use FMPy's low-level ``fmi2GetReal(c, vr, nvr, value)``
-style functions on ctypes arrays and numpy buffers prepared once by
-:meth:`FmuInstance.configure_io`; they allocate nothing per call.
+style functions on buffers prepared once by :meth:`FmuInstance.configure_io`: one call
+per FMI type in use (a Real-only FMU makes exactly one get and one set call), no
+allocation per call for numeric types.
 """
 
 from __future__ import annotations
 
+import enum
 import logging
+import math
 import shutil
 import tempfile
 import zipfile
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
-from ctypes import POINTER, byref, c_bool, c_double, c_uint
+from ctypes import (
+    POINTER,
+    byref,
+    c_bool,
+    c_char_p,
+    c_double,
+    c_float,
+    c_int,
+    c_int8,
+    c_int16,
+    c_int32,
+    c_int64,
+    c_size_t,
+    c_uint,
+    c_uint8,
+    c_uint16,
+    c_uint32,
+    c_uint64,
+    cast,
+    string_at,
+)
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
@@ -46,10 +72,144 @@ _STATUS_NAMES = ("ok", "warning", "discard", "error", "fatal", "pending")
 _PY_LEVEL = {OK: logging.DEBUG, WARNING: logging.WARNING, DISCARD: logging.WARNING}
 
 REAL_TYPES = frozenset({"Real", "Float64"})
-"""Variable types exchanged by :meth:`FmuInstance.write_inputs`/``read_outputs``."""
+"""The 64-bit floating-point types (FMI 2.0 ``Real``, FMI 3.0 ``Float64``)."""
 
 DEFAULT_LOG_CAPACITY = 200
 """Number of FMU log messages kept per component."""
+
+
+# --------------------------------------------------------------------------- the type table
+
+
+class Kind(enum.Enum):
+    """What a value is, independent of its width."""
+
+    FLOAT = "float"
+    INTEGER = "integer"
+    BOOLEAN = "boolean"
+    STRING = "string"
+    BINARY = "binary"
+
+
+@dataclass(frozen=True)
+class FmiType:
+    """One FMI variable type: everything get, set and record need to know.
+
+    ``value_type`` is the name shared across versions (FMI 2.0 ``Real`` is ``Float64``,
+    ``Integer`` is ``Int32``): connections between equal value types need no conversion.
+    ``ctype`` is the element of the array passed to ``get``/``set``; ``dtype`` the numpy
+    dtype of recorded values (``object`` for String and Binary). ``bits``/``signed``
+    describe integers (enumerations are integers of their FMI width).
+    """
+
+    name: str
+    value_type: str
+    get: str
+    set: str
+    ctype: Any
+    dtype: np.dtype
+    kind: Kind
+    bits: int = 0
+    signed: bool = True
+
+    @property
+    def numeric(self) -> bool:
+        """Numbers and booleans (exchanged through numpy buffers of :attr:`buffer_dtype`)."""
+        return self.kind not in (Kind.STRING, Kind.BINARY)
+
+    @property
+    def buffer_dtype(self) -> np.dtype | None:
+        """numpy dtype of the exchange buffer (memory layout of ``ctype``); None for String/Binary."""
+        return np.dtype(self.ctype) if self.numeric else None
+
+    @property
+    def store(self) -> str:
+        """Key of the value store this type is exchanged through (equal ctypes share one)."""
+        return self.buffer_dtype.str if self.numeric else self.kind.value
+
+    @property
+    def range(self) -> tuple[int, int] | None:
+        """Smallest and largest integer value (integers and enumerations), else None."""
+        if self.kind is not Kind.INTEGER:
+            return None
+        if self.signed:
+            return -(2 ** (self.bits - 1)), 2 ** (self.bits - 1) - 1
+        return 0, 2 ** self.bits - 1
+
+
+def _t(name: str, value_type: str, fmi: str, suffix: str, ctype: Any, dtype: Any, kind: Kind,
+       bits: int = 0, signed: bool = True) -> FmiType:
+    return FmiType(name, value_type, f"{fmi}Get{suffix}", f"{fmi}Set{suffix}", ctype, np.dtype(dtype), kind,
+                   bits, signed)
+
+
+FMI2_TYPES: Mapping[str, FmiType] = MappingProxyType({
+    "Real": _t("Real", "Float64", "fmi2", "Real", c_double, np.float64, Kind.FLOAT, 64),
+    "Integer": _t("Integer", "Int32", "fmi2", "Integer", c_int, np.int32, Kind.INTEGER, 32),
+    "Enumeration": _t("Enumeration", "Enumeration", "fmi2", "Integer", c_int, np.int32, Kind.INTEGER, 32),
+    "Boolean": _t("Boolean", "Boolean", "fmi2", "Boolean", c_int, np.bool_, Kind.BOOLEAN),
+    "String": _t("String", "String", "fmi2", "String", c_char_p, object, Kind.STRING),
+})
+"""FMI 2.0 types (``fmi2Boolean`` is a C int: its buffer is int32, its results bool)."""
+
+FMI3_TYPES: Mapping[str, FmiType] = MappingProxyType({
+    "Float32": _t("Float32", "Float32", "fmi3", "Float32", c_float, np.float32, Kind.FLOAT, 32),
+    "Float64": _t("Float64", "Float64", "fmi3", "Float64", c_double, np.float64, Kind.FLOAT, 64),
+    "Int8": _t("Int8", "Int8", "fmi3", "Int8", c_int8, np.int8, Kind.INTEGER, 8),
+    "UInt8": _t("UInt8", "UInt8", "fmi3", "UInt8", c_uint8, np.uint8, Kind.INTEGER, 8, False),
+    "Int16": _t("Int16", "Int16", "fmi3", "Int16", c_int16, np.int16, Kind.INTEGER, 16),
+    "UInt16": _t("UInt16", "UInt16", "fmi3", "UInt16", c_uint16, np.uint16, Kind.INTEGER, 16, False),
+    "Int32": _t("Int32", "Int32", "fmi3", "Int32", c_int32, np.int32, Kind.INTEGER, 32),
+    "UInt32": _t("UInt32", "UInt32", "fmi3", "UInt32", c_uint32, np.uint32, Kind.INTEGER, 32, False),
+    "Int64": _t("Int64", "Int64", "fmi3", "Int64", c_int64, np.int64, Kind.INTEGER, 64),
+    "UInt64": _t("UInt64", "UInt64", "fmi3", "UInt64", c_uint64, np.uint64, Kind.INTEGER, 64, False),
+    "Enumeration": _t("Enumeration", "Enumeration", "fmi3", "Int64", c_int64, np.int64, Kind.INTEGER, 64),
+    "Boolean": _t("Boolean", "Boolean", "fmi3", "Boolean", c_bool, np.bool_, Kind.BOOLEAN),
+    "String": _t("String", "String", "fmi3", "String", c_char_p, object, Kind.STRING),
+    "Binary": _t("Binary", "Binary", "fmi3", "Binary", POINTER(c_uint8), object, Kind.BINARY),
+})
+"""FMI 3.0 types (enumerations are exchanged as Int64). Clock has no entry: refused."""
+
+UNSUPPORTED_TYPES = frozenset({"Clock"})
+"""Types the master refuses wherever they are used (connections, parameters, observers)."""
+
+
+def fmi_types(fmi_version: int) -> Mapping[str, FmiType]:
+    """The type table of FMI ``fmi_version`` (2 or 3)."""
+    return FMI2_TYPES if fmi_version == 2 else FMI3_TYPES
+
+
+def _integer_fits(source: FmiType, target: FmiType) -> bool:
+    lo, hi = source.range  # type: ignore[misc]
+    tlo, thi = target.range  # type: ignore[misc]
+    return tlo <= lo and hi <= thi
+
+
+def lossless(source: FmiType, target: FmiType) -> bool:
+    """Whether every value of ``source`` is exactly representable in ``target``.
+
+    Equal value types; Float32 -> Float64; integers (and enumerations, as integers of their
+    width) into wider integer ranges; integers of up to 24 bits into Float32 and up to 53
+    bits into Float64 (exact in the mantissa, so Int8/16 and their unsigned kin -> Float32,
+    up to Int32/UInt32 -> Float64); Boolean -> any integer or float (false = 0, true = 1).
+    String and Binary convert to nothing else.
+    """
+    if source.value_type == target.value_type:
+        return True
+    if source.kind in (Kind.STRING, Kind.BINARY) or target.kind in (Kind.STRING, Kind.BINARY):
+        return False
+    if target.kind is Kind.BOOLEAN:
+        return False
+    if source.kind is Kind.BOOLEAN:
+        return True
+    if source.kind is Kind.FLOAT:
+        return target.kind is Kind.FLOAT and target.bits >= source.bits
+    if target.kind is Kind.FLOAT:
+        mantissa = 24 if target.bits == 32 else 53
+        return source.bits - (1 if source.signed else 0) <= mantissa
+    if target.value_type == "Enumeration":
+        return False  # an integer is not an item
+    return _integer_fits(source, target)
 
 
 # --------------------------------------------------------------------------- description
@@ -57,7 +217,13 @@ DEFAULT_LOG_CAPACITY = 200
 
 @dataclass(frozen=True)
 class VariableInfo:
-    """What the master needs to know about one model variable."""
+    """What the master needs to know about one model variable.
+
+    ``fmi_type`` is None for types the master refuses (Clock). ``dimensions`` is empty
+    for scalars; each entry of an FMI 3.0 array is a fixed size or the name of the
+    structural parameter that sets it (see :meth:`FmuDescription.shape`). ``items`` maps
+    an enumeration's item names to their values.
+    """
 
     name: str
     value_reference: int
@@ -66,11 +232,20 @@ class VariableInfo:
     variability: str
     unit: str | None
     start: str | None
+    fmi_type: FmiType | None = None
+    dimensions: tuple[int | str, ...] = ()
+    declared_type: str | None = None
+    items: Mapping[str, int] = field(default_factory=lambda: MappingProxyType({}))
 
     @property
     def is_real(self) -> bool:
         """True for ``Real`` (FMI 2) and ``Float64`` (FMI 3) variables."""
         return self.type in REAL_TYPES
+
+    @property
+    def is_array(self) -> bool:
+        """True for FMI 3.0 array variables (with ``<Dimension>`` elements)."""
+        return bool(self.dimensions)
 
 
 @dataclass(frozen=True)
@@ -106,6 +281,27 @@ class FmuDescription:
         deps = self.output_dependencies.get(output)
         return True if deps is None else input_ in deps
 
+    def shape(self, name: str, parameters: Mapping[str, Any] | None = None) -> tuple[int, ...]:
+        """Shape of variable ``name`` (``()`` for scalars). A dimension set by a structural
+        parameter takes the value given in ``parameters``, else the parameter's start."""
+        var = self.variables[name]
+        given = parameters or {}
+        shape = []
+        for dim in var.dimensions:
+            if isinstance(dim, int):
+                shape.append(dim)
+                continue
+            value = given.get(dim)
+            if value is None:
+                start = self.variables[dim].start
+                value = int(start) if start is not None else 0
+            shape.append(int(value))
+        return tuple(shape)
+
+    def size(self, name: str, parameters: Mapping[str, Any] | None = None) -> int:
+        """Number of values of variable ``name`` (1 for scalars)."""
+        return math.prod(self.shape(name, parameters))
+
 
 def describe_fmu(path: str | Path) -> FmuDescription:
     """Read an FMU's model description; every unusable file raises :class:`FmuLoadError`."""
@@ -121,7 +317,9 @@ def describe_fmu(path: str | Path) -> FmuDescription:
         raise FmuLoadError(
             fmu_path, "the FMU has no CoSimulation interface (model exchange only?)"
         )
-    variables = {v.name: _variable_info(v) for v in md.modelVariables}
+    by_vr = {v.valueReference: v.name for v in md.modelVariables}
+    table = fmi_types(md.fmiMajorVersion)
+    variables = {v.name: _variable_info(v, table, by_vr) for v in md.modelVariables}
     return FmuDescription(
         path=fmu_path.resolve(),
         fmi_version=md.fmiMajorVersion,
@@ -147,10 +345,20 @@ def _read_model_description(fmu_path: Path) -> ModelDescription:
         raise FmuLoadError(fmu_path, f"unreadable model description: {exc}") from exc
 
 
-def _variable_info(v: Any) -> VariableInfo:
+def _variable_info(v: Any, table: Mapping[str, FmiType], by_vr: Mapping[int, str]) -> VariableInfo:
     unit = v.unit
-    if unit is None and v.declaredType is not None:
-        unit = v.declaredType.unit
+    declared = v.declaredType
+    if unit is None and declared is not None:
+        unit = declared.unit
+    dims: list[int | str] = []
+    for d in getattr(v, "dimensions", None) or ():
+        if d.start is not None:
+            dims.append(int(d.start))
+        else:
+            dims.append(by_vr[d.valueReference])
+    items: dict[str, int] = {}
+    if v.type == "Enumeration" and declared is not None:
+        items = {item.name: int(item.value) for item in declared.items}
     return VariableInfo(
         name=v.name,
         value_reference=int(v.valueReference),
@@ -159,6 +367,10 @@ def _variable_info(v: Any) -> VariableInfo:
         variability=v.variability,
         unit=unit,
         start=v.start,
+        fmi_type=table.get(v.type),
+        dimensions=tuple(dims),
+        declared_type=declared.name if declared is not None else None,
+        items=MappingProxyType(items),
     )
 
 
@@ -265,8 +477,34 @@ def _decode(raw: bytes | None) -> str:
 # --------------------------------------------------------------------------- instances
 
 
+class Channel:
+    """One get or set call: value references of one FMI type and where their values live.
+
+    ``values`` is a contiguous numpy array of the type's :attr:`FmiType.buffer_dtype`
+    (numeric types; usually a view of a master-owned store) or, for String and Binary, a
+    Python list whose items ``offset .. offset + n_values`` hold ``str`` / ``bytes``.
+    ``n_values`` counts array elements (FMI 3.0 ``nValues``).
+    """
+
+    def __init__(self, fmi_type: FmiType, refs: Sequence[int], values: Any, n_values: int | None = None,
+                 offset: int = 0) -> None:
+        self.type = fmi_type
+        self.refs = (c_uint * len(refs))(*refs)
+        self.n_refs = len(refs)
+        self.n_values = len(refs) if n_values is None else n_values
+        self.values = values
+        self.offset = offset
+        if fmi_type.numeric:
+            if (not isinstance(values, np.ndarray) or values.dtype != fmi_type.buffer_dtype
+                    or not values.flags.c_contiguous or values.size != self.n_values):
+                raise ValueError(f"{fmi_type.name} channel needs a contiguous {fmi_type.buffer_dtype} array "
+                                 f"of {self.n_values} values")
+        elif len(values) < offset + self.n_values:
+            raise ValueError(f"{fmi_type.name} channel needs a list of at least {offset + self.n_values} items")
+
+
 class FmuInstance:
-    """One instantiated co-simulation FMU (base class; use :func:`open_fmu`).
+    """One instantiated FMI 2.0 or 3.0 co-simulation FMU (use :func:`open_fmu`).
 
     The FMU is extracted to a private temporary directory that :meth:`close`
     removes; :meth:`close` is idempotent and also frees the FMI instance.
@@ -275,6 +513,8 @@ class FmuInstance:
     def __init__(self, description: FmuDescription, name: str, log_capacity: int) -> None:
         self.description = description
         self.name = name
+        self.fmi3 = description.fmi_version == 3
+        self.types = fmi_types(description.fmi_version)
         self.log = LogBuffer(name, log_capacity)
         self.time: float | None = None  # last communication point seen
         self.unzip_dir = Path(tempfile.mkdtemp(prefix=f"ehss_{name}_"))
@@ -283,6 +523,7 @@ class FmuInstance:
         self._closed = False
         self._failed = False
         self._fatal = False
+        self.structural_values: Mapping[str, Any] = {}
         try:
             fmpy.extract(str(description.path), unzipdir=str(self.unzip_dir))
             self._fmu = self._load()
@@ -292,23 +533,64 @@ class FmuInstance:
         except Exception as exc:  # FMPy raises bare Exception for missing binaries
             self.close()
             raise FmuLoadError(description.path, f"cannot load binary: {exc}") from exc
-        self._in_vr = (c_uint * 0)()
-        self._out_vr = (c_uint * 0)()
-        self._n_in = self._n_out = 0
-        self._in_ptr = self._out_ptr = None
-        self._in_values = self._out_values = np.zeros(0)
 
-    # -- subclass hooks
+    def _fn(self, suffix: str) -> str:
+        return f"fmi{3 if self.fmi3 else 2}{suffix}"
+
     def _load(self) -> Any:
-        raise NotImplementedError
+        if self.fmi3:
+            from fmpy.fmi3 import FMU3Slave as slave
+        else:
+            from fmpy.fmi2 import FMU2Slave as slave
+        return slave(
+            guid=self.description.guid,
+            unzipDirectory=str(self.unzip_dir),
+            modelIdentifier=self.description.model_identifier,
+            instanceName=self.name,
+        )
 
     def instantiate(self) -> None:
         """Create the FMI instance with a logger that fills :attr:`log`."""
-        raise NotImplementedError
+        try:
+            if self.fmi3:
+                log = self.log
 
-    def enter_initialization(self, start: float, stop: float, tolerance: float | None) -> None:
-        """Set up the experiment (FMI 2) and enter initialization mode. Times in s."""
-        raise NotImplementedError
+                def logger(_env: object, status: int, category: bytes, message: bytes) -> None:
+                    log.append(status, category, message)
+
+                self._fmu.instantiate(loggingOn=True, logMessage=logger)
+            else:
+                self._fmu.instantiate(callbacks=self._fmi2_callbacks(), loggingOn=True)
+        except Exception as exc:  # FMPy raises bare Exception on a NULL instance
+            function = self._fn("InstantiateCoSimulation" if self.fmi3 else "Instantiate")
+            raise FmuCallError(self.name, function, FATAL, None, self.log.last(), str(exc)) from exc
+        self._instantiated = True
+        self._c = self._fmu.component
+        self._step = getattr(self._fmu, self._fn("DoStep"))
+        if self.fmi3:
+            self._event, self._terminate_flag, self._early = c_bool(), c_bool(), c_bool()
+            self._last_time = c_double()
+            self._step_refs = (byref(self._event), byref(self._terminate_flag), byref(self._early),
+                               byref(self._last_time))
+
+    def _fmi2_callbacks(self) -> Any:
+        from fmpy import calloc, free
+        from fmpy.fmi2 import (
+            fmi2CallbackAllocateMemoryTYPE,
+            fmi2CallbackFreeMemoryTYPE,
+            fmi2CallbackFunctions,
+            fmi2CallbackLoggerTYPE,
+        )
+
+        self._log_key = _ROUTER.register(self.log)
+        callbacks = fmi2CallbackFunctions()
+        callbacks.logger = fmi2CallbackLoggerTYPE(_ROUTER)
+        callbacks.componentEnvironment = self._log_key
+        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        _add_logger_proxy(callbacks)
+        self._callbacks = callbacks  # keep the C callbacks alive
+        return callbacks
 
     # -- status policy: the single choke point
     def _fail(self, function: str, status: int, time: float | None) -> Exception:
@@ -340,84 +622,237 @@ class FmuInstance:
             self._warned(function, time)
         return result
 
-    # -- exchange buffers
-    def configure_io(
-        self,
-        inputs: Sequence[int],
-        input_values: np.ndarray,
-        outputs: Sequence[int],
-        output_values: np.ndarray,
-    ) -> None:
-        """Bind the value references and float64 buffers used by the hot path.
+    # -- life cycle
+    def enter_initialization(self, start: float, stop: float, tolerance: float | None) -> None:
+        """Set up the experiment (FMI 2) and enter initialization mode. Times in s."""
+        self.time = start
+        if self.fmi3:
+            self._call("fmi3EnterInitializationMode", self._c, c_bool(tolerance is not None), tolerance or 0.0,
+                       start, c_bool(True), stop, time=start)
+        else:
+            self._call("fmi2SetupExperiment", self._c, tolerance is not None, tolerance or 0.0, start, True, stop,
+                       time=start)
+            self._call("fmi2EnterInitializationMode", self._c, time=start)
 
-        ``input_values``/``output_values`` are (views of) contiguous float64 arrays
-        owned by the caller; :meth:`write_inputs` sends ``input_values`` and
-        :meth:`read_outputs` fills ``output_values`` in place.
-        """
-        for arr, vrs in ((input_values, inputs), (output_values, outputs)):
-            if arr.dtype != np.float64 or not arr.flags.c_contiguous or arr.size != len(vrs):
-                raise ValueError("buffers must be contiguous float64 arrays matching the vrs")
-        self._in_vr = (c_uint * len(inputs))(*inputs)
-        self._out_vr = (c_uint * len(outputs))(*outputs)
-        self._n_in, self._n_out = len(inputs), len(outputs)
-        self._in_values, self._out_values = input_values, output_values
-        self._in_ptr = input_values.ctypes.data_as(POINTER(c_double))
-        self._out_ptr = output_values.ctypes.data_as(POINTER(c_double))
-        self.write_inputs = self._transfer(self._set_name, self._set_real, self._in_vr, self._n_in, self._in_ptr)
-        self.read_outputs = self._transfer(self._get_name, self._get_real, self._out_vr, self._n_out, self._out_ptr)
+    def exit_initialization(self) -> None:
+        """Leave initialization mode."""
+        self._call(self._fn("ExitInitializationMode"), self._c, time=self.time)
+
+    def configure(self, structural: Mapping[str, Any]) -> None:
+        """FMI 3.0: set structural parameters in configuration mode (before initialization)."""
+        if not structural:
+            return
+        if not self.fmi3:
+            raise TypeError(f"{self.name}: structural parameters are FMI 3.0 only")
+        self.structural_values = dict(structural)
+        self._call("fmi3EnterConfigurationMode", self._c, time=self.time)
+        for name, value in structural.items():
+            self.set_value(name, value)
+        self._call("fmi3ExitConfigurationMode", self._c, time=self.time)
+
+    # -- exchange (hot path)
+    def configure_io(self, inputs: Sequence[Channel], outputs: Sequence[Channel]) -> None:
+        """Bind the channels used by the hot path: :meth:`write_inputs` makes one set call
+        per input channel, :meth:`read_outputs` one get call per output channel."""
+        self.write_inputs = self._sequence([self._transfer(ch, write=True) for ch in inputs])
+        self.read_outputs = self._sequence([self._transfer(ch, write=False) for ch in outputs])
+
+    @staticmethod
+    def _sequence(calls: list[Callable[[float], None]]) -> Callable[[float], None]:
+        if len(calls) == 1:
+            return calls[0]
+        if not calls:
+            return lambda time: None
+        calls_ = tuple(calls)
+
+        def each(time: float) -> None:
+            for call in calls_:
+                call(time)
+
+        return each
 
     def write_inputs(self, time: float) -> None:  # replaced per instance by configure_io
-        """Send the configured input buffer to the FMU (one set call; ``time`` in s)."""
+        """Send the configured input values to the FMU (one set call per type; ``time`` in s)."""
         raise RuntimeError("configure_io() first")
 
     def read_outputs(self, time: float) -> None:  # replaced per instance by configure_io
-        """Fill the configured output buffer from the FMU (one get call; ``time`` in s)."""
+        """Fill the configured output values from the FMU (one get call per type; ``time`` in s)."""
         raise RuntimeError("configure_io() first")
 
-    def _transfer(self, name: str, function: Any, vr: Any, n: int, ptr: Any) -> Callable[[float], None]:
-        """Closure doing one preallocated get/set call (all lookups bound once)."""
-        raise NotImplementedError
+    def _transfer(self, channel: Channel, write: bool) -> Callable[[float], None]:
+        """Closure doing one get/set call of ``channel`` (all lookups bound once)."""
+        t = channel.type
+        name = t.set if write else t.get
+        function = getattr(self._fmu, name)
+        c, fail, warned = self._c, self._fail, self._warned
+        vr, nvr, n = channel.refs, channel.n_refs, channel.n_values
+        if t.numeric:
+            ptr = channel.values.ctypes.data_as(POINTER(t.ctype))
+            args = (c, vr, nvr, ptr, n) if self.fmi3 else (c, vr, nvr, ptr)
+
+            def transfer(time: float) -> None:
+                try:
+                    status = function(*args)
+                except FMICallException as exc:
+                    raise fail(name, exc.status, time) from None
+                if status:
+                    warned(name, time)
+
+            return transfer
+        return self._object_transfer(channel, name, function, write)
+
+    def _object_transfer(self, channel: Channel, name: str, function: Any, write: bool) -> Callable[[float], None]:
+        """String and Binary: copied between the FMU's buffers and Python ``str``/``bytes``."""
+        c, fail, warned = self._c, self._fail, self._warned
+        vr, nvr, n = channel.refs, channel.n_refs, channel.n_values
+        store, first = channel.values, channel.offset
+        binary = channel.type.kind is Kind.BINARY
+        raw = (channel.type.ctype * n)()
+        sizes = (c_size_t * n)()
+        if binary:
+            args = (c, vr, nvr, sizes, raw, n)
+        else:
+            args = (c, vr, nvr, raw, n) if self.fmi3 else (c, vr, nvr, raw)
+        keep: list[Any] = [None] * n
+
+        def call(time: float) -> None:
+            try:
+                status = function(*args)
+            except FMICallException as exc:
+                raise fail(name, exc.status, time) from None
+            if status:
+                warned(name, time)
+
+        if write:
+            def put(time: float) -> None:
+                for j in range(n):
+                    value = store[first + j]
+                    if binary:
+                        data = bytes(value)
+                        buf = (c_uint8 * max(1, len(data))).from_buffer_copy(data or b"\0")
+                        keep[j] = buf
+                        raw[j] = cast(buf, POINTER(c_uint8))
+                        sizes[j] = len(data)
+                    else:
+                        raw[j] = str(value).encode("utf-8")
+                call(time)
+
+            return put
+
+        def get(time: float) -> None:
+            call(time)
+            for j in range(n):
+                if binary:
+                    store[first + j] = string_at(raw[j], sizes[j]) if sizes[j] else b""
+                else:
+                    text = raw[j]
+                    store[first + j] = text.decode("utf-8", errors="replace") if text is not None else ""
+
+        return get
 
     def stepper(self, step: float) -> Callable[[float], None]:
         """Closure ``f(t)`` doing ``doStep(t, step)`` with the status policy (s)."""
-        raise NotImplementedError
+        c, fail, warned, do_step, me = self._c, self._fail, self._warned, self._step, self
+        if not self.fmi3:
+            def advance2(time: float) -> None:
+                me.time = time
+                try:
+                    status = do_step(c, time, step, 1)
+                except FMICallException as exc:
+                    raise fail("fmi2DoStep", exc.status, time) from None
+                if status:
+                    warned("fmi2DoStep", time)
+
+            return advance2
+        e, term, early, last = self._step_refs
+        flag, name = self._terminate_flag, self.name
+
+        def advance3(time: float) -> None:
+            me.time = time
+            try:
+                status = do_step(c, time, step, True, e, term, early, last)
+            except FMICallException as exc:
+                raise fail("fmi3DoStep", exc.status, time) from None
+            if status:
+                warned("fmi3DoStep", time)
+            if flag.value:
+                raise TerminationRequested(name, time)
+
+        return advance3
 
     def do_step(self, time: float, step: float) -> None:
         """Advance from communication point ``time`` by ``step`` (both in s)."""
         self.stepper(step)(time)
 
-    # -- scalar access (initialization only; allocates)
-    def set_value(self, name: str, value: float | int | bool) -> None:
-        """Set one variable by name (parameters, start values)."""
-        raise NotImplementedError
+    # -- access by name (initialization, tests; allocates)
+    def _channel(self, name: str, values: Sequence[Any] | None = None) -> Channel:
+        info = self.description.variables[name]
+        if info.fmi_type is None:
+            raise TypeError(f"{self.name}.{name}: {info.type} variables are not supported")
+        t = info.fmi_type
+        n = self._size(name)
+        if t.numeric:
+            buf = np.zeros(n, dtype=t.buffer_dtype)
+            if values is not None:
+                buf[:] = values
+            return Channel(t, [info.value_reference], buf, n)
+        return Channel(t, [info.value_reference], list(values) if values is not None else [None] * n, n)
+
+    def _size(self, name: str) -> int:
+        return self.description.size(name, self.structural_values)
+
+    def set_value(self, name: str, value: Any) -> None:
+        """Set one variable by name (parameters, start values): a scalar, or a flat
+        sequence for an array. Numbers must already be exact for integer types."""
+        info = self.description.variables[name]
+        t = info.fmi_type
+        if t is None:
+            raise TypeError(f"{self.name}.{name}: cannot set a {info.type} variable")
+        values = list(value) if isinstance(value, (list, tuple, np.ndarray)) else [value]
+        convert = {Kind.FLOAT: float, Kind.INTEGER: int, Kind.BOOLEAN: bool, Kind.STRING: str,
+                   Kind.BINARY: bytes}[t.kind]
+        channel = self._channel(name, [convert(v) for v in values])
+        self._transfer(channel, write=True)(self.time)  # type: ignore[arg-type]
+
+    def get_value(self, name: str) -> Any:
+        """Read one variable by name: a Python scalar, or a list for an array."""
+        channel = self._channel(name)
+        self._transfer(channel, write=False)(self.time)  # type: ignore[arg-type]
+        values = channel.values.tolist() if isinstance(channel.values, np.ndarray) else channel.values
+        if channel.type.kind is Kind.BOOLEAN:
+            values = [bool(v) for v in values]
+        return values if self.description.variables[name].is_array else values[0]
 
     def get_real(self, name: str) -> float:
         """Read one Real/Float64 variable by name."""
-        raise NotImplementedError
+        return float(self.get_value(name))
 
     def _vr(self, name: str) -> int:
         return self.description.variables[name].value_reference
 
-    # -- life cycle
-    def exit_initialization(self) -> None:
-        """Leave initialization mode."""
-        raise NotImplementedError
-
+    # -- FMU state
     def get_state(self) -> Any:
         """Snapshot the FMU state (requires canGetAndSetFMUstate)."""
-        raise NotImplementedError
+        if self.fmi3:
+            from fmpy.fmi3 import fmi3FMUState as state_type
+        else:
+            from fmpy.fmi2 import fmi2FMUstate as state_type
+        state = state_type()
+        self._call(self._fn("GetFMUState" if self.fmi3 else "GetFMUstate"), self._c, byref(state), time=self.time)
+        return state
 
     def set_state(self, state: Any) -> None:
         """Restore a snapshot taken with :meth:`get_state`."""
-        raise NotImplementedError
+        self._call(self._fn("SetFMUState" if self.fmi3 else "SetFMUstate"), self._c, state, time=self.time)
 
     def free_state(self, state: Any) -> None:
         """Release a snapshot taken with :meth:`get_state`."""
-        raise NotImplementedError
+        self._call(self._fn("FreeFMUState" if self.fmi3 else "FreeFMUstate"), self._c, byref(state), time=self.time)
 
     def terminate(self) -> None:
         """Terminate the simulation run of this instance."""
-        raise NotImplementedError
+        if self._instantiated and not self._failed:
+            self._call(self._fn("Terminate"), self._c, time=self.time)
 
     @property
     def closed(self) -> bool:
@@ -450,240 +885,6 @@ class FmuInstance:
         self.close()
 
 
-class Fmi2Instance(FmuInstance):
-    """FMI 2.0 co-simulation instance on ``fmpy.fmi2.FMU2Slave``."""
-
-    def _load(self) -> Any:
-        from fmpy.fmi2 import FMU2Slave
-
-        return FMU2Slave(
-            guid=self.description.guid,
-            unzipDirectory=str(self.unzip_dir),
-            modelIdentifier=self.description.model_identifier,
-            instanceName=self.name,
-        )
-
-    def instantiate(self) -> None:
-        from fmpy import calloc, free
-        from fmpy.fmi2 import (
-            fmi2CallbackAllocateMemoryTYPE,
-            fmi2CallbackFreeMemoryTYPE,
-            fmi2CallbackFunctions,
-            fmi2CallbackLoggerTYPE,
-        )
-
-        self._log_key = _ROUTER.register(self.log)
-        callbacks = fmi2CallbackFunctions()
-        callbacks.logger = fmi2CallbackLoggerTYPE(_ROUTER)
-        callbacks.componentEnvironment = self._log_key
-        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        _add_logger_proxy(callbacks)
-        self._callbacks = callbacks  # keep the C callbacks alive
-        try:
-            self._fmu.instantiate(callbacks=callbacks, loggingOn=True)
-        except Exception as exc:  # FMPy raises bare Exception on a NULL instance
-            raise FmuCallError(self.name, "fmi2Instantiate", FATAL, None, self.log.last(), str(exc)) from exc
-        self._instantiated = True
-        fmu = self._fmu
-        self._c = fmu.component
-        self._set_real, self._get_real, self._step = fmu.fmi2SetReal, fmu.fmi2GetReal, fmu.fmi2DoStep
-
-    def enter_initialization(self, start: float, stop: float, tolerance: float | None) -> None:
-        self.time = start
-        defined = tolerance is not None
-        self._call("fmi2SetupExperiment", self._c, defined, tolerance or 0.0, start, True, stop, time=start)
-        self._call("fmi2EnterInitializationMode", self._c, time=start)
-
-    def exit_initialization(self) -> None:
-        self._call("fmi2ExitInitializationMode", self._c, time=self.time)
-
-    _set_name, _get_name = "fmi2SetReal", "fmi2GetReal"
-
-    def _transfer(self, name: str, function: Any, vr: Any, n: int, ptr: Any) -> Callable[[float], None]:
-        c, fail, warned = self._c, self._fail, self._warned
-
-        def transfer(time: float) -> None:
-            try:
-                status = function(c, vr, n, ptr)
-            except FMICallException as exc:
-                raise fail(name, exc.status, time) from None
-            if status:
-                warned(name, time)
-
-        return transfer
-
-    def stepper(self, step: float) -> Callable[[float], None]:
-        c, fail, warned, do_step, me = self._c, self._fail, self._warned, self._step, self
-
-        def advance(time: float) -> None:
-            me.time = time
-            try:
-                status = do_step(c, time, step, 1)
-            except FMICallException as exc:
-                raise fail("fmi2DoStep", exc.status, time) from None
-            if status:
-                warned("fmi2DoStep", time)
-
-        return advance
-
-    def set_value(self, name: str, value: float | int | bool) -> None:
-        from fmpy.fmi2 import fmi2Boolean, fmi2Integer, fmi2Real
-
-        info = self.description.variables[name]
-        vr = (c_uint * 1)(info.value_reference)
-        if info.type == "Real":
-            self._call("fmi2SetReal", self._c, vr, 1, (fmi2Real * 1)(float(value)), time=self.time)
-        elif info.type in ("Integer", "Enumeration"):
-            self._call("fmi2SetInteger", self._c, vr, 1, (fmi2Integer * 1)(int(value)), time=self.time)
-        elif info.type == "Boolean":
-            self._call("fmi2SetBoolean", self._c, vr, 1, (fmi2Boolean * 1)(bool(value)), time=self.time)
-        else:
-            raise TypeError(f"{self.name}.{name}: cannot set a {info.type} variable")
-
-    def get_real(self, name: str) -> float:
-        vr = (c_uint * 1)(self._vr(name))
-        out = (c_double * 1)()
-        self._call("fmi2GetReal", self._c, vr, 1, out, time=self.time)
-        return float(out[0])
-
-    def get_state(self) -> Any:
-        from fmpy.fmi2 import fmi2FMUstate
-
-        state = fmi2FMUstate()
-        self._call("fmi2GetFMUstate", self._c, byref(state), time=self.time)
-        return state
-
-    def set_state(self, state: Any) -> None:
-        self._call("fmi2SetFMUstate", self._c, state, time=self.time)
-
-    def free_state(self, state: Any) -> None:
-        self._call("fmi2FreeFMUstate", self._c, byref(state), time=self.time)
-
-    def terminate(self) -> None:
-        if self._instantiated and not self._failed:
-            self._call("fmi2Terminate", self._c, time=self.time)
-
-
-class Fmi3Instance(FmuInstance):
-    """FMI 3.0 co-simulation instance on ``fmpy.fmi3.FMU3Slave``."""
-
-    def _load(self) -> Any:
-        from fmpy.fmi3 import FMU3Slave
-
-        return FMU3Slave(
-            guid=self.description.guid,
-            unzipDirectory=str(self.unzip_dir),
-            modelIdentifier=self.description.model_identifier,
-            instanceName=self.name,
-        )
-
-    def instantiate(self) -> None:
-        log = self.log
-
-        def logger(_env: object, status: int, category: bytes, message: bytes) -> None:
-            log.append(status, category, message)
-
-        try:
-            self._fmu.instantiate(loggingOn=True, logMessage=logger)
-        except Exception as exc:  # FMPy raises bare Exception on a NULL instance
-            raise FmuCallError(self.name, "fmi3InstantiateCoSimulation", FATAL, None, self.log.last(), str(exc)) from exc
-        self._instantiated = True
-        fmu = self._fmu
-        self._c = fmu.component
-        self._set_real, self._get_real, self._step = fmu.fmi3SetFloat64, fmu.fmi3GetFloat64, fmu.fmi3DoStep
-        self._event, self._terminate_flag, self._early = c_bool(), c_bool(), c_bool()
-        self._last_time = c_double()
-        self._step_refs = (
-            byref(self._event),
-            byref(self._terminate_flag),
-            byref(self._early),
-            byref(self._last_time),
-        )
-
-    def enter_initialization(self, start: float, stop: float, tolerance: float | None) -> None:
-        self.time = start
-        defined = c_bool(tolerance is not None)
-        self._call(
-            "fmi3EnterInitializationMode", self._c, defined, tolerance or 0.0, start, c_bool(True), stop, time=start
-        )
-
-    def exit_initialization(self) -> None:
-        self._call("fmi3ExitInitializationMode", self._c, time=self.time)
-
-    _set_name, _get_name = "fmi3SetFloat64", "fmi3GetFloat64"
-
-    def _transfer(self, name: str, function: Any, vr: Any, n: int, ptr: Any) -> Callable[[float], None]:
-        c, fail, warned = self._c, self._fail, self._warned
-
-        def transfer(time: float) -> None:
-            try:
-                status = function(c, vr, n, ptr, n)
-            except FMICallException as exc:
-                raise fail(name, exc.status, time) from None
-            if status:
-                warned(name, time)
-
-        return transfer
-
-    def stepper(self, step: float) -> Callable[[float], None]:
-        c, fail, warned, do_step, me = self._c, self._fail, self._warned, self._step, self
-        e, term, early, last = self._step_refs
-        flag, name = self._terminate_flag, self.name
-
-        def advance(time: float) -> None:
-            me.time = time
-            try:
-                status = do_step(c, time, step, True, e, term, early, last)
-            except FMICallException as exc:
-                raise fail("fmi3DoStep", exc.status, time) from None
-            if status:
-                warned("fmi3DoStep", time)
-            if flag.value:
-                raise TerminationRequested(name, time)
-
-        return advance
-
-    def set_value(self, name: str, value: float | int | bool) -> None:
-        info = self.description.variables[name]
-        vr = (c_uint * 1)(info.value_reference)
-        if info.type == "Float64":
-            self._call("fmi3SetFloat64", self._c, vr, 1, (c_double * 1)(float(value)), 1, time=self.time)
-        elif info.type == "Boolean":
-            self._call("fmi3SetBoolean", self._c, vr, 1, (c_bool * 1)(bool(value)), 1, time=self.time)
-        else:
-            setter = getattr(self._fmu, f"set{info.type}", None)
-            if setter is None:
-                raise TypeError(f"{self.name}.{name}: cannot set a {info.type} variable")
-            try:
-                setter([info.value_reference], [value])
-            except FMICallException as exc:
-                raise self._fail(f"fmi3Set{info.type}", exc.status, self.time) from None
-
-    def get_real(self, name: str) -> float:
-        vr = (c_uint * 1)(self._vr(name))
-        out = (c_double * 1)()
-        self._call("fmi3GetFloat64", self._c, vr, 1, out, 1, time=self.time)
-        return float(out[0])
-
-    def get_state(self) -> Any:
-        from fmpy.fmi3 import fmi3FMUState
-
-        state = fmi3FMUState()
-        self._call("fmi3GetFMUState", self._c, byref(state), time=self.time)
-        return state
-
-    def set_state(self, state: Any) -> None:
-        self._call("fmi3SetFMUState", self._c, state, time=self.time)
-
-    def free_state(self, state: Any) -> None:
-        self._call("fmi3FreeFMUState", self._c, byref(state), time=self.time)
-
-    def terminate(self) -> None:
-        if self._instantiated and not self._failed:
-            self._call("fmi3Terminate", self._c, time=self.time)
-
-
 def _add_logger_proxy(callbacks: Any) -> None:
     """Let FMPy's native proxy format the variadic FMI 2 log messages."""
     try:
@@ -697,8 +898,7 @@ def open_fmu(
     description: FmuDescription, name: str, log_capacity: int = DEFAULT_LOG_CAPACITY
 ) -> FmuInstance:
     """Extract, load and instantiate an FMU; close the result (or use ``with``)."""
-    cls = Fmi2Instance if description.fmi_version == 2 else Fmi3Instance
-    instance = cls(description, name, log_capacity)
+    instance = FmuInstance(description, name, log_capacity)
     try:
         instance.instantiate()
     except BaseException:

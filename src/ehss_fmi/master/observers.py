@@ -8,26 +8,34 @@ consistent. Observers read values, never write them.
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
 from ..atomic import atomic_path
-from .errors import DefinitionError
+from .errors import DefinitionError, MasterError
 from .experiment import Experiment, steps_in
-from .schedule import ctypes_view
+from .fmi import FmiType, Kind
+from .schedule import Slot, ctypes_view
 from .system import VariableRef
 
 
 @dataclass(frozen=True)
 class ObserverBinding:
-    """What an observer gets at the start: the value vector and where each variable lives."""
+    """What an observer gets at the start: where each of its variables lives.
 
-    values: np.ndarray
-    index: Mapping[VariableRef, int]
+    ``slots[ref]`` is a :class:`~ehss_fmi.master.schedule.Slot`: ``store[index : index +
+    size]`` holds the values (the value sent for connected inputs, the value read for
+    everything else), ``type`` their FMI type, ``shape`` the array shape.
+    """
+
+    slots: Mapping[VariableRef, Slot]
     experiment: Experiment
 
 
@@ -47,74 +55,286 @@ class Observer(Protocol):
         """Called once with the last communication point reached."""
 
 
+DEFAULT_CHUNK_ROWS = 4096
+"""Rows a :class:`Recorder` buffers before it streams them to disk (or keeps them)."""
+
+DEFAULT_MEMORY_LIMIT = 1 << 30
+"""Largest result (bytes) a :class:`Recorder` keeps in memory for :attr:`Recorder.result`."""
+
+CSV_BYTES_PER_VALUE = 24
+"""Upper estimate of the CSV text of one value (shortest float repr, separator)."""
+
+_OBJECT_BYTES = 64  # memory estimate of one str/bytes value
+
+
+class ResultTooLarge(DefinitionError):
+    """A recording that would not fit in memory or on disk; refused before the first step."""
+
+
+class ResultNotInMemory(MasterError):
+    """The result was streamed to disk only (larger than the recorder's memory limit)."""
+
+
+def _size(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if n < 1024 or unit == "PiB":
+            return f"{n:.3g} {unit}"
+        n /= 1024
+    return f"{n:.3g} PiB"
+
+
+def element_names(name: str, shape: tuple[int, ...]) -> list[str]:
+    """CSV column names of a variable: ``name`` for scalars, ``name[i]`` / ``name[i,j]``
+    (row-major, from 0) for array elements, as FMPy's ``plot_result`` labels them."""
+    if not shape:
+        return [name]
+    return [f"{name}[{','.join(map(str, index))}]" for index in np.ndindex(*shape)]
+
+
+def _formatter(t: FmiType | None) -> Callable[[Any], list[str]]:
+    """Formats one column chunk: shortest round-trip floats (0.03, not 0.029999999999999999),
+    integers as integers, booleans as true/false, strings quoted, Binary as hex."""
+    if t is None or (t.kind is Kind.FLOAT and t.bits == 64):
+        return lambda column: list(map(repr, column.tolist()))
+    if t.kind is Kind.FLOAT:
+        return lambda column: [str(v) for v in column]  # numpy's shortest float32 repr
+    if t.kind is Kind.INTEGER:
+        return lambda column: list(map(str, column.tolist()))
+    if t.kind is Kind.BOOLEAN:
+        return lambda column: ["true" if v else "false" for v in column.tolist()]
+    if t.kind is Kind.STRING:
+        return lambda column: ['"' + str(v).replace('"', '""') + '"' for v in column]
+    return lambda column: [bytes(v).hex() for v in column]
+
+
+def _format_rows(formatters: Sequence[Callable[[Any], list[str]]], columns: Sequence[Any]) -> str:
+    """CSV text of a chunk (one line per row)."""
+    text = [f(c) for f, c in zip(formatters, columns)]
+    return "".join(",".join(row) + "\n" for row in zip(*text))
+
+
 class Recorder:
     """Stores chosen variables every ``interval`` seconds (a multiple of the step).
 
-    The result is a numpy structured array with a ``time`` column first and one
-    ``component.variable`` column per variable, as ``fmpy.util.plot_result``
-    and ``fmpy.util.write_csv`` expect. Storage is preallocated at start; the
-    final point is always recorded.
+    Each variable keeps its FMI type: the result is a numpy structured array with a
+    ``time`` column first and one ``component.variable`` field per variable, of the dtype
+    FMPy's ``simulate_fmu`` uses (float64, float32, int8 ... uint64, bool; object for
+    String and Binary; arrays as sub-array fields of their shape). Inputs that a
+    connection drives are recorded as the value sent to the FMU at that point.
+
+    Memory stays bounded: rows are collected in chunks of ``chunk_rows``. With
+    ``stream_to`` each full chunk is appended to a temporary CSV file beside that path
+    (moved onto it by :meth:`write_csv`, removed by :meth:`discard`); the rows are also
+    kept for :attr:`result` while the whole run fits in ``memory_limit`` bytes. Without
+    ``stream_to`` a run whose result would exceed ``memory_limit`` is refused at
+    :meth:`start` (:class:`ResultTooLarge`, with the estimate and a hint); so is a stream
+    larger than the free space of the target's disk. The final point is always recorded.
     """
 
-    def __init__(self, variables: Sequence[VariableRef | str], interval: float | None = None) -> None:
+    def __init__(self, variables: Sequence[VariableRef | str], interval: float | None = None, *,
+                 stream_to: str | Path | None = None, memory_limit: int = DEFAULT_MEMORY_LIMIT,
+                 chunk_rows: int = DEFAULT_CHUNK_ROWS) -> None:
         self._variables = tuple(VariableRef.parse(v) for v in variables)
         if len(set(self._variables)) != len(self._variables):
             raise DefinitionError("recorder: a variable is listed twice")
         if interval is not None and not interval > 0:
             raise DefinitionError(f"recorder interval = {interval!r}: must be > 0")
+        if chunk_rows < 1:
+            raise DefinitionError(f"recorder chunk_rows = {chunk_rows!r}: must be >= 1")
         self._interval = interval
+        self._stream_to = Path(stream_to) if stream_to is not None else None
+        self._memory_limit = memory_limit
+        self._chunk_rows = chunk_rows
+        self._fields: list[tuple] = [("time", np.float64)]
         self._names = ["time"] + [str(v) for v in self._variables]
-        self._data = np.zeros((0, len(self._names)))
-        self._rows = 0
+        self._columns: list[Any] = [np.zeros(0)]
+        self._copies: tuple = ()
+        self._chunks: list[list[Any]] = []
+        self._kept_rows = 0
+        self._row = 0
         self._every = 1
         self._last = 0
+        self._keep = True
+        self._stream: Any = None
+        self._stream_path: Path | None = None
+        self._streamed_rows = 0
 
     def variables(self) -> tuple[VariableRef, ...]:
         return self._variables
 
+    # -- set-up
     def start(self, binding: ObserverBinding) -> None:
         exp = binding.experiment
         self._every = 1 if self._interval is None else steps_in(self._interval, exp.step, "recorder interval")
         self._last = exp.steps
         rows = self._last // self._every + 1 + (1 if self._last % self._every else 0)
-        self._data = np.full((rows, len(self._names)), np.nan)
-        # element-wise copies through ctypes views: no numpy scalars per sample
-        self._flat = ctypes_view(self._data)
-        self._values = ctypes_view(binding.values)
-        self._columns = tuple((j + 1, binding.index[v]) for j, v in enumerate(self._variables))
-        self._width = len(self._names)
-        self._rows = 0
+        slots = [binding.slots[v] for v in self._variables]
+        self._fields = [("time", np.float64)] + [
+            (str(v), s.type.dtype, s.shape) if s.shape else (str(v), s.type.dtype) for v, s in zip(self._variables, slots)]
+        self._types: list[FmiType | None] = [None] + [s.type for s in slots for _ in range(s.size)]
+        self._csv_names = ["time"] + [n for v, s in zip(self._variables, slots) for n in element_names(str(v), s.shape)]
+        values = len(self._csv_names)
+        row_bytes = 8 + sum((_OBJECT_BYTES if not s.type.numeric else s.type.dtype.itemsize) * s.size for s in slots)
+        self._check_size(exp, rows, row_bytes, values)
+        chunk = max(1, min(self._chunk_rows, rows))
+        self._columns = [np.zeros(chunk)]
+        copies = []
+        views: dict[int, Any] = {}
+        for s in slots:
+            source = views.setdefault(id(s.store), ctypes_view(s.store))
+            for j in range(s.size):
+                column = np.zeros(chunk, dtype=s.type.dtype) if s.type.numeric else [None] * chunk
+                self._columns.append(column)
+                copies.append((ctypes_view(column), source, s.index + j))
+        self._copies = tuple(copies)
+        self._time = ctypes_view(self._columns[0])
+        self._formatters = [_formatter(t) for t in self._types]
+        self._chunk = chunk
+        self._chunks, self._kept_rows, self._row, self._streamed_rows = [], 0, 0, 0
+        if self._stream_to is not None:
+            self._open_stream()
 
+    def _check_size(self, exp: Experiment, rows: int, row_bytes: int, values: int) -> None:
+        memory = rows * row_bytes
+        span = exp.stop - exp.start
+        self._keep = memory <= self._memory_limit
+        if not self._keep and self._stream_to is None:
+            hint = span * row_bytes / self._memory_limit
+            raise ResultTooLarge(
+                f"recording {rows} rows of {values} values needs about {_size(memory)} of memory (limit "
+                f"{_size(self._memory_limit)}): record at an output interval of at least {hint:.3g} s, fewer "
+                "variables, or stream the result to a file")
+        if self._stream_to is not None:
+            need = rows * values * CSV_BYTES_PER_VALUE
+            folder = self._stream_to.parent
+            folder.mkdir(parents=True, exist_ok=True)
+            free = shutil.disk_usage(folder).free
+            if need > free:
+                hint = span * values * CSV_BYTES_PER_VALUE / free
+                raise ResultTooLarge(
+                    f"{self._stream_to.name}: {rows} rows of {values} values need about {_size(need)} on disk, "
+                    f"{_size(free)} free in {folder}: record at an output interval of at least {hint:.3g} s or "
+                    "fewer variables")
+
+    def _open_stream(self) -> None:
+        assert self._stream_to is not None
+        self.discard()
+        fd, tmp = tempfile.mkstemp(prefix=f".{self._stream_to.name}.", suffix=".partial", dir=self._stream_to.parent)
+        self._stream_path = Path(tmp)
+        self._stream = os.fdopen(fd, "w", encoding="utf-8", newline="\n")
+        self._stream.write(self._header())
+
+    def _header(self) -> str:
+        return ",".join('"' + n.replace('"', '""') + '"' for n in self._csv_names) + "\n"
+
+    # -- hot path
     def observe(self, n: int, t: float) -> None:
         if n % self._every == 0 or n == self._last:
-            flat, values = self._flat, self._values
-            base = self._rows * self._width
-            flat[base] = t
-            for column, i in self._columns:
-                flat[base + column] = values[i]
-            self._rows += 1
+            r = self._row
+            self._time[r] = t
+            for dst, src, i in self._copies:
+                dst[r] = src[i]
+            r += 1
+            if r == self._chunk:
+                self._flush(r)
+                r = 0
+            self._row = r
+
+    def _flush(self, rows: int) -> None:
+        block = [c[:rows].copy() if isinstance(c, np.ndarray) else c[:rows] for c in self._columns]
+        if self._stream is not None:
+            self._stream.write(_format_rows(self._formatters, block))
+            self._streamed_rows += rows
+        if self._keep:
+            self._chunks.append(block)
+            self._kept_rows += rows
 
     def finish(self, n: int, t: float) -> None:
-        """Nothing to do; :attr:`result` exposes the rows recorded so far."""
+        """Stream the rows still buffered (the temporary file is then complete)."""
+        if self._stream is not None:
+            if self._row:
+                self._flush(self._row)  # kept too, when in memory
+                self._row = 0
+            self._stream.close()
+            self._stream = None
 
+    # -- results
     @property
     def interval_steps(self) -> int:
         """Output interval in communication steps (valid after start)."""
         return self._every
 
     @property
+    def in_memory(self) -> bool:
+        """Whether :attr:`result` is available (the run fits in ``memory_limit``)."""
+        return self._keep
+
+    @property
+    def rows(self) -> int:
+        """Rows recorded so far."""
+        return (self._streamed_rows if not self._keep else self._kept_rows) + self._row
+
+    def _blocks(self) -> list[list[Any]]:
+        pending = [[c[: self._row] for c in self._columns]] if self._row else []
+        return self._chunks + pending
+
+    def empty_result(self) -> np.ndarray:
+        """A result with no rows and the dtype of :attr:`result`."""
+        return np.zeros(0, dtype=np.dtype(self._fields))
+
+    @property
     def result(self) -> np.ndarray:
-        """Recorded rows as a structured array (``time`` first)."""
-        dtype = np.dtype([(name, np.float64) for name in self._names])
-        block = np.ascontiguousarray(self._data[: self._rows])
-        return block.view(dtype).reshape(self._rows)
+        """Recorded rows as a structured array (``time`` first), typed as FMPy types them."""
+        if not self._keep:
+            raise ResultNotInMemory(
+                f"the result ({self.rows} rows) is larger than the recorder's memory limit "
+                f"({_size(self._memory_limit)}); it was streamed to {self._stream_to}")
+        blocks = self._blocks()
+        total = sum(len(b[0]) for b in blocks)
+        out = np.zeros(total, dtype=np.dtype(self._fields))
+        out["time"] = np.concatenate([b[0] for b in blocks]) if blocks else np.zeros(0)
+        k = 1
+        for field in self._fields[1:]:
+            name, shape = field[0], (field[2] if len(field) > 2 else ())
+            size = int(np.prod(shape)) if shape else 1
+            parts = []
+            for j in range(size):
+                pieces = [np.asarray(b[k + j], dtype=out.dtype[name].base) for b in blocks]
+                parts.append(np.concatenate(pieces) if pieces else np.zeros(0, out.dtype[name].base))
+            if shape:
+                out[name] = np.stack(parts, axis=1).reshape((total, *shape)) if total else out[name]
+            elif total:
+                out[name] = parts[0]
+            k += size
+        return out
 
     def write_csv(self, path: str | Path) -> Path:
-        """Write the result as CSV atomically (temp file in the same folder, then rename)."""
-        header = ",".join(f'"{n}"' for n in self._names)
-        with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8", newline="\n") as handle:
-            np.savetxt(handle, self._data[: self._rows], delimiter=",", header=header, comments="", fmt="%.17g")
-        return Path(path)
+        """Write the result as CSV atomically (temp file in the same folder, then rename).
+
+        A streamed recording moves its (complete) temporary file onto ``path``. Columns:
+        ``time`` then one per value (array elements ``name[i]``); see :func:`_formatter`.
+        """
+        target = Path(path)
+        if self._stream_path is not None:
+            self.finish(self._last, 0.0)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(self._stream_path, target)
+            self._stream_path = None
+            return target
+        with atomic_path(target) as tmp, open(tmp, "w", encoding="utf-8", newline="\n") as handle:
+            handle.write(self._header())
+            for block in self._blocks():
+                handle.write(_format_rows(self._formatters, block))
+        return target
+
+    def discard(self) -> None:
+        """Remove the temporary stream file (a run that failed or is not published)."""
+        if self._stream is not None:
+            self._stream.close()
+            self._stream = None
+        if self._stream_path is not None:
+            self._stream_path.unlink(missing_ok=True)
+            self._stream_path = None
 
 
 class ProgressReporter:

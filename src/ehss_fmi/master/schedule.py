@@ -28,13 +28,14 @@ import ctypes
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from .dependencies import Group
 from .errors import AlgebraicLoopError
 from .experiment import LoopSolver
-from .fmi import FmuInstance
+from .fmi import FmiType, FmuInstance, Kind
 
 Op = Callable[[float], None]
 
@@ -45,58 +46,110 @@ NUMPY_GATHER_FROM = 4
 """Identity inputs gathered with one ``ndarray.take`` from this many on."""
 
 
-def ctypes_view(array: np.ndarray) -> ctypes.Array:
-    """A ctypes double array sharing ``array``'s memory (indexing gives Python floats)."""
-    return (ctypes.c_double * array.size).from_address(array.ctypes.data) if array.size else (ctypes.c_double * 0)()
+def ctypes_view(array: Any) -> Any:
+    """Element access to a value store without numpy scalars: a ctypes array sharing a
+    numeric numpy array's memory (indexing gives Python floats, ints, bools), or the
+    list itself for String/Binary stores."""
+    if isinstance(array, list):
+        return array
+    ctype = np.ctypeslib.as_ctypes_type(array.dtype)
+    return (ctype * array.size).from_address(array.ctypes.data) if array.size else (ctype * 0)()
+
+
+@dataclass(frozen=True)
+class Slot:
+    """Where the values of one variable (or array element) live: ``store[index : index + size]``.
+
+    ``store`` is a numeric numpy array (the buffer of ``type``) or a list (String, Binary);
+    ``shape`` is the variable's shape (``()`` for scalars and single elements).
+    """
+
+    store: Any
+    index: int
+    size: int
+    type: FmiType
+    shape: tuple[int, ...] = ()
+
+
+@dataclass(frozen=True)
+class Feed:
+    """One value a connection moves each exchange: ``target[j] = scale * source[i] + offset``."""
+
+    target: Slot
+    source: Slot
+    scale: float = 1.0
+    offset: float = 0.0
 
 
 @dataclass(eq=False)
 class Unit:
-    """Runtime data of one component: its instance and its slots in ``Y``."""
+    """Runtime data of one component: its instance, what it reads and what it is fed.
+
+    ``outputs`` are the slots its get calls fill (one contiguous range per FMI type);
+    ``feeds`` the element copies done before its set calls.
+    """
 
     index: int
     name: str
     step_multiple: int
     instance: FmuInstance
-    values: np.ndarray
-    out_start: int
-    out_stop: int
-    in_source: np.ndarray
-    in_values: np.ndarray
-    scale: np.ndarray | None
-    offset: np.ndarray | None
+    outputs: tuple[Slot, ...]
+    feeds: tuple[Feed, ...]
     feedthrough: bool
     drivers: frozenset[int] = field(default_factory=frozenset)
     reread: bool = False
     """Read again after the exchange: an observed output depends on a written input."""
 
     def __post_init__(self) -> None:
-        self.read: Op = self.instance.read_outputs  # read this unit's variables into Y
+        self.read: Op = self.instance.read_outputs  # read this unit's variables into the stores
         self.pull: Op = self._make_pull()
 
     def _make_pull(self) -> Op:
-        """Closure: gather connected inputs from ``Y`` (scale/offset applied), write them.
+        """Closure: copy the connected inputs from the stores (scale/offset applied), write them.
 
-        Few or converted inputs are copied element-wise through ctypes views
-        (no numpy scalars); many identity inputs use one ``ndarray.take``.
+        Many identity inputs of one numeric type from one store use one ``ndarray.take``;
+        otherwise values are copied element-wise through ctypes views (no numpy scalars).
         """
         write = self.instance.write_inputs
-        if self.scale is None and self.in_source.size >= NUMPY_GATHER_FROM:
-            take, source, buf = self.values.take, self.in_source, self.in_values
+        feeds = self.feeds
+        targets = {id(f.target.store) for f in feeds}
+        sources = {id(f.source.store) for f in feeds}
+        if (len(feeds) >= NUMPY_GATHER_FROM and len(targets) == 1 and len(sources) == 1
+                and all(f.scale == 1.0 and f.offset == 0.0 for f in feeds)
+                and isinstance(feeds[0].target.store, np.ndarray)
+                and feeds[0].target.store.dtype == feeds[0].source.store.dtype
+                and [f.target.index for f in feeds] == list(range(feeds[0].target.index, feeds[0].target.index + len(feeds)))):
+            first = feeds[0].target.index
+            buf = feeds[0].target.store[first:first + len(feeds)]
+            take, source = feeds[0].source.store.take, np.array([f.source.index for f in feeds], dtype=np.intp)
 
             def pull(t: float) -> None:
                 take(source, out=buf, mode="clip")
                 write(t)
 
             return pull
-        y, buf = ctypes_view(self.values), ctypes_view(self.in_values)
-        scale = self.scale if self.scale is not None else np.ones(self.in_source.size)
-        offset = self.offset if self.offset is not None else np.zeros(self.in_source.size)
-        plan = tuple((j, int(i), float(a), float(b)) for j, (i, a, b) in enumerate(zip(self.in_source, scale, offset)))
+        views: dict[int, Any] = {}
+
+        def view(store: Any) -> Any:
+            return views.setdefault(id(store), ctypes_view(store))
+
+        copies = tuple((view(f.target.store), f.target.index, view(f.source.store), f.source.index)
+                       for f in feeds if f.scale == 1.0 and f.offset == 0.0)
+        scaled = tuple((view(f.target.store), f.target.index, view(f.source.store), f.source.index, f.scale, f.offset)
+                       for f in feeds if not (f.scale == 1.0 and f.offset == 0.0))
+        if not scaled:
+            def pull_copies(t: float) -> None:
+                for dst, j, src, i in copies:
+                    dst[j] = src[i]
+                write(t)
+
+            return pull_copies
 
         def pull_each(t: float) -> None:
-            for j, i, a, b in plan:
-                buf[j] = a * y[i] + b
+            for dst, j, src, i in copies:
+                dst[j] = src[i]
+            for dst, j, src, i, a, b in scaled:
+                dst[j] = a * src[i] + b
             write(t)
 
         return pull_each
@@ -104,12 +157,12 @@ class Unit:
     @property
     def has_inputs(self) -> bool:
         """True when a connection drives at least one input."""
-        return self.in_source.size > 0
+        return bool(self.feeds)
 
     @property
     def has_outputs(self) -> bool:
         """True when at least one variable of this unit is read."""
-        return self.out_stop > self.out_start
+        return bool(self.outputs)
 
     def active(self, n: int) -> bool:
         """Whether macro step ``n`` is a communication point of this unit."""
@@ -130,29 +183,45 @@ class Unit:
 
 
 class LoopSweep:
-    """Fixed-point iteration over the active members of an algebraic loop."""
+    """Fixed-point iteration over the active members of an algebraic loop.
+
+    Converged when every floating-point loop output changes by at most
+    ``abs_tolerance + rel_tolerance * |y|`` and every other output (integers, booleans,
+    strings) does not change between two sweeps.
+    """
 
     def __init__(self, units: Sequence[Unit], group: Group, solver: LoopSolver) -> None:
         self.units = tuple(units)
         self.variables = group.variables or group.members
         self.solver = solver
-        values = units[0].values
-        self.values = values
-        self.index = np.concatenate([np.arange(u.out_start, u.out_stop) for u in units]).astype(np.intp)
-        size = self.index.size
-        self.previous, self.current, self.bound = np.zeros(size), np.zeros(size), np.zeros(size)
+        by_store: dict[int, tuple[Any, list[int]]] = {}
+        for u in units:
+            for slot in u.outputs:
+                by_store.setdefault(id(slot.store), (slot.store, []))[1].extend(range(slot.index, slot.index + slot.size))
+        self.floats: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        self.exact: list[tuple[Any, list[int]]] = []
+        for store, idx in by_store.values():
+            if isinstance(store, np.ndarray) and store.dtype.kind == "f":
+                index = np.array(idx, dtype=np.intp)
+                size = index.size
+                self.floats.append((store, index, np.zeros(size, store.dtype), np.zeros(size, store.dtype),
+                                    np.zeros(size, store.dtype)))
+            else:
+                self.exact.append((store, idx))
         self.last_change = 0.0
 
     def __call__(self, t: float) -> None:
         s = self.solver
         for _ in range(max(1, s.max_iterations)):
-            self.values.take(self.index, out=self.previous, mode="clip")
+            for store, index, previous, _current, _bound in self.floats:
+                store.take(index, out=previous, mode="clip")
+            before = [[store[i] for i in idx] for store, idx in self.exact]
             for u in self.units:
                 if u.has_inputs:
                     u.pull(t)
                 if u.has_outputs:
                     u.read(t)
-            if self._converged():
+            if self._converged(before):
                 return
         raise AlgebraicLoopError(
             self.variables,
@@ -160,16 +229,20 @@ class LoopSweep:
             f"t={t:.12g} s (last change {self.last_change:.3g})",
         )
 
-    def _converged(self) -> bool:
-        self.values.take(self.index, out=self.current, mode="clip")
-        np.abs(self.current, out=self.bound)
-        np.multiply(self.bound, self.solver.rel_tolerance, out=self.bound)
-        np.add(self.bound, self.solver.abs_tolerance, out=self.bound)
-        np.subtract(self.current, self.previous, out=self.previous)
-        np.abs(self.previous, out=self.previous)
-        converged = bool(np.all(self.previous <= self.bound))
+    def _converged(self, before: list[list[Any]]) -> bool:
+        converged = all(b == [store[i] for i in idx] for b, (store, idx) in zip(before, self.exact))
         if not converged:
-            self.last_change = float(np.nanmax(self.previous)) if np.any(np.isfinite(self.previous)) else math.inf
+            self.last_change = math.inf
+        for store, index, previous, current, bound in self.floats:
+            store.take(index, out=current, mode="clip")
+            np.abs(current, out=bound)
+            np.multiply(bound, self.solver.rel_tolerance, out=bound)
+            np.add(bound, self.solver.abs_tolerance, out=bound)
+            np.subtract(current, previous, out=previous)
+            np.abs(previous, out=previous)
+            if not bool(np.all(previous <= bound)):
+                converged = False
+                self.last_change = float(np.nanmax(previous)) if np.any(np.isfinite(previous)) else math.inf
         return converged
 
 

@@ -4,17 +4,21 @@ from __future__ import annotations
 
 import logging
 import math
+import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
+from typing import Any
+
+import numpy as np
 
 from .errors import DefinitionError, FmuLoadError, Problem, SystemConsistencyError
-from .fmi import FmuDescription, VariableInfo, describe_fmu
+from .fmi import FmiType, FmuDescription, Kind, VariableInfo, describe_fmu, lossless
 
 _LOG = logging.getLogger(__name__)
 
-_SETTABLE_CAUSALITIES = frozenset({"parameter", "input"})
+_SETTABLE_CAUSALITIES = frozenset({"parameter", "input", "structuralParameter"})
 _SOURCE_CAUSALITIES = frozenset({"output"})
 
 
@@ -56,13 +60,20 @@ class Connection:
     """``target = scale * source + offset`` at every communication point.
 
     ``scale``/``offset`` express an explicit unit conversion (e.g. ``scale=1e-3``
-    for mm -> m); with them, differing declared units are accepted.
+    for mm -> m); with them, differing declared units are accepted. They apply to
+    floating-point targets only.
+
+    Both ends have the same value type (FMI 2.0 Real = FMI 3.0 Float64, Integer = Int32),
+    unless ``convert`` is True: then a lossless conversion is allowed (see
+    :func:`ehss_fmi.master.fmi.lossless`: Int16 -> Int32, Int32 -> Float64, Boolean -> Int8,
+    Float32 -> Float64, ...). Lossy conversions are always refused.
     """
 
     source: VariableRef
     target: VariableRef
     scale: float = 1.0
     offset: float = 0.0
+    convert: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "source", VariableRef.parse(self.source))
@@ -72,6 +83,8 @@ class Connection:
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise DefinitionError(f"connection {self.source} -> {self.target}: {label} must be a finite number, got {value!r}")
             object.__setattr__(self, label, float(value))
+        if not isinstance(self.convert, bool):
+            raise DefinitionError(f"connection {self.source} -> {self.target}: convert must be true or false, got {self.convert!r}")
 
     @property
     def converts(self) -> bool:
@@ -83,14 +96,16 @@ class Connection:
 class Component:
     """One FMU instance in the system.
 
-    ``parameters`` are set (by variable name) before initialization;
-    ``step_multiple = k`` makes the component step every k macro steps with a
-    step of k * h (multi-rate).
+    ``parameters`` are set (by variable name) before initialization: numbers, booleans,
+    strings (String variables, enumeration item names, hex for Binary) or lists for
+    FMI 3.0 arrays; each value is checked against its variable's type by
+    :meth:`System.validate` (integers must be exact). ``step_multiple = k`` makes the
+    component step every k macro steps with a step of k * h (multi-rate).
     """
 
     name: str
     fmu_path: Path
-    parameters: Mapping[str, float] | None = None
+    parameters: Mapping[str, Any] | None = None
     step_multiple: int = 1
 
     def __post_init__(self) -> None:
@@ -99,8 +114,9 @@ class Component:
         object.__setattr__(self, "fmu_path", Path(self.fmu_path))
         params = dict(self.parameters or {})
         for key, value in params.items():
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise DefinitionError(f"component {self.name}: parameter {key} = {value!r} must be a number")
+            if not _plain_value(value):
+                raise DefinitionError(f"component {self.name}: parameter {key} = {value!r} must be a number, "
+                                      "boolean, string or list of them")
         object.__setattr__(self, "parameters", MappingProxyType(params))
         k = self.step_multiple
         if isinstance(k, bool) or not isinstance(k, int) or k < 1:
@@ -256,41 +272,250 @@ class System:
         if isinstance(desc, FmuLoadError):
             return [Problem(f"components.{comp.name}.fmu", desc.reason + f" ({desc.path})")]
         problems = []
-        for pname, value in (comp.parameters or {}).items():
+        given = comp.parameters or {}
+        for pname, value in given.items():
             path = f"components.{comp.name}.parameters.{pname}"
             var = desc.variables.get(pname)
             if var is None:
                 problems.append(Problem(path, f"{desc.model_name} has no variable {pname!r}"))
             elif var.causality not in _SETTABLE_CAUSALITIES or var.variability == "constant":
                 problems.append(Problem(path, f"{pname!r} is a {var.variability} {var.causality}, not a settable parameter"))
-            elif var.type not in ("Real", "Float64", "Integer", "Boolean", "Enumeration") and not var.type.startswith(("Int", "UInt")):
-                problems.append(Problem(path, f"{pname!r} has type {var.type}, cannot set {value!r}"))
+            else:
+                _, error = coerce_value(var, value, desc.shape(pname, given) if var.is_array else ())
+                if error:
+                    problems.append(Problem(path, f"{value!r}: {error}"))
         return problems
 
-    def _lookup(self, ref: VariableRef, path: str) -> tuple[VariableInfo | None, list[Problem]]:
+    def parameter_values(self, name: str) -> tuple[dict[str, Any], dict[str, Any]]:
+        """The parameters of component ``name`` converted to their FMI types, split into
+        ``(structural, other)``: structural parameters (FMI 3.0) are set in configuration
+        mode, before the others. Call after :meth:`validate`."""
+        comp = self._components[name]
+        desc = self.description(name)
+        given = comp.parameters or {}
+        structural, other = {}, {}
+        for pname, value in given.items():
+            var = desc.variables[pname]
+            converted, error = coerce_value(var, value, desc.shape(pname, given) if var.is_array else ())
+            if error:
+                raise SystemConsistencyError([Problem(f"components.{name}.parameters.{pname}", f"{value!r}: {error}")])
+            (structural if var.causality == "structuralParameter" else other)[pname] = converted
+        return structural, other
+
+    def resolve(self, ref: VariableRef) -> Resolved:
+        """The variable (or element) ``ref`` names, with its shape under the component's
+        parameters. Call after :meth:`validate` (KeyError/ValueError otherwise)."""
+        comp = self._components[ref.component]
+        found = resolve(self.description(ref.component), ref.name, comp.parameters)
+        if not isinstance(found, Resolved):
+            raise ValueError(f"{ref}: {found or 'no such variable'}")
+        return found
+
+    def _lookup(self, ref: VariableRef, path: str) -> tuple[Resolved | None, list[Problem]]:
         comp = self._components.get(ref.component)
         if comp is None:
             return None, [Problem(path, f"unknown component {ref.component!r} in {ref}")]
         desc = self._describe(comp)
         if isinstance(desc, FmuLoadError):
             return None, []  # already reported under components.<name>.fmu
-        var = desc.variables.get(ref.name)
-        if var is None:
+        found = resolve(desc, ref.name, comp.parameters)
+        if found is None:
             return None, [Problem(path, f"component {ref.component!r} ({desc.model_name}) has no variable {ref.name!r}")]
-        return var, []
+        if isinstance(found, str):
+            return None, [Problem(path, f"{ref}: {found}")]
+        if found.type is None:
+            return None, [Problem(path, f"{ref} is a {found.variable.type} variable; the master does not support "
+                                        f"{found.variable.type} variables")]
+        return found, []
 
     def _connection_problems(self, i: int, conn: Connection) -> list[Problem]:
         src, problems = self._lookup(conn.source, f"connections[{i}].source")
         dst, more = self._lookup(conn.target, f"connections[{i}].target")
         problems += more
-        if src is not None and src.causality not in _SOURCE_CAUSALITIES:
-            problems.append(Problem(f"connections[{i}].source", f"{conn.source} has causality {src.causality}, expected output"))
-        if dst is not None and dst.causality != "input":
-            problems.append(Problem(f"connections[{i}].target", f"{conn.target} has causality {dst.causality}, expected input"))
+        if src is not None and src.variable.causality not in _SOURCE_CAUSALITIES:
+            problems.append(Problem(f"connections[{i}].source", f"{conn.source} has causality {src.variable.causality}, expected output"))
+        if dst is not None and dst.variable.causality != "input":
+            problems.append(Problem(f"connections[{i}].target", f"{conn.target} has causality {dst.variable.causality}, expected input"))
         if src is None or dst is None:
             return problems
-        if not (src.is_real and dst.is_real):
-            problems.append(Problem(f"connections[{i}]", f"type mismatch or unsupported type: {conn.source} is {src.type}, {conn.target} is {dst.type} (only Real/Float64 are exchanged)"))
-        elif src.unit and dst.unit and src.unit != dst.unit and not conn.converts:
-            problems.append(Problem(f"connections[{i}]", f"unit mismatch: {conn.source} is in {src.unit}, {conn.target} in {dst.unit}; give scale/offset to convert"))
+        a, b = src.type, dst.type
+        assert a is not None and b is not None
+        path = f"connections[{i}]"
+        if a.value_type != b.value_type:
+            if not conn.convert:
+                problems.append(Problem(path, f"type mismatch: {conn.source} is {src.variable.type}, {conn.target} is "
+                                              f"{dst.variable.type}" + ("; set convert = true to convert (lossless)"
+                                                                        if lossless(a, b) else "")))
+            elif not lossless(a, b):
+                problems.append(Problem(path, f"cannot convert {conn.source} ({src.variable.type}) to {conn.target} "
+                                              f"({dst.variable.type}) without loss"))
+        if src.value_shape != dst.value_shape:
+            problems.append(Problem(path, f"shape mismatch: {conn.source} has shape {src.value_shape}, {conn.target} "
+                                          f"has shape {dst.value_shape} (connect whole arrays of equal shape or single elements)"))
+        if conn.converts and b.kind is not Kind.FLOAT:
+            problems.append(Problem(path, f"scale/offset need a floating-point target; {conn.target} is {dst.variable.type}"))
+        elif conn.converts and a.kind not in (Kind.FLOAT, Kind.INTEGER, Kind.BOOLEAN):
+            problems.append(Problem(path, f"scale/offset need a numeric source; {conn.source} is {src.variable.type}"))
+        elif (src.variable.unit and dst.variable.unit and src.variable.unit != dst.variable.unit
+              and not conn.converts):
+            problems.append(Problem(path, f"unit mismatch: {conn.source} is in {src.variable.unit}, {conn.target} in {dst.variable.unit}; give scale/offset to convert"))
         return problems
+
+# --------------------------------------------------------------------------- typed values
+
+_ELEMENT = re.compile(r"^(?P<base>.+)\[(?P<index>\s*\d+\s*(?:,\s*\d+\s*)*)\]$")
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+def _plain_value(value: Any) -> bool:
+    """A value a parameter may have: number, boolean, string, bytes, or a list of them."""
+    if isinstance(value, list):
+        return all(_plain_value(v) for v in value)
+    return isinstance(value, (bool, int, float, str, bytes))
+
+
+@dataclass(frozen=True)
+class Resolved:
+    """A variable reference resolved against a model description.
+
+    ``element`` is the flat (row-major) index of an array element written
+    ``name[i]`` / ``name[i,j]`` (indices from 0, as FMPy and numpy count), or None
+    for the whole variable. A variable whose name literally is ``x[1]`` (a scalarized
+    Modelica array) is that scalar variable, not an element.
+    """
+
+    variable: VariableInfo
+    shape: tuple[int, ...]
+    element: int | None = None
+
+    @property
+    def type(self) -> FmiType | None:
+        """The FMI type of the variable (None for refused types such as Clock)."""
+        return self.variable.fmi_type
+
+    @property
+    def value_shape(self) -> tuple[int, ...]:
+        """Shape of the referenced values: ``()`` for scalars and single elements."""
+        return () if self.element is not None else self.shape
+
+    @property
+    def size(self) -> int:
+        """Number of values referenced."""
+        return math.prod(self.value_shape)
+
+
+def resolve(desc: FmuDescription, name: str, parameters: Mapping[str, Any] | None = None) -> Resolved | str | None:
+    """Resolve variable ``name`` (or element ``name[i]``) of ``desc``: a :class:`Resolved`,
+    an error message (bad element index), or None (no such variable)."""
+    var = desc.variables.get(name)
+    if var is not None:
+        return Resolved(var, desc.shape(name, parameters))
+    match = _ELEMENT.match(name)
+    if match is None or match["base"] not in desc.variables:
+        return None
+    base = desc.variables[match["base"]]
+    index = tuple(int(i) for i in match["index"].split(","))
+    if not base.is_array:
+        return f"{base.name!r} is a scalar {base.type}; it has no element [{match['index']}]"
+    shape = desc.shape(base.name, parameters)
+    if len(index) != len(shape):
+        return f"{base.name!r} has shape {shape}: index [{match['index']}] needs {len(shape)} indices"
+    if any(not 0 <= i < n for i, n in zip(index, shape)):
+        return (f"element index [{match['index']}] is out of range for {base.name!r} of shape {shape} "
+                f"(indices start at 0)")
+    return Resolved(base, shape, int(np.ravel_multi_index(index, shape)))
+
+
+def _items(var: VariableInfo) -> str:
+    return ", ".join(f"{k} = {v}" for k, v in var.items.items())
+
+
+def coerce_value(var: VariableInfo, value: Any, shape: tuple[int, ...] = ()) -> tuple[Any, str | None]:
+    """Convert a scenario value for ``var`` exactly: ``(value, None)`` or ``(None, reason)``.
+
+    Floats accept any finite number (Float32 within its range); integers and enumerations
+    only exact integers within the type's range (``2.5`` and ``0.9999`` are errors, ``2.0``
+    is 2); enumerations also their item names; booleans ``true``/``false`` (or exactly 0/1);
+    strings text; Binary ``bytes`` or a hex string. Arrays take a list with one value per
+    element (flat, row-major, or nested in the variable's shape); the result is flat.
+    """
+    t = var.fmi_type
+    if t is None:
+        return None, f"{var.name!r} is a {var.type} variable, which the master does not support"
+    if shape:
+        if not isinstance(value, list):
+            return None, f"{var.name!r} is a {var.type} array of shape {shape}: give a list of {math.prod(shape)} values"
+        flat = _flatten(value, shape)
+        if flat is None:
+            return None, f"{var.name!r} has shape {shape}: the list must have {math.prod(shape)} values (flat or nested)"
+        result = []
+        for k, item in enumerate(flat):
+            converted, error = _coerce_scalar(var, t, item)
+            if error:
+                return None, f"element [{k}]: {error}"
+            result.append(converted)
+        return result, None
+    if isinstance(value, list):
+        return None, f"{var.name!r} is a scalar {var.type}: got a list"
+    return _coerce_scalar(var, t, value)
+
+
+def _flatten(value: list, shape: tuple[int, ...]) -> list | None:
+    if len(value) == math.prod(shape) and not any(isinstance(v, list) for v in value):
+        return value
+    if len(value) != shape[0] or len(shape) == 1:
+        return None
+    flat: list = []
+    for row in value:
+        part = _flatten(row, shape[1:]) if isinstance(row, list) else None
+        if part is None or len(part) != math.prod(shape[1:]):
+            return None
+        flat.extend(part)
+    return flat
+
+
+def _coerce_scalar(var: VariableInfo, t: FmiType, value: Any) -> tuple[Any, str | None]:
+    kind = t.kind
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if kind is Kind.FLOAT:
+        if not number or not math.isfinite(value):
+            return None, f"must be a finite number ({var.type})"
+        if t.bits == 32 and abs(value) > _FLOAT32_MAX:
+            return None, f"is outside the Float32 range (|x| <= {_FLOAT32_MAX:.7g})"
+        return float(value), None
+    if kind is Kind.INTEGER:
+        enum = var.type == "Enumeration"
+        if enum and isinstance(value, str):
+            if value in var.items:
+                return var.items[value], None
+            return None, f"is not an item of {var.declared_type or 'the enumeration'} (items: {_items(var)})"
+        if not number:
+            return None, (f"must be an item name or value of {var.declared_type or 'the enumeration'} ({_items(var)})"
+                          if enum else f"must be an integer ({var.type})")
+        if isinstance(value, float) and not (math.isfinite(value) and value.is_integer()):
+            return None, f"must be an exact integer ({var.type}), not a fraction"
+        integer = int(value)
+        lo, hi = t.range  # type: ignore[misc]
+        if not lo <= integer <= hi:
+            return None, f"is outside the {t.name if not enum else t.get[-5:]} range [{lo}, {hi}]"
+        if enum and var.items and integer not in var.items.values():
+            return None, f"is not a value of {var.declared_type or 'the enumeration'} (items: {_items(var)})"
+        return integer, None
+    if kind is Kind.BOOLEAN:
+        if isinstance(value, bool):
+            return value, None
+        if number and value in (0, 1):
+            return bool(value), None
+        return None, "must be true or false"
+    if kind is Kind.STRING:
+        if not isinstance(value, str):
+            return None, "must be a string"
+        return value, None
+    if isinstance(value, bytes):
+        return value, None
+    if isinstance(value, str):
+        try:
+            return bytes.fromhex(value), None
+        except ValueError:
+            return None, "must be bytes or a string of hexadecimal digits (Binary)"
+    return None, "must be bytes or a string of hexadecimal digits (Binary)"

@@ -37,6 +37,7 @@ class VariableStepper:
         exchange: Sequence[Op],
         experiment: Experiment,
         index: Mapping[VariableRef, int],
+        others: Sequence[Any] = (),
     ) -> None:
         self.units = tuple(units)
         self.values = values
@@ -45,8 +46,10 @@ class VariableStepper:
         self.h_max = experiment.step
         self.h = experiment.step
         refs = self.control.outputs or tuple(index)
-        self.error_index = np.array(sorted({index[r] for r in refs}), dtype=np.intp)
+        self.error_index = np.array(sorted({index[r] for r in refs if r in index}), dtype=np.intp)
         self.saved_values = np.zeros_like(values)
+        self.others = tuple(others)  # non-Float64 output stores: saved and restored too
+        self.saved_others = [list(o) if isinstance(o, list) else o.copy() for o in self.others]
         self.full = np.zeros(self.error_index.size)
         self.half = np.zeros(self.error_index.size)
         self.accepted = 0
@@ -72,6 +75,8 @@ class VariableStepper:
     def _attempt(self, t: float, step: float) -> bool:
         states = [u.instance.get_state() for u in self.units]
         self.saved_values[:] = self.values
+        for saved, store in zip(self.saved_others, self.others):
+            saved[:] = store
         try:
             try:
                 self._jacobi(t, step)
@@ -106,6 +111,8 @@ class VariableStepper:
         for unit, state in zip(self.units, states):
             unit.instance.set_state(state)
         self.values[:] = self.saved_values
+        for saved, store in zip(self.saved_others, self.others):
+            store[:] = saved
         for u in self.units:
             if u.has_inputs:
                 u.pull(t)
