@@ -15,7 +15,7 @@ from pathlib import Path
 COMMON = '''
 import math
 from xml.etree.ElementTree import Element, SubElement
-from pythonfmu import Fmi2Slave, Fmi2Causality, Fmi2Variability, Integer, Real
+from pythonfmu import Boolean, Fmi2Slave, Fmi2Causality, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Status
 
 
@@ -167,6 +167,43 @@ class MockDiscard(Fmi2Slave):
             self.log(f"step {h:g} from t={t:.3f} rejected", Fmi2Status.warning)
             return False
         self.x += h * self.u
+        return True
+''',
+    # typed counter: while enable, count += increment each step; outputs of every FMI 2.0 type
+    # (even: count is even; label: prefix + tag + count; level = count / 2); no feedthrough
+    "MockCounter": '''
+class MockCounter(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.enable, self.increment, self.tag = True, 1, ""
+        self.first, self.prefix = 0, "n="
+        self.count, self.even, self.label, self.level = 0, True, "", 0.0
+        self.register_variable(Boolean("enable", causality=Fmi2Causality.input, variability=Fmi2Variability.discrete))
+        self.register_variable(Integer("increment", causality=Fmi2Causality.input, variability=Fmi2Variability.discrete))
+        self.register_variable(String("tag", causality=Fmi2Causality.input, variability=Fmi2Variability.discrete))
+        self.register_variable(Integer("first", causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed))
+        self.register_variable(String("prefix", causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed))
+        self.register_variable(Integer("count", causality=Fmi2Causality.output, variability=Fmi2Variability.discrete))
+        self.register_variable(Boolean("even", causality=Fmi2Causality.output, variability=Fmi2Variability.discrete))
+        self.register_variable(String("label", causality=Fmi2Causality.output, variability=Fmi2Variability.discrete))
+        self.register_variable(Real("level", causality=Fmi2Causality.output, variability=Fmi2Variability.discrete))
+
+    def to_xml(self, model_options=dict()):
+        return _decorate(super().to_xml(model_options), {"count": [], "even": [], "label": [], "level": []}, {})
+
+    def _update(self):
+        self.even = self.count % 2 == 0
+        self.label = f"{self.prefix}{self.tag}{self.count}"
+        self.level = self.count / 2
+
+    def exit_initialization_mode(self):
+        self.count = self.first
+        self._update()
+
+    def do_step(self, t, h):
+        if self.enable:
+            self.count += self.increment
+        self._update()
         return True
 ''',
     # gain without ModelStructure dependencies (stock PythonFMU description)
