@@ -76,11 +76,14 @@ class ResultNotInMemory(MasterError):
 
 
 def _size(n: float) -> str:
-    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
-        if n < 1024 or unit == "PiB":
-            return f"{n:.3g} {unit}"
+    """``1000 B``, ``46.9 KiB``, ``224.0 GiB``."""
+    if n < 1024:
+        return f"{int(n)} B"
+    for unit in ("KiB", "MiB", "GiB", "TiB", "PiB"):
         n /= 1024
-    return f"{n:.3g} PiB"
+        if n < 1024 or unit == "PiB":
+            break
+    return f"{n:.1f} {unit}"
 
 
 def element_names(name: str, shape: tuple[int, ...]) -> list[str]:
