@@ -8,6 +8,7 @@ consistent. Observers read values, never write them.
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import tempfile
@@ -84,6 +85,11 @@ def _size(n: float) -> str:
         if n < 1024 or unit == "PiB":
             break
     return f"{n:.1f} {unit}"
+
+
+def _interval_hint(seconds: float, step: float) -> float:
+    """The smallest output interval (a multiple of ``step``) of at least ``seconds``."""
+    return math.ceil(seconds / step * (1 - 1e-12)) * step
 
 
 def element_names(name: str, shape: tuple[int, ...]) -> list[str]:
@@ -202,7 +208,7 @@ class Recorder:
         span = exp.stop - exp.start
         self._keep = memory <= self._memory_limit
         if not self._keep and self._stream_to is None:
-            hint = span * row_bytes / self._memory_limit
+            hint = _interval_hint(span * row_bytes / max(1, self._memory_limit), exp.step)
             raise ResultTooLarge(
                 f"recording {rows} rows of {values} values needs about {_size(memory)} of memory (limit "
                 f"{_size(self._memory_limit)}): record at an output interval of at least {hint:.3g} s, fewer "
@@ -210,10 +216,11 @@ class Recorder:
         if self._stream_to is not None:
             need = rows * values * CSV_BYTES_PER_VALUE
             folder = self._stream_to.parent
-            folder.mkdir(parents=True, exist_ok=True)
+            while not folder.exists() and folder != folder.parent:  # not created yet: its disk
+                folder = folder.parent
             free = shutil.disk_usage(folder).free
             if need > free:
-                hint = span * values * CSV_BYTES_PER_VALUE / free
+                hint = _interval_hint(span * values * CSV_BYTES_PER_VALUE / max(1, free), exp.step)
                 raise ResultTooLarge(
                     f"{self._stream_to.name}: {rows} rows of {values} values need about {_size(need)} on disk, "
                     f"{_size(free)} free in {folder}: record at an output interval of at least {hint:.3g} s or "
@@ -222,6 +229,7 @@ class Recorder:
     def _open_stream(self) -> None:
         assert self._stream_to is not None
         self.discard()
+        self._stream_to.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{self._stream_to.name}.", suffix=".partial", dir=self._stream_to.parent)
         self._stream_path = Path(tmp)
         self._stream = os.fdopen(fd, "w", encoding="utf-8", newline="\n")
