@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import re
@@ -13,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from . import capabilities, units
 from .errors import DefinitionError, FmuLoadError, Problem, SystemConsistencyError
 from .fmi import FmiType, FmuDescription, Kind, VariableInfo, describe_fmu, lossless
 
@@ -59,25 +61,32 @@ class VariableRef:
 class Connection:
     """``target = scale * source + offset`` at every communication point.
 
-    ``scale``/``offset`` express an explicit unit conversion (e.g. ``scale=1e-3``
-    for mm -> m); with them, differing declared units are accepted. They apply to
-    floating-point targets only.
+    ``scale``/``offset`` given explicitly (e.g. ``scale=1e-3`` for mm -> m) override
+    the declared units (:attr:`explicit`); left out (None), the master derives them
+    from the units of both ends (:mod:`ehss_fmi.master.units`,
+    :meth:`System.converted_connections`). After construction both are floats.
 
     Both ends have the same value type (FMI 2.0 Real = FMI 3.0 Float64, Integer = Int32),
     unless ``convert`` is True: then a lossless conversion is allowed (see
     :func:`ehss_fmi.master.fmi.lossless`: Int16 -> Int32, Int32 -> Float64, Boolean -> Int8,
-    Float32 -> Float64, ...). Lossy conversions are always refused.
+    Float32 -> Float64, ...). Lossy conversions are always refused. Scale and offset apply
+    to floating-point targets only.
     """
 
     source: VariableRef
     target: VariableRef
-    scale: float = 1.0
-    offset: float = 0.0
+    scale: float | None = None
+    offset: float | None = None
     convert: bool = False
+
+    explicit: bool = field(init=False, default=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "source", VariableRef.parse(self.source))
         object.__setattr__(self, "target", VariableRef.parse(self.target))
+        object.__setattr__(self, "explicit", self.scale is not None or self.offset is not None)
+        object.__setattr__(self, "scale", 1.0 if self.scale is None else self.scale)
+        object.__setattr__(self, "offset", 0.0 if self.offset is None else self.offset)
         for label in ("scale", "offset"):
             value = getattr(self, label)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
@@ -100,13 +109,20 @@ class Component:
     strings (String variables, enumeration item names, hex for Binary) or lists for
     FMI 3.0 arrays; each value is checked against its variable's type by
     :meth:`System.validate` (integers must be exact). ``step_multiple = k`` makes the
-    component step every k macro steps with a step of k * h (multi-rate).
+    component step every k macro steps with a step of k * h (multi-rate). ``units`` declares units for variables the FMU gives
+    none (``{"i_cmd": "mA"}``; see :mod:`ehss_fmi.master.units`), ``descriptions``
+    describes them. ``event_mode``/``early_return`` ask an FMI 3.0 FMU for event mode
+    and early return from doStep (never asked otherwise).
     """
 
     name: str
     fmu_path: Path
     parameters: Mapping[str, Any] | None = None
     step_multiple: int = 1
+    units: Mapping[str, str] | None = None
+    descriptions: Mapping[str, str] | None = None
+    event_mode: bool = False
+    early_return: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.isidentifier():
@@ -121,12 +137,22 @@ class Component:
         k = self.step_multiple
         if isinstance(k, bool) or not isinstance(k, int) or k < 1:
             raise DefinitionError(f"component {self.name}: step_multiple = {k!r} must be an integer >= 1")
+        for label in ("units", "descriptions"):
+            table = dict(getattr(self, label) or {})
+            for key, text in table.items():
+                if not isinstance(key, str) or not isinstance(text, str):
+                    raise DefinitionError(f"component {self.name}: {label}.{key} = {text!r} must be a string")
+            object.__setattr__(self, label, MappingProxyType(table))
+        for label in ("event_mode", "early_return"):
+            if not isinstance(getattr(self, label), bool):
+                raise DefinitionError(f"component {self.name}: {label} = {getattr(self, label)!r} must be true or false")
 
     def replace(self, *, fmu_path: Path | str | None = None, parameters: Mapping[str, float] | None = None) -> Component:
         """A copy with another FMU and/or parameters (parameters are merged)."""
         merged = dict(self.parameters or {})
         merged.update(parameters or {})
-        return Component(self.name, Path(fmu_path) if fmu_path is not None else self.fmu_path, merged, self.step_multiple)
+        return dataclasses.replace(self, fmu_path=Path(fmu_path) if fmu_path is not None else self.fmu_path,
+                                   parameters=merged)
 
 
 @dataclass(frozen=True)
@@ -208,6 +234,10 @@ class System:
             raise found
         return found
 
+    def describe_or_error(self, comp: Component) -> FmuDescription | FmuLoadError:
+        """The description of ``comp``'s FMU, or the load error (cached; never raises it)."""
+        return self._describe(comp)
+
     def _describe(self, comp: Component) -> FmuDescription | FmuLoadError:
         key = comp.fmu_path.resolve()
         if key not in self._descriptions:
@@ -241,8 +271,16 @@ class System:
         for comp in self._components.values():
             errors.extend(self._component_problems(comp))
         seen: dict[VariableRef, int] = {}
+        unit_warnings: list[Problem] = []
         for i, conn in enumerate(self._connections):
-            errors.extend(self._connection_problems(i, conn))
+            found = self._connection_problems(i, conn)
+            errors.extend(found)
+            if not found and self._resolvable(conn):
+                decided = self._connection_units(conn)
+                if decided.error:
+                    errors.append(Problem(f"connections[{i}]", decided.error))
+                if decided.warning:
+                    unit_warnings.append(Problem(f"connections[{i}]", decided.warning))
             if conn.target in seen:
                 errors.append(Problem(f"connections[{i}].target", f"{conn.target} is already driven by connections[{seen[conn.target]}]"))
             else:
@@ -253,7 +291,8 @@ class System:
                             f"unconnected input keeps the value {u.start}")
                     for u in self.unconnected_inputs()
                     if u.variable.name not in (self._components[u.variable.component].parameters or {})]
-        return errors, warnings
+        more_errors, more_warnings = capabilities.system_problems(self._components.values(), self._describe)
+        return errors + more_errors, warnings + unit_warnings + more_warnings
 
     def validate(self) -> ValidationReport:
         """Check everything at once; raise :class:`SystemConsistencyError` listing all errors.
@@ -271,7 +310,7 @@ class System:
         desc = self._describe(comp)
         if isinstance(desc, FmuLoadError):
             return [Problem(f"components.{comp.name}.fmu", desc.reason + f" ({desc.path})")]
-        problems = []
+        problems = self._declaration_problems(comp, desc)
         given = comp.parameters or {}
         for pname, value in given.items():
             path = f"components.{comp.name}.parameters.{pname}"
@@ -310,6 +349,85 @@ class System:
         if not isinstance(found, Resolved):
             raise ValueError(f"{ref}: {found or 'no such variable'}")
         return found
+
+    # -- units (ehss_fmi.master.units)
+    def variable_unit(self, ref: VariableRef) -> units.VariableUnit:
+        """The unit of ``ref``: the FMU's, else the one the component declares
+        (``Component.units``), with its definition (None when unknown)."""
+        comp = self._components[ref.component]
+        desc = self._describe(comp)
+        if isinstance(desc, FmuLoadError):
+            return units.VariableUnit(str(ref), None, None)
+        info = _variable_of(desc, ref.name)
+        declared = (comp.units or {}).get(ref.name) if info is None else (comp.units or {}).get(info.name)
+        name = info.unit if info is not None and info.unit else declared
+        defs = self._unit_definitions(desc)
+        relative = False
+        if info is not None:
+            raw = next((v for v in desc.model_description.modelVariables if v.name == info.name), None)
+            relative = bool(getattr(raw, "relativeQuantity", False))
+        return units.VariableUnit(str(ref), name or None, units.resolve(name, defs) if name else None,
+                                  declared=bool(declared) and not (info is not None and info.unit), relative=relative)
+
+    def _unit_definitions(self, desc: FmuDescription) -> dict[str, units.UnitDefinition | None]:
+        key = desc.path
+        cache = self.__dict__.setdefault("_unit_defs", {})
+        if key not in cache:
+            cache[key] = units.fmu_unit_definitions(desc.model_description)
+        return cache[key]
+
+    def _declaration_problems(self, comp: Component, desc: FmuDescription) -> list[Problem]:
+        problems = []
+        defs = self._unit_definitions(desc)
+        for vname, unit in (comp.units or {}).items():
+            path = f"components.{comp.name}.units.{vname}"
+            info = desc.variables.get(vname)
+            if info is None:
+                problems.append(Problem(path, f"{desc.model_name} has no variable {vname!r}"))
+            elif info.type not in ("Real", "Float64", "Float32"):
+                problems.append(Problem(path, f"{vname!r} is {info.type}; units apply to Real/Float variables"))
+            elif info.unit and info.unit != unit:
+                problems.append(Problem(path, f"{unit!r} conflicts with the unit {info.unit!r} that {desc.path.name} declares for {vname!r}"))
+            elif units.resolve(unit, defs) is None:
+                problems.append(Problem(path, f"unknown unit {unit!r}: use one the FMU defines or one of "
+                                        f"{', '.join(units.KNOWN_UNITS)}"))
+        for vname in comp.descriptions or {}:
+            if vname not in desc.variables:
+                problems.append(Problem(f"components.{comp.name}.descriptions.{vname}", f"{desc.model_name} has no variable {vname!r}"))
+        return problems
+
+    def _connection_units(self, conn: Connection) -> units.ConnectionUnits:
+        return units.connection_units(self.variable_unit(conn.source), self.variable_unit(conn.target),
+                                      conn.explicit, conn.scale, conn.offset)
+
+    def _resolvable(self, conn: Connection) -> bool:
+        for ref in (conn.source, conn.target):
+            comp = self._components.get(ref.component)
+            if comp is None:
+                return False
+            desc = self._describe(comp)
+            if isinstance(desc, FmuLoadError) or _variable_of(desc, ref.name) is None:
+                return False
+        return True
+
+    def converted_connections(self) -> tuple[Connection, ...]:
+        """The connections with the scale/offset the units ask for (explicit ones as
+        given); in definition order. Call after :meth:`validate`."""
+        result = []
+        for i, conn in enumerate(self._connections):
+            if conn.explicit or not self._resolvable(conn):
+                result.append(conn)
+                continue
+            decided = self._connection_units(conn)
+            if decided.error:
+                raise SystemConsistencyError([Problem(f"connections[{i}]", decided.error)])
+            if (decided.scale, decided.offset) == (1.0, 0.0):
+                result.append(conn)
+            else:
+                converted = dataclasses.replace(conn, scale=decided.scale, offset=decided.offset)
+                object.__setattr__(converted, "explicit", False)
+                result.append(converted)
+        return tuple(result)
 
     def _lookup(self, ref: VariableRef, path: str) -> tuple[Resolved | None, list[Problem]]:
         comp = self._components.get(ref.component)
@@ -356,10 +474,8 @@ class System:
             problems.append(Problem(path, f"scale/offset need a floating-point target; {conn.target} is {dst.variable.type}"))
         elif conn.converts and a.kind not in (Kind.FLOAT, Kind.INTEGER, Kind.BOOLEAN):
             problems.append(Problem(path, f"scale/offset need a numeric source; {conn.source} is {src.variable.type}"))
-        elif (src.variable.unit and dst.variable.unit and src.variable.unit != dst.variable.unit
-              and not conn.converts):
-            problems.append(Problem(path, f"unit mismatch: {conn.source} is in {src.variable.unit}, {conn.target} in {dst.variable.unit}; give scale/offset to convert"))
-        return problems
+        return problems  # units: converted_connections() / ehss_fmi.master.units
+
 
 # --------------------------------------------------------------------------- typed values
 
@@ -519,3 +635,11 @@ def _coerce_scalar(var: VariableInfo, t: FmiType, value: Any) -> tuple[Any, str 
         except ValueError:
             return None, "must be bytes or a string of hexadecimal digits (Binary)"
     return None, "must be bytes or a string of hexadecimal digits (Binary)"
+
+
+def _variable_of(desc: FmuDescription, name: str) -> VariableInfo | None:
+    """The variable ``name`` names, or the array an element reference (``A[2,3]``) names."""
+    info = desc.variables.get(name)
+    if info is None and name.endswith("]") and "[" in name:
+        info = desc.variables.get(name[: name.index("[")])
+    return info
