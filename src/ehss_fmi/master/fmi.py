@@ -466,6 +466,16 @@ class _LogRouter:
 
 
 _ROUTER = _LogRouter()
+_ROUTER_C: list[Any] = []
+
+
+def _router_logger(logger_type: Any) -> Any:
+    """The router as one C function for the whole process, never freed: FMPy's proxy
+    keeps the logger installed last for every FMI 2 instance (also FMPy's own default
+    callbacks), so a per-instance function would dangle once its instance is gone."""
+    if not _ROUTER_C:
+        _ROUTER_C.append(logger_type(_ROUTER))
+    return _ROUTER_C[0]
 
 
 def _decode(raw: bytes | None) -> str:
@@ -584,7 +594,7 @@ class FmuInstance:
 
         self._log_key = _ROUTER.register(self.log)
         callbacks = fmi2CallbackFunctions()
-        callbacks.logger = fmi2CallbackLoggerTYPE(_ROUTER)
+        callbacks.logger = _router_logger(fmi2CallbackLoggerTYPE)
         callbacks.componentEnvironment = self._log_key
         callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
