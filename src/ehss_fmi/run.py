@@ -107,7 +107,7 @@ def summarize(scenario: Scenario, result: np.ndarray, outcome: Outcome,
             "start": scenario.experiment.start,
             "stop": scenario.experiment.stop,
             "communication_step": scenario.experiment.step,
-            "algorithm": scenario.experiment.algorithm.name.lower(),
+            "algorithm": scenario.experiment.algorithm.value,
         },
         "outcome": {
             "completed": outcome.completed,
@@ -146,12 +146,15 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
             log), rejected parameters.
     """
     if out_dir is None:
-        return _simulate(scenario, progress, build)[0]
+        outputs, recorder = _simulate(scenario, progress, build, None)
+        recorder.discard()
+        return outputs
     check_output_names(scenario)
     out = Path(out_dir)
     with OutputDirectory(out, info={"source": str(scenario.source), "scenario": scenario.name}) as output:
-        outputs, recorder = _simulate(scenario, progress, build)
-        with output.staging() as stage:
+        with output.staging() as stage:  # hidden sibling of out, renamed onto it at the end
+            # rows are streamed into the staging folder (memory stays bounded)
+            outputs, recorder = _simulate(scenario, progress, build, stage / "results.csv")
             files = write_outputs(outputs, recorder, stage, figures)
         files = [out / f.relative_to(stage) for f in files]
     return replace(outputs, files=tuple(files))
@@ -164,28 +167,34 @@ def check_output_names(scenario: Scenario) -> None:
         check_name(plot.name, f"{scenario.source}: plots[{i}].name")
 
 
-def _simulate(scenario: Scenario, progress: ProgressCallback | None, build: bool) -> tuple[RunOutputs, Recorder]:
+def _simulate(scenario: Scenario, progress: ProgressCallback | None, build: bool,
+              stream_to: Path | None) -> tuple[RunOutputs, Recorder]:
     if build:
         prepare_fmus(scenario)
     bindings = scenario.role_bindings()  # bad [roles] or [[plots]]: refused before the run
     warn_unitless_roles(scenario, bindings)
-    recorder = scenario.recorder()
+    recorder = scenario.recorder(stream_to)
     observers: list = [recorder]
     if progress is not None:
         observers.append(ProgressReporter(progress))
     outcome = None
     try:
-        with scenario.execution(observers) as execution:
-            outcome = execution.run()
-    except Interrupted as stop:  # SIGINT/SIGTERM: FMUs freed, nothing written
-        if stop.time is None and outcome is not None:
-            stop.time = outcome.time
+        try:
+            with scenario.execution(observers) as execution:
+                outcome = execution.run()
+        except Interrupted as stop:  # SIGINT/SIGTERM: FMUs freed, nothing published
+            if stop.time is None and outcome is not None:
+                stop.time = outcome.time
+            raise
+        if not outcome.completed:
+            raise RunFailed(f"{scenario.source}: run stopped at t = {outcome.time:g} s: {outcome.message}")
+        # a result too large for memory is only on disk: no metrics, no figures
+        result = recorder.result if recorder.in_memory else recorder.empty_result()
+        signals = RoleSignals(result, bindings)
+        summary = summarize(scenario, result, outcome, bindings)
+    except BaseException:
+        recorder.discard()
         raise
-    if not outcome.completed:
-        raise RunFailed(f"{scenario.source}: run stopped at t = {outcome.time:g} s: {outcome.message}")
-    result = recorder.result
-    signals = RoleSignals(result, bindings)
-    summary = summarize(scenario, result, outcome, bindings)
     return RunOutputs(scenario, result, outcome, summary, (), signals), recorder
 
 
@@ -193,15 +202,17 @@ def write_outputs(outputs: RunOutputs, recorder: Recorder, out: Path, figures: b
     """results.csv, summary.json and (``figures``) the figures of a run, into ``out``."""
     files: list[Path] = []
     try:
-        recorder.write_csv(out / "results.csv")
+        recorder.write_csv(out / "results.csv")  # a streamed temporary file is renamed
         files.append(out / "results.csv")
         files.append(write_text(out / "summary.json", json.dumps(outputs.summary, indent=2) + "\n"))
-        if figures:
+        if figures and recorder.in_memory:
             files.extend(draw_figures(outputs.scenario, outputs.result, out, outputs.signals))
     except Interrupted as stop:
         if stop.time is None:
             stop.time = outputs.outcome.time
         raise
+    finally:
+        recorder.discard()
     return files
 
 

@@ -29,7 +29,7 @@ from .master import (
     System,
     VariableRef,
 )
-from .master.experiment import steps_in
+from .master.experiment import StepLimitError, steps_in
 from .names import name_problem
 from .roles import ROLE_KEYS, Role, RoleBinding, resolve_roles, variable_problem
 
@@ -43,7 +43,7 @@ ALGORITHMS = {a.value: a for a in Algorithm}
 _TOP_KEYS = {"scenario", "components", "connections", "experiment", "output", "plots", "roles"}
 _SCENARIO_KEYS = {"name", "description"}
 _COMPONENT_KEYS = {"fmu", "parameters", "step_multiple", "units", "descriptions", "event_mode", "early_return"}
-_CONNECTION_KEYS = {"source", "target", "scale", "offset"}
+_CONNECTION_KEYS = {"source", "target", "scale", "offset", "convert"}
 _EXPERIMENT_KEYS = {
     "start", "stop", "communication_step", "algorithm", "order",
     "tolerance", "abs_tolerance", "min_step", "error_outputs",
@@ -82,6 +82,21 @@ class _Missing:
 
 
 _MISSING: Any = _Missing()
+
+
+def _parameter_value_problem(value: Any) -> str | None:
+    """Why a parameter value cannot be right whatever its variable's type (None: fine)."""
+    if isinstance(value, list):
+        for item in value:
+            reason = _parameter_value_problem(item)
+            if reason:
+                return reason
+        return None if value else "must not be an empty list"
+    if isinstance(value, bool) or isinstance(value, str):
+        return None
+    if isinstance(value, (int, float)):
+        return None if math.isfinite(value) else "must be a finite number"
+    return "must be a number, boolean, string (String, enumeration item, hex Binary) or a list (array)"
 
 
 def _show(value: Any) -> str:
@@ -206,9 +221,10 @@ class Scenario:
             raise ScenarioFormatError(problems)
         return bindings
 
-    def recorder(self) -> Recorder:
-        """A recorder for ``[output]`` (and the variables of ``[roles]`` and ``[[plots]]``)."""
-        return Recorder(self.recorded_variables(), self.output.interval)
+    def recorder(self, stream_to: str | Path | None = None) -> Recorder:
+        """A recorder for ``[output]`` (and the variables of ``[roles]`` and ``[[plots]]``);
+        ``stream_to``: the CSV file its rows are streamed to."""
+        return Recorder(self.recorded_variables(), self.output.interval, stream_to=stream_to)
 
     def execution(self, observers: Sequence[Observer] = ()) -> Execution:
         """An :class:`~ehss_fmi.master.Execution` of this scenario (use ``with``)."""
@@ -372,11 +388,13 @@ class _Parser:
         fmu = self.string(table, "fmu", path)
         params = table.get("parameters", {})
         if not isinstance(params, dict):
-            self.problem(f"{path}.parameters", params, "must be a table of numbers")
+            self.problem(f"{path}.parameters", params, "must be a table of values")
             params = {}
         for key, value in params.items():
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                self.problem(f"{path}.parameters.{key}", value, "must be a finite number")
+            # the type of each value is checked against the FMU's variable by System.validate()
+            reason = _parameter_value_problem(value)
+            if reason:
+                self.problem(f"{path}.parameters.{key}", value, reason)
         multiple = table.get("step_multiple", 1)
         if isinstance(multiple, bool) or not isinstance(multiple, int) or multiple < 1:
             self.problem(f"{path}.step_multiple", multiple, "must be an integer >= 1")
@@ -416,12 +434,16 @@ class _Parser:
             scale = self.number(table, "scale", path) if "scale" in table else None
             offset = self.number(table, "offset", path) if "offset" in table else None
             bad = ("scale" in table and scale is None) or ("offset" in table and offset is None)
+            convert = table.get("convert", False)
+            if not isinstance(convert, bool):
+                self.problem(f"{path}.convert", convert, "must be true or false")
+                bad = True
             if dst is not None and dst in targets:
                 self.problem(f"{path}.target", str(dst), f"already driven by connections[{targets[dst]}]")
             elif dst is not None:
                 targets[dst] = i
             if src is not None and dst is not None and not bad:
-                result.append(Connection(src, dst, scale, offset))
+                result.append(Connection(src, dst, scale, offset, convert))
         return result
 
     def _required(self, path: str) -> None:
@@ -446,6 +468,8 @@ class _Parser:
         elif start is not None and stop is not None and step is not None:
             try:
                 steps_in(stop - start, step, "stop - start")
+            except StepLimitError as exc:
+                self.problem("experiment.communication_step", step, str(exc))
             except DefinitionError:
                 self.problem("experiment.communication_step", step, f"stop - start = {stop - start!r} s must be an integer multiple of it")
         if len(self.problems) > before:
