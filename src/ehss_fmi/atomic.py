@@ -269,7 +269,10 @@ class OutputDirectory:
 
     def _check_replaceable(self) -> None:
         target = self.target
-        if target.is_symlink() or (target.exists() and not target.is_dir()):
+        if target.is_symlink():
+            raise OutputError(target, "is a symbolic link: not replaced (give the folder it points to)",
+                              errno.EEXIST)
+        if target.exists() and not target.is_dir():
             raise OutputError(target, "exists and is not a directory", errno.EEXIST)
         if target.is_dir() and any(target.iterdir()) and read_manifest(target) is None:
             raise OutputError(target, f"exists, is not empty and holds no {MANIFEST_NAME} of an "

@@ -158,7 +158,7 @@ def describe_error(error: BaseException, source: Optional[Path] = None) -> str:
                 text += "continue with --resume)"
         elif package is not None:
             text = f"{package}: {type(error).__name__}: {text}"
-        elif not isinstance(error, _user_errors()):
+        elif not (isinstance(error, _user_errors()) or type(error).__module__.startswith("ehss_fmi")):
             text = f"internal error: {type(error).__name__}: {text} (--debug shows the traceback)"
     text = " ".join(text.split("\n")[:1]) if text.count("\n") > 50 else text
     if where is not None and not (where in text or f"{Path(where).name}:" in text):
