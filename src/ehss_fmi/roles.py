@@ -8,8 +8,8 @@ A scenario's ``[roles]`` table maps roles to any component's variables::
     current = "vendor.i_cmd"          # a vendor controller's output, in mA
 
 Each :class:`Role` has an SI unit. When the mapped variable has a unit (declared by its
-FMU, or by the scenario for an FMU that declares none), :func:`resolve_roles` finds the
-factor and offset to the role's unit; :meth:`RoleSignals.get` returns the recorded values
+FMU, or by the scenario's ``units`` for an FMU that declares none), :func:`resolve_roles`
+finds the factor and offset to the role's unit (:mod:`ehss_fmi.master.units`); :meth:`RoleSignals.get` returns the recorded values
 converted (``value * factor + offset``; no arithmetic at all when the unit already is the
 role's, so shipped scenarios give bit-identical numbers). A variable without any unit is
 taken as already in the role's unit, and the summary says so.
@@ -21,11 +21,11 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable, Mapping
+from typing import TYPE_CHECKING, Mapping
 
 import numpy as np
 
-from .master import FmuLoadError, VariableRef
+from .master import FmuLoadError, VariableRef, units
 
 if TYPE_CHECKING:  # pragma: no cover
     from .master import System
@@ -66,20 +66,9 @@ class UnitConversionError(ValueError):
     """A variable's unit cannot be converted to a role's SI unit."""
 
 
-# Units a vendor FMU or a scenario may give a role's variable, as (SI unit, factor, offset):
-# value_SI = value * factor + offset. Replaced by the master's unit module when present.
-_KNOWN_UNITS: dict[str, tuple[str, float, float]] = {
-    "m": ("m", 1.0, 0.0), "mm": ("m", 1e-3, 0.0), "um": ("m", 1e-6, 0.0), "cm": ("m", 1e-2, 0.0),
-    "m/s": ("m/s", 1.0, 0.0), "mm/s": ("m/s", 1e-3, 0.0),
-    "m/s2": ("m/s2", 1.0, 0.0), "mm/s2": ("m/s2", 1e-3, 0.0),
-    "A": ("A", 1.0, 0.0), "mA": ("A", 1e-3, 0.0),
-    "Pa": ("Pa", 1.0, 0.0), "kPa": ("Pa", 1e3, 0.0), "MPa": ("Pa", 1e6, 0.0), "bar": ("Pa", 1e5, 0.0),
-    "N": ("N", 1.0, 0.0), "kN": ("N", 1e3, 0.0),
-}
-
-
-def conversion_to(unit: str, si_unit: str) -> tuple[float, float]:
-    """(factor, offset) with ``value_in_si = value * factor + offset`` for ``unit``.
+def conversion_to(unit: "str | units.UnitDefinition", si_unit: str, relative: bool = False) -> tuple[float, float]:
+    """(factor, offset) with ``value_in_si = value * factor + offset`` for ``unit`` (a name
+    of :data:`ehss_fmi.master.units.KNOWN_UNITS` or an FMU's definition).
 
     Raises:
         UnitConversionError: ``unit`` is unknown or not of the dimension of ``si_unit``.
@@ -87,21 +76,9 @@ def conversion_to(unit: str, si_unit: str) -> tuple[float, float]:
     if unit == si_unit:
         return 1.0, 0.0
     try:
-        from .master import units as master_units  # helper A2's unit module, when it exists
-    except ImportError:
-        master_units = None
-    if master_units is not None and hasattr(master_units, "conversion"):
-        try:
-            return master_units.conversion(unit, si_unit)
-        except (KeyError, ValueError) as exc:
-            raise UnitConversionError(str(exc)) from None
-    known = _KNOWN_UNITS.get(unit)
-    if known is None:
-        raise UnitConversionError(f"unknown unit {unit!r}")
-    si, factor, offset = known
-    if si != si_unit:
-        raise UnitConversionError(f"{unit} is not a unit of {si_unit}")
-    return factor, offset
+        return units.conversion(unit, si_unit, relative=relative)
+    except units.UnitError as exc:
+        raise UnitConversionError(str(exc)) from None
 
 
 @dataclass(frozen=True)
@@ -113,6 +90,8 @@ class RoleBinding:
     unit: str | None
     factor: float = 1.0
     offset: float = 0.0
+    declared: bool = False
+    """True when the unit comes from the scenario (``components.<name>.units``), not the FMU."""
 
     @property
     def converts(self) -> bool:
@@ -122,6 +101,8 @@ class RoleBinding:
     def to_dict(self) -> dict:
         """For summary.json: variable, its unit (None: undeclared, taken as SI), conversion."""
         out: dict = {"variable": str(self.variable), "unit": self.unit, "si_unit": self.role.unit}
+        if self.declared:
+            out["unit_declared_by_scenario"] = True
         if self.converts:
             out["factor"] = self.factor
             out["offset"] = self.offset
@@ -154,17 +135,13 @@ def variable_problem(system: "System", ref: VariableRef) -> str | None:
     return None
 
 
-UnitLookup = Callable[[VariableRef], "str | None"]
-"""The unit a scenario declares for a variable (None: the FMU's own, if any)."""
-
-
 def resolve_roles(roles: Mapping[Role, VariableRef], system: "System",
-                  declared_unit: UnitLookup | None = None,
                   ) -> tuple[dict[Role, RoleBinding], list[RoleProblem]]:
     """Each role with its variable's unit and the conversion to the role's unit, and
     every problem: a variable the FMU lacks (or that is not Real), or a unit that does
-    not convert to the role's SI unit. The unit is ``declared_unit(ref)`` if that gives
-    one, else the FMU's; a variable with neither is taken as in the role's unit.
+    not convert to the role's SI unit. The unit is the FMU's, else the one the scenario
+    declares (:meth:`ehss_fmi.master.System.variable_unit`); a variable with neither is
+    taken as in the role's unit.
     """
     bindings: dict[Role, RoleBinding] = {}
     problems: list[RoleProblem] = []
@@ -175,20 +152,19 @@ def resolve_roles(roles: Mapping[Role, VariableRef], system: "System",
             problems.append(RoleProblem(key, str(ref), why))
             continue
         try:
-            description = system.description(ref.component)
+            system.description(ref.component)
         except FmuLoadError:
             continue
-        unit = (declared_unit(ref) if declared_unit is not None else None) \
-            or description.variables[ref.name].unit or None
+        unit = system.variable_unit(ref)
         factor, offset = 1.0, 0.0
-        if unit is not None:
+        if unit.name is not None:
             try:
-                factor, offset = conversion_to(unit, role.unit)
+                factor, offset = conversion_to(unit.definition or unit.name, role.unit, unit.relative)
             except UnitConversionError as exc:
-                problems.append(RoleProblem(key, str(ref), f"{ref} is in {unit}: {exc} "
+                problems.append(RoleProblem(key, str(ref), f"{ref} is in {unit.name}: {exc} "
                                                            f"(the role {role.key} is in {role.unit})"))
                 continue
-        bindings[role] = RoleBinding(role, ref, unit, factor, offset)
+        bindings[role] = RoleBinding(role, ref, unit.name, factor, offset, unit.declared)
     return bindings, problems
 
 
