@@ -29,32 +29,36 @@ SSP_TYPE = {"Real": "Real", "Float32": "Real", "Float64": "Real", "Boolean": "Bo
 
 @pytest.fixture(scope="module")
 def typed(cfmu_kit, tmp_path_factory):
-    """Two FMI 2.0 kit FMUs and one FMI 3.0: Integer and Enumeration parameters, a Real
-    connection (the types the master exchanges today are Real/Float64)."""
+    """Two FMI 2.0 kit FMUs and one FMI 3.0: a's parameters of every FMI 2.0 type feed b's
+    inputs of the same type; an Enumeration parameter given by its item name."""
     f2, f3 = cfmu_kit.feedthrough(2), cfmu_kit.feedthrough(3, clock=True)
+    (option,) = [t for t in read_model_description(str(f2)).typeDefinitions if t.type == "Enumeration"]
+    item = option.items[-1]
     folder = tmp_path_factory.mktemp("typed")
+    connections = "".join(f'''
+[[connections]]
+source = "a.{t}_parameter_output"
+target = "b.{t}_input"''' for t in ("Real", "Integer", "Boolean", "String", "Enumeration"))
     toml = folder / "typed.toml"
     toml.write_text(f'''
 [scenario]
 name = "typed"
 [components.a]
 fmu = "{f2}"
-parameters = {{ Integer_parameter = 7, Enumeration_parameter = 3, Real_parameter = 0.25 }}
+parameters = {{ Integer_parameter = 7, Enumeration_parameter = "{item.name}", Real_parameter = 0.25, Boolean_parameter = true, String_parameter = "hello world" }}
 [components.b]
 fmu = "{f2}"
 [components.c]
 fmu = "{f3}"
-[[connections]]
-source = "a.Real_parameter_output"
-target = "b.Real_input"
+{connections}
 [experiment]
 stop = 0.01
 communication_step = 1e-3
 [output]
-variables = ["b.Real_output", "b.Real_integral", "c.Float64_integral"]
+variables = ["b.Real_output", "b.Integer_output", "b.Boolean_output", "b.String_output", "b.Enumeration_output", "b.Real_integral", "c.Float64_integral"]
 ''', encoding="utf-8")
     scenario = load_scenario(toml)
-    return scenario, export_ssp(scenario, folder / "typed.ssp", build=False), {"a": f2, "b": f2, "c": f3}
+    return scenario, export_ssp(scenario, folder / "typed.ssp", build=False), {"a": f2, "b": f2, "c": f3}, item
 
 
 def _ssd(path):
@@ -63,7 +67,7 @@ def _ssd(path):
 
 
 def test_every_scalar_input_and_output_is_a_typed_connector(typed):
-    scenario, ssp, fmus = typed
+    scenario, ssp, fmus, item = typed
     root, _ = _ssd(ssp)
     for comp in ("a", "b", "c"):
         md = read_model_description(str(fmus[comp]))
@@ -84,7 +88,7 @@ def test_every_scalar_input_and_output_is_a_typed_connector(typed):
 
 
 def test_enumerations_and_typed_parameters(typed):
-    scenario, ssp, fmus = typed
+    scenario, ssp, fmus, item = typed
     root, ssv = _ssd(ssp)
     assert schema_errors(etree.tostring(root), "ssd") == []
     md = read_model_description(str(fmus["a"]))
@@ -101,30 +105,37 @@ def test_enumerations_and_typed_parameters(typed):
     values = {p.get("name"): (etree.QName(p[0]).localname, p[0].get("value"))
               for p in pset.findall("ssv:Parameters/ssv:Parameter", NS)}
     # an Enumeration as its integer value: what OMSimulator and FMPy's SSP runner apply
-    assert values == {"Integer_parameter": ("Integer", "7"), "Enumeration_parameter": ("Integer", "3"),
-                      "Real_parameter": ("Real", "0.25")}
+    assert values == {"Integer_parameter": ("Integer", "7"), "Enumeration_parameter": ("Integer", str(item.value)),
+                      "Real_parameter": ("Real", "0.25"), "Boolean_parameter": ("Boolean", "true"),
+                      "String_parameter": ("String", "hello world")}
 
 
 def test_omsimulator_accepts_all_but_string_and_binary_connectors(typed):
-    _, ssp, _ = typed
+    _, ssp, _, _ = typed
     problems = check_archive(ssp).problems
-    refused = sorted({p.split(" with type ")[1] for p in problems})
-    assert refused == ["'Binary'", "'String'"]
-    assert all(p.startswith("Failed to import connector ") for p in problems)
-    assert len(problems) == 3 * 3 + 3  # String in/out/parameter-out in a, b, c; Binary in c
+    connectors = [p for p in problems if p.startswith("Failed to import connector ")]
+    assert sorted({p.split(" with type ")[1] for p in connectors}) == ["'Binary'", "'String'"]
+    # String in/out/parameter-out in a, b, c, a's String parameter; Binary in/out/parameter-out in c
+    assert len(connectors) == 3 * 3 + 1 + 3
+    # OMSimulator applies Real, Integer and Boolean parameters only
+    assert [p for p in problems if p not in connectors] == [
+        "a: parameter 'String_parameter': Unknown ParameterBinding-type"]
 
 
 def test_typed_round_trip_is_bit_identical(typed):
-    scenario, ssp, _ = typed
+    scenario, ssp, _, item = typed
     with open_ssp(ssp) as system:
-        assert dict(system.component("a").parameters) == {"Integer_parameter": 7, "Enumeration_parameter": 3,
-                                                          "Real_parameter": 0.25}
+        assert dict(system.component("a").parameters) == {
+            "Integer_parameter": 7, "Enumeration_parameter": int(item.value), "Real_parameter": 0.25,
+            "Boolean_parameter": True, "String_parameter": "hello world"}
     direct = run_scenario(scenario, None, figures=False, build=False)
     via = run_ssp(ssp, None, figures=False)
     assert direct.result.dtype.names == via.result.dtype.names
     for name in direct.result.dtype.names:
         assert np.array_equal(direct.result[name], via.result[name]), name
-    assert via.result["b.Real_output"][-1] == 0.25
+    last = via.result[-1]
+    assert (last["b.Real_output"], last["b.Integer_output"], last["b.Boolean_output"],
+            last["b.String_output"], last["b.Enumeration_output"]) == (0.25, 7, True, "hello world", int(item.value))
     assert via.result["b.Real_integral"][-1] == pytest.approx(0.25 * 0.01, rel=1e-12)
 
 

@@ -114,11 +114,11 @@ class SspSystem:
         raise KeyError(name)
 
     def default_outputs(self) -> tuple[VariableRef, ...]:
-        """All connected outputs plus every other Real output connector, in SSD order."""
+        """Every output connector (any type but Binary) plus every connected output, in SSD order."""
         refs: list[VariableRef] = []
         for comp in self.components:
             for con in comp.connectors:
-                if con.kind == "output" and con.type == "Real":
+                if con.kind == "output" and con.type != "Binary":
                     refs.append(VariableRef(comp.name, con.name))
         for conn in self.connections:
             if conn.source not in refs:

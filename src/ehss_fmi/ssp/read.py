@@ -67,8 +67,9 @@ def _parse_xml(archive: Path, entry: str, data: bytes, kind: str) -> etree._Elem
 
 
 def _parameter_set(archive: Path, entry: str, root: etree._Element) -> dict[str, Union[float, int, str]]:
-    """Parameter values by name: Real as float, Integer and Boolean as int, String and
-    Enumeration (an item name, resolved against the FMU when the archive is run) as str."""
+    """Parameter values by name: Real as float, Integer as int, Boolean as bool, String,
+    Binary (hex) and Enumeration (an item name, resolved against the FMU when the archive
+    is run) as str."""
     values: dict[str, Union[float, int, str]] = {}
     for p in root.iter(_Q["ssv"]("Parameter")):
         name = p.get("name")
@@ -87,13 +88,13 @@ def _parameter_set(archive: Path, entry: str, root: etree._Element) -> dict[str,
             if text not in ("true", "false", "1", "0"):
                 raise SspFormatError(archive, entry, f"line {typed.sourceline}: parameter {name!r}: "
                                      f"value = {text!r} is not a boolean")
-            values[name] = 1 if text in ("true", "1") else 0
-        elif kind in ("String", "Enumeration") and text is not None:
+            values[name] = text in ("true", "1")
+        elif kind in ("String", "Enumeration", "Binary") and text is not None:
             values[name] = text
         else:
             raise SspFormatError(archive, entry, f"line {p.sourceline}: parameter {name!r}: "
                                  f"{kind} values are not supported (Real, Integer, Boolean, String, "
-                                 "Enumeration)")
+                                 "Enumeration, Binary)")
     return values
 
 

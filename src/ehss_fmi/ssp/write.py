@@ -195,6 +195,8 @@ def _ssv_document(set_name: str, values: Mapping[str, Any], desc: FmuDescription
         if var is None:  # system.validate() refuses these; a bug if reached
             raise SspExportError(f"parameter {pname}: the FMU has no such variable")
         kind = _type_of(var.type)
+        if isinstance(value, (list, tuple)):
+            raise SspExportError(f"parameter {pname}: an array value; SSP 1.0 parameters are scalars")
         p = _sub(params, "ssv", "Parameter", name=pname)
         if kind == "Real":
             unit = var.unit if defined.get(var.unit or "") else None
@@ -212,6 +214,9 @@ def _ssv_document(set_name: str, values: Mapping[str, Any], desc: FmuDescription
             _sub(p, "ssv", "Boolean", value="true" if value else "false")
         elif kind == "String":
             _sub(p, "ssv", "String", value=str(value))
+        elif kind == "Binary":
+            text = value.hex() if isinstance(value, (bytes, bytearray)) else str(value)
+            _sub(p, "ssv", "Binary", value=text)
         else:
             raise SspExportError(f"parameter {pname}: cannot export a {var.type} value")
     if used:
