@@ -8,13 +8,17 @@ Export (``ehss-fmi export-ssp SCENARIO -o SYSTEM.ssp``)::
     export_ssp(load_scenario("scenarios/paper_step_200kg.toml"), "paper.ssp")
     outputs = run_ssp("paper.ssp", "out/paper_ssp")      # a run.RunOutputs
 
-The archive holds ``SystemStructure.ssd`` (components with their connectors and units,
-connections with ``ssc:LinearTransformation`` for the scenario's scale/offset, the
-default experiment), the FMUs under ``resources/`` and one SSP parameter set per
-component with parameters (``resources/<component>.ssv``) bound to it by an
-``ssd:ParameterBinding``. What SSP 1.0 cannot say (communication step, algorithm,
-Gauss-Seidel order, recorded outputs, plots) travels in an ``ssc:Annotation`` of type
-:data:`ANNOTATION_TYPE` in the DefaultExperiment, which other tools ignore.
+The archive holds ``SystemStructure.ssd`` (components with their typed connectors and
+units, ``ssd:Enumerations``, ``ssd:Units``, connections with the scale/offset the master
+applies, the default experiment), the FMUs under ``resources/`` and one SSP parameter
+set per component with parameters (``resources/<component>.ssv``) bound to it by an
+``ssd:ParameterBinding``. The root system carries OMSimulator's annotation
+(:data:`OMS_ANNOTATION_TYPE`: a weakly coupled system, its fixed-step master and the
+step), without which OMSimulator refuses the system. What SSP 1.0 cannot say
+(communication step, algorithm, Gauss-Seidel order, step multiples, recorded outputs,
+plots, roles) travels in an ``ssc:Annotation`` of type :data:`ANNOTATION_TYPE` in the
+DefaultExperiment, which other tools ignore. Before writing, the system is initialized
+once with its parameters, so values an FMU rejects are refused.
 
 Import treats the archive as untrusted: every entry is checked before anything is
 written (no absolute paths, no ``..``, no symlinks, no duplicates, bounded size), files
@@ -22,6 +26,8 @@ are extracted only into a fresh temporary folder that is removed afterwards, the
 parsed without entities, DTDs or network access and validated against the SSP 1.0
 schemas that FMPy ships, and every reference (component source, parameter set,
 connection end) is resolved before the run. Errors name the archive and the entry.
+Annotations of other tools are ignored with a note (:attr:`SspSystem.notes`, logged);
+OMSimulator's step (``oms:FixedStepMaster stepSize``) is used when ours is absent.
 See docs/interop.md.
 
 The parts:
