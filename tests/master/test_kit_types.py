@@ -189,3 +189,90 @@ def test_lossless_conversions_between_types(cfmu_kit):
                              Connection("a.UInt8_output", "b.Int8_input", convert=True)]))
     for i, (a, b) in enumerate((("Int32", "Int16"), ("Int64", "Float64"), ("UInt8", "Int8"))):
         assert f"connections[{i}]: cannot convert a.{a}_output ({a}) to b.{b}_input ({b}) without loss" in text
+
+
+def test_single_element_of_an_input_array(cfmu_kit):
+    """A connection into one element: the other elements keep their start values (0)."""
+    fmu = cfmu_kit.feedthrough(3)
+    system = System([Component("a", fmu, {"Float64_input": 0.5}), Component("b", fmu)],
+                    [Connection("a.Float64_output", "b.Float64_vector_input[1]")])
+    rec = Recorder(["b.Float64_vector_output", "b.Float64_vector_input[1]"])
+    simulate(system, Experiment(stop=H, step=H), [rec])
+    np.testing.assert_array_equal(rec.result["b.Float64_vector_output"], [[10.0, 20.5, 30.0]] * 2)
+    assert rec.result["b.Float64_vector_input[1]"].tolist() == [0.5, 0.5]
+
+
+def test_a_scenario_file_with_typed_values_lists_and_elements(cfmu_kit, tmp_path):
+    from ehss_fmi.scenario import load_scenario
+
+    fmu = cfmu_kit.feedthrough(3)
+    path = tmp_path / "typed.toml"
+    path.write_text(f"""
+[scenario]
+name = "typed"
+[components.a]
+fmu = "{fmu}"
+[components.a.parameters]
+n = 2
+Float64_vector_parameter = [1.5, -2.5]
+Enumeration_input = "Option2"
+Int8_input = -3
+Boolean_input = true
+String_input = "vendor"
+Binary_input = "c0ffee"
+[components.b]
+fmu = "{fmu}"
+parameters = {{ n = 2 }}
+[[connections]]
+source = "a.Float64_vector_output"
+target = "b.Float64_vector_input"
+[[connections]]
+source = "a.Int8_output"
+target = "b.Int32_input"
+convert = true
+[[connections]]
+source = "a.Enumeration_output"
+target = "b.Enumeration_input"
+[[connections]]
+source = "a.Boolean_output"
+target = "b.Boolean_input"
+[[connections]]
+source = "a.String_output"
+target = "b.String_input"
+[[connections]]
+source = "a.Binary_output"
+target = "b.Binary_input"
+[experiment]
+stop = 0.02
+communication_step = 0.01
+[output]
+variables = ["b.Float64_vector_output", "b.Int32_output", "b.Enumeration_output", "b.Boolean_output",
+             "b.String_output", "b.Binary_output"]
+""")
+    scenario = load_scenario(path)
+    rec = scenario.recorder()
+    simulate(scenario.system(), scenario.experiment, [rec])
+    r = rec.result
+    np.testing.assert_array_equal(r["b.Float64_vector_output"], [[11.5, 17.5]] * 3)  # + (10, 20)
+    assert r["b.Int32_output"].tolist() == [-3] * 3 and r["b.Enumeration_output"].tolist() == [2] * 3
+    assert r["b.Boolean_output"].tolist() == [True] * 3 and r["b.String_output"].tolist() == ["vendor"] * 3
+    assert r["b.Binary_output"].tolist() == [b"\xc0\xff\xee"] * 3
+    text = rec.write_csv(tmp_path / "r.csv").read_text().splitlines()
+    assert text[0] == ('"time","b.Float64_vector_output[0]","b.Float64_vector_output[1]","b.Int32_output",'
+                       '"b.Enumeration_output","b.Boolean_output","b.String_output","b.Binary_output"')
+    assert text[1] == '0.0,11.5,17.5,-3,2,true,"vendor",c0ffee'
+
+
+def test_variable_step_error_outputs_must_be_float64_scalars(cfmu_kit):
+    from ehss_fmi.master import StepControl
+
+    fmu = cfmu_kit.feedthrough(3)
+    exp = Experiment(stop=H, step=H, algorithm=Algorithm.VARIABLE_STEP,
+                     step_control=StepControl(outputs=("a.Int32_counter", "a.Float64_vector_output")))
+    with pytest.raises(SystemConsistencyError) as info:
+        with Execution(System([Component("a", fmu)]), exp):
+            pass
+    text = str(info.value)
+    assert ("experiment.step_control.outputs[0]: a.Int32_counter is Int32; the step-size error is estimated on "
+            "Real/Float64 scalars") in text
+    assert "experiment.step_control.outputs[1]: a.Float64_vector_output is Float64 of shape (3,)" in text

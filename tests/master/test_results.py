@@ -160,3 +160,69 @@ variables = ["c.x"]
     assert message in done.stderr and "Traceback" not in done.stderr
     assert done.stderr.startswith("ehss-fmi run: error: ") and "typed.toml" in done.stderr.splitlines()[0]
     assert not (out / "results.csv").exists()
+
+
+@pytest.mark.parametrize(("clock", "connection", "message"), [
+    (False, 'source = "a.Float64_vector_output"\ntarget = "b.Float64_matrix_input"',
+     "connections[0]: shape mismatch: a.Float64_vector_output has shape (3,), b.Float64_matrix_input has shape (2, 3)"),
+    (False, 'source = "a.Float64_matrix_output[0,3]"\ntarget = "b.Float64_input"',
+     "connections[0].source: a.Float64_matrix_output[0,3]: element index [0,3] is out of range"),
+    (True, 'source = "a.Boolean_output"\ntarget = "b.clock"',
+     "connections[0].target: b.clock is a Clock variable; the master does not support Clock variables"),
+])
+def test_cli_array_and_clock_errors_are_one_located_message(cfmu_kit, tmp_path, clock, connection, message):
+    fmu = cfmu_kit.feedthrough(3, clock=clock)
+    scenario = tmp_path / "arrays.toml"
+    scenario.write_text(f"""
+[scenario]
+name = "arrays"
+[components.a]
+fmu = "{fmu}"
+[components.b]
+fmu = "{fmu}"
+[[connections]]
+{connection}
+[experiment]
+stop = 0.02
+communication_step = 0.01
+""")
+    out = tmp_path / "out"
+    done = _cli("run", str(scenario), "--out", str(out), "--quiet")
+    assert done.returncode != 0
+    assert message in done.stderr and "Traceback" not in done.stderr
+    assert done.stderr.startswith("ehss-fmi run: error: ") and "arrays.toml" in done.stderr.splitlines()[0]
+    assert not (out / "results.csv").exists()
+
+
+def test_a_run_larger_than_memory_is_streamed_to_results_csv(fmus, tmp_path, monkeypatch):
+    """ehss-fmi run's path: the CSV is complete, the summary says no metrics, no figures."""
+    import json
+
+    from ehss_fmi.run import run_scenario
+    from ehss_fmi.scenario import load_scenario
+
+    path = tmp_path / "ramp.toml"
+    path.write_text(f"""
+[scenario]
+name = "ramp"
+[components.src]
+fmu = "{fmus['MockSource']}"
+parameters = {{ a = 2.0 }}
+[experiment]
+stop = 1.0
+communication_step = 0.001
+[output]
+variables = ["src.y", "src.count"]
+[[plots]]
+name = "ramp"
+y = ["src.y"]
+""")
+    monkeypatch.setattr(observers, "DEFAULT_MEMORY_LIMIT", 1000)  # 1001 rows x 20 bytes do not fit
+    done = run_scenario(load_scenario(path), tmp_path / "out", build=False)
+    rows = list(csv.reader((tmp_path / "out" / "results.csv").open()))
+    assert len(rows) == 1002 and rows[0] == ["time", "src.y", "src.count"]
+    assert rows[-1] == ["1.0", "2.0", "1000"] and rows[501][2] == "500"
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["outcome"]["completed"] and len(done.result) == 0
+    assert not (tmp_path / "out" / "figures").exists()
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["results.csv", "summary.json"]

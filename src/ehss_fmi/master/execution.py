@@ -149,7 +149,18 @@ class Execution:
             if comp.step_multiple != 1:
                 problems.append(Problem(f"components.{comp.name}.step_multiple", "multi-rate is not supported with variable-step"))
         for i, ref in enumerate(self.experiment.step_control.outputs):
-            problems += self._readable(ref, f"experiment.step_control.outputs[{i}]")
+            path = f"experiment.step_control.outputs[{i}]"
+            found = self._readable(ref, path)
+            problems += found
+            if not found and ref.component in {c.name for c in self.system.components}:
+                try:
+                    var = self.system.resolve(ref)
+                except (FmuLoadError, ValueError):
+                    continue
+                if var.variable.type not in ("Real", "Float64") or var.size != 1:
+                    problems.append(Problem(path, f"{ref} is {var.variable.type}"
+                                                  f"{' of shape ' + str(var.value_shape) if var.size != 1 else ''}; "
+                                                  "the step-size error is estimated on Real/Float64 scalars"))
         return problems
 
     def _layout(self, descriptions: dict[str, FmuDescription]) -> None:

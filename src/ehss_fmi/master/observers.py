@@ -134,14 +134,15 @@ class Recorder:
     Memory stays bounded: rows are collected in chunks of ``chunk_rows``. With
     ``stream_to`` each full chunk is appended to a temporary CSV file beside that path
     (moved onto it by :meth:`write_csv`, removed by :meth:`discard`); the rows are also
-    kept for :attr:`result` while the whole run fits in ``memory_limit`` bytes. Without
+    kept for :attr:`result` while the whole run fits in ``memory_limit`` bytes (None:
+    :data:`DEFAULT_MEMORY_LIMIT`). Without
     ``stream_to`` a run whose result would exceed ``memory_limit`` is refused at
     :meth:`start` (:class:`ResultTooLarge`, with the estimate and a hint); so is a stream
     larger than the free space of the target's disk. The final point is always recorded.
     """
 
     def __init__(self, variables: Sequence[VariableRef | str], interval: float | None = None, *,
-                 stream_to: str | Path | None = None, memory_limit: int = DEFAULT_MEMORY_LIMIT,
+                 stream_to: str | Path | None = None, memory_limit: int | None = None,
                  chunk_rows: int = DEFAULT_CHUNK_ROWS) -> None:
         self._variables = tuple(VariableRef.parse(v) for v in variables)
         if len(set(self._variables)) != len(self._variables):
@@ -152,7 +153,7 @@ class Recorder:
             raise DefinitionError(f"recorder chunk_rows = {chunk_rows!r}: must be >= 1")
         self._interval = interval
         self._stream_to = Path(stream_to) if stream_to is not None else None
-        self._memory_limit = memory_limit
+        self._memory_limit = DEFAULT_MEMORY_LIMIT if memory_limit is None else memory_limit
         self._chunk_rows = chunk_rows
         self._fields: list[tuple] = [("time", np.float64)]
         self._names = ["time"] + [str(v) for v in self._variables]
