@@ -60,7 +60,12 @@ def _add_build_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 class _ProgressBars:
-    """tqdm bars on stderr, one per run, advanced in simulation time (s)."""
+    """tqdm bars on stderr, one per run, advanced in simulation time (s).
+
+    A bar appears with the run's first progress report, so that the warnings and errors
+    of loading and checking (an SSP archive's notes, a refused parameter) are printed on
+    lines of their own, not after an empty bar.
+    """
 
     def __init__(self, enabled: bool) -> None:
         self.enabled = enabled
@@ -70,10 +75,14 @@ class _ProgressBars:
             return None
         from tqdm import tqdm
 
-        bar = tqdm(total=100, desc=f"{name:<24}", file=sys.stderr, leave=True, mininterval=0.5,
-                   bar_format="{desc} {percentage:3.0f}%|{bar:20}| [{elapsed}<{remaining}]")
+        bars: list = []
 
         def update(t: float, fraction: float) -> None:
+            if not bars:
+                bars.append(tqdm(total=100, desc=f"{name:<24}", file=sys.stderr, leave=True,
+                                 mininterval=0.5,
+                                 bar_format="{desc} {percentage:3.0f}%|{bar:20}| [{elapsed}<{remaining}]"))
+            bar = bars[0]
             bar.update(round(fraction * 100) - bar.n)
             if fraction >= 1.0:
                 bar.close()
