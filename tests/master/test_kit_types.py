@@ -276,3 +276,14 @@ def test_variable_step_error_outputs_must_be_float64_scalars(cfmu_kit):
     assert ("experiment.step_control.outputs[0]: a.Int32_counter is Int32; the step-size error is estimated on "
             "Real/Float64 scalars") in text
     assert "experiment.step_control.outputs[1]: a.Float64_vector_output is Float64 of shape (3,)" in text
+
+
+def test_an_array_input_driven_whole_and_by_element_is_refused(cfmu_kit):
+    fmu = cfmu_kit.feedthrough(3)
+    text = _problems(System([Component("a", fmu), Component("b", fmu)],
+                            [Connection("a.Float64_vector_output", "b.Float64_vector_input"),
+                             Connection("a.Float64_output", "b.Float64_vector_input[2]"),
+                             Connection("a.Float64_output", "b.Float64_matrix_input[1,0]"),
+                             Connection("a.Float64_output", "b.Float64_matrix_input[1, 0]")]))
+    assert ("connections[1].target: b.Float64_vector_input[2] overlaps the input driven by connections[0]") in text
+    assert ("connections[3].target: b.Float64_matrix_input[1, 0] overlaps the input driven by connections[2]") in text

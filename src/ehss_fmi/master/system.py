@@ -271,6 +271,7 @@ class System:
         for comp in self._components.values():
             errors.extend(self._component_problems(comp))
         seen: dict[VariableRef, int] = {}
+        driven: dict[tuple[str, str], dict[int, int]] = {}  # (component, variable) -> {element: connection}
         unit_warnings: list[Problem] = []
         for i, conn in enumerate(self._connections):
             found = self._connection_problems(i, conn)
@@ -285,6 +286,8 @@ class System:
                 errors.append(Problem(f"connections[{i}].target", f"{conn.target} is already driven by connections[{seen[conn.target]}]"))
             else:
                 seen[conn.target] = i
+                if not found:
+                    errors.extend(self._overlap(i, conn, driven))
         # An input the scenario sets to a value is a deliberate constant: listed by
         # unconnected_inputs(), but no warning.
         warnings = [Problem(f"components.{u.variable.component}.inputs.{u.variable.name}",
@@ -293,6 +296,20 @@ class System:
                     if u.variable.name not in (self._components[u.variable.component].parameters or {})]
         more_errors, more_warnings = capabilities.system_problems(self._components.values(), self._describe)
         return errors + more_errors, warnings + unit_warnings + more_warnings
+
+    def _overlap(self, i: int, conn: Connection, driven: dict[tuple[str, str], dict[int, int]]) -> list[Problem]:
+        """An array input driven whole and by element (or one element spelled twice)."""
+        try:
+            found = self.resolve(conn.target)
+        except (ValueError, KeyError, FmuLoadError):
+            return []
+        elements = range(found.size) if found.element is None else [found.element]
+        taken = driven.setdefault((conn.target.component, found.variable.name), {})
+        clash = next((taken[e] for e in elements if e in taken), None)
+        if clash is not None:
+            return [Problem(f"connections[{i}].target", f"{conn.target} overlaps the input driven by connections[{clash}]")]
+        taken.update({e: i for e in elements})
+        return []
 
     def validate(self) -> ValidationReport:
         """Check everything at once; raise :class:`SystemConsistencyError` listing all errors.
