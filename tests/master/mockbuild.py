@@ -208,6 +208,57 @@ class MockCounter(Fmi2Slave):
         self._update()
         return True
 ''',
+    # a vendor-style controller: Boolean enable and Integer mode (0 off, 1 P-law, 2 half gain)
+    # u = gain(mode) * K_p * (x_ref - x) while enabled, else 0 (direct feedthrough)
+    "MockVendorController": '''
+class MockVendorController(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.x, self.x_ref, self.enable, self.mode, self.K_p, self.u = 0.0, 0.0, False, 0, 30.0, 0.0
+        self.register_variable(Real("x", causality=Fmi2Causality.input))
+        self.register_variable(Real("x_ref", causality=Fmi2Causality.input))
+        self.register_variable(Boolean("enable", causality=Fmi2Causality.input, variability=Fmi2Variability.discrete))
+        self.register_variable(Integer("mode", causality=Fmi2Causality.input, variability=Fmi2Variability.discrete))
+        self.register_variable(Real("u", causality=Fmi2Causality.output))
+        param(self, "K_p")
+
+    def to_xml(self, model_options=dict()):
+        return _decorate(super().to_xml(model_options), {"u": ["x", "x_ref", "enable", "mode"]}, {"x": "m", "x_ref": "m", "u": "A"})
+
+    def get_real(self, vrs):
+        gain = {0: 0.0, 1: 1.0, 2: 0.5}.get(self.mode, 0.0) if self.enable else 0.0
+        self.u = gain * self.K_p * (self.x_ref - self.x)
+        return super().get_real(vrs)
+
+    def do_step(self, t, h):
+        return True
+''',
+    # its supervisor: enable from t_enable, mode 1 then 2 from t_switch, a 1 mm reference
+    "MockSupervisor": '''
+class MockSupervisor(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.t_enable, self.t_switch, self.enable, self.mode, self.x_ref = 0.0, 1e300, False, 1, 1e-3
+        self.register_variable(Boolean("enable", causality=Fmi2Causality.output, variability=Fmi2Variability.discrete))
+        self.register_variable(Integer("mode", causality=Fmi2Causality.output, variability=Fmi2Variability.discrete))
+        self.register_variable(Real("x_ref", causality=Fmi2Causality.output))
+        param(self, "t_enable")
+        param(self, "t_switch")
+
+    def to_xml(self, model_options=dict()):
+        return _decorate(super().to_xml(model_options), {"enable": [], "mode": [], "x_ref": []}, {"x_ref": "m"})
+
+    def _update(self, t):
+        self.enable = t >= self.t_enable - 1e-12
+        self.mode = 1 if t < self.t_switch - 1e-12 else 2
+
+    def exit_initialization_mode(self):
+        self._update(0.0)
+
+    def do_step(self, t, h):
+        self._update(t + h)
+        return True
+''',
     # gain without ModelStructure dependencies (stock PythonFMU description)
     "MockPlainGain": '''
 class MockPlainGain(Fmi2Slave):
