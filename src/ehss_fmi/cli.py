@@ -156,6 +156,8 @@ def _metrics_text(summary: dict) -> str:
     roles they lack."""
     from .metrics import format_metric
 
+    if summary.get("metrics_not_computed"):
+        return f"  metrics not computed: {summary['metrics_not_computed']}"
     lines = []
     missing = summary.get("metrics_missing_roles", {})
     for key, value in summary["metrics"].items():

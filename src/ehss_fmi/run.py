@@ -29,7 +29,7 @@ import numpy as np
 from .atomic import write_text
 from .figures import missing_panels, paper_figures, scenario_plot
 from .master import Outcome, ProgressReporter
-from .metrics import role_metrics
+from .metrics import METRIC_ROLES, role_metrics
 from .roles import RoleSignals
 from .scenario import Scenario
 
@@ -66,20 +66,28 @@ def prepare_fmus(scenario: Scenario) -> list[Path]:
 
 
 def summarize(scenario: Scenario, result: np.ndarray, outcome: Outcome,
-              bindings: dict | None = None) -> dict:
+              bindings: dict | None = None, not_computed: str | None = None) -> dict:
     """The content of ``summary.json``: scenario, outcome, roles and response metrics.
 
     ``metrics`` holds every metric (None when undefined or not computable);
     ``metrics_missing_roles`` names, for each metric that could not be computed, the
     roles the scenario's ``[roles]`` table does not map (``panels_missing_roles`` the
     same for the paper's figure panels). ``bindings``: the scenario's
-    resolved roles (:meth:`Scenario.role_bindings` when not given).
+    resolved roles (:meth:`Scenario.role_bindings` when not given). ``not_computed``: why
+    no metric could be computed at all (e.g. a result only on disk); it is stored as
+    ``metrics_not_computed`` and every metric is None.
     """
     if bindings is None:
         bindings = scenario.role_bindings()
     signals = RoleSignals(result, bindings)
-    metrics = role_metrics(signals)
-    return {
+    if not_computed is None and len(result) == 0:
+        not_computed = "the result has no rows"
+    if not_computed is None:
+        metrics = role_metrics(signals)
+        values, missing = metrics.to_dict(), metrics.missing_roles()
+    else:
+        values, missing = {name: None for name in METRIC_ROLES}, {}
+    summary = {
         "scenario": scenario.name,
         "description": scenario.description,
         "source": str(scenario.source),
@@ -97,11 +105,14 @@ def summarize(scenario: Scenario, result: np.ndarray, outcome: Outcome,
             "message": outcome.message,
         },
         "roles": {role.key: binding.to_dict() for role, binding in bindings.items()},
-        "metrics": metrics.to_dict(),
-        "metrics_missing_roles": metrics.missing_roles(),
+        "metrics": values,
+        "metrics_missing_roles": missing,
         "panels_missing_roles": missing_panels(signals),
         "parameters": {c.name: dict(c.parameters) for c in scenario.components},
     }
+    if not_computed is not None:
+        summary["metrics_not_computed"] = not_computed
+    return summary
 
 
 def warn_unitless_roles(scenario: Scenario, bindings: dict) -> list[str]:
@@ -142,7 +153,10 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
         # a result too large for memory is only on disk: no metrics, no figures
         result = recorder.result if recorder.in_memory else recorder.empty_result()
         signals = RoleSignals(result, bindings)
-        summary = summarize(scenario, result, outcome, bindings)
+        reason = None if recorder.in_memory else (
+            f"the result ({recorder.rows} rows) is larger than the recorder's memory limit: "
+            "it is in results.csv only")
+        summary = summarize(scenario, result, outcome, bindings, reason)
         files: list[Path] = []
         if out_dir is not None:
             out = Path(out_dir)

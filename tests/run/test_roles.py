@@ -84,3 +84,21 @@ def test_role_and_plot_variables_are_recorded(project_fmus, tmp_path):
     out = run_scenario(scenario, tmp_path / "out", build=False)
     assert "plant.x" in out.result.dtype.names and out.summary["metrics"]["steady_state_error"] > 0.0
     assert (tmp_path / "out" / "figures" / "position.png").stat().st_size > 1000
+
+
+def test_a_result_only_on_disk_says_why_it_has_no_metrics(project_fmus, tmp_path, monkeypatch):
+    """A result larger than the recorder's memory is streamed to results.csv only: the
+    summary says why no metric was computed (never a silent null)."""
+    import ehss_fmi.master.observers as observers
+
+    monkeypatch.setattr(observers, "DEFAULT_MEMORY_LIMIT", 1000)  # bytes: 500 rows do not fit
+    scenario = load_scenario(scenario_copy(tmp_path, "paper_step_200kg", project_fmus, short))
+    out = run_scenario(scenario, tmp_path / "out", build=False)
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["metrics_not_computed"] == (
+        "the result (501 rows) is larger than the recorder's memory limit: it is in results.csv only")
+    assert set(summary["metrics"].values()) == {None} and out.summary == summary
+    rows = (tmp_path / "out" / "results.csv").read_text().splitlines()
+    assert len(rows) == 502  # header + t = 0, 1e-4, ..., 0.05 s
+    from ehss_fmi.cli import _metrics_text
+    assert _metrics_text(summary) == "  metrics not computed: " + summary["metrics_not_computed"]
