@@ -3,8 +3,11 @@
 Both runs use the same FMUs in the same process and make the same FMPy calls
 per communication step (one fmi2SetReal/fmi2GetReal per FMU with inputs/outputs
 and one fmi2DoStep per FMU), recording the same variables at every step.
-The last line printed is ``ratio=<master wall time / bare wall time>``
-(target <= 1.15).
+It prints ``ratio=<master wall time / bare wall time>`` (target <= 1.15) for the
+project FMUs, then the same comparison for a fast native FMU of our own (the C test
+kit's ``KitFast2``, tests/cfmus: two instances in a feedback loop, four lags and four
+direct-feedthrough gains each) as ``ratio_native=<x>`` (target <= 1.5; ``--no-native``
+skips it; it needs gcc).
 
 FMUs: ``--plant``, ``--controller``, ``--reference`` (the project FMUs, wired
 as in docs/architecture.md); without them the project FMUs are built with
@@ -19,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import sys
 import tempfile
 import time
 from ctypes import c_double, c_uint
@@ -53,6 +57,10 @@ class Setup:
     wiring: tuple[tuple, ...]  # (source, target[, scale])
     parameters: dict[str, dict[str, float]]
     record: tuple[str, ...] = ("plant.x", "controller.u")
+    order: tuple[str, ...] = ("reference", "controller", "plant")
+    # the exchange of the bare loop at each communication point: ("read"|"write", component)
+    exchange: tuple[tuple[str, str], ...] = (("read", "reference"), ("read", "plant"), ("write", "controller"),
+                                             ("read", "controller"), ("write", "plant"))
 
 
 def mock_setup(dest: Path) -> Setup:
@@ -86,7 +94,7 @@ def _paths(result: object) -> list[Path]:
 
 def build_system(setup: Setup) -> System:
     """The benchmark system (components in the order reference, controller, plant)."""
-    comps = [Component(name, setup.fmus[name], setup.parameters.get(name)) for name in ("reference", "controller", "plant")]
+    comps = [Component(name, setup.fmus[name], setup.parameters.get(name)) for name in setup.order]
     return System(comps, [Connection(w[0], w[1], *w[2:]) for w in setup.wiring])
 
 
@@ -103,7 +111,7 @@ def run_master(setup: Setup, steps: int, h: float, record: list[str]) -> tuple[f
 
 def run_bare(setup: Setup, steps: int, h: float, record: list[str]) -> tuple[float, np.ndarray]:
     """The same FMPy calls written out by hand (Jacobi, feedthrough order)."""
-    order = ("reference", "controller", "plant")
+    order = setup.order
     descs = {n: describe_fmu(setup.fmus[n]) for n in order}
     instances = {n: open_fmu(descs[n], n) for n in order}
     try:
@@ -117,7 +125,7 @@ def run_bare(setup: Setup, steps: int, h: float, record: list[str]) -> tuple[flo
         fmus = {n: instances[n]._fmu for n in order}
         comps = {n: fmus[n].component for n in order}
         out = np.zeros((steps + 1, 1 + len(record)))
-        elapsed = _bare_loop(order, fmus, comps, io, out, steps, h, record)
+        elapsed = _bare_loop(order, fmus, comps, io, out, steps, h, record, setup.exchange)
         for n in order:
             instances[n].terminate()
     finally:
@@ -145,17 +153,12 @@ def _bare_io(setup: Setup, descs: dict, record: list[str]) -> dict:
     return io
 
 
-def _bare_loop(order, fmus, comps, io, out, steps, h, record) -> float:
+def _bare_loop(order, fmus, comps, io, out, steps, h, record, exchange) -> float:
     where = {f"{n}.{v}": (n, i) for n in order for i, v in enumerate(io[n]["out_names"])}
     sources = {n: [(*where[s], k) for s, k in zip(io[n]["in_src"], io[n]["in_scale"])] for n in order}
     rec = [where[r] for r in record]
     bufs = {n: io[n]["out"] for n in order}
     began = time.perf_counter()
-    # Exchange at t_k: read the components without direct feedthrough (reference,
-    # plant), then write and read the controller (direct feedthrough), then write the
-    # plant's input: the controller acts on the plant outputs at t_k.
-    reads_first = [n for n in order if n != "controller"]
-    writes_last = [n for n in order if n != "controller" and io[n]["in_src"]]
 
     def write(n: str) -> None:
         d = io[n]
@@ -168,14 +171,14 @@ def _bare_loop(order, fmus, comps, io, out, steps, h, record) -> float:
         d = io[n]
         fmus[n].fmi2GetReal(comps[n], d["out_vr"], len(d["out"]), d["out"])
 
+    # Exchange at t_k (setup.exchange): read the components without direct feedthrough,
+    # then write and read the ones with it, then write the rest: e.g. the controller acts
+    # on the plant outputs at t_k.
+    ops = [(read if kind == "read" else write, n) for kind, n in exchange if kind == "read" or io[n]["in_src"]]
     for k in range(steps + 1):
         t = k * h
-        for n in reads_first:
-            read(n)
-        write("controller")
-        read("controller")
-        for n in writes_last:
-            write(n)
+        for op, n in ops:
+            op(n)
         row = out[k]
         row[0] = t
         for j, (src, i) in enumerate(rec):
@@ -186,6 +189,46 @@ def _bare_loop(order, fmus, comps, io, out, steps, h, record) -> float:
     return time.perf_counter() - began
 
 
+NATIVE_WIRING = tuple((f"plant.y{i}", f"controller.u{i}") for i in range(1, 5)) + (
+    ("controller.g4", "plant.u1"), ("controller.g1", "plant.u2"), ("controller.g2", "plant.u3"))
+
+
+def native_setup(dest: Path) -> Setup:
+    """Two instances of the C kit's KitFast2 (tests/cfmus): 'plant' (lags y_i, tau = 10 ms;
+    u4 = 1 held) feeds 'controller' (gains g_i = k u_i, direct feedthrough, k = 0.5),
+    whose gains feed the plant back."""
+    spec = importlib.util.spec_from_file_location("ehss_cfmus_kit", ROOT / "tests" / "cfmus" / "kit.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up
+    spec.loader.exec_module(module)  # type: ignore[union-attr]
+    fmu = module.build_fmu(module.fast(2), dest)
+    return Setup({"plant": fmu, "controller": fmu}, NATIVE_WIRING, {"plant": {"u4": 1.0}, "controller": {"k": 0.5}},
+                 record=("plant.y1", "controller.g1"), order=("plant", "controller"),
+                 exchange=(("read", "plant"), ("write", "controller"), ("read", "controller"), ("write", "plant")))
+
+
+def compare(setup: Setup, steps: int, h: float, repeat: int) -> tuple[float, float, bool, list[str]]:
+    """Best-of-``repeat`` wall times (bare, master), whether the records are identical."""
+    record = [str(VariableRef.parse(r)) for r in setup.record]
+    master, bare = [], []
+    for _ in range(repeat):
+        bare_time, bare_data = run_bare(setup, steps, h, record)
+        master_time, master_data = run_master(setup, steps, h, record)
+        bare.append(bare_time)
+        master.append(master_time)
+    same = np.array_equal(bare_data, master_data.view(np.float64).reshape(bare_data.shape))
+    return min(bare), min(master), bool(same), record
+
+
+def report(label: str, setup: Setup, steps: int, h: float, repeat: int) -> float:
+    bare, master, same, record = compare(setup, steps, h, repeat)
+    print(f"{label}: {', '.join(f'{k}={v.name}' for k, v in setup.fmus.items())}")
+    print(f"steps={steps} h={h:g} s, recorded {record}, identical results: {same}")
+    print(f"bare FMPy loop: {bare:.3f} s ({1e6 * bare / steps:.1f} us/step)")
+    print(f"master:         {master:.3f} s ({1e6 * master / steps:.1f} us/step)")
+    return master / bare
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--plant", type=Path)
@@ -194,25 +237,17 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--steps", type=int, default=20000)
     parser.add_argument("--step", type=float, default=1e-4, help="communication step in s")
     parser.add_argument("--repeat", type=int, default=5, help="best of N runs each")
+    parser.add_argument("--no-native", action="store_true", help="skip the native C FMU comparison")
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="ehss_bench_") as tmp:
         if args.plant and args.controller and args.reference:
             setup = Setup({"plant": args.plant, "controller": args.controller, "reference": args.reference}, PROJECT_WIRING, {})
         else:
             setup = default_setup(Path(tmp))
-        record = [str(VariableRef.parse(r)) for r in setup.record]
-        master, bare = [], []
-        for _ in range(args.repeat):
-            bare_time, bare_data = run_bare(setup, args.steps, args.step, record)
-            master_time, master_data = run_master(setup, args.steps, args.step, record)
-            bare.append(bare_time)
-            master.append(master_time)
-        same = np.allclose(bare_data, master_data.view(np.float64).reshape(bare_data.shape), rtol=0, atol=0)
-        print(f"FMUs: {', '.join(f'{k}={v.name}' for k, v in setup.fmus.items())}")
-        print(f"steps={args.steps} h={args.step:g} s, recorded {record}, identical results: {same}")
-        print(f"bare FMPy loop: {min(bare):.3f} s ({1e6 * min(bare) / args.steps:.1f} us/step)")
-        print(f"master:         {min(master):.3f} s ({1e6 * min(master) / args.steps:.1f} us/step)")
-        print(f"ratio={min(master) / min(bare):.3f}")
+        print(f"ratio={report('FMUs', setup, args.steps, args.step, args.repeat):.3f}")
+        if not args.no_native:
+            native = native_setup(Path(tmp) / "native")
+            print(f"ratio_native={report('native FMUs', native, args.steps, args.step, args.repeat):.3f}")
 
 
 if __name__ == "__main__":
