@@ -90,6 +90,14 @@ def test_fmi3_feedthrough_every_type_and_arrays(cfmu_kit, tmp_path):
     fmu.freeInstance()
 
 
+def test_fmi3_clock_variant_is_a_valid_fmu(cfmu_kit):
+    path = cfmu_kit.feedthrough(3, clock=True)
+    md = read_model_description(str(path), validate=True)
+    assert [(v.name, v.causality) for v in md.modelVariables if v.type == "Clock"] == [("clock", "input")]
+    r = fmpy.simulate_fmu(str(path), stop_time=0.02, step_size=0.01, start_values={"Int16_input": -7})
+    assert r["Int16_output"][-1] == -7
+
+
 def test_fast_lag_matches_closed_form(cfmu_kit):
     h, n, tau, u = 1e-3, 50, 0.01, 3.0
     r = fmpy.simulate_fmu(str(cfmu_kit.fast(2)), stop_time=n * h, step_size=h, output_interval=h,
