@@ -15,7 +15,7 @@ from pathlib import Path
 COMMON = '''
 import math
 from xml.etree.ElementTree import Element, SubElement
-from pythonfmu import Fmi2Slave, Fmi2Causality, Fmi2Variability, Integer, Real
+from pythonfmu import Boolean, Fmi2Slave, Fmi2Causality, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Status
 
 
@@ -169,6 +169,94 @@ class MockDiscard(Fmi2Slave):
             self.log(f"step {h:g} from t={t:.3f} rejected", Fmi2Status.warning)
             return False
         self.x += h * self.u
+        return True
+''',
+    # typed counter: while enable, count += increment each step; outputs of every FMI 2.0 type
+    # (even: count is even; label: prefix + tag + count; level = count / 2); no feedthrough
+    "MockCounter": '''
+class MockCounter(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.enable, self.increment, self.tag = True, 1, ""
+        self.first, self.prefix = 0, "n="
+        self.count, self.even, self.label, self.level = 0, True, "", 0.0
+        self.register_variable(Boolean("enable", causality=Fmi2Causality.input, variability=Fmi2Variability.discrete))
+        self.register_variable(Integer("increment", causality=Fmi2Causality.input, variability=Fmi2Variability.discrete))
+        self.register_variable(String("tag", causality=Fmi2Causality.input, variability=Fmi2Variability.discrete))
+        self.register_variable(Integer("first", causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed))
+        self.register_variable(String("prefix", causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed))
+        self.register_variable(Integer("count", causality=Fmi2Causality.output, variability=Fmi2Variability.discrete))
+        self.register_variable(Boolean("even", causality=Fmi2Causality.output, variability=Fmi2Variability.discrete))
+        self.register_variable(String("label", causality=Fmi2Causality.output, variability=Fmi2Variability.discrete))
+        self.register_variable(Real("level", causality=Fmi2Causality.output, variability=Fmi2Variability.discrete))
+
+    def to_xml(self, model_options=dict()):
+        return _decorate(super().to_xml(model_options), {"count": [], "even": [], "label": [], "level": []}, {})
+
+    def _update(self):
+        self.even = self.count % 2 == 0
+        self.label = f"{self.prefix}{self.tag}{self.count}"
+        self.level = self.count / 2
+
+    def exit_initialization_mode(self):
+        self.count = self.first
+        self._update()
+
+    def do_step(self, t, h):
+        if self.enable:
+            self.count += self.increment
+        self._update()
+        return True
+''',
+    # a vendor-style controller: Boolean enable and Integer mode (0 off, 1 P-law, 2 half gain)
+    # u = gain(mode) * K_p * (x_ref - x) while enabled, else 0 (direct feedthrough)
+    "MockVendorController": '''
+class MockVendorController(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.x, self.x_ref, self.enable, self.mode, self.K_p, self.u = 0.0, 0.0, False, 0, 30.0, 0.0
+        self.register_variable(Real("x", causality=Fmi2Causality.input))
+        self.register_variable(Real("x_ref", causality=Fmi2Causality.input))
+        self.register_variable(Boolean("enable", causality=Fmi2Causality.input, variability=Fmi2Variability.discrete))
+        self.register_variable(Integer("mode", causality=Fmi2Causality.input, variability=Fmi2Variability.discrete))
+        self.register_variable(Real("u", causality=Fmi2Causality.output))
+        param(self, "K_p")
+
+    def to_xml(self, model_options=dict()):
+        return _decorate(super().to_xml(model_options), {"u": ["x", "x_ref", "enable", "mode"]}, {"x": "m", "x_ref": "m", "u": "A"})
+
+    def get_real(self, vrs):
+        gain = {0: 0.0, 1: 1.0, 2: 0.5}.get(self.mode, 0.0) if self.enable else 0.0
+        self.u = gain * self.K_p * (self.x_ref - self.x)
+        return super().get_real(vrs)
+
+    def do_step(self, t, h):
+        return True
+''',
+    # its supervisor: enable from t_enable, mode 1 then 2 from t_switch, a 1 mm reference
+    "MockSupervisor": '''
+class MockSupervisor(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.t_enable, self.t_switch, self.enable, self.mode, self.x_ref = 0.0, 1e300, False, 1, 1e-3
+        self.register_variable(Boolean("enable", causality=Fmi2Causality.output, variability=Fmi2Variability.discrete))
+        self.register_variable(Integer("mode", causality=Fmi2Causality.output, variability=Fmi2Variability.discrete))
+        self.register_variable(Real("x_ref", causality=Fmi2Causality.output))
+        param(self, "t_enable")
+        param(self, "t_switch")
+
+    def to_xml(self, model_options=dict()):
+        return _decorate(super().to_xml(model_options), {"enable": [], "mode": [], "x_ref": []}, {"x_ref": "m"})
+
+    def _update(self, t):
+        self.enable = t >= self.t_enable - 1e-12
+        self.mode = 1 if t < self.t_switch - 1e-12 else 2
+
+    def exit_initialization_mode(self):
+        self._update(0.0)
+
+    def do_step(self, t, h):
+        self._update(t + h)
         return True
 ''',
     # gain without ModelStructure dependencies (stock PythonFMU description)
