@@ -93,6 +93,8 @@ class Capabilities:
     needs_execution_tool: bool = False  # needsExecutionTool (flag only)
     event_mode: bool = False            # FMI 3.0 hasEventMode (else eventModeUsed=true fails instantiation)
     early_return: bool = False          # FMI 3.0 mightReturnEarlyFromDoStep (else earlyReturnAllowed=true fails)
+    event_every: int = 0                # FMI 3.0, with event mode used: eventHandlingNeeded after every n-th doStep
+    early_return_every: int = 0         # FMI 3.0, with early return allowed: every n-th doStep stops half way
 
 
 @dataclass(frozen=True)
@@ -467,6 +469,8 @@ def _header(lay: _Layout, guid: str, caps: Capabilities) -> str:
         f"#define KIT_ONCE_PER_PROCESS {int(caps.once_per_process)}",
         f"#define KIT_HAS_EVENT_MODE {int(caps.event_mode)}",
         f"#define KIT_EARLY_RETURN {int(caps.early_return)}",
+        f"#define KIT_EVENT_EVERY {int(caps.event_every)}",
+        f"#define KIT_EARLY_EVERY {int(caps.early_return_every)}",
         "static const KitVar KIT_VARS[KIT_NVARS] = {",
     ]
     for v in m.variables:

@@ -119,3 +119,39 @@ def test_event_mode_requested_of_an_fmu_without_it_is_refused(cfmu_kit):
     assert ('components.v3.early_return: early return requested, but KitFeedthrough3.fmu does not declare '
             'mightReturnEarlyFromDoStep="true"') in text
     assert "components.v2.event_mode: event mode is an FMI 3.0 feature; KitFast2.fmu is FMI 2" in text
+
+
+def test_event_mode_when_asked_goes_through_event_mode_and_handles_events(cfmu_kit):
+    caps = Capabilities(event_mode=True, event_every=3)
+    path = cfmu_kit.feedthrough(3, capabilities=caps)
+    system = System([Component("ft", path, {"Float64_input": 2.0}, event_mode=True)])
+    rec = Recorder(["ft.Float64_integral"])
+    with Execution(system, Experiment(stop=0.1, step=0.01), [rec]) as run:
+        assert run.run().completed
+        instance = run.instances[0]
+        log = instance.log.last(200)
+        events = instance.events
+    assert "[ok] logEvents: instantiated with eventModeUsed=1 earlyReturnAllowed=0" in log
+    # after initialization, then after the 3rd, 6th and 9th doStep
+    updates = [m.split("t=")[1] for m in log if "updateDiscreteStates" in m]
+    assert [float(t) for t in updates] == pytest.approx([0.0, 0.03, 0.06, 0.09], abs=1e-15)
+    assert events == 4
+    # x += h u every step: 10 steps of 0.01 * 2
+    assert rec.result["ft.Float64_integral"][-1] == pytest.approx(0.2, rel=1e-14)
+
+
+def test_early_return_when_asked_finishes_the_interval(cfmu_kit):
+    caps = Capabilities(early_return=True, early_return_every=4)
+    path = cfmu_kit.feedthrough(3, capabilities=caps)
+    system = System([Component("ft", path, {"Float64_input": 2.0}, early_return=True)])
+    rec = Recorder(["ft.Float64_integral", "ft.Int32_counter"])
+    with Execution(system, Experiment(stop=0.1, step=0.01), [rec]) as run:
+        outcome = run.run()
+        log = run.instances[0].log.last(200)
+    assert outcome.completed and outcome.steps == 10
+    early = [m for m in log if "returned early" in m]
+    assert len(early) == 3            # doStep calls 4, 8 and 12 stop half way
+    # 10 intervals took 13 doStep calls: the master finished each shortened one
+    assert rec.result["ft.Int32_counter"][-1] == 13
+    assert rec.result["time"][-1] == pytest.approx(0.1, rel=1e-15)
+    assert rec.result["ft.Float64_integral"][-1] == pytest.approx(0.2, rel=1e-14)

@@ -237,7 +237,7 @@ class Execution:
         self._converted = self.system.converted_connections()  # unit conversions, once
         for i, comp in enumerate(self.system.components):
             desc = descriptions[comp.name]
-            instance = open_fmu(desc, comp.name)
+            instance = open_fmu(desc, comp.name, event_mode=comp.event_mode, early_return=comp.early_return)
             self.instances.append(instance)
             self.units.append(self._unit(i, comp.name, comp.step_multiple, instance, desc))
 

@@ -75,6 +75,9 @@ REAL_TYPES = frozenset({"Real", "Float64"})
 """The 64-bit floating-point types (FMI 2.0 ``Real``, FMI 3.0 ``Float64``)."""
 
 DEFAULT_LOG_CAPACITY = 200
+
+MAX_EVENT_ITERATIONS = 100
+"""FMI 3.0 event mode: most fmi3UpdateDiscreteStates calls per event."""
 """Number of FMU log messages kept per component."""
 
 
@@ -534,6 +537,9 @@ class FmuInstance:
         self._failed = False
         self._fatal = False
         self.structural_values: Mapping[str, Any] = {}
+        self.event_mode = False    # FMI 3.0: instantiate with eventModeUsed (set before instantiate)
+        self.early_return = False  # FMI 3.0: instantiate with earlyReturnAllowed
+        self.events = 0            # event iterations handled (event mode)
         try:
             fmpy.extract(str(description.path), unzipdir=str(self.unzip_dir))
             self._fmu = self._load()
@@ -568,7 +574,9 @@ class FmuInstance:
                 def logger(_env: object, status: int, category: bytes, message: bytes) -> None:
                     log.append(status, category, message)
 
-                self._fmu.instantiate(loggingOn=True, logMessage=logger)
+                # event mode and early return only when the component asks (capabilities.py)
+                self._fmu.instantiate(loggingOn=True, logMessage=logger, eventModeUsed=self.event_mode,
+                                      earlyReturnAllowed=self.early_return)
             else:
                 self._fmu.instantiate(callbacks=self._fmi2_callbacks(), loggingOn=True)
         except Exception as exc:  # FMPy raises bare Exception on a NULL instance
@@ -645,8 +653,51 @@ class FmuInstance:
             self._call("fmi2EnterInitializationMode", self._c, time=start)
 
     def exit_initialization(self) -> None:
-        """Leave initialization mode."""
+        """Leave initialization mode (with event mode used: through event mode to step mode)."""
         self._call(self._fn("ExitInitializationMode"), self._c, time=self.time)
+        if self.fmi3 and self.event_mode:
+            self._handle_events(self.time, enter=False)
+
+    def _handle_events(self, time: float | None, enter: bool = True) -> None:
+        """FMI 3.0 event mode: (enter it,) update discrete states until they settle, back
+        to step mode. A terminate request raises :class:`TerminationRequested`."""
+        if enter:
+            self._call("fmi3EnterEventMode", self._c, time=time)
+        flags = [c_bool() for _ in range(5)]
+        next_time = c_double()
+        for _ in range(MAX_EVENT_ITERATIONS):
+            self._call("fmi3UpdateDiscreteStates", self._c, *(byref(f) for f in flags), byref(next_time), time=time)
+            if flags[1].value:
+                raise TerminationRequested(self.name, time if time is not None else float("nan"))
+            if not flags[0].value:
+                break
+        else:
+            raise FmuCallError(self.name, "fmi3UpdateDiscreteStates", ERROR, time, self.log.last(),
+                               f"discrete states still need an update after {MAX_EVENT_ITERATIONS} iterations")
+        self.events += 1
+        self._call("fmi3EnterStepMode", self._c, time=time)
+
+    def _after_step(self, time: float, step: float) -> None:
+        """FMI 3.0, slow path after a doStep that asked for event handling or returned early:
+        handle the event (event mode), then finish the interval from lastSuccessfulTime."""
+        end = time + step
+        while True:
+            if self._event.value and self.event_mode:
+                self._handle_events(self._last_time.value)
+            if not (self._early.value and self.early_return):
+                return
+            reached = self._last_time.value
+            if reached >= end - 1e-12 * max(abs(end), step):
+                return
+            self._early.value = self._event.value = False
+            try:
+                status = self._step(self._c, reached, end - reached, True, *self._step_refs)
+            except FMICallException as exc:
+                raise self._fail("fmi3DoStep", exc.status, reached) from None
+            if status:
+                self._warned("fmi3DoStep", reached)
+            if self._terminate_flag.value:
+                raise TerminationRequested(self.name, reached)
 
     def configure(self, structural: Mapping[str, Any]) -> None:
         """FMI 3.0: set structural parameters in configuration mode (before initialization)."""
@@ -776,6 +827,8 @@ class FmuInstance:
             return advance2
         e, term, early, last = self._step_refs
         flag, name = self._terminate_flag, self.name
+        event_flag, early_flag = self._event, self._early
+        slow = self._after_step if (self.event_mode or self.early_return) else None
 
         def advance3(time: float) -> None:
             me.time = time
@@ -787,6 +840,8 @@ class FmuInstance:
                 warned("fmi3DoStep", time)
             if flag.value:
                 raise TerminationRequested(name, time)
+            if slow is not None and (event_flag.value or early_flag.value):
+                slow(time, step)
 
         return advance3
 
@@ -905,10 +960,14 @@ def _add_logger_proxy(callbacks: Any) -> None:
 
 
 def open_fmu(
-    description: FmuDescription, name: str, log_capacity: int = DEFAULT_LOG_CAPACITY
+    description: FmuDescription, name: str, log_capacity: int = DEFAULT_LOG_CAPACITY,
+    *, event_mode: bool = False, early_return: bool = False,
 ) -> FmuInstance:
-    """Extract, load and instantiate an FMU; close the result (or use ``with``)."""
+    """Extract, load and instantiate an FMU; close the result (or use ``with``).
+    ``event_mode``/``early_return``: FMI 3.0 eventModeUsed/earlyReturnAllowed (checked
+    against the FMU's flags by :mod:`ehss_fmi.master.capabilities`)."""
     instance = FmuInstance(description, name, log_capacity)
+    instance.event_mode, instance.early_return = bool(event_mode), bool(early_return)
     try:
         instance.instantiate()
     except BaseException:

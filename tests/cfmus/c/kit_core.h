@@ -70,6 +70,7 @@ typedef struct KitInstance {
     int logging_on;
     int event_mode_used;
     int early_return_allowed;
+    int64_t calls; /* doStep calls */
     char *name;
     void *env;
     unsigned char cb[64]; /* the entry points' copy of the importer's callbacks */

@@ -100,6 +100,7 @@ fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance, fmi3Boolean *needUpda
                                     fmi3Boolean *nextEventTimeDefined, fmi3Float64 *nextEventTime) {
     if (K3->state != ST_EVENT) return (fmi3Status)KIT_FAIL(K3, "fmi3UpdateDiscreteStates: not in event mode");
     kit_compute(K3);
+    kit_log(K3, KIT_OK, "logEvents", "updateDiscreteStates at t=%.17g", K3->time);
     *needUpdate = fmi3False; *terminate = fmi3False; *nominalsChanged = fmi3False; *valuesChanged = fmi3False;
     *nextEventTimeDefined = fmi3False; *nextEventTime = 0.0;
     return fmi3OK;
@@ -335,10 +336,22 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 t, fmi3Float64 h, fmi3B
                       fmi3Boolean *eventHandlingNeeded, fmi3Boolean *terminateSimulation, fmi3Boolean *earlyReturn,
                       fmi3Float64 *lastSuccessfulTime) {
     (void)noSetPrior;
-    int status = kit_do_step(K3, t, h);
-    if (eventHandlingNeeded) *eventHandlingNeeded = fmi3False;
+    int early = 0, status;
+    K3->calls++;
+    /* KIT_EARLY_EVERY: every n-th doStep returns early, half way (only if allowed) */
+    if (K3->early_return_allowed && KIT_EARLY_EVERY > 0 && K3->calls % KIT_EARLY_EVERY == 0) {
+        early = 1;
+        status = kit_do_step(K3, t, h / 2);
+        kit_log(K3, KIT_OK, "logEvents", "returned early at t=%.17g (asked for %.17g)", K3->time, t + h);
+    } else {
+        status = kit_do_step(K3, t, h);
+    }
+    if (eventHandlingNeeded) {
+        /* KIT_EVENT_EVERY: an event after every n-th doStep (only with event mode) */
+        *eventHandlingNeeded = K3->event_mode_used && KIT_EVENT_EVERY > 0 && K3->calls % KIT_EVENT_EVERY == 0;
+    }
     if (terminateSimulation) *terminateSimulation = fmi3False;
-    if (earlyReturn) *earlyReturn = fmi3False;
+    if (earlyReturn) *earlyReturn = early ? fmi3True : fmi3False;
     if (lastSuccessfulTime) *lastSuccessfulTime = K3->time;
     return (fmi3Status)status;
 }
