@@ -69,8 +69,13 @@ _OPEN_BARS: list = []  # closed before an error or interrupt line is printed
 
 
 class _ProgressBars:
-    """tqdm bars on stderr, one per run, advanced in simulation time (s); a bar appears
-    with the run's first communication point (not for a run refused before it starts)."""
+    """tqdm bars on stderr, one per run, advanced in simulation time (s).
+
+    A bar appears with the run's first progress report, so that the warnings and errors
+    of loading and checking (an SSP archive's notes, a refused parameter) are printed on
+    lines of their own, not after an empty bar; open bars are closed before an
+    error or interrupt line.
+    """
 
     def __init__(self, enabled: bool) -> None:
         self.enabled = enabled
@@ -279,6 +284,8 @@ def _metrics_text(summary: dict) -> str:
     roles they lack."""
     from .metrics import format_metric
 
+    if summary.get("metrics_not_computed"):
+        return f"  metrics not computed: {summary['metrics_not_computed']}"
     lines = []
     missing = summary.get("metrics_missing_roles", {})
     for key, value in summary["metrics"].items():
