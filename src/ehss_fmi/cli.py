@@ -555,6 +555,14 @@ def _call(handler, args: argparse.Namespace) -> int:
             return handler(args)
     except KeyboardInterrupt as stop:
         return _report_interrupt(command, stop)
+    except BrokenPipeError as error:  # e.g. `ehss-fmi info X | head`: the reader left
+        if error.filename is not None:
+            return _report_error(command, error, _source(args))
+        import os
+
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 141  # 128 + SIGPIPE, as a shell tool killed by it
     except Exception as error:  # the boundary: one line, never a traceback (but --debug)
         return _report_error(command, error, _source(args))
 
