@@ -81,7 +81,7 @@ class Limits:
             try:
                 values[field] = parse_size(raw) if raw else default
             except ValueError as exc:
-                raise ArchiveLimitError(f"${name}", None, str(exc)) from None
+                raise ArchiveLimitError(f"${name}", None, f"${name} = {raw!r}: {exc}") from None
         return cls(**values)
 
     def hint(self) -> str:

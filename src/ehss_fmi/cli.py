@@ -204,7 +204,8 @@ def _report_interrupt(command: str, stop: BaseException, out: Optional[Path] = N
         stop = Interrupted(signal.SIGINT)
     at = f" at t = {stop.time:.6g} s" if stop.time is not None else ""
     left = f"; {out} was left as it was" if out is not None else ""
-    print(f"ehss-fmi {command}: interrupted{at} ({stop.signal_name}){left}", file=sys.stderr)
+    prefix = f"ehss-fmi {command}" if command else "ehss-fmi"
+    print(f"{prefix}: interrupted{at} ({stop.signal_name}){left}", file=sys.stderr)
     return stop.exit_code
 
 
@@ -501,8 +502,19 @@ def make_parser() -> argparse.ArgumentParser:
 
 def main(argv: Optional[List[str]] = None) -> int:
     """Entry point of the ``ehss-fmi`` script; returns the exit code."""
-    parser = make_parser()
-    args = parser.parse_args(argv)
+    from .interrupts import Interrupted, handle_signals
+
+    try:
+        with handle_signals():  # also while the command line is parsed and modules import
+            parser = make_parser()
+            args = parser.parse_args(argv)
+    except Interrupted as stop:
+        words = [a for a in (sys.argv[1:] if argv is None else argv) if not a.startswith("-")]
+        return _report_interrupt(words[0] if words else "", stop)
+    return _main(parser, args)
+
+
+def _main(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     import logging
 
     quiet = getattr(args, "quiet", False) or getattr(args, "json", False)
@@ -530,6 +542,13 @@ def main(argv: Optional[List[str]] = None) -> int:
         except ValueError as exc:
             parser.error(f"--max-unpacked: {exc}")
         os.environ[TOTAL_ENV] = os.environ[ENTRY_ENV] = str(size)  # Dask workers inherit it
+    from .archive_limits import ArchiveLimitError, Limits
+
+    try:
+        Limits.from_env()
+    except ArchiveLimitError as error:  # a bad $EHSS_FMI_MAX_UNPACKED*: once, up front
+        print(f"ehss-fmi {args.command}: error: {error.reason}", file=sys.stderr)
+        return 1
     return _call(handler, args)
 
 
@@ -579,7 +598,11 @@ def entry() -> None:
     import logging
     import os
 
-    code = main()
+    try:
+        code = main()
+    except KeyboardInterrupt:  # before the handlers were installed (interpreter start-up)
+        print("ehss-fmi: interrupted", file=sys.stderr)
+        code = 130
     if os.environ.get("EHSS_FMI_FULL_FINALIZATION"):
         sys.exit(code)
     logging.shutdown()

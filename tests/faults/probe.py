@@ -466,7 +466,7 @@ def ssp_with_nested_bomb(ctx: Ctx) -> None:
     ssp = _ssp(ctx, _bomb_fmu(ctx, 300 * 1024**2))
     ctx.snapshot()
     ctx.refused(ctx.cli("run", str(ssp), "--out", "out", "--quiet"), "run", r"bomb\.ssp",
-                r"EhssPlant\.fmu \[resources/zeros\.bin\]: expands to 300 MiB")
+                r"EhssPlant\.fmu \[resources/zeros\.bin\]\]: expands to 300 MiB")
 
 
 @case("limits")

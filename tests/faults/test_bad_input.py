@@ -322,3 +322,10 @@ def test_the_ssp_total_counts_the_nested_fmus_content(fmus, tmp_path):
     done = cli("run", str(ssp), "--out", "out", "--quiet", cwd=tmp_path, env={"EHSS_FMI_MAX_UNPACKED": "2MiB"})
     _one_error(done, "run", r"system\.ssp", r"the archive expands to more than 2 MiB")
     assert cli("run", str(ssp), "--out", "out", "--quiet", cwd=tmp_path).returncode == 0
+
+
+def test_a_bad_limit_in_the_environment_is_one_line(fmus, tmp_path):
+    scenario = write_scenario(tmp_path, fmus)
+    done = cli("run", str(scenario), "--out", "out", "--quiet", cwd=tmp_path, env={"EHSS_FMI_MAX_UNPACKED": "lots"})
+    _one_error(done, "run", r"error: \$EHSS_FMI_MAX_UNPACKED = 'lots': 'lots' is not a size")
+    assert not looks_like_results(tmp_path / "out")
