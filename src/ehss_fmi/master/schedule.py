@@ -1,7 +1,9 @@
 """Layer 4: the precomputed schedule of FMI calls (exchange and step phases).
 
-All connections are resolved before the loop into index arrays into one
-float64 value vector ``Y`` (every value read from an FMU lives in ``Y``).
+All connections are resolved before the loop into :class:`Feed` element copies
+between value stores: one store per FMI exchange buffer type (float64, int32, bool,
+..., lists for String/Binary), outputs read and inputs sent apart; every value read
+from or sent to an FMU lives in a store, at a :class:`Slot`.
 A schedule is a list of operations ``op(t)`` (``t``: communication point
 in s) per phase ``n mod L`` (``n``: macro step index) (``L``: least common
 multiple of the step multiples), so that the hot loop only iterates over
@@ -24,7 +26,6 @@ and components that drive later ones are read right after stepping).
 
 from __future__ import annotations
 
-import ctypes
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -35,7 +36,7 @@ import numpy as np
 from .dependencies import Group
 from .errors import AlgebraicLoopError
 from .experiment import LoopSolver
-from .fmi import FmiType, FmuInstance, Kind
+from .fmi import FmiType, FmuInstance
 
 Op = Callable[[float], None]
 
