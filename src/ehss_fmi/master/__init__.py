@@ -26,7 +26,7 @@ from .errors import (
 from .execution import Execution, Outcome, simulate
 from .experiment import Algorithm, Experiment, LoopSolver, StepControl
 from .fmi import FmuDescription, FmuInstance, LogMessage, VariableInfo, describe_fmu, open_fmu
-from .observers import Observer, ObserverBinding, ProgressReporter, Recorder
+from .observers import Observer, ObserverBinding, ProgressReporter, Recorder, ResultNotInMemory, ResultTooLarge
 from .system import Component, Connection, System, UnconnectedInput, ValidationReport, VariableRef
 
 __all__ = [
@@ -53,6 +53,8 @@ __all__ = [
     "Problem",
     "ProgressReporter",
     "Recorder",
+    "ResultNotInMemory",
+    "ResultTooLarge",
     "StepControl",
     "StepDiscarded",
     "StepSizeTooSmall",
