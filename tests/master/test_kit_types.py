@@ -287,3 +287,11 @@ def test_an_array_input_driven_whole_and_by_element_is_refused(cfmu_kit):
                              Connection("a.Float64_output", "b.Float64_matrix_input[1, 0]")]))
     assert ("connections[1].target: b.Float64_vector_input[2] overlaps the input driven by connections[0]") in text
     assert ("connections[3].target: b.Float64_matrix_input[1, 0] overlaps the input driven by connections[2]") in text
+
+
+def test_an_absurd_structural_dimension_is_a_located_error(cfmu_kit):
+    fmu = cfmu_kit.feedthrough(3)
+    text = _problems(System([Component("a", fmu, {"n": 10**12}), Component("b", fmu)],
+                            [Connection("a.Float64_vector_output", "b.Float64_vector_input")]))
+    assert ("connections[0].source: a.Float64_vector_output: 'Float64_vector_output' would have shape "
+            "(1000000000000,) (1000000000000 values): arrays the master exchanges have at most 1000000 values") in text

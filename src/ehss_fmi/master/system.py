@@ -499,6 +499,9 @@ class System:
 _ELEMENT = re.compile(r"^(?P<base>.+)\[(?P<index>\s*\d+\s*(?:,\s*\d+\s*)*)\]$")
 _FLOAT32_MAX = float(np.finfo(np.float32).max)
 
+MAX_ARRAY_ELEMENTS = 10**6
+"""Largest FMI 3.0 array (number of values) the master exchanges or records."""
+
 
 def _plain_value(value: Any) -> bool:
     """A value a parameter may have: number, boolean, string, bytes, or a list of them."""
@@ -542,7 +545,11 @@ def resolve(desc: FmuDescription, name: str, parameters: Mapping[str, Any] | Non
     an error message (bad element index), or None (no such variable)."""
     var = desc.variables.get(name)
     if var is not None:
-        return Resolved(var, desc.shape(name, parameters))
+        shape = desc.shape(name, parameters)
+        if math.prod(shape) > MAX_ARRAY_ELEMENTS or any(n < 0 for n in shape):
+            return (f"{name!r} would have shape {shape} ({math.prod(shape)} values): arrays the master exchanges "
+                    f"have at most {MAX_ARRAY_ELEMENTS} values (check its structural parameters)")
+        return Resolved(var, shape)
     match = _ELEMENT.match(name)
     if match is None or match["base"] not in desc.variables:
         return None
@@ -551,6 +558,9 @@ def resolve(desc: FmuDescription, name: str, parameters: Mapping[str, Any] | Non
     if not base.is_array:
         return f"{base.name!r} is a scalar {base.type}; it has no element [{match['index']}]"
     shape = desc.shape(base.name, parameters)
+    if math.prod(shape) > MAX_ARRAY_ELEMENTS:
+        return (f"{base.name!r} would have shape {shape} ({math.prod(shape)} values): arrays the master exchanges "
+                f"have at most {MAX_ARRAY_ELEMENTS} values (check its structural parameters)")
     if len(index) != len(shape):
         return f"{base.name!r} has shape {shape}: index [{match['index']}] needs {len(shape)} indices"
     if any(not 0 <= i < n for i, n in zip(index, shape)):
