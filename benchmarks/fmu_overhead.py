@@ -1,0 +1,131 @@
+"""The FMUs' own cost: the 200 kg paper scenario through the master against an in-process
+loop over the same physics core.
+
+Two child processes, each timed as a whole process by the parent (interpreter start,
+imports, loading and instantiating the FMUs, the run, exit):
+
+- ``master``: loads ``scenarios/paper_step_200kg.toml`` with its FMUs replaced by freshly
+  built ones, and runs it through :class:`ehss_fmi.master.Execution` with the scenario's
+  recorder (no files, no figures);
+- ``loop``: the same closed loop written out in Python over ``ehss_fmi.physics``
+  (reference sample, plant outputs, ``smc.control`` with the measured acceleration,
+  ``PlantIntegrator.advance``; Jacobi: the controller acts on the outputs at t_n),
+  recording the same twelve signals at every step.
+
+Both print the final plant position; the parent checks that they agree to 1e-14 m (the
+same floating-point operations in the same order) and prints each wall time (best of
+``--repeat`` runs of each) and, as its last line, ``ratio=<master / loop>`` (target <= 2.5).
+
+    python benchmarks/fmu_overhead.py [--repeat 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIO = ROOT / "scenarios" / "paper_step_200kg.toml"
+COMPONENT_FMUS = {"plant": "EhssPlant.fmu", "controller": "SmcController.fmu",
+                  "reference": "Reference.fmu"}
+
+
+def child_master(fmu_dir: Path) -> dict:
+    """Run the scenario through the master; the final plant position."""
+    from ehss_fmi.scenario import load_scenario
+
+    scenario = load_scenario(SCENARIO)
+    for name, filename in COMPONENT_FMUS.items():
+        scenario = scenario.with_component(name, fmu=fmu_dir / filename)
+    recorder = scenario.recorder()
+    with scenario.execution([recorder]) as execution:
+        outcome = execution.run()
+    if not outcome.completed:
+        raise SystemExit(f"run stopped: {outcome.message}")
+    result = recorder.result
+    return {"x_end": float(result["plant.x"][-1]), "rows": len(result)}
+
+
+def child_loop() -> dict:
+    """The same closed loop over the physics core, recording the scenario's signals."""
+    from ehss_fmi.physics import plant, reference, smc
+    from ehss_fmi.physics.parameters import PlantParameters, SmcParameters, Smoothing
+
+    p = PlantParameters(m=200.0).validate()
+    c = SmcParameters(m_n=135.0, m_min=20.0, m_max=250.0, lambda_=20.0, lambda_0=30.0,
+                      mu_0=20.0, smoothing=Smoothing.PRINTED_ATAN,
+                      smoothing_gain=10.0).validate()
+    ref = reference.Step(1e-3, 0.0, 0.0)
+    integrator = plant.PlantIntegrator(p, 1e-10)
+    state = plant.PlantState()
+    t0, h, steps = 0.0, 1e-4, 15000
+    rows = []
+    o = plant.outputs(p, state, 0.0, 0.0)
+    r = ref.sample(t0)
+    ctl = smc.control(c, o.x, o.v, o.P_L, r, o.a)
+    for n in range(steps + 1):
+        o = plant.outputs(p, state, ctl.u, 0.0)
+        rows.append((t0 + n * h, o.x, o.v, o.a, o.P_L, o.F_L, o.Q_L, ctl.u, ctl.u_o, ctl.s,
+                     ctl.e, ctl.e_dot, r.x))
+        if n == steps:
+            break
+        state = integrator.advance(state, ctl.u, 0.0, h)
+        t = t0 + (n + 1) * h
+        r = ref.sample(t)
+        o = plant.outputs(p, state, ctl.u, 0.0)
+        ctl = smc.control(c, o.x, o.v, o.P_L, r, o.a)
+    return {"x_end": rows[-1][1], "rows": len(rows)}
+
+
+def _timed(args: list[str], env: dict) -> tuple[float, dict]:
+    began = time.perf_counter()
+    done = subprocess.run([sys.executable, __file__, *args], capture_output=True, text=True,
+                          env=env, check=False)
+    wall = time.perf_counter() - began
+    if done.returncode != 0:
+        raise SystemExit(f"child {args[1]} failed ({done.returncode}):\n{done.stderr[-3000:]}")
+    return wall, json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--child", choices=("master", "loop"), help=argparse.SUPPRESS)
+    parser.add_argument("--fmus", type=Path, help=argparse.SUPPRESS)
+    parser.add_argument("--repeat", type=int, default=3, help="best of N processes each")
+    args = parser.parse_args(argv)
+    if args.child == "master":
+        print(json.dumps(child_master(args.fmus)))
+        return
+    if args.child == "loop":
+        print(json.dumps(child_loop()))
+        return
+
+    from ehss_fmi.fmu.build import Model, build_all
+
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT / "src"), env.get("PYTHONPATH")]))
+    with tempfile.TemporaryDirectory(prefix="ehss_fmu_overhead_") as tmp:
+        build_all(tmp, models=(Model.PLANT, Model.SMC, Model.REFERENCE), check=False)
+        masters, loops = [], []
+        for _ in range(args.repeat):
+            wall, master = _timed(["--child", "master", "--fmus", tmp], env)
+            masters.append(wall)
+            wall, loop = _timed(["--child", "loop"], env)
+            loops.append(wall)
+    if master["rows"] != loop["rows"] or abs(master["x_end"] - loop["x_end"]) > 1e-14:
+        raise SystemExit(f"the runs disagree: master {master}, loop {loop}")
+    print(f"x(1.5 s): master {master['x_end']!r} m, loop {loop['x_end']!r} m "
+          f"({master['rows']} rows each)")
+    print("master process walls: " + ", ".join(f"{w:.3f}" for w in masters) + " s")
+    print("loop process walls:   " + ", ".join(f"{w:.3f}" for w in loops) + " s")
+    print(f"ratio={min(masters) / min(loops):.2f}")
+
+
+if __name__ == "__main__":
+    main()
