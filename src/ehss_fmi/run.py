@@ -51,9 +51,9 @@ class RunOutputs:
 
 def prepare_fmus(scenario: Scenario) -> list[Path]:
     """Build the project FMUs a scenario refers to when they are missing or stale
-    (:func:`ehss_fmi.fmu.build.refresh_project_fmu`: a vendor's FMU under a project name
+    (:func:`ehss_fmi.fmu.rebuild.refresh_project_fmu`: a vendor's FMU under a project name
     is never touched). Returns the paths that were (re)built."""
-    from .fmu.build import refresh_project_fmu
+    from .fmu.rebuild import refresh_project_fmu
 
     return [Path(c.fmu_path) for c in scenario.components if refresh_project_fmu(c.fmu_path)]
 

@@ -344,10 +344,11 @@ def prepare_fmus(settings: Settings) -> List[Path]:
     fmu_dir = Path(settings.fmu_dir)
     if settings.build:
         from .fmu import build, build3
+        from .fmu.rebuild import refresh_project_fmu
 
         for path in [build.fmu_path(fmu_dir, m) for m in build.Model] + [
                 fmu_dir / "fmi3" / f"{identifier}.fmu" for identifier, _ in build3.MODELS]:
-            build.refresh_project_fmu(path, check=False)  # check 1 validates them all
+            refresh_project_fmu(path, check=False)  # check 1 validates them all
     paths = sorted(fmu_dir.glob("*.fmu")) + sorted((fmu_dir / "fmi3").glob("*.fmu"))
     if settings.plant_fmu is not None and Path(settings.plant_fmu).resolve() not in {
             p.resolve() for p in paths}:

@@ -144,11 +144,8 @@ def test_log_messages_escape_percent_signs_for_the_printf_style_logger():
     """The binary hands messages to the FMI logger as printf formats."""
     from pythonfmu.enums import Fmi2Status
 
-    from ehss_fmi.fmu.facades import EhssSlave
+    from ehss_fmi.fmu.facades import EhssPlant
 
-    class Probe(EhssSlave):
-        MODEL_NAME = "Probe"
-
-    probe = Probe(instance_name="p")
+    probe = EhssPlant(instance_name="p")
     probe._log(Fmi2Status.warning, "50% done")
-    assert probe.log_queue[-1].msg == "Probe: 50%% done"
+    assert probe.log_queue[-1].msg == "EhssPlant: 50%% done"

@@ -10,7 +10,7 @@ import sys
 import pytest
 from fmpy.validation import validate_fmu
 
-from ehss_fmi.fmu import facades
+from ehss_fmi.fmu import facades, models
 from ehss_fmi.fmu.build import Model
 
 DIMENSIONLESS = {"rtol", "smoothing", "acceleration_source", "profile", "n_breakpoints"}
@@ -75,7 +75,7 @@ def test_bounds_where_the_physics_sets_them(extracted):
     assert bounds(Model.SMC, "smoothing") == (0, 4)
     assert bounds(Model.SMC, "acceleration_source") == (0, 1)
     assert bounds(Model.REFERENCE, "profile") == (0, 3)
-    assert bounds(Model.REFERENCE, "n_breakpoints") == (1, facades.N_BREAKPOINTS)
+    assert bounds(Model.REFERENCE, "n_breakpoints") == (1, models.N_BREAKPOINTS)
 
 
 def test_plant_parameters_have_table_1_defaults_and_200_kg(extracted):
@@ -98,16 +98,16 @@ def test_plant_parameters_have_table_1_defaults_and_200_kg(extracted):
 
 def test_selector_descriptions_list_their_enums(extracted):
     variables = extracted[Model.SMC].variables
-    for name, enum in (("smoothing", facades.Smoothing),
-                       ("acceleration_source", facades.AccelerationSource)):
+    for name, enum in (("smoothing", models.Smoothing),
+                       ("acceleration_source", models.AccelerationSource)):
         for s in enum:
             assert f"{s.value} = {s.name}" in variables[name].description
     text = extracted[Model.REFERENCE].variables["profile"].description
-    for p in facades._reference.Profile:
+    for p in models._reference.Profile:
         assert f"{p.value} = {p.name}" in text
     # default: eq. 1 at m_n, which needs no input beyond x, v and P_L (an unconnected a
     # would silently read 0); the paper scenarios select MEASURED and connect plant.a
-    assert int(variables["acceleration_source"].start) == facades.AccelerationSource.NOMINAL_MODEL
+    assert int(variables["acceleration_source"].start) == models.AccelerationSource.NOMINAL_MODEL
 
 
 @pytest.mark.parametrize("model", list(Model))

@@ -1,22 +1,24 @@
 """Build the FMI 3.0 FMUs (pythonfmu3): ``EhssPlant.fmu`` (model exchange and
 co-simulation) and ``EhssClosedLoop.fmu`` (model exchange).
 
-Same layout and guarantees as the FMI 2.0 builder (:mod:`.build`, whose zip writer,
-date handling, serializer and validation it reuses). Under ``resources/`` each FMU holds
+Same layout and guarantees as the FMI 2.0 builder (both use :mod:`.bundle`). Under
+``resources/`` each FMU holds
 
-- ``ehss_core_<hash12>/``: ``physics/*.py`` and ``fmu/facades3.py`` with generated
-  ``__init__.py`` files; ``<hash12>`` starts :func:`source_hash`, which covers these
-  sources, this builder and the pythonfmu3 version, so FMUs from different sources never
-  share a module in one process, and the FMU never imports the installed ``ehss_fmi``;
+- ``ehss_core_<hash12>/``: ``physics/*.py``, the model declarations ``fmu/models.py``
+  (with ``fmu/interface.py``, ``fmu/units.py``) and the FMI 3.0 binding
+  ``fmu/facades3.py``, with generated ``__init__.py`` files; ``<hash12>`` starts
+  :func:`source_hash`, which covers these sources, the builders and the pythonfmu3
+  version, so FMUs from different sources never share a module in one process, and the
+  FMU never imports the installed ``ehss_fmi``;
 - ``ehss_<short>3_<hash12>.py``: the script the pythonfmu3 binary loads (named in
   ``slavemodule.txt``); it subclasses the bundled model class;
 - ``pythonfmu3/``: pythonfmu3's Python files (as pythonfmu3's own builder bundles them);
-- ``ehss_build.json``: the build record (:func:`.build.read_build_info` reads it).
+- ``ehss_build.json``: the build record (:func:`.bundle.read_record` reads it).
 
 The binaries are pythonfmu3 0.3.4's. The modelDescription.xml comes from the bundled
 class's ``to_xml``; its instantiationToken is a uuid5 of the rest of the description,
 and it carries no date, so rebuilding from the same sources gives the same token (and,
-with the fixed zip timestamps of :mod:`.build`, byte-identical FMUs).
+with the fixed zip timestamps, byte-identical FMUs).
 """
 
 from __future__ import annotations
@@ -24,25 +26,26 @@ from __future__ import annotations
 import ast
 import hashlib
 import json
-import sys
-import tempfile
 import uuid
+import zipfile
 from pathlib import Path
 from typing import Dict, List, Optional, Tuple
 
 import pythonfmu3
 
 from .. import __version__
-from . import build as _build
-from .build import BuildError, PathLike, _epoch, _import_bundle, _serialize, _write_zip, package_name, validate
+from . import bundle as _bundle
+from .bundle import BUILD_INFO, BuildError, PathLike, package_name, validate
 
-BUNDLE_FORMAT = 1
+__all__ = ["BUILD_INFO", "BUNDLE_FORMAT", "FACADES", "MODELS", "BuildError", "build_fmi3",
+           "build_fmu3", "bundle_imports", "bundled_sources", "default_source_root",
+           "package_name", "script_module_name", "source_hash", "validate"]
+
+BUNDLE_FORMAT = 2
 """Version of the FMI 3 bundle layout; part of the source hash."""
 
-BUILD_INFO = "ehss_build.json"
-
 FACADES = "fmu/facades3.py"
-"""Path of the facades inside the source root and the bundled package."""
+"""The FMI 3.0 binding, inside the source root and the bundled package."""
 
 MODELS: Tuple[Tuple[str, str], ...] = (("EhssPlant", "plant"), ("EhssClosedLoop", "closedloop"))
 """(modelIdentifier = class name, short name) of the FMI 3.0 FMUs."""
@@ -50,21 +53,19 @@ MODELS: Tuple[Tuple[str, str], ...] = (("EhssPlant", "plant"), ("EhssClosedLoop"
 _TOKEN_NAMESPACE = uuid.UUID("0c6f2d0e-8a4b-5f3c-b1e7-5a9d3c2e7f41")
 _PYTHONFMU3_DIR = Path(pythonfmu3.__file__).resolve().parent
 
-
-def default_source_root() -> Path:
-    """The ``ehss_fmi`` package directory (holding ``physics/`` and ``fmu/facades3.py``)."""
-    return Path(__file__).resolve().parents[1]
+default_source_root = _bundle.default_source_root
 
 
 def bundled_sources(source_root: Optional[PathLike] = None) -> List[Tuple[str, Path]]:
     """(path inside the core package, file) for every bundled source, sorted."""
-    return _build.bundled_sources(source_root, FACADES)
+    return _bundle.bundled_sources(source_root, FACADES)
 
 
 def source_hash(source_root: Optional[PathLike] = None) -> str:
-    """SHA-256 (hex) of the bundled sources, this builder and the pythonfmu3 version."""
-    return _build.hash_sources(f"ehss-fmi fmi3 bundle {BUNDLE_FORMAT}; pythonfmu3 {pythonfmu3.__version__}",
-                               bundled_sources(source_root), Path(__file__))
+    """SHA-256 (hex) of the bundled sources, the builders and the pythonfmu3 version."""
+    return _bundle.hash_sources(
+        f"ehss-fmi fmi3 bundle {BUNDLE_FORMAT}; pythonfmu3 {pythonfmu3.__version__}",
+        bundled_sources(source_root), Path(__file__))
 
 
 def script_module_name(short: str, hash_: str) -> str:
@@ -75,14 +76,10 @@ def script_module_name(short: str, hash_: str) -> str:
 def _bundle_files(identifier: str, short: str, hash_: str,
                   source_root: Optional[PathLike], info: Dict[str, object]) -> Dict[str, bytes]:
     pkg = package_name(hash_)
-    files: Dict[str, bytes] = {}
-    files[f"{pkg}/__init__.py"] = (
-        f'"""ehss-fmi core {__version__} bundled into an FMI 3.0 FMU (sources {hash_[:12]}).\n\n'
-        f'Generated by ehss_fmi.fmu.build3; do not edit.\n"""\n\n'
-        f'SOURCE_HASH = "{hash_}"\n').encode()
-    files[f"{pkg}/fmu/__init__.py"] = b'"""The FMI 3.0 facades of the bundled core."""\n'
-    for name, path in bundled_sources(source_root):
-        files[f"{pkg}/{name}"] = path.read_bytes()
+    files = _bundle.core_files(pkg, hash_, bundled_sources(source_root),
+                               f"ehss-fmi core {__version__} bundled into an FMI 3.0 FMU",
+                               "The model declarations and the FMI 3.0 binding of the "
+                               "bundled core.")
     script = script_module_name(short, hash_)
     # The pythonfmu3 binary finds the class by the regex "^class X(...Fmi3SlaveBase...):"
     # in this file, so the class is declared here (a subclass of the bundled one).
@@ -94,36 +91,24 @@ def _bundle_files(identifier: str, short: str, hash_: str,
         f'    """{identifier} from the bundled core {pkg}."""\n'
     ).encode()
     files["slavemodule.txt"] = script.encode()
-    for path in sorted(_PYTHONFMU3_DIR.glob("*.py")):
-        files[f"pythonfmu3/{path.name}"] = path.read_bytes()
-    files[BUILD_INFO] = (json.dumps(info, indent=2, sort_keys=True) + "\n").encode()
+    files.update(_bundle.tool_files(_PYTHONFMU3_DIR))
+    files[BUILD_INFO] = _bundle.record_bytes(info)
     return {f"resources/{k}": v for k, v in files.items()}
 
 
 def _model_description(identifier: str, bundle: Dict[str, bytes], pkg: str,
                        hash_: str) -> bytes:
-    with tempfile.TemporaryDirectory(prefix="ehss_bundle3_") as tmp:
-        resources = Path(tmp) / "resources"
-        for name, content in bundle.items():
-            target = Path(tmp) / name
-            target.parent.mkdir(parents=True, exist_ok=True)
-            target.write_bytes(content)
-        dont_write = sys.dont_write_bytecode
-        sys.dont_write_bytecode = True
-        try:
-            with _import_bundle(resources, pkg, "facades3") as facades:
-                model = getattr(facades, identifier)(
-                    instance_name="modelDescription", resources=str(resources))
-                model.generation_tool = (f"ehss-fmi {__version__} with pythonfmu3 "
-                                         f"{pythonfmu3.__version__}")
-                root = model.to_xml()
-        finally:
-            sys.dont_write_bytecode = dont_write
+    with _bundle.imported_binding(bundle, pkg, "facades3") as (facades, resources):
+        model = getattr(facades, identifier)(
+            instance_name="modelDescription", resources=str(resources))
+        model.generation_tool = (f"ehss-fmi {__version__} with pythonfmu3 "
+                                 f"{pythonfmu3.__version__}")
+        root = model.to_xml()
     root.set("version", f"{__version__}+{hash_[:12]}")
     root.set("instantiationToken", "{00000000-0000-0000-0000-000000000000}")
-    token = uuid.uuid5(_TOKEN_NAMESPACE, hashlib.sha256(_serialize(root)).hexdigest())
+    token = uuid.uuid5(_TOKEN_NAMESPACE, hashlib.sha256(_bundle.serialize(root)).hexdigest())
     root.set("instantiationToken", "{" + str(token) + "}")
-    return _serialize(root)
+    return _bundle.serialize(root)
 
 
 def build_fmu3(identifier: str, out_dir: PathLike, *,
@@ -139,15 +124,13 @@ def build_fmu3(identifier: str, out_dir: PathLike, *,
             "bundle_format": BUNDLE_FORMAT}
     files = _bundle_files(identifier, shorts[identifier], hash_, source_root, info)
     files["modelDescription.xml"] = _model_description(identifier, files, pkg, hash_)
-    files.update(_build.tool_binaries(_PYTHONFMU3_DIR, identifier))
+    files.update(_bundle.tool_binaries(_PYTHONFMU3_DIR, identifier))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"{identifier}.fmu"
-    _write_zip(path, files, _epoch())
+    _bundle.write_zip(path, files, _bundle.epoch())
     if check:
-        problems = validate(path)
-        if problems:
-            raise BuildError(f"{path} failed validation: " + "; ".join(problems))
+        _bundle.check(path)
     return path
 
 
@@ -155,7 +138,7 @@ def build_fmi3(out_dir: Path, *, source_root: Optional[PathLike] = None,
                check: bool = True) -> List[Path]:
     """Write ``EhssPlant.fmu`` and ``EhssClosedLoop.fmu`` (FMI 3.0) into ``out_dir``.
 
-    Each is validated with FMPy (``check``); raises :class:`.build.BuildError` on a
+    Each is validated with FMPy (``check``); raises :class:`.bundle.BuildError` on a
     problem. Returns the paths, in the order of :data:`MODELS`.
     """
     return [build_fmu3(identifier, out_dir, source_root=source_root, check=check)
@@ -165,8 +148,6 @@ def build_fmi3(out_dir: Path, *, source_root: Optional[PathLike] = None,
 def bundle_imports(fmu: PathLike) -> Dict[str, List[str]]:
     """Absolute imports of every Python file in an FMU's bundled core and entry script
     (file inside the zip -> sorted top-level module names; relative imports omitted)."""
-    import zipfile
-
     out: Dict[str, List[str]] = {}
     with zipfile.ZipFile(fmu) as zf:
         script = zf.read("resources/slavemodule.txt").decode().strip()

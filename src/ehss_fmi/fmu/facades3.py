@@ -1,25 +1,22 @@
-"""pythonfmu3 (FMI 3.0) model-exchange facades: the plant and the continuous closed loop.
+"""FMI 3.0 binding (pythonfmu3 0.3.4): one generic model class for every model of
+:mod:`.models` exported as FMI 3.0.
 
-- :class:`EhssPlant`: the valve-controlled cylinder of eqs. 1-5 as an FMI 3.0 FMU that
-  is both model exchange (the importer integrates the derivatives of
-  :func:`physics.plant.derivatives`) and co-simulation (``do_step`` integrates with
-  :class:`physics.plant.PlantIntegrator`, u and F_ext held). pythonfmu3 0.3.4 instantiates
-  the same Python class for both interfaces.
+The binding holds no model knowledge: variables, continuous states, physics hooks and
+the default experiment come from each :class:`~.models.ModelSpec`. A model declared with
+``Interface.FMI3_ME`` becomes a model-exchange class (the importer integrates the
+derivatives of the hooks' :meth:`~.models.Core.evaluate`), with ``Interface.FMI3_CS``
+also a co-simulation one (``do_step`` calls :meth:`~.models.Core.advance`); pythonfmu3
+instantiates the same Python class for both interfaces.
+
+- :class:`EhssPlant`: eqs. 1-5, model exchange and co-simulation.
 - :class:`EhssClosedLoop`: plant + sliding-mode controller + reference as one
-  continuous-time system (model exchange only): :func:`physics.smc.control` is evaluated
-  inside every derivative evaluation, with the reference of :mod:`physics.reference`.
+  continuous-time system (model exchange only).
 
-Continuous states (always four, in this order): ``x``, ``v``, ``P_L`` and ``x_v_state``.
-FMI 3 needs a fixed number of states, so the spool state exists also when tau_v = 0;
-its derivative is then 0 (as :func:`physics.plant.derivatives` returns) and it is not
-used: the spool displacement is algebraic, x_v = K_v*u (eq. 5), and the output ``x_v``
-is taken from :func:`physics.plant.outputs`, which picks the state or K_v*u.
-
-Ideal jumps of the reference (STEP, PIECEWISE with transition = 0) are time events: the
-reference value is latched at the last event instant and changes only in
-``update_discrete_states``, which returns the next breakpoint as ``nextEventTime``; the
-integrator therefore never sees a discontinuity inside a step. Smooth profiles are
-sampled at the current time.
+Continuous states: the spec's states in order, each with a derivative ``der(<name>)``
+(for the cylinder ``x``, ``v``, ``P_L``, ``x_v_state``; the spool state is frozen and
+unused when tau_v = 0, see docs/fmi3.md). Time events: the hooks' :meth:`event` latches
+what changes at an event and returns the next event time, which
+``update_discrete_states`` passes on as ``nextEventTime``.
 
 Error statuses (pythonfmu3 0.3.4 binary): a Python exception in any callback becomes
 fmi3Fatal (logged with the exception text); only ``do_step`` can return another status
@@ -29,19 +26,17 @@ exception (fmi3Fatal). The binary releases the instance, its class and its log q
 once when an exception is caught and again in fmi3FreeInstance; :meth:`_Model._fail`
 takes one extra reference to each first, so that the host survives the later free.
 
-This module is bundled into each FMU next to a copy of ``physics`` under a package whose
-name carries a hash of the sources, so it imports only the standard library,
-``pythonfmu3`` and ``..physics`` (relatively).
+Bundled into each FMU next to ``physics`` and ``models`` under a package whose name
+carries a hash of the sources, so it imports only the standard library, ``pythonfmu3``
+and its own package (relatively).
 """
 
 from __future__ import annotations
 
-import bisect
-import dataclasses
 import math
 import uuid
 import xml.etree.ElementTree as ET
-from typing import Any, ClassVar, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Callable, ClassVar, Dict, List, Optional, Sequence, Tuple
 
 from pythonfmu3 import (
     CoSimulation,
@@ -54,137 +49,71 @@ from pythonfmu3 import (
     ModelExchange,
 )
 from pythonfmu3.default_experiment import DefaultExperiment
-from pythonfmu3.enums import Fmi3Causality, Fmi3Initial, Fmi3Variability
+from pythonfmu3.enums import Fmi3Causality, Fmi3Variability
 
 from . import interface as _interface
-from ..physics import plant as _plant
-from ..physics import reference as _reference
-from ..physics import smc as _smc
-from ..physics.parameters import (AccelerationSource, ParameterError, PlantParameters,
-                                  SmcParameters, Smoothing)
-
-# --------------------------------------------------------------------------------------
-# Units: name -> SI base-unit exponents, or None where an exponent would be fractional
-# (FMI 3.0 BaseUnit exponents are integers); the names follow the FMI 2.0 FMUs.
-
-from .units import BASE_UNIT_ORDER as _BASE_UNIT_ORDER  # noqa: E402
-from .units import UNITS  # noqa: E402
+from . import models as _models
+from .models import Causality, Interface, ModelSpec, ParameterError, Var
+from .units import BASE_UNIT_ORDER as _BASE_UNIT_ORDER
+from .units import UNITS
 
 INSTANTIATION_TOKEN_NAMESPACE = uuid.UUID("6f1c3b52-4f3e-4c1e-9b8a-2d6a1f0e7c11")
 """uuid5 namespace of the instantiation tokens: token = uuid5(ns, "<package>/<model>")."""
 
-
-@dataclasses.dataclass(frozen=True)
-class Var:
-    """Declaration of one FMI 3.0 variable.
-
-    causality: "parameter", "input", "output", "local" or "independent".
-    kind: "value" (a parameter or input, stored), "state" (a continuous state),
-    "calculated" (computed from time, states, inputs and parameters), "time".
-    derivative: for a state derivative, the name of its state.
-    """
-
-    name: str
-    causality: str
-    description: str
-    unit: Optional[str] = None
-    start: Optional[float] = None
-    min: Optional[float] = None
-    max: Optional[float] = None
-    integer: bool = False
-    kind: str = "value"
-    derivative: Optional[str] = None
+_VALUE, _STATE, _CALCULATED, _DERIVATIVE = "value", "state", "calculated", "derivative"
 
 
-def _param(name: str, start: float, unit: Optional[str], description: str, *,
-           min: Optional[float] = None, max: Optional[float] = None,
-           integer: bool = False) -> Var:
-    return Var(name, "parameter", description, unit, start, min, max, integer)
+def entry_point(method: Callable) -> Callable:
+    """Every FMI entry point of the binding is declared through this decorator: the one
+    place where a runtime guard (exceptions to FMI statuses, deferred interrupts) plugs
+    in. Today it returns the method unchanged (no cost per call)."""
+    return method
 
 
-def _input(name: str, unit: str, description: str) -> Var:
-    return Var(name, "input", description, unit, 0.0)
-
-
-def _output(name: str, unit: str, description: str) -> Var:
-    return Var(name, "output", description, unit, kind="calculated")
-
-
-def _fmt(value: float) -> str:
-    """Shortest text that reads back as the same number."""
-    if isinstance(value, bool):
-        return str(int(value))
-    if isinstance(value, int):
-        return str(value)
-    return repr(float(value))
-
-
-STATE_NAMES = ("x", "v", "P_L", "x_v_state")
-"""The continuous states, in the order of fmi3GetContinuousStates."""
-
-_STATE_VARS = (
-    Var("x", "output", "load position x (continuous state)", "m", kind="state"),
-    Var("v", "output", "load velocity v = dx/dt (continuous state)", "m/s", kind="state"),
-    Var("P_L", "output", "load pressure P_L (continuous state)", "Pa", kind="state"),
-    Var("x_v_state", "local", "spool displacement state of eq. 4 (continuous state); "
-        "frozen (derivative 0) and unused when tau_v = 0, where x_v = K_v*u", "m",
-        kind="state"),
-    Var("der(x)", "local", "dx/dt (eq. 1)", "m/s", kind="calculated", derivative="x"),
-    Var("der(v)", "local", "dv/dt (eq. 1)", "m/s2", kind="calculated", derivative="v"),
-    Var("der(P_L)", "local", "dP_L/dt (eq. 2)", "Pa/s", kind="calculated", derivative="P_L"),
-    Var("der(x_v_state)", "local", "dx_v/dt (eq. 4); 0 when tau_v = 0", "m/s",
-        kind="calculated", derivative="x_v_state"),
-)
-
-_PLANT_DEFAULTS = PlantParameters()
-_PLANT_NAMES = tuple(_interface.PLANT_PARAMETER_TEXT)
-
-
-def _spec(spec: _interface.ParameterSpec) -> Var:
-    """A parameter variable from its shared declaration (:mod:`.interface`)."""
-    return _param(spec.name, spec.start, spec.unit, spec.description, min=spec.min,
-                  max=spec.max, integer=spec.integer)
-
-
-def _plant_parameter_vars() -> Tuple[Var, ...]:
-    return tuple(_spec(_interface.plant_parameter(name)) for name in _PLANT_NAMES)
-
-
-_INITIAL_STATE_VARS = (
-    _param("x0", 0.0, "m", "initial position x(t0)"),
-    _param("v0", 0.0, "m/s", "initial velocity v(t0)"),
-    _param("P_L0", 0.0, "Pa", "initial load pressure P_L(t0)"),
-    _param("x_v0", 0.0, "m", "initial spool displacement x_v(t0) (used only if tau_v > 0)"),
-)
-
-
-class _Get:
-    __slots__ = ("_values", "_name")
-
-    def __init__(self, values: Dict[str, Any], name: str) -> None:
-        self._values, self._name = values, name
-
-    def __call__(self) -> Any:
-        return self._values[self._name]
-
-
-# --------------------------------------------------------------------------------------
-# The shared base class
+def fmi3_variables(spec: ModelSpec) -> Tuple[Tuple[Var, str, int], ...]:
+    """(variable, kind, index) in value-reference order after ``time``: the spec's
+    variables, with the state derivatives right after the last state. ``kind`` is
+    value (parameter or input), state, calculated (output) or derivative; ``index`` is
+    the position in the state vector for states and derivatives, else -1."""
+    states = spec.states
+    out: List[Tuple[Var, str, int]] = []
+    last = max((i for i, v in enumerate(spec.variables) if v.is_state), default=-1)
+    for i, var in enumerate(spec.variables):
+        if var.is_state:
+            out.append((var, _STATE, states.index(var)))
+        elif var.causality in (Causality.parameter, Causality.input):
+            out.append((var, _VALUE, -1))
+        else:
+            out.append((var, _CALCULATED, -1))
+        if i == last:
+            for j, state in enumerate(states):
+                unit, text = state.derivative
+                out.append((Var(f"der({state.name})", Causality.local, text, unit),
+                            _DERIVATIVE, j))
+    return tuple(out)
 
 
 class _Model(Fmi3SlaveBase, ModelExchange):
-    """Variables, model description, initialization, states and errors of both FMUs.
+    """The FMI 3.0 model of one :class:`~.models.ModelSpec` (the subclass's ``SPEC``)."""
 
-    Subclasses set MODEL_NAME, DESCRIPTION, VARIABLES, DEFAULT_EXPERIMENT and implement
-    :meth:`_setup` (validate parameters, raise ParameterError) and :meth:`_evaluate`
-    (every calculated variable from time, states, inputs and parameters).
-    """
-
+    SPEC: ClassVar[Optional[ModelSpec]] = None
     MODEL_NAME: ClassVar[str] = ""
     DESCRIPTION: ClassVar[str] = ""
-    VARIABLES: ClassVar[Tuple[Var, ...]] = ()
-    DEFAULT_EXPERIMENT: ClassVar[DefaultExperiment] = DefaultExperiment(0.0, 1.0, None, 1e-8)
+    VARIABLES: ClassVar[Tuple[Tuple[Var, str, int], ...]] = ()
+    DEFAULT_EXPERIMENT: ClassVar[Optional[DefaultExperiment]] = None
     CO_SIMULATION: ClassVar[bool] = False
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        spec = cls.SPEC
+        if spec is None:
+            return
+        cls.MODEL_NAME = spec.name
+        cls.DESCRIPTION = spec.description
+        cls.VARIABLES = fmi3_variables(spec)
+        cls.CO_SIMULATION = Interface.FMI3_CS in spec.interfaces
+        e = spec.experiment
+        cls.DEFAULT_EXPERIMENT = DefaultExperiment(e.start, e.stop, e.step, e.tolerance)
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -197,99 +126,91 @@ class _Model(Fmi3SlaveBase, ModelExchange):
         self._aborting = False
         self.time = 0.0
         self._values: Dict[str, Any] = {}
-        self._calculated: Dict[str, float] = {}
-        self._specs: Dict[str, Var] = {}
-        self._state: List[float] = [0.0, 0.0, 0.0, 0.0]
+        self._core = self.SPEC.core()
         self._initialized = False
         self._cache_key: Any = None
+        self._cache: Tuple[Dict[str, float], Sequence[float]] = ({}, ())
         self.register_variable(Float64("time", causality=Fmi3Causality.independent,
                                        variability=Fmi3Variability.continuous,
                                        description="simulation time", getter=self._get_time),
                                nested=False)
-        for spec in self.VARIABLES:
-            self._specs[spec.name] = spec
-            if spec.kind == "value":
-                self._values[spec.name] = spec.start
-                getter = _Get(self._values, spec.name)
-                setter = self._setter(spec)
-            elif spec.kind == "state":
-                getter = self._state_getter(STATE_NAMES.index(spec.name))
-                setter = self._refuse(spec.name)
+        for var, kind, index in self.VARIABLES:
+            if kind == _VALUE:
+                self._values[var.name] = var.start
+                getter, setter = _Get(self._values, var.name), self._setter(var)
+            elif kind == _STATE:
+                getter, setter = self._state_getter(index), self._refuse(var.name)
+            elif kind == _DERIVATIVE:
+                getter, setter = self._derivative_getter(index), self._refuse(var.name)
             else:
-                getter = self._calculated_getter(spec.name)
-                setter = self._refuse(spec.name)
-            kind = Int32 if spec.integer else Float64
-            self.register_variable(kind(spec.name, description=spec.description,
-                                        getter=getter, setter=setter), nested=False)
-
-    # --- pieces provided by the models ---------------------------------------------------
-
-    def _setup(self) -> None:
-        """Validate the parameters (raise ParameterError) and prepare the evaluation."""
-        raise NotImplementedError
-
-    def _evaluate(self) -> Dict[str, float]:
-        """Every calculated variable (outputs and der(...)) at the current point."""
-        raise NotImplementedError
-
-    def _initial_state(self) -> List[float]:
-        v = self._values
-        return [float(v["x0"]), float(v["v0"]), float(v["P_L0"]), float(v["x_v0"])]
+                getter, setter = self._calculated_getter(var.name), self._refuse(var.name)
+            kind_type = Int32 if var.integer else Float64
+            self.register_variable(kind_type(var.name, description=var.description,
+                                             getter=getter, setter=setter), nested=False)
 
     # --- getters and setters ---------------------------------------------------------
 
     def _get_time(self) -> float:
         return self.time
 
-    def _state_getter(self, i: int):
-        state = self._state
-
+    def _state_getter(self, i: int) -> Callable[[], float]:
         def get() -> float:
-            return state[i] if self._initialized else self._initial_state()[i]
+            if self._initialized:
+                return self._core.get_state()[i]
+            preview = self.SPEC.core()
+            preview.start(self._values)
+            return preview.get_state()[i]
         return get
 
-    def _calculated_getter(self, name: str):
+    def _calculated_getter(self, name: str) -> Callable[[], float]:
         def get() -> float:
-            return self._current()[name]
+            return self._current()[0][name]
         return get
 
-    def _setter(self, spec: Var):
+    def _derivative_getter(self, i: int) -> Callable[[], float]:
+        def get() -> float:
+            return self._current()[1][i]
+        return get
+
+    def _setter(self, var: Var) -> Callable[[Any], None]:
         values = self._values
 
         def set_(value: Any) -> None:
-            if self._initialized and spec.causality == "parameter":
-                self._log(Fmi3Status.error, f"{spec.name} is a fixed parameter (set before "
-                                            f"initialization only); kept {values[spec.name]!r}")
+            if self._initialized and var.causality is Causality.parameter:
+                self._log(Fmi3Status.error, f"{var.name} is a fixed parameter (set before "
+                                            f"initialization only); kept {values[var.name]!r}")
                 return
-            values[spec.name] = int(value) if spec.integer else float(value)
+            values[var.name] = int(value) if var.integer else float(value)
         return set_
 
-    def _refuse(self, name: str):
+    def _refuse(self, name: str) -> Callable[[Any], None]:
         def set_(value: Any) -> None:
             self._log(Fmi3Status.error, f"{name} is calculated by the model and cannot be "
                                         f"set (use fmi3SetContinuousStates for states)")
         return set_
 
-    def _current(self) -> Dict[str, float]:
-        key = (self.time, tuple(self._state), tuple(self._values.values()), self._initialized)
+    def _current(self) -> Tuple[Dict[str, float], Sequence[float]]:
+        """(outputs, derivatives) at the current time, states, inputs and parameters."""
+        core = self._core
+        key = (self.time, tuple(core.get_state()), tuple(self._values.values()),
+               self._initialized)
         if key != self._cache_key:
-            if not self._initialized:
-                # In initialization mode the outputs follow the parameters set so far.
-                saved = list(self._state)
-                self._state[:] = self._initial_state()
-                try:
-                    self._setup()
-                    self._calculated = self._evaluate()
-                except (ParameterError, ValueError, ArithmeticError) as error:
-                    self._log(Fmi3Status.warning, f"outputs not computable yet ({error})")
-                    self._calculated = {s.name: math.nan for s in self.VARIABLES
-                                        if s.kind == "calculated"}
-                finally:
-                    self._state[:] = saved
+            if self._initialized:
+                self._cache = core.evaluate(self._values, self.time)
             else:
-                self._calculated = self._evaluate()
+                # In initialization mode the outputs follow the parameters set so far.
+                try:
+                    preview = self.SPEC.core()
+                    preview.setup(self._values, check=False)
+                    preview.start(self._values)
+                    self._cache = preview.evaluate(self._values, self.time)
+                except (ValueError, ArithmeticError, TypeError) as error:
+                    self._log(Fmi3Status.warning, f"outputs not computable yet ({error})")
+                    names = [v.name for v, kind, _ in self.VARIABLES if kind == _CALCULATED]
+                    self._cache = (dict.fromkeys(names, math.nan),
+                                   [math.nan] * len(self.SPEC.states))
             self._cache_key = key
-        return self._calculated
+        return self._cache
 
     # --- logging and errors ------------------------------------------------------------
 
@@ -318,96 +239,92 @@ class _Model(Fmi3SlaveBase, ModelExchange):
                 ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
         raise error
 
-    def _check_values(self) -> None:
-        for spec in self.VARIABLES:
-            if spec.kind != "value":
-                continue
-            value = self._values[spec.name]
-            if not (isinstance(value, (int, float)) and math.isfinite(value)):
-                raise ParameterError(spec.name, value, "must be a finite number")
-            if spec.causality == "parameter":
-                if spec.min is not None and value < spec.min:
-                    raise ParameterError(spec.name, value, f"must be >= {_fmt(spec.min)}")
-                if spec.max is not None and value > spec.max:
-                    raise ParameterError(spec.name, value, f"must be <= {_fmt(spec.max)}")
-
     # --- FMI callbacks ------------------------------------------------------------------
 
+    @entry_point
     def enter_initialization_mode(self) -> None:
         self._cache_key = None
 
+    @entry_point
     def exit_initialization_mode(self) -> None:
+        spec, values = self.SPEC, self._values
         try:
-            self._setup()  # the physics core's own checks name the parameter
-            self._check_values()  # declared bounds and finiteness, as a backstop
+            _models.check_parameter_values(spec, values)
+            self._core.setup(values)  # the physics core's own checks name the parameter
+            _models.check_parameter_bounds(spec, values)  # declared bounds, as a backstop
         except ParameterError as error:
             self._fail(error)
-        self._state[:] = self._initial_state()
+        self._core.start(values)
         self._initialized = True
-        self._cache_key = None
         self._on_event()
 
     def _on_event(self) -> Fmi3UpdateDiscreteStatesResult:
-        return Fmi3UpdateDiscreteStatesResult()
+        next_time = self._core.event(self.time)
+        self._cache_key = None
+        if next_time is None:
+            return Fmi3UpdateDiscreteStatesResult()
+        return Fmi3UpdateDiscreteStatesResult(nextEventTimeDefined=True, nextEventTime=next_time)
 
+    @entry_point
     def update_discrete_states(self) -> Fmi3UpdateDiscreteStatesResult:
         return self._on_event()
 
+    @entry_point
     def set_time(self, time: float) -> None:
         self.time = time
 
+    @entry_point
     def get_number_of_continuous_states(self) -> int:
-        return len(STATE_NAMES)
+        return len(self.SPEC.states)
 
+    @entry_point
     def get_continuous_states(self) -> List[float]:
-        return list(self._state)
+        return self._core.get_state()
 
+    @entry_point
     def set_continuous_states(self, values: List[float]) -> None:
-        self._state[:] = [float(v) for v in values]
+        self._core.set_state(values)
 
+    @entry_point
     def get_continuous_state_derivatives(self) -> List[float]:
-        current = self._current()
-        return [current[f"der({name})"] for name in STATE_NAMES]
+        return list(self._current()[1])
 
+    @entry_point
     def get_nominals_of_continuous_states(self, size: int) -> List[float]:
-        # Scales of the error test (absolute tolerance = relative tolerance * nominal):
-        # the physics integrator's own nominal magnitudes.
-        p = getattr(self, "_p", None) or _PLANT_DEFAULTS
-        return list(_plant.PlantIntegrator(p).nominal)[:size]
+        return self._core.nominals()[:size]
 
+    @entry_point
     def get_number_of_event_indicators(self) -> int:
         return 0
 
+    @entry_point
     def get_event_indicators(self) -> List[float]:
         return []
 
+    @entry_point
     def terminate(self) -> None:
         pass
 
     # --- FMU state (JSON) --------------------------------------------------------------
 
-    def _internal_state(self) -> Dict[str, Any]:
-        return {}
-
-    def _restore_internal_state(self, state: Dict[str, Any]) -> None:
-        pass
-
+    @entry_point
     def _get_fmu_state(self) -> Dict[str, Any]:
         return {"model": self.MODEL_NAME, "time": self.time, "values": dict(self._values),
-                "state": list(self._state), "initialized": self._initialized,
-                "internal": self._internal_state()}
+                "state": self._core.get_state(), "initialized": self._initialized,
+                "internal": self._core.save()}
 
+    @entry_point
     def _set_fmu_state(self, state: Dict[str, Any]) -> None:
         if not (isinstance(state, dict) and state.get("model") == self.MODEL_NAME):
             self._log(Fmi3Status.error, "FMU state of another model ignored")
             return
         self._values.update(state["values"])
         self.time = state["time"]
-        self._state[:] = state["state"]
+        self._core.set_state(state["state"])
         self._initialized = state["initialized"]
         if self._initialized:
-            self._setup()
-        self._restore_internal_state(state["internal"])
+            self._core.setup(self._values)
+        self._core.restore(state["internal"])
         self._cache_key = None
 
     _fmu_state_to_bytes = staticmethod(_interface.state_to_bytes)
@@ -457,7 +374,8 @@ class _Model(Fmi3SlaveBase, ModelExchange):
                 "maxOutputDerivativeOrder": 0, "hasEventMode": False}))
 
         units = ET.SubElement(root, "UnitDefinitions")
-        for name in sorted({s.unit for s in self.VARIABLES if s.unit is not None} | {"s"}):
+        used = {v.unit for v, _, _ in self.VARIABLES if v.unit is not None} | {"s"}
+        for name in sorted(used):
             unit = ET.SubElement(units, "Unit", {"name": name})
             exponents = UNITS[name]
             if exponents is not None:
@@ -470,246 +388,91 @@ class _Model(Fmi3SlaveBase, ModelExchange):
 
         ex = self.default_experiment
         ET.SubElement(root, "DefaultExperiment", {
-            k: _fmt(v) for k, v in (("startTime", ex.start_time), ("stopTime", ex.stop_time),
-                                    ("stepSize", ex.step_size), ("tolerance", ex.tolerance))
-            if v is not None})
+            k: _models.fmt(v) for k, v in (("startTime", ex.start_time),
+                                           ("stopTime", ex.stop_time),
+                                           ("stepSize", ex.step_size),
+                                           ("tolerance", ex.tolerance)) if v is not None})
 
         variables = ET.SubElement(root, "ModelVariables")
         vr = {var.name: var.value_reference for var in self.vars.values()}
         ET.SubElement(variables, "Float64", {
             "name": "time", "valueReference": str(vr["time"]), "causality": "independent",
             "variability": "continuous", "description": "simulation time", "unit": "s"})
-        for spec in self.VARIABLES:
-            a = {"name": spec.name, "valueReference": str(vr[spec.name]),
-                 "description": spec.description, "causality": spec.causality}
-            if spec.causality == "parameter":
+        for var, kind, index in self.VARIABLES:
+            description = var.description + (" (continuous state)" if kind == _STATE else "")
+            a = {"name": var.name, "valueReference": str(vr[var.name]),
+                 "description": description, "causality": var.causality.value}
+            if var.causality is Causality.parameter:
                 a["variability"] = "fixed"
                 a["initial"] = "exact"
-            elif spec.integer:
+            elif var.integer:
                 a["variability"] = "discrete"
             else:
                 a["variability"] = "continuous"
-            if spec.kind in ("state", "calculated"):
+            if kind != _VALUE:
                 a["initial"] = "calculated"
-            if spec.unit is not None and not spec.integer:
-                a["unit"] = spec.unit
-            if spec.min is not None:
-                a["min"] = _fmt(spec.min)
-            if spec.max is not None:
-                a["max"] = _fmt(spec.max)
-            if spec.kind == "value":
-                a["start"] = _fmt(self._values[spec.name])
-            if spec.derivative is not None:
-                a["derivative"] = str(vr[spec.derivative])
-            ET.SubElement(variables, "Int32" if spec.integer else "Float64", a)
+            if var.unit is not None and not var.integer:
+                a["unit"] = var.unit
+            if var.min is not None:
+                a["min"] = _models.fmt(var.min)
+            if var.max is not None:
+                a["max"] = _models.fmt(var.max)
+            if kind == _VALUE:
+                a["start"] = _models.fmt(self._values[var.name])
+            if kind == _DERIVATIVE:
+                a["derivative"] = str(vr[self.SPEC.states[index].name])
+            ET.SubElement(variables, "Int32" if var.integer else "Float64", a)
 
         structure = ET.SubElement(root, "ModelStructure")
-        for spec in self.VARIABLES:
-            if spec.causality == "output":
-                ET.SubElement(structure, "Output", {"valueReference": str(vr[spec.name])})
-        for name in STATE_NAMES:
+        for var, kind, _ in self.VARIABLES:
+            if var.causality is Causality.output:
+                ET.SubElement(structure, "Output", {"valueReference": str(vr[var.name])})
+        for state in self.SPEC.states:
             ET.SubElement(structure, "ContinuousStateDerivative",
-                          {"valueReference": str(vr[f"der({name})"])})
-        unknowns = sorted(vr[s.name] for s in self.VARIABLES if s.kind in ("state", "calculated"))
+                          {"valueReference": str(vr[f"der({state.name})"])})
+        unknowns = sorted(vr[v.name] for v, kind, _ in self.VARIABLES if kind != _VALUE)
         for ref in unknowns:
             ET.SubElement(structure, "InitialUnknown", {"valueReference": str(ref)})
         return root
 
+    # co-simulation (models with Interface.FMI3_CS)
 
-# --------------------------------------------------------------------------------------
-# The plant
-
-
-class EhssPlant(_Model, CoSimulation):
-    """The valve-controlled cylinder of eqs. 1-5: model exchange (derivatives from
-    :func:`physics.plant.derivatives`) and co-simulation (:class:`physics.plant.PlantIntegrator`)."""
-
-    MODEL_NAME = "EhssPlant"
-    DESCRIPTION = ("Electro-hydraulic servo system: valve-controlled cylinder with a load "
-                   "mass (eqs. 1-5 of 'Sliding Mode Control for Electro-Hydraulic Servo "
-                   "System', Table 1 in SI units), FMI 3.0. Model exchange: four continuous "
-                   "states x, v, P_L, x_v_state. Co-simulation: inputs held over each "
-                   "communication step, error-controlled Dormand-Prince 5(4). "
-                   "Needs a CPython 3 runtime in the host process.")
-    CO_SIMULATION = True
-    DEFAULT_EXPERIMENT = DefaultExperiment(start_time=0.0, stop_time=0.5, step_size=1e-4,
-                                           tolerance=1e-8)
-    VARIABLES = (
-        _input("u", "A", "valve current u"),
-        _input("F_ext", "N", "external force on the load (disturbance; not in the paper)"),
-    ) + _STATE_VARS[:3] + (
-        _output("a", "m/s2", "load acceleration a = dv/dt (eq. 1)"),
-        _output("F_L", "N", "load force F_L = Omega*P_L"),
-        _output("Q_L", "m3/s", "load flow Q_L (eq. 3)"),
-        _output("x_v", "m", "servo-valve spool displacement x_v (eq. 4, or K_v*u if tau_v = 0)"),
-    ) + _STATE_VARS[3:] + _plant_parameter_vars() + _INITIAL_STATE_VARS + (
-        _param("rtol", 1e-10, None, "co-simulation only: relative error tolerance of the plant "
-               "integrator per substep, in (0, 1)", min=0.0, max=1.0),
-    )
-
-    def __init__(self, **kwargs: Any) -> None:
-        super().__init__(**kwargs)
-        self._p = _PLANT_DEFAULTS
-        self._integrator: Optional[_plant.PlantIntegrator] = None
-
-    def _setup(self) -> None:
-        v = self._values
-        self._p = _PLANT_DEFAULTS.replace(**{n: v[n] for n in _PLANT_NAMES}).validate()
-        rtol = v["rtol"]
-        if not 0.0 < rtol < 1.0:
-            raise ParameterError("rtol", rtol, "must be in (0, 1)")
-        if self._integrator is None or self._integrator.p != self._p \
-                or self._integrator.rtol != rtol:
-            self._integrator = _plant.PlantIntegrator(self._p, rtol)
-
-    def _evaluate(self) -> Dict[str, float]:
-        p, v = self._p, self._values
-        state = _plant.PlantState(*self._state)
-        d = _plant.derivatives(p, state, v["u"], v["F_ext"])
-        out = _plant.outputs(p, state, v["u"], v["F_ext"])._asdict()
-        out.update({f"der({n})": value for n, value in zip(STATE_NAMES, d)})
-        return out
-
+    @entry_point
     def do_step(self, current_time: float, step_size: float) -> Fmi3StepResult:
         if not self._initialized:
             self._log(Fmi3Status.error, "do_step before exit_initialization_mode")
             return Fmi3StepResult(status=Fmi3Status.error)
-        v = self._values
         try:
-            new = self._integrator.advance(_plant.PlantState(*self._state), v["u"], v["F_ext"],
-                                           step_size)
+            self._core.advance(self._values, current_time, step_size)
         except (ValueError, ArithmeticError) as error:
             self._log(Fmi3Status.error, f"step from t = {current_time!r} s over "
                                         f"h = {step_size!r} s failed: {error}")
             return Fmi3StepResult(status=Fmi3Status.error)
-        self._state[:] = list(new)
         self.time = current_time + step_size
         return Fmi3StepResult(status=Fmi3Status.ok)
 
-    def _internal_state(self) -> Dict[str, Any]:
-        return {"step_hint": self._integrator.step_hint if self._integrator else 0.0}
 
-    def _restore_internal_state(self, state: Dict[str, Any]) -> None:
-        if self._integrator is not None:
-            self._integrator.step_hint = state["step_hint"]
+class _Get:
+    __slots__ = ("_values", "_name")
 
+    def __init__(self, values: Dict[str, Any], name: str) -> None:
+        self._values, self._name = values, name
 
-# --------------------------------------------------------------------------------------
-# The closed loop
-
-N_BREAKPOINTS = _interface.N_BREAKPOINTS
-"""Breakpoint parameters t_1..t_8, x_1..x_8 of the piecewise-constant profile."""
-
-_SMOOTHING_TEXT = ", ".join(f"{s.value} = {s.name}" for s in Smoothing)
-_SMC_DEFAULTS = SmcParameters()
-_ACCELERATION_TEXT = ", ".join(f"{s.value} = {s.name}" for s in AccelerationSource)
+    def __call__(self) -> Any:
+        return self._values[self._name]
 
 
-def build_reference(v: Dict[str, Any]) -> Any:
-    """The :mod:`physics.reference` profile described by the reference parameters."""
-    return _reference.profile_from_parameters(v, N_BREAKPOINTS)
+def model_class(spec: ModelSpec) -> type:
+    """The pythonfmu3 class of a model (model exchange, and co-simulation if declared)."""
+    bases = (_Model, CoSimulation) if Interface.FMI3_CS in spec.interfaces else (_Model,)
+    return type(spec.name, bases, {"SPEC": spec, "__module__": __name__,
+                                   "__qualname__": spec.name,
+                                   "__doc__": f"FMI 3.0 model of {spec.name}: "
+                                              f"{spec.description}"})
 
 
-class EhssClosedLoop(_Model):
-    """Plant (eqs. 1-5) + sliding-mode controller (eqs. 6-16, :func:`physics.smc.control`
-    evaluated continuously) + reference, as one continuous-time model-exchange FMU."""
-
-    MODEL_NAME = "EhssClosedLoop"
-    DESCRIPTION = ("Electro-hydraulic servo system under sliding-mode position control, as "
-                   "one continuous-time system (FMI 3.0 model exchange): plant eqs. 1-5, "
-                   "controller eqs. 6-16 (corrected) evaluated in every derivative "
-                   "evaluation, reference step / piecewise constant (time events) / smooth "
-                   "step / sine. The controller knows the plant parameters except the mass "
-                   "(it uses m_n). Needs a CPython 3 runtime in the host process.")
-    DEFAULT_EXPERIMENT = DefaultExperiment(start_time=0.0, stop_time=1.5, tolerance=1e-8)
-    VARIABLES = (
-        _input("F_ext", "N", "external force on the load (disturbance, unknown to the "
-                             "controller)"),
-    ) + _STATE_VARS[:3] + (
-        _output("a", "m/s2", "load acceleration a = dv/dt (eq. 1)"),
-        _output("F_L", "N", "load force F_L = Omega*P_L"),
-        _output("Q_L", "m3/s", "load flow Q_L (eq. 3)"),
-        _output("x_v", "m", "servo-valve spool displacement x_v (eq. 4, or K_v*u if tau_v = 0)"),
-        _output("u", "A", "valve current u (eq. 7), limited to u_max if u_max > 0"),
-        _output("u_o", "A.sqrt(Pa)", "new control u_o = -Gamma_n - smoothed mu*sgn(s) (eq. 15)"),
-        _output("s", "m/s2", "switching function s (eq. 8), acceleration per acceleration_source"),
-        _output("e", "m", "position error e = x1 = x - x_d"),
-        _output("e_dot", "m/s", "velocity error x2 = v - dx_d/dt"),
-        _output("x_ref", "m", "desired position x_d(t)"),
-        _output("v_ref", "m/s", "desired velocity dx_d/dt"),
-    ) + _STATE_VARS[3:] + _plant_parameter_vars() + _INITIAL_STATE_VARS + tuple(
-        _spec(spec) for spec in _interface.SMC_PARAMETERS + _interface.REFERENCE_PARAMETERS)
-
-    def __init__(self, **kwargs: Any) -> None:
-        super().__init__(**kwargs)
-        self._p = _PLANT_DEFAULTS
-        self._c = _SMC_DEFAULTS
-        self._measured_acceleration = False
-        self._reference: Any = None
-        self._event_times: Tuple[float, ...] = ()
-        self._latched_time: Optional[float] = None
-
-    def _setup(self) -> None:
-        v = self._values
-        self._p = _PLANT_DEFAULTS.replace(**{n: v[n] for n in _PLANT_NAMES}).validate()
-        try:
-            smoothing = Smoothing(v["smoothing"])
-        except ValueError:
-            raise ParameterError("smoothing", v["smoothing"],
-                                 f"must be one of {_SMOOTHING_TEXT}") from None
-        self._c = SmcParameters(
-            lambda_=v["lambda"], lambda_0=v["lambda_0"], m_n=v["m_n"], m_min=v["m_min"],
-            m_max=v["m_max"], mu_0=v["mu_0"], smoothing=smoothing,
-            smoothing_gain=v["smoothing_gain"], u_max=v["u_max"], nominal=self._p,
-        ).validate()
-        try:
-            source = AccelerationSource(v["acceleration_source"])
-        except ValueError:
-            raise ParameterError("acceleration_source", v["acceleration_source"],
-                                 f"must be one of {_ACCELERATION_TEXT}") from None
-        self._measured_acceleration = source == AccelerationSource.MEASURED
-        self._reference = build_reference(v)
-        jumps = (isinstance(self._reference, _reference.PiecewiseConstant)
-                 and self._reference.transition == 0.0)
-        # Ideal jumps: the reference is piecewise constant, latched at events.
-        self._event_times = self._reference.times if jumps else ()
-
-    def _reference_sample(self) -> _reference.ReferenceSample:
-        if self._event_times and self._latched_time is not None:
-            return self._reference.sample(self._latched_time)
-        return self._reference.sample(self.time)
-
-    def _on_event(self) -> Fmi3UpdateDiscreteStatesResult:
-        if not self._event_times:
-            return Fmi3UpdateDiscreteStatesResult()
-        self._latched_time = self.time
-        self._cache_key = None
-        i = bisect.bisect_right(self._event_times, self.time)
-        if i < len(self._event_times):
-            return Fmi3UpdateDiscreteStatesResult(nextEventTimeDefined=True,
-                                                  nextEventTime=self._event_times[i])
-        return Fmi3UpdateDiscreteStatesResult()
-
-    def _evaluate(self) -> Dict[str, float]:
-        p, F_ext = self._p, self._values["F_ext"]
-        state = _plant.PlantState(*self._state)
-        ref = self._reference_sample()
-        # The acceleration (eq. 1) does not depend on u: "measuring" it is explicit.
-        a = _plant.outputs(p, state, 0.0, F_ext).a if self._measured_acceleration else None
-        ctl = _smc.control(self._c, state.x, state.v, state.P_L, ref, a)
-        d = _plant.derivatives(p, state, ctl.u, F_ext)
-        out = _plant.outputs(p, state, ctl.u, F_ext)._asdict()
-        out.update({f"der({n})": value for n, value in zip(STATE_NAMES, d)})
-        out.update(u=ctl.u, u_o=ctl.u_o, s=ctl.s, e=ctl.e, e_dot=ctl.e_dot, x_ref=ref.x,
-                   v_ref=ref.v)
-        return out
-
-    def _internal_state(self) -> Dict[str, Any]:
-        return {"latched_time": self._latched_time}
-
-    def _restore_internal_state(self, state: Dict[str, Any]) -> None:
-        self._latched_time = state["latched_time"]
-
+EhssPlant = model_class(_models.PLANT)
+EhssClosedLoop = model_class(_models.CLOSED_LOOP)
 
 MODELS: Tuple[type, ...] = (EhssPlant, EhssClosedLoop)
 """The FMI 3.0 model classes, in the order the builder writes them."""

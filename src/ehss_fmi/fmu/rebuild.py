@@ -1,0 +1,36 @@
+"""Rebuild a project FMU (FMI 2.0 or 3.0) that is missing or was built from other sources.
+
+The one rule ``ehss-fmi run``, ``validate`` and ``export-ssp`` share: a file named like a
+project FMU (``EhssPlant.fmu``, ...; the FMI 3.0 ones in a folder named ``fmi3``) is
+rebuilt when it is missing or records another source hash; a file of a project name
+with no ehss-fmi build record (a vendor's FMU put in place of ours) is never touched.
+It needs both builders, so it lives here rather than in either.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from . import build, build3
+from .bundle import PathLike, recorded_source_hash
+
+
+def refresh_project_fmu(path: PathLike, *, check: bool = True) -> bool:
+    """Build the project FMU at ``path`` if it is missing or was built from other sources.
+
+    Other names are left alone, and so is a project name that carries no ehss-fmi build
+    record. Returns True when it (re)built the file.
+    """
+    path = Path(path)
+    fmi3 = path.parent.name == "fmi3"
+    models = {m.identifier: m for m in build.Model}
+    if path.stem not in (dict(build3.MODELS) if fmi3 else models) or path.suffix != ".fmu":
+        return False
+    current = build3.source_hash() if fmi3 else build.source_hash()
+    if path.exists() and recorded_source_hash(path) in (None, current):
+        return False
+    if fmi3:
+        build3.build_fmu3(path.stem, path.parent, check=check)
+    else:
+        build.build_fmu(models[path.stem], path.parent, check=check)
+    return True
