@@ -52,11 +52,15 @@ _isfinite = math.isfinite
 _INF = math.inf
 
 
-def entry_point(method: Callable) -> Callable:
+def entry_point(fallback: Any = None, *, raise_without_loader: bool = False
+                ) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
     """Every FMI entry point of the binding is declared through this decorator: the one
-    place where a runtime guard (exceptions to FMI statuses, deferred interrupts) plugs
-    in. Today it returns the method unchanged (no cost per call)."""
-    return method
+    place where the runtime guard (``fmu/runtime.py``: exceptions to FMI statuses with a
+    ``fallback`` return value, deferred interrupts) plugs in, with the same signature.
+    Until then it returns the method unchanged (no cost per call)."""
+    def decorate(method: Callable[..., Any]) -> Callable[..., Any]:
+        return method
+    return decorate
 
 
 class UnknownValueReference(KeyError):
@@ -216,17 +220,17 @@ class EhssSlave(Fmi2Slave):
 
     # --- FMI callbacks ------------------------------------------------------------------
 
-    @entry_point
+    @entry_point()
     def setup_experiment(self, start_time: float, stop_time: Optional[float] = None,
                          tolerance: Optional[float] = None) -> None:
         self._time = float(start_time)
         self._stale = True
 
-    @entry_point
+    @entry_point()
     def enter_initialization_mode(self) -> None:
         self._stale = True
 
-    @entry_point
+    @entry_point(raise_without_loader=True)
     def exit_initialization_mode(self) -> None:
         spec, values = self.SPEC, self._values
         try:
@@ -243,7 +247,7 @@ class EhssSlave(Fmi2Slave):
         self._initialized = True
         self._stale = True
 
-    @entry_point
+    @entry_point(fallback=False)
     def do_step(self, current_time: float, step_size: float) -> bool:
         if self._failure is not None or not self._initialized:
             self._log(Fmi2Status.error, f"cannot step: {self._failure}" if self._failure
@@ -277,11 +281,11 @@ class EhssSlave(Fmi2Slave):
         self._stale = True
         return True
 
-    @entry_point
+    @entry_point()
     def terminate(self) -> None:
         pass
 
-    @entry_point
+    @entry_point(fallback=lambda self, vrs: [math.nan] * len(vrs))
     def get_real(self, vrs: List[int]) -> List[float]:
         if self._stale:
             self._refresh()
@@ -292,7 +296,7 @@ class EhssSlave(Fmi2Slave):
             self._unknown(vrs, table, "Real")
             return [math.nan] * len(vrs)
 
-    @entry_point
+    @entry_point(fallback=lambda self, vrs: [0] * len(vrs))
     def get_integer(self, vrs: List[int]) -> List[int]:
         values, table = self._values, self._INTEGER
         try:
@@ -315,7 +319,7 @@ class EhssSlave(Fmi2Slave):
                 self._unknown(vrs, table, kind)
         self._stale = True
 
-    @entry_point
+    @entry_point()
     def set_real(self, vrs: List[int], values: List[float]) -> None:
         inputs = self._REAL_INPUTS
         if self._initialized and len(vrs) == 1 and vrs[0] in inputs:  # the common case
@@ -324,13 +328,13 @@ class EhssSlave(Fmi2Slave):
             return
         self._set(vrs, values, self._REAL, inputs, float, "Real")
 
-    @entry_point
+    @entry_point()
     def set_integer(self, vrs: List[int], values: List[int]) -> None:
         self._set(vrs, values, self._INTEGER, self._INTEGER_INPUTS, int, "Integer")
 
     # --- FMU state --------------------------------------------------------------------
 
-    @entry_point
+    @entry_point()
     def _get_fmu_state(self) -> Dict[str, Any]:
         return {
             "format": STATE_FORMAT,
@@ -342,7 +346,7 @@ class EhssSlave(Fmi2Slave):
             "internal": self._core.save(),
         }
 
-    @entry_point
+    @entry_point()
     def _set_fmu_state(self, state: Dict[str, Any]) -> None:
         if not (isinstance(state, dict) and state.get("format") == STATE_FORMAT
                 and state.get("model") == self.MODEL_NAME):

@@ -63,11 +63,15 @@ INSTANTIATION_TOKEN_NAMESPACE = uuid.UUID("6f1c3b52-4f3e-4c1e-9b8a-2d6a1f0e7c11"
 _VALUE, _STATE, _CALCULATED, _DERIVATIVE = "value", "state", "calculated", "derivative"
 
 
-def entry_point(method: Callable) -> Callable:
+def entry_point(fallback: Any = None, *, raise_without_loader: bool = False
+                ) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
     """Every FMI entry point of the binding is declared through this decorator: the one
-    place where a runtime guard (exceptions to FMI statuses, deferred interrupts) plugs
-    in. Today it returns the method unchanged (no cost per call)."""
-    return method
+    place where the runtime guard (``fmu/runtime.py``: exceptions to FMI statuses with a
+    ``fallback`` return value, deferred interrupts) plugs in, with the same signature.
+    Until then it returns the method unchanged (no cost per call)."""
+    def decorate(method: Callable[..., Any]) -> Callable[..., Any]:
+        return method
+    return decorate
 
 
 def fmi3_variables(spec: ModelSpec) -> Tuple[Tuple[Var, str, int], ...]:
@@ -241,11 +245,11 @@ class _Model(Fmi3SlaveBase, ModelExchange):
 
     # --- FMI callbacks ------------------------------------------------------------------
 
-    @entry_point
+    @entry_point()
     def enter_initialization_mode(self) -> None:
         self._cache_key = None
 
-    @entry_point
+    @entry_point(raise_without_loader=True)
     def exit_initialization_mode(self) -> None:
         spec, values = self.SPEC, self._values
         try:
@@ -265,55 +269,55 @@ class _Model(Fmi3SlaveBase, ModelExchange):
             return Fmi3UpdateDiscreteStatesResult()
         return Fmi3UpdateDiscreteStatesResult(nextEventTimeDefined=True, nextEventTime=next_time)
 
-    @entry_point
+    @entry_point()
     def update_discrete_states(self) -> Fmi3UpdateDiscreteStatesResult:
         return self._on_event()
 
-    @entry_point
+    @entry_point()
     def set_time(self, time: float) -> None:
         self.time = time
 
-    @entry_point
+    @entry_point()
     def get_number_of_continuous_states(self) -> int:
         return len(self.SPEC.states)
 
-    @entry_point
+    @entry_point()
     def get_continuous_states(self) -> List[float]:
         return self._core.get_state()
 
-    @entry_point
+    @entry_point()
     def set_continuous_states(self, values: List[float]) -> None:
         self._core.set_state(values)
 
-    @entry_point
+    @entry_point()
     def get_continuous_state_derivatives(self) -> List[float]:
         return list(self._current()[1])
 
-    @entry_point
+    @entry_point()
     def get_nominals_of_continuous_states(self, size: int) -> List[float]:
         return self._core.nominals()[:size]
 
-    @entry_point
+    @entry_point()
     def get_number_of_event_indicators(self) -> int:
         return 0
 
-    @entry_point
+    @entry_point()
     def get_event_indicators(self) -> List[float]:
         return []
 
-    @entry_point
+    @entry_point()
     def terminate(self) -> None:
         pass
 
     # --- FMU state (JSON) --------------------------------------------------------------
 
-    @entry_point
+    @entry_point()
     def _get_fmu_state(self) -> Dict[str, Any]:
         return {"model": self.MODEL_NAME, "time": self.time, "values": dict(self._values),
                 "state": self._core.get_state(), "initialized": self._initialized,
                 "internal": self._core.save()}
 
-    @entry_point
+    @entry_point()
     def _set_fmu_state(self, state: Dict[str, Any]) -> None:
         if not (isinstance(state, dict) and state.get("model") == self.MODEL_NAME):
             self._log(Fmi3Status.error, "FMU state of another model ignored")
@@ -437,7 +441,7 @@ class _Model(Fmi3SlaveBase, ModelExchange):
 
     # co-simulation (models with Interface.FMI3_CS)
 
-    @entry_point
+    @entry_point()
     def do_step(self, current_time: float, step_size: float) -> Fmi3StepResult:
         if not self._initialized:
             self._log(Fmi3Status.error, "do_step before exit_initialization_mode")
