@@ -32,9 +32,10 @@ DEFAULT_EPOCH = 315532800
 """1980-01-01T00:00:00Z: generationDateAndTime and zip timestamps unless
 SOURCE_DATE_EPOCH is set (a fixed value, so that builds are reproducible)."""
 
-SHARED_FMU_MODULES = ("fmu/interface.py", "fmu/models.py", "fmu/units.py")
+SHARED_FMU_MODULES = ("fmu/interface.py", "fmu/models.py", "fmu/runtime.py", "fmu/units.py")
 """Standard-library modules of ``fmu/`` bundled with every binding (FMI 2 and 3): the
-model declarations (:mod:`.models`) and what they share."""
+model declarations (:mod:`.models`), what they share, and the runtime guard of every
+entry point (:mod:`.runtime`)."""
 
 
 class BuildError(RuntimeError):

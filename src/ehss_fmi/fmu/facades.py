@@ -13,24 +13,21 @@ Bundled into each FMU next to a copy of ``physics`` and ``models`` under a packa
 name carries a hash of the sources (see docs/fmus.md), so it imports only the standard
 library, ``pythonfmu`` and its own package (relatively).
 
-Error statuses (measured on the PythonFMU 0.7.0 binary, see docs/fmus.md):
-
-- a ``do_step`` that returns False gives fmi2Discard; the binding returns False, with an
-  fmi2Error log message, for a communication-point mismatch, a non-finite input or step,
-  and an integrator failure. The FMU's state is left at the last good communication point.
-- a Python exception in any callback gives fmi2Fatal; the binary then releases the
-  instance, its class and its log queue once too often (a second time in
-  fmi2FreeInstance), which crashes the host after a few such cycles. The binding raises
-  only in ``exit_initialization_mode`` (an invalid parameter) and for an unknown value
-  reference, and balances that extra release first (:meth:`EhssSlave._abort`).
-- log messages reach the host only if it instantiated the FMU with loggingOn = true.
+Errors and statuses: every entry point goes through :func:`.runtime.entry_point`, which
+turns an exception into a logged message, a status for the native loader that fronts the
+FMU (fmi2Error, fmi2Discard; see docs/fmus.md, "Errors and statuses") and a fallback
+value, so no Python exception reaches PythonFMU's binary (which would return fmi2Fatal and
+release the instance's objects once too often). Rejected steps (a communication-point
+mismatch, a non-finite input or step, an integrator failure) are fmi2Discard with the state
+left at the last good communication point; an invalid parameter is fmi2Error at
+``exit_initialization_mode`` and every later step is refused.
 """
 
 from __future__ import annotations
 
 import math
 import xml.etree.ElementTree as ET
-from typing import Any, Callable, ClassVar, Dict, List, Optional, Tuple
+from typing import Any, ClassVar, Dict, List, Optional, Tuple
 
 from pythonfmu import Fmi2Slave, Integer, Real
 from pythonfmu.default_experiment import DefaultExperiment
@@ -38,6 +35,7 @@ from pythonfmu.enums import Fmi2Causality, Fmi2Status, Fmi2Variability
 
 from . import interface as _interface
 from . import models as _models
+from . import runtime as _rt
 from .models import Causality, ModelSpec, ParameterError, Var
 from .units import BASE_UNIT_ORDER as _BASE_UNIT_ORDER
 from .units import UNITS
@@ -50,24 +48,8 @@ TIME_EPSILON = 1e-9
 
 _isfinite = math.isfinite
 _INF = math.inf
-
-
-def entry_point(fallback: Any = None, *, raise_without_loader: bool = False
-                ) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
-    """Every FMI entry point of the binding is declared through this decorator: the one
-    place where the runtime guard (``fmu/runtime.py``: exceptions to FMI statuses with a
-    ``fallback`` return value, deferred interrupts) plugs in, with the same signature.
-    Until then it returns the method unchanged (no cost per call)."""
-    def decorate(method: Callable[..., Any]) -> Callable[..., Any]:
-        return method
-    return decorate
-
-
-class UnknownValueReference(KeyError):
-    """A value reference that names no variable of the requested type."""
-
-    def __str__(self) -> str:
-        return str(self.args[0])
+entry_point = _rt.entry_point
+"""The runtime guard every FMI entry point goes through (:mod:`.runtime`)."""
 
 
 class EhssSlave(Fmi2Slave):
@@ -114,6 +96,9 @@ class EhssSlave(Fmi2Slave):
                                if v.integer and v.causality is Causality.input}
         cls._INPUTS = tuple(v.name for v in cls.VARIABLES if v.causality is Causality.input)
         cls._OUTPUTS = tuple(v.name for v in cls.VARIABLES if v.causality is Causality.output)
+        # bytes that are not a state of this model decode to None: fmi2Error in the loader
+        cls._fmu_state_from_bytes = staticmethod(_rt.state_decoder(
+            _interface.state_from_bytes, spec.name, STATE_FORMAT))
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -144,6 +129,9 @@ class EhssSlave(Fmi2Slave):
         self._initialized = False
         self._failure: Optional[str] = None
         self._stale = True
+        # the side channel to the native loader that fronts this FMU (fmi2Error etc.)
+        self._rt_channel = _rt.Channel.open(kwargs.get("resources"), self.MODEL_NAME,
+                                            hosted=self._hosted)
 
     # --- helpers --------------------------------------------------------------------
 
@@ -155,36 +143,21 @@ class EhssSlave(Fmi2Slave):
         """Current value of a variable by name."""
         return self._values[name]
 
-    def _abort(self, error: Exception) -> None:
-        """Raise ``error`` (fmi2Fatal), balancing the binary's extra release first.
+    def _rt_log(self, status: "_rt.Status", message: str) -> None:
+        """How :mod:`.runtime` logs without the loader (through PythonFMU's log queue)."""
+        self._log(Fmi2Status(int(status)), message)
 
-        PythonFMU 0.7.0 turns the exception into fmi2Fatal and, in doing so, releases
-        the instance, its class and its log queue once; fmi2FreeInstance releases them
-        again. Each gets one extra reference first so that the host survives a later
-        fmi2FreeInstance (if the host never frees the instance, it is leaked instead).
-        """
-        if self._hosted:  # every exception costs one release, so balance every one
-            try:
-                import ctypes
-
-                incref = ctypes.pythonapi.Py_IncRef
-            except (ImportError, AttributeError):
-                # Raising now could crash the host later; refuse every step instead.
-                self._log(Fmi2Status.error, "ctypes unavailable: the call returns fmi2OK, "
-                                            "but every step will be refused")
-                self._failure = self._failure or str(error)
-                return
-            for obj in (self, type(self), self.log_queue):
-                incref(ctypes.py_object(obj))
-        raise error
+    def _reject_step(self, message: str) -> bool:
+        """End do_step with fmi2Discard and a message (the state stays where it was)."""
+        self._rt_channel.report(self, _rt.Status.DISCARD, message)
+        return False
 
     def _unknown(self, vrs: List[int], table: Dict[int, str], kind: str) -> None:
+        """An unknown value reference: fmi2Error (the native loader refuses it before any
+        Python runs; this is the check for hosts without it)."""
         bad = [vr for vr in vrs if vr not in table]
-        error = UnknownValueReference(
-            f"{self.MODEL_NAME}: value reference {bad[0] if bad else vrs!r} is not a "
-            f"{kind} variable of this FMU")
-        self._log(Fmi2Status.error, str(error).split(": ", 1)[1])
-        self._abort(error)
+        raise _rt.FmuStatusError(_rt.Status.ERROR, f"value reference "
+                                 f"{bad[0] if bad else vrs!r} is not a {kind} variable")
 
     def _refuse_set(self, name: str, value: Any) -> None:
         """A set of a variable that may not be set now: keep the old value, log an error."""
@@ -238,11 +211,12 @@ class EhssSlave(Fmi2Slave):
             self._core.setup(values)  # the physics core's own checks name the parameter
             _models.check_parameter_bounds(spec, values)  # the declared bounds, a backstop
         except ParameterError as error:
+            # fmi2Error through the native loader (fmi2Fatal without it, see .runtime);
+            # every later step is refused
             self._failure = str(error)
-            self._log(Fmi2Status.error, f"invalid parameter {error.name} = {error.value!r}: "
-                                        f"{error.requirement}; initialization rejected")
-            self._abort(error)
-            return
+            raise _rt.FmuStatusError(_rt.Status.ERROR, f"invalid parameter {error.name} = "
+                                     f"{error.value!r}: {error.requirement}; "
+                                     "initialization rejected") from None
         self._core.start(values)
         self._initialized = True
         self._stale = True
@@ -250,33 +224,27 @@ class EhssSlave(Fmi2Slave):
     @entry_point(fallback=False)
     def do_step(self, current_time: float, step_size: float) -> bool:
         if self._failure is not None or not self._initialized:
-            self._log(Fmi2Status.error, f"cannot step: {self._failure}" if self._failure
-                      else "do_step before exit_initialization_mode")
-            return False
+            return self._reject_step(f"cannot step: {self._failure}" if self._failure
+                                     else "do_step before exit_initialization_mode")
         if not (0.0 < step_size < _INF and _isfinite(current_time)):
-            self._log(Fmi2Status.error, f"do_step(t = {current_time!r}, h = {step_size!r}) "
-                                        "rejected: t must be finite and h finite and > 0")
-            return False
+            return self._reject_step(f"do_step(t = {current_time!r}, h = {step_size!r}) "
+                                     "rejected: t must be finite and h finite and > 0")
         t = self._time
         if abs(current_time - t) > TIME_EPSILON * max(abs(t), abs(current_time), step_size):
-            self._log(Fmi2Status.error,
-                      f"currentCommunicationPoint = {current_time!r} s but the FMU is at "
-                      f"t = {t!r} s; step rejected")
-            return False
+            return self._reject_step(f"currentCommunicationPoint = {current_time!r} s but the "
+                                     f"FMU is at t = {t!r} s; step rejected")
         values = self._values
         for name in self._INPUTS:
             if not _isfinite(values[name]):
                 bad = ", ".join(f"{n} = {values[n]!r}" for n in self._INPUTS
                                 if not _isfinite(values[n]))
-                self._log(Fmi2Status.error, f"non-finite input {bad} at t = "
-                                            f"{current_time!r} s; step rejected")
-                return False
+                return self._reject_step(f"non-finite input {bad} at t = {current_time!r} s; "
+                                         "step rejected")
         try:
             self._core.advance(values, current_time, step_size)
         except (ValueError, ArithmeticError) as error:
-            self._log(Fmi2Status.error, f"step from t = {current_time!r} s over "
-                                        f"h = {step_size!r} s failed: {error}")
-            return False
+            return self._reject_step(f"step from t = {current_time!r} s over "
+                                     f"h = {step_size!r} s failed: {error}")
         self._time = current_time + step_size
         self._stale = True
         return True
@@ -294,7 +262,7 @@ class EhssSlave(Fmi2Slave):
             return [values[table[vr]] for vr in vrs]
         except KeyError:
             self._unknown(vrs, table, "Real")
-            return [math.nan] * len(vrs)
+            raise
 
     @entry_point(fallback=lambda self, vrs: [0] * len(vrs))
     def get_integer(self, vrs: List[int]) -> List[int]:
@@ -303,7 +271,7 @@ class EhssSlave(Fmi2Slave):
             return [values[table[vr]] for vr in vrs]
         except KeyError:
             self._unknown(vrs, table, "Integer")
-            return [0] * len(vrs)
+            raise
 
     def _set(self, vrs: List[int], values: List[Any], table: Dict[int, str],
              inputs: Dict[int, str], convert: type, kind: str) -> None:
@@ -332,6 +300,26 @@ class EhssSlave(Fmi2Slave):
     def set_integer(self, vrs: List[int], values: List[int]) -> None:
         self._set(vrs, values, self._INTEGER, self._INTEGER_INPUTS, int, "Integer")
 
+    # no Boolean or String variables: any value reference is unknown
+
+    @entry_point(fallback=lambda self, vrs: [False] * len(vrs))
+    def get_boolean(self, vrs: List[int]) -> List[bool]:
+        self._unknown(vrs, {}, "Boolean")
+        return []
+
+    @entry_point(fallback=lambda self, vrs: [""] * len(vrs))
+    def get_string(self, vrs: List[int]) -> List[str]:
+        self._unknown(vrs, {}, "String")
+        return []
+
+    @entry_point()
+    def set_boolean(self, vrs: List[int], values: List[bool]) -> None:
+        self._unknown(vrs, {}, "Boolean")
+
+    @entry_point()
+    def set_string(self, vrs: List[int], values: List[str]) -> None:
+        self._unknown(vrs, {}, "String")
+
     # --- FMU state --------------------------------------------------------------------
 
     @entry_point()
@@ -350,8 +338,8 @@ class EhssSlave(Fmi2Slave):
     def _set_fmu_state(self, state: Dict[str, Any]) -> None:
         if not (isinstance(state, dict) and state.get("format") == STATE_FORMAT
                 and state.get("model") == self.MODEL_NAME):
-            self._log(Fmi2Status.error, "FMU state of another model or format ignored")
-            return
+            raise _rt.FmuStatusError(_rt.Status.ERROR, "FMU state of another model or format "
+                                                       "refused")
         self._values.update(state["values"])
         self._time = state["time"]
         self._initialized = state["initialized"]

@@ -18,13 +18,13 @@ unused when tau_v = 0, see docs/fmi3.md). Time events: the hooks' :meth:`event` 
 what changes at an event and returns the next event time, which
 ``update_discrete_states`` passes on as ``nextEventTime``.
 
-Error statuses (pythonfmu3 0.3.4 binary): a Python exception in any callback becomes
-fmi3Fatal (logged with the exception text); only ``do_step`` can return another status
-(its result's ``status``). An invalid parameter is therefore rejected in
-``exit_initialization_mode`` by an fmi3Error log message naming it followed by an
-exception (fmi3Fatal). The binary releases the instance, its class and its log queue
-once when an exception is caught and again in fmi3FreeInstance; :meth:`_Model._fail`
-takes one extra reference to each first, so that the host survives the later free.
+Errors and statuses: every entry point (the typed getters and setters included) goes
+through :func:`.runtime.entry_point`. No native loader fronts the pythonfmu3 binary, which
+can return a status other than OK only from ``do_step`` (its result's ``status``) and
+fmi3Fatal for an exception: so a problem is logged with fmi3Error status and the call
+returns a fallback, except an invalid parameter in ``exit_initialization_mode``, which is
+logged naming the parameter and then raised (fmi3Fatal; the runtime first takes the
+extra references the binary's exception path releases, so the host survives the free).
 
 Bundled into each FMU next to ``physics`` and ``models`` under a package whose name
 carries a hash of the sources, so it imports only the standard library, ``pythonfmu3``
@@ -53,6 +53,7 @@ from pythonfmu3.enums import Fmi3Causality, Fmi3Variability
 
 from . import interface as _interface
 from . import models as _models
+from . import runtime as _rt
 from .models import Causality, Interface, ModelSpec, ParameterError, Var
 from .units import BASE_UNIT_ORDER as _BASE_UNIT_ORDER
 from .units import UNITS
@@ -63,15 +64,8 @@ INSTANTIATION_TOKEN_NAMESPACE = uuid.UUID("6f1c3b52-4f3e-4c1e-9b8a-2d6a1f0e7c11"
 _VALUE, _STATE, _CALCULATED, _DERIVATIVE = "value", "state", "calculated", "derivative"
 
 
-def entry_point(fallback: Any = None, *, raise_without_loader: bool = False
-                ) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
-    """Every FMI entry point of the binding is declared through this decorator: the one
-    place where the runtime guard (``fmu/runtime.py``: exceptions to FMI statuses with a
-    ``fallback`` return value, deferred interrupts) plugs in, with the same signature.
-    Until then it returns the method unchanged (no cost per call)."""
-    def decorate(method: Callable[..., Any]) -> Callable[..., Any]:
-        return method
-    return decorate
+entry_point = _rt.entry_point
+"""The runtime guard every FMI entry point goes through (:mod:`.runtime`)."""
 
 
 def fmi3_variables(spec: ModelSpec) -> Tuple[Tuple[Var, str, int], ...]:
@@ -127,7 +121,9 @@ class _Model(Fmi3SlaveBase, ModelExchange):
         self.license = "MIT"
         self.default_experiment = self.DEFAULT_EXPERIMENT
         self._hosted = "logger" in kwargs  # the binary passes the host's logger
-        self._aborting = False
+        # no native loader fronts the FMI 3.0 FMUs: the channel only logs
+        self._rt_channel = _rt.Channel.open(kwargs.get("resources"), self.MODEL_NAME,
+                                            hosted=self._hosted)
         self.time = 0.0
         self._values: Dict[str, Any] = {}
         self._core = self.SPEC.core()
@@ -222,26 +218,9 @@ class _Model(Fmi3SlaveBase, ModelExchange):
         # The binary passes the message to the host's logger unchanged; keep it printable.
         self.log(f"{self.MODEL_NAME}: {message}", status)
 
-    def _fail(self, error: Exception) -> None:
-        """Log an fmi3Error message, then raise (the binary turns it into fmi3Fatal).
-
-        pythonfmu3 0.3.4 releases the instance, its class and its log queue when it
-        catches the exception, and again in fmi3FreeInstance: take one extra reference to
-        each first so that the host survives the later free (the instance then leaks).
-        """
-        if isinstance(error, ParameterError):
-            text = (f"invalid parameter {error.name} = {error.value!r}: {error.requirement}; "
-                    "initialization rejected")
-        else:
-            text = str(error)
-        self._log(Fmi3Status.error, text)
-        if self._hosted and not self._aborting:
-            self._aborting = True
-            import ctypes
-
-            for obj in (self, type(self), self.log_queue):
-                ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
-        raise error
+    def _rt_log(self, status: "_rt.Status", message: str) -> None:
+        """How :mod:`.runtime` logs (through pythonfmu3's log queue)."""
+        self._log(Fmi3Status(int(status)), message)
 
     # --- FMI callbacks ------------------------------------------------------------------
 
@@ -257,7 +236,10 @@ class _Model(Fmi3SlaveBase, ModelExchange):
             self._core.setup(values)  # the physics core's own checks name the parameter
             _models.check_parameter_bounds(spec, values)  # declared bounds, as a backstop
         except ParameterError as error:
-            self._fail(error)
+            # logged; then (no loader) an exception: fmi3Fatal, references balanced first
+            raise _rt.FmuStatusError(_rt.Status.ERROR, f"invalid parameter {error.name} = "
+                                     f"{error.value!r}: {error.requirement}; "
+                                     "initialization rejected") from None
         self._core.start(values)
         self._initialized = True
         self._on_event()
@@ -454,6 +436,21 @@ class _Model(Fmi3SlaveBase, ModelExchange):
             return Fmi3StepResult(status=Fmi3Status.error)
         self.time = current_time + step_size
         return Fmi3StepResult(status=Fmi3Status.ok)
+
+
+def _guarded_accessor(name: str, fallback: Any) -> Any:
+    """pythonfmu3's typed get_*/set_* through the runtime guard."""
+    def accessor(self: Any, *args: Any) -> Any:
+        return getattr(super(_Model, self), name)(*args)
+    accessor.__name__ = accessor.__qualname__ = name
+    return entry_point(fallback=fallback)(accessor)
+
+
+for _type, _zero in (("float64", math.nan), ("int32", 0), ("int64", 0), ("uint64", 0),
+                     ("boolean", False), ("string", "")):
+    setattr(_Model, f"get_{_type}", _guarded_accessor(
+        f"get_{_type}", lambda self, vrs, _zero=_zero: [_zero] * len(vrs)))
+    setattr(_Model, f"set_{_type}", _guarded_accessor(f"set_{_type}", None))
 
 
 class _Get:
