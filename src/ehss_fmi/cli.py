@@ -60,7 +60,12 @@ def _add_build_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 class _ProgressBars:
-    """tqdm bars on stderr, one per run, advanced in simulation time (s)."""
+    """tqdm bars on stderr, one per run, advanced in simulation time (s).
+
+    A bar appears with the run's first progress report, so that the warnings and errors
+    of loading and checking (an SSP archive's notes, a refused parameter) are printed on
+    lines of their own, not after an empty bar.
+    """
 
     def __init__(self, enabled: bool) -> None:
         self.enabled = enabled
@@ -70,10 +75,14 @@ class _ProgressBars:
             return None
         from tqdm import tqdm
 
-        bar = tqdm(total=100, desc=f"{name:<24}", file=sys.stderr, leave=True, mininterval=0.5,
-                   bar_format="{desc} {percentage:3.0f}%|{bar:20}| [{elapsed}<{remaining}]")
+        bars: list = []
 
         def update(t: float, fraction: float) -> None:
+            if not bars:
+                bars.append(tqdm(total=100, desc=f"{name:<24}", file=sys.stderr, leave=True,
+                                 mininterval=0.5,
+                                 bar_format="{desc} {percentage:3.0f}%|{bar:20}| [{elapsed}<{remaining}]"))
+            bar = bars[0]
             bar.update(round(fraction * 100) - bar.n)
             if fraction >= 1.0:
                 bar.close()
@@ -298,6 +307,33 @@ def _add_validate_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(handler=_validate)
 
 
+def _info(args: argparse.Namespace) -> int:
+    import json
+
+    from .info import FmuInfoError, fmu_info, format_info
+
+    try:
+        info = fmu_info(args.fmu)
+    except FmuInfoError as error:
+        return _report_error("info", error)
+    if args.json:
+        print(json.dumps(info, indent=2, default=str))
+    else:
+        print(format_info(info))
+    return 0
+
+
+def _add_info_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "info", help="show an FMU's interface, units, capabilities and requirements",
+        description="Print the interface of any FMU (FMI 1/2/3): inputs, outputs, parameters "
+                    "with units and start values, capabilities; for ehss-fmi FMUs also the "
+                    "build record and what the target machine needs.")
+    parser.add_argument("fmu", type=Path, help="the .fmu file")
+    parser.add_argument("--json", action="store_true", help="print JSON (for scripts)")
+    parser.set_defaults(handler=_info)
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ehss-fmi",
@@ -307,12 +343,11 @@ def make_parser() -> argparse.ArgumentParser:
     _add_build_parser(subparsers)
     _add_run_parser(subparsers)
     _add_reproduce_parser(subparsers)
-    from .info import add_info_parser
     from .sweep.cli import add_sweep_parser
 
     add_sweep_parser(subparsers)
     _add_export_ssp_parser(subparsers)
-    add_info_parser(subparsers)
+    _add_info_parser(subparsers)
     _add_validate_parser(subparsers)
     return parser
 
