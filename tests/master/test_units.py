@@ -151,3 +151,18 @@ variables = ["dst.a_out"]
     with scenario.execution([rec]) as run:
         run.run()
     assert rec.result["dst.a_out"][-1] == pytest.approx(2.5e-3, rel=2.3e-16)
+
+
+def test_odd_names_connect_and_convert(cfmu_kit):
+    # vendor names with dots, brackets and spaces (FMI 2.0 flat names, scalars)
+    src = cfmu_kit.units(2, units={"a_out": "mm", "b_out": "bar"},
+                         rename={"a_out": "valve.spool[1] pos", "b_out": "p[2]", "a_in": "cmd in"})
+    dst = cfmu_kit.units(2, units=SI)
+    system = System([Component("vendor", src, {"cmd in": 4.0, "b_in": 0.5}), Component("dst", dst)],
+                    [Connection("vendor.valve.spool[1] pos", "dst.a_in"), Connection("vendor.p[2]", "dst.c_in")])
+    assert [c.scale for c in system.converted_connections()] == [1e-3, 1e5]
+    rec = Recorder(["dst.a_out", "dst.c_out", "vendor.valve.spool[1] pos"])
+    assert simulate(system, Experiment(stop=0.01, step=0.01), [rec]).completed
+    assert rec.result["dst.a_out"][-1] == pytest.approx(4e-3, rel=2.3e-16)
+    assert rec.result["dst.c_out"][-1] == 5e4
+    assert rec.result["vendor.valve.spool[1] pos"][-1] == 4.0
