@@ -26,6 +26,8 @@ from typing import TYPE_CHECKING, Mapping
 import numpy as np
 
 from .master import FmuLoadError, VariableRef, units
+from .master.fmi import Kind
+from .master.system import resolve
 
 if TYPE_CHECKING:  # pragma: no cover
     from .master import System
@@ -118,20 +120,33 @@ class RoleProblem:
     message: str
 
 
-def variable_problem(system: "System", ref: VariableRef) -> str | None:
-    """Why ``ref`` cannot be recorded from ``system`` (None when it can, or when its FMU
-    cannot be read: the execution reports that under ``components.<name>.fmu``)."""
+def variable_problem(system: "System", ref: VariableRef, *, plotted: bool = False) -> str | None:
+    """Why ``ref`` cannot serve as a role's signal (or, with ``plotted``, as a curve of a
+    ``[[plots]]`` entry) in ``system``; None when it can, or when its FMU cannot be read
+    (the execution reports that under ``components.<name>.fmu``).
+
+    A role needs a floating-point scalar (its unit converts to the role's SI unit); a
+    plotted variable may be any numeric scalar (Real/FloatN, Integer/IntN, Enumeration,
+    Boolean), but not a String, Binary or a whole array."""
     try:
         description = system.description(ref.component)
     except KeyError:
         return f"unknown component {ref.component!r}"
     except FmuLoadError:
         return None
-    var = description.variables.get(ref.name)
-    if var is None:
+    found = resolve(description, ref.name)
+    if found is None:
         return f"component {ref.component!r} has no variable {ref.name!r}"
-    if not var.is_real:
-        return f"{ref} is {var.type}; only Real/Float64 variables can be recorded"
+    if isinstance(found, str):
+        return found
+    if found.value_shape:
+        return f"{ref} is an array of shape {found.shape}; name one element, e.g. {ref}[0]"
+    kind = found.type.kind if found.type is not None else None
+    if plotted:
+        if kind not in (Kind.FLOAT, Kind.INTEGER, Kind.BOOLEAN):
+            return f"{ref} is {found.variable.type}; only numeric variables can be plotted"
+    elif kind is not Kind.FLOAT:
+        return f"{ref} is {found.variable.type}; a role needs a Real/Float variable"
     return None
 
 

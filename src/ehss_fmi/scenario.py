@@ -213,7 +213,7 @@ class Scenario:
             named = [(f"plots[{i}].x", plot.x)] if plot.x != "time" else []
             named += [(f"plots[{i}].y[{j}]", y) for j, y in enumerate(plot.y)]
             for key, name in named:
-                why = variable_problem(system, VariableRef.parse(name))
+                why = variable_problem(system, VariableRef.parse(name), plotted=True)
                 if why is not None:
                     problems.append(FormatProblem(self.source.name, key, name, why))
         if problems:

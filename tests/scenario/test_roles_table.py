@@ -95,7 +95,7 @@ def test_units_convert_to_the_role_unit_and_unitless_is_taken_as_si(folder):
 def test_a_role_on_an_integer_variable_is_refused(folder):
     scenario = load(folder, SCENARIO.replace('reference = "integ.x"', 'reference = "source.count"'))
     with pytest.raises(ScenarioFormatError, match=r'ramp.toml: roles.reference = "source.count": '
-                                                  r"source.count is Integer; only Real"):
+                                                  r"source.count is Integer; a role needs a Real/Float variable"):
         scenario.role_bindings()
 
 
