@@ -78,6 +78,20 @@ def test_omsimulator_annotation_structure_and_schema(step_ssp):
     assert etree.QName(system[-1]).localname == "Annotations"
 
 
+def test_omsimulator_step_is_an_exact_decimal(step_scenario, tmp_path):
+    """OMSimulator's schema (oms.xsd) types stepSize and relativeTolerance as xs:decimal,
+    which has no exponent: 1e-05 is written 0.00001, and reads back as the same double."""
+    ssp = export_ssp(step_scenario.with_experiment(step=1e-5, stop=1e-3), tmp_path / "fine.ssp", build=False)
+    with zipfile.ZipFile(ssp) as zf:
+        root = etree.fromstring(zf.read(SSD_NAME))
+    (master,) = root.findall("ssd:System/ssd:Annotations/ssc:Annotation/oms:Annotations/"
+                             "oms:SimulationInformation/oms:FixedStepMaster", NS)
+    assert master.get("stepSize") == "0.00001" and float(master.get("stepSize")) == 1e-5
+    for attr in ("stepSize", "relativeTolerance"):
+        assert re.fullmatch(r"[0-9]+\.[0-9]+", master.get(attr)), attr
+    assert check_archive(ssp).step_size == 1e-5
+
+
 def test_checker_reproduces_the_reported_omsimulator_failure(step_ssp, tmp_path):
     # the archive as export-ssp wrote it before: no OMSimulator annotation
     bare = _rewrite(step_ssp, tmp_path / "bare.ssp",

@@ -34,6 +34,15 @@ def _fmt(value: float) -> str:
     return repr(float(value))
 
 
+def _decimal(value: float) -> str:
+    """:func:`_fmt` without an exponent (``1e-05`` -> ``0.00001``): the same double, as an
+    ``xs:decimal``, the type OMSimulator's schema (oms.xsd) gives its step sizes."""
+    from decimal import Decimal
+
+    text = _fmt(value)
+    return format(Decimal(text), "f") if "e" in text or "E" in text else text
+
+
 def _sub(parent: etree._Element, prefix: str, tag: str, **attrs: Any) -> etree._Element:
     el = etree.SubElement(parent, _Q[prefix](tag))
     for key, value in attrs.items():
@@ -118,11 +127,11 @@ def _oms_annotation(system_el: etree._Element, experiment: Any) -> None:
     tolerance = experiment.tolerance if experiment.tolerance is not None else sc.rel_tolerance
     if experiment.algorithm is Algorithm.VARIABLE_STEP:
         _sub(info, "oms", "VariableStepMaster", description=OMS_VARIABLE_STEP,
-             initialStepSize=_fmt(experiment.step), minimumStepSize=_fmt(sc.min_step),
-             maximumStepSize=_fmt(experiment.step), relativeTolerance=_fmt(tolerance))
+             initialStepSize=_decimal(experiment.step), minimumStepSize=_decimal(sc.min_step),
+             maximumStepSize=_decimal(experiment.step), relativeTolerance=_decimal(tolerance))
     else:
         _sub(info, "oms", "FixedStepMaster", description=OMS_FIXED_STEP,
-             stepSize=_fmt(experiment.step), relativeTolerance=_fmt(tolerance))
+             stepSize=_decimal(experiment.step), relativeTolerance=_decimal(tolerance))
 
 
 def _scenario_annotation(parent: etree._Element, scenario: Any) -> None:
