@@ -13,6 +13,7 @@ it would there. Each problem is the message OMSimulator logs (or its gist).
 """
 from __future__ import annotations
 
+import re
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,6 +21,7 @@ from pathlib import Path
 from lxml import etree
 
 OMS_SOLVERS = ("oms-ma", "oms-mav", "oms-mav2")  # SystemWC::setSolverMethod
+OMS_IDENT = re.compile(r"[a-zA-Z][a-zA-Z0-9_-]*")  # ComRef::isValidIdent: model, system, component names
 
 
 @dataclass
@@ -76,6 +78,8 @@ def check_archive(path: Path) -> OmsImport:
         ssv = {n: etree.fromstring(zf.read(n)) for n in names if n.endswith(".ssv")}
     if _name(root) != "ssd:SystemStructureDescription":
         result.problems.append(f"root element {_name(root)}: wrong xml schema detected")
+    if not OMS_IDENT.fullmatch(root.get("name", "")):
+        result.problems.append(f"model name {root.get('name')!r}: not a valid ident")
     if root.get("version") not in ("1.0", "2.0"):
         result.problems.append(f"version {root.get('version')!r}: read as Draft20180219 (deprecated)")
     for el in _children(root):
@@ -99,6 +103,8 @@ def check_archive(path: Path) -> OmsImport:
 
 def _check_system(system: etree._Element, names: set, ssv: dict, result: OmsImport) -> None:
     """System::importFromSnapshot."""
+    if not OMS_IDENT.fullmatch(system.get("name", "")):
+        result.problems.append(f"system name {system.get('name')!r}: not a valid ident")
     allowed = ("ssd:Connectors", "ssd:ElementGeometry", "ssd:ParameterBindings", "ssd:Connections",
                "ssd:Elements", "ssd:Annotations")
     for el in _children(system):
@@ -124,6 +130,8 @@ def _check_system(system: etree._Element, names: set, ssv: dict, result: OmsImpo
 def _check_component(comp: etree._Element, names: set, ssv: dict, result: OmsImport) -> None:
     """ComponentFMUCS::NewComponent, Connector::NewConnector."""
     cname = comp.get("name")
+    if not OMS_IDENT.fullmatch(cname or ""):
+        result.problems.append(f"component name {cname!r}: not a valid ident")
     if comp.get("type", "") not in ("", "application/x-fmu-sharedlibrary"):
         result.problems.append(f"component {cname!r}: unexpected component type {comp.get('type')!r}")
     if comp.get("source") not in names:

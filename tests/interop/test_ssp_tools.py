@@ -370,3 +370,13 @@ def test_cli_export_of_invalid_parameters_is_one_located_error(scenario_dir, tmp
     assert err.startswith(f"ehss-fmi export-ssp: error: {toml}: component 'plant': ")
     assert "m = -1.0" in err and "must be > 0" in err
     assert not out.exists()
+
+
+def test_names_omsimulator_refuses_are_warned_about(step_scenario, tmp_path, caplog):
+    odd = replace(step_scenario, name="_private")
+    with caplog.at_level("WARNING", logger="ehss_fmi.ssp.write"):
+        ssp = export_ssp(odd, tmp_path / "odd.ssp", build=False)
+    assert caplog.messages == [f"{tmp_path / 'odd.ssp'}: OMSimulator accepts only names of letters, digits, "
+                               "'_' and '-' starting with a letter; it will refuse '_private'"]
+    assert check_archive(ssp).problems == ["model name '_private': not a valid ident",
+                                           "system name '_private': not a valid ident"]

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import shutil
 import stat
 import tempfile
@@ -107,6 +108,8 @@ def _unit_definitions(desc: FmuDescription) -> dict[str, Optional[SspUnit]]:
     return units
 
 
+_OMS_IDENT = re.compile(r"[a-zA-Z][a-zA-Z0-9_-]*")
+"""The names OMSimulator accepts for models, systems and components (ComRef::isValidIdent)."""
 OMS_FIXED_STEP = "oms-ma"
 """OMSimulator's fixed-step master for weakly coupled (co-simulation) systems."""
 OMS_VARIABLE_STEP = "oms-mav"
@@ -323,6 +326,10 @@ def export_ssp(scenario: Any, out: PathLike, *, build: bool = True, native_loade
                 by_path[key] = entry
             sources[comp.name] = by_path[key]
 
+    odd = [n for n in (scenario.name, *(c.name for c in scenario.components)) if not _OMS_IDENT.fullmatch(n)]
+    if odd:
+        _LOG.warning("%s: OMSimulator accepts only names of letters, digits, '_' and '-' starting "
+                     "with a letter; it will refuse %s", out, ", ".join(repr(n) for n in odd))
     root = etree.Element(_Q["ssd"]("SystemStructureDescription"), nsmap=_NSMAP_SSD)
     root.set("version", "1.0")
     root.set("name", scenario.name)
