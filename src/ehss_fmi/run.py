@@ -63,13 +63,13 @@ class RunOutputs:
 
 def prepare_fmus(scenario: Scenario) -> list[Path]:
     """Build the project FMUs a scenario refers to when they are missing or stale
-    (:func:`ehss_fmi.fmu.build.refresh_project_fmu`: a vendor's FMU under a project name
+    (:func:`ehss_fmi.fmu.rebuild.refresh_project_fmu`: a vendor's FMU under a project name
     is never touched). Returns the paths that were (re)built.
 
     A missing file is built only in an existing folder, never over a (dangling or
     looping) symbolic link, and a warning says so: a typo in a path must not go unnoticed.
     """
-    from .fmu.build import refresh_project_fmu
+    from .fmu.rebuild import refresh_project_fmu
 
     built = []
     for comp in scenario.components:

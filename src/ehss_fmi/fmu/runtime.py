@@ -168,7 +168,9 @@ def _shared() -> Any:
 _S = _shared()
 _MAIN_IDENT = threading.main_thread().ident
 _get_ident = threading.get_ident
-_getsignal = signal.getsignal
+# The C function under signal.getsignal: the same handler object, without the conversion
+# of SIG_DFL/SIG_IGN to the Handlers enum that costs signal.getsignal ~3 us per FMU call.
+_getsignal = getattr(signal, "_signal", signal).getsignal
 _SIGINT = signal.SIGINT
 
 
