@@ -225,4 +225,4 @@ y = ["src.y"]
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["outcome"]["completed"] and len(done.result) == 0
     assert not (tmp_path / "out" / "figures").exists()
-    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["results.csv", "summary.json"]
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["manifest.json", "results.csv", "summary.json"]
