@@ -515,8 +515,14 @@ static int ehss_sibling_path(const char *suffix, char *out, size_t size)
 }
 
 static void ehss_load_table(const char *path);
+static void (*ehss_real_finalize)(void);
 static void (*ehss_py_set_interrupt)(void);
 static void *ehss_py_none;
+
+static void ehss_at_exit(void)
+{
+    if (ehss_real_handle != NULL && ehss_real_finalize != NULL) ehss_real_finalize();
+}
 
 static int ehss_load_locked(void)
 {
@@ -593,6 +599,16 @@ static int ehss_load_locked(void)
     EHSS_FMI2_FUNCTIONS(EHSS_LOOKUP_X)
 #undef EHSS_LOOKUP_X
 #undef EHSS_LOOKUP
+    /* PythonFMU's library keeps its Python state in a static std::shared_ptr<PyState>
+       whose C++ destructor runs among the exit handlers, and a destructor function
+       (finalizePythonInterpreter, "pyState = nullptr") that runs later, in _dl_fini, on
+       the destroyed shared_ptr: a write into freed memory that aborts the process at exit
+       ("corrupted double-linked list") once enough such libraries are loaded. Exit
+       handlers run last-registered first, so this one, registered after the library's
+       own, resets pyState before its destructor runs; both later steps are then no-ops.
+       (On dlclose of this loader glibc runs the handler too, which is as harmless.) */
+    *(void **)(&ehss_real_finalize) = dlsym(ehss_real_handle, "finalizePythonInterpreter");
+    if (ehss_real_finalize != NULL) atexit(ehss_at_exit);
     /* the Python runtime's pieces the loader uses itself (libpython is global by now) */
     *(void **)(&ehss_py_set_interrupt) = dlsym(RTLD_DEFAULT, "PyErr_SetInterrupt");
     ehss_py_none = dlsym(RTLD_DEFAULT, "_Py_NoneStruct");
