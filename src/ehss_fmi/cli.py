@@ -340,24 +340,9 @@ def main(argv: Optional[List[str]] = None) -> int:
 
 
 def entry() -> None:
-    """The ``ehss-fmi`` console script: :func:`main`, then a hard exit with its status.
-
-    Every file a command writes is complete (written under a temporary name, renamed)
-    before :func:`main` returns. The exit skips the interpreter's finalization, during
-    which PythonFMU 0.7's binary has been seen to corrupt the heap (glibc "corrupted
-    double-linked list", exit 134) after all work had completed: a finished run then
-    reports its real exit status. EHSS_FMI_FULL_FINALIZATION=1 restores the normal exit.
-    """
-    import logging
-    import os
-
-    code = main()
-    if os.environ.get("EHSS_FMI_FULL_FINALIZATION"):
-        sys.exit(code)
-    logging.shutdown()
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
+    """The ``ehss-fmi`` console script: :func:`main`, and its status as the exit status
+    (a normal interpreter exit; see docs/fmus.md, "Exit")."""
+    sys.exit(main())
 
 
 if __name__ == "__main__":

@@ -260,3 +260,41 @@ def test_log_messages_escape_percent_signs_for_the_printf_style_logger():
     probe = Probe(instance_name="p")
     probe._log(Fmi2Status.warning, "50% done")
     assert probe.log_queue[-1].msg == "Probe: 50%% done"
+
+
+def test_without_the_native_loader_an_invalid_parameter_is_still_survivable(tmp_path):
+    """An FMU built without the loader (no C compiler) has no way to return fmi2Error: the
+    runtime falls back to raising (fmi2Fatal) with the references balanced, so freeing and
+    a new instance still work (in a subprocess: PythonFMU's library alone is what the loader
+    protects the process exit from)."""
+    from ehss_fmi.fmu.build import build_fmu
+
+    fmu = build_fmu(Model.PLANT, tmp_path, native_loader=False, check=False)
+    code = """
+import sys
+from pathlib import Path
+from fmu_harness import Extracted, FMICallException, Instance
+ex = Extracted.of(Path(sys.argv[1]))
+for i in range(20):
+    inst = Instance(ex)
+    inst.fmu.setupExperiment(startTime=0.0)
+    inst.fmu.enterInitializationMode()
+    inst.set(m=-1.0)
+    try:
+        inst.fmu.exitInitializationMode()
+    except FMICallException as e:
+        print("status", e.status)
+    print("logged", any("invalid parameter m = -1.0" in m for s, m in inst.messages))
+    inst.fmu.freeInstance()
+good = Instance(ex)
+good.initialize()
+good.set(u=0.01)
+good.step(1e-3)
+print("alive", good.get(["x"])[0] > 0.0)
+good.free()
+"""
+    done = run_python(code, str(fmu), timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    lines = done.stdout.splitlines()
+    assert lines.count("status 4") == 20 and lines.count("logged True") == 20
+    assert lines[-1] == "alive True"

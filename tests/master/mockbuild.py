@@ -235,6 +235,13 @@ def build_all(dest: Path) -> dict[str, Path]:
     stateless = scripts / "ehss_mock_integrator_nostate.py"
     stateless.write_text(textwrap.dedent(COMMON) + textwrap.dedent(SLAVES["MockIntegrator"]).replace("MockIntegrator", "MockIntegratorNoState"))
     fmus["MockIntegratorNoState"] = Path(FmuBuilder.build_FMU(stateless, dest=dest))
+    # every PythonFMU FMU the suite runs in-process gets the project's native loader, which
+    # also keeps PythonFMU's library from corrupting the heap at exit (docs/fmus.md, "Exit")
+    from ehss_fmi.fmu.native import compile_loader_bytes, install_native_loader_if_possible
+
+    loader = compile_loader_bytes()
+    for name in [*SLAVES, "MockIntegratorNoState"]:
+        install_native_loader_if_possible(fmus[name], loader=loader)
     fmus["MockGain3"] = _build_fmi3(dest, scripts)
     fmus["MeOnly"] = dest / "MeOnly.fmu"
     with zipfile.ZipFile(fmus["MeOnly"], "w") as zf:

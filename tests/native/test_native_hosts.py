@@ -182,10 +182,27 @@ def _fmpy_rows(fmu_path: Path):
     return result
 
 
+def _fmpy_rows_elsewhere(fmu_path: Path) -> dict:
+    """:func:`_fmpy_rows` in a fresh FMPy process: the stock PythonFMU library has the
+    exit-time heap corruption the loader prevents (docs/fmus.md), so it stays out of the
+    test process."""
+    import json
+    import subprocess
+    import sys
+
+    code = ("import fmpy, json, sys; r = fmpy.simulate_fmu(sys.argv[1], start_time=0.0, "
+            "stop_time=float(sys.argv[2]), output_interval=float(sys.argv[3]), "
+            "output=sys.argv[4:]); print(json.dumps({n: r[n].tolist() for n in r.dtype.names}))")
+    done = subprocess.run([sys.executable, "-c", code, str(fmu_path), repr(STOP), repr(STEP),
+                           *RAMP_VARIABLES], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    return json.loads(done.stdout.splitlines()[-1])
+
+
 def test_wrapped_fmu_runs_in_fmpy_in_process(wrapped_ramp, stock_ramp):
     before = mapped_libpythons()
     wrapped = _fmpy_rows(wrapped_ramp.path)
-    stock = _fmpy_rows(stock_ramp.path)
+    stock = _fmpy_rows_elsewhere(stock_ramp.path)
     assert mapped_libpythons() == before  # no (second) libpython was loaded
     assert list(wrapped["time"]) == expected_times()
     assert list(wrapped["y"]) == list(wrapped["time"])

@@ -180,14 +180,15 @@ and then executes its text again at every fmi2Instantiate, with the module's nam
 as globals. Two statements work around that binary:
 
 - it releases a reference to the module's namespace that it never took (a Py_DECREF of
-  the borrowed PyModule_GetDict result) at every instantiation, so each execution pins
-  one reference, or the namespace would be freed after the first instance;
+  the borrowed PyModule_GetDict result) at every instantiation, so each execution takes
+  one reference (a bare Py_IncRef: no memory per instantiation), or the namespace would
+  be freed after the first instance;
 - it inserts the resources directory in front of sys.path at every instantiation, so
   each execution drops the repeated copies of that entry.
 """
 import sys as _sys
 
-globals().setdefault("_PINNED_NAMESPACE", []).append(globals())
+__import__("ctypes").pythonapi.Py_IncRef(__import__("ctypes").py_object(globals()))
 for _i in range(len(_sys.path) - 1, 0, -1):
     if _sys.path[_i] == _sys.path[0]:
         del _sys.path[_i]

@@ -83,19 +83,17 @@ class Channel:
         path = os.path.join(os.path.dirname(os.path.normpath(resources)), "binaries", "linux64",
                             f"{model_identifier}.so")
         try:
-            import ctypes
+            import _ctypes
 
-            lib = ctypes.CDLL(path, mode=os.RTLD_NOLOAD | os.RTLD_LAZY)
-            report = lib.ehss_loader_report
-            interrupt = lib.ehss_loader_request_interrupt
-            in_call = lib.ehss_loader_in_call
+            protos = _prototypes()
+            handle = _ctypes.dlopen(path, os.RTLD_NOLOAD | os.RTLD_LAZY)
+            try:  # the host holds the library while the instance lives: drop our reference
+                report, interrupt, in_call = (proto(_ctypes.dlsym(handle, name))
+                                              for proto, name in zip(protos, _SYMBOLS))
+            finally:
+                _ctypes.dlclose(handle)
         except (ImportError, OSError, AttributeError):
             return cls(prefix)
-        report.argtypes = (ctypes.c_int, ctypes.c_char_p)
-        report.restype = None
-        interrupt.argtypes = ()
-        interrupt.restype = None
-        in_call.restype = ctypes.c_int
         # The instance is created inside the loader's fmi2Instantiate: if the loader does not
         # see a call in progress, this is not the library that fronts us.
         if not in_call():
@@ -117,6 +115,22 @@ class Channel:
             return False
         self._interrupt()
         return True
+
+
+_SYMBOLS = ("ehss_loader_report", "ehss_loader_request_interrupt", "ehss_loader_in_call")
+_PROTOS: Optional[tuple] = None
+
+
+def _prototypes() -> tuple:
+    """The C prototypes of :data:`_SYMBOLS`, made once (a ctypes.CDLL per instance would
+    leak a function-pointer class per instantiation)."""
+    global _PROTOS
+    if _PROTOS is None:
+        import ctypes
+
+        _PROTOS = (ctypes.CFUNCTYPE(None, ctypes.c_int, ctypes.c_char_p),
+                   ctypes.CFUNCTYPE(None), ctypes.CFUNCTYPE(ctypes.c_int))
+    return _PROTOS
 
 
 _NO_CHANNEL = Channel()
