@@ -3,11 +3,11 @@
     python tests/fmu/exit_check.py [--processes 200] [--jobs N] FMU_DIR
 
 FMU_DIR holds the FMI 2.0 FMUs (and optionally fmi3/ with the FMI 3.0 ones). Every child
-process loads each FMI 2.0 FMU from two unpack folders (two library copies each, as
-``fmpy.simulate_fmu`` called twice does), runs a good initialization and step, sets an
-invalid parameter and expects it refused by fmi2ExitInitializationMode, frees, then does
-the same with the FMI 3.0 FMUs, and leaves through a normal interpreter exit (no
-``os._exit``). The parent prints ``abnormal=<n> of <processes>`` and exits 1 if n > 0.
+process runs ``fmpy.simulate_fmu`` on each FMU twice, with the default parameters and with
+an invalid one that exitInitializationMode refuses (FMPy then leaves the instance and its
+library loaded, as ``fmpy simulate ... --start-values profile 7`` does), and leaves through
+a normal interpreter exit (no ``os._exit``). The parent prints ``abnormal=<n> of <N>``
+and exits 1 if n > 0.
 
 Before the loader's exit handler (docs/fmus.md, "Exit"), about 1 in 15-30 such processes
 aborted at exit with glibc's "corrupted double-linked list" (exit status 134).
@@ -19,7 +19,6 @@ import os
 import subprocess
 import sys
 import tempfile
-import zipfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -30,92 +29,39 @@ BAD = {"EhssPlant": ("m", -1.0), "SmcController": ("m_min", 500.0),
 
 CHILD = r"""
 import sys
-from fmpy import read_model_description
+from fmpy import read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import FMU2Slave
-from fmpy.fmi3 import FMU3Model
 
 BAD = {bad!r}
-
-def vr(md, name):
-    return next(v for v in md.modelVariables if v.name == name)
-
-def fmi2(unzipdir):
-    md = read_model_description(unzipdir)
+for fmu in sys.argv[1:]:
+    md = read_model_description(fmu)
     name, value = BAD[md.modelName]
-    var = vr(md, name)
-    for good in (True, False):
-        fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
-                        modelIdentifier=md.coSimulation.modelIdentifier, instanceName="x")
-        fmu.instantiate()
-        fmu.setupExperiment(startTime=0.0)
-        fmu.enterInitializationMode()
-        if not good:
-            (fmu.setInteger if var.type == "Integer" else fmu.setReal)([var.valueReference], [value])
-        try:
-            fmu.exitInitializationMode()
-            assert good, "invalid parameter accepted"
-            fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=1e-4)
-            fmu.terminate()
-        except FMICallException as e:
-            assert not good and e.status >= 3, (md.modelName, e.status)
-        fmu.freeInstance()
-
-def fmi3(unzipdir):
-    md = read_model_description(unzipdir)
-    name, value = BAD[md.modelName]
-    var = vr(md, name)
-    for good in (True, False):
-        fmu = FMU3Model(guid=md.instantiationToken, unzipDirectory=unzipdir,
-                        modelIdentifier=md.modelExchange.modelIdentifier, instanceName="x")
-        fmu.instantiate()
-        fmu.enterInitializationMode()
-        if not good:
-            fmu.setFloat64([var.valueReference], [value])
-        try:
-            fmu.exitInitializationMode()
-            assert good, "invalid parameter accepted"
-            fmu.terminate()
-        except FMICallException as e:
-            assert not good and e.status >= 3, (md.modelName, e.status)
-        fmu.freeInstance()
-
-for d in sys.argv[1:]:
-    (fmi3 if d.endswith("#3") else fmi2)(d[:-2] if d.endswith("#3") else d)
+    simulate_fmu(fmu, stop_time=0.01, output_interval=1e-3)
+    try:  # FMPy leaves the instance and its library loaded when a call fails
+        simulate_fmu(fmu, stop_time=0.01, output_interval=1e-3, start_values={{name: value}})
+    except FMICallException as e:
+        assert e.status >= 3, (md.modelName, e.status)
+    else:
+        raise AssertionError(f"{{md.modelName}}: {{name}} = {{value}} accepted")
 print("ok")
 """
 
 
-def unpack(fmu_dir: Path, dest: Path) -> list[str]:
-    """Unpack each FMI 2.0 FMU twice and each FMI 3.0 FMU once; the child's arguments."""
-    args = []
-    fmi2 = sorted(fmu_dir.glob("*.fmu"))
-    fmi3 = sorted((fmu_dir / "fmi3").glob("*.fmu"))
-    if not fmi2:
+def fmu_files(fmu_dir: Path) -> list[str]:
+    """The FMI 2.0 FMUs in ``fmu_dir`` and the FMI 3.0 ones in ``fmu_dir/fmi3``."""
+    files = sorted(fmu_dir.glob("*.fmu")) + sorted((fmu_dir / "fmi3").glob("*.fmu"))
+    if not files:
         raise SystemExit(f"{fmu_dir}: no FMUs")
-    for copy in (1, 2):
-        for fmu in fmi2:
-            target = dest / f"{fmu.stem}.{copy}"
-            with zipfile.ZipFile(fmu) as zf:
-                zf.extractall(target)
-            args.append(str(target))
-    for fmu in fmi3:
-        target = dest / f"{fmu.stem}.fmi3"
-        with zipfile.ZipFile(fmu) as zf:
-            zf.extractall(target)
-        args.append(str(target) + "#3")
-    for so in dest.rglob("*.so"):
-        so.chmod(0o755)
-    return args
+    return [str(f) for f in files]
 
 
 def run(fmu_dir: Path, processes: int, jobs: int) -> tuple[int, list[str]]:
     """(abnormal exits, their descriptions) of ``processes`` children, ``jobs`` at a time."""
-    code = CHILD.replace("{bad!r}", repr(BAD))
-    env = dict(os.environ)
-    env.pop("EHSS_FMI_FULL_FINALIZATION", None)
+    code = CHILD.format(bad=BAD)
+    args = fmu_files(Path(fmu_dir))
     with tempfile.TemporaryDirectory(prefix="ehss_exit_check_") as tmp:
-        args = unpack(Path(fmu_dir), Path(tmp))
+        # FMPy does not remove its extraction folder after a failed call: keep them here
+        env = dict(os.environ, TMPDIR=tmp)
 
         def child(_: int) -> str | None:
             done = subprocess.run([sys.executable, "-c", code, *args], capture_output=True,
