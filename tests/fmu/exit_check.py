@@ -3,10 +3,10 @@
     python tests/fmu/exit_check.py [--processes 200] [--jobs N] FMU_DIR
 
 FMU_DIR holds the FMI 2.0 FMUs (and optionally fmi3/ with the FMI 3.0 ones). Every child
-process runs ``fmpy.simulate_fmu`` on each FMU twice, with the default parameters and with
-an invalid one that exitInitializationMode refuses (FMPy then leaves the instance and its
-library loaded, as ``fmpy simulate ... --start-values profile 7`` does), and leaves through
-a normal interpreter exit (no ``os._exit``). The parent prints ``abnormal=<n> of <N>``
+process runs ``fmpy.simulate_fmu`` with an invalid parameter that exitInitializationMode
+refuses on each FMI 2.0 FMU twice and each FMI 3.0 FMU once (FMPy then leaves the instance
+and its library loaded, as ``fmpy simulate ... --start-values profile 7`` does), and leaves
+through a normal interpreter exit (no ``os._exit``). The parent prints ``abnormal=<n> of <N>``
 and exits 1 if n > 0.
 
 Before the loader's exit handler (docs/fmus.md, "Exit"), about 1 in 15-30 such processes
@@ -36,7 +36,6 @@ BAD = {bad!r}
 for fmu in sys.argv[1:]:
     md = read_model_description(fmu)
     name, value = BAD[md.modelName]
-    simulate_fmu(fmu, stop_time=0.01, output_interval=1e-3)
     try:  # FMPy leaves the instance and its library loaded when a call fails
         simulate_fmu(fmu, stop_time=0.01, output_interval=1e-3, start_values={{name: value}})
     except FMICallException as e:
@@ -48,11 +47,13 @@ print("ok")
 
 
 def fmu_files(fmu_dir: Path) -> list[str]:
-    """The FMI 2.0 FMUs in ``fmu_dir`` and the FMI 3.0 ones in ``fmu_dir/fmi3``."""
-    files = sorted(fmu_dir.glob("*.fmu")) + sorted((fmu_dir / "fmi3").glob("*.fmu"))
-    if not files:
+    """The FMI 2.0 FMUs in ``fmu_dir`` twice (each ``simulate_fmu`` loads another copy of
+    the library, as a script that simulates twice does) and the FMI 3.0 ones in
+    ``fmu_dir/fmi3``."""
+    fmi2 = sorted(fmu_dir.glob("*.fmu"))
+    if not fmi2:
         raise SystemExit(f"{fmu_dir}: no FMUs")
-    return [str(f) for f in files]
+    return [str(f) for f in fmi2 * 2 + sorted((fmu_dir / "fmi3").glob("*.fmu"))]
 
 
 def run(fmu_dir: Path, processes: int, jobs: int) -> tuple[int, list[str]]:

@@ -54,9 +54,10 @@ class Extracted:
 class Instance:
     """One FMU2Slave instance (logging on) whose log messages land in ``messages``."""
 
-    def __init__(self, ex: Extracted, name: str = "instance") -> None:
+    def __init__(self, ex: Extracted, name: str = "instance",
+                 messages: List[Tuple[int, str]] | None = None) -> None:
         self.ex = ex
-        self.messages: List[Tuple[int, str]] = []
+        self.messages: List[Tuple[int, str]] = [] if messages is None else messages
         messages = self.messages
 
         def log(env, instance, status, category, message):
