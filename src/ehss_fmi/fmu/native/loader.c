@@ -609,6 +609,15 @@ static int ehss_load_locked(void)
        (On dlclose of this loader glibc runs the handler too, which is as harmless.) */
     *(void **)(&ehss_real_finalize) = dlsym(ehss_real_handle, "finalizePythonInterpreter");
     if (ehss_real_finalize != NULL) atexit(ehss_at_exit);
+    /* Once loaded, stay loaded (and so does PythonFMU's library): a host that unloads
+       and reloads the FMU per instance (FMPy's freeInstance does) would otherwise pay
+       about 10 kB of RSS per cycle, and a native host's interpreter would be finalized
+       and initialized again each time. */
+    {
+        Dl_info self;
+        if (dladdr((void *)&ehss_at_exit, &self) != 0 && self.dli_fname != NULL)
+            (void)dlopen(self.dli_fname, RTLD_NOW | RTLD_NOLOAD | RTLD_NODELETE);
+    }
     /* the Python runtime's pieces the loader uses itself (libpython is global by now) */
     *(void **)(&ehss_py_set_interrupt) = dlsym(RTLD_DEFAULT, "PyErr_SetInterrupt");
     ehss_py_none = dlsym(RTLD_DEFAULT, "_Py_NoneStruct");
