@@ -92,3 +92,25 @@ def test_every_misuse_is_an_error_in_the_c_host(chost, plant):
                  "GUID {wrong} does not match"):
         assert text in log, (text, log[-3000:])
     assert "status=4" not in log
+
+
+def test_ctrl_c_still_stops_a_native_host(chost, plant):
+    """PythonFMU's Py_Initialize installs Python's SIGINT handler, which nothing in a native
+    host acts on (measured before the fix: the C host ran on 5 s after SIGINT). The loader
+    gives the host its SIGINT disposition back, here the default: terminate."""
+    import signal
+    import time
+
+    unpacked, guid, vrs = plant
+    proc = subprocess.Popen([str(chost), str(unpacked), "EhssPlant", guid, "600.0", "1e-4",
+                             vrs["x"]], env={}, stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL)
+    assert proc.stdout.readline()  # the FMU is instantiated and stepping
+    time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    try:
+        rc = proc.wait(timeout=20)
+    finally:
+        proc.kill()
+        proc.stdout.close()
+    assert rc == -signal.SIGINT

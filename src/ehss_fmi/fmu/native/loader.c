@@ -37,6 +37,7 @@
 #include <limits.h>
 #include <link.h>
 #include <pthread.h>
+#include <signal.h>
 #include <stdarg.h>
 #include <stddef.h>
 #include <stdio.h>
@@ -515,6 +516,7 @@ static int ehss_sibling_path(const char *suffix, char *out, size_t size)
 }
 
 static void ehss_load_table(const char *path);
+static int ehss_python_is_ours; /* 1: the loader loaded libpython (a native host) */
 static void (*ehss_real_finalize)(void);
 static void (*ehss_py_set_interrupt)(void);
 static void *ehss_py_none;
@@ -568,6 +570,7 @@ static int ehss_load_locked(void)
             ehss_error[0] = '\0';
         }
         ehss_configure_interpreter(lib);
+        ehss_python_is_ours = 1;
         /* the libpython handle is deliberately never closed: the interpreter must
            stay mapped for as long as the process may still use it */
     }
@@ -1005,9 +1008,18 @@ EHSS_EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
     {
         ehss_call call_ = {inst, "fmi2Instantiate", 0, 0};
         ehss_call *saved_ = ehss_current;
+        struct sigaction host_sigint, now;
+        /* In a native host PythonFMU's first instantiation calls Py_Initialize, which
+           installs Python's SIGINT handler; only the interpreter's main thread (PyState's
+           idle helper) would act on it, so Ctrl-C would no longer stop the host. Give the
+           host its own SIGINT disposition back. */
+        int keep_sigint = ehss_python_is_ours && sigaction(SIGINT, NULL, &host_sigint) == 0;
         ehss_current = &call_;
         inst->real = real.fmi2Instantiate(instanceName, fmuType, guid, resourceLocation, functions,
                                           visible, loggingOn);
+        if (keep_sigint && sigaction(SIGINT, NULL, &now) == 0 &&
+            now.sa_handler != host_sigint.sa_handler)
+            sigaction(SIGINT, &host_sigint, NULL);
         ehss_current = saved_;
         if (call_.interrupt) ehss_pending_interrupt = 1;
         st = (fmi2Status)call_.status;
