@@ -72,7 +72,16 @@ def _variable(v: Any) -> dict[str, Any]:
         "min": getattr(v, "min", None),
         "max": getattr(v, "max", None),
         "description": v.description,
+        "items": _items(v),
     }
+
+
+def _items(v: Any) -> Optional[dict[str, int]]:
+    """An Enumeration's items (name -> value) from its declared type; None otherwise."""
+    declared = v.declaredType
+    if v.type != "Enumeration" or declared is None or not getattr(declared, "items", None):
+        return None
+    return {item.name: int(item.value) for item in declared.items}
 
 
 def _build_record(path: Path, zf: zipfile.ZipFile) -> Optional[dict[str, Any]]:
@@ -169,7 +178,12 @@ def _table(rows: list[dict[str, Any]], with_start: bool) -> list[str]:
         unit = f"[{r['unit']}]" if r["unit"] else "[-]"
         start = f" start={r['start']}" if with_start and r["start"] is not None else ""
         desc = f"  {r['description']}" if r["description"] else ""
-        lines.append(f"  {r['name']:<{width}}  {r['type']:<8} {unit:<14}{start}{desc}")
+        items = r.get("items")
+        kind = f"{r['type']:<8}" if not items else f"Enumeration"
+        lines.append(f"  {r['name']:<{width}}  {kind} {unit:<14}{start}{desc}")
+        if items:
+            lines.append(f"  {'':<{width}}  items: "
+                         + ", ".join(f"{k} = {v}" for k, v in items.items()))
     return lines
 
 

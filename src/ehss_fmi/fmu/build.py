@@ -297,7 +297,8 @@ def variable_tables() -> str:
                 continue
             output = s.causality is models.Causality.output
             deps = (", ".join(s.depends_on) or "(none)") if output else ""
-            name = f"`{s.name}`" + (" (Integer)" if s.integer else "")
+            name = f"`{s.name}`" + (f" (Enumeration {s.enum.__name__})" if s.enum is not None
+                                     else " (Integer)" if s.integer else "")
             lines.append(f"| {name} | {s.causality.value} | {s.unit or ''} | "
                          f"{'' if output else fmt(s.start)} | {fmt(s.min)} | {fmt(s.max)} | "
                          f"{deps} | {s.description.replace('|', '/')} |")

@@ -402,6 +402,17 @@ class EhssSlave(Fmi2Slave):
                 ET.SubElement(unit, "BaseUnit", {
                     k: str(exponents[k]) for k in _BASE_UNIT_ORDER if exponents.get(k)})
 
+        enums = _models.enum_types(self.VARIABLES)
+        if enums:
+            types = ET.SubElement(root, "TypeDefinitions")
+            for kind in enums:
+                simple = ET.SubElement(types, "SimpleType", {
+                    "name": kind.__name__, "description": _models.enum_description(kind)})
+                node = ET.SubElement(simple, "Enumeration")
+                for item, value, text in _models.enum_items(kind):
+                    ET.SubElement(node, "Item", {"name": item, "value": str(value),
+                                                 "description": text})
+
         categories = ET.SubElement(root, "LogCategories")
         for category, text in self.log_categories.items():
             ET.SubElement(categories, "Category", {"name": category, "description": text})
@@ -425,6 +436,8 @@ class EhssSlave(Fmi2Slave):
                 sv["initial"] = "calculated"
             node = ET.SubElement(variables, "ScalarVariable", sv)
             typed: Dict[str, str] = {}
+            if spec.enum is not None:
+                typed["declaredType"] = spec.enum.__name__
             if spec.unit is not None and not spec.integer:
                 typed["unit"] = spec.unit
             if spec.min is not None:
@@ -433,7 +446,8 @@ class EhssSlave(Fmi2Slave):
                 typed["max"] = _models.fmt(spec.max)
             if spec.causality is not Causality.output:
                 typed["start"] = _models.fmt(self._values[spec.name])
-            ET.SubElement(node, "Integer" if spec.integer else "Real", typed)
+            tag = "Enumeration" if spec.enum is not None else "Integer" if spec.integer else "Real"
+            ET.SubElement(node, tag, typed)
 
         structure = ET.SubElement(root, "ModelStructure")
         outputs = [v for v in self.VARIABLES if v.causality is Causality.output]

@@ -45,6 +45,7 @@ from pythonfmu3 import (
     Fmi3StepResult,
     Fmi3UpdateDiscreteStatesResult,
     Float64,
+    Enumeration,
     Int32,
     ModelExchange,
 )
@@ -144,7 +145,9 @@ class _Model(Fmi3SlaveBase, ModelExchange):
                 getter, setter = self._derivative_getter(index), self._refuse(var.name)
             else:
                 getter, setter = self._calculated_getter(var.name), self._refuse(var.name)
-            kind_type = Int32 if var.integer else Float64
+            # an Enumeration is read and written with fmi3Get/SetInt64 (pythonfmu3
+            # dispatches get_int64/set_int64 on the Enumeration class)
+            kind_type = Enumeration if var.enum is not None else Int32 if var.integer else Float64
             self.register_variable(kind_type(var.name, description=var.description,
                                              getter=getter, setter=setter), nested=False)
 
@@ -368,6 +371,16 @@ class _Model(Fmi3SlaveBase, ModelExchange):
                 ET.SubElement(unit, "BaseUnit", {
                     k: str(exponents[k]) for k in _BASE_UNIT_ORDER if exponents.get(k)})
 
+        enums = _models.enum_types([v for v, _, _ in self.VARIABLES])
+        if enums:
+            types = ET.SubElement(root, "TypeDefinitions")
+            for kind in enums:
+                node = ET.SubElement(types, "EnumerationType", {
+                    "name": kind.__name__, "description": _models.enum_description(kind)})
+                for item, value, text in _models.enum_items(kind):
+                    ET.SubElement(node, "Item", {"name": item, "value": str(value),
+                                                 "description": text})
+
         categories = ET.SubElement(root, "LogCategories")
         for category, text in self.log_categories.items():
             ET.SubElement(categories, "Category", {"name": category, "description": text})
@@ -388,6 +401,8 @@ class _Model(Fmi3SlaveBase, ModelExchange):
             description = var.description + (" (continuous state)" if kind == _STATE else "")
             a = {"name": var.name, "valueReference": str(vr[var.name]),
                  "description": description, "causality": var.causality.value}
+            if var.enum is not None:
+                a["declaredType"] = var.enum.__name__
             if var.causality is Causality.parameter:
                 a["variability"] = "fixed"
                 a["initial"] = "exact"
@@ -407,7 +422,8 @@ class _Model(Fmi3SlaveBase, ModelExchange):
                 a["start"] = _models.fmt(self._values[var.name])
             if kind == _DERIVATIVE:
                 a["derivative"] = str(vr[self.SPEC.states[index].name])
-            ET.SubElement(variables, "Int32" if var.integer else "Float64", a)
+            tag = "Enumeration" if var.enum is not None else "Int32" if var.integer else "Float64"
+            ET.SubElement(variables, tag, a)
 
         structure = ET.SubElement(root, "ModelStructure")
         for var, kind, _ in self.VARIABLES:

@@ -25,15 +25,16 @@ class ParameterSpec(NamedTuple):
     min: Optional[float] = None
     max: Optional[float] = None
     integer: bool = False
+    enum: Optional[type] = None
 
 
 def _enum_spec(name: str, enum: type, default: int, text: str) -> ParameterSpec:
     values = [int(e) for e in enum]
-    return ParameterSpec(name, int(default), None, text, min(values), max(values), True)
+    return ParameterSpec(name, int(default), None, text, min(values), max(values), True, enum)
 
 
 def _choices(enum: type) -> str:
-    return ", ".join(f"{e.value} = {e.name}" for e in enum)
+    return ", ".join(f"{e.value} = {e.name.lower()}" for e in enum)
 
 
 _PLANT = PlantParameters()
@@ -93,7 +94,7 @@ _BREAK_VALUES = (1e-3, 2e-3, 0.5e-3, 1.5e-3, 0.0, 1e-3, -1e-3, 0.0)
 
 REFERENCE_PARAMETERS: Tuple[ParameterSpec, ...] = (
     _enum_spec("profile", _reference.Profile, _reference.Profile.STEP,
-               f"reference profile: {_reference.PROFILE_TEXT}"),
+               f"reference profile: {_choices(_reference.Profile)}"),
     ParameterSpec("amplitude", 1e-3, "m", "step height (STEP, SMOOTH_STEP) or sine amplitude (SINE)"),
     ParameterSpec("offset", 0.0, "m", "value before the step or first breakpoint; sine offset"),
     ParameterSpec("step_time", 0.0, "s", "time of the step (STEP) or start of the smooth step "

@@ -74,6 +74,10 @@ class Var:
         min, max: inclusive bounds (None: unbounded). FMI bounds are inclusive, so
             "> 0" is written min = 0 and checked at initialization by the physics core.
         integer: an FMI Integer (Int32 in FMI 3.0), else Real (Float64).
+        enum: for an enumeration-valued integer, the physics ``IntEnum`` it takes: the
+            FMU declares it as an FMI Enumeration of that type (:func:`enum_items`);
+            FMI 2.0 still reads and writes it with fmi2Get/SetInteger, FMI 3.0 with
+            fmi3Get/SetInt64.
         depends_on: outputs: the inputs the output depends on directly.
         initial_depends_on: outputs: the inputs and parameters it depends on at
             initialization; None: ``depends_on`` plus every parameter.
@@ -92,6 +96,7 @@ class Var:
     depends_on: Tuple[str, ...] = ()
     initial_depends_on: Optional[Tuple[str, ...]] = None
     derivative: Optional[Tuple[str, str]] = None
+    enum: Optional[type] = None
 
     @property
     def is_state(self) -> bool:
@@ -198,14 +203,15 @@ class ModelSpec:
 
 def _param(name: str, start: float, unit: Optional[str], description: str, *,
            min: Optional[float] = None, max: Optional[float] = None,
-           integer: bool = False) -> Var:
-    return Var(name, Causality.parameter, description, unit, start, min, max, integer)
+           integer: bool = False, enum: Optional[type] = None) -> Var:
+    return Var(name, Causality.parameter, description, unit, start, min, max, integer,
+               enum=enum)
 
 
 def _spec(spec: _interface.ParameterSpec, prefix: str = "") -> Var:
     """A parameter from its shared declaration (:mod:`.interface`)."""
     return _param(spec.name, spec.start, spec.unit, prefix + spec.description, min=spec.min,
-                  max=spec.max, integer=spec.integer)
+                  max=spec.max, integer=spec.integer, enum=spec.enum)
 
 
 def _input(name: str, unit: str, description: str) -> Var:
@@ -639,6 +645,28 @@ CLOSED_LOOP = ModelSpec(
 
 MODELS: Tuple[ModelSpec, ...] = (PLANT, SMC, PID, REFERENCE, CLOSED_LOOP)
 """Every model, in the order the builders write them."""
+
+
+def enum_items(kind: type) -> Tuple[Tuple[str, int, str], ...]:
+    """(item name, value, description) of an FMI Enumeration declared from a physics
+    ``IntEnum``: the member names lower-cased (``Smoothing.PRINTED_ATAN`` is the item
+    ``printed_atan``), in value order."""
+    return tuple((e.name.lower(), int(e), f"{kind.__name__}.{e.name}")
+                 for e in sorted(kind, key=int))
+
+
+def enum_types(variables: Sequence[Var]) -> Tuple[type, ...]:
+    """The enumeration types the variables use, each once, in order of first use."""
+    out: List[type] = []
+    for var in variables:
+        if var.enum is not None and var.enum not in out:
+            out.append(var.enum)
+    return tuple(out)
+
+
+def enum_description(kind: type) -> str:
+    """The first line of an enumeration type's docstring."""
+    return (kind.__doc__ or kind.__name__).strip().splitlines()[0]
 
 
 def is_number(value: Any) -> bool:
