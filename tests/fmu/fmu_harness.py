@@ -77,7 +77,7 @@ class Instance:
     def set(self, **values: float) -> None:
         for name, value in values.items():
             var = self.ex.variables[name]
-            if var.type == "Integer":
+            if var.type in ("Integer", "Enumeration"):
                 self.fmu.setInteger([var.valueReference], [int(value)])
             else:
                 self.fmu.setReal([var.valueReference], [float(value)])
@@ -86,7 +86,7 @@ class Instance:
         out = []
         for name in names:
             var = self.ex.variables[name]
-            if var.type == "Integer":
+            if var.type in ("Integer", "Enumeration"):
                 out.append(self.fmu.getInteger([var.valueReference])[0])
             else:
                 out.append(self.fmu.getReal([var.valueReference])[0])

@@ -97,14 +97,15 @@ def test_plant_parameters_have_table_1_defaults_and_200_kg(extracted):
 
 
 def test_selector_descriptions_list_their_enums(extracted):
+    """Each value with its item name (the FMI Enumeration item, lower-cased)."""
     variables = extracted[Model.SMC].variables
     for name, enum in (("smoothing", models.Smoothing),
                        ("acceleration_source", models.AccelerationSource)):
         for s in enum:
-            assert f"{s.value} = {s.name}" in variables[name].description
+            assert f"{s.value} = {s.name.lower()}" in variables[name].description
     text = extracted[Model.REFERENCE].variables["profile"].description
     for p in models._reference.Profile:
-        assert f"{p.value} = {p.name}" in text
+        assert f"{p.value} = {p.name.lower()}" in text
     # default: eq. 1 at m_n, which needs no input beyond x, v and P_L (an unconnected a
     # would silently read 0); the paper scenarios select MEASURED and connect plant.a
     assert int(variables["acceleration_source"].start) == models.AccelerationSource.NOMINAL_MODEL

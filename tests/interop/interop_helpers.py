@@ -36,12 +36,14 @@ def scenario_copy(name: str, fmu_dir: Path, dest: Path) -> Path:
 
 
 def run_ecos(ecos: str, path: Path, step: float, stop: float, cwd: Path, *extra: str) -> dict[str, np.ndarray]:
-    """Run ecos in ``cwd`` and read its CSV as columns ``time`` and ``<instance>.<var>``."""
+    """Run ecos in ``cwd`` and read its CSV as columns ``time`` and ``<instance>.<var>``
+    (its console output is kept in ``cwd/ecos-output.txt``)."""
     cwd.mkdir(parents=True, exist_ok=True)
     proc = subprocess.run([ecos, "simulate", "--path", str(path), "--stepSize", repr(step),
                            "--stopTime", repr(stop), *extra], cwd=cwd, capture_output=True,
                           text=True, timeout=120)
     assert proc.returncode == 0, f"ecos exit {proc.returncode}: {proc.stdout}\n{proc.stderr}"
+    (cwd / "ecos-output.txt").write_text(proc.stdout + proc.stderr)  # its warnings
     (csv,) = cwd.glob("*.csv")
     lines = [ln for ln in csv.read_text().splitlines() if ln.strip()]
     header = [h.strip() for h in lines[0].split(",")]
@@ -79,7 +81,7 @@ def ecos_like_loop(scenario, variables: list[str]) -> np.ndarray:
             vrs = {v.name: v.valueReference for v in md.modelVariables}
             types = {v.name: v.type for v in md.modelVariables}
             for key, value in (comp.parameters or {}).items():
-                if types[key] == "Integer":
+                if types[key] in ("Integer", "Enumeration"):
                     fmu.setInteger([vrs[key]], [int(value)])
                 else:
                     fmu.setReal([vrs[key]], [float(value)])

@@ -128,10 +128,18 @@ def test_whole_system_ssp_in_ecos(wrapped_dir, step_scenario, tmp_path):
     with FMPy: agreement to the printed digits, and (2) with our master: the delay's
     effect, measured and bounded.
     """
-    scen = _wrapped(step_scenario, wrapped_dir)
+    # ecos 0.7.2 registers no FMI 2.0 Enumeration variables: it ignores the bindings of
+    # smoothing, acceleration_source and profile (with a warning, checked below), so they
+    # are set to the FMUs' defaults here (the scenario's acceleration_source = 0 is not)
+    enums = {"smoothing": 0, "acceleration_source": 1}
+    scen = _wrapped(step_scenario, wrapped_dir).with_component("controller", parameters=enums)
     ssp = export_ssp(scen, tmp_path / "step.ssp", build=False)
     names = ["plant.x", "plant.v", "plant.P_L", "controller.u", "plant.u", "reference.x_ref"]
     cols = run_ecos(ECOS, ssp, 1e-4, 0.05, tmp_path / "ecos", "--parameterSet", scen.name)
+    log = (tmp_path / "ecos" / "ecos-output.txt").read_text()
+    for name, comp in (("profile", "reference"), ("smoothing", "controller"),
+                       ("acceleration_source", "controller")):
+        assert f"No variable named '{name}' of type int registered for instance '{comp}'" in log
     like = ecos_like_loop(scen, names)
     assert len(cols["time"]) == len(like) == 500  # t_0 .. t_499: ecos logs before each step
     assert np.max(np.abs(like[:, 0] - cols["time"])) < 1e-15

@@ -147,7 +147,7 @@ class _Model(Fmi3SlaveBase, ModelExchange):
                 getter, setter = self._calculated_getter(var.name), self._refuse(var.name)
             # an Enumeration is read and written with fmi3Get/SetInt64 (pythonfmu3
             # dispatches get_int64/set_int64 on the Enumeration class)
-            kind_type = Enumeration if var.enum is not None else Int32 if var.integer else Float64
+            kind_type = _Enumeration if var.enum is not None else Int32 if var.integer else Float64
             self.register_variable(kind_type(var.name, description=var.description,
                                              getter=getter, setter=setter), nested=False)
 
@@ -467,6 +467,18 @@ for _type, _zero in (("float64", math.nan), ("int32", 0), ("int64", 0), ("uint64
     setattr(_Model, f"get_{_type}", _guarded_accessor(
         f"get_{_type}", lambda self, vrs, _zero=_zero: [_zero] * len(vrs)))
     setattr(_Model, f"set_{_type}", _guarded_accessor(f"set_{_type}", None))
+
+
+class _Enumeration(Enumeration):
+    """A scalar Enumeration. pythonfmu3 0.3.4's get_int64/set_int64 ask every variable
+    for ``dimensions`` and ``size``, which its Enumeration class (unlike Int64) lacks."""
+
+    @property
+    def dimensions(self) -> List[Any]:
+        return []
+
+    def size(self, vars: Any) -> int:
+        return 1
 
 
 class _Get:
