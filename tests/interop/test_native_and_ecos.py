@@ -152,8 +152,8 @@ def test_whole_system_ssp_in_ecos(wrapped_dir, step_scenario, tmp_path):
     ours = run_ssp(ssp, None, figures=False, variables=names).result
     p_ours, p_ecos = ours["plant.P_L"][:500], cols["plant.P_L"]
     rel = np.max(np.abs(p_ours - p_ecos)) / np.max(np.abs(p_ours))
-    assert 1e-3 < rel < 3e-2, rel  # measured 1.4e-2 at 0.05 s
-    assert np.max(np.abs(ours["plant.x"][:500] - cols["plant.x"])) < 5e-6  # measured 2.2e-6 m of 3.3e-4 m
+    assert 1e-3 < rel < 3e-2, rel  # measured 6.7e-3 at 0.05 s (acceleration_source = 1)
+    assert np.max(np.abs(ours["plant.x"][:500] - cols["plant.x"])) < 5e-6  # measured 1.7e-6 m of 2.8e-4 m
     # (3) our master configured like ecos (Algorithm.JACOBI_DELAYED): the printed digits
     from ehss_fmi.master import Algorithm
 
