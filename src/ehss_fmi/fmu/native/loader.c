@@ -37,6 +37,7 @@
 #include <limits.h>
 #include <link.h>
 #include <pthread.h>
+#include <signal.h>
 #include <stdarg.h>
 #include <stddef.h>
 #include <stdio.h>
@@ -515,8 +516,15 @@ static int ehss_sibling_path(const char *suffix, char *out, size_t size)
 }
 
 static void ehss_load_table(const char *path);
+static int ehss_python_is_ours; /* 1: the loader loaded libpython (a native host) */
+static void (*ehss_real_finalize)(void);
 static void (*ehss_py_set_interrupt)(void);
 static void *ehss_py_none;
+
+static void ehss_at_exit(void)
+{
+    if (ehss_real_handle != NULL && ehss_real_finalize != NULL) ehss_real_finalize();
+}
 
 static int ehss_load_locked(void)
 {
@@ -562,6 +570,7 @@ static int ehss_load_locked(void)
             ehss_error[0] = '\0';
         }
         ehss_configure_interpreter(lib);
+        ehss_python_is_ours = 1;
         /* the libpython handle is deliberately never closed: the interpreter must
            stay mapped for as long as the process may still use it */
     }
@@ -593,6 +602,25 @@ static int ehss_load_locked(void)
     EHSS_FMI2_FUNCTIONS(EHSS_LOOKUP_X)
 #undef EHSS_LOOKUP_X
 #undef EHSS_LOOKUP
+    /* PythonFMU's library keeps its Python state in a static std::shared_ptr<PyState>
+       whose C++ destructor runs among the exit handlers, and a destructor function
+       (finalizePythonInterpreter, "pyState = nullptr") that runs later, in _dl_fini, on
+       the destroyed shared_ptr: a write into freed memory that aborts the process at exit
+       ("corrupted double-linked list") once enough such libraries are loaded. Exit
+       handlers run last-registered first, so this one, registered after the library's
+       own, resets pyState before its destructor runs; both later steps are then no-ops.
+       (On dlclose of this loader glibc runs the handler too, which is as harmless.) */
+    *(void **)(&ehss_real_finalize) = dlsym(ehss_real_handle, "finalizePythonInterpreter");
+    if (ehss_real_finalize != NULL) atexit(ehss_at_exit);
+    /* Once loaded, stay loaded (and so does PythonFMU's library): a host that unloads
+       and reloads the FMU per instance (FMPy's freeInstance does) would otherwise pay
+       about 10 kB of RSS per cycle, and a native host's interpreter would be finalized
+       and initialized again each time. */
+    {
+        Dl_info self;
+        if (dladdr((void *)&ehss_at_exit, &self) != 0 && self.dli_fname != NULL)
+            (void)dlopen(self.dli_fname, RTLD_NOW | RTLD_NOLOAD | RTLD_NODELETE);
+    }
     /* the Python runtime's pieces the loader uses itself (libpython is global by now) */
     *(void **)(&ehss_py_set_interrupt) = dlsym(RTLD_DEFAULT, "PyErr_SetInterrupt");
     ehss_py_none = dlsym(RTLD_DEFAULT, "_Py_NoneStruct");
@@ -980,9 +1008,18 @@ EHSS_EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
     {
         ehss_call call_ = {inst, "fmi2Instantiate", 0, 0};
         ehss_call *saved_ = ehss_current;
+        struct sigaction host_sigint, now;
+        /* In a native host PythonFMU's first instantiation calls Py_Initialize, which
+           installs Python's SIGINT handler; only the interpreter's main thread (PyState's
+           idle helper) would act on it, so Ctrl-C would no longer stop the host. Give the
+           host its own SIGINT disposition back. */
+        int keep_sigint = ehss_python_is_ours && sigaction(SIGINT, NULL, &host_sigint) == 0;
         ehss_current = &call_;
         inst->real = real.fmi2Instantiate(instanceName, fmuType, guid, resourceLocation, functions,
                                           visible, loggingOn);
+        if (keep_sigint && sigaction(SIGINT, NULL, &now) == 0 &&
+            now.sa_handler != host_sigint.sa_handler)
+            sigaction(SIGINT, &host_sigint, NULL);
         ehss_current = saved_;
         if (call_.interrupt) ehss_pending_interrupt = 1;
         st = (fmi2Status)call_.status;
