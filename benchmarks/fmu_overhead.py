@@ -13,10 +13,12 @@ imports, loading and instantiating the FMUs, the run, exit):
   recording the same twelve signals at every step.
 
 Both print the final plant position; the parent checks that they agree to 1e-14 m (the
-same floating-point operations in the same order) and prints each wall time (best of
-``--repeat`` runs of each) and, as its last line, ``ratio=<master / loop>`` (target <= 2.5).
+same floating-point operations in the same order) and prints each process's wall and CPU
+time (``--repeat`` pairs, each pair run back to back), the median CPU ratio and, as its
+last line, ``ratio=<master wall / loop wall>``, the median over the pairs (target <= 2.5).
+On a loaded machine the walls stretch unevenly; the CPU ratio is the steadier number.
 
-    python benchmarks/fmu_overhead.py [--repeat 3]
+    python benchmarks/fmu_overhead.py [--repeat 3] [--fmus DIR]
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -83,20 +87,29 @@ def child_loop() -> dict:
     return {"x_end": rows[-1][1], "rows": len(rows)}
 
 
-def _timed(args: list[str], env: dict) -> tuple[float, dict]:
+def _timed(args: list[str], env: dict) -> tuple[float, float, dict]:
+    """(wall, CPU = user + system, result) of one child process."""
     began = time.perf_counter()
-    done = subprocess.run([sys.executable, __file__, *args], capture_output=True, text=True,
-                          env=env, check=False)
+    child = subprocess.Popen([sys.executable, __file__, *args], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True, env=env)
+    out, err = child.communicate()
     wall = time.perf_counter() - began
-    if done.returncode != 0:
-        raise SystemExit(f"child {args[1]} failed ({done.returncode}):\n{done.stderr[-3000:]}")
-    return wall, json.loads(done.stdout.strip().splitlines()[-1])
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = usage.ru_utime + usage.ru_stime - _timed.cpu_before  # type: ignore[attr-defined]
+    _timed.cpu_before += cpu  # type: ignore[attr-defined]
+    if child.returncode != 0:
+        raise SystemExit(f"child {args[1]} failed ({child.returncode}):\n{err[-3000:]}")
+    return wall, cpu, json.loads(out.strip().splitlines()[-1])
+
+
+_timed.cpu_before = 0.0  # type: ignore[attr-defined]
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--child", choices=("master", "loop"), help=argparse.SUPPRESS)
-    parser.add_argument("--fmus", type=Path, help=argparse.SUPPRESS)
+    parser.add_argument("--fmus", type=Path, help="use the plant, SMC and reference FMUs of "
+                        "this directory (default: build them from the sources)")
     parser.add_argument("--repeat", type=int, default=3, help="best of N processes each")
     args = parser.parse_args(argv)
     if args.child == "master":
@@ -111,20 +124,25 @@ def main(argv: list[str] | None = None) -> None:
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT / "src"), env.get("PYTHONPATH")]))
     with tempfile.TemporaryDirectory(prefix="ehss_fmu_overhead_") as tmp:
-        build_all(tmp, models=(Model.PLANT, Model.SMC, Model.REFERENCE), check=False)
-        masters, loops = [], []
-        for _ in range(args.repeat):
-            wall, master = _timed(["--child", "master", "--fmus", tmp], env)
-            masters.append(wall)
-            wall, loop = _timed(["--child", "loop"], env)
-            loops.append(wall)
+        if args.fmus is None:
+            build_all(tmp, models=(Model.PLANT, Model.SMC, Model.REFERENCE), check=False)
+        fmus = str(args.fmus.resolve()) if args.fmus is not None else tmp
+        walls, cpus = [], []
+        for _ in range(args.repeat):  # each pair back to back, under the same load
+            master_wall, master_cpu, master = _timed(["--child", "master", "--fmus", fmus], env)
+            loop_wall, loop_cpu, loop = _timed(["--child", "loop"], env)
+            walls.append((master_wall, loop_wall))
+            cpus.append((master_cpu, loop_cpu))
     if master["rows"] != loop["rows"] or abs(master["x_end"] - loop["x_end"]) > 1e-14:
         raise SystemExit(f"the runs disagree: master {master}, loop {loop}")
     print(f"x(1.5 s): master {master['x_end']!r} m, loop {loop['x_end']!r} m "
           f"({master['rows']} rows each)")
-    print("master process walls: " + ", ".join(f"{w:.3f}" for w in masters) + " s")
-    print("loop process walls:   " + ", ".join(f"{w:.3f}" for w in loops) + " s")
-    print(f"ratio={min(masters) / min(loops):.2f}")
+    print("master process walls: " + ", ".join(f"{m:.3f}" for m, _ in walls) + " s")
+    print("loop process walls:   " + ", ".join(f"{lp:.3f}" for _, lp in walls) + " s")
+    print("CPU (user + system) master / loop: "
+          + ", ".join(f"{m:.2f}/{lp:.2f}" for m, lp in cpus) + " s")
+    print(f"cpu_ratio={statistics.median(m / lp for m, lp in cpus):.2f}")
+    print(f"ratio={statistics.median(m / lp for m, lp in walls):.2f}")
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ import bisect
 import dataclasses
 import enum
 import math
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple, Union
 
 from . import interface as _interface
 from ..physics import pid as _pid
@@ -109,6 +109,10 @@ class Experiment:
     tolerance: Optional[float] = None
 
 
+Outputs = Union[Mapping[str, float], Iterable[Tuple[str, float]]]
+"""What :meth:`Core.outputs` returns."""
+
+
 class Core:
     """The physics hooks of one model, called by the bindings and nothing else.
 
@@ -125,8 +129,9 @@ class Core:
     def start(self, v: Mapping[str, Any]) -> None:
         """Set the internal state to its initial value (end of initialization)."""
 
-    def outputs(self, v: Mapping[str, Any], t: float) -> Dict[str, float]:
-        """Every output from the current inputs, parameters and state."""
+    def outputs(self, v: Mapping[str, Any], t: float) -> Outputs:
+        """Every output from the current inputs, parameters and state: a mapping or an
+        iterable of (name, value) pairs (what ``dict.update`` takes)."""
         raise NotImplementedError
 
     def advance(self, v: Mapping[str, Any], t: float, h: float) -> None:
@@ -232,6 +237,8 @@ def _enum(kind: type, name: str, value: Any) -> Any:
         raise ParameterError(name, value, f"must be one of {choices}") from None
 
 
+_PLANT_OUTPUTS = _plant.PlantOutputs._fields
+_SMC_OUTPUTS = _smc.SmcOutputs._fields
 _PLANT_DEFAULTS = PlantParameters()
 _PLANT_NAMES = tuple(_interface.PLANT_PARAMETER_TEXT)
 _INITIAL_STATE = _plant.PlantState()
@@ -312,8 +319,8 @@ class PlantCore(_CylinderCore):
             raise ParameterError("rtol", rtol, "must be in (0, 1)")
         self.integrator = _plant.PlantIntegrator(self.p, rtol)
 
-    def outputs(self, v: Mapping[str, Any], t: float) -> Dict[str, float]:
-        return _plant.outputs(self.p, self.state, v["u"], v["F_ext"])._asdict()
+    def outputs(self, v: Mapping[str, Any], t: float) -> Outputs:
+        return zip(_PLANT_OUTPUTS, _plant.outputs(self.p, self.state, v["u"], v["F_ext"]))
 
     def advance(self, v: Mapping[str, Any], t: float, h: float) -> None:
         self.state = self.integrator.advance(self.state, v["u"], v["F_ext"], h)
@@ -409,10 +416,10 @@ class SmcCore(Core):
         nominal = _plant_parameters(v, _SMC_NOMINAL_NAMES, _SMC_DEFAULTS.nominal, False)
         self.c, self.measured = _smc_parameters(v, nominal, check)
 
-    def outputs(self, v: Mapping[str, Any], t: float) -> Dict[str, float]:
+    def outputs(self, v: Mapping[str, Any], t: float) -> Outputs:
         ref = _reference.ReferenceSample(v["x_ref"], v["v_ref"], v["a_ref"], v["j_ref"])
-        return _smc.control(self.c, v["x"], v["v"], v["P_L"], ref,
-                            v["a"] if self.measured else None)._asdict()
+        return zip(_SMC_OUTPUTS, _smc.control(self.c, v["x"], v["v"], v["P_L"], ref,
+                                              v["a"] if self.measured else None))
 
 
 SMC = ModelSpec(
@@ -468,7 +475,7 @@ class PidCore(Core):
     def start(self, v: Mapping[str, Any]) -> None:
         self.pid.integral = 0.0
 
-    def outputs(self, v: Mapping[str, Any], t: float) -> Dict[str, float]:
+    def outputs(self, v: Mapping[str, Any], t: float) -> Outputs:
         x, x_ref, vel, v_ref = v["x"], v["x_ref"], v["v"], v["v_ref"]
         e, e_dot = self.pid.tracking_errors(x, x_ref, vel, v_ref)
         return {"u": self.pid.output(x, x_ref, vel, v_ref), "e": e, "e_dot": e_dot}
@@ -529,7 +536,7 @@ class ReferenceCore(Core):
     def setup(self, v: Mapping[str, Any], check: bool = True) -> None:
         self.profile = _reference.profile_from_parameters(v, N_BREAKPOINTS)
 
-    def outputs(self, v: Mapping[str, Any], t: float) -> Dict[str, float]:
+    def outputs(self, v: Mapping[str, Any], t: float) -> Outputs:
         x, vel, a, j = self.profile.sample(t)
         return {"x_ref": x, "v_ref": vel, "a_ref": a, "j_ref": j}
 
@@ -593,7 +600,7 @@ class ClosedLoopCore(_CylinderCore):
                    v_ref=ref.v)
         return out, _plant.derivatives(p, state, ctl.u, F_ext)
 
-    def outputs(self, v: Mapping[str, Any], t: float) -> Dict[str, float]:
+    def outputs(self, v: Mapping[str, Any], t: float) -> Outputs:
         return self.evaluate(v, t)[0]
 
     def event(self, t: float) -> Optional[float]:
