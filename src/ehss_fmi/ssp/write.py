@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import shutil
 import stat
 import tempfile
@@ -32,6 +33,15 @@ ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
 def _fmt(value: float) -> str:
     """Shortest text that reads back as the same double."""
     return repr(float(value))
+
+
+def _decimal(value: float) -> str:
+    """:func:`_fmt` without an exponent (``1e-05`` -> ``0.00001``): the same double, as an
+    ``xs:decimal``, the type OMSimulator's schema (oms.xsd) gives its step sizes."""
+    from decimal import Decimal
+
+    text = _fmt(value)
+    return format(Decimal(text), "f") if "e" in text or "E" in text else text
 
 
 def _sub(parent: etree._Element, prefix: str, tag: str, **attrs: Any) -> etree._Element:
@@ -98,6 +108,8 @@ def _unit_definitions(desc: FmuDescription) -> dict[str, Optional[SspUnit]]:
     return units
 
 
+_OMS_IDENT = re.compile(r"[a-zA-Z][a-zA-Z0-9_-]*")
+"""The names OMSimulator accepts for models, systems and components (ComRef::isValidIdent)."""
 OMS_FIXED_STEP = "oms-ma"
 """OMSimulator's fixed-step master for weakly coupled (co-simulation) systems."""
 OMS_VARIABLE_STEP = "oms-mav"
@@ -118,11 +130,11 @@ def _oms_annotation(system_el: etree._Element, experiment: Any) -> None:
     tolerance = experiment.tolerance if experiment.tolerance is not None else sc.rel_tolerance
     if experiment.algorithm is Algorithm.VARIABLE_STEP:
         _sub(info, "oms", "VariableStepMaster", description=OMS_VARIABLE_STEP,
-             initialStepSize=_fmt(experiment.step), minimumStepSize=_fmt(sc.min_step),
-             maximumStepSize=_fmt(experiment.step), relativeTolerance=_fmt(tolerance))
+             initialStepSize=_decimal(experiment.step), minimumStepSize=_decimal(sc.min_step),
+             maximumStepSize=_decimal(experiment.step), relativeTolerance=_decimal(tolerance))
     else:
         _sub(info, "oms", "FixedStepMaster", description=OMS_FIXED_STEP,
-             stepSize=_fmt(experiment.step), relativeTolerance=_fmt(tolerance))
+             stepSize=_decimal(experiment.step), relativeTolerance=_decimal(tolerance))
 
 
 def _scenario_annotation(parent: etree._Element, scenario: Any) -> None:
@@ -314,6 +326,10 @@ def export_ssp(scenario: Any, out: PathLike, *, build: bool = True, native_loade
                 by_path[key] = entry
             sources[comp.name] = by_path[key]
 
+    odd = [n for n in (scenario.name, *(c.name for c in scenario.components)) if not _OMS_IDENT.fullmatch(n)]
+    if odd:
+        _LOG.warning("%s: OMSimulator accepts only names of letters, digits, '_' and '-' starting "
+                     "with a letter; it will refuse %s", out, ", ".join(repr(n) for n in odd))
     root = etree.Element(_Q["ssd"]("SystemStructureDescription"), nsmap=_NSMAP_SSD)
     root.set("version", "1.0")
     root.set("name", scenario.name)
