@@ -329,7 +329,8 @@ def _unit_defs_xml(units: set[str], indent: str, base_units: bool = True) -> lis
     return lines
 
 
-def _xml(lay: _Layout, guid: str, caps: Capabilities, units: Mapping[str, str], unit_definitions: bool) -> str:
+def _xml(lay: _Layout, guid: str, caps: Capabilities, units: Mapping[str, str], unit_definitions: bool,
+         relative: Sequence[str] = ()) -> str:
     m = lay.model
     v3 = m.fmi_version == 3
     deps = _dependencies(m)
@@ -387,6 +388,8 @@ def _xml(lay: _Layout, guid: str, caps: Capabilities, units: Mapping[str, str], 
             t_attrs.append('declaredType="Option"')
         if unit and v.type in ("Real", "Float64", "Float32"):
             t_attrs.append(f"unit={quoteattr(unit)}")
+        if v.name in relative or names[v.name] in relative:
+            t_attrs.append('relativeQuantity="true"')
         starts = (v.start if isinstance(v.start, list) else [v.start]) if has_start else []
         if has_start and v.dims and len(starts) != lay.start_size(v):
             raise ValueError(f"{v.name}: {len(starts)} start values for size {lay.start_size(v)}")
@@ -529,6 +532,7 @@ def build_fmu(
     rename: Mapping[str, str] | None = None,
     platforms: Sequence[str] | None = None,
     fmu_name: str | None = None,
+    relative: Sequence[str] = (),
 ) -> Path:
     """Write, compile and zip ``model``; return the ``.fmu`` path in ``out_dir``.
 
@@ -538,7 +542,8 @@ def build_fmu(
     no ``BaseUnit``). ``rename``: model name ->
     name in the model description (dots, brackets, spaces allowed). ``platforms``: put
     the binary under these platform directories instead of linux64 (``("win64",
-    "darwin64")`` makes an FMU that cannot run here).
+    "darwin64")`` makes an FMU that cannot run here). ``relative``: Float variables
+    declared ``relativeQuantity="true"`` (differences: unit offsets do not apply).
     """
     caps = capabilities or Capabilities()
     units = dict(units or {})
@@ -549,11 +554,11 @@ def build_fmu(
     known = set(lay.names) | set(lay.names.values())
     if set(units) - known:
         raise KeyError(f"units: {model.name} has no variable(s) {sorted(set(units) - known)}")
-    probe = _xml(lay, "0", caps, units, unit_definitions)
+    probe = _xml(lay, "0", caps, units, unit_definitions, relative)
     sources = "".join((C_DIR / f).read_text() for f in ("kit_core.h", f"kit_fmi{model.fmi_version}.c"))
     digest = hashlib.sha256((probe + sources + repr(platforms)).encode()).hexdigest()
     guid = "{" + f"{digest[:8]}-{digest[8:12]}-{digest[12:16]}-{digest[16:20]}-{digest[20:32]}" + "}"
-    xml = _xml(lay, guid, caps, units, unit_definitions)
+    xml = _xml(lay, guid, caps, units, unit_definitions, relative)
     work = Path(out_dir) / f"{fmu_name or model.name}.build"
     work.mkdir(parents=True, exist_ok=True)
     (work / "kit_model.h").write_text(_header(lay, guid, caps))

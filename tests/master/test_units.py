@@ -166,3 +166,14 @@ def test_odd_names_connect_and_convert(cfmu_kit):
     assert rec.result["dst.a_out"][-1] == pytest.approx(4e-3, rel=2.3e-16)
     assert rec.result["dst.c_out"][-1] == 5e4
     assert rec.result["vendor.valve.spool[1] pos"][-1] == 4.0
+
+
+def test_relative_quantities_take_no_offset(cfmu_kit):
+    # a temperature difference in degC is the same difference in K
+    src = cfmu_kit.units(2, units={"d_out": "degC"}, relative=("d_out",))
+    dst = cfmu_kit.units(2, units={"d_in": "K"})
+    system = System([Component("src", src, {"d_in": 20.0}), Component("dst", dst)], [Connection("src.d_out", "dst.d_in")])
+    assert [(c.scale, c.offset) for c in system.converted_connections()] == [(1.0, 0.0)]
+    rec = Recorder(["dst.d_out"])
+    assert simulate(system, Experiment(stop=0.01, step=0.01), [rec]).completed
+    assert rec.result["dst.d_out"][-1] == 20.0

@@ -379,10 +379,7 @@ class System:
         declared = (comp.units or {}).get(ref.name) if info is None else (comp.units or {}).get(info.name)
         name = info.unit if info is not None and info.unit else declared
         defs = self._unit_definitions(desc)
-        relative = False
-        if info is not None:
-            raw = next((v for v in desc.model_description.modelVariables if v.name == info.name), None)
-            relative = bool(getattr(raw, "relativeQuantity", False))
+        relative = info is not None and info.name in self._relative_quantities(desc)
         return units.VariableUnit(str(ref), name or None, units.resolve(name, defs) if name else None,
                                   declared=bool(declared) and not (info is not None and info.unit), relative=relative)
 
@@ -392,6 +389,12 @@ class System:
         if key not in cache:
             cache[key] = units.fmu_unit_definitions(desc.model_description)
         return cache[key]
+
+    def _relative_quantities(self, desc: FmuDescription) -> frozenset[str]:
+        cache = self.__dict__.setdefault("_relative", {})
+        if desc.path not in cache:
+            cache[desc.path] = units.relative_quantities(desc.path)
+        return cache[desc.path]
 
     def _declaration_problems(self, comp: Component, desc: FmuDescription) -> list[Problem]:
         problems = []

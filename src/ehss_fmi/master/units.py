@@ -26,10 +26,13 @@ the hot loop applies the resulting scale/offset as before.
 from __future__ import annotations
 
 import math
+import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from types import MappingProxyType
 from typing import Any
+from xml.etree import ElementTree
 
 BASE_UNITS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
 
@@ -98,6 +101,29 @@ def fmu_unit_definitions(model_description: Any) -> dict[str, UnitDefinition | N
         offset = float(base.offset) if base.offset is not None else 0.0
         result[unit.name] = UnitDefinition(unit.name, exps, factor, offset)
     return result
+
+
+def relative_quantities(fmu_path: str | Path) -> frozenset[str]:
+    """Names of the variables an FMU declares ``relativeQuantity="true"`` (directly, or
+    through their declared type). FMPy keeps the flag only for type definitions, so the
+    model description is read here (FMI 2.0 and 3.0)."""
+    try:
+        with zipfile.ZipFile(fmu_path) as z:
+            root = ElementTree.fromstring(z.read("modelDescription.xml"))
+    except (OSError, KeyError, zipfile.BadZipFile, ElementTree.ParseError):
+        return frozenset()
+    relative_types = {t.get("name") for t in root.iter() if t.get("name") is not None
+                      and (t.get("relativeQuantity") in ("true", "1")
+                           or any(c.get("relativeQuantity") in ("true", "1") for c in t))
+                      and t.tag in ("SimpleType", "Float64Type", "Float32Type")}
+    found = set()
+    variables = root.find("ModelVariables")
+    for var in variables if variables is not None else ():
+        elems = [var, *var] if var.tag == "ScalarVariable" else [var]
+        for e in elems:
+            if e.get("relativeQuantity") in ("true", "1") or e.get("declaredType") in relative_types:
+                found.add(var.get("name"))
+    return frozenset(found)
 
 
 def resolve(name: str, fmu_units: Mapping[str, UnitDefinition | None]) -> UnitDefinition | None:
