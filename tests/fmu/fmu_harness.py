@@ -54,9 +54,10 @@ class Extracted:
 class Instance:
     """One FMU2Slave instance (logging on) whose log messages land in ``messages``."""
 
-    def __init__(self, ex: Extracted, name: str = "instance") -> None:
+    def __init__(self, ex: Extracted, name: str = "instance",
+                 messages: List[Tuple[int, str]] | None = None) -> None:
         self.ex = ex
-        self.messages: List[Tuple[int, str]] = []
+        self.messages: List[Tuple[int, str]] = [] if messages is None else messages
         messages = self.messages
 
         def log(env, instance, status, category, message):
@@ -77,7 +78,7 @@ class Instance:
     def set(self, **values: float) -> None:
         for name, value in values.items():
             var = self.ex.variables[name]
-            if var.type == "Integer":
+            if var.type in ("Integer", "Enumeration"):
                 self.fmu.setInteger([var.valueReference], [int(value)])
             else:
                 self.fmu.setReal([var.valueReference], [float(value)])
@@ -86,7 +87,7 @@ class Instance:
         out = []
         for name in names:
             var = self.ex.variables[name]
-            if var.type == "Integer":
+            if var.type in ("Integer", "Enumeration"):
                 out.append(self.fmu.getInteger([var.valueReference])[0])
             else:
                 out.append(self.fmu.getReal([var.valueReference])[0])

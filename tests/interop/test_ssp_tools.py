@@ -78,6 +78,20 @@ def test_omsimulator_annotation_structure_and_schema(step_ssp):
     assert etree.QName(system[-1]).localname == "Annotations"
 
 
+def test_omsimulator_step_is_an_exact_decimal(step_scenario, tmp_path):
+    """OMSimulator's schema (oms.xsd) types stepSize and relativeTolerance as xs:decimal,
+    which has no exponent: 1e-05 is written 0.00001, and reads back as the same double."""
+    ssp = export_ssp(step_scenario.with_experiment(step=1e-5, stop=1e-3), tmp_path / "fine.ssp", build=False)
+    with zipfile.ZipFile(ssp) as zf:
+        root = etree.fromstring(zf.read(SSD_NAME))
+    (master,) = root.findall("ssd:System/ssd:Annotations/ssc:Annotation/oms:Annotations/"
+                             "oms:SimulationInformation/oms:FixedStepMaster", NS)
+    assert master.get("stepSize") == "0.00001" and float(master.get("stepSize")) == 1e-5
+    for attr in ("stepSize", "relativeTolerance"):
+        assert re.fullmatch(r"[0-9]+\.[0-9]+", master.get(attr)), attr
+    assert check_archive(ssp).step_size == 1e-5
+
+
 def test_checker_reproduces_the_reported_omsimulator_failure(step_ssp, tmp_path):
     # the archive as export-ssp wrote it before: no OMSimulator annotation
     bare = _rewrite(step_ssp, tmp_path / "bare.ssp",
@@ -356,3 +370,13 @@ def test_cli_export_of_invalid_parameters_is_one_located_error(scenario_dir, tmp
     assert err.startswith(f"ehss-fmi export-ssp: error: {toml}: component 'plant': ")
     assert "m = -1.0" in err and "must be > 0" in err
     assert not out.exists()
+
+
+def test_names_omsimulator_refuses_are_warned_about(step_scenario, tmp_path, caplog):
+    odd = replace(step_scenario, name="_private")
+    with caplog.at_level("WARNING", logger="ehss_fmi.ssp.write"):
+        ssp = export_ssp(odd, tmp_path / "odd.ssp", build=False)
+    assert caplog.messages == [f"{tmp_path / 'odd.ssp'}: OMSimulator accepts only names of letters, digits, "
+                               "'_' and '-' starting with a letter; it will refuse '_private'"]
+    assert check_archive(ssp).problems == ["model name '_private': not a valid ident",
+                                           "system name '_private': not a valid ident"]
