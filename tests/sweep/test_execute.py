@@ -3,6 +3,7 @@ resume, progress. The runners are in ``runners.py`` (imported by the workers).""
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import pytest
@@ -190,3 +191,27 @@ def test_a_worker_is_restarted_after_an_fmu_error(client, write_spec, tmp_path):
     client.wait_for_workers(2, timeout=30)
     assert failed["worker"].startswith("tcp://")
     assert failed["worker"] not in client.scheduler_info()["workers"]  # a new process
+
+
+def test_a_cluster_without_workers_stops_the_sweep_instead_of_hanging(write_spec, tmp_path, monkeypatch):
+    # A scheduler with no worker (as after a worker restart that never came back): the
+    # sweep must stop with one error once the bound has passed, keeping the store.
+    from distributed import Client, LocalCluster
+
+    from ehss_fmi.sweep import execute
+    from ehss_fmi.sweep.errors import SweepError
+
+    monkeypatch.setattr(execute, "WORKERLESS_TIMEOUT_S", 0.5)
+    monkeypatch.setattr(execute, "WORKER_CHECK_INTERVAL_S", 0.2)
+    spec = load_spec(write_spec(GRID, "grid.toml"))
+    cases = [c for c in expand(spec) if c.variant == "smc"]
+    store = store_for(spec, tmp_path / "workerless.csv")
+    with LocalCluster(n_workers=0, processes=False, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        started = time.monotonic()
+        # the window of a cluster without threads: WINDOW_PER_THREAD runs submitted
+        with pytest.raises(SweepError, match=rf"no worker for \d+ s with {execute.WINDOW_PER_THREAD} runs submitted"):
+            run_sweep(cases, store, runners.slow, client=client, progress=False)
+        # three checks at most: the first sees no worker, a later one passes the bound
+        assert time.monotonic() - started < 5.0
+    assert store.rows() == []

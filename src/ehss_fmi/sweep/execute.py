@@ -43,6 +43,14 @@ recorded failed. A worker that dies takes every task it holds with it, so a heal
 queued behind a crashing one can be blamed; a fresh submission clears its count, while a
 case that really kills its worker does so again."""
 
+WORKERLESS_TIMEOUT_S = 180.0
+"""How long a sweep with runs pending waits for a cluster that has no worker (a nanny
+restarting a worker takes seconds; 60 s at most under ``restart_workers``) before it
+stops with :class:`SweepError` instead of waiting forever."""
+
+WORKER_CHECK_INTERVAL_S = 5.0
+"""How often, while no run completes, the sweep asks the scheduler for its workers."""
+
 WINDOW_PER_THREAD = 4
 """Default tasks in flight per worker thread. More than 2 per thread makes Dask treat
 the tasks as root tasks and queue them on the scheduler (``worker-saturation`` 1.0 in
@@ -290,6 +298,36 @@ def _restart(client: object, worker: str) -> None:
         log.warning("could not restart worker %s after an FMU error: %s", worker, status)
 
 
+def _completed(futures: object, client: object) -> Iterator[object]:
+    """The futures of ``futures`` (a ``distributed.as_completed``) as they complete.
+
+    Raises:
+        SweepError: runs are pending and the cluster has had no worker for
+            :data:`WORKERLESS_TIMEOUT_S` (e.g. a worker restart that never came back),
+            so the sweep stops (the store keeps every finished run) instead of hanging.
+    """
+    workerless_since: float | None = None
+    next_check = time.monotonic() + WORKER_CHECK_INTERVAL_S
+    while not futures.is_empty():
+        if futures.has_ready():
+            workerless_since = None
+            yield next(futures)
+            continue
+        time.sleep(0.02)
+        now = time.monotonic()
+        if now < next_check:
+            continue
+        next_check = now + WORKER_CHECK_INTERVAL_S
+        if client.nthreads():
+            workerless_since = None
+        elif workerless_since is None:
+            workerless_since = now
+        elif now - workerless_since >= WORKERLESS_TIMEOUT_S:
+            raise SweepError(f"the Dask cluster has had no worker for {now - workerless_since:.0f} s "
+                             f"with {futures.count()} runs submitted; the store keeps the finished runs "
+                             "(continue with --resume once the cluster has workers)")
+
+
 def _drive(client: object, pending: Sequence[Case], store: ResultStore, runner: Runner,
            counts: dict[Status, int], max_in_flight: int | None, progress: bool,
            on_result: Callback | None) -> None:
@@ -324,7 +362,7 @@ def _drive(client: object, pending: Sequence[Case], store: ResultStore, runner: 
     bar = tqdm(total=len(pending), unit="run", disable=not progress, dynamic_ncols=True,
                desc="sweep")
     try:
-        for future in futures:
+        for future in _completed(futures, client):
             case, _ = by_key.pop(future.key)
             try:
                 result = future.result()
