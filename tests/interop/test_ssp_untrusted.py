@@ -170,6 +170,8 @@ def test_not_a_zip_and_no_ssd(tmp_path, step_ssp, private_tmp):
 
 
 def test_oversized_archive(step_ssp, private_tmp):
-    with pytest.raises(UnsafeArchiveError, match="more than 1000 bytes"):
+    # an explicit limit applies to each entry and to the total (the SSD alone is larger)
+    with pytest.raises(UnsafeArchiveError, match=r"\[SystemStructure\.ssd\]: expands to .*, more than one "
+                                                  r"entry may \(the limits are 1000 bytes per entry and 1000 bytes in total"):
         with open_ssp(step_ssp, max_bytes=1000):
             pass

@@ -4,10 +4,9 @@ into a given folder."""
 from __future__ import annotations
 
 import shutil
-import stat
 import zipfile
 from collections.abc import Sequence
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 
 from ..archive_limits import ArchiveLimitError, Limits, check_zip
 from .errors import UnsafeArchiveError
@@ -19,40 +18,9 @@ DEFAULT_MAX_BYTES = 2 * 1024**3
 
 
 def check_entries(archive: PathLike, zf: zipfile.ZipFile, max_bytes: int = DEFAULT_MAX_BYTES) -> list[str]:
-    """The entry names of ``zf`` after refusing every unsafe entry; raises :class:`UnsafeArchiveError`."""
-    names: list[str] = []
-    seen: set[str] = set()
-    total = 0
-    for info in zf.infolist():
-        name = info.filename
-        mode = info.external_attr >> 16
-        if "\x00" in name or "\\" in name:
-            raise UnsafeArchiveError(archive, name, "entry name contains a backslash or NUL")
-        if name.startswith("/") or (len(name) > 1 and name[1] == ":"):
-            raise UnsafeArchiveError(archive, name, "absolute path")
-        parts = PurePosixPath(name).parts
-        if ".." in parts:
-            raise UnsafeArchiveError(archive, name, "path escapes the extraction folder ('..')")
-        if info.create_system == 3 and stat.S_ISLNK(mode):
-            raise UnsafeArchiveError(archive, name, "symbolic link entries are refused")
-        ftype = stat.S_IFMT(mode)
-        if info.create_system == 3 and ftype and ftype not in (stat.S_IFREG, stat.S_IFDIR):
-            raise UnsafeArchiveError(archive, name, f"not a regular file (mode {oct(mode)})")
-        norm = "/".join(p for p in parts if p not in ("", "."))
-        if norm in seen:
-            raise UnsafeArchiveError(archive, name, "entry appears twice")
-        seen.add(norm)
-        total += info.file_size
-        if total > max_bytes:
-            raise UnsafeArchiveError(archive, name, f"archive expands to more than {max_bytes} bytes")
-        names.append(name)
-    _check_unpacked(archive, zf, max_bytes)
-    return names
-
-
-def _check_unpacked(archive: PathLike, zf: zipfile.ZipFile, max_bytes: int) -> None:
-    """The uncompressed size limits of :mod:`ehss_fmi.archive_limits`, FMUs in the archive
-    counted by their own content (not their compressed size)."""
+    """The entry names of ``zf`` after refusing every unsafe entry (the rules and the
+    uncompressed size limits of :mod:`ehss_fmi.archive_limits`, FMUs in the archive
+    counted by their own content); raises :class:`UnsafeArchiveError`."""
     limits = Limits.from_env()
     if max_bytes != DEFAULT_MAX_BYTES:  # an explicit limit of the caller
         limits = Limits(entry=min(limits.entry, max_bytes), total=max_bytes)
@@ -60,6 +28,7 @@ def _check_unpacked(archive: PathLike, zf: zipfile.ZipFile, max_bytes: int) -> N
         check_zip(archive, zf, limits, nested=True)
     except ArchiveLimitError as exc:
         raise UnsafeArchiveError(archive, exc.entry, exc.reason) from exc
+    return [info.filename for info in zf.infolist()]
 
 
 def _extract(archive: Path, zf: zipfile.ZipFile, names: Sequence[str], dest: Path) -> None:
