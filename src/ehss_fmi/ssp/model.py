@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Optional, Union
 
 from ..master import Algorithm, VariableRef
+from ..master.units import UnitDefinition
 
 
 @dataclass(frozen=True)
@@ -50,20 +51,10 @@ class SspConnection:
     offset: float = 0.0
 
 
-@dataclass(frozen=True)
-class SspUnit:
-    """An ``ssc:Unit``: SI exponents (kg, m, s, A, K, mol, cd, rad), factor and offset."""
-
-    name: str
-    exponents: tuple[int, ...]
-    factor: float = 1.0
-    offset: float = 0.0
-
-
-def unit_conversion(source: SspUnit, target: SspUnit) -> tuple[float, float]:
-    """``(factor, offset)`` converting a value in ``source`` to ``target`` (same SI
-    dimensions): SI = factor_u * v + offset_u for each unit, as in SSP and FMI."""
-    return source.factor / target.factor, (source.offset - target.offset) / target.factor
+SspUnit = UnitDefinition
+"""An ``ssc:Unit`` (SI exponents in ``ssc:BaseUnit`` order, factor, offset): the master's
+:class:`~ehss_fmi.master.units.UnitDefinition`, so the SSP reader and writer convert
+with :func:`ehss_fmi.master.units.conversion` like the master does."""
 
 
 @dataclass(frozen=True)

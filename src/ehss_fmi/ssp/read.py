@@ -17,8 +17,8 @@ from lxml import etree
 from ..master import Algorithm, FmuLoadError, VariableRef, describe_fmu
 from .archive import DEFAULT_MAX_BYTES, _extract, check_entries
 from .errors import SspFormatError, UnsafeArchiveError
-from .model import (ScenarioSettings, SspComponent, SspConnection, SspConnector, SspSystem, SspUnit,
-                    unit_conversion)
+from ..master.units import conversion
+from .model import ScenarioSettings, SspComponent, SspConnection, SspConnector, SspSystem, SspUnit
 from .schema import (ANNOTATION_TYPE, FMU_MIME, NS_OMS, NS_SSC, OMS_ANNOTATION_TYPE, SSD_NAME, SSV_MIME,
                      _BASE_UNITS, _Q, _TYPE_TAGS, PathLike, _parser, schema_errors)
 
@@ -235,7 +235,7 @@ def _conversion(archive: Path, where: str, src: SspConnector, dst: SspConnector,
                              "defined in ssd:Units: add an ssc:LinearTransformation or suppressUnitConversion")
     if a.exponents != b.exponents:
         raise SspFormatError(archive, where, f"incompatible units {src.unit} -> {dst.unit}")
-    return unit_conversion(a, b)
+    return conversion(a, b)
 
 
 def read_ssd(archive: Path, files: Mapping[str, bytes], extracted: Optional[Path]) -> SspSystem:

@@ -9,6 +9,8 @@ from typing import Union
 
 from lxml import etree
 
+from ..master.units import BASE_UNITS
+
 
 PathLike = Union[str, Path]
 
@@ -33,7 +35,7 @@ _Q = {p: (lambda ns: (lambda tag: f"{{{ns}}}{tag}"))(ns) for p, ns in
       (("ssd", NS_SSD), ("ssc", NS_SSC), ("ssv", NS_SSV), ("ssm", NS_SSM), ("ehss", NS_EHSS),
        ("oms", NS_OMS))}
 _TYPE_TAGS = ("Real", "Integer", "Boolean", "String", "Enumeration", "Binary")
-_BASE_UNITS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
+_BASE_UNITS = BASE_UNITS
 """The SI base units of ``ssc:BaseUnit`` (and of FMI's ``BaseUnit``), in exponent order."""
 
 

@@ -19,7 +19,8 @@ from lxml import etree
 from ..master import Algorithm, SystemConsistencyError, VariableRef
 from ..master.fmi import FmuDescription
 from .errors import SspExportError
-from .model import SspUnit, unit_conversion
+from ..master.units import conversion, fmu_unit_definitions
+from .model import SspUnit
 from .schema import (ANNOTATION_TYPE, FMU_MIME, NS_EHSS, NS_SSC, NS_SSV, OMS_ANNOTATION_TYPE, SSD_NAME,
                      SSV_MIME, _BASE_UNITS,
                      _NSMAP_SSD, _Q, PathLike, schema_errors)
@@ -92,19 +93,6 @@ def _enumeration_value(pname: str, value: Any, items: tuple[tuple[str, int], ...
     if isinstance(value, bool) or float(value) != int(value):
         raise SspExportError(f"parameter {pname} = {value!r}: an Enumeration needs an integer or an item name")
     return int(value)
-
-
-def _unit_definitions(desc: FmuDescription) -> dict[str, Optional[SspUnit]]:
-    units: dict[str, Optional[SspUnit]] = {}
-    for unit in desc.model_description.unitDefinitions or []:
-        b = unit.baseUnit
-        if b is None:
-            units[unit.name] = None
-            continue
-        units[unit.name] = SspUnit(unit.name, tuple(int(getattr(b, k) or 0) for k in _BASE_UNITS),
-                                   float(b.factor if b.factor is not None else 1.0),
-                                   float(b.offset if b.offset is not None else 0.0))
-    return units
 
 
 _OMS_IDENT = re.compile(r"[a-zA-Z][a-zA-Z0-9_-]*")
@@ -199,7 +187,7 @@ def _ssv_document(set_name: str, values: Mapping[str, Any], desc: FmuDescription
     root.set("version", "1.0")
     root.set("name", set_name)
     params = _sub(root, "ssv", "Parameters")
-    defined, used = _unit_definitions(desc), {}
+    defined, used = fmu_unit_definitions(desc.model_description), {}
     enumerations = _enumerations(desc)
     for pname, value in values.items():
         var = desc.variables.get(pname)
@@ -441,7 +429,7 @@ def _is_unit_conversion(connection: Any, src_unit: Optional[str], dst_unit: Opti
     a, b = units.get(src_unit or ""), units.get(dst_unit or "")
     if a is None or b is None or src_unit == dst_unit or a.exponents != b.exponents:
         return False
-    return (connection.scale, connection.offset) == unit_conversion(a, b)
+    return (connection.scale, connection.offset) == conversion(a, b)
 
 
 def _version() -> str:
