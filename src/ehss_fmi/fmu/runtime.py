@@ -238,43 +238,110 @@ def entry_point(fallback: Any = None, *, raise_without_loader: bool = False
     - Without a loader, an error of an entry point with ``raise_without_loader`` re-raises
       (PythonFMU then returns fmi2Fatal; see :func:`_raise_balanced`).
     - SIGINT during the call is deferred and re-delivered after it (see the module doc).
+
+    The guard runs around every FMI call, so it is kept to a few operations on the normal
+    path (names bound in the closure, no ``*args`` packing for the one- and two-argument
+    methods ``get_real``, ``set_real``, ``do_step``); the failure paths are in
+    :func:`_guard_failed`.
     """
 
     def decorate(method: Callable[..., Any]) -> Callable[..., Any]:
         name = method.__name__
+        depth, pending, handler = _S.depth, _S.pending, _S.handler
+        get_ident, main_ident, getsignal, sigint = _get_ident, _MAIN_IDENT, _getsignal, _SIGINT
+        arity = _fixed_arity(method)
 
-        @functools.wraps(method)
-        def guarded(self: Any, *args: Any) -> Any:
-            main = _get_ident() == _MAIN_IDENT
-            if main:
-                if _getsignal(_SIGINT) is not _S.handler:
+        def failed(self: Any, error: BaseException, args: tuple) -> Any:
+            return _guard_failed(self, name, error, fallback, args, raise_without_loader)
+
+        def leave(self: Any) -> None:
+            depth[0] -= 1
+            if pending[0] and not depth[0]:
+                pending[0] = False
+                _deliver_later(_channel(self))
+
+        if arity == 1:
+            def guarded(self: Any, a: Any) -> Any:
+                if get_ident() != main_ident:
+                    try:
+                        return method(self, a)
+                    except BaseException as error:  # noqa: BLE001 - see _guard_failed
+                        return failed(self, error, (a,))
+                if getsignal(sigint) is not handler:
                     _install_handler()
-                _S.depth[0] += 1
-            try:
-                return method(self, *args)
-            except FmuStatusError as error:
-                return _failed(self, name, error.status, error.message, error, fallback, args,
-                               raise_without_loader)
-            except KeyboardInterrupt as error:  # the host's own handler raised it in here
-                _S.pending[0] = True
-                return _failed(self, name, Status.ERROR, f"{name} interrupted before it "
-                               "finished; the interrupt is passed on to the host", error,
-                               fallback, args, False)
-            except Exception as error:  # noqa: BLE001 - nothing may reach PythonFMU's binary
-                return _failed(self, name, Status.ERROR,
-                               f"internal error in {name}: {type(error).__name__}: {error}",
-                               error, fallback, args, raise_without_loader)
-            finally:
-                if main:
-                    _S.depth[0] -= 1
-                    if _S.depth[0] == 0 and _S.pending[0]:
-                        _S.pending[0] = False
-                        _deliver_later(_channel(self))
+                depth[0] += 1
+                try:
+                    return method(self, a)
+                except BaseException as error:  # noqa: BLE001 - see _guard_failed
+                    return failed(self, error, (a,))
+                finally:
+                    leave(self)
+        elif arity == 2:
+            def guarded(self: Any, a: Any, b: Any) -> Any:  # type: ignore[misc]
+                if get_ident() != main_ident:
+                    try:
+                        return method(self, a, b)
+                    except BaseException as error:  # noqa: BLE001 - see _guard_failed
+                        return failed(self, error, (a, b))
+                if getsignal(sigint) is not handler:
+                    _install_handler()
+                depth[0] += 1
+                try:
+                    return method(self, a, b)
+                except BaseException as error:  # noqa: BLE001 - see _guard_failed
+                    return failed(self, error, (a, b))
+                finally:
+                    leave(self)
+        else:
+            def guarded(self: Any, *args: Any, **kwargs: Any) -> Any:  # type: ignore[misc]
+                if get_ident() != main_ident:
+                    try:
+                        return method(self, *args, **kwargs)
+                    except BaseException as error:  # noqa: BLE001 - see _guard_failed
+                        return failed(self, error, args)
+                if getsignal(sigint) is not handler:
+                    _install_handler()
+                depth[0] += 1
+                try:
+                    return method(self, *args, **kwargs)
+                except BaseException as error:  # noqa: BLE001 - see _guard_failed
+                    return failed(self, error, args)
+                finally:
+                    leave(self)
 
+        functools.update_wrapper(guarded, method)
         guarded._rt_entry_point = True  # type: ignore[attr-defined]
         return guarded
 
     return decorate
+
+
+def _fixed_arity(method: Callable[..., Any]) -> int:
+    """The number of arguments after ``self`` if ``method`` takes exactly that many
+    positional arguments (no defaults, ``*args``, keywords); else -1."""
+    code = getattr(method, "__code__", None)
+    if code is None or getattr(method, "__defaults__", None) or getattr(method, "__kwdefaults__", None):
+        return -1
+    if code.co_flags & 0x0C or code.co_kwonlyargcount:  # CO_VARARGS | CO_VARKEYWORDS
+        return -1
+    return code.co_argcount - 1
+
+
+def _guard_failed(slave: Any, name: str, error: BaseException, fallback: Any, args: tuple,
+                  raise_without_loader: bool) -> Any:
+    """What the guard does with an exception of an entry point (see :func:`entry_point`).
+    ``SystemExit`` and other non-``Exception`` errors are internal errors too: nothing may
+    reach PythonFMU's binary."""
+    if isinstance(error, FmuStatusError):
+        return _failed(slave, name, error.status, error.message, error, fallback, args,
+                       raise_without_loader)
+    if isinstance(error, KeyboardInterrupt):  # the host's own handler raised it in here
+        _S.pending[0] = True
+        return _failed(slave, name, Status.ERROR, f"{name} interrupted before it finished; "
+                       "the interrupt is passed on to the host", error, fallback, args, False)
+    return _failed(slave, name, Status.ERROR,
+                   f"internal error in {name}: {type(error).__name__}: {error}",
+                   error, fallback, args, raise_without_loader)
 
 
 def _failed(slave: Any, name: str, status: Status, message: str, error: BaseException,

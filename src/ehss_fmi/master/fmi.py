@@ -646,6 +646,18 @@ class FmuInstance:
             f": {last[0]}" if last else "",
         )
 
+    def _raw(self, function: str) -> Any:
+        """The ctypes function behind FMPy's wrapper of ``function`` (argument and result
+        types set by FMPy), for the hot path: the same call without FMPy's two Python
+        frames, with the status checked here as FMPy's ``_call`` would (above warning is a
+        failure). ``None`` when FMPy logs the calls (``fmiCallLogger`` set) or does not
+        expose the function: the hot path then goes through the wrapper."""
+        if getattr(self._fmu, "fmiCallLogger", None) is not None:
+            return None
+        functions = getattr(self._fmu, "_functions", None)
+        raw = functions.get(function) if isinstance(functions, dict) else None
+        return raw if getattr(raw, "restype", None) is c_int else None
+
     def _call(self, function: str, *args: Any, time: float | None = None) -> Any:
         """Call FMPy's low-level ``function`` with the status policy applied."""
         try:
@@ -766,6 +778,16 @@ class FmuInstance:
         if t.numeric:
             ptr = channel.values.ctypes.data_as(POINTER(t.ctype))
             args = (c, vr, nvr, ptr, n) if self.fmi3 else (c, vr, nvr, ptr)
+            raw = self._raw(name)
+            if raw is not None:
+                def transfer_raw(time: float) -> None:
+                    status = raw(*args)
+                    if status:
+                        if status > WARNING:
+                            raise fail(name, status, time)
+                        warned(name, time)
+
+                return transfer_raw
 
             def transfer(time: float) -> None:
                 try:
@@ -831,6 +853,18 @@ class FmuInstance:
         """Closure ``f(t)`` doing ``doStep(t, step)`` with the status policy (s)."""
         c, fail, warned, do_step, me = self._c, self._fail, self._warned, self._step, self
         if not self.fmi3:
+            raw = self._raw("fmi2DoStep")
+            if raw is not None:
+                def advance2_raw(time: float) -> None:
+                    me.time = time
+                    status = raw(c, time, step, 1)
+                    if status:
+                        if status > WARNING:
+                            raise fail("fmi2DoStep", status, time)
+                        warned("fmi2DoStep", time)
+
+                return advance2_raw
+
             def advance2(time: float) -> None:
                 me.time = time
                 try:
