@@ -175,20 +175,26 @@ def extract_zip(path: PathLike, dest: PathLike, limits: Optional[Limits] = None,
     when the checks fail) or ``zipfile.BadZipFile``.
     """
     limits = limits or Limits.from_env()
-    root = Path(dest).resolve()
+    root = os.path.realpath(dest)
     files: list[Path] = []
+    made = {root}
     with zipfile.ZipFile(path) as zf:
         check_zip(path, zf, limits, nested)
         budget = limits.total
         for info in zf.infolist():
-            target = (root / info.filename).resolve()
-            if target != root and root not in target.parents:  # after _check_name: belt and braces
+            # After _check_name, belt and braces, lexically: extraction writes only regular
+            # files and folders into a folder of our own, so no symbolic link can redirect
+            # a path (and no realpath per entry is needed).
+            target = os.path.normpath(os.path.join(root, info.filename))
+            if target != root and not target.startswith(root + os.sep):
                 raise ArchiveLimitError(path, info.filename, "path escapes the extraction folder")
+            folder = target if info.is_dir() else os.path.dirname(target)
+            if folder not in made:
+                os.makedirs(folder, exist_ok=True)
+                made.add(folder)
             if info.is_dir():
-                target.mkdir(parents=True, exist_ok=True)
                 continue
-            target.parent.mkdir(parents=True, exist_ok=True)
             with zf.open(info) as src, open(target, "xb") as dst:
                 budget -= _copy(path, info.filename, src, dst, min(info.file_size, budget))
-            files.append(target)
+            files.append(Path(target))
     return files

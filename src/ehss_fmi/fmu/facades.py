@@ -132,10 +132,16 @@ class EhssSlave(Fmi2Slave):
         # the side channel to the native loader that fronts this FMU (fmi2Error etc.)
         self._rt_channel = _rt.Channel.open(kwargs.get("resources"), self.MODEL_NAME,
                                             hosted=self._hosted)
+        # the loader calls these itself, skipping PythonFMU's layer (loader.c, "the fast path")
+        self._rt_channel.bind(self.get_real, self.set_real, self.do_step)
 
     # --- helpers --------------------------------------------------------------------
 
     def _log(self, status: Fmi2Status, message: str) -> None:
+        channel = getattr(self, "_rt_channel", None)
+        if channel is not None and channel.logs_natively:  # through the loader, at once
+            channel.log(self, _rt.Status(int(status)), message)
+            return
         # The binary hands the message to the FMI logger as a printf format.
         self.log(f"{self.MODEL_NAME}: {message}".replace("%", "%%"), status)
 

@@ -61,12 +61,15 @@ class Channel:
     3.0 FMUs (pythonfmu3's binary, no loader).
     """
 
-    __slots__ = ("native", "prefix", "_report", "_interrupt")
+    __slots__ = ("native", "prefix", "_report", "_interrupt", "_bind", "_log")
 
-    def __init__(self, prefix: str = "", report: Any = None, interrupt: Any = None) -> None:
+    def __init__(self, prefix: str = "", report: Any = None, interrupt: Any = None,
+                 bind: Any = None, log: Any = None) -> None:
         self.prefix = prefix
         self._report = report
         self._interrupt = interrupt
+        self._bind = bind
+        self._log = log
         self.native = report is not None
 
     @classmethod
@@ -90,6 +93,8 @@ class Channel:
             try:  # the host holds the library while the instance lives: drop our reference
                 report, interrupt, in_call = (proto(_ctypes.dlsym(handle, name))
                                               for proto, name in zip(protos, _SYMBOLS))
+                bind, log = (_optional_symbol(_ctypes, handle, proto, name)
+                             for proto, name in zip(_optional_prototypes(), _OPTIONAL_SYMBOLS))
             finally:
                 _ctypes.dlclose(handle)
         except (ImportError, OSError, AttributeError):
@@ -98,7 +103,7 @@ class Channel:
         # see a call in progress, this is not the library that fronts us.
         if not in_call():
             return cls(prefix)
-        return cls(prefix, report, interrupt)
+        return cls(prefix, report, interrupt, bind, log)
 
     def report(self, slave: Any, status: Status, message: str) -> None:
         """Log ``message`` (prefixed with the model name) and make the current call return at
@@ -108,6 +113,30 @@ class Channel:
             self._report(int(status), text.encode("utf-8", "replace"))
         else:
             slave._rt_log(status, message)
+
+    @property
+    def logs_natively(self) -> bool:
+        """True if :meth:`log` goes through the loader (``ehss_loader_log``)."""
+        return self._log is not None
+
+    def log(self, slave: Any, status: Status, message: str) -> None:
+        """Log ``message`` (prefixed with the model name) without changing the status the
+        call returns: through the loader when it has ``ehss_loader_log``, else through
+        ``slave._rt_log`` (PythonFMU's log queue)."""
+        if self._log is not None:
+            text = f"{self.prefix}: {message}" if self.prefix else message
+            self._log(int(status), text.encode("utf-8", "replace"))
+        else:
+            slave._rt_log(status, message)
+
+    def bind(self, get_real: Callable[..., Any], set_real: Callable[..., Any],
+             do_step: Callable[..., Any]) -> bool:
+        """Let the loader call these bound methods itself for fmi2GetReal, fmi2SetReal and
+        fmi2DoStep (its fast path, see ``loader.c``); must be called while the instance is
+        being created. False if the loader has no fast path (or it is turned off)."""
+        if self._bind is None:
+            return False
+        return bool(self._bind(get_real, set_real, do_step))
 
     def request_interrupt(self) -> bool:
         """Ask the loader to re-deliver a deferred SIGINT after the call; False without one."""
@@ -119,6 +148,29 @@ class Channel:
 
 _SYMBOLS = ("ehss_loader_report", "ehss_loader_request_interrupt", "ehss_loader_in_call")
 _PROTOS: Optional[tuple] = None
+_OPTIONAL_SYMBOLS = ("ehss_loader_bind", "ehss_loader_log")
+"""Exports of newer loaders (fast path, log without status); absent in older ones."""
+_OPTIONAL_PROTOS: Optional[tuple] = None
+
+
+def _optional_prototypes() -> tuple:
+    """Prototypes of :data:`_OPTIONAL_SYMBOLS`. ``ehss_loader_bind`` takes Python objects,
+    so it is called as a PYFUNCTYPE: with the GIL held."""
+    global _OPTIONAL_PROTOS
+    if _OPTIONAL_PROTOS is None:
+        import ctypes
+
+        _OPTIONAL_PROTOS = (ctypes.PYFUNCTYPE(ctypes.c_int, ctypes.py_object, ctypes.py_object,
+                                              ctypes.py_object),
+                            ctypes.CFUNCTYPE(None, ctypes.c_int, ctypes.c_char_p))
+    return _OPTIONAL_PROTOS
+
+
+def _optional_symbol(_ctypes: Any, handle: Any, proto: Any, name: str) -> Any:
+    try:
+        return proto(_ctypes.dlsym(handle, name))
+    except OSError:  # not exported by this loader
+        return None
 
 
 def _prototypes() -> tuple:

@@ -50,6 +50,7 @@ from ctypes import (
     c_uint16,
     c_uint32,
     c_uint64,
+    c_void_p,
     cast,
     string_at,
 )
@@ -780,6 +781,11 @@ class FmuInstance:
             args = (c, vr, nvr, ptr, n) if self.fmi3 else (c, vr, nvr, ptr)
             raw = self._raw(name)
             if raw is not None:
+                # the same arguments as ctypes objects of the declared types: ctypes then
+                # converts none of them per call
+                args = ((c_void_p(c), vr, c_size_t(nvr), ptr, c_size_t(n)) if self.fmi3
+                        else (c_void_p(c), vr, c_size_t(nvr), ptr))
+
                 def transfer_raw(time: float) -> None:
                     status = raw(*args)
                     if status:
@@ -855,9 +861,11 @@ class FmuInstance:
         if not self.fmi3:
             raw = self._raw("fmi2DoStep")
             if raw is not None:
+                component, h, no_prior = c_void_p(c), c_double(step), c_int(1)
+
                 def advance2_raw(time: float) -> None:
                     me.time = time
-                    status = raw(c, time, step, 1)
+                    status = raw(component, time, h, no_prior)
                     if status:
                         if status > WARNING:
                             raise fail("fmi2DoStep", status, time)

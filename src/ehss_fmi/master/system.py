@@ -190,6 +190,7 @@ class System:
             self._add(comp)
         self._connections: list[Connection] = list(connections)
         self._descriptions: dict[Path, FmuDescription | FmuLoadError] = {}
+        self._resolved: dict[Path, Path] = {}
 
     def _add(self, comp: Component) -> None:
         if comp.name in self._components:
@@ -239,7 +240,9 @@ class System:
         return self._describe(comp)
 
     def _describe(self, comp: Component) -> FmuDescription | FmuLoadError:
-        key = comp.fmu_path.resolve()
+        key = self._resolved.get(comp.fmu_path)
+        if key is None:  # resolved once per path: the checks ask for every variable
+            key = self._resolved[comp.fmu_path] = comp.fmu_path.resolve()
         if key not in self._descriptions:
             try:
                 self._descriptions[key] = describe_fmu(key)

@@ -669,6 +669,19 @@ static const char *const ehss_mode_names[] = {"instantiated", "initializationMod
 #define EHSS_SERIAL_HEADER 9 /* 8 bytes magic, 1 byte mode */
 
 struct ehss_fmustate;
+/* The fast path's bound Python methods of one instance (see "the fast path" below). */
+#define EHSS_VR_CACHE 4
+typedef struct {
+    size_t n;
+    fmi2ValueReference *vr; /* a copy of the value references */
+    void *args;             /* the Python tuple ((vr0, vr1, ...),) */
+} ehss_vr_args;
+typedef struct {
+    void *get_real, *set_real, *do_step; /* bound methods of the slave (strong references) */
+    ehss_vr_args get_args[EHSS_VR_CACHE], set_args[EHSS_VR_CACHE];
+    unsigned next_get, next_set;         /* round-robin replacement in the caches */
+} ehss_fast;
+
 typedef struct ehss_instance {
     unsigned magic;
     fmi2Component real;
@@ -677,6 +690,9 @@ typedef struct ehss_instance {
     fmi2ComponentEnvironment env;
     int logging_on;
     int mode;
+    double last_successful_time; /* fmi2GetRealStatus(fmi2LastSuccessfulTime) */
+    int wants_to_terminate;      /* fmi2GetBooleanStatus(fmi2Terminated) */
+    ehss_fast fast;
     struct ehss_instance *next;
 } ehss_instance;
 
@@ -717,6 +733,14 @@ static const char *ehss_category(fmi2Status s)
    fmi2OK messages only with logging on. */
 static void ehss_log(ehss_instance *inst, fmi2Status s, const char *fmt, ...)
     __attribute__((format(printf, 3, 4)));
+static void ehss_log_message(ehss_instance *inst, fmi2Status s, const char *msg)
+{
+    ehss_trace("%s", msg);
+    if (inst == NULL || inst->logger == NULL) return;
+    if (s == fmi2OK && !inst->logging_on) return;
+    inst->logger(inst->env, inst->name, s, ehss_category(s), "%s", msg);
+}
+
 static void ehss_log(ehss_instance *inst, fmi2Status s, const char *fmt, ...)
 {
     char msg[1024];
@@ -724,10 +748,7 @@ static void ehss_log(ehss_instance *inst, fmi2Status s, const char *fmt, ...)
     va_start(ap, fmt);
     vsnprintf(msg, sizeof msg, fmt, ap);
     va_end(ap);
-    ehss_trace("%s", msg);
-    if (inst == NULL || inst->logger == NULL) return;
-    if (s == fmi2OK && !inst->logging_on) return;
-    inst->logger(inst->env, inst->name, s, ehss_category(s), "%s", msg);
+    ehss_log_message(inst, s, msg);
 }
 
 static const char *ehss_model_name(void) { return ehss_model[0] ? ehss_model : "FMU"; }
@@ -861,6 +882,17 @@ EHSS_EXPORT void ehss_loader_report(int status, const char *message)
     if (message != NULL && message[0] != '\0') ehss_log(call->inst, (fmi2Status)status, "%s", message);
 }
 
+/* Log `message` with `status` through the host's logger without changing the status of
+   the current call (what PythonFMU's log queue does; fmi2OK messages only with logging
+   on). Ignored outside a forwarded call. */
+EHSS_EXPORT void ehss_loader_log(int status, const char *message)
+{
+    ehss_call *call = ehss_current;
+    if (call == NULL || message == NULL || message[0] == '\0') return;
+    if (status < fmi2OK || status > fmi2Fatal) status = fmi2Error;
+    ehss_log_message(call->inst, (fmi2Status)status, message);
+}
+
 /* A SIGINT arrived while the FMU's Python code ran: re-deliver it after the call. */
 EHSS_EXPORT void ehss_loader_request_interrupt(void)
 {
@@ -869,6 +901,284 @@ EHSS_EXPORT void ehss_loader_request_interrupt(void)
 
 /* 1 inside a forwarded call on this thread (the runtime checks that it found the right library). */
 EHSS_EXPORT int ehss_loader_in_call(void) { return ehss_current != NULL; }
+
+/* ---- the fast path ------------------------------------------------------------
+ *
+ * PythonFMU's binary turns every fmi2GetReal/fmi2SetReal/fmi2DoStep into a
+ * PyObject_CallMethod with a format string, builds the argument lists value by value
+ * with Py_BuildValue and scans the slave's log queue afterwards: about 1.5 us per call,
+ * more than the FMU's own Python code for a small model. When the FMU's runtime binds
+ * them (ehss_loader_bind, from the slave's constructor), the loader calls the slave's
+ * bound get_real/set_real/do_step itself, with the value-reference tuples cached per
+ * instance. The methods are the same ones PythonFMU would call (wrapped by the runtime's
+ * entry-point guard), so statuses, messages and interrupts are the same; the runtime logs
+ * through the loader (ehss_loader_log), not PythonFMU's queue. Everything else goes
+ * through PythonFMU. EHSS_FMI_LOADER_FAST=0 turns the fast path off.
+ *
+ * Only functions of CPython's stable ABI are used, looked up in the process when the
+ * first instance binds (Python is loaded by then). PyObject pointers are opaque here.
+ */
+typedef void *ehss_py_object;
+static struct {
+    int ready; /* 0 = not looked up, 1 = ready, -1 = unavailable */
+    int (*gil_ensure)(void);
+    void (*gil_release)(int);
+    ehss_py_object (*tuple_new)(ptrdiff_t);
+    int (*tuple_set_item)(ehss_py_object, ptrdiff_t, ehss_py_object);
+    ehss_py_object (*tuple_get_item)(ehss_py_object, ptrdiff_t);
+    ehss_py_object (*long_from_unsigned_long)(unsigned long);
+    ehss_py_object (*float_from_double)(double);
+    double (*float_as_double)(ehss_py_object);
+    ehss_py_object (*call_object)(ehss_py_object, ehss_py_object);
+    ptrdiff_t (*list_size)(ehss_py_object);
+    ehss_py_object (*list_get_item)(ehss_py_object, ptrdiff_t);
+    int (*is_true)(ehss_py_object);
+    ehss_py_object (*err_occurred)(void);
+    void (*err_clear)(void);
+    void (*incref)(ehss_py_object);
+    void (*decref)(ehss_py_object);
+} ehss_py;
+
+static int ehss_fast_symbols(void)
+{
+    if (ehss_py.ready != 0) return ehss_py.ready > 0;
+    {
+        const char *off = getenv("EHSS_FMI_LOADER_FAST");
+        if (off != NULL && strcmp(off, "0") == 0) {
+            ehss_trace("fast path off (EHSS_FMI_LOADER_FAST=0)");
+            ehss_py.ready = -1;
+            return 0;
+        }
+    }
+#define EHSS_PY_SYMBOL(field, name)                                        \
+    do {                                                                   \
+        *(void **)(&ehss_py.field) = dlsym(RTLD_DEFAULT, name);            \
+        if (ehss_py.field == NULL) {                                       \
+            ehss_trace("fast path off: %s not found", name);               \
+            ehss_py.ready = -1;                                            \
+            return 0;                                                      \
+        }                                                                  \
+    } while (0)
+    EHSS_PY_SYMBOL(gil_ensure, "PyGILState_Ensure");
+    EHSS_PY_SYMBOL(gil_release, "PyGILState_Release");
+    EHSS_PY_SYMBOL(tuple_new, "PyTuple_New");
+    EHSS_PY_SYMBOL(tuple_set_item, "PyTuple_SetItem");
+    EHSS_PY_SYMBOL(tuple_get_item, "PyTuple_GetItem");
+    EHSS_PY_SYMBOL(long_from_unsigned_long, "PyLong_FromUnsignedLong");
+    EHSS_PY_SYMBOL(float_from_double, "PyFloat_FromDouble");
+    EHSS_PY_SYMBOL(float_as_double, "PyFloat_AsDouble");
+    EHSS_PY_SYMBOL(call_object, "PyObject_CallObject");
+    EHSS_PY_SYMBOL(list_size, "PyList_Size");
+    EHSS_PY_SYMBOL(list_get_item, "PyList_GetItem");
+    EHSS_PY_SYMBOL(is_true, "PyObject_IsTrue");
+    EHSS_PY_SYMBOL(err_occurred, "PyErr_Occurred");
+    EHSS_PY_SYMBOL(err_clear, "PyErr_Clear");
+    EHSS_PY_SYMBOL(incref, "Py_IncRef");
+    EHSS_PY_SYMBOL(decref, "Py_DecRef");
+#undef EHSS_PY_SYMBOL
+    ehss_py.ready = 1;
+    return 1;
+}
+
+static void ehss_fast_clear_cache(ehss_vr_args *cache)
+{
+    for (int i = 0; i < EHSS_VR_CACHE; ++i) {
+        if (cache[i].args != NULL) ehss_py.decref(cache[i].args);
+        free(cache[i].vr);
+        memset(&cache[i], 0, sizeof cache[i]);
+    }
+}
+
+/* Drop the bound methods and cached tuples; the caller holds the GIL. */
+static void ehss_fast_drop_locked(ehss_instance *inst)
+{
+    ehss_fast *f = &inst->fast;
+    void *methods[3] = {f->get_real, f->set_real, f->do_step};
+    if (f->get_real == NULL && f->set_real == NULL && f->do_step == NULL) return;
+    ehss_fast_clear_cache(f->get_args);
+    ehss_fast_clear_cache(f->set_args);
+    memset(f, 0, sizeof *f);
+    for (int i = 0; i < 3; ++i)
+        if (methods[i] != NULL) ehss_py.decref(methods[i]);
+}
+
+/* Drop them from C code that does not hold the GIL (free, reset). */
+static void ehss_fast_drop(ehss_instance *inst)
+{
+    int gil;
+    if (inst->fast.get_real == NULL && inst->fast.set_real == NULL && inst->fast.do_step == NULL)
+        return;
+    gil = ehss_py.gil_ensure();
+    ehss_fast_drop_locked(inst);
+    ehss_py.gil_release(gil);
+}
+
+/* Called by the FMU's runtime through ctypes.PYFUNCTYPE (so with the GIL held) from the
+   slave's constructor, i.e. inside fmi2Instantiate or fmi2Reset: the bound methods the
+   fast path calls for the instance being created. 1 if bound, 0 if not (no call in
+   progress, fast path off or unavailable). */
+EHSS_EXPORT int ehss_loader_bind(void *get_real, void *set_real, void *do_step)
+{
+    ehss_call *call = ehss_current;
+    ehss_instance *inst;
+    if (call == NULL || call->inst == NULL || get_real == NULL || set_real == NULL ||
+        do_step == NULL || !ehss_fast_symbols())
+        return 0;
+    inst = call->inst;
+    ehss_py.incref(get_real);
+    ehss_py.incref(set_real);
+    ehss_py.incref(do_step);
+    ehss_fast_drop_locked(inst);
+    inst->fast.get_real = get_real;
+    inst->fast.set_real = set_real;
+    inst->fast.do_step = do_step;
+    ehss_trace("fast path bound for instance %s", inst->name);
+    return 1;
+}
+
+/* The call's status is at least `status` and an error is logged: the Python side raised
+   past the runtime's guard (a bug), or returned something unusable. */
+static fmi2Status ehss_fast_failed(ehss_instance *inst, const char *fn, const char *what)
+{
+    if (ehss_py.err_occurred() != NULL) ehss_py.err_clear();
+    ehss_log(inst, fmi2Error, "%s: internal error in %s's Python code: %s", fn, ehss_model_name(),
+             what);
+    return fmi2Error;
+}
+
+/* ((vr0, ..., vr_n-1),): from the cache, or made and cached (a new reference either way);
+   NULL with a Python error set on failure. The caller holds the GIL. */
+static void *ehss_fast_vr_args(ehss_vr_args *cache, unsigned *next, const fmi2ValueReference vr[],
+                               size_t n)
+{
+    ehss_vr_args *slot;
+    void *vrs, *args;
+    for (int i = 0; i < EHSS_VR_CACHE; ++i)
+        if (cache[i].args != NULL && cache[i].n == n &&
+            memcmp(cache[i].vr, vr, n * sizeof vr[0]) == 0) {
+            ehss_py.incref(cache[i].args);
+            return cache[i].args;
+        }
+    vrs = ehss_py.tuple_new((ptrdiff_t)n);
+    if (vrs == NULL) return NULL;
+    for (size_t i = 0; i < n; ++i) {
+        void *item = ehss_py.long_from_unsigned_long(vr[i]);
+        if (item == NULL || ehss_py.tuple_set_item(vrs, (ptrdiff_t)i, item) != 0) {
+            ehss_py.decref(vrs);
+            return NULL;
+        }
+    }
+    args = ehss_py.tuple_new(1);
+    if (args == NULL || ehss_py.tuple_set_item(args, 0, vrs) != 0) { /* steals vrs */
+        if (args == NULL) ehss_py.decref(vrs);
+        else ehss_py.decref(args);
+        return NULL;
+    }
+    slot = &cache[*next % EHSS_VR_CACHE];
+    *next += 1;
+    if (slot->args != NULL) ehss_py.decref(slot->args);
+    free(slot->vr);
+    slot->vr = malloc(n * sizeof vr[0] + 1);
+    if (slot->vr == NULL) {
+        slot->args = NULL;
+        slot->n = 0;
+        return args; /* works, just not cached */
+    }
+    memcpy(slot->vr, vr, n * sizeof vr[0]);
+    slot->n = n;
+    slot->args = args;
+    ehss_py.incref(args);
+    return args;
+}
+
+static fmi2Status ehss_fast_get_real(ehss_instance *inst, const fmi2ValueReference vr[], size_t n,
+                                     fmi2Real v[])
+{
+    static const char fn[] = "fmi2GetReal";
+    fmi2Status st = fmi2OK;
+    int gil = ehss_py.gil_ensure();
+    void *args = ehss_fast_vr_args(inst->fast.get_args, &inst->fast.next_get, vr, n);
+    void *result = args != NULL ? ehss_py.call_object(inst->fast.get_real, args) : NULL;
+    if (args != NULL) ehss_py.decref(args);
+    if (result == NULL) {
+        st = ehss_fast_failed(inst, fn, "get_real raised");
+    } else if (ehss_py.list_size(result) != (ptrdiff_t)n) {
+        st = ehss_fast_failed(inst, fn, "get_real did not return a list of nvr values");
+    } else {
+        for (size_t i = 0; i < n; ++i) {
+            double x = ehss_py.float_as_double(ehss_py.list_get_item(result, (ptrdiff_t)i));
+            if (x == -1.0 && ehss_py.err_occurred() != NULL) {
+                st = ehss_fast_failed(inst, fn, "get_real returned a value that is not a number");
+                break;
+            }
+            v[i] = x;
+        }
+    }
+    if (result != NULL) ehss_py.decref(result);
+    ehss_py.gil_release(gil);
+    return st;
+}
+
+static fmi2Status ehss_fast_set_real(ehss_instance *inst, const fmi2ValueReference vr[], size_t n,
+                                     const fmi2Real v[])
+{
+    static const char fn[] = "fmi2SetReal";
+    fmi2Status st = fmi2OK;
+    int gil = ehss_py.gil_ensure();
+    void *vr_args = ehss_fast_vr_args(inst->fast.set_args, &inst->fast.next_set, vr, n);
+    void *vrs = vr_args != NULL ? ehss_py.tuple_get_item(vr_args, 0) : NULL; /* borrowed */
+    void *values = vrs != NULL ? ehss_py.tuple_new((ptrdiff_t)n) : NULL;
+    void *args = NULL, *result = NULL;
+    for (size_t i = 0; values != NULL && i < n; ++i) {
+        void *item = ehss_py.float_from_double(v[i]);
+        if (item == NULL || ehss_py.tuple_set_item(values, (ptrdiff_t)i, item) != 0) {
+            ehss_py.decref(values);
+            values = NULL;
+        }
+    }
+    if (values != NULL) {
+        args = ehss_py.tuple_new(2);
+        if (args != NULL) { /* args = (vrs, values); SetItem steals both references */
+            ehss_py.incref(vrs);
+            ehss_py.tuple_set_item(args, 0, vrs);
+            ehss_py.tuple_set_item(args, 1, values);
+        } else {
+            ehss_py.decref(values);
+        }
+    }
+    if (args != NULL) {
+        result = ehss_py.call_object(inst->fast.set_real, args);
+        ehss_py.decref(args);
+    }
+    if (result == NULL) st = ehss_fast_failed(inst, fn, "set_real raised");
+    else ehss_py.decref(result);
+    if (vr_args != NULL) ehss_py.decref(vr_args);
+    ehss_py.gil_release(gil);
+    return st;
+}
+
+static fmi2Status ehss_fast_do_step(ehss_instance *inst, fmi2Real t, fmi2Real h)
+{
+    static const char fn[] = "fmi2DoStep";
+    fmi2Status st;
+    int gil = ehss_py.gil_ensure(), ok = -1;
+    void *args = ehss_py.tuple_new(2), *result = NULL;
+    if (args != NULL) {
+        void *pt = ehss_py.float_from_double(t), *ph = ehss_py.float_from_double(h);
+        if (pt != NULL) ehss_py.tuple_set_item(args, 0, pt);
+        if (ph != NULL) ehss_py.tuple_set_item(args, 1, ph);
+        if (pt != NULL && ph != NULL) result = ehss_py.call_object(inst->fast.do_step, args);
+        ehss_py.decref(args);
+    }
+    if (result != NULL) {
+        ok = ehss_py.is_true(result);
+        ehss_py.decref(result);
+    }
+    /* PythonFMU: True -> fmi2OK, False -> fmi2Discard */
+    st = ok < 0 ? ehss_fast_failed(inst, fn, "do_step raised") : ok ? fmi2OK : fmi2Discard;
+    ehss_py.gil_release(gil);
+    return st;
+}
 
 /* ---- argument checks ------------------------------------------------------- */
 static const char *ehss_type_name(char t)
@@ -1005,6 +1315,7 @@ EHSS_EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
     *inst = tmp;
     inst->magic = EHSS_INSTANCE_MAGIC;
     inst->mode = EHSS_INSTANTIATED;
+    inst->last_successful_time = __builtin_nan("");
     {
         ehss_call call_ = {inst, "fmi2Instantiate", 0, 0};
         ehss_call *saved_ = ehss_current;
@@ -1027,6 +1338,7 @@ EHSS_EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
     if (inst->real == NULL || st >= fmi2Error) {
         ehss_log(inst, fmi2Error, "fmi2Instantiate: %s could not be instantiated%s",
                  ehss_model_name(), inst->real == NULL ? " (see the messages above)" : "");
+        ehss_fast_drop(inst);
         if (inst->real != NULL) real.fmi2FreeInstance(inst->real);
         free(inst);
         ehss_deliver_interrupt();
@@ -1072,6 +1384,7 @@ EHSS_EXPORT void fmi2FreeInstance(fmi2Component c)
             break;
         }
     pthread_mutex_unlock(&ehss_registry_lock);
+    if (inst->mode != EHSS_FATAL) ehss_fast_drop(inst);
     if (inst->mode != EHSS_FATAL && real.fmi2FreeInstance != NULL) {
         ehss_call call_ = {inst, "fmi2FreeInstance", 0, 0};
         ehss_call *saved_ = ehss_current;
@@ -1158,6 +1471,10 @@ EHSS_EXPORT fmi2Status fmi2Reset(fmi2Component c)
 {
     fmi2Status st;
     EHSS_BEGIN("fmi2Reset", EHSS_ANY_BUT_FATAL);
+    /* PythonFMU makes a new slave object; its constructor binds the fast path again */
+    ehss_fast_drop(inst);
+    inst->last_successful_time = __builtin_nan("");
+    inst->wants_to_terminate = 0;
     EHSS_FORWARD_CALL(inst, "fmi2Reset", st, real.fmi2Reset(inst->real));
     if (st <= fmi2Warning) inst->mode = EHSS_INSTANTIATED;
     EHSS_RETURN(st);
@@ -1166,7 +1483,8 @@ EHSS_EXPORT fmi2Status fmi2Reset(fmi2Component c)
 #define EHSS_GET_MODES (M(EHSS_INIT_MODE) | M(EHSS_STEP_COMPLETE) | M(EHSS_TERMINATED) | M(EHSS_ERROR))
 #define EHSS_SET_MODES (M(EHSS_INSTANTIATED) | M(EHSS_INIT_MODE) | M(EHSS_STEP_COMPLETE))
 
-#define EHSS_GETTER(fname, ctype, tchar)                                                      \
+/* fast_real: 1 for Real, which has a fast path (0: always through PythonFMU) */
+#define EHSS_GETTER(fname, ctype, tchar, fast_real)                                                \
     EHSS_EXPORT fmi2Status fname(fmi2Component c, const fmi2ValueReference vr[], size_t n,    \
                                  ctype v[])                                                   \
     {                                                                                         \
@@ -1174,10 +1492,13 @@ EHSS_EXPORT fmi2Status fmi2Reset(fmi2Component c)
         EHSS_BEGIN(#fname, EHSS_GET_MODES);                                                   \
         if (ehss_check_vrs(inst, #fname, tchar, vr, n, v, 0) != fmi2OK) return fmi2Error;     \
         if (n == 0) return fmi2OK;                                                            \
-        EHSS_FORWARD_CALL(inst, #fname, st, real.fname(inst->real, vr, n, v));                \
+        if ((fast_real) && inst->fast.get_real != NULL)                                    \
+            EHSS_FORWARD_CALL(inst, #fname, st, ehss_fast_get_real(inst, vr, n, (fmi2Real *)v)); \
+        else                                                                                  \
+            EHSS_FORWARD_CALL(inst, #fname, st, real.fname(inst->real, vr, n, v));            \
         EHSS_RETURN(st);                                                                      \
     }
-#define EHSS_SETTER(fname, ctype, tchar)                                                      \
+#define EHSS_SETTER(fname, ctype, tchar, fast_real)                                                \
     EHSS_EXPORT fmi2Status fname(fmi2Component c, const fmi2ValueReference vr[], size_t n,    \
                                  const ctype v[])                                             \
     {                                                                                         \
@@ -1185,16 +1506,20 @@ EHSS_EXPORT fmi2Status fmi2Reset(fmi2Component c)
         EHSS_BEGIN(#fname, EHSS_SET_MODES);                                                   \
         if (ehss_check_vrs(inst, #fname, tchar, vr, n, v, 1) != fmi2OK) return fmi2Error;     \
         if (n == 0) return fmi2OK;                                                            \
-        EHSS_FORWARD_CALL(inst, #fname, st, real.fname(inst->real, vr, n, v));                \
+        if ((fast_real) && inst->fast.set_real != NULL)                                    \
+            EHSS_FORWARD_CALL(inst, #fname, st,                                               \
+                              ehss_fast_set_real(inst, vr, n, (const fmi2Real *)v));          \
+        else                                                                                  \
+            EHSS_FORWARD_CALL(inst, #fname, st, real.fname(inst->real, vr, n, v));            \
         EHSS_RETURN(st);                                                                      \
     }
-EHSS_GETTER(fmi2GetReal, fmi2Real, 'R')
-EHSS_GETTER(fmi2GetInteger, fmi2Integer, 'I')
-EHSS_GETTER(fmi2GetBoolean, fmi2Boolean, 'B')
-EHSS_GETTER(fmi2GetString, fmi2String, 'S')
-EHSS_SETTER(fmi2SetReal, fmi2Real, 'R')
-EHSS_SETTER(fmi2SetInteger, fmi2Integer, 'I')
-EHSS_SETTER(fmi2SetBoolean, fmi2Boolean, 'B')
+EHSS_GETTER(fmi2GetReal, fmi2Real, 'R', 1)
+EHSS_GETTER(fmi2GetInteger, fmi2Integer, 'I', 0)
+EHSS_GETTER(fmi2GetBoolean, fmi2Boolean, 'B', 0)
+EHSS_GETTER(fmi2GetString, fmi2String, 'S', 0)
+EHSS_SETTER(fmi2SetReal, fmi2Real, 'R', 1)
+EHSS_SETTER(fmi2SetInteger, fmi2Integer, 'I', 0)
+EHSS_SETTER(fmi2SetBoolean, fmi2Boolean, 'B', 0)
 
 EHSS_EXPORT fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t n,
                                      const fmi2String v[])
@@ -1427,7 +1752,18 @@ EHSS_EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2B
 {
     fmi2Status st;
     EHSS_BEGIN("fmi2DoStep", M(EHSS_STEP_COMPLETE));
-    EHSS_FORWARD_CALL(inst, "fmi2DoStep", st, real.fmi2DoStep(inst->real, t, h, noSetPrior));
+    if (inst->fast.do_step != NULL)
+        EHSS_FORWARD_CALL(inst, "fmi2DoStep", st, ehss_fast_do_step(inst, t, h));
+    else
+        EHSS_FORWARD_CALL(inst, "fmi2DoStep", st, real.fmi2DoStep(inst->real, t, h, noSetPrior));
+    /* what fmi2GetRealStatus(fmi2LastSuccessfulTime) and fmi2GetBooleanStatus(fmi2Terminated)
+       answer (as PythonFMU's binary would: a refused step ends at t and asks to terminate) */
+    if (st <= fmi2Warning) {
+        inst->last_successful_time = t + h;
+    } else if (st == fmi2Discard) {
+        inst->last_successful_time = t;
+        inst->wants_to_terminate = 1;
+    }
     EHSS_RETURN(st);
 }
 
@@ -1468,7 +1804,9 @@ EHSS_EXPORT fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2V
     return ehss_unsupported(c, "fmi2GetRealOutputDerivatives", "maxOutputDerivativeOrder = 0");
 }
 
-#define EHSS_STATUS_GETTER(fname, ctype)                                                     \
+/* own: the status kind the loader answers itself (it tracks the steps, whichever path
+   made them), -1 for none; value: the answer */
+#define EHSS_STATUS_GETTER(fname, ctype, own, value)                                         \
     EHSS_EXPORT fmi2Status fname(fmi2Component c, const fmi2StatusKind k, ctype *v)          \
     {                                                                                        \
         fmi2Status st;                                                                       \
@@ -1476,6 +1814,10 @@ EHSS_EXPORT fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2V
         if (v == NULL) {                                                                     \
             ehss_log(inst, fmi2Error, "%s: the value pointer is NULL", #fname);              \
             return fmi2Error;                                                                \
+        }                                                                                    \
+        if ((int)k == (own)) {                                                               \
+            *v = (ctype)(value);                                                             \
+            return fmi2OK;                                                                   \
         }                                                                                    \
         {                                                                                    \
             int mode_ = inst->mode; /* an unsupported status kind is no error of the      \
@@ -1485,8 +1827,8 @@ EHSS_EXPORT fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2V
         }                                                                                    \
         EHSS_RETURN(st);                                                                     \
     }
-EHSS_STATUS_GETTER(fmi2GetStatus, fmi2Status)
-EHSS_STATUS_GETTER(fmi2GetRealStatus, fmi2Real)
-EHSS_STATUS_GETTER(fmi2GetIntegerStatus, fmi2Integer)
-EHSS_STATUS_GETTER(fmi2GetBooleanStatus, fmi2Boolean)
-EHSS_STATUS_GETTER(fmi2GetStringStatus, fmi2String)
+EHSS_STATUS_GETTER(fmi2GetStatus, fmi2Status, -1, fmi2OK)
+EHSS_STATUS_GETTER(fmi2GetRealStatus, fmi2Real, fmi2LastSuccessfulTime, inst->last_successful_time)
+EHSS_STATUS_GETTER(fmi2GetIntegerStatus, fmi2Integer, -1, 0)
+EHSS_STATUS_GETTER(fmi2GetBooleanStatus, fmi2Boolean, fmi2Terminated, inst->wants_to_terminate)
+EHSS_STATUS_GETTER(fmi2GetStringStatus, fmi2String, -1, NULL)

@@ -23,7 +23,7 @@ from typing import Any, Optional, Sequence
 
 LOADER_SOURCE = Path(__file__).with_name("loader.c")
 #: Bumped whenever loader.c changes behaviour; recorded in each wrapped FMU.
-LOADER_VERSION = 2
+LOADER_VERSION = 3
 #: Suffix appended to the model identifier for the renamed PythonFMU library.
 REAL_LIBRARY_SUFFIX = "_pythonfmu.so"
 #: Suffix of the variable table the loader reads next to itself (see wrap.variable_table).
