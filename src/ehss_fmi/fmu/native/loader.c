@@ -1,78 +1,23 @@
 /*
- * ehss-fmi native loader for PythonFMU co-simulation FMUs (FMI 2.0, Linux).
+ * ehss-fmi native loader for PythonFMU co-simulation FMUs (FMI 2.0, Linux): the FMI 2.0
+ * front end. Compiled together with pyhost.c (finding libpython, loading the real
+ * library, the variable table, logging, the side channel and SIGINT; see pyhost.h).
  *
- * PythonFMU's binary (libpythonfmu-export.so) is not linked against libpython:
- * it expects the process that loads it to already provide the Python C API
- * symbols.  That holds inside a Python host (FMPy), but a native C/C++ host
- * fails to load it ("undefined symbol: _Py_NoneStruct") or crashes.
- *
- * This small library is placed in the FMU as binaries/linux64/<id>.so, with the
- * original PythonFMU library renamed to binaries/linux64/<id>_pythonfmu.so.
- * It exports the fmi2 co-simulation API.  On the first fmi2Instantiate it
- *
- *   1. checks whether the process already provides Python's symbols
- *      (dlsym(RTLD_DEFAULT, "Py_IsInitialized")): a Python host such as FMPy.
- *      Then nothing is loaded and the FMU runs in the host's interpreter;
- *   2. otherwise looks for a libpython that is already mapped into the process
- *      but was loaded with RTLD_LOCAL, and promotes it to RTLD_GLOBAL (so that
- *      a process never ends up with two interpreters);
- *   3. otherwise dlopens a libpython with RTLD_GLOBAL, trying in order:
- *      $EHSS_FMI_LIBPYTHON (explicit override; failure is an error),
- *      the absolute path recorded at build time, the build version's sonames,
- *      and finally other CPython 3 versions' sonames (with a warning);
- *      before Python is initialised it calls Py_SetProgramName() with the
- *      matching python executable so that the interpreter finds its own
- *      standard library instead of whatever "python3" is first on $PATH;
- *   4. dlopens the real PythonFMU library next to itself (found via dladdr)
- *      and forwards every fmi2 call to it through function pointers.
- *
- * The component pointer returned by the real library is handed to the host
- * unchanged, so forwarding adds no state.  All configuration is baked in at
- * compile time with -D macros (see ehss_fmi.fmu.native.loader).
- *
- * Set EHSS_FMI_LOADER_DEBUG=1 to trace the search on stderr.
+ * This library is placed in the FMU as binaries/linux64/<id>.so, with the original
+ * PythonFMU library renamed to binaries/linux64/<id>_pythonfmu.so. It exports the fmi2
+ * co-simulation API, hands the host its own instance and FMU-state handles, tracks the
+ * FMI 2.0 state machine, checks every argument against the variable table before any
+ * Python runs, and forwards the call to PythonFMU's library through function pointers.
  */
-#define _GNU_SOURCE
+#include "pyhost.h"
+
 #include <dlfcn.h>
 #include <limits.h>
-#include <link.h>
 #include <pthread.h>
-#include <signal.h>
 #include <stdarg.h>
-#include <stddef.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <unistd.h>
-#include <wchar.h>
-
-/* ---- build-time configuration ------------------------------------------ */
-#ifndef EHSS_PY_MAJOR
-#define EHSS_PY_MAJOR 3
-#endif
-#ifndef EHSS_PY_MINOR
-#error "EHSS_PY_MINOR must be defined (minor version of the build Python)"
-#endif
-#ifndef EHSS_LIBPYTHON_PATH /* absolute path of the build machine's libpython, "" if none */
-#define EHSS_LIBPYTHON_PATH ""
-#endif
-#ifndef EHSS_PYTHON_EXECUTABLE /* the matching python executable, "" if unknown */
-#define EHSS_PYTHON_EXECUTABLE ""
-#endif
-#ifndef EHSS_REAL_SUFFIX
-#define EHSS_REAL_SUFFIX "_pythonfmu.so"
-#endif
-#ifndef EHSS_TABLE_SUFFIX /* the variable table written by install_native_loader */
-#define EHSS_TABLE_SUFFIX "_variables.txt"
-#endif
-#ifndef EHSS_OTHER_MINORS_MAX /* newest CPython 3 minor version tried as last resort */
-#define EHSS_OTHER_MINORS_MAX 19
-#endif
-#ifndef EHSS_OTHER_MINORS_MIN
-#define EHSS_OTHER_MINORS_MIN 8
-#endif
-
-#define EHSS_EXPORT __attribute__((visibility("default")))
 
 /* ---- the FMI 2.0 types we need (ABI of fmi2TypesPlatform.h "default") --- */
 typedef void *fmi2Component;
@@ -180,419 +125,18 @@ static struct {
 #undef EHSS_MEMBER
 } real;
 
-/* ---- state --------------------------------------------------------------- */
-static pthread_mutex_t ehss_lock = PTHREAD_MUTEX_INITIALIZER;
-static int ehss_state;          /* 0 = not tried, 1 = ready, -1 = failed */
-static void *ehss_real_handle;  /* the PythonFMU library */
-static char ehss_error[8192];   /* why loading failed */
-static char ehss_notes[2 * PATH_MAX + 256]; /* how Python was found (debug log) */
-static char ehss_warning[2048]; /* version mismatch etc. */
-static wchar_t *ehss_program_name; /* must outlive the interpreter: never freed */
-
-static int ehss_debug_enabled(void)
+/* ---- binding to the real library and logging (the hooks of pyhost.c) ------- */
+int ehss_front_bind(void *handle, const char *path)
 {
-    const char *v = getenv("EHSS_FMI_LOADER_DEBUG");
-    return v != NULL && v[0] != '\0' && strcmp(v, "0") != 0;
-}
-
-static void ehss_trace(const char *fmt, ...) __attribute__((format(printf, 1, 2)));
-static void ehss_trace(const char *fmt, ...)
-{
-    va_list ap;
-    if (!ehss_debug_enabled()) return;
-    fputs("ehss-fmi loader: ", stderr);
-    va_start(ap, fmt);
-    vfprintf(stderr, fmt, ap);
-    va_end(ap);
-    fputc('\n', stderr);
-}
-
-static void ehss_append(char *buf, size_t size, const char *fmt, ...)
-    __attribute__((format(printf, 3, 4)));
-static void ehss_append(char *buf, size_t size, const char *fmt, ...)
-{
-    size_t used = strlen(buf);
-    va_list ap;
-    if (used + 1 >= size) return;
-    va_start(ap, fmt);
-    vsnprintf(buf + used, size - used, fmt, ap);
-    va_end(ap);
-}
-
-/* ---- finding Python ------------------------------------------------------ */
-static int ehss_process_has_python(void)
-{
-    (void)dlerror();
-    return dlsym(RTLD_DEFAULT, "Py_IsInitialized") != NULL;
-}
-
-struct ehss_phdr_search {
-    char path[PATH_MAX];
-};
-
-static int ehss_find_mapped_libpython(struct dl_phdr_info *info, size_t size, void *data)
-{
-    struct ehss_phdr_search *s = data;
-    const char *name = info->dlpi_name;
-    const char *base;
-    (void)size;
-    if (name == NULL || name[0] == '\0') return 0;
-    base = strrchr(name, '/');
-    base = base ? base + 1 : name;
-    if (strncmp(base, "libpython3", 10) == 0 && strstr(base, ".so") != NULL &&
-        strcmp(base, "libpython3.so") != 0) {
-        snprintf(s->path, sizeof s->path, "%s", name);
+    if (handle == NULL) {
+        memset(&real, 0, sizeof real);
         return 1;
-    }
-    return 0;
-}
-
-/* dlopen a libpython candidate with RTLD_GLOBAL; append dlerror() to ehss_error. */
-static void *ehss_try_libpython(const char *candidate, const char *why)
-{
-    void *h;
-    if (candidate == NULL || candidate[0] == '\0') return NULL;
-    h = dlopen(candidate, RTLD_NOW | RTLD_GLOBAL);
-    if (h != NULL) {
-        ehss_trace("loaded %s (%s)", candidate, why);
-        ehss_append(ehss_notes, sizeof ehss_notes, "loaded %s (%s) with RTLD_GLOBAL", candidate,
-                    why);
-        return h;
-    }
-    {
-        const char *e = dlerror();
-        ehss_trace("cannot load %s (%s): %s", candidate, why, e ? e : "unknown error");
-        ehss_append(ehss_error, sizeof ehss_error, "\n  %s (%s): %s", candidate, why,
-                    e ? e : "unknown error");
-    }
-    return NULL;
-}
-
-static void *ehss_load_libpython(void)
-{
-    char soname[64];
-    void *h;
-    const char *override = getenv("EHSS_FMI_LIBPYTHON");
-
-    if (override != NULL && override[0] != '\0') {
-        h = ehss_try_libpython(override, "$EHSS_FMI_LIBPYTHON");
-        if (h == NULL)
-            ehss_append(ehss_error, sizeof ehss_error,
-                        "\n  $EHSS_FMI_LIBPYTHON is set, so no other libpython was tried");
-        return h;
-    }
-    if (EHSS_LIBPYTHON_PATH[0] != '\0' && access(EHSS_LIBPYTHON_PATH, R_OK) == 0) {
-        h = ehss_try_libpython(EHSS_LIBPYTHON_PATH, "path recorded when the FMU was built");
-        if (h) return h;
-    } else if (EHSS_LIBPYTHON_PATH[0] != '\0') {
-        ehss_append(ehss_error, sizeof ehss_error, "\n  %s (path recorded at build time): missing",
-                    EHSS_LIBPYTHON_PATH);
-    }
-    snprintf(soname, sizeof soname, "libpython%d.%d.so.1.0", EHSS_PY_MAJOR, EHSS_PY_MINOR);
-    if ((h = ehss_try_libpython(soname, "soname of the build Python version"))) return h;
-    snprintf(soname, sizeof soname, "libpython%d.%d.so", EHSS_PY_MAJOR, EHSS_PY_MINOR);
-    if ((h = ehss_try_libpython(soname, "development symlink of the build Python version")))
-        return h;
-    for (int minor = EHSS_OTHER_MINORS_MAX; minor >= EHSS_OTHER_MINORS_MIN; --minor) {
-        if (minor == EHSS_PY_MINOR) continue;
-        snprintf(soname, sizeof soname, "libpython3.%d.so.1.0", minor);
-        h = dlopen(soname, RTLD_NOW | RTLD_GLOBAL);
-        if (h != NULL) {
-            ehss_trace("loaded %s (other Python version)", soname);
-            ehss_append(ehss_notes, sizeof ehss_notes,
-                        "loaded %s with RTLD_GLOBAL (no Python %d.%d found)", soname,
-                        EHSS_PY_MAJOR, EHSS_PY_MINOR);
-            return h;
-        }
-    }
-    ehss_append(ehss_error, sizeof ehss_error,
-                "\n  libpython3.%d..3.%d.so.1.0 (other versions): none found",
-                EHSS_OTHER_MINORS_MIN, EHSS_OTHER_MINORS_MAX);
-    return NULL;
-}
-
-/* Version "X.Y" of the Python now in the process (Py_GetVersion), 0 on failure. */
-static int ehss_running_version(int *major, int *minor)
-{
-    const char *(*get_version)(void) = (const char *(*)(void))dlsym(RTLD_DEFAULT, "Py_GetVersion");
-    if (get_version == NULL) return 0;
-    return sscanf(get_version(), "%d.%d", major, minor) == 2;
-}
-
-static int ehss_is_file(const char *p)
-{
-    return p != NULL && p[0] != '\0' && access(p, X_OK) == 0;
-}
-
-/*
- * Pick the executable that the interpreter should consider itself to be, so that
- * Python's path configuration finds the standard library that belongs to the
- * libpython we loaded (by default CPython searches "python3" on $PATH, which may
- * be a venv or another installation).  Result written to out; "" if none.
- */
-static void ehss_pick_program(void *libpython, int major, int minor, char *out, size_t size)
-{
-    char lib_real[PATH_MAX];
-    char rec_real[PATH_MAX];
-    char dir[PATH_MAX];
-    struct link_map *lm = NULL;
-    out[0] = '\0';
-    if (dlinfo(libpython, RTLD_DI_LINKMAP, &lm) != 0 || lm == NULL || lm->l_name == NULL ||
-        realpath(lm->l_name, lib_real) == NULL)
-        return;
-    /* 1. the executable recorded at build time, if this is the recorded libpython */
-    if (EHSS_LIBPYTHON_PATH[0] != '\0' && realpath(EHSS_LIBPYTHON_PATH, rec_real) != NULL &&
-        strcmp(rec_real, lib_real) == 0 && ehss_is_file(EHSS_PYTHON_EXECUTABLE)) {
-        snprintf(out, size, "%s", EHSS_PYTHON_EXECUTABLE);
-        return;
-    }
-    /* 2. <ancestor of the library's folder>/bin/pythonX.Y */
-    snprintf(dir, sizeof dir, "%s", lib_real);
-    for (;;) {
-        char *slash = strrchr(dir, '/');
-        char cand[PATH_MAX];
-        int n;
-        if (slash == NULL) break;
-        *slash = '\0';
-        n = snprintf(cand, sizeof cand, "%s/bin/python%d.%d", dir, major, minor);
-        if (n > 0 && (size_t)n < sizeof cand && (size_t)n < size && ehss_is_file(cand)) {
-            memcpy(out, cand, (size_t)n + 1);
-            return;
-        }
-        if (dir[0] == '\0') break;
-    }
-    /* 3. the library itself: CPython then searches the stdlib upwards from its folder */
-    snprintf(out, size, "%s", lib_real);
-}
-
-static void ehss_configure_interpreter(void *libpython)
-{
-    int (*is_initialized)(void) = (int (*)(void))dlsym(libpython, "Py_IsInitialized");
-    void (*set_program_name)(const wchar_t *) =
-        (void (*)(const wchar_t *))dlsym(libpython, "Py_SetProgramName");
-    wchar_t *(*decode_locale)(const char *, size_t *) =
-        (wchar_t * (*)(const char *, size_t *)) dlsym(libpython, "Py_DecodeLocale");
-    char program[PATH_MAX];
-    int major = 0, minor = 0;
-
-    if (is_initialized == NULL || is_initialized()) return;
-    if (!ehss_running_version(&major, &minor)) {
-        major = EHSS_PY_MAJOR;
-        minor = EHSS_PY_MINOR;
-    }
-    if (set_program_name == NULL || decode_locale == NULL) {
-        ehss_trace("Py_SetProgramName not available; Python derives its home itself");
-        return;
-    }
-    ehss_pick_program(libpython, major, minor, program, sizeof program);
-    if (program[0] == '\0') return;
-    ehss_program_name = decode_locale(program, NULL);
-    if (ehss_program_name == NULL) return;
-    set_program_name(ehss_program_name);
-    ehss_trace("program name for the interpreter: %s", program);
-    ehss_append(ehss_notes, sizeof ehss_notes, "; interpreter program name %s", program);
-}
-
-/* ---- loading the real library --------------------------------------------- */
-/* ---- the model's variables (binaries/linux64/<id>_variables.txt) -------------
- *
- * Written by ehss_fmi.fmu.native.install_native_loader from modelDescription.xml:
- *   guid <guid>
- *   model <modelName>
- *   var <vr> <R|I|B|S> <causality> <variability> <name>
- * Without the file the loader checks no value references (and says so at debug level).
- */
-enum { EHSS_C_PARAMETER, EHSS_C_CALCULATED, EHSS_C_INPUT, EHSS_C_OUTPUT, EHSS_C_LOCAL,
-       EHSS_C_INDEPENDENT };
-enum { EHSS_V_CONSTANT, EHSS_V_FIXED, EHSS_V_TUNABLE, EHSS_V_DISCRETE, EHSS_V_CONTINUOUS };
-static const char *const ehss_causality_names[] = {"parameter", "calculatedParameter", "input",
-                                                   "output",    "local",               "independent"};
-static const char *const ehss_variability_names[] = {"constant", "fixed", "tunable", "discrete",
-                                                     "continuous"};
-typedef struct {
-    fmi2ValueReference vr;
-    char type; /* R, I, B, S */
-    unsigned char causality, variability;
-    char name[128];
-} ehss_var;
-
-static ehss_var *ehss_vars;
-static size_t ehss_nvars;
-static int ehss_have_table;
-static char ehss_guid[128];
-static char ehss_model[128];
-
-static int ehss_lookup_name(const char *const *names, int n, const char *word)
-{
-    for (int i = 0; i < n; ++i)
-        if (strcmp(names[i], word) == 0) return i;
-    return -1;
-}
-
-static int ehss_var_cmp(const void *a, const void *b)
-{
-    const ehss_var *x = a, *y = b;
-    if (x->type != y->type) return x->type < y->type ? -1 : 1;
-    return x->vr < y->vr ? -1 : (x->vr > y->vr ? 1 : 0);
-}
-
-static const ehss_var *ehss_find_var(char type, fmi2ValueReference vr)
-{
-    ehss_var key;
-    key.type = type;
-    key.vr = vr;
-    return bsearch(&key, ehss_vars, ehss_nvars, sizeof key, ehss_var_cmp);
-}
-
-static const ehss_var *ehss_find_any_type(fmi2ValueReference vr)
-{
-    static const char types[] = "RIBS";
-    for (int i = 0; i < 4; ++i) {
-        const ehss_var *v = ehss_find_var(types[i], vr);
-        if (v) return v;
-    }
-    return NULL;
-}
-
-static void ehss_load_table(const char *path)
-{
-    FILE *f = fopen(path, "r");
-    char line[512];
-    size_t cap = 0;
-    if (f == NULL) {
-        ehss_trace("no variable table %s: value references are not checked", path);
-        return;
-    }
-    while (fgets(line, sizeof line, f) != NULL) {
-        unsigned vr;
-        char type, caus[32], var[32], name[128];
-        if (strncmp(line, "guid ", 5) == 0) {
-            sscanf(line + 5, "%127s", ehss_guid);
-        } else if (strncmp(line, "model ", 6) == 0) {
-            sscanf(line + 6, "%127s", ehss_model);
-        } else if (sscanf(line, "var %u %c %31s %31s %127s", &vr, &type, caus, var, name) == 5) {
-            int c = ehss_lookup_name(ehss_causality_names, 6, caus);
-            int v = ehss_lookup_name(ehss_variability_names, 5, var);
-            if (c < 0 || v < 0 || strchr("RIBS", type) == NULL) continue;
-            if (ehss_nvars == cap) {
-                size_t ncap = cap ? 2 * cap : 64;
-                ehss_var *p = realloc(ehss_vars, ncap * sizeof *p);
-                if (p == NULL) break;
-                ehss_vars = p;
-                cap = ncap;
-            }
-            ehss_vars[ehss_nvars].vr = vr;
-            ehss_vars[ehss_nvars].type = type;
-            ehss_vars[ehss_nvars].causality = (unsigned char)c;
-            ehss_vars[ehss_nvars].variability = (unsigned char)v;
-            snprintf(ehss_vars[ehss_nvars].name, sizeof ehss_vars[ehss_nvars].name, "%s", name);
-            ++ehss_nvars;
-        }
-    }
-    fclose(f);
-    qsort(ehss_vars, ehss_nvars, sizeof *ehss_vars, ehss_var_cmp);
-    ehss_have_table = 1;
-    ehss_trace("%zu variables read from %s", ehss_nvars, path);
-}
-
-/* <path of this library minus ".so"><suffix>, e.g. the renamed PythonFMU library. */
-static int ehss_sibling_path(const char *suffix, char *out, size_t size)
-{
-    Dl_info info;
-    char self[PATH_MAX];
-    size_t n;
-    if (dladdr((void *)&ehss_sibling_path, &info) == 0 || info.dli_fname == NULL) {
-        snprintf(ehss_error, sizeof ehss_error, "dladdr() cannot locate the loader library");
-        return 0;
-    }
-    if (realpath(info.dli_fname, self) == NULL) snprintf(self, sizeof self, "%s", info.dli_fname);
-    n = strlen(self);
-    if (n > 3 && strcmp(self + n - 3, ".so") == 0) self[n - 3] = '\0';
-    if ((size_t)snprintf(out, size, "%s%s", self, suffix) >= size) {
-        snprintf(ehss_error, sizeof ehss_error, "path of the loader library is too long");
-        return 0;
-    }
-    return 1;
-}
-
-static void ehss_load_table(const char *path);
-static int ehss_python_is_ours; /* 1: the loader loaded libpython (a native host) */
-static void (*ehss_real_finalize)(void);
-static void (*ehss_py_set_interrupt)(void);
-static void *ehss_py_none;
-
-static void ehss_at_exit(void)
-{
-    if (ehss_real_handle != NULL && ehss_real_finalize != NULL) ehss_real_finalize();
-}
-
-static int ehss_load_locked(void)
-{
-    char real_path[PATH_MAX + 64];
-    int major, minor;
-
-    char table_path[PATH_MAX + 64];
-
-    ehss_error[0] = ehss_notes[0] = ehss_warning[0] = '\0';
-    if (!ehss_sibling_path(EHSS_REAL_SUFFIX, real_path, sizeof real_path)) return 0;
-    if (!ehss_sibling_path(EHSS_TABLE_SUFFIX, table_path, sizeof table_path)) return 0;
-    if (!ehss_have_table) ehss_load_table(table_path);
-
-    if (ehss_process_has_python()) {
-        ehss_trace("the process already provides Python; using it");
-        snprintf(ehss_notes, sizeof ehss_notes, "the host process already provides Python");
-    } else {
-        struct ehss_phdr_search s = {{0}};
-        void *lib = NULL;
-        if (dl_iterate_phdr(ehss_find_mapped_libpython, &s) != 0 && s.path[0] != '\0') {
-            lib = dlopen(s.path, RTLD_NOW | RTLD_NOLOAD | RTLD_GLOBAL);
-            if (lib != NULL) {
-                ehss_trace("promoted already mapped %s to RTLD_GLOBAL", s.path);
-                snprintf(ehss_notes, sizeof ehss_notes,
-                         "promoted the already loaded %s to RTLD_GLOBAL", s.path);
-            }
-        }
-        if (lib == NULL) {
-            snprintf(ehss_error, sizeof ehss_error,
-                     "no Python in this process and no usable libpython found for Python %d.%d. "
-                     "Tried:",
-                     EHSS_PY_MAJOR, EHSS_PY_MINOR);
-            lib = ehss_load_libpython();
-            if (lib == NULL) {
-                ehss_append(ehss_error, sizeof ehss_error,
-                            "\nInstall the shared CPython %d.%d runtime (Debian/Ubuntu: apt-get "
-                            "install libpython%d.%d) or set EHSS_FMI_LIBPYTHON to the path of a "
-                            "libpython%d.%d.so.1.0.",
-                            EHSS_PY_MAJOR, EHSS_PY_MINOR, EHSS_PY_MAJOR, EHSS_PY_MINOR,
-                            EHSS_PY_MAJOR, EHSS_PY_MINOR);
-                return 0;
-            }
-            ehss_error[0] = '\0';
-        }
-        ehss_configure_interpreter(lib);
-        ehss_python_is_ours = 1;
-        /* the libpython handle is deliberately never closed: the interpreter must
-           stay mapped for as long as the process may still use it */
-    }
-    if (ehss_running_version(&major, &minor) &&
-        (major != EHSS_PY_MAJOR || minor != EHSS_PY_MINOR)) {
-        snprintf(ehss_warning, sizeof ehss_warning,
-                 "this FMU was built with Python %d.%d but runs in Python %d.%d", EHSS_PY_MAJOR,
-                 EHSS_PY_MINOR, major, minor);
-    }
-
-    ehss_real_handle = dlopen(real_path, RTLD_NOW | RTLD_LOCAL);
-    if (ehss_real_handle == NULL) {
-        const char *e = dlerror();
-        snprintf(ehss_error, sizeof ehss_error, "cannot load the PythonFMU library %s: %s",
-                 real_path, e ? e : "unknown error");
-        return 0;
     }
 #define EHSS_LOOKUP(name)                                                                    \
     do {                                                                                     \
-        *(void **)(&real.name) = dlsym(ehss_real_handle, #name);                             \
+        *(void **)(&real.name) = dlsym(handle, #name);                                       \
         if (real.name == NULL) {                                                             \
-            snprintf(ehss_error, sizeof ehss_error, "%s does not export %s", real_path, #name); \
+            snprintf(ehss_error, sizeof ehss_error, "%s does not export %s", path, #name);   \
             return 0;                                                                        \
         }                                                                                    \
     } while (0)
@@ -602,57 +146,7 @@ static int ehss_load_locked(void)
     EHSS_FMI2_FUNCTIONS(EHSS_LOOKUP_X)
 #undef EHSS_LOOKUP_X
 #undef EHSS_LOOKUP
-    /* PythonFMU's library keeps its Python state in a static std::shared_ptr<PyState>
-       whose C++ destructor runs among the exit handlers, and a destructor function
-       (finalizePythonInterpreter, "pyState = nullptr") that runs later, in _dl_fini, on
-       the destroyed shared_ptr: a write into freed memory that aborts the process at exit
-       ("corrupted double-linked list") once enough such libraries are loaded. Exit
-       handlers run last-registered first, so this one, registered after the library's
-       own, resets pyState before its destructor runs; both later steps are then no-ops.
-       (On dlclose of this loader glibc runs the handler too, which is as harmless.) */
-    *(void **)(&ehss_real_finalize) = dlsym(ehss_real_handle, "finalizePythonInterpreter");
-    if (ehss_real_finalize != NULL) atexit(ehss_at_exit);
-    /* Once loaded, stay loaded (and so does PythonFMU's library): a host that unloads
-       and reloads the FMU per instance (FMPy's freeInstance does) would otherwise pay
-       about 10 kB of RSS per cycle, and a native host's interpreter would be finalized
-       and initialized again each time. */
-    {
-        Dl_info self;
-        if (dladdr((void *)&ehss_at_exit, &self) != 0 && self.dli_fname != NULL)
-            (void)dlopen(self.dli_fname, RTLD_NOW | RTLD_NOLOAD | RTLD_NODELETE);
-    }
-    /* the Python runtime's pieces the loader uses itself (libpython is global by now) */
-    *(void **)(&ehss_py_set_interrupt) = dlsym(RTLD_DEFAULT, "PyErr_SetInterrupt");
-    ehss_py_none = dlsym(RTLD_DEFAULT, "_Py_NoneStruct");
     return 1;
-}
-
-static int ehss_ensure_loaded(void)
-{
-    int ok;
-    pthread_mutex_lock(&ehss_lock);
-    if (ehss_state == 0) {
-        ehss_state = ehss_load_locked() ? 1 : -1;
-        if (ehss_state < 0) {
-            ehss_trace("%s", ehss_error);
-            if (ehss_real_handle != NULL) {
-                dlclose(ehss_real_handle);
-                ehss_real_handle = NULL;
-            }
-            memset(&real, 0, sizeof real);
-        }
-    }
-    ok = ehss_state == 1;
-    pthread_mutex_unlock(&ehss_lock);
-    return ok;
-}
-
-__attribute__((destructor)) static void ehss_unload(void)
-{
-    if (ehss_real_handle != NULL) {
-        dlclose(ehss_real_handle);
-        ehss_real_handle = NULL;
-    }
 }
 
 /* ---- instances, FMU states and the FMI state machine ----------------------- */
@@ -660,7 +154,6 @@ enum { EHSS_INSTANTIATED, EHSS_INIT_MODE, EHSS_STEP_COMPLETE, EHSS_TERMINATED, E
        EHSS_FATAL };
 static const char *const ehss_mode_names[] = {"instantiated", "initializationMode", "stepComplete",
                                               "terminated",   "error",              "fatal"};
-#define M(x) (1u << (x))
 #define EHSS_ANY_BUT_FATAL \
     (M(EHSS_INSTANTIATED) | M(EHSS_INIT_MODE) | M(EHSS_STEP_COMPLETE) | M(EHSS_TERMINATED) | M(EHSS_ERROR))
 #define EHSS_INSTANCE_MAGIC 0x45485353u /* "EHSS" */
@@ -692,45 +185,15 @@ static pthread_mutex_t ehss_registry_lock = PTHREAD_MUTEX_INITIALIZER;
 static ehss_instance *ehss_instances;
 static ehss_fmustate *ehss_states;
 
-/* One forwarded call in progress on this thread (what the Python side reports into). */
-typedef struct {
-    ehss_instance *inst;
-    const char *function;
-    int status;
-    int interrupt;
-} ehss_call;
-static __thread ehss_call *ehss_current;
-
-
-static const char *ehss_category(fmi2Status s)
+/* Log through the host's logger (pyhost.c's ehss_log ends here). Warnings and worse always
+   (as the Reference FMUs do); fmi2OK messages only with logging on. */
+void ehss_front_log(void *p, int s, const char *msg)
 {
-    switch (s) {
-    case fmi2Warning: return "logStatusWarning";
-    case fmi2Discard: return "logStatusDiscard";
-    case fmi2Error: return "logStatusError";
-    case fmi2Fatal: return "logStatusFatal";
-    default: return "logAll";
-    }
-}
-
-/* Log through the host's logger. Warnings and worse always (as the Reference FMUs do);
-   fmi2OK messages only with logging on. */
-static void ehss_log(ehss_instance *inst, fmi2Status s, const char *fmt, ...)
-    __attribute__((format(printf, 3, 4)));
-static void ehss_log(ehss_instance *inst, fmi2Status s, const char *fmt, ...)
-{
-    char msg[1024];
-    va_list ap;
-    va_start(ap, fmt);
-    vsnprintf(msg, sizeof msg, fmt, ap);
-    va_end(ap);
-    ehss_trace("%s", msg);
-    if (inst == NULL || inst->logger == NULL) return;
+    ehss_instance *inst = p;
+    if (inst->logger == NULL) return;
     if (s == fmi2OK && !inst->logging_on) return;
-    inst->logger(inst->env, inst->name, s, ehss_category(s), "%s", msg);
+    inst->logger(inst->env, inst->name, (fmi2Status)s, ehss_status_category(s), "%s", msg);
 }
-
-static const char *ehss_model_name(void) { return ehss_model[0] ? ehss_model : "FMU"; }
 
 /* The instance behind c, or NULL (c NULL, freed or not from this FMU). */
 static ehss_instance *ehss_instance_of(fmi2Component c, const char *function)
@@ -813,8 +276,6 @@ static fmi2Status ehss_allowed(ehss_instance *inst, const char *function, unsign
         if (call_.interrupt) ehss_pending_interrupt = 1;                             \
     } while (0)
 
-static __thread int ehss_pending_interrupt;
-
 static fmi2Status ehss_merge(ehss_instance *inst, const char *fn, fmi2Status st, ehss_call *call)
 {
     if (st == fmi2Fatal) {
@@ -831,44 +292,12 @@ static fmi2Status ehss_merge(ehss_instance *inst, const char *fn, fmi2Status st,
     return st;
 }
 
-/* The host sees a SIGINT that arrived during the call only now, in its own code. */
-static void ehss_deliver_interrupt(void)
-{
-    if (ehss_pending_interrupt) {
-        ehss_pending_interrupt = 0;
-        if (ehss_py_set_interrupt != NULL) ehss_py_set_interrupt();
-    }
-}
-
 #define EHSS_RETURN(st)            \
     do {                           \
         fmi2Status r_ = (st);      \
         ehss_deliver_interrupt();  \
         return r_;                 \
     } while (0)
-
-/* ---- the side channel of the FMU's Python runtime (fmu/runtime.py) ----------- */
-
-/* The status the current call returns is at least `status`; `message` (may be NULL) is
-   logged at once through the host's logger. Ignored outside a forwarded call. */
-EHSS_EXPORT void ehss_loader_report(int status, const char *message)
-{
-    ehss_call *call = ehss_current;
-    if (call == NULL) return;
-    if (status < fmi2OK) status = fmi2OK;
-    if (status > fmi2Error) status = fmi2Error; /* fatal is for a corrupted instance only */
-    if (status > call->status) call->status = status;
-    if (message != NULL && message[0] != '\0') ehss_log(call->inst, (fmi2Status)status, "%s", message);
-}
-
-/* A SIGINT arrived while the FMU's Python code ran: re-deliver it after the call. */
-EHSS_EXPORT void ehss_loader_request_interrupt(void)
-{
-    if (ehss_current != NULL) ehss_current->interrupt = 1;
-}
-
-/* 1 inside a forwarded call on this thread (the runtime checks that it found the right library). */
-EHSS_EXPORT int ehss_loader_in_call(void) { return ehss_current != NULL; }
 
 /* ---- argument checks ------------------------------------------------------- */
 static const char *ehss_type_name(char t)
@@ -1008,18 +437,12 @@ EHSS_EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
     {
         ehss_call call_ = {inst, "fmi2Instantiate", 0, 0};
         ehss_call *saved_ = ehss_current;
-        struct sigaction host_sigint, now;
-        /* In a native host PythonFMU's first instantiation calls Py_Initialize, which
-           installs Python's SIGINT handler; only the interpreter's main thread (PyState's
-           idle helper) would act on it, so Ctrl-C would no longer stop the host. Give the
-           host its own SIGINT disposition back. */
-        int keep_sigint = ehss_python_is_ours && sigaction(SIGINT, NULL, &host_sigint) == 0;
+        ehss_sigint_guard sigint;
+        ehss_sigint_save(&sigint);
         ehss_current = &call_;
         inst->real = real.fmi2Instantiate(instanceName, fmuType, guid, resourceLocation, functions,
                                           visible, loggingOn);
-        if (keep_sigint && sigaction(SIGINT, NULL, &now) == 0 &&
-            now.sa_handler != host_sigint.sa_handler)
-            sigaction(SIGINT, &host_sigint, NULL);
+        ehss_sigint_restore(&sigint);
         ehss_current = saved_;
         if (call_.interrupt) ehss_pending_interrupt = 1;
         st = (fmi2Status)call_.status;

@@ -1,10 +1,11 @@
-"""Compile the native loader (``loader.c``) for the Python that builds the FMUs.
+"""Compile the native loader (``loader.c`` + ``pyhost.c``) for the Python that builds the FMUs.
 
 The loader is a small C library that lets a PythonFMU FMU run in a native FMI host
 (one without a Python interpreter). It is compiled once per build with the
 configuration of the *build* Python baked in (its ``libpython`` path, soname and
-executable), see ``loader.c`` for the run-time behaviour and
-``docs/native-hosts.md`` for the user-facing description.
+executable), see ``pyhost.c`` (the part shared by the front ends) and ``loader.c``
+(the FMI 2.0 front end) for the run-time behaviour and ``docs/native-hosts.md`` for
+the user-facing description.
 """
 from __future__ import annotations
 
@@ -22,7 +23,9 @@ from pathlib import Path
 from typing import Any, Optional, Sequence
 
 LOADER_SOURCE = Path(__file__).with_name("loader.c")
-#: Bumped whenever loader.c changes behaviour; recorded in each wrapped FMU.
+#: The part of the loader shared by the FMI 2.0 and 3.0 front ends (and its header).
+PYHOST_SOURCES = (Path(__file__).with_name("pyhost.c"), Path(__file__).with_name("pyhost.h"))
+#: Bumped whenever the loader changes behaviour; recorded in each wrapped FMU.
 LOADER_VERSION = 2
 #: Suffix appended to the model identifier for the renamed PythonFMU library.
 REAL_LIBRARY_SUFFIX = "_pythonfmu.so"
@@ -150,8 +153,10 @@ def compile_loader(
     *,
     runtime: Optional[PythonRuntime] = None,
     compiler: Optional[Sequence[str]] = None,
+    source: Path = LOADER_SOURCE,
 ) -> Path:
-    """Compile ``loader.c`` into the shared library ``dest`` and return ``dest``.
+    """Compile the front end ``source`` (default ``loader.c``) with ``pyhost.c`` into the
+    shared library ``dest`` and return ``dest``.
 
     ``runtime`` defaults to :meth:`PythonRuntime.current`, ``compiler`` to
     :func:`find_c_compiler`. Raises :class:`CompilerNotFoundError` when there is no C
@@ -169,11 +174,12 @@ def compile_loader(
             "no C compiler found (set CC or install gcc, e.g. 'apt-get install gcc'); "
             "the native loader for non-Python FMI hosts cannot be built"
         )
-    if not LOADER_SOURCE.is_file():
-        raise NativeLoaderError(
-            f"loader source {LOADER_SOURCE} is missing: the ehss-fmi installation is incomplete "
-            "(package data 'ehss_fmi.fmu.native/*.c' was not installed)"
-        )
+    for path in (Path(source), *PYHOST_SOURCES):
+        if not path.is_file():
+            raise NativeLoaderError(
+                f"loader source {path} is missing: the ehss-fmi installation is incomplete "
+                "(package data 'ehss_fmi.fmu.native/*.c, *.h' was not installed)"
+            )
     dest = Path(dest)
     dest.parent.mkdir(parents=True, exist_ok=True)
     argv = [
@@ -185,9 +191,11 @@ def compile_loader(
         "-Wall",
         "-fvisibility=hidden",
         *loader_defines(runtime),
+        f"-I{PYHOST_SOURCES[0].parent}",
         "-o",
         str(dest),
-        str(LOADER_SOURCE),
+        str(source),
+        str(PYHOST_SOURCES[0]),
         "-Wl,-Bsymbolic",
         "-Wl,--no-undefined",
         "-ldl",
@@ -211,15 +219,21 @@ def compile_loader(
     return dest
 
 
-def source_digest() -> str:
-    """SHA-256 of the loader source (recorded in each wrapped FMU)."""
-    return hashlib.sha256(LOADER_SOURCE.read_bytes()).hexdigest()
+def source_digest(source: Path = LOADER_SOURCE) -> str:
+    """SHA-256 of the loader's sources (front end ``source`` and the shared part; recorded
+    in each wrapped FMU)."""
+    digest = hashlib.sha256()
+    for path in (Path(source), *PYHOST_SOURCES):
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
 
 
 def compile_loader_bytes(
-    *, runtime: Optional[PythonRuntime] = None, compiler: Optional[Sequence[str]] = None
+    *, runtime: Optional[PythonRuntime] = None, compiler: Optional[Sequence[str]] = None,
+    source: Path = LOADER_SOURCE,
 ) -> bytes:
     """Compile the loader in a temporary folder and return the library's bytes."""
     with tempfile.TemporaryDirectory(prefix="ehss_loader_") as tmp:
-        path = compile_loader(Path(tmp) / "loader.so", runtime=runtime, compiler=compiler)
+        path = compile_loader(Path(tmp) / "loader.so", runtime=runtime, compiler=compiler,
+                              source=source)
         return path.read_bytes()
