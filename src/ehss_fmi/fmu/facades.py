@@ -26,6 +26,7 @@ left at the last good communication point; an invalid parameter is fmi2Error at
 from __future__ import annotations
 
 import math
+import operator
 import xml.etree.ElementTree as ET
 from typing import Any, ClassVar, Dict, List, Optional, Tuple
 
@@ -39,6 +40,9 @@ from . import runtime as _rt
 from .models import Causality, ModelSpec, ParameterError, Var
 from .units import BASE_UNIT_ORDER as _BASE_UNIT_ORDER
 from .units import UNITS
+
+_CACHED_TUPLES = 64
+"""Value-reference tuples remembered per model class (see ``get_real``, ``set_real``)."""
 
 STATE_FORMAT = 1
 """Version of the FMU-state dictionary; a state of another format is refused."""
@@ -59,6 +63,8 @@ class EhssSlave(Fmi2Slave):
     MODEL_NAME: ClassVar[str] = ""
     DESCRIPTION: ClassVar[str] = ""
     VARIABLES: ClassVar[Tuple[Var, ...]] = ()
+    _READERS: ClassVar[Dict[Any, Any]] = {}
+    _WRITERS: ClassVar[Dict[Any, Optional[Tuple[str, ...]]]] = {}
     """The FMI 2.0 variables, in value-reference order (the spec's without its locals)."""
 
     AUTHOR: ClassVar[str] = "ehss-fmi contributors"
@@ -96,6 +102,10 @@ class EhssSlave(Fmi2Slave):
                                if v.integer and v.causality is Causality.input}
         cls._INPUTS = tuple(v.name for v in cls.VARIABLES if v.causality is Causality.input)
         cls._OUTPUTS = tuple(v.name for v in cls.VARIABLES if v.causality is Causality.output)
+        # value-reference tuple -> reader of those Reals / names of those Real inputs (the
+        # native loader passes the same tuples at every call; lists are never cached)
+        cls._READERS = {}
+        cls._WRITERS = {}
         # bytes that are not a state of this model decode to None: fmi2Error in the loader
         cls._fmu_state_from_bytes = staticmethod(_rt.state_decoder(
             _interface.state_from_bytes, spec.name, STATE_FORMAT))
@@ -263,12 +273,22 @@ class EhssSlave(Fmi2Slave):
     def get_real(self, vrs: List[int]) -> List[float]:
         if self._stale:
             self._refresh()
+        try:
+            return self._READERS[vrs](self._values)
+        except (KeyError, TypeError):  # not seen yet, or a list (PythonFMU's binary)
+            return self._read_real(vrs)
+
+    def _read_real(self, vrs: Any) -> List[float]:
         values, table = self._values, self._REAL
         try:
-            return [values[table[vr]] for vr in vrs]
+            names = [table[vr] for vr in vrs]
         except KeyError:
             self._unknown(vrs, table, "Real")
             raise
+        if isinstance(vrs, tuple) and len(self._READERS) < _CACHED_TUPLES:
+            self._READERS[vrs] = (operator.itemgetter(*names) if len(names) > 1 else
+                                  lambda store, name=names[0]: (store[name],))
+        return [values[n] for n in names]
 
     @entry_point(fallback=lambda self, vrs: [0] * len(vrs))
     def get_integer(self, vrs: List[int]) -> List[int]:
@@ -295,12 +315,26 @@ class EhssSlave(Fmi2Slave):
 
     @entry_point()
     def set_real(self, vrs: List[int], values: List[float]) -> None:
+        if self._initialized:  # the common case: inputs only
+            try:
+                names = self._WRITERS[vrs]
+            except (KeyError, TypeError):  # not seen yet, or a list (PythonFMU's binary)
+                names = self._real_input_names(vrs)
+            if names is not None:
+                self._values.update(zip(names, map(float, values)))
+                self._stale = True
+                return
+        self._set(vrs, values, self._REAL, self._REAL_INPUTS, float, "Real")
+
+    def _real_input_names(self, vrs: Any) -> Optional[Tuple[str, ...]]:
+        """The Real inputs ``vrs`` name, or None if any is not one (then :meth:`_set`
+        refuses it with the right message)."""
         inputs = self._REAL_INPUTS
-        if self._initialized and len(vrs) == 1 and vrs[0] in inputs:  # the common case
-            self._values[inputs[vrs[0]]] = float(values[0])
-            self._stale = True
-            return
-        self._set(vrs, values, self._REAL, inputs, float, "Real")
+        names = tuple(inputs[vr] for vr in vrs if vr in inputs)
+        found = names if len(names) == len(vrs) else None
+        if isinstance(vrs, tuple) and len(self._WRITERS) < _CACHED_TUPLES:
+            self._WRITERS[vrs] = found
+        return found
 
     @entry_point()
     def set_integer(self, vrs: List[int], values: List[int]) -> None:

@@ -306,11 +306,9 @@ def entry_point(fallback: Any = None, *, raise_without_loader: bool = False
         def failed(self: Any, error: BaseException, args: tuple) -> Any:
             return _guard_failed(self, name, error, fallback, args, raise_without_loader)
 
-        def leave(self: Any) -> None:
-            depth[0] -= 1
-            if pending[0] and not depth[0]:
-                pending[0] = False
-                _deliver_later(_channel(self))
+        def deliver(self: Any) -> None:  # the outermost call is over: pass a SIGINT on
+            pending[0] = False
+            _deliver_later(_channel(self))
 
         if arity == 1:
             def guarded(self: Any, a: Any) -> Any:
@@ -327,7 +325,9 @@ def entry_point(fallback: Any = None, *, raise_without_loader: bool = False
                 except BaseException as error:  # noqa: BLE001 - see _guard_failed
                     return failed(self, error, (a,))
                 finally:
-                    leave(self)
+                    depth[0] -= 1
+                    if pending[0] and not depth[0]:
+                        deliver(self)
         elif arity == 2:
             def guarded(self: Any, a: Any, b: Any) -> Any:  # type: ignore[misc]
                 if get_ident() != main_ident:
@@ -343,7 +343,9 @@ def entry_point(fallback: Any = None, *, raise_without_loader: bool = False
                 except BaseException as error:  # noqa: BLE001 - see _guard_failed
                     return failed(self, error, (a, b))
                 finally:
-                    leave(self)
+                    depth[0] -= 1
+                    if pending[0] and not depth[0]:
+                        deliver(self)
         else:
             def guarded(self: Any, *args: Any, **kwargs: Any) -> Any:  # type: ignore[misc]
                 if get_ident() != main_ident:
@@ -359,7 +361,9 @@ def entry_point(fallback: Any = None, *, raise_without_loader: bool = False
                 except BaseException as error:  # noqa: BLE001 - see _guard_failed
                     return failed(self, error, args)
                 finally:
-                    leave(self)
+                    depth[0] -= 1
+                    if pending[0] and not depth[0]:
+                        deliver(self)
 
         functools.update_wrapper(guarded, method)
         guarded._rt_entry_point = True  # type: ignore[attr-defined]

@@ -344,6 +344,7 @@ static struct {
     double (*float_as_double)(ehss_py_object);
     ehss_py_object (*call_object)(ehss_py_object, ehss_py_object);
     ptrdiff_t (*list_size)(ehss_py_object);
+    ptrdiff_t (*tuple_size)(ehss_py_object);
     ehss_py_object (*list_get_item)(ehss_py_object, ptrdiff_t);
     int (*is_true)(ehss_py_object);
     ehss_py_object (*err_occurred)(void);
@@ -382,6 +383,7 @@ static int ehss_fast_symbols(void)
     EHSS_PY_SYMBOL(float_as_double, "PyFloat_AsDouble");
     EHSS_PY_SYMBOL(call_object, "PyObject_CallObject");
     EHSS_PY_SYMBOL(list_size, "PyList_Size");
+    EHSS_PY_SYMBOL(tuple_size, "PyTuple_Size");
     EHSS_PY_SYMBOL(list_get_item, "PyList_GetItem");
     EHSS_PY_SYMBOL(is_true, "PyObject_IsTrue");
     EHSS_PY_SYMBOL(err_occurred, "PyErr_Occurred");
@@ -515,11 +517,21 @@ static fmi2Status ehss_fast_get_real(ehss_instance *inst, const fmi2ValueReferen
     if (args != NULL) ehss_py.decref(args);
     if (result == NULL) {
         st = ehss_fast_failed(inst, fn, "get_real raised");
-    } else if (ehss_py.list_size(result) != (ptrdiff_t)n) {
-        st = ehss_fast_failed(inst, fn, "get_real did not return a list of nvr values");
     } else {
+        /* a list (as PythonFMU expects) or a tuple (the slave's cached readers) */
+        ehss_py_object (*item)(ehss_py_object, ptrdiff_t) = ehss_py.list_get_item;
+        ptrdiff_t size = ehss_py.list_size(result);
+        if (size < 0) {
+            ehss_py.err_clear();
+            item = ehss_py.tuple_get_item;
+            size = ehss_py.tuple_size(result);
+        }
+        if (size != (ptrdiff_t)n) {
+            st = ehss_fast_failed(inst, fn, "get_real did not return a list of nvr values");
+            n = 0;
+        }
         for (size_t i = 0; i < n; ++i) {
-            double x = ehss_py.float_as_double(ehss_py.list_get_item(result, (ptrdiff_t)i));
+            double x = ehss_py.float_as_double(item(result, (ptrdiff_t)i));
             if (x == -1.0 && ehss_py.err_occurred() != NULL) {
                 st = ehss_fast_failed(inst, fn, "get_real returned a value that is not a number");
                 break;
