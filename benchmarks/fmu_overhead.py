@@ -127,6 +127,9 @@ def main(argv: list[str] | None = None) -> None:
         if args.fmus is None:
             build_all(tmp, models=(Model.PLANT, Model.SMC, Model.REFERENCE), check=False)
         fmus = str(args.fmus.resolve()) if args.fmus is not None else tmp
+        # children's CPU so far (the builder's compiler runs) is not the first child's
+        usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+        _timed.cpu_before = usage.ru_utime + usage.ru_stime  # type: ignore[attr-defined]
         walls, cpus = [], []
         for _ in range(args.repeat):  # each pair back to back, under the same load
             master_wall, master_cpu, master = _timed(["--child", "master", "--fmus", fmus], env)

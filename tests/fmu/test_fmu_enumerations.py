@@ -71,6 +71,8 @@ def test_fmi2_enumeration_is_an_integer_for_the_native_loader(extracted):
         inst.fmu.setReal([vr], [1.0])
     assert info.value.status == STATUS["error"]
     assert any("is the Integer variable smoothing, not a Real" in m for m in inst.errors()), inst.messages
+    inst.fmu.reset()  # out of the error state the refused call left it in
+    inst.fmu.setInteger([vr], [int(Smoothing.TANH)])
     inst.initialize()
     assert inst.fmu.getInteger([vr]) == [4]
     inst.free()

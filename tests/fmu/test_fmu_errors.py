@@ -2,8 +2,9 @@
 NULL arrays and components, set on an output, calls out of order, freed and foreign FMU
 states, garbage to deserialize) are fmi2Error with a log message naming the culprit;
 non-finite inputs and communication-point drift are fmi2Discard; nothing is fmi2Fatal, and
-after an error the instance can be freed and a new one works (docs/fmus.md, "Errors and
-statuses"). The native loader checks the arguments before any Python runs; errors only the
+after an error the instance is in FMI's error state (only get, reset, free and the FMU-state
+functions; fmi2SetFMUstate of an earlier state goes back to it), it can be freed and a new
+one works (docs/fmus.md, "Errors and statuses"). The native loader checks the arguments before any Python runs; errors only the
 Python side can see reach it through fmu/runtime.py's side channel.
 """
 
@@ -25,6 +26,15 @@ def _status(call, *args) -> int:
     except FMICallException as error:
         return error.status
     return STATUS["ok"]
+
+
+def _assert_error_state(inst: Instance, log: Instance | None = None) -> None:
+    """fmi2Error put the instance into the error state: a step is refused as out of order.
+    ``log``: the instance whose callback gets the messages (FMPy's logger proxy hands them
+    to the last instance created)."""
+    assert _status(inst.fmu.doStep, inst.time, 1e-4) == STATUS["error"]
+    errors = (log or inst).errors()
+    assert errors and "fmi2DoStep called in state error" in errors[-1], (log or inst).messages[-3:]
 
 BAD_PARAMETERS = [
     (Model.PLANT, {"m": -1.0}, "m = -1.0"),
@@ -177,7 +187,11 @@ def test_fixed_parameter_set_after_initialization_is_an_error(extracted):
     assert inst.get(["m"]) == [100.0]
     vr = extracted[Model.PLANT].vr("m")
     assert any(f"m (vr {vr}) is a fixed parameter" in m for m in inst.errors()), inst.messages
-    inst.step(1e-4)  # the refused call changed nothing: the instance goes on
+    _assert_error_state(inst)
+    inst.fmu.reset()  # FMI's way out of the error state
+    inst.initialize(m=50.0)
+    inst.step(1e-4)
+    assert inst.get(["m"]) == [50.0]
     inst.free()
 
 
@@ -202,8 +216,14 @@ def test_misuse_of_the_api_is_an_error_and_changes_nothing(extracted, fmus, mode
                                                    (ctypes.c_double * 1)()),
         "garbage to deserialize": lambda: fmu.deSerializeFMUstate(b"certainly not a state"),
     }
+    inst.step(1e-4)
+    good = fmu.getFMUstate()  # taken in stepComplete: the way back after each error
+    expected = inst.outputs()
     for case, call in cases.items():
         assert _status(call) == STATUS["error"], case
+        if case != "NULL component":  # no instance to put into the error state
+            _assert_error_state(inst)
+        fmu.setFMUstate(good)
     text = inst.errors()
     for needle in ("unknown value reference 99999", f"is the Real variable {output}, not an Integer",
                    f"fmi2SetReal: {output} (vr {vr_out}) is an output",
@@ -211,9 +231,11 @@ def test_misuse_of_the_api_is_an_error_and_changes_nothing(extracted, fmus, mode
                    "nvr = 1 but the value array is NULL",
                    "not an FMU state serialized by"):
         assert any(needle in m for m in text), (needle, inst.messages)
-    # nothing changed: the instance still steps and reads
+    # nothing changed: back at the good state the instance reads and steps as before
+    assert inst.outputs() == expected
     inst.step(1e-4)
     assert all(math.isfinite(v) for v in inst.outputs())
+    fmu.freeFMUstate(good)
     inst.free()
 
 
@@ -222,6 +244,7 @@ def test_freed_foreign_and_other_model_states_are_errors(extracted):
     plant.initialize()
     pid = Instance(extracted[Model.PID])
     pid.initialize()
+    own = plant.fmu.getFMUstate()  # taken in stepComplete, before the errors
     state = plant.fmu.getFMUstate()
     stale = fmi2FMUstate(state.value)
     plant.fmu.freeFMUstate(state)
@@ -236,8 +259,9 @@ def test_freed_foreign_and_other_model_states_are_errors(extracted):
     errors = plant.errors() + pid.errors()
     assert sum("is not a live FMU state of EhssPlant" in m for m in errors) == 3, errors
     assert any("are not a valid FMU state of EhssPlant" in m for m in errors), errors
-    # a state of the right model still works, and the instance steps on
-    own = plant.fmu.getFMUstate()
+    # the instance is in the error state now; a state of the right model taken before
+    # (also serialized and deserialized) brings it back, and it steps on
+    _assert_error_state(plant, pid)
     restored = plant.fmu.deSerializeFMUstate(plant.fmu.serializeFMUstate(own))
     plant.fmu.setFMUstate(restored)
     plant.step(1e-4)

@@ -226,17 +226,31 @@ static int status_cases(int argc, char **argv)
     fmi2ValueReference unknown = 99999;
     int iv = 0;
     CASE("instantiate_wrong_guid", Instantiate("x", fmi2CoSimulation, "{wrong}", resource_uri, &cb, 0, 0) == NULL ? 3 : 0);
+    /* every fmi2Error puts the instance into FMI's error state (only get, reset, free and
+       the FMU-state functions then); the cases leave it by reset or by restoring a state */
     CASE("do_step_before_init", DoStep(c, 0.0, 1e-3, 1));
+    CASE("setup_experiment_in_error_state", SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0));
+    CASE("reset_after_order_error", Reset(c));
     CASE("get_real_before_init", GetReal(c, &vout, 1, &v));
+    CASE("reset_after_get_error", Reset(c));
     CASE("setup_experiment", SetupExperiment(c, 0, 0.0, 0.0, 0, 0.0));
     CASE("enter_init", EnterInit(c));
+    fmi2FMUstate in_init = NULL;
+    CASE("get_state_in_init", GetState(c, &in_init));
     CASE("set_real_output", SetReal(c, &vout, 1, &one));
+    CASE("get_real_in_error_state", GetReal(c, &vout, 1, &v)); /* for debugging: allowed */
+    CASE("restore_after_set_real_output", SetState(c, in_init));
     CASE("get_real_unknown_vr", GetReal(c, &unknown, 1, &v));
+    CASE("restore_after_unknown_vr", SetState(c, in_init));
     CASE("get_integer_of_real", GetInteger(c, &vout, 1, &iv));
+    CASE("restore_after_integer_of_real", SetState(c, in_init));
     CASE("get_real_null_values", GetReal(c, &vout, 1, NULL));
+    CASE("restore_after_null_values", SetState(c, in_init));
     CASE("get_real_null_vrs", GetReal(c, NULL, 2, &v));
+    CASE("restore_after_null_vrs", SetState(c, in_init));
     CASE("get_real_null_component", GetReal(NULL, &vout, 1, &v));
     CASE("get_real_freed_component", GetReal((fmi2Component)&cb, &vout, 1, &v));
+    CASE("free_init_state", FreeState(c, &in_init));
     CASE("set_bad_parameter", SetReal(c, &vpar, 1, &bad));
     CASE("exit_init_bad_parameter", ExitInit(c));
     CASE("do_step_after_error", DoStep(c, 0.0, 1e-3, 1));
@@ -245,21 +259,30 @@ static int status_cases(int argc, char **argv)
     CASE("exit_init_after_reset", ExitInit(c));
     CASE("set_input", SetReal(c, &vin, 1, &one));
     CASE("do_step", DoStep(c, 0.0, 1e-3, 1));
+    fmi2FMUstate good = NULL, s = NULL, stale;
+    CASE("get_good_state", GetState(c, &good));
     CASE("set_fixed_parameter_after_init", SetReal(c, &vpar, 1, &one));
-    fmi2FMUstate s = NULL, stale;
+    CASE("restore_after_fixed_parameter", SetState(c, good));
     CASE("get_state", GetState(c, &s));
     stale = s;
     CASE("free_state", FreeState(c, &s));
     CASE("set_freed_state", SetState(c, stale));
+    CASE("restore_after_freed_state", SetState(c, good));
     CASE("free_freed_state", FreeState(c, &stale));
+    CASE("restore_after_free_freed_state", SetState(c, good));
     CASE("set_foreign_state", SetState(c, (fmi2FMUstate)&cb));
+    CASE("restore_after_foreign_state", SetState(c, good));
     CASE("set_null_state", SetState(c, NULL));
+    CASE("restore_after_null_state", SetState(c, good));
     {
         static const fmi2Byte garbage[] = "certainly not an FMU state";
         fmi2FMUstate d = NULL;
         CASE("deserialize_garbage", DeSerialize(c, garbage, sizeof garbage, &d));
     }
-    CASE("do_step_still_works", DoStep(c, 1e-3, 1e-3, 1));
+    CASE("do_step_in_error_state", DoStep(c, 1e-3, 1e-3, 1));
+    CASE("restore_after_garbage", SetState(c, good));
+    CASE("do_step_after_restore", DoStep(c, 1e-3, 1e-3, 1));
+    CASE("free_good_state", FreeState(c, &good));
     CASE("terminate", Terminate(c));
     CASE("do_step_after_terminate", DoStep(c, 2e-3, 1e-3, 1));
     FreeInstance(c);

@@ -1,6 +1,7 @@
 """FMI 2.0 statuses in a native host: the C harness (no Python in it) runs every misuse case
 against the project's plant FMU and gets fmi2Error with a message naming the culprit, never
-fmi2Fatal or a crash; after the errors a new instance in the same process works."""
+fmi2Fatal or a crash; each error leaves the instance in FMI's error state, which fmi2Reset and
+fmi2SetFMUstate leave; after the errors a new instance in the same process works."""
 from __future__ import annotations
 
 import subprocess
@@ -15,17 +16,30 @@ OK, ERROR = 0, 3
 
 EXPECTED = {
     "instantiate_wrong_guid": ERROR,
+    # each fmi2Error puts the instance into the error state (FMI 2.0 section 2.1.3): the
+    # cases leave it by fmi2Reset or fmi2SetFMUstate of a state taken before the error
     "do_step_before_init": ERROR,
+    "setup_experiment_in_error_state": ERROR,
+    "reset_after_order_error": OK,
     "get_real_before_init": ERROR,
+    "reset_after_get_error": OK,
     "setup_experiment": OK,
     "enter_init": OK,
+    "get_state_in_init": OK,
     "set_real_output": ERROR,
+    "get_real_in_error_state": OK,  # fmi2Get* stays allowed, for debugging
+    "restore_after_set_real_output": OK,
     "get_real_unknown_vr": ERROR,
+    "restore_after_unknown_vr": OK,
     "get_integer_of_real": ERROR,
+    "restore_after_integer_of_real": OK,
     "get_real_null_values": ERROR,
+    "restore_after_null_values": OK,
     "get_real_null_vrs": ERROR,
+    "restore_after_null_vrs": OK,
     "get_real_null_component": ERROR,
     "get_real_freed_component": ERROR,
+    "free_init_state": OK,
     "set_bad_parameter": OK,  # checked at exitInitializationMode (FMI 2.0)
     "exit_init_bad_parameter": ERROR,
     "do_step_after_error": ERROR,
@@ -34,15 +48,24 @@ EXPECTED = {
     "exit_init_after_reset": OK,
     "set_input": OK,
     "do_step": OK,
+    "get_good_state": OK,
     "set_fixed_parameter_after_init": ERROR,
+    "restore_after_fixed_parameter": OK,
     "get_state": OK,
     "free_state": OK,
     "set_freed_state": ERROR,
+    "restore_after_freed_state": OK,
     "free_freed_state": ERROR,
+    "restore_after_free_freed_state": OK,
     "set_foreign_state": ERROR,
+    "restore_after_foreign_state": OK,
     "set_null_state": ERROR,
+    "restore_after_null_state": OK,
     "deserialize_garbage": ERROR,
-    "do_step_still_works": OK,
+    "do_step_in_error_state": ERROR,
+    "restore_after_garbage": OK,
+    "do_step_after_restore": OK,
+    "free_good_state": OK,
     "terminate": OK,
     "do_step_after_terminate": ERROR,
     "second_instance": OK,

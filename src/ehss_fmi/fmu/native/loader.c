@@ -270,11 +270,23 @@ static fmi2Status ehss_allowed(ehss_instance *inst, const char *function, unsign
     return fmi2Error;
 }
 
+/* Every fmi2Error the loader returns for a live instance puts it into FMI's error state
+   (FMI 2.0, section 2.1.3: "the simulation cannot be continued with this FMU instance"),
+   where only fmi2Get*, fmi2Reset, fmi2FreeInstance and the FMU-state functions are allowed
+   (fmi2SetFMUstate of a state taken earlier goes back to that state's mode), as the
+   Reference FMUs do. A fatal instance stays fatal. */
+static fmi2Status ehss_error_state(ehss_instance *inst)
+{
+    if (inst->mode != EHSS_FATAL) inst->mode = EHSS_ERROR;
+    return fmi2Error;
+}
+
 #define EHSS_BEGIN(fn, allowed)                                                   \
     ehss_instance *inst = ehss_instance_of(c, fn);                                \
     if (inst == NULL) return fmi2Error;                                           \
     {                                                                             \
         fmi2Status a_ = ehss_allowed(inst, fn, allowed);                          \
+        if (a_ == fmi2Error) return ehss_error_state(inst);                       \
         if (a_ != fmi2OK) return a_;                                              \
     }                                                                             \
     if (real.fmi2Instantiate == NULL) return fmi2Error
@@ -826,12 +838,12 @@ EHSS_EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size
     EHSS_BEGIN("fmi2SetDebugLogging", EHSS_ANY_BUT_FATAL);
     if (n > 0 && cats == NULL) {
         ehss_log(inst, fmi2Error, "fmi2SetDebugLogging: nCategories = %zu but categories is NULL", n);
-        return fmi2Error;
+        return ehss_error_state(inst);
     }
     for (size_t i = 0; i < n; ++i)
         if (cats[i] == NULL) {
             ehss_log(inst, fmi2Error, "fmi2SetDebugLogging: categories[%zu] is NULL", i);
-            return fmi2Error;
+            return ehss_error_state(inst);
         }
     inst->logging_on = on != 0;
     EHSS_FORWARD_CALL(inst, "fmi2SetDebugLogging", st, real.fmi2SetDebugLogging(inst->real, on, n, cats));
@@ -845,12 +857,12 @@ EHSS_EXPORT fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean tolDef, 
     EHSS_BEGIN("fmi2SetupExperiment", M(EHSS_INSTANTIATED));
     if (!(t0 == t0) || t0 - t0 != 0.0) {
         ehss_log(inst, fmi2Error, "fmi2SetupExperiment: startTime = %g is not finite", t0);
-        return fmi2Error;
+        return ehss_error_state(inst);
     }
     if (stopDef && !(t1 >= t0)) {
         ehss_log(inst, fmi2Error, "fmi2SetupExperiment: stopTime = %.17g is before startTime = %.17g",
                  t1, t0);
-        return fmi2Error;
+        return ehss_error_state(inst);
     }
     EHSS_FORWARD_CALL(inst, "fmi2SetupExperiment", st,
                       real.fmi2SetupExperiment(inst->real, tolDef, tol, t0, stopDef, t1));
@@ -909,7 +921,7 @@ EHSS_EXPORT fmi2Status fmi2Reset(fmi2Component c)
     {                                                                                         \
         fmi2Status st;                                                                        \
         EHSS_BEGIN(#fname, EHSS_GET_MODES);                                                   \
-        if (ehss_check_vrs(inst, #fname, tchar, vr, n, v, 0) != fmi2OK) return fmi2Error;     \
+        if (ehss_check_vrs(inst, #fname, tchar, vr, n, v, 0) != fmi2OK) return ehss_error_state(inst);     \
         if (n == 0) return fmi2OK;                                                            \
         if ((fast_real) && inst->fast.get_real != NULL)                                    \
             EHSS_FORWARD_CALL(inst, #fname, st, ehss_fast_get_real(inst, vr, n, (fmi2Real *)v)); \
@@ -923,7 +935,7 @@ EHSS_EXPORT fmi2Status fmi2Reset(fmi2Component c)
     {                                                                                         \
         fmi2Status st;                                                                        \
         EHSS_BEGIN(#fname, EHSS_SET_MODES);                                                   \
-        if (ehss_check_vrs(inst, #fname, tchar, vr, n, v, 1) != fmi2OK) return fmi2Error;     \
+        if (ehss_check_vrs(inst, #fname, tchar, vr, n, v, 1) != fmi2OK) return ehss_error_state(inst);     \
         if (n == 0) return fmi2OK;                                                            \
         if ((fast_real) && inst->fast.set_real != NULL)                                    \
             EHSS_FORWARD_CALL(inst, #fname, st,                                               \
@@ -945,11 +957,11 @@ EHSS_EXPORT fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference v
 {
     fmi2Status st;
     EHSS_BEGIN("fmi2SetString", EHSS_SET_MODES);
-    if (ehss_check_vrs(inst, "fmi2SetString", 'S', vr, n, v, 1) != fmi2OK) return fmi2Error;
+    if (ehss_check_vrs(inst, "fmi2SetString", 'S', vr, n, v, 1) != fmi2OK) return ehss_error_state(inst);
     for (size_t i = 0; i < n; ++i)
         if (v[i] == NULL) {
             ehss_log(inst, fmi2Error, "fmi2SetString: value[%zu] is NULL", i);
-            return fmi2Error;
+            return ehss_error_state(inst);
         }
     if (n == 0) return fmi2OK;
     EHSS_FORWARD_CALL(inst, "fmi2SetString", st, real.fmi2SetString(inst->real, vr, n, v));
@@ -984,11 +996,11 @@ EHSS_EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s)
     EHSS_BEGIN("fmi2GetFMUstate", EHSS_STATE_MODES);
     if (s == NULL) {
         ehss_log(inst, fmi2Error, "fmi2GetFMUstate: the FMUstate pointer is NULL");
-        return fmi2Error;
+        return ehss_error_state(inst);
     }
     if (*s != NULL) { /* FMI 2.0: a previously returned state to overwrite */
         reuse = ehss_checked_state(inst, "fmi2GetFMUstate", *s);
-        if (reuse == NULL) return fmi2Error;
+        if (reuse == NULL) return ehss_error_state(inst);
     }
     EHSS_FORWARD_CALL(inst, "fmi2GetFMUstate", st, real.fmi2GetFMUstate(inst->real, &r));
     if (st > fmi2Warning || r == NULL) {
@@ -1008,7 +1020,7 @@ EHSS_EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s)
     if (h == NULL) {
         real.fmi2FreeFMUstate(inst->real, &r);
         ehss_log(inst, fmi2Error, "fmi2GetFMUstate: out of memory");
-        EHSS_RETURN(fmi2Error);
+        EHSS_RETURN(ehss_error_state(inst));
     }
     h->magic = EHSS_STATE_MAGIC;
     h->owner = inst;
@@ -1028,11 +1040,11 @@ EHSS_EXPORT fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate s)
     ehss_fmustate *h;
     EHSS_BEGIN("fmi2SetFMUstate", EHSS_STATE_MODES);
     h = ehss_checked_state(inst, "fmi2SetFMUstate", s);
-    if (h == NULL) return fmi2Error;
+    if (h == NULL) return ehss_error_state(inst);
     if (h->mode < 0 || h->mode > EHSS_TERMINATED) {
         ehss_log(inst, fmi2Error, "fmi2SetFMUstate: the state was taken in state %s and cannot be "
                  "restored", h->mode >= 0 && h->mode <= EHSS_FATAL ? ehss_mode_names[h->mode] : "?");
-        return fmi2Error;
+        return ehss_error_state(inst);
     }
     EHSS_FORWARD_CALL(inst, "fmi2SetFMUstate", st, real.fmi2SetFMUstate(inst->real, h->real));
     if (st <= fmi2Warning) inst->mode = h->mode;
@@ -1045,11 +1057,11 @@ EHSS_EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s)
     EHSS_BEGIN("fmi2FreeFMUstate", EHSS_STATE_MODES);
     if (s == NULL) {
         ehss_log(inst, fmi2Error, "fmi2FreeFMUstate: the FMUstate pointer is NULL");
-        return fmi2Error;
+        return ehss_error_state(inst);
     }
     if (*s == NULL) return fmi2OK; /* FMI 2.0: nothing to free */
     h = ehss_checked_state(inst, "fmi2FreeFMUstate", *s);
-    if (h == NULL) return fmi2Error;
+    if (h == NULL) return ehss_error_state(inst);
     ehss_release_state(h);
     *s = NULL;
     EHSS_RETURN(fmi2OK);
@@ -1063,10 +1075,10 @@ EHSS_EXPORT fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate 
     EHSS_BEGIN("fmi2SerializedFMUstateSize", EHSS_STATE_MODES);
     if (n == NULL) {
         ehss_log(inst, fmi2Error, "fmi2SerializedFMUstateSize: size is NULL");
-        return fmi2Error;
+        return ehss_error_state(inst);
     }
     h = ehss_checked_state(inst, "fmi2SerializedFMUstateSize", s);
-    if (h == NULL) return fmi2Error;
+    if (h == NULL) return ehss_error_state(inst);
     EHSS_FORWARD_CALL(inst, "fmi2SerializedFMUstateSize", st,
                       real.fmi2SerializedFMUstateSize(inst->real, h->real, &inner));
     if (st <= fmi2Warning) *n = inner + EHSS_SERIAL_HEADER;
@@ -1081,10 +1093,10 @@ EHSS_EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fm
     size_t inner = 0;
     EHSS_BEGIN("fmi2SerializeFMUstate", EHSS_STATE_MODES);
     h = ehss_checked_state(inst, "fmi2SerializeFMUstate", s);
-    if (h == NULL) return fmi2Error;
+    if (h == NULL) return ehss_error_state(inst);
     if (b == NULL) {
         ehss_log(inst, fmi2Error, "fmi2SerializeFMUstate: the byte array is NULL");
-        return fmi2Error;
+        return ehss_error_state(inst);
     }
     EHSS_FORWARD_CALL(inst, "fmi2SerializeFMUstate", st,
                       real.fmi2SerializedFMUstateSize(inst->real, h->real, &inner));
@@ -1092,7 +1104,7 @@ EHSS_EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fm
     if (n < inner + EHSS_SERIAL_HEADER) {
         ehss_log(inst, fmi2Error, "fmi2SerializeFMUstate: size = %zu but the state needs %zu bytes "
                  "(fmi2SerializedFMUstateSize)", n, inner + EHSS_SERIAL_HEADER);
-        EHSS_RETURN(fmi2Error);
+        EHSS_RETURN(ehss_error_state(inst));
     }
     memcpy(b, EHSS_SERIAL_MAGIC, 8);
     b[8] = (fmi2Byte)h->mode;
@@ -1113,17 +1125,17 @@ EHSS_EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b
     if (s == NULL || (b == NULL && n > 0)) {
         ehss_log(inst, fmi2Error, "fmi2DeSerializeFMUstate: the %s is NULL",
                  s == NULL ? "FMUstate pointer" : "byte array");
-        return fmi2Error;
+        return ehss_error_state(inst);
     }
     if (n < EHSS_SERIAL_HEADER || memcmp(b, EHSS_SERIAL_MAGIC, 8) != 0 ||
         (mode = (unsigned char)b[8]) > EHSS_TERMINATED) {
         ehss_log(inst, fmi2Error, "fmi2DeSerializeFMUstate: the %zu bytes are not an FMU state "
                  "serialized by %s (no ehss-fmi state header)", n, ehss_model_name());
-        return fmi2Error;
+        return ehss_error_state(inst);
     }
     if (*s != NULL) {
         reuse = ehss_checked_state(inst, "fmi2DeSerializeFMUstate", *s);
-        if (reuse == NULL) return fmi2Error;
+        if (reuse == NULL) return ehss_error_state(inst);
     }
     EHSS_FORWARD_CALL(inst, "fmi2DeSerializeFMUstate", st,
                       real.fmi2DeSerializeFMUstate(inst->real, b + EHSS_SERIAL_HEADER,
@@ -1152,7 +1164,7 @@ EHSS_EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b
     if (h == NULL) {
         real.fmi2FreeFMUstate(inst->real, &r);
         ehss_log(inst, fmi2Error, "fmi2DeSerializeFMUstate: out of memory");
-        EHSS_RETURN(fmi2Error);
+        EHSS_RETURN(ehss_error_state(inst));
     }
     h->magic = EHSS_STATE_MAGIC;
     h->owner = inst;
@@ -1191,14 +1203,14 @@ EHSS_EXPORT fmi2Status fmi2CancelStep(fmi2Component c)
     EHSS_BEGIN("fmi2CancelStep", EHSS_ANY_BUT_FATAL);
     ehss_log(inst, fmi2Error, "fmi2CancelStep: %s steps synchronously (canRunAsynchronuously = "
              "false); there is no step to cancel", ehss_model_name());
-    return fmi2Error;
+    return ehss_error_state(inst);
 }
 
 static fmi2Status ehss_unsupported(fmi2Component c, const char *fn, const char *flag)
 {
     EHSS_BEGIN(fn, EHSS_ANY_BUT_FATAL);
     ehss_log(inst, fmi2Error, "%s: not supported by %s (%s)", fn, ehss_model_name(), flag);
-    return fmi2Error;
+    return ehss_error_state(inst);
 }
 
 EHSS_EXPORT fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference u[],
@@ -1232,7 +1244,7 @@ EHSS_EXPORT fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2V
         EHSS_BEGIN(#fname, EHSS_ANY_BUT_FATAL);                                              \
         if (v == NULL) {                                                                     \
             ehss_log(inst, fmi2Error, "%s: the value pointer is NULL", #fname);              \
-            return fmi2Error;                                                                \
+            return ehss_error_state(inst);                                                                \
         }                                                                                    \
         if ((int)k == (own)) {                                                               \
             *v = (ctype)(value);                                                             \
