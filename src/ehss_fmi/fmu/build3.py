@@ -15,7 +15,9 @@ Same layout and guarantees as the FMI 2.0 builder (both use :mod:`.bundle`). Und
 - ``pythonfmu3/``: pythonfmu3's Python files (as pythonfmu3's own builder bundles them);
 - ``ehss_build.json``: the build record (:func:`.bundle.read_record` reads it).
 
-The binaries are pythonfmu3 0.3.4's. The modelDescription.xml comes from the bundled
+The binaries are pythonfmu3 0.3.4's, with the FMI 3.0 native loader in front of the
+Linux one (``binaries/x86_64-linux/<id>.so``; pythonfmu3's library is renamed
+``<id>_pythonfmu3.so``, see :mod:`.native`). The modelDescription.xml comes from the bundled
 class's ``to_xml``; its instantiationToken is a uuid5 of the rest of the description,
 and it carries no date, so rebuilding from the same sources gives the same token (and,
 with the fixed zip timestamps, byte-identical FMUs).
@@ -112,8 +114,15 @@ def _model_description(identifier: str, bundle: Dict[str, bytes], pkg: str,
 
 
 def build_fmu3(identifier: str, out_dir: PathLike, *,
-               source_root: Optional[PathLike] = None, check: bool = True) -> Path:
-    """Build one FMI 3.0 FMU (``identifier`` from :data:`MODELS`) into ``out_dir``."""
+               source_root: Optional[PathLike] = None, check: bool = True,
+               native_loader: bool = True, loader: Optional[bytes] = None) -> Path:
+    """Build one FMI 3.0 FMU (``identifier`` from :data:`MODELS`) into ``out_dir``.
+
+    ``native_loader``: put the FMI 3.0 native loader in front of pythonfmu3's library
+    (``fmu/native/loader3.c``: argument checks, statuses, native hosts; docs/fmus.md);
+    skipped with a warning where no C compiler is available. ``loader``: its bytes compiled
+    already (``compile_loader_bytes(fmi_version=3)``), to build it once for many FMUs.
+    """
     shorts = dict(MODELS)
     if identifier not in shorts:
         raise BuildError(f"unknown FMI 3 model {identifier!r}; one of {', '.join(shorts)}")
@@ -129,20 +138,37 @@ def build_fmu3(identifier: str, out_dir: PathLike, *,
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"{identifier}.fmu"
     _bundle.write_zip(path, files, _bundle.epoch())
+    if native_loader:
+        from .native import install_native_loader_if_possible
+
+        install_native_loader_if_possible(path, loader=loader)
     if check:
         _bundle.check(path)
     return path
 
 
 def build_fmi3(out_dir: Path, *, source_root: Optional[PathLike] = None,
-               check: bool = True) -> List[Path]:
+               check: bool = True, native_loader: bool = True) -> List[Path]:
     """Write ``EhssPlant.fmu`` and ``EhssClosedLoop.fmu`` (FMI 3.0) into ``out_dir``.
 
     Each is validated with FMPy (``check``); raises :class:`.bundle.BuildError` on a
-    problem. Returns the paths, in the order of :data:`MODELS`.
+    problem. The native loader is compiled once for both (when a compiler is there).
+    Returns the paths, in the order of :data:`MODELS`.
     """
-    return [build_fmu3(identifier, out_dir, source_root=source_root, check=check)
+    loader = _compiled_loader() if native_loader else None
+    return [build_fmu3(identifier, out_dir, source_root=source_root, check=check,
+                       native_loader=native_loader, loader=loader)
             for identifier, _ in MODELS]
+
+
+def _compiled_loader() -> Optional[bytes]:
+    """The FMI 3.0 loader's bytes, or None where it cannot be built (each FMU then warns)."""
+    from .native import NativeLoaderError, compile_loader_bytes
+
+    try:
+        return compile_loader_bytes(fmi_version=3)
+    except NativeLoaderError:
+        return None
 
 
 def bundle_imports(fmu: PathLike) -> Dict[str, List[str]]:

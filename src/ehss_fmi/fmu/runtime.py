@@ -3,10 +3,11 @@
 This module is bundled into every FMU next to the bindings (see docs/fmus.md, "Errors and
 statuses"). PythonFMU's binary can return only fmi2OK, fmi2Discard (``do_step`` returned
 False) or fmi2Fatal (any exception, after which it releases the instance's Python objects
-once too often). So no exception may reach it: every method the binary calls is wrapped by
-:func:`entry_point`, which turns an exception into a logged message, a status for the native
-loader (``fmu/native/loader.c``, which fronts every call and returns that status to the host)
-and a fallback return value.
+once too often); pythonfmu3's likewise fmi3Fatal, besides ``do_step``'s status. So no
+exception may reach them: every method the binary calls is wrapped by :func:`entry_point`,
+which turns an exception into a logged message, a status for the native loader
+(``fmu/native/loader.c`` for FMI 2.0, ``loader3.c`` for FMI 3.0, which fronts every call and
+returns that status to the host) and a fallback return value.
 
 The side channel to the loader (:class:`Channel`) is two exported C functions of the FMU's own
 loader library, found with ``ctypes`` from the resources directory:
@@ -57,8 +58,7 @@ class Channel:
     """The link between one slave instance and the native loader that fronts its FMU.
 
     ``native`` is False (and :meth:`report` only logs through the slave) when the FMU has no
-    loader: in the builder, in plain Python, in FMUs built without a C compiler and in the FMI
-    3.0 FMUs (pythonfmu3's binary, no loader).
+    loader: in the builder, in plain Python and in FMUs built without a C compiler.
     """
 
     __slots__ = ("native", "prefix", "_report", "_interrupt")
@@ -74,31 +74,33 @@ class Channel:
              prefix: Optional[str] = None) -> "Channel":
         """The channel of the FMU whose resources folder is ``resources``; never raises.
 
-        The loader is ``<resources>/../binaries/linux64/<model_identifier>.so``, looked up
-        among the libraries already loaded (``RTLD_NOLOAD``): nothing new is ever loaded.
+        The loader is ``<resources>/../binaries/<platform>/<model_identifier>.so`` (platform
+        ``linux64`` for FMI 2.0, ``x86_64-linux`` for FMI 3.0), looked up among the libraries
+        already loaded (``RTLD_NOLOAD``): nothing new is ever loaded.
         """
         prefix = model_identifier if prefix is None else prefix
         if not hosted or not resources or sys.platform != "linux":
             return cls(prefix)
-        path = os.path.join(os.path.dirname(os.path.normpath(resources)), "binaries", "linux64",
-                            f"{model_identifier}.so")
-        try:
-            import _ctypes
+        root = os.path.dirname(os.path.normpath(resources))
+        for platform in _PLATFORMS:
+            path = os.path.join(root, "binaries", platform, f"{model_identifier}.so")
+            try:
+                import _ctypes
 
-            protos = _prototypes()
-            handle = _ctypes.dlopen(path, os.RTLD_NOLOAD | os.RTLD_LAZY)
-            try:  # the host holds the library while the instance lives: drop our reference
-                report, interrupt, in_call = (proto(_ctypes.dlsym(handle, name))
-                                              for proto, name in zip(protos, _SYMBOLS))
-            finally:
-                _ctypes.dlclose(handle)
-        except (ImportError, OSError, AttributeError):
-            return cls(prefix)
-        # The instance is created inside the loader's fmi2Instantiate: if the loader does not
-        # see a call in progress, this is not the library that fronts us.
-        if not in_call():
-            return cls(prefix)
-        return cls(prefix, report, interrupt)
+                protos = _prototypes()
+                handle = _ctypes.dlopen(path, os.RTLD_NOLOAD | os.RTLD_LAZY)
+                try:  # the host holds the library while the instance lives: drop our reference
+                    report, interrupt, in_call = (proto(_ctypes.dlsym(handle, name))
+                                                  for proto, name in zip(protos, _SYMBOLS))
+                finally:
+                    _ctypes.dlclose(handle)
+            except (ImportError, OSError, AttributeError):
+                continue
+            # The instance is created inside the loader's instantiate function: if the loader
+            # does not see a call in progress, this is not the library that fronts us.
+            if in_call():
+                return cls(prefix, report, interrupt)
+        return cls(prefix)
 
     def report(self, slave: Any, status: Status, message: str) -> None:
         """Log ``message`` (prefixed with the model name) and make the current call return at
@@ -117,6 +119,8 @@ class Channel:
         return True
 
 
+#: The platform folders of the loaders: FMI 2.0's, FMI 3.0's.
+_PLATFORMS = ("linux64", "x86_64-linux")
 _SYMBOLS = ("ehss_loader_report", "ehss_loader_request_interrupt", "ehss_loader_in_call")
 _PROTOS: Optional[tuple] = None
 

@@ -23,12 +23,18 @@ from pathlib import Path
 from typing import Any, Optional, Sequence
 
 LOADER_SOURCE = Path(__file__).with_name("loader.c")
+#: The FMI 3.0 front end (pythonfmu3 FMUs).
+LOADER3_SOURCE = Path(__file__).with_name("loader3.c")
 #: The part of the loader shared by the FMI 2.0 and 3.0 front ends (and its header).
 PYHOST_SOURCES = (Path(__file__).with_name("pyhost.c"), Path(__file__).with_name("pyhost.h"))
 #: Bumped whenever the loader changes behaviour; recorded in each wrapped FMU.
 LOADER_VERSION = 2
 #: Suffix appended to the model identifier for the renamed PythonFMU library.
 REAL_LIBRARY_SUFFIX = "_pythonfmu.so"
+#: ... and for the renamed pythonfmu3 library (FMI 3.0).
+REAL_LIBRARY_SUFFIX3 = "_pythonfmu3.so"
+#: FMI major version -> (front-end source, suffix of the renamed real library).
+FRONT_ENDS = {2: (LOADER_SOURCE, REAL_LIBRARY_SUFFIX), 3: (LOADER3_SOURCE, REAL_LIBRARY_SUFFIX3)}
 #: Suffix of the variable table the loader reads next to itself (see wrap.variable_table).
 TABLE_SUFFIX = "_variables.txt"
 #: Environment variable a user may set on the target machine to force a libpython.
@@ -127,14 +133,23 @@ def _c_string(value: Optional[str]) -> str:
     return f'"{text}"'
 
 
-def loader_defines(runtime: PythonRuntime) -> list[str]:
+def _front_end(fmi_version: int) -> tuple[Path, str]:
+    try:
+        return FRONT_ENDS[fmi_version]
+    except KeyError:
+        raise NativeLoaderError(f"no native loader for FMI {fmi_version!r} (one of "
+                                f"{', '.join(map(str, FRONT_ENDS))})") from None
+
+
+def loader_defines(runtime: PythonRuntime, fmi_version: int = 2) -> list[str]:
     """The ``-D`` options that bake ``runtime`` into the loader."""
+    real_suffix = _front_end(fmi_version)[1]
     return [
         f"-DEHSS_PY_MAJOR={runtime.major}",
         f"-DEHSS_PY_MINOR={runtime.minor}",
         f"-DEHSS_LIBPYTHON_PATH={_c_string(runtime.libpython)}",
         f"-DEHSS_PYTHON_EXECUTABLE={_c_string(runtime.executable)}",
-        f"-DEHSS_REAL_SUFFIX={_c_string(REAL_LIBRARY_SUFFIX)}",
+        f"-DEHSS_REAL_SUFFIX={_c_string(real_suffix)}",
         f"-DEHSS_TABLE_SUFFIX={_c_string(TABLE_SUFFIX)}",
     ]
 
@@ -153,10 +168,10 @@ def compile_loader(
     *,
     runtime: Optional[PythonRuntime] = None,
     compiler: Optional[Sequence[str]] = None,
-    source: Path = LOADER_SOURCE,
+    fmi_version: int = 2,
 ) -> Path:
-    """Compile the front end ``source`` (default ``loader.c``) with ``pyhost.c`` into the
-    shared library ``dest`` and return ``dest``.
+    """Compile the front end for ``fmi_version`` (``loader.c`` for 2, ``loader3.c`` for 3)
+    with ``pyhost.c`` into the shared library ``dest`` and return ``dest``.
 
     ``runtime`` defaults to :meth:`PythonRuntime.current`, ``compiler`` to
     :func:`find_c_compiler`. Raises :class:`CompilerNotFoundError` when there is no C
@@ -174,7 +189,8 @@ def compile_loader(
             "no C compiler found (set CC or install gcc, e.g. 'apt-get install gcc'); "
             "the native loader for non-Python FMI hosts cannot be built"
         )
-    for path in (Path(source), *PYHOST_SOURCES):
+    source = _front_end(fmi_version)[0]
+    for path in (source, *PYHOST_SOURCES):
         if not path.is_file():
             raise NativeLoaderError(
                 f"loader source {path} is missing: the ehss-fmi installation is incomplete "
@@ -190,7 +206,7 @@ def compile_loader(
         "-std=gnu99",
         "-Wall",
         "-fvisibility=hidden",
-        *loader_defines(runtime),
+        *loader_defines(runtime, fmi_version),
         f"-I{PYHOST_SOURCES[0].parent}",
         "-o",
         str(dest),
@@ -219,21 +235,22 @@ def compile_loader(
     return dest
 
 
-def source_digest(source: Path = LOADER_SOURCE) -> str:
-    """SHA-256 of the loader's sources (front end ``source`` and the shared part; recorded
-    in each wrapped FMU)."""
+def source_digest(fmi_version: int = 2) -> str:
+    """SHA-256 of the loader's sources (the front end for ``fmi_version`` and the shared
+    part; recorded in each wrapped FMU)."""
     digest = hashlib.sha256()
-    for path in (Path(source), *PYHOST_SOURCES):
+    for path in (_front_end(fmi_version)[0], *PYHOST_SOURCES):
         digest.update(path.read_bytes())
     return digest.hexdigest()
 
 
 def compile_loader_bytes(
     *, runtime: Optional[PythonRuntime] = None, compiler: Optional[Sequence[str]] = None,
-    source: Path = LOADER_SOURCE,
+    fmi_version: int = 2,
 ) -> bytes:
-    """Compile the loader in a temporary folder and return the library's bytes."""
+    """Compile the loader (for ``fmi_version``) in a temporary folder and return the
+    library's bytes."""
     with tempfile.TemporaryDirectory(prefix="ehss_loader_") as tmp:
         path = compile_loader(Path(tmp) / "loader.so", runtime=runtime, compiler=compiler,
-                              source=source)
+                              fmi_version=fmi_version)
         return path.read_bytes()

@@ -323,7 +323,21 @@ int ehss_have_table;
 char ehss_guid[128];
 static char ehss_model[128];
 
+#define EHSS_MAX_FACTS 16
+static struct {
+    char key[32];
+    char value[96];
+} ehss_facts[EHSS_MAX_FACTS];
+static int ehss_nfacts;
+
 const char *ehss_model_name(void) { return ehss_model[0] ? ehss_model : "FMU"; }
+
+const char *ehss_table_value(const char *key)
+{
+    for (int i = 0; i < ehss_nfacts; ++i)
+        if (strcmp(ehss_facts[i].key, key) == 0) return ehss_facts[i].value;
+    return NULL;
+}
 
 static int ehss_lookup_name(const char *const *names, int n, const char *word)
 {
@@ -391,6 +405,11 @@ static void ehss_load_table(const char *path)
             ehss_vars[ehss_nvars].nvalues = fields == 6 ? (size_t)nvalues : 1;
             snprintf(ehss_vars[ehss_nvars].name, sizeof ehss_vars[ehss_nvars].name, "%s", name);
             ++ehss_nvars;
+        } else if (ehss_nfacts < EHSS_MAX_FACTS &&
+                   sscanf(line, "%31s %95[^\n]", ehss_facts[ehss_nfacts].key,
+                          ehss_facts[ehss_nfacts].value) == 2 &&
+                   strcmp(ehss_facts[ehss_nfacts].key, "var") != 0) {
+            ++ehss_nfacts;
         }
     }
     fclose(f);

@@ -67,6 +67,7 @@ void ehss_sigint_restore(const ehss_sigint_guard *g);
  *   guid <guid or instantiationToken>
  *   model <modelName>
  *   var <vr> <type letter> <causality> <variability> <name> [<number of values>]
+ *   <key> <value>      (front-end specific facts, e.g. "continuous_states 4")
  */
 enum { EHSS_C_PARAMETER, EHSS_C_CALCULATED, EHSS_C_INPUT, EHSS_C_OUTPUT, EHSS_C_LOCAL,
        EHSS_C_INDEPENDENT, EHSS_C_STRUCTURAL };
@@ -84,6 +85,8 @@ typedef struct {
 extern int ehss_have_table;
 extern char ehss_guid[128];
 const char *ehss_model_name(void);
+/* The value of a "<key> <value>" line of the table (without the newline), or NULL. */
+const char *ehss_table_value(const char *key);
 /* The variable of `type` with value reference vr, or NULL. */
 const ehss_var *ehss_find_var(char type, unsigned vr);
 /* The variable of any type with value reference vr, or NULL. */

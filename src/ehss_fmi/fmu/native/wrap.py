@@ -1,10 +1,13 @@
-"""Put the native loader into a PythonFMU FMU, and describe what an FMU needs.
+"""Put the native loader into a PythonFMU (FMI 2.0) or pythonfmu3 (FMI 3.0) FMU, and
+describe what an FMU needs.
 
-After :func:`install_native_loader` the FMU contains
+After :func:`install_native_loader` the FMU contains, in ``binaries/linux64`` (FMI 2.0) or
+``binaries/x86_64-linux`` (FMI 3.0),
 
-- ``binaries/linux64/<modelIdentifier>.so``: the ehss-fmi loader (what every host loads),
-- ``binaries/linux64/<modelIdentifier>_pythonfmu.so``: PythonFMU's original library,
-- ``binaries/linux64/ehss_native_loader.json``: how the loader was built (read by
+- ``<modelIdentifier>.so``: the ehss-fmi loader (what every host loads),
+- ``<modelIdentifier>_pythonfmu.so`` (``_pythonfmu3.so``): the original library,
+- ``<modelIdentifier>_variables.txt``: the variable table the loader checks arguments with,
+- ``ehss_native_loader.json``: how the loader was built (read by
   :func:`describe_python_requirements`, e.g. for ``ehss-fmi info``).
 
 Nothing else in the archive changes (entries keep their order, dates and compression).
@@ -24,6 +27,7 @@ from xml.etree import ElementTree
 from ...atomic import file_mode
 from .loader import (
     DEBUG_ENV,
+    FRONT_ENDS,
     TABLE_SUFFIX,
     LIBPYTHON_ENV,
     LOADER_VERSION,
@@ -39,15 +43,20 @@ from .loader import (
 logger = logging.getLogger(__name__)
 
 PLATFORM_DIR = "binaries/linux64"
+#: The platform folder of the FMI 3.0 FMUs (FMI 3.0's platform tuple).
+PLATFORM_DIR3 = "binaries/x86_64-linux"
 MANIFEST_NAME = f"{PLATFORM_DIR}/ehss_native_loader.json"
+_PLATFORM_DIRS = {2: PLATFORM_DIR, 3: PLATFORM_DIR3}
+#: The tool that must have generated an FMU of each FMI version (generationTool).
+_TOOLS = {2: "PythonFMU", 3: "pythonfmu3"}
 
 
 class NativeLoaderWarning(UserWarning):
     """The native loader was skipped (the FMU then needs a Python host)."""
 
 
-def _model_identifier(zf: zipfile.ZipFile, fmu_path: Path) -> tuple[str, str]:
-    """(CoSimulation modelIdentifier, generationTool) from modelDescription.xml."""
+def _model_identifier(zf: zipfile.ZipFile, fmu_path: Path) -> tuple[str, str, int]:
+    """(modelIdentifier, generationTool, FMI major version) from modelDescription.xml."""
     try:
         xml = zf.read("modelDescription.xml")
     except KeyError as exc:
@@ -56,35 +65,57 @@ def _model_identifier(zf: zipfile.ZipFile, fmu_path: Path) -> tuple[str, str]:
         root = ElementTree.fromstring(xml)
     except ElementTree.ParseError as exc:
         raise NativeLoaderError(f"{fmu_path}: modelDescription.xml is not valid XML: {exc}") from exc
-    cs = root.find("CoSimulation")
-    if cs is None or not cs.get("modelIdentifier"):
+    major = root.get("fmiVersion", "").split(".")[0]
+    if major not in ("2", "3"):
         raise NativeLoaderError(
-            f"{fmu_path}: modelDescription.xml has no CoSimulation modelIdentifier "
-            "(the loader supports FMI 2.0 co-simulation FMUs)"
+            f"{fmu_path}: fmiVersion {root.get('fmiVersion')!r} is neither FMI 2.0 nor 3.0"
         )
-    if root.get("fmiVersion", "").split(".")[0] != "2":
+    if major == "2":
+        cs = root.find("CoSimulation")
+        if cs is None or not cs.get("modelIdentifier"):
+            raise NativeLoaderError(
+                f"{fmu_path}: modelDescription.xml has no CoSimulation modelIdentifier "
+                "(the loader supports FMI 2.0 co-simulation FMUs)"
+            )
+        return cs.get("modelIdentifier", ""), root.get("generationTool", ""), 2
+    idents = {node.get("modelIdentifier", "") for node in
+              (root.find("ModelExchange"), root.find("CoSimulation")) if node is not None}
+    if len(idents) != 1 or "" in idents:
         raise NativeLoaderError(
-            f"{fmu_path}: fmiVersion {root.get('fmiVersion')!r} is not FMI 2.0"
+            f"{fmu_path}: modelDescription.xml needs one modelIdentifier for ModelExchange "
+            f"and CoSimulation (found {sorted(idents)})"
         )
-    return cs.get("modelIdentifier", ""), root.get("generationTool", "")
+    return idents.pop(), root.get("generationTool", ""), 3
 
 
 _TYPE_CODES = {"Real": "R", "Integer": "I", "Enumeration": "I", "Boolean": "B", "String": "S"}
+#: FMI 3.0 variable elements -> the type letters of loader3.c (Enumeration: fmi3Get/SetInt64).
+_TYPE_CODES3 = {"Float64": "F", "Float32": "f", "Int8": "c", "UInt8": "C", "Int16": "h",
+                "UInt16": "H", "Int32": "I", "UInt32": "J", "Int64": "L", "Enumeration": "E",
+                "UInt64": "U", "Boolean": "B", "String": "S", "Binary": "Y", "Clock": "K"}
+
+
+def _checked_name(name: str) -> str:
+    if not name or any(ch.isspace() for ch in name):
+        raise NativeLoaderError(f"variable name {name!r} is empty or contains white space")
+    return name
 
 
 def variable_table(model_description: bytes) -> str:
-    """The loader's view of a model description: its guid, model name and, per variable,
-    value reference, type, causality, variability and name (``<id>_variables.txt``), so
-    that the loader checks value references, types and causality before any Python runs."""
+    """The loader's view of a model description: its guid (FMI 3.0: instantiationToken),
+    model name and, per variable, value reference, type, causality, variability and name
+    (FMI 3.0 also the number of values, and the interfaces and numbers of continuous states
+    and event indicators), so that the loader checks value references, types, causality and
+    array sizes before any Python runs (``<id>_variables.txt``)."""
     root = ElementTree.fromstring(model_description)
+    if root.get("fmiVersion", "").startswith("3"):
+        return _variable_table3(root)
     lines = [f"guid {root.get('guid', '')}", f"model {root.get('modelName', '')}"]
     for sv in root.iter("ScalarVariable"):
         typed = next((child for child in sv if child.tag in _TYPE_CODES), None)
         if typed is None:
             continue
-        name = sv.get("name", "")
-        if any(ch.isspace() for ch in name):
-            raise NativeLoaderError(f"variable name {name!r} contains white space")
+        name = _checked_name(sv.get("name", ""))
         causality = sv.get("causality", "local")
         variability = sv.get("variability") or ("continuous" if typed.tag == "Real" else "discrete")
         lines.append(f"var {int(sv.get('valueReference'))} {_TYPE_CODES[typed.tag]} "
@@ -92,9 +123,37 @@ def variable_table(model_description: bytes) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _read_manifest(zf: zipfile.ZipFile) -> Optional[dict[str, Any]]:
+def _variable_table3(root: ElementTree.Element) -> str:
+    interfaces = [tag for tag in ("ModelExchange", "CoSimulation", "ScheduledExecution")
+                  if root.find(tag) is not None]
+    structure = root.find("ModelStructure")
+    states = len(structure.findall("ContinuousStateDerivative")) if structure is not None else 0
+    indicators = len(structure.findall("EventIndicator")) if structure is not None else 0
+    lines = [f"guid {root.get('instantiationToken', '')}", f"model {root.get('modelName', '')}",
+             f"interfaces {' '.join(interfaces)}", f"continuous_states {states}",
+             f"event_indicators {indicators}"]
+    variables = root.find("ModelVariables")
+    for var in (variables if variables is not None else ()):
+        if var.tag not in _TYPE_CODES3:
+            continue
+        name = _checked_name(var.get("name", ""))
+        causality = var.get("causality", "local")
+        variability = var.get("variability") or (
+            "continuous" if var.tag in ("Float64", "Float32") else "discrete")
+        size = 1
+        for dim in var.findall("Dimension"):
+            if dim.get("start") is None:
+                raise NativeLoaderError(f"variable {name}: a Dimension without a fixed start "
+                                        "(structural parameters) is not supported")
+            size *= int(dim.get("start"))
+        lines.append(f"var {int(var.get('valueReference'))} {_TYPE_CODES3[var.tag]} "
+                     f"{causality} {variability} {name} {size}")
+    return "\n".join(lines) + "\n"
+
+
+def _read_manifest(zf: zipfile.ZipFile, fmi: int = 2) -> Optional[dict[str, Any]]:
     try:
-        return json.loads(zf.read(MANIFEST_NAME).decode("utf-8"))
+        return json.loads(zf.read(f"{_PLATFORM_DIRS[fmi]}/ehss_native_loader.json").decode("utf-8"))
     except KeyError:
         return None
 
@@ -116,8 +175,9 @@ def install_native_loader(
     the original PythonFMU library.
 
     Raises :class:`CompilerNotFoundError` without a C compiler, and
-    :class:`NativeLoaderError` for an FMU that is not a PythonFMU FMI 2.0 CS FMU
-    with a ``binaries/linux64`` library.
+    :class:`NativeLoaderError` for an FMU that is neither a PythonFMU FMI 2.0 CS FMU
+    with a ``binaries/linux64`` library nor a pythonfmu3 FMI 3.0 FMU with a
+    ``binaries/x86_64-linux`` one, or for ``loader`` bytes of the other FMI version.
     """
     fmu_path = Path(fmu_path)
     if not fmu_path.is_file():
@@ -128,26 +188,34 @@ def install_native_loader(
     except zipfile.BadZipFile as exc:
         raise NativeLoaderError(f"{fmu_path}: not a zip archive: {exc}") from exc
     with zin:
-        ident, tool = _model_identifier(zin, fmu_path)
-        lib_name = f"{PLATFORM_DIR}/{ident}.so"
-        real_name = f"{PLATFORM_DIR}/{ident}{REAL_LIBRARY_SUFFIX}"
-        table_name = f"{PLATFORM_DIR}/{ident}{TABLE_SUFFIX}"
+        ident, tool, fmi = _model_identifier(zin, fmu_path)
+        platform_dir = _PLATFORM_DIRS[fmi]
+        manifest_name = f"{platform_dir}/ehss_native_loader.json"
+        lib_name = f"{platform_dir}/{ident}.so"
+        real_name = f"{platform_dir}/{ident}{FRONT_ENDS[fmi][1]}"
+        table_name = f"{platform_dir}/{ident}{TABLE_SUFFIX}"
         table = variable_table(zin.read("modelDescription.xml"))
         names = zin.namelist()
         already = real_name in names
         if lib_name not in names:
             raise NativeLoaderError(f"{fmu_path}: no {lib_name} in the FMU")
-        if not already and not tool.startswith("PythonFMU"):
+        if not already and not (tool.startswith(_TOOLS[fmi]) if fmi == 2 else _TOOLS[fmi] in tool):
             raise NativeLoaderError(
-                f"{fmu_path}: generated by {tool!r}, not PythonFMU; the native loader is only "
-                "for PythonFMU FMUs"
+                f"{fmu_path}: generated by {tool!r}, not {_TOOLS[fmi]}; the native loader for "
+                f"FMI {fmi}.0 is only for {_TOOLS[fmi]} FMUs"
             )
         if loader is None:
-            loader = compile_loader_bytes(runtime=runtime, compiler=compiler)
+            loader = compile_loader_bytes(runtime=runtime, compiler=compiler, fmi_version=fmi)
+        elif (b"fmi3InstantiateModelExchange" in loader) != (fmi == 3):
+            raise NativeLoaderError(
+                f"{fmu_path}: the loader given is not the one for FMI {fmi}.0 "
+                f"(compile_loader_bytes(fmi_version={fmi}))"
+            )
         lib_info = zin.getinfo(lib_name)
         manifest = {
+            "fmi_version": f"{fmi}.0",
             "loader_version": LOADER_VERSION,
-            "loader_source_sha256": source_digest(),
+            "loader_source_sha256": source_digest(fmi),
             "model_identifier": ident,
             "library": lib_name,
             "real_library": real_name,
@@ -164,7 +232,7 @@ def install_native_loader(
         try:
             with zipfile.ZipFile(tmp, "w") as zout:
                 for info in zin.infolist():
-                    if info.filename in (MANIFEST_NAME, table_name) or (
+                    if info.filename in (manifest_name, table_name) or (
                             already and info.filename == real_name):
                         continue
                     if info.filename == lib_name:
@@ -177,7 +245,7 @@ def install_native_loader(
                         new_info.external_attr = (0o100755 << 16)
                         zout.writestr(new_info, loader)
                         zout.writestr(real_info, real_bytes)
-                        man_info = zipfile.ZipInfo(MANIFEST_NAME, date_time=lib_info.date_time)
+                        man_info = zipfile.ZipInfo(manifest_name, date_time=lib_info.date_time)
                         man_info.compress_type = zipfile.ZIP_DEFLATED
                         man_info.external_attr = (0o100644 << 16)
                         zout.writestr(man_info, json.dumps(manifest, indent=2, sort_keys=True) + "\n")
@@ -254,9 +322,9 @@ def describe_python_requirements(fmu_path: Path) -> dict[str, Any]:
     except (zipfile.BadZipFile, FileNotFoundError) as exc:
         raise NativeLoaderError(f"{fmu_path}: cannot open the FMU: {exc}") from exc
     with zf:
-        ident, tool = _model_identifier(zf, fmu_path)
-        manifest = _read_manifest(zf)
-        has_linux = f"{PLATFORM_DIR}/{ident}.so" in zf.namelist()
+        ident, tool, fmi = _model_identifier(zf, fmu_path)
+        manifest = _read_manifest(zf, fmi)
+        has_linux = f"{_PLATFORM_DIRS[fmi]}/{ident}.so" in zf.namelist()
     result: dict[str, Any] = {
         "fmu": str(fmu_path),
         "model_identifier": ident,
