@@ -43,11 +43,6 @@ from .units import UNITS
 STATE_FORMAT = 1
 """Version of the FMU-state dictionary; a state of another format is refused."""
 
-TIME_EPSILON = 1e-9
-"""Relative tolerance on currentCommunicationPoint against the FMU's own time."""
-
-_isfinite = math.isfinite
-_INF = math.inf
 entry_point = _rt.entry_point
 """The runtime guard every FMI entry point goes through (:mod:`.runtime`)."""
 
@@ -226,20 +221,11 @@ class EhssSlave(Fmi2Slave):
         if self._failure is not None or not self._initialized:
             return self._reject_step(f"cannot step: {self._failure}" if self._failure
                                      else "do_step before exit_initialization_mode")
-        if not (0.0 < step_size < _INF and _isfinite(current_time)):
-            return self._reject_step(f"do_step(t = {current_time!r}, h = {step_size!r}) "
-                                     "rejected: t must be finite and h finite and > 0")
-        t = self._time
-        if abs(current_time - t) > TIME_EPSILON * max(abs(t), abs(current_time), step_size):
-            return self._reject_step(f"currentCommunicationPoint = {current_time!r} s but the "
-                                     f"FMU is at t = {t!r} s; step rejected")
         values = self._values
-        for name in self._INPUTS:
-            if not _isfinite(values[name]):
-                bad = ", ".join(f"{n} = {values[n]!r}" for n in self._INPUTS
-                                if not _isfinite(values[n]))
-                return self._reject_step(f"non-finite input {bad} at t = {current_time!r} s; "
-                                         "step rejected")
+        problem = _models.step_rejection(values, self._INPUTS, self._time, current_time,
+                                         step_size)
+        if problem is not None:
+            return self._reject_step(problem)
         try:
             self._core.advance(values, current_time, step_size)
         except (ValueError, ArithmeticError) as error:

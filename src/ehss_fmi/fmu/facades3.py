@@ -19,12 +19,15 @@ what changes at an event and returns the next event time, which
 ``update_discrete_states`` passes on as ``nextEventTime``.
 
 Errors and statuses: every entry point (the typed getters and setters included) goes
-through :func:`.runtime.entry_point`. No native loader fronts the pythonfmu3 binary, which
-can return a status other than OK only from ``do_step`` (its result's ``status``) and
-fmi3Fatal for an exception: so a problem is logged with fmi3Error status and the call
-returns a fallback, except an invalid parameter in ``exit_initialization_mode``, which is
-logged naming the parameter and then raised (fmi3Fatal; the runtime first takes the
-extra references the binary's exception path releases, so the host survives the free).
+through :func:`.runtime.entry_point`. The FMI 3.0 native loader (``fmu/native/loader3.c``)
+fronts pythonfmu3's binary, checks every argument before any Python runs and returns the
+status the runtime reports (fmi3Error for an invalid parameter, fmi3Discard for a rejected
+step). Without the loader (an FMU built without a C compiler) the binary can return a
+status other than OK only from ``do_step`` (its result's ``status``) and fmi3Fatal for an
+exception: a problem is then only logged and the call returns a fallback, except an
+invalid parameter in ``exit_initialization_mode``, which is raised (fmi3Fatal; the runtime
+first takes the extra references the binary's exception path releases, so the host
+survives the free).
 
 Bundled into each FMU next to ``physics`` and ``models`` under a package whose name
 carries a hash of the sources, so it imports only the standard library, ``pythonfmu3``
@@ -58,6 +61,9 @@ from . import runtime as _rt
 from .models import Causality, Interface, ModelSpec, ParameterError, Var
 from .units import BASE_UNIT_ORDER as _BASE_UNIT_ORDER
 from .units import UNITS
+
+STATE_FORMAT = 1
+"""Version of the FMU-state dictionary; a state of another format is refused."""
 
 INSTANTIATION_TOKEN_NAMESPACE = uuid.UUID("6f1c3b52-4f3e-4c1e-9b8a-2d6a1f0e7c11")
 """uuid5 namespace of the instantiation tokens: token = uuid5(ns, "<package>/<model>")."""
@@ -101,6 +107,7 @@ class _Model(Fmi3SlaveBase, ModelExchange):
     VARIABLES: ClassVar[Tuple[Tuple[Var, str, int], ...]] = ()
     DEFAULT_EXPERIMENT: ClassVar[Optional[DefaultExperiment]] = None
     CO_SIMULATION: ClassVar[bool] = False
+    _INPUTS: ClassVar[Tuple[str, ...]] = ()
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -111,6 +118,9 @@ class _Model(Fmi3SlaveBase, ModelExchange):
         cls.DESCRIPTION = spec.description
         cls.VARIABLES = fmi3_variables(spec)
         cls.CO_SIMULATION = Interface.FMI3_CS in spec.interfaces
+        cls._INPUTS = tuple(v.name for v in spec.variables if v.causality is Causality.input)
+        cls._fmu_state_from_bytes = staticmethod(_rt.state_decoder(
+            _interface.state_from_bytes, spec.name, STATE_FORMAT))
         e = spec.experiment
         cls.DEFAULT_EXPERIMENT = DefaultExperiment(e.start, e.stop, e.step, e.tolerance)
 
@@ -122,7 +132,7 @@ class _Model(Fmi3SlaveBase, ModelExchange):
         self.license = "MIT"
         self.default_experiment = self.DEFAULT_EXPERIMENT
         self._hosted = "logger" in kwargs  # the binary passes the host's logger
-        # no native loader fronts the FMI 3.0 FMUs: the channel only logs
+        # the native loader's side channel (only logs without the loader)
         self._rt_channel = _rt.Channel.open(kwargs.get("resources"), self.MODEL_NAME,
                                             hosted=self._hosted)
         self.time = 0.0
@@ -180,16 +190,16 @@ class _Model(Fmi3SlaveBase, ModelExchange):
 
         def set_(value: Any) -> None:
             if self._initialized and var.causality is Causality.parameter:
-                self._log(Fmi3Status.error, f"{var.name} is a fixed parameter (set before "
-                                            f"initialization only); kept {values[var.name]!r}")
-                return
+                raise _rt.FmuStatusError(_rt.Status.ERROR, f"{var.name} is a fixed parameter "
+                                         "(set before initialization only); kept "
+                                         f"{values[var.name]!r}")
             values[var.name] = int(value) if var.integer else float(value)
         return set_
 
     def _refuse(self, name: str) -> Callable[[Any], None]:
         def set_(value: Any) -> None:
-            self._log(Fmi3Status.error, f"{name} is calculated by the model and cannot be "
-                                        f"set (use fmi3SetContinuousStates for states)")
+            raise _rt.FmuStatusError(_rt.Status.ERROR, f"{name} is calculated by the model and "
+                                     "cannot be set (use fmi3SetContinuousStates for states)")
         return set_
 
     def _current(self) -> Tuple[Dict[str, float], Sequence[float]]:
@@ -298,15 +308,17 @@ class _Model(Fmi3SlaveBase, ModelExchange):
 
     @entry_point()
     def _get_fmu_state(self) -> Dict[str, Any]:
-        return {"model": self.MODEL_NAME, "time": self.time, "values": dict(self._values),
+        return {"model": self.MODEL_NAME, "format": STATE_FORMAT, "time": self.time,
+                "values": dict(self._values),
                 "state": self._core.get_state(), "initialized": self._initialized,
                 "internal": self._core.save()}
 
     @entry_point()
     def _set_fmu_state(self, state: Dict[str, Any]) -> None:
-        if not (isinstance(state, dict) and state.get("model") == self.MODEL_NAME):
-            self._log(Fmi3Status.error, "FMU state of another model ignored")
-            return
+        if not (isinstance(state, dict) and state.get("model") == self.MODEL_NAME
+                and state.get("format") == STATE_FORMAT):
+            raise _rt.FmuStatusError(_rt.Status.ERROR, "FMU state of another model or format "
+                                     "ignored")
         self._values.update(state["values"])
         self.time = state["time"]
         self._core.set_state(state["state"])
@@ -317,7 +329,9 @@ class _Model(Fmi3SlaveBase, ModelExchange):
         self._cache_key = None
 
     _fmu_state_to_bytes = staticmethod(_interface.state_to_bytes)
-    _fmu_state_from_bytes = staticmethod(_interface.state_from_bytes)
+    # set per model (__init_subclass__): bytes that are no state of the model give None,
+    # which the loader turns into fmi3Error
+    _fmu_state_from_bytes: ClassVar[Any] = None
 
     # --- model description ------------------------------------------------------------
 
@@ -439,17 +453,25 @@ class _Model(Fmi3SlaveBase, ModelExchange):
 
     # co-simulation (models with Interface.FMI3_CS)
 
-    @entry_point()
+    def _reject_step(self, message: str) -> Fmi3StepResult:
+        """End do_step with fmi3Discard and a message (the FMU stays where it was)."""
+        self._rt_channel.report(self, _rt.Status.DISCARD, message)
+        return Fmi3StepResult(status=Fmi3Status.discard)
+
+    @entry_point(fallback=lambda self, *args: Fmi3StepResult(status=Fmi3Status.error))
     def do_step(self, current_time: float, step_size: float) -> Fmi3StepResult:
         if not self._initialized:
-            self._log(Fmi3Status.error, "do_step before exit_initialization_mode")
-            return Fmi3StepResult(status=Fmi3Status.error)
+            raise _rt.FmuStatusError(_rt.Status.ERROR, "do_step before exit_initialization_mode")
+        values = self._values
+        problem = _models.step_rejection(values, self._INPUTS, self.time, current_time,
+                                         step_size)
+        if problem is not None:
+            return self._reject_step(problem)
         try:
-            self._core.advance(self._values, current_time, step_size)
+            self._core.advance(values, current_time, step_size)
         except (ValueError, ArithmeticError) as error:
-            self._log(Fmi3Status.error, f"step from t = {current_time!r} s over "
-                                        f"h = {step_size!r} s failed: {error}")
-            return Fmi3StepResult(status=Fmi3Status.error)
+            return self._reject_step(f"step from t = {current_time!r} s over "
+                                     f"h = {step_size!r} s failed: {error}")
         self.time = current_time + step_size
         return Fmi3StepResult(status=Fmi3Status.ok)
 

@@ -43,6 +43,30 @@ N_BREAKPOINTS = _interface.N_BREAKPOINTS
 """Breakpoint parameters t_1..t_8, x_1..x_8 of the piecewise-constant profile."""
 
 
+TIME_EPSILON = 1e-9
+"""Relative tolerance of a co-simulation step's currentCommunicationPoint against the FMU's
+time (both bindings)."""
+
+
+def step_rejection(values: Mapping[str, Any], inputs: Sequence[str], fmu_time: float,
+                   current_time: float, step_size: float) -> Optional[str]:
+    """Why a co-simulation step from ``current_time`` over ``step_size`` must be rejected
+    (fmi2Discard / fmi3Discard, the FMU stays at ``fmu_time``), or None to take it: a
+    non-finite time, a step that is not finite and > 0, a communication point that is not
+    the FMU's time, a non-finite input (``inputs``: their names in ``values``)."""
+    if not (0.0 < step_size < math.inf and math.isfinite(current_time)):
+        return (f"do_step(t = {current_time!r}, h = {step_size!r}) rejected: t must be finite "
+                "and h finite and > 0")
+    t = fmu_time
+    if abs(current_time - t) > TIME_EPSILON * max(abs(t), abs(current_time), step_size):
+        return (f"currentCommunicationPoint = {current_time!r} s but the FMU is at t = {t!r} s; "
+                "step rejected")
+    bad = ", ".join(f"{n} = {values[n]!r}" for n in inputs if not math.isfinite(values[n]))
+    if bad:
+        return f"non-finite input {bad} at t = {current_time!r} s; step rejected"
+    return None
+
+
 class Causality(enum.Enum):
     """FMI causality (member names are the FMI words). ``local`` variables exist only in
     model exchange (the spool state), so the FMI 2.0 co-simulation binding skips them."""
