@@ -117,7 +117,7 @@ def test_bad_parameter_gives_error_status_naming_it(closed_loop_fmu, name, value
     with pytest.raises(FMICallException) as info:
         simulate_fmu(str(closed_loop_fmu), fmi_type="ModelExchange", stop_time=0.01,
                      start_values=start, logger=logger)
-    assert info.value.status >= 3
+    assert info.value.status == 3  # fmi3Error, not pythonfmu3's fmi3Fatal
     assert any(text in m for s, m in messages if s == 3), messages
 
 

@@ -85,7 +85,7 @@ def test_bad_parameter_gives_error_status_naming_it(plant_fmu, fmi_type, name, v
         simulate_fmu(str(plant_fmu), fmi_type=fmi_type, stop_time=0.01,
                      start_values={name: value}, logger=logger)
     assert info.value.function == "fmi3ExitInitializationMode"
-    assert info.value.status >= 3  # fmi3Error or worse (pythonfmu3 reports fmi3Fatal)
+    assert info.value.status == 3  # fmi3Error (the loader; pythonfmu3 alone: fmi3Fatal)
     errors = [m for s, m in messages if s == 3]
     assert any(f"invalid parameter {name} = {value!r}" in m for m in errors), messages
 

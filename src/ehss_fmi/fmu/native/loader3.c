@@ -273,15 +273,20 @@ static fmi3Status ehss_allowed(ehss_instance *inst, const char *function, unsign
     }                                                                             \
     if (real.fmi3FreeInstance == NULL) return fmi3Error
 
-/* The function belongs to one interface only. */
-#define EHSS_ONLY(fn, want_cs)                                                                \
-    do {                                                                                      \
-        if (inst->cs != (want_cs)) {                                                          \
-            ehss_log(inst, fmi3Error, "%s is a %s function; this instance was instantiated "  \
-                     "for %s", fn, ehss_interface_name(want_cs), ehss_interface_name(inst->cs)); \
-            return fmi3Error;                                                                 \
-        }                                                                                     \
-    } while (0)
+/* EHSS_BEGIN for a function of one interface only (want_cs: co-simulation). */
+#define EHSS_BEGIN_ONLY(fn, allowed, want_cs)                                                 \
+    ehss_instance *inst = ehss_instance_of(c, fn);                                            \
+    if (inst == NULL) return fmi3Error;                                                       \
+    if (inst->mode != EHSS_FATAL && inst->cs != (want_cs)) {                                  \
+        ehss_log(inst, fmi3Error, "%s is a %s function; this instance was instantiated for %s", \
+                 fn, ehss_interface_name(want_cs), ehss_interface_name(inst->cs));            \
+        return fmi3Error;                                                                     \
+    }                                                                                         \
+    {                                                                                         \
+        fmi3Status a_ = ehss_allowed(inst, fn, allowed);                                      \
+        if (a_ != fmi3OK) return a_;                                                          \
+    }                                                                                         \
+    if (real.fmi3FreeInstance == NULL) return fmi3Error
 
 static fmi3Status ehss_merge(ehss_instance *inst, const char *fn, fmi3Status st, ehss_call *call)
 {
@@ -757,16 +762,14 @@ EHSS_EXPORT fmi3Status fmi3EnterEventMode(fmi3Instance c)
 
 EHSS_EXPORT fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance c)
 {
-    EHSS_BEGIN("fmi3EnterContinuousTimeMode", M(EHSS_EVENT_MODE));
-    EHSS_ONLY("fmi3EnterContinuousTimeMode", 0);
+    EHSS_BEGIN_ONLY("fmi3EnterContinuousTimeMode", M(EHSS_EVENT_MODE), 0);
     inst->mode = EHSS_CT_MODE;
     return fmi3OK;
 }
 
 EHSS_EXPORT fmi3Status fmi3EnterStepMode(fmi3Instance c)
 {
-    EHSS_BEGIN("fmi3EnterStepMode", M(EHSS_EVENT_MODE) | M(EHSS_INIT_MODE));
-    EHSS_ONLY("fmi3EnterStepMode", 1);
+    EHSS_BEGIN_ONLY("fmi3EnterStepMode", M(EHSS_EVENT_MODE) | M(EHSS_INIT_MODE), 1);
     ehss_log(inst, fmi3Error, "fmi3EnterStepMode: this co-simulation instance runs without event "
              "mode: it is in StepMode after fmi3ExitInitializationMode");
     return fmi3Error;
@@ -1128,8 +1131,7 @@ EHSS_EXPORT fmi3Status fmi3DeserializeFMUState(fmi3Instance c, const fmi3Byte b[
 EHSS_EXPORT fmi3Status fmi3SetTime(fmi3Instance c, fmi3Float64 t)
 {
     fmi3Status st;
-    EHSS_BEGIN("fmi3SetTime", M(EHSS_EVENT_MODE) | M(EHSS_CT_MODE));
-    EHSS_ONLY("fmi3SetTime", 0);
+    EHSS_BEGIN_ONLY("fmi3SetTime", M(EHSS_EVENT_MODE) | M(EHSS_CT_MODE), 0);
     if (!ehss_finite(t)) {
         ehss_log(inst, fmi3Error, "fmi3SetTime: time = %g is not finite", t);
         return fmi3Error;
@@ -1141,8 +1143,7 @@ EHSS_EXPORT fmi3Status fmi3SetTime(fmi3Instance c, fmi3Float64 t)
 EHSS_EXPORT fmi3Status fmi3SetContinuousStates(fmi3Instance c, const fmi3Float64 x[], size_t n)
 {
     fmi3Status st;
-    EHSS_BEGIN("fmi3SetContinuousStates", M(EHSS_CT_MODE));
-    EHSS_ONLY("fmi3SetContinuousStates", 0);
+    EHSS_BEGIN_ONLY("fmi3SetContinuousStates", M(EHSS_CT_MODE), 0);
     if (ehss_check_states(inst, "fmi3SetContinuousStates", x, n, "nContinuousStates",
                           "continuous_states") != fmi3OK)
         return fmi3Error;
@@ -1155,8 +1156,7 @@ EHSS_EXPORT fmi3Status fmi3SetContinuousStates(fmi3Instance c, const fmi3Float64
     EHSS_EXPORT fmi3Status fname(fmi3Instance c, fmi3Float64 a[], size_t n)                    \
     {                                                                                          \
         fmi3Status st;                                                                         \
-        EHSS_BEGIN(#fname, EHSS_ME_EVAL_MODES);                                                \
-        EHSS_ONLY(#fname, 0);                                                                  \
+        EHSS_BEGIN_ONLY(#fname, EHSS_ME_EVAL_MODES, 0);                                        \
         if (ehss_check_states(inst, #fname, a, n, what, key) != fmi3OK) return fmi3Error;      \
         if (n == 0) return fmi3OK;                                                             \
         EHSS_FORWARD_CALL(inst, #fname, st, real.fname(inst->real, a, n));                     \
@@ -1205,8 +1205,7 @@ EHSS_EXPORT fmi3Status fmi3CompletedIntegratorStep(fmi3Instance c, fmi3Boolean n
                                                    fmi3Boolean *terminate)
 {
     (void)noSetPrior;
-    EHSS_BEGIN("fmi3CompletedIntegratorStep", M(EHSS_CT_MODE));
-    EHSS_ONLY("fmi3CompletedIntegratorStep", 0);
+    EHSS_BEGIN_ONLY("fmi3CompletedIntegratorStep", M(EHSS_CT_MODE), 0);
     if (enterEventMode == NULL || terminate == NULL) {
         ehss_log(inst, fmi3Error, "fmi3CompletedIntegratorStep: an output pointer is NULL");
         return fmi3Error;
@@ -1224,8 +1223,7 @@ EHSS_EXPORT fmi3Status fmi3DoStep(fmi3Instance c, fmi3Float64 t, fmi3Float64 h,
                                   fmi3Float64 *lastSuccessfulTime)
 {
     fmi3Status st;
-    EHSS_BEGIN("fmi3DoStep", M(EHSS_STEP_MODE));
-    EHSS_ONLY("fmi3DoStep", 1);
+    EHSS_BEGIN_ONLY("fmi3DoStep", M(EHSS_STEP_MODE), 1);
     if (!eventHandlingNeeded || !terminate || !earlyReturn || !lastSuccessfulTime) {
         ehss_log(inst, fmi3Error, "fmi3DoStep: an output pointer is NULL");
         return fmi3Error;

@@ -1,0 +1,247 @@
+"""FMI 3.0 statuses (the native loader, fmu/native/loader3.c, in front of pythonfmu3): every
+misuse gives fmi3Error with a message naming the culprit, a rejected step fmi3Discard,
+never fmi3Fatal or a crash; after the errors instances are freed and new ones work. Through
+FMPy (a Python host) and through our own C host (no Python in it, built against FMPy's
+FMI 3.0 headers)."""
+
+from __future__ import annotations
+
+import ctypes
+import subprocess
+import xml.etree.ElementTree as ET
+import zipfile
+from pathlib import Path
+
+import fmpy
+import numpy as np
+import pytest
+from fmpy import simulate_fmu
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi3 import FMU3Model, FMU3Slave
+
+from ehss_fmi.fmu.native import find_c_compiler
+
+OK, DISCARD, ERROR = 0, 2, 3
+HERE = Path(__file__).parent
+
+
+def _unpack(fmu: Path, dest: Path):
+    with zipfile.ZipFile(fmu) as zf:
+        zf.extractall(dest)
+    for so in (dest / "binaries" / "x86_64-linux").glob("*.so"):
+        so.chmod(0o755)
+    root = ET.parse(dest / "modelDescription.xml").getroot()
+    vrs = {v.get("name"): int(v.get("valueReference")) for v in root.find("ModelVariables")}
+    return dest, root.get("instantiationToken"), vrs
+
+
+@pytest.fixture(scope="module")
+def plant(plant_fmu, tmp_path_factory):
+    return _unpack(plant_fmu, tmp_path_factory.mktemp("plant3"))
+
+
+class Host:
+    """FMPy instances of the unpacked plant, with their log."""
+
+    def __init__(self, unpacked, token, vrs):
+        self.dir, self.token, self.vr = unpacked, token, vrs
+        self.log = []
+
+    def logger(self, env, status, category, message):
+        self.log.append((status, message.decode()))
+
+    def instance(self, cs=False, mode="instantiated"):
+        cls = FMU3Slave if cs else FMU3Model
+        fmu = cls(guid=self.token, unzipDirectory=str(self.dir), modelIdentifier="EhssPlant",
+                  instanceName="status")
+        fmu.instantiate(logMessage=self.logger)
+        if mode != "instantiated":
+            fmu.enterInitializationMode()
+        if mode in ("event", "continuous", "step"):
+            fmu.exitInitializationMode()
+        if mode == "continuous":
+            fmu.updateDiscreteStates()
+            fmu.enterContinuousTimeMode()
+        return fmu
+
+
+@pytest.fixture
+def host(plant):
+    return Host(*plant)
+
+
+def _null_arrays(fmu, vr):
+    fmu.fmi3GetFloat64(fmu.component, None, 1, None, 1)
+
+
+def _foreign_state(fmu, vr):
+    fmu.setFMUState(ctypes.c_void_p(id(fmu)))
+
+
+def _freed_state(fmu, vr):
+    state = fmu.getFMUState()
+    stale = ctypes.c_void_p(state.value)
+    fmu.freeFMUState(state)
+    fmu.setFMUState(stale)
+
+
+# (case, interface, mode, call, status, message)
+CASES = [
+    ("unknown value reference", False, "event", lambda f, vr: f.getFloat64([99999]), ERROR,
+     "fmi3GetFloat64: unknown value reference 99999 (valueReferences[0]): EhssPlant has no "
+     "Float64 variable with it"),
+    ("wrong type", False, "event", lambda f, vr: f.getInt32([vr["x"]]), ERROR,
+     "is the Float64 variable x, not an Int32"),
+    ("wrong nValues", False, "event", lambda f, vr: f.getFloat64([vr["x"]], nValues=3), ERROR,
+     "fmi3GetFloat64: nValues = 3 but the 1 value reference needs 1 value"),
+    ("NULL arrays", False, "event", _null_arrays, ERROR,
+     "nValueReferences = 1 but the valueReferences array is NULL"),
+    ("set an output", True, "step", lambda f, vr: f.setFloat64([vr["x"]], [1.0]), ERROR,
+     "fmi3SetFloat64: x (vr 3) is an output variable; only inputs and parameters can be set"),
+    ("fixed parameter after initialization", True, "step",
+     lambda f, vr: f.setFloat64([vr["m"]], [100.0]), ERROR,
+     "m (vr 15) is a fixed parameter: set it before fmi3ExitInitializationMode"),
+    ("out of order", True, "instantiated", lambda f, vr: f.doStep(0.0, 1e-3), ERROR,
+     "fmi3DoStep called in state Instantiated; allowed in: StepMode"),
+    ("other interface's function", True, "step", lambda f, vr: f.fmi3SetTime(f.component, 0.0),
+     ERROR, "fmi3SetTime is a model exchange function; this instance was instantiated for "
+     "co-simulation"),
+    ("type pythonfmu3 does not implement", False, "event",
+     lambda f, vr: f.getFloat32([vr["x"]]), ERROR, "is the Float64 variable x, not a Float32"),
+    ("freed FMU state", False, "continuous", _freed_state, ERROR,
+     "is not a live FMU state of EhssPlant (freed already, or taken from another FMU)"),
+    ("foreign FMU state", False, "continuous", _foreign_state, ERROR,
+     "is not a live FMU state of EhssPlant"),
+    ("garbage to deserialize", True, "step",
+     lambda f, vr: f.deserializeFMUState(b"certainly not an FMU state"), ERROR,
+     "the 26 bytes are not an FMU state serialized by EhssPlant"),
+    ("step from the wrong time", True, "step", lambda f, vr: f.doStep(0.5, 1e-3), DISCARD,
+     "EhssPlant: currentCommunicationPoint = 0.5 s but the FMU is at t = 0.0 s; step rejected"),
+]
+
+
+@pytest.mark.parametrize("case, cs, mode, call, status, message", CASES,
+                         ids=[c[0] for c in CASES])
+def test_misuse_through_fmpy(host, case, cs, mode, call, status, message):
+    fmu = host.instance(cs, mode)
+    with pytest.raises(FMICallException) as info:
+        call(fmu, host.vr)
+    assert info.value.status == status
+    assert any(s == status and message in m for s, m in host.log), host.log
+    fmu.freeInstance()
+
+
+def test_after_errors_the_instance_frees_and_new_ones_compute_the_same(host, plant_fmu):
+    """An invalid parameter (Python-side error), then free, then a fresh simulation in the
+    same process: identical to a simulation in a clean state of the process."""
+    before = simulate_fmu(str(plant_fmu), fmi_type="CoSimulation", stop_time=0.01,
+                          output_interval=1e-3, start_values={"u": 0.01}, output=["x"])
+    fmu = host.instance(True, "instantiated")
+    fmu.setFloat64([host.vr["m"]], [-1.0])
+    fmu.enterInitializationMode()
+    with pytest.raises(FMICallException) as info:
+        fmu.exitInitializationMode()
+    assert info.value.status == ERROR
+    with pytest.raises(FMICallException) as info:
+        fmu.doStep(0.0, 1e-3)  # the instance is in FMI 3.0's error state
+    assert info.value.status == ERROR
+    assert fmu.getFloat64([host.vr["m"]]) == [-1.0]  # getters still work after an error
+    fmu.freeInstance()
+    after = simulate_fmu(str(plant_fmu), fmi_type="CoSimulation", stop_time=0.01,
+                         output_interval=1e-3, start_values={"u": 0.01}, output=["x"])
+    assert np.array_equal(before["x"], after["x"]) and after["x"][-1] > 0.0
+    assert [m for s, m in host.log if s == ERROR] == [
+        "EhssPlant: invalid parameter m = -1.0: must be > 0; initialization rejected",
+        "fmi3DoStep called in state error; allowed in: StepMode (FMI 3.0 state machine, "
+        "co-simulation)"]
+
+
+def test_model_exchange_only_fmu_refuses_co_simulation(closed_loop_fmu, tmp_path):
+    unpacked, token, _ = _unpack(closed_loop_fmu, tmp_path / "cl")
+    log = []
+    fmu = FMU3Slave(guid=token, unzipDirectory=str(unpacked), modelIdentifier="EhssClosedLoop",
+                    instanceName="cs")
+    with pytest.raises(Exception, match="Failed to instantiate FMU"):
+        fmu.instantiate(logMessage=lambda env, s, c, m: log.append((s, m.decode())))
+    assert log == [(ERROR, "fmi3InstantiateCoSimulation: EhssClosedLoop has no CoSimulation "
+                           "interface (modelDescription.xml)")]
+
+
+# ---- the C host ------------------------------------------------------------------
+
+EXPECTED = {
+    "instantiate_wrong_token": ERROR, "get_float64_unknown_vr": ERROR,
+    "get_int32_of_float64": ERROR, "get_float64_wrong_nvalues": ERROR,
+    "get_float64_null_values": ERROR, "get_float64_null_vrs": ERROR,
+    "get_float64_null_instance": ERROR, "get_float64_foreign_instance": ERROR,
+    "get_float32_not_implemented": ERROR, "set_float64_output": ERROR,
+    "do_step_on_model_exchange": ERROR, "enter_continuous_before_init": ERROR,
+    "set_bad_parameter": OK, "enter_init": OK, "exit_init_bad_parameter": ERROR,
+    "update_discrete_after_error": ERROR, "get_float64_after_error": OK,
+    "reset_after_error": OK, "enter_init_after_reset": OK, "set_input": OK,
+    "exit_init_after_reset": OK, "update_discrete_states": OK, "enter_continuous": OK,
+    "set_time": OK, "get_derivatives_wrong_n": ERROR, "get_derivatives": OK,
+    "set_fixed_parameter_after_init": ERROR, "get_state": OK, "serialized_size": OK,
+    "serialize_too_small": ERROR, "serialize": OK, "deserialize": OK,
+    "set_deserialized_state": OK, "free_state": OK, "set_freed_state": ERROR,
+    "free_freed_state": ERROR, "set_foreign_state": ERROR, "set_null_state": ERROR,
+    "deserialize_garbage": ERROR, "get_derivatives_still_works": OK, "terminate": OK,
+    "set_time_after_terminate": ERROR, "cs_instantiate": OK, "cs_event_mode_used": ERROR,
+    "cs_set_state_of_freed_instance": ERROR, "cs_enter_init": OK, "cs_exit_init": OK,
+    "cs_set_time": ERROR, "cs_do_step": OK, "cs_do_step_wrong_time": DISCARD,
+    "cs_do_step_negative_h": DISCARD, "cs_do_step_null_pointer": ERROR,
+    "cs_do_step_after_discard": OK, "cs2_exit_init_bad_parameter": ERROR,
+    "cs3_exit_init": OK, "cs3_do_step": OK, "cs3_get_float64": OK,
+}
+
+
+@pytest.fixture(scope="module")
+def chost3(tmp_path_factory):
+    cc = find_c_compiler()
+    if cc is None:
+        pytest.skip("no C compiler (install gcc): the C host cannot be built")
+    exe = tmp_path_factory.mktemp("chost3") / "chost3"
+    headers = Path(fmpy.__file__).parent / "c-code"
+    subprocess.run([*cc, "-O1", "-Wall", "-I", str(headers), "-o", str(exe),
+                    str(HERE / "chost3.c"), "-ldl"], check=True, capture_output=True, timeout=120)
+    assert b"libpython" not in subprocess.run(["ldd", str(exe)], capture_output=True,
+                                              check=True).stdout
+    return exe
+
+
+def test_every_misuse_is_an_error_in_the_c_host(chost3, plant, plant_fmu):
+    unpacked, token, vrs = plant
+    done = subprocess.run([str(chost3), str(unpacked), "EhssPlant", token, str(vrs["u"]),
+                           str(vrs["x"]), str(vrs["m"]), "-1"],
+                          env={}, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-3000:]
+    got = dict(line.split() for line in done.stdout.splitlines())
+    values = {k: float(got.pop(k)) for k in ("cs_last_successful_time", "cs3_output")}
+    assert {k: int(v) for k, v in got.items()} == EXPECTED, done.stderr[-3000:]
+    # the step after the two rejected ones went from 1 ms to 2 ms
+    assert values["cs_last_successful_time"] == 2e-3
+    # after all that a new instance computes what FMPy computes, bit for bit
+    ref = simulate_fmu(str(plant_fmu), fmi_type="CoSimulation", stop_time=1e-3,
+                       output_interval=1e-3, start_values={"u": 0.01}, output=["x"])
+    assert values["cs3_output"] == ref["x"][-1] and ref["x"][-1] > 0.0
+    log = done.stderr
+    for text in ("invalid parameter m = -1.0: must be > 0",
+                 f"fmi3SetFloat64: x (vr {vrs['x']}) is an output variable",
+                 "unknown value reference 99999",
+                 "is the Float64 variable x, not an Int32",
+                 "is the Float64 variable x, not a Float32",
+                 "fmi3GetFloat64: nValues = 2 but the 1 value reference needs 1 value",
+                 "nValues = 1 but the values array is NULL",
+                 f"m (vr {vrs['m']}) is a fixed parameter",
+                 "nContinuousStates = 3 but EhssPlant has 4",
+                 "is not a live FMU state of EhssPlant",
+                 "not an FMU state serialized by EhssPlant",
+                 "fmi3UpdateDiscreteStates called in state error",
+                 "fmi3SetTime called in state Terminated",
+                 "fmi3SetTime is a model exchange function",
+                 "fmi3DoStep is a co-simulation function",
+                 "currentCommunicationPoint = 0.5 s but the FMU is at t = 0.001 s",
+                 "eventModeUsed = true but EhssPlant has no event mode",
+                 "instantiationToken {wrong} does not match"):
+        assert text in log, (text, log[-3000:])
+    assert "status=4" not in log
