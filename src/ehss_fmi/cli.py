@@ -32,7 +32,8 @@ def _build(args: argparse.Namespace) -> int:
                                check=args.validate, models=models,
                                native_loader=args.native_loader).values())
         if args.fmi3 and models is None:
-            paths += build_fmi3(args.out / "fmi3", check=args.validate)
+            paths += build_fmi3(args.out / "fmi3", check=args.validate,
+                                native_loader=args.native_loader)
     except BuildError as error:
         print(f"ehss-fmi build: {error}", file=sys.stderr)
         return 1
@@ -54,8 +55,9 @@ def _add_build_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--validate", action=argparse.BooleanOptionalAction, default=True,
                         help="validate each FMU with FMPy after building (default: on)")
     parser.add_argument("--native-loader", action=argparse.BooleanOptionalAction, default=True,
-                        help="put the loader for native (C/C++) FMI hosts into each FMU's "
-                             "binary (needs a C compiler; default: on; see docs/native-hosts.md)")
+                        help="put the native loader (argument checks and FMI statuses, native "
+                             "C/C++ FMI hosts) into each FMU's binary, FMI 2.0 and 3.0 (needs a "
+                             "C compiler; default: on; see docs/native-hosts.md, docs/fmus.md)")
     parser.add_argument("--fmi3", action=argparse.BooleanOptionalAction, default=True,
                         help="also build the FMI 3.0 FMUs (EhssPlant, EhssClosedLoop: model "
                              "exchange) into OUT/fmi3/ (default: on unless --model is given)")

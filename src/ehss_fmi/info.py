@@ -102,7 +102,9 @@ def _build_record(path: Path, zf: zipfile.ZipFile) -> Optional[dict[str, Any]]:
 
 
 def _python_requirements(path: Path, md: Any, tool: str) -> Optional[dict[str, Any]]:
-    if md.fmiVersion.split(".")[0] != "2" or md.coSimulation is None or not tool.startswith("PythonFMU"):
+    major = md.fmiVersion.split(".")[0]
+    if not ((major == "2" and md.coSimulation is not None and tool.startswith("PythonFMU"))
+            or (major == "3" and "pythonfmu3" in tool)):
         return None
     from .fmu.native import NativeLoaderError, describe_python_requirements
 

@@ -72,9 +72,9 @@ def test_our_fmi3_fmu(tmp_path, capsys):
     plant = [p for p in build_fmi3(tmp_path) if p.stem == "EhssPlant"][0]
     info = fmu_info(plant)
     assert info["fmiVersion"].startswith("3.")
-    assert info["ehss_fmi"]["build"] and info["ehss_fmi"]["python"] is None
+    assert info["ehss_fmi"]["build"] and info["ehss_fmi"]["python"]["native_loader"]
     text = format_info(info)
-    assert "FMI 3" in text and "[m]" in text
+    assert "FMI 3" in text and "[m]" in text and "native loader: installed" in text
 
 
 def test_foreign_fmu(tmp_path, capsys):
