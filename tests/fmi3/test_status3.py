@@ -245,3 +245,30 @@ def test_every_misuse_is_an_error_in_the_c_host(chost3, plant, plant_fmu):
                  "instantiationToken {wrong} does not match"):
         assert text in log, (text, log[-3000:])
     assert "status=4" not in log
+
+
+def test_without_the_loader_an_invalid_parameter_is_fatal_but_freeing_is_safe(tmp_path):
+    """An FMU built without the loader (no C compiler): pythonfmu3's binary can only return
+    fmi3Fatal for the invalid parameter; the runtime balances the references its exception
+    path releases, so freeing and a new instance in the same process work."""
+    from ehss_fmi.fmu.build3 import build_fmu3
+
+    path = build_fmu3("EhssPlant", tmp_path, check=False, native_loader=False)
+    unpacked, token, vrs = _unpack(path, tmp_path / "plain")
+    assert not (unpacked / "binaries" / "x86_64-linux" / "EhssPlant_pythonfmu3.so").exists()
+    host = Host(unpacked, token, vrs)
+    fmu = host.instance(True, "instantiated")
+    fmu.setFloat64([vrs["m"]], [-1.0])
+    fmu.enterInitializationMode()
+    with pytest.raises(FMICallException) as info:
+        fmu.exitInitializationMode()
+    assert info.value.status == 4
+    assert any(s == ERROR and "invalid parameter m = -1.0: must be > 0" in m
+               for s, m in host.log), host.log
+    fmu.freeInstance()
+    fmu = host.instance(True, "step")
+    fmu.setFloat64([vrs["u"]], [0.01])
+    fmu.doStep(0.0, 1e-3)
+    assert fmu.getFloat64([vrs["x"]])[0] > 0.0
+    fmu.terminate()
+    fmu.freeInstance()
