@@ -115,6 +115,9 @@ CASES = [
     ("garbage to deserialize", True, "step",
      lambda f, vr: f.deserializeFMUState(b"certainly not an FMU state"), ERROR,
      "the 26 bytes are not an FMU state serialized by EhssPlant"),
+    ("bytes of no state behind a valid header", True, "step",
+     lambda f, vr: f.deserializeFMUState(b"EHSSFMU\x03\x05\x01{}"), ERROR,
+     "fmi3DeserializeFMUState: the 12 bytes are not a valid FMU state of EhssPlant"),
     ("step from the wrong time", True, "step", lambda f, vr: f.doStep(0.5, 1e-3), DISCARD,
      "EhssPlant: currentCommunicationPoint = 0.5 s but the FMU is at t = 0.0 s; step rejected"),
 ]
