@@ -54,17 +54,22 @@ def step_rejection(values: Mapping[str, Any], inputs: Sequence[str], fmu_time: f
     (fmi2Discard / fmi3Discard, the FMU stays at ``fmu_time``), or None to take it: a
     non-finite time, a step that is not finite and > 0, a communication point that is not
     the FMU's time, a non-finite input (``inputs``: their names in ``values``)."""
-    if not (0.0 < step_size < math.inf and math.isfinite(current_time)):
+    if not (0.0 < step_size < _INF and _isfinite(current_time)):
         return (f"do_step(t = {current_time!r}, h = {step_size!r}) rejected: t must be finite "
                 "and h finite and > 0")
     t = fmu_time
     if abs(current_time - t) > TIME_EPSILON * max(abs(t), abs(current_time), step_size):
         return (f"currentCommunicationPoint = {current_time!r} s but the FMU is at t = {t!r} s; "
                 "step rejected")
-    bad = ", ".join(f"{n} = {values[n]!r}" for n in inputs if not math.isfinite(values[n]))
-    if bad:
-        return f"non-finite input {bad} at t = {current_time!r} s; step rejected"
+    for name in inputs:  # (on every step: no message built unless needed)
+        if not _isfinite(values[name]):
+            bad = ", ".join(f"{n} = {values[n]!r}" for n in inputs if not _isfinite(values[n]))
+            return f"non-finite input {bad} at t = {current_time!r} s; step rejected"
     return None
+
+
+_isfinite = math.isfinite
+_INF = math.inf
 
 
 class Causality(enum.Enum):

@@ -61,12 +61,15 @@ class Channel:
     loader: in the builder, in plain Python and in FMUs built without a C compiler.
     """
 
-    __slots__ = ("native", "prefix", "_report", "_interrupt")
+    __slots__ = ("native", "prefix", "_report", "_interrupt", "_bind", "_log")
 
-    def __init__(self, prefix: str = "", report: Any = None, interrupt: Any = None) -> None:
+    def __init__(self, prefix: str = "", report: Any = None, interrupt: Any = None,
+                 bind: Any = None, log: Any = None) -> None:
         self.prefix = prefix
         self._report = report
         self._interrupt = interrupt
+        self._bind = bind
+        self._log = log
         self.native = report is not None
 
     @classmethod
@@ -92,6 +95,8 @@ class Channel:
                 try:  # the host holds the library while the instance lives: drop our reference
                     report, interrupt, in_call = (proto(_ctypes.dlsym(handle, name))
                                                   for proto, name in zip(protos, _SYMBOLS))
+                    bind, log = (_optional_symbol(_ctypes, handle, proto, name) for proto, name
+                                 in zip(_optional_prototypes(), _OPTIONAL_SYMBOLS))
                 finally:
                     _ctypes.dlclose(handle)
             except (ImportError, OSError, AttributeError):
@@ -99,7 +104,7 @@ class Channel:
             # The instance is created inside the loader's instantiate function: if the loader
             # does not see a call in progress, this is not the library that fronts us.
             if in_call():
-                return cls(prefix, report, interrupt)
+                return cls(prefix, report, interrupt, bind, log)
         return cls(prefix)
 
     def report(self, slave: Any, status: Status, message: str) -> None:
@@ -110,6 +115,30 @@ class Channel:
             self._report(int(status), text.encode("utf-8", "replace"))
         else:
             slave._rt_log(status, message)
+
+    @property
+    def logs_natively(self) -> bool:
+        """True if :meth:`log` goes through the loader (``ehss_loader_log``)."""
+        return self._log is not None
+
+    def log(self, slave: Any, status: Status, message: str) -> None:
+        """Log ``message`` (prefixed with the model name) without changing the status the
+        call returns: through the loader when it has ``ehss_loader_log``, else through
+        ``slave._rt_log`` (PythonFMU's log queue)."""
+        if self._log is not None:
+            text = f"{self.prefix}: {message}" if self.prefix else message
+            self._log(int(status), text.encode("utf-8", "replace"))
+        else:
+            slave._rt_log(status, message)
+
+    def bind(self, get_real: Callable[..., Any], set_real: Callable[..., Any],
+             do_step: Callable[..., Any]) -> bool:
+        """Let the loader call these bound methods itself for fmi2GetReal, fmi2SetReal and
+        fmi2DoStep (its fast path, see ``loader.c``); must be called while the instance is
+        being created. False if the loader has no fast path (or it is turned off)."""
+        if self._bind is None:
+            return False
+        return bool(self._bind(get_real, set_real, do_step))
 
     def request_interrupt(self) -> bool:
         """Ask the loader to re-deliver a deferred SIGINT after the call; False without one."""
@@ -123,6 +152,29 @@ class Channel:
 _PLATFORMS = ("linux64", "x86_64-linux")
 _SYMBOLS = ("ehss_loader_report", "ehss_loader_request_interrupt", "ehss_loader_in_call")
 _PROTOS: Optional[tuple] = None
+_OPTIONAL_SYMBOLS = ("ehss_loader_bind", "ehss_loader_log")
+"""Exports of newer loaders (fast path, log without status); absent in older ones."""
+_OPTIONAL_PROTOS: Optional[tuple] = None
+
+
+def _optional_prototypes() -> tuple:
+    """Prototypes of :data:`_OPTIONAL_SYMBOLS`. ``ehss_loader_bind`` takes Python objects,
+    so it is called as a PYFUNCTYPE: with the GIL held."""
+    global _OPTIONAL_PROTOS
+    if _OPTIONAL_PROTOS is None:
+        import ctypes
+
+        _OPTIONAL_PROTOS = (ctypes.PYFUNCTYPE(ctypes.c_int, ctypes.py_object, ctypes.py_object,
+                                              ctypes.py_object),
+                            ctypes.CFUNCTYPE(None, ctypes.c_int, ctypes.c_char_p))
+    return _OPTIONAL_PROTOS
+
+
+def _optional_symbol(_ctypes: Any, handle: Any, proto: Any, name: str) -> Any:
+    try:
+        return proto(_ctypes.dlsym(handle, name))
+    except OSError:  # not exported by this loader
+        return None
 
 
 def _prototypes() -> tuple:
@@ -242,43 +294,110 @@ def entry_point(fallback: Any = None, *, raise_without_loader: bool = False
     - Without a loader, an error of an entry point with ``raise_without_loader`` re-raises
       (PythonFMU then returns fmi2Fatal; see :func:`_raise_balanced`).
     - SIGINT during the call is deferred and re-delivered after it (see the module doc).
+
+    The guard runs around every FMI call, so it is kept to a few operations on the normal
+    path (names bound in the closure, no ``*args`` packing for the one- and two-argument
+    methods ``get_real``, ``set_real``, ``do_step``); the failure paths are in
+    :func:`_guard_failed`.
     """
 
     def decorate(method: Callable[..., Any]) -> Callable[..., Any]:
         name = method.__name__
+        depth, pending, handler = _S.depth, _S.pending, _S.handler
+        get_ident, main_ident, getsignal, sigint = _get_ident, _MAIN_IDENT, _getsignal, _SIGINT
+        arity = _fixed_arity(method)
 
-        @functools.wraps(method)
-        def guarded(self: Any, *args: Any) -> Any:
-            main = _get_ident() == _MAIN_IDENT
-            if main:
-                if _getsignal(_SIGINT) is not _S.handler:
+        def failed(self: Any, error: BaseException, args: tuple) -> Any:
+            return _guard_failed(self, name, error, fallback, args, raise_without_loader)
+
+        def leave(self: Any) -> None:
+            depth[0] -= 1
+            if pending[0] and not depth[0]:
+                pending[0] = False
+                _deliver_later(_channel(self))
+
+        if arity == 1:
+            def guarded(self: Any, a: Any) -> Any:
+                if get_ident() != main_ident:
+                    try:
+                        return method(self, a)
+                    except BaseException as error:  # noqa: BLE001 - see _guard_failed
+                        return failed(self, error, (a,))
+                if getsignal(sigint) is not handler:
                     _install_handler()
-                _S.depth[0] += 1
-            try:
-                return method(self, *args)
-            except FmuStatusError as error:
-                return _failed(self, name, error.status, error.message, error, fallback, args,
-                               raise_without_loader)
-            except KeyboardInterrupt as error:  # the host's own handler raised it in here
-                _S.pending[0] = True
-                return _failed(self, name, Status.ERROR, f"{name} interrupted before it "
-                               "finished; the interrupt is passed on to the host", error,
-                               fallback, args, False)
-            except Exception as error:  # noqa: BLE001 - nothing may reach PythonFMU's binary
-                return _failed(self, name, Status.ERROR,
-                               f"internal error in {name}: {type(error).__name__}: {error}",
-                               error, fallback, args, raise_without_loader)
-            finally:
-                if main:
-                    _S.depth[0] -= 1
-                    if _S.depth[0] == 0 and _S.pending[0]:
-                        _S.pending[0] = False
-                        _deliver_later(_channel(self))
+                depth[0] += 1
+                try:
+                    return method(self, a)
+                except BaseException as error:  # noqa: BLE001 - see _guard_failed
+                    return failed(self, error, (a,))
+                finally:
+                    leave(self)
+        elif arity == 2:
+            def guarded(self: Any, a: Any, b: Any) -> Any:  # type: ignore[misc]
+                if get_ident() != main_ident:
+                    try:
+                        return method(self, a, b)
+                    except BaseException as error:  # noqa: BLE001 - see _guard_failed
+                        return failed(self, error, (a, b))
+                if getsignal(sigint) is not handler:
+                    _install_handler()
+                depth[0] += 1
+                try:
+                    return method(self, a, b)
+                except BaseException as error:  # noqa: BLE001 - see _guard_failed
+                    return failed(self, error, (a, b))
+                finally:
+                    leave(self)
+        else:
+            def guarded(self: Any, *args: Any, **kwargs: Any) -> Any:  # type: ignore[misc]
+                if get_ident() != main_ident:
+                    try:
+                        return method(self, *args, **kwargs)
+                    except BaseException as error:  # noqa: BLE001 - see _guard_failed
+                        return failed(self, error, args)
+                if getsignal(sigint) is not handler:
+                    _install_handler()
+                depth[0] += 1
+                try:
+                    return method(self, *args, **kwargs)
+                except BaseException as error:  # noqa: BLE001 - see _guard_failed
+                    return failed(self, error, args)
+                finally:
+                    leave(self)
 
+        functools.update_wrapper(guarded, method)
         guarded._rt_entry_point = True  # type: ignore[attr-defined]
         return guarded
 
     return decorate
+
+
+def _fixed_arity(method: Callable[..., Any]) -> int:
+    """The number of arguments after ``self`` if ``method`` takes exactly that many
+    positional arguments (no defaults, ``*args``, keywords); else -1."""
+    code = getattr(method, "__code__", None)
+    if code is None or getattr(method, "__defaults__", None) or getattr(method, "__kwdefaults__", None):
+        return -1
+    if code.co_flags & 0x0C or code.co_kwonlyargcount:  # CO_VARARGS | CO_VARKEYWORDS
+        return -1
+    return code.co_argcount - 1
+
+
+def _guard_failed(slave: Any, name: str, error: BaseException, fallback: Any, args: tuple,
+                  raise_without_loader: bool) -> Any:
+    """What the guard does with an exception of an entry point (see :func:`entry_point`).
+    ``SystemExit`` and other non-``Exception`` errors are internal errors too: nothing may
+    reach PythonFMU's binary."""
+    if isinstance(error, FmuStatusError):
+        return _failed(slave, name, error.status, error.message, error, fallback, args,
+                       raise_without_loader)
+    if isinstance(error, KeyboardInterrupt):  # the host's own handler raised it in here
+        _S.pending[0] = True
+        return _failed(slave, name, Status.ERROR, f"{name} interrupted before it finished; "
+                       "the interrupt is passed on to the host", error, fallback, args, False)
+    return _failed(slave, name, Status.ERROR,
+                   f"internal error in {name}: {type(error).__name__}: {error}",
+                   error, fallback, args, raise_without_loader)
 
 
 def _failed(slave: Any, name: str, status: Status, message: str, error: BaseException,

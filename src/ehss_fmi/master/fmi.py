@@ -50,6 +50,7 @@ from ctypes import (
     c_uint16,
     c_uint32,
     c_uint64,
+    c_void_p,
     cast,
     string_at,
 )
@@ -646,6 +647,18 @@ class FmuInstance:
             f": {last[0]}" if last else "",
         )
 
+    def _raw(self, function: str) -> Any:
+        """The ctypes function behind FMPy's wrapper of ``function`` (argument and result
+        types set by FMPy), for the hot path: the same call without FMPy's two Python
+        frames, with the status checked here as FMPy's ``_call`` would (above warning is a
+        failure). ``None`` when FMPy logs the calls (``fmiCallLogger`` set) or does not
+        expose the function: the hot path then goes through the wrapper."""
+        if getattr(self._fmu, "fmiCallLogger", None) is not None:
+            return None
+        functions = getattr(self._fmu, "_functions", None)
+        raw = functions.get(function) if isinstance(functions, dict) else None
+        return raw if getattr(raw, "restype", None) is c_int else None
+
     def _call(self, function: str, *args: Any, time: float | None = None) -> Any:
         """Call FMPy's low-level ``function`` with the status policy applied."""
         try:
@@ -766,6 +779,21 @@ class FmuInstance:
         if t.numeric:
             ptr = channel.values.ctypes.data_as(POINTER(t.ctype))
             args = (c, vr, nvr, ptr, n) if self.fmi3 else (c, vr, nvr, ptr)
+            raw = self._raw(name)
+            if raw is not None:
+                # the same arguments as ctypes objects of the declared types: ctypes then
+                # converts none of them per call
+                args = ((c_void_p(c), vr, c_size_t(nvr), ptr, c_size_t(n)) if self.fmi3
+                        else (c_void_p(c), vr, c_size_t(nvr), ptr))
+
+                def transfer_raw(time: float) -> None:
+                    status = raw(*args)
+                    if status:
+                        if status > WARNING:
+                            raise fail(name, status, time)
+                        warned(name, time)
+
+                return transfer_raw
 
             def transfer(time: float) -> None:
                 try:
@@ -831,6 +859,20 @@ class FmuInstance:
         """Closure ``f(t)`` doing ``doStep(t, step)`` with the status policy (s)."""
         c, fail, warned, do_step, me = self._c, self._fail, self._warned, self._step, self
         if not self.fmi3:
+            raw = self._raw("fmi2DoStep")
+            if raw is not None:
+                component, h, no_prior = c_void_p(c), c_double(step), c_int(1)
+
+                def advance2_raw(time: float) -> None:
+                    me.time = time
+                    status = raw(component, time, h, no_prior)
+                    if status:
+                        if status > WARNING:
+                            raise fail("fmi2DoStep", status, time)
+                        warned("fmi2DoStep", time)
+
+                return advance2_raw
+
             def advance2(time: float) -> None:
                 me.time = time
                 try:

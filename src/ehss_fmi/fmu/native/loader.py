@@ -28,7 +28,7 @@ LOADER3_SOURCE = Path(__file__).with_name("loader3.c")
 #: The part of the loader shared by the FMI 2.0 and 3.0 front ends (and its header).
 PYHOST_SOURCES = (Path(__file__).with_name("pyhost.c"), Path(__file__).with_name("pyhost.h"))
 #: Bumped whenever the loader changes behaviour; recorded in each wrapped FMU.
-LOADER_VERSION = 2
+LOADER_VERSION = 3
 #: Suffix appended to the model identifier for the renamed PythonFMU library.
 REAL_LIBRARY_SUFFIX = "_pythonfmu.so"
 #: ... and for the renamed pythonfmu3 library (FMI 3.0).

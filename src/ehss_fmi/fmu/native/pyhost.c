@@ -597,6 +597,17 @@ EHSS_EXPORT void ehss_loader_report(int status, const char *message)
     if (message != NULL && message[0] != '\0') ehss_log(call->inst, status, "%s", message);
 }
 
+/* Log `message` with `status` through the host's logger without changing the status of
+   the current call (what PythonFMU's log queue does; OK messages only with logging on).
+   Ignored outside a forwarded call. */
+EHSS_EXPORT void ehss_loader_log(int status, const char *message)
+{
+    ehss_call *call = ehss_current;
+    if (call == NULL || message == NULL || message[0] == '\0') return;
+    if (status < EHSS_ST_OK || status > EHSS_ST_FATAL) status = EHSS_ST_ERROR;
+    ehss_log(call->inst, status, "%s", message);
+}
+
 /* A SIGINT arrived while the FMU's Python code ran: re-deliver it after the call. */
 EHSS_EXPORT void ehss_loader_request_interrupt(void)
 {
