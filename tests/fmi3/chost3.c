@@ -10,7 +10,8 @@
  * instances (unknown value references, wrong nValues, NULL arrays and instances, set on an
  * output, calls out of order, an invalid parameter, functions pythonfmu3 does not implement,
  * freed and foreign FMU states, garbage to deserialize, rejected steps, free after an error
- * and new instances after it; the last one steps with input = 0.01) and prints "<case> <status>" per case; the FMU's log goes to
+ * and new instances after it; the last one steps with input = 0.01; then 100 rejected
+ * initializations without a logger, each freed) and prints "<case> <status>" per case; the FMU's log goes to
  * stderr as "[fmu status=<s> <category>] <message>".
  *
  * Exit codes: 0 done, 2 usage, 3 dlopen/dlsym failure, 4 an instantiation failed.
@@ -197,6 +198,20 @@ int main(int argc, char **argv)
     CASE("cs3_get_float64", GetFloat64(c, &vout, 1, &v, 1));
     printf("cs3_output %.17g\n", v);
     FreeInstance(c);
+    /* rejected initializations over and over, each instance freed after its error */
+    {
+        int errors = 0;
+        for (int i = 0; i < 100; ++i) {
+            c = InstantiateCoSimulation("again", token, resources, 0, 0, 0, 0, NULL, 0, NULL,
+                                        NULL, NULL); /* no logger: allowed in FMI 3.0 */
+            if (c == NULL) break;
+            SetFloat64(c, &vpar, 1, &bad, 1);
+            EnterInitializationMode(c, 0, 0.0, 0.0, 0, 0.0);
+            errors += ExitInitializationMode(c) == fmi3Error;
+            FreeInstance(c);
+        }
+        printf("repeat_bad_parameter_errors %d\n", errors);
+    }
     dlclose(lib);
     return 0;
 }

@@ -219,7 +219,9 @@ def test_every_misuse_is_an_error_in_the_c_host(chost3, plant, plant_fmu):
                           env={}, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr[-3000:]
     got = dict(line.split() for line in done.stdout.splitlines())
-    values = {k: float(got.pop(k)) for k in ("cs_last_successful_time", "cs3_output")}
+    values = {k: float(got.pop(k)) for k in ("cs_last_successful_time", "cs3_output",
+                                              "repeat_bad_parameter_errors")}
+    assert values.pop("repeat_bad_parameter_errors") == 100
     assert {k: int(v) for k, v in got.items()} == EXPECTED, done.stderr[-3000:]
     # the step after the two rejected ones went from 1 ms to 2 ms
     assert values["cs_last_successful_time"] == 2e-3

@@ -352,10 +352,12 @@ def describe_python_requirements(fmu_path: Path) -> dict[str, Any]:
         f"CPython {v} as a shared library (libpython{v}.so.1.0), e.g. Debian/Ubuntu "
         f"'apt-get install libpython{v}', or a python.org/pyenv build configured with "
         "--enable-shared",
-        "the Python standard library of that installation (the FMU bundles pythonfmu and "
-        "its own code in resources/)",
+        f"the Python standard library of that installation (the FMU bundles "
+        f"{'pythonfmu' if fmi == 2 else 'pythonfmu3'} and its own code in resources/)",
         "glibc >= 2.34 and libstdc++ from GCC >= 12 (GLIBCXX_3.4.30, needed by PythonFMU's "
-        "library)",
+        "library)" if fmi == 2 else
+        "glibc >= 2.34 (the loader) and libstdc++ from GCC >= 6 (GLIBCXX_3.4.22, needed by "
+        "pythonfmu3's library)",
     ]
     if not py.get("shared"):
         reqs.insert(
