@@ -68,6 +68,7 @@ int main(int argc, char **argv)
     }
     FN(InstantiateModelExchange);
     FN(InstantiateCoSimulation);
+    FN(InstantiateScheduledExecution);
     FN(FreeInstance);
     FN(EnterInitializationMode);
     FN(ExitInitializationMode);
@@ -105,6 +106,9 @@ int main(int argc, char **argv)
     }
     CASE("instantiate_wrong_token",
          InstantiateModelExchange("x", "{wrong}", resources, 0, 0, NULL, host_logger) == NULL ? 3 : 0);
+    CASE("instantiate_scheduled_execution",
+         InstantiateScheduledExecution("x", token, resources, 0, 0, NULL, host_logger, NULL, NULL,
+                                       NULL) == NULL ? 3 : 0);
     CASE("get_float64_unknown_vr", GetFloat64(c, &unknown, 1, &v, 1));
     CASE("get_int32_of_float64", GetInt32(c, &vout, 1, &iv, 1));
     CASE("get_float64_wrong_nvalues", GetFloat64(c, &vout, 1, two, 2));

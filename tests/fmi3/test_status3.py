@@ -173,7 +173,8 @@ def test_model_exchange_only_fmu_refuses_co_simulation(closed_loop_fmu, tmp_path
 # ---- the C host ------------------------------------------------------------------
 
 EXPECTED = {
-    "instantiate_wrong_token": ERROR, "get_float64_unknown_vr": ERROR,
+    "instantiate_wrong_token": ERROR, "instantiate_scheduled_execution": ERROR,
+    "get_float64_unknown_vr": ERROR,
     "get_int32_of_float64": ERROR, "get_float64_wrong_nvalues": ERROR,
     "get_float64_null_values": ERROR, "get_float64_null_vrs": ERROR,
     "get_float64_null_instance": ERROR, "get_float64_foreign_instance": ERROR,
@@ -247,7 +248,9 @@ def test_every_misuse_is_an_error_in_the_c_host(chost3, plant, plant_fmu):
                  "fmi3DoStep is a co-simulation function",
                  "currentCommunicationPoint = 0.5 s but the FMU is at t = 0.001 s",
                  "eventModeUsed = true but EhssPlant has no event mode",
-                 "instantiationToken {wrong} does not match"):
+                 "instantiationToken {wrong} does not match",
+                 "fmi3InstantiateScheduledExecution: EhssPlant has no ScheduledExecution "
+                 "interface"):
         assert text in log, (text, log[-3000:])
     assert "status=4" not in log
 
