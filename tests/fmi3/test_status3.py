@@ -173,7 +173,8 @@ def test_model_exchange_only_fmu_refuses_co_simulation(closed_loop_fmu, tmp_path
 # ---- the C host ------------------------------------------------------------------
 
 EXPECTED = {
-    "instantiate_wrong_token": ERROR, "get_float64_unknown_vr": ERROR,
+    "instantiate_wrong_token": ERROR, "instantiate_scheduled_execution": ERROR,
+    "get_float64_unknown_vr": ERROR,
     "get_int32_of_float64": ERROR, "get_float64_wrong_nvalues": ERROR,
     "get_float64_null_values": ERROR, "get_float64_null_vrs": ERROR,
     "get_float64_null_instance": ERROR, "get_float64_foreign_instance": ERROR,
@@ -219,7 +220,9 @@ def test_every_misuse_is_an_error_in_the_c_host(chost3, plant, plant_fmu):
                           env={}, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr[-3000:]
     got = dict(line.split() for line in done.stdout.splitlines())
-    values = {k: float(got.pop(k)) for k in ("cs_last_successful_time", "cs3_output")}
+    values = {k: float(got.pop(k)) for k in ("cs_last_successful_time", "cs3_output",
+                                              "repeat_bad_parameter_errors")}
+    assert values.pop("repeat_bad_parameter_errors") == 100
     assert {k: int(v) for k, v in got.items()} == EXPECTED, done.stderr[-3000:]
     # the step after the two rejected ones went from 1 ms to 2 ms
     assert values["cs_last_successful_time"] == 2e-3
@@ -245,7 +248,9 @@ def test_every_misuse_is_an_error_in_the_c_host(chost3, plant, plant_fmu):
                  "fmi3DoStep is a co-simulation function",
                  "currentCommunicationPoint = 0.5 s but the FMU is at t = 0.001 s",
                  "eventModeUsed = true but EhssPlant has no event mode",
-                 "instantiationToken {wrong} does not match"):
+                 "instantiationToken {wrong} does not match",
+                 "fmi3InstantiateScheduledExecution: EhssPlant has no ScheduledExecution "
+                 "interface"):
         assert text in log, (text, log[-3000:])
     assert "status=4" not in log
 
