@@ -1,10 +1,11 @@
-"""Memory per fmi2Instantiate/fmi2FreeInstance cycle of each FMI 2.0 FMU, in FMPy.
+"""Memory per instantiate/free cycle of each FMI 2.0 and FMI 3.0 FMU, in FMPy.
 
     python benchmarks/fmu_memory.py [FMU_DIR] [--cycles 2000] [--warmup 200]
 
-Per FMU, in a process of its own: warm-up cycles, then ``--cycles`` cycles of instantiate, setupExperiment,
-initialization, one step, terminate and fmi2FreeInstance (the library stays loaded, as in
-a long-lived host), and the growth per cycle of the RSS (/proc/self/statm), of the C heap
+Per FMU (``FMU_DIR/*.fmu`` and ``FMU_DIR/fmi3/*.fmu``), in a process of its own: warm-up
+cycles, then ``--cycles`` cycles of instantiate, (FMI 2.0: setupExperiment,) initialization,
+one step (co-simulation; model exchange: none), terminate and free instance (the library
+stays loaded, as in a long-lived host), and the growth per cycle of the RSS (/proc/self/statm), of the C heap
 (glibc ``mallinfo2().uordblks``) and, in a second pass, of the Python heap (tracemalloc),
 with the Python heap's growth split into what was allocated under a frame of the FMU's
 bundled code (ours) and the rest (PythonFMU's binary; docs/fmus.md, "Long-lived hosts").
@@ -22,6 +23,7 @@ from pathlib import Path
 
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
+from fmpy.fmi3 import FMU3Model, FMU3Slave
 
 
 class _MallInfo2(ctypes.Structure):
@@ -49,12 +51,30 @@ class Cycler:
     def __init__(self, fmu: Path) -> None:
         self.md = read_model_description(str(fmu))
         self.unzipdir = extract(str(fmu))
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
-                             modelIdentifier=self.md.coSimulation.modelIdentifier,
-                             instanceName="memory")
+        self.fmi3 = self.md.fmiVersion.startswith("3")
+        if not self.fmi3:
+            self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
+                                 modelIdentifier=self.md.coSimulation.modelIdentifier,
+                                 instanceName="memory")
+        else:
+            interface = self.md.coSimulation or self.md.modelExchange
+            kind = FMU3Slave if self.md.coSimulation is not None else FMU3Model
+            self.fmu = kind(guid=self.md.instantiationToken, unzipDirectory=self.unzipdir,
+                            modelIdentifier=interface.modelIdentifier, instanceName="memory")
 
     def run(self, n: int) -> None:
         fmu = self.fmu
+        if self.fmi3:
+            step = isinstance(fmu, FMU3Slave)
+            for _ in range(n):
+                fmu.instantiate()
+                fmu.enterInitializationMode(startTime=0.0)
+                fmu.exitInitializationMode()
+                if step:
+                    fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=1e-4)
+                fmu.terminate()
+                fmu.fmi3FreeInstance(fmu.component)  # not freeInstance(): that unloads
+            return
         for _ in range(n):
             fmu.instantiate()
             fmu.setupExperiment(startTime=0.0)
@@ -104,12 +124,13 @@ def main() -> None:
     args = parser.parse_args()
     if args.one:  # one FMU, in a process of its own
         m = measure(args.fmu_dir, args.cycles, args.warmup)
-        print(f"{args.fmu_dir.stem:<15} {m['rss']:>10.0f} {m['c_heap']:>10.0f} "
+        label = f"{args.fmu_dir.stem}{' (3.0)' if args.fmu_dir.parent.name == 'fmi3' else ''}"
+        print(f"{label:<22} {m['rss']:>10.0f} {m['c_heap']:>10.0f} "
               f"{m['python_heap']:>10.0f} {m['python_heap_ours']:>10.0f}", flush=True)
         return
-    print(f"{'FMU':<15} {'RSS':>10} {'C heap':>10} {'Py heap':>10} {'Py ours':>10}  (B/cycle, "
+    print(f"{'FMU':<22} {'RSS':>10} {'C heap':>10} {'Py heap':>10} {'Py ours':>10}  (B/cycle, "
           f"{args.cycles} cycles)", flush=True)
-    for fmu in sorted(args.fmu_dir.glob("*.fmu")):
+    for fmu in sorted(args.fmu_dir.glob("*.fmu")) + sorted(args.fmu_dir.glob("fmi3/*.fmu")):
         subprocess.run([sys.executable, __file__, str(fmu), "--one", "--cycles",
                         str(args.cycles), "--warmup", str(args.warmup)], check=True)
 
