@@ -15,10 +15,13 @@ Status policy (the single choke point is :meth:`FmuInstance._fail`):
   the FMI function, the simulation time and the FMU's last log messages.
 
 The hot-path calls (:meth:`FmuInstance.write_inputs`, :meth:`FmuInstance.read_outputs`,
-:meth:`FmuInstance.do_step`) use FMPy's low-level ``fmi2GetReal(c, vr, nvr, value)``
-style functions on buffers prepared once by :meth:`FmuInstance.configure_io`: one call
-per FMI type in use (a Real-only FMU makes exactly one get and one set call), no
-allocation per call for numeric types.
+:meth:`FmuInstance.do_step`) call the ctypes functions behind FMPy's low-level
+``fmi2GetReal(c, vr, nvr, value)`` style wrappers (FMPy set their argument and result
+types; the status is checked here as FMPy's ``_call`` checks it, see
+:meth:`FmuInstance._raw`) with arguments converted once, on buffers prepared once by
+:meth:`FmuInstance.configure_io`: one call per FMI type in use (a Real-only FMU makes
+exactly one get and one set call), no allocation per call for numeric types. With FMPy's
+``fmiCallLogger`` set they go through the wrappers, so every call is logged.
 """
 
 from __future__ import annotations
