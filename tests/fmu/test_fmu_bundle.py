@@ -211,6 +211,34 @@ def test_staleness_follows_the_sources_and_the_options(tmp_path):
     assert build.read_build_info(tmp_path / "nothing.fmu") is None
 
 
+def test_an_fmu_whose_loader_came_from_other_loader_sources_is_stale(tmp_path, fmus):
+    """A change of the native loader's C sources (loader.c, pyhost.c) must reach the FMUs
+    that ehss-fmi run / validate / reproduce rebuild: the FMU records its loader's source
+    digest, and an FMU with another digest is stale and rebuilt (here: the manifest edited
+    to say so); an FMU without any loader is not stale for this reason."""
+    import json
+
+    from ehss_fmi.fmu.native import loader_is_stale
+    from ehss_fmi.fmu.native.wrap import MANIFEST_NAME
+    from ehss_fmi.fmu.rebuild import refresh_project_fmu
+
+    path = tmp_path / "EhssPlant.fmu"
+    with zipfile.ZipFile(fmus[Model.PLANT]) as src, zipfile.ZipFile(path, "w") as dst:
+        for item in src.infolist():
+            data = src.read(item.filename)
+            if item.filename.endswith(MANIFEST_NAME):
+                manifest = json.loads(data)
+                manifest["loader_source_sha256"] = "0" * 64
+                data = json.dumps(manifest).encode()
+            dst.writestr(item, data)
+    assert not build.is_stale(fmus[Model.PLANT]) and not loader_is_stale(fmus[Model.PLANT])
+    assert loader_is_stale(path) and build.is_stale(path)
+    assert refresh_project_fmu(path, check=False)
+    assert not build.is_stale(path) and not refresh_project_fmu(path, check=False)
+    without = build.build_fmu(Model.PID, tmp_path / "plain", native_loader=False, check=False)
+    assert not loader_is_stale(without) and not build.is_stale(without)
+
+
 # --- needsExecutionTool ---------------------------------------------------------------
 
 

@@ -256,12 +256,17 @@ def read_build_info(fmu: PathLike) -> Optional[BuildInfo]:
 def is_stale(fmu: PathLike, *, source_root: Optional[PathLike] = None,
              needs_execution_tool: bool = False) -> bool:
     """True if ``fmu`` is missing, has no build record, or was built from other sources
-    or with other options than :func:`build_fmu` would use now."""
+    or with other options than :func:`build_fmu` would use now, or its native loader from
+    other loader sources."""
     info = read_build_info(fmu)
-    return (info is None
+    if (info is None
             or info.source_hash != source_hash(source_root)
             or info.needs_execution_tool != bool(needs_execution_tool)
-            or info.model != Path(fmu).stem)
+            or info.model != Path(fmu).stem):
+        return True
+    from .native import loader_is_stale
+
+    return loader_is_stale(Path(fmu))
 
 
 def ensure_built(out_dir: PathLike, *, source_root: Optional[PathLike] = None,

@@ -2,7 +2,8 @@
 
 The one rule ``ehss-fmi run``, ``validate`` and ``export-ssp`` share: a file named like a
 project FMU (``EhssPlant.fmu``, ...; the FMI 3.0 ones in a folder named ``fmi3``) is
-rebuilt when it is missing or records another source hash; a file of a project name
+rebuilt when it is missing, records another source hash or carries a native loader built
+from other loader sources; a file of a project name
 with no ehss-fmi build record (a vendor's FMU put in place of ours) is never touched.
 It needs both builders, so it lives here rather than in either.
 """
@@ -13,6 +14,7 @@ from pathlib import Path
 
 from . import build, build3
 from .bundle import PathLike, recorded_source_hash
+from .native import loader_is_stale
 
 
 def refresh_project_fmu(path: PathLike, *, check: bool = True) -> bool:
@@ -27,8 +29,10 @@ def refresh_project_fmu(path: PathLike, *, check: bool = True) -> bool:
     if path.stem not in (dict(build3.MODELS) if fmi3 else models) or path.suffix != ".fmu":
         return False
     current = build3.source_hash() if fmi3 else build.source_hash()
-    if path.exists() and recorded_source_hash(path) in (None, current):
-        return False
+    if path.exists():
+        recorded = recorded_source_hash(path)
+        if recorded is None or (recorded == current and not loader_is_stale(path)):
+            return False
     if fmi3:
         build3.build_fmu3(path.stem, path.parent, check=check)
     else:

@@ -5,7 +5,8 @@ See ``docs/native-hosts.md``. Main entry points:
 - :func:`install_native_loader` -- put the loader into an FMU (in place, atomically);
 - :func:`install_native_loader_if_possible` -- the same, but only warn without a C compiler;
 - :func:`compile_loader` -- compile ``loader.c`` for the current (or a given) Python;
-- :func:`describe_python_requirements` -- what an FMU needs on the target (``ehss-fmi info``).
+- :func:`describe_python_requirements` -- what an FMU needs on the target (``ehss-fmi info``);
+- :func:`loader_is_stale` -- the FMU's loader was built from other loader sources.
 """
 from .loader import (
     DEBUG_ENV,
@@ -27,6 +28,7 @@ from .wrap import (
     format_python_requirements,
     install_native_loader,
     install_native_loader_if_possible,
+    loader_is_stale,
 )
 
 __all__ = [
@@ -47,4 +49,5 @@ __all__ = [
     "format_python_requirements",
     "install_native_loader",
     "install_native_loader_if_possible",
+    "loader_is_stale",
 ]

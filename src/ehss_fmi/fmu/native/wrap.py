@@ -158,6 +158,22 @@ def _read_manifest(zf: zipfile.ZipFile, fmi: int = 2) -> Optional[dict[str, Any]
         return None
 
 
+def loader_is_stale(fmu_path: Path) -> bool:
+    """True if the FMU carries a native loader built from other loader sources than the
+    current ones (its manifest's ``loader_source_sha256``). An FMU without a loader (built
+    where no compiler was found) is not stale for this reason: rebuilding it would not add
+    one either."""
+    try:
+        with zipfile.ZipFile(fmu_path) as zf:
+            for fmi in (2, 3):
+                manifest = _read_manifest(zf, fmi)
+                if manifest is not None:
+                    return manifest.get("loader_source_sha256") != source_digest(fmi)
+    except (OSError, zipfile.BadZipFile, ValueError):
+        return False  # unreadable: the build record check decides
+    return False
+
+
 def install_native_loader(
     fmu_path: Path,
     *,
