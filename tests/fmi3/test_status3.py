@@ -174,26 +174,65 @@ def test_model_exchange_only_fmu_refuses_co_simulation(closed_loop_fmu, tmp_path
 
 EXPECTED = {
     "instantiate_wrong_token": ERROR, "instantiate_scheduled_execution": ERROR,
-    "get_float64_unknown_vr": ERROR,
-    "get_int32_of_float64": ERROR, "get_float64_wrong_nvalues": ERROR,
-    "get_float64_null_values": ERROR, "get_float64_null_vrs": ERROR,
+    "get_state_instantiated": OK,
+    # each fmi3Error puts the instance into FMI's error state: the probe after it, allowed in
+    # the mode before, is refused; fmi3Reset or fmi3SetFMUState of an earlier state leaves it
+    "get_float64_unknown_vr": ERROR, "get_float64_unknown_vr_in_error_state": ERROR,
+    "get_float64_unknown_vr_reset": OK,
+    "get_int32_of_float64": ERROR, "get_int32_of_float64_in_error_state": ERROR,
+    "get_int32_of_float64_restored": OK,
+    "get_float64_wrong_nvalues": ERROR, "get_float64_wrong_nvalues_in_error_state": ERROR,
+    "get_float64_wrong_nvalues_reset": OK,
+    "get_float64_null_values": ERROR, "get_float64_null_values_in_error_state": ERROR,
+    "get_float64_null_values_restored": OK,
+    "get_float64_null_vrs": ERROR, "get_float64_null_vrs_in_error_state": ERROR,
+    "get_float64_null_vrs_reset": OK,
+    # no instance: nothing to put into the error state, the instance goes on
     "get_float64_null_instance": ERROR, "get_float64_foreign_instance": ERROR,
-    "get_float32_not_implemented": ERROR, "set_float64_output": ERROR,
-    "do_step_on_model_exchange": ERROR, "enter_continuous_before_init": ERROR,
+    "set_input_after_foreign_instance": OK,
+    "get_float32_not_implemented": ERROR, "get_float32_not_implemented_in_error_state": ERROR,
+    "get_float32_not_implemented_restored": OK,
+    "set_float64_output": ERROR, "set_float64_output_in_error_state": ERROR,
+    "set_float64_output_reset": OK,
+    "do_step_on_model_exchange": ERROR, "do_step_on_model_exchange_in_error_state": ERROR,
+    "do_step_on_model_exchange_restored": OK,
+    "enter_continuous_before_init": ERROR,
+    "enter_continuous_before_init_in_error_state": ERROR,
+    "enter_continuous_before_init_reset": OK, "free_instantiated_state": OK,
     "set_bad_parameter": OK, "enter_init": OK, "exit_init_bad_parameter": ERROR,
     "update_discrete_after_error": ERROR, "get_float64_after_error": OK,
     "reset_after_error": OK, "enter_init_after_reset": OK, "set_input": OK,
     "exit_init_after_reset": OK, "update_discrete_states": OK, "enter_continuous": OK,
-    "set_time": OK, "get_derivatives_wrong_n": ERROR, "get_derivatives": OK,
-    "set_fixed_parameter_after_init": ERROR, "get_state": OK, "serialized_size": OK,
-    "serialize_too_small": ERROR, "serialize": OK, "deserialize": OK,
-    "set_deserialized_state": OK, "free_state": OK, "set_freed_state": ERROR,
-    "free_freed_state": ERROR, "set_foreign_state": ERROR, "set_null_state": ERROR,
-    "deserialize_garbage": ERROR, "get_derivatives_still_works": OK, "terminate": OK,
+    "set_time": OK, "get_good_state": OK,
+    "get_derivatives_wrong_n": ERROR, "get_derivatives_wrong_n_in_error_state": ERROR,
+    "get_derivatives_wrong_n_restored": OK, "get_derivatives": OK,
+    "set_fixed_parameter_after_init": ERROR,
+    "set_fixed_parameter_after_init_in_error_state": ERROR,
+    "set_fixed_parameter_after_init_restored": OK,
+    "get_state": OK, "serialized_size": OK,
+    "serialize_too_small": ERROR, "serialize_too_small_in_error_state": ERROR,
+    "serialize_too_small_restored": OK,
+    "serialize": OK, "deserialize": OK, "set_deserialized_state": OK, "free_state": OK,
+    "set_freed_state": ERROR, "set_freed_state_in_error_state": ERROR,
+    "set_freed_state_restored": OK,
+    "free_freed_state": ERROR, "free_freed_state_in_error_state": ERROR,
+    "free_freed_state_restored": OK,
+    "set_foreign_state": ERROR, "set_foreign_state_in_error_state": ERROR,
+    "set_foreign_state_restored": OK,
+    "set_null_state": ERROR, "set_null_state_in_error_state": ERROR,
+    "set_null_state_restored": OK,
+    "deserialize_garbage": ERROR, "deserialize_garbage_in_error_state": ERROR,
+    "deserialize_garbage_restored": OK,
+    "get_derivatives_still_works": OK, "free_good_state": OK, "terminate": OK,
     "set_time_after_terminate": ERROR, "cs_instantiate": OK, "cs_event_mode_used": ERROR,
-    "cs_set_state_of_freed_instance": ERROR, "cs_enter_init": OK, "cs_exit_init": OK,
-    "cs_set_time": ERROR, "cs_do_step": OK, "cs_do_step_wrong_time": DISCARD,
-    "cs_do_step_negative_h": DISCARD, "cs_do_step_null_pointer": ERROR,
+    "cs_set_state_of_freed_instance": ERROR,
+    "cs_set_state_of_freed_instance_in_error_state": ERROR,
+    "cs_set_state_of_freed_instance_reset": OK, "cs_enter_init": OK, "cs_exit_init": OK,
+    "cs_get_state_at_0": OK, "cs_set_time": ERROR, "cs_set_time_in_error_state": ERROR,
+    "cs_set_time_restored": OK, "cs_do_step": OK, "cs_do_step_wrong_time": DISCARD,
+    "cs_do_step_negative_h": DISCARD, "cs_get_state_at_1ms": OK,
+    "cs_do_step_null_pointer": ERROR, "cs_do_step_null_pointer_in_error_state": ERROR,
+    "cs_do_step_null_pointer_restored": OK,
     "cs_do_step_after_discard": OK, "cs2_exit_init_bad_parameter": ERROR,
     "cs3_exit_init": OK, "cs3_do_step": OK, "cs3_get_float64": OK,
 }
@@ -253,6 +292,14 @@ def test_every_misuse_is_an_error_in_the_c_host(chost3, plant, plant_fmu):
                  "interface"):
         assert text in log, (text, log[-3000:])
     assert "status=4" not in log
+    # each probe was refused because the instance was in the error state, not for another
+    # reason; the probe after the freed and the foreign instance went through
+    probes = sum(k.endswith("_in_error_state") for k in EXPECTED)
+    refused = [line for line in log.splitlines() if " called in state error; allowed in: " in line]
+    assert len(refused) == probes + 1, refused  # + update_discrete_after_error
+    assert sum("fmi3SetFloat64 called in state error" in line for line in refused) == 10
+    assert sum("fmi3SetTime called in state error" in line for line in refused) == 8
+    assert sum("fmi3DoStep called in state error" in line for line in refused) == 2
 
 
 def test_without_the_loader_an_invalid_parameter_is_fatal_but_freeing_is_safe(tmp_path):

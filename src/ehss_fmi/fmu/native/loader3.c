@@ -264,11 +264,25 @@ static fmi3Status ehss_allowed(ehss_instance *inst, const char *function, unsign
     return fmi3Error;
 }
 
+/* Every fmi3Error the loader returns for a live instance puts it into FMI's error state
+   (FMI 3.0, section 2.2.3: after fmi3Error "the simulation cannot be continued" unless a
+   previously retrieved FMU state is restored with fmi3SetFMUState, or fmi3Reset or
+   fmi3FreeInstance is called): then only the get functions (for debugging), the FMU-state
+   functions, fmi3Reset and fmi3FreeInstance are allowed (fmi3SetFMUState of a state taken
+   earlier goes back to that state's mode), as the Reference FMUs do. A fatal instance
+   stays fatal. */
+static fmi3Status ehss_error_state(ehss_instance *inst)
+{
+    if (inst->mode != EHSS_FATAL) inst->mode = EHSS_ERROR;
+    return fmi3Error;
+}
+
 #define EHSS_BEGIN(fn, allowed)                                                   \
     ehss_instance *inst = ehss_instance_of(c, fn);                                \
     if (inst == NULL) return fmi3Error;                                           \
     {                                                                             \
         fmi3Status a_ = ehss_allowed(inst, fn, allowed);                          \
+        if (a_ == fmi3Error) return ehss_error_state(inst);                       \
         if (a_ != fmi3OK) return a_;                                              \
     }                                                                             \
     if (real.fmi3FreeInstance == NULL) return fmi3Error
@@ -280,10 +294,11 @@ static fmi3Status ehss_allowed(ehss_instance *inst, const char *function, unsign
     if (inst->mode != EHSS_FATAL && inst->cs != (want_cs)) {                                  \
         ehss_log(inst, fmi3Error, "%s is a %s function; this instance was instantiated for %s", \
                  fn, ehss_interface_name(want_cs), ehss_interface_name(inst->cs));            \
-        return fmi3Error;                                                                     \
+        return ehss_error_state(inst);                                                        \
     }                                                                                         \
     {                                                                                         \
         fmi3Status a_ = ehss_allowed(inst, fn, allowed);                                      \
+        if (a_ == fmi3Error) return ehss_error_state(inst);                                   \
         if (a_ != fmi3OK) return a_;                                                          \
     }                                                                                         \
     if (real.fmi3FreeInstance == NULL) return fmi3Error
@@ -486,7 +501,7 @@ static fmi3Status ehss_check_states(ehss_instance *inst, const char *fn, const v
     do {                                                                     \
         if ((p) == NULL) {                                                   \
             ehss_log(inst, fmi3Error, "%s: %s is NULL", fn, what);           \
-            return fmi3Error;                                                \
+            return ehss_error_state(inst);                                   \
         }                                                                    \
     } while (0)
 
@@ -696,12 +711,12 @@ EHSS_EXPORT fmi3Status fmi3SetDebugLogging(fmi3Instance c, fmi3Boolean on, size_
     EHSS_BEGIN("fmi3SetDebugLogging", EHSS_ANY_BUT_FATAL);
     if (n > 0 && cats == NULL) {
         ehss_log(inst, fmi3Error, "fmi3SetDebugLogging: nCategories = %zu but categories is NULL", n);
-        return fmi3Error;
+        return ehss_error_state(inst);
     }
     for (size_t i = 0; i < n; ++i)
         if (cats[i] == NULL) {
             ehss_log(inst, fmi3Error, "fmi3SetDebugLogging: categories[%zu] is NULL", i);
-            return fmi3Error;
+            return ehss_error_state(inst);
         }
     inst->logging_on = on != 0;
     EHSS_FORWARD_CALL(inst, "fmi3SetDebugLogging", st, real.fmi3SetDebugLogging(inst->real, on, n, cats));
@@ -717,17 +732,17 @@ EHSS_EXPORT fmi3Status fmi3EnterInitializationMode(fmi3Instance c, fmi3Boolean t
     EHSS_BEGIN("fmi3EnterInitializationMode", M(EHSS_INSTANTIATED));
     if (!ehss_finite(t0)) {
         ehss_log(inst, fmi3Error, "fmi3EnterInitializationMode: startTime = %g is not finite", t0);
-        return fmi3Error;
+        return ehss_error_state(inst);
     }
     if (stopDef && !(t1 >= t0)) {
         ehss_log(inst, fmi3Error, "fmi3EnterInitializationMode: stopTime = %.17g is before "
                  "startTime = %.17g", t1, t0);
-        return fmi3Error;
+        return ehss_error_state(inst);
     }
     if (tolDef && !(tol > 0.0 && ehss_finite(tol))) {
         ehss_log(inst, fmi3Error, "fmi3EnterInitializationMode: tolerance = %g is not a positive "
                  "number", tol);
-        return fmi3Error;
+        return ehss_error_state(inst);
     }
     EHSS_FORWARD_CALL(inst, "fmi3EnterInitializationMode", st,
                       real.fmi3EnterInitializationMode(inst->real, tolDef, tol, t0, stopDef, t1));
@@ -754,7 +769,7 @@ EHSS_EXPORT fmi3Status fmi3EnterEventMode(fmi3Instance c)
         ehss_log(inst, fmi3Error, "fmi3EnterEventMode: this co-simulation instance runs without "
                  "event mode (eventModeUsed = false; %s has hasEventMode = false)",
                  ehss_model_name());
-        return fmi3Error;
+        return ehss_error_state(inst);
     }
     inst->mode = EHSS_EVENT_MODE; /* nothing to tell the model: no Python runs */
     return fmi3OK;
@@ -772,7 +787,7 @@ EHSS_EXPORT fmi3Status fmi3EnterStepMode(fmi3Instance c)
     EHSS_BEGIN_ONLY("fmi3EnterStepMode", M(EHSS_EVENT_MODE) | M(EHSS_INIT_MODE), 1);
     ehss_log(inst, fmi3Error, "fmi3EnterStepMode: this co-simulation instance runs without event "
              "mode: it is in StepMode after fmi3ExitInitializationMode");
-    return fmi3Error;
+    return ehss_error_state(inst);
 }
 
 EHSS_EXPORT fmi3Status fmi3EnterConfigurationMode(fmi3Instance c)
@@ -781,7 +796,7 @@ EHSS_EXPORT fmi3Status fmi3EnterConfigurationMode(fmi3Instance c)
                M(EHSS_INSTANTIATED) | M(EHSS_EVENT_MODE) | M(EHSS_STEP_MODE));
     ehss_log(inst, fmi3Error, "fmi3EnterConfigurationMode: %s has no structural parameters",
              ehss_model_name());
-    return fmi3Error;
+    return ehss_error_state(inst);
 }
 
 EHSS_EXPORT fmi3Status fmi3ExitConfigurationMode(fmi3Instance c)
@@ -823,7 +838,7 @@ EHSS_EXPORT fmi3Status fmi3Reset(fmi3Instance c)
     {                                                                                          \
         fmi3Status st;                                                                         \
         EHSS_BEGIN(#fname, EHSS_ALL_GET_MODES);                                                \
-        if (ehss_check_vrs(inst, #fname, types, vr, nvr, v, nv, 0) != fmi3OK) return fmi3Error; \
+        if (ehss_check_vrs(inst, #fname, types, vr, nvr, v, nv, 0) != fmi3OK) return ehss_error_state(inst); \
         if (nvr == 0) return fmi3OK;                                                           \
         EHSS_FORWARD_CALL(inst, #fname, st, real.fname(inst->real, vr, nvr, v, nv));           \
         EHSS_RETURN(st);                                                                       \
@@ -834,7 +849,7 @@ EHSS_EXPORT fmi3Status fmi3Reset(fmi3Instance c)
     {                                                                                          \
         fmi3Status st;                                                                         \
         EHSS_BEGIN(#fname, modes);                                                             \
-        if (ehss_check_vrs(inst, #fname, types, vr, nvr, v, nv, 1) != fmi3OK) return fmi3Error; \
+        if (ehss_check_vrs(inst, #fname, types, vr, nvr, v, nv, 1) != fmi3OK) return ehss_error_state(inst); \
         if (nvr == 0) return fmi3OK;                                                           \
         EHSS_FORWARD_CALL(inst, #fname, st, real.fname(inst->real, vr, nvr, v, nv));           \
         EHSS_RETURN(st);                                                                       \
@@ -857,11 +872,11 @@ EHSS_EXPORT fmi3Status fmi3SetString(fmi3Instance c, const fmi3ValueReference vr
 {
     fmi3Status st;
     EHSS_BEGIN("fmi3SetString", EHSS_ALL_SET_MODES);
-    if (ehss_check_vrs(inst, "fmi3SetString", "S", vr, nvr, v, nv, 1) != fmi3OK) return fmi3Error;
+    if (ehss_check_vrs(inst, "fmi3SetString", "S", vr, nvr, v, nv, 1) != fmi3OK) return ehss_error_state(inst);
     for (size_t i = 0; i < nv; ++i)
         if (v[i] == NULL) {
             ehss_log(inst, fmi3Error, "fmi3SetString: values[%zu] is NULL", i);
-            return fmi3Error;
+            return ehss_error_state(inst);
         }
     if (nvr == 0) return fmi3OK;
     EHSS_FORWARD_CALL(inst, "fmi3SetString", st, real.fmi3SetString(inst->real, vr, nvr, v, nv));
@@ -875,7 +890,7 @@ EHSS_EXPORT fmi3Status fmi3SetString(fmi3Instance c, const fmi3ValueReference vr
                                  ctype v[], size_t nv)                                         \
     {                                                                                          \
         EHSS_BEGIN(#fname, EHSS_ALL_GET_MODES);                                                \
-        if (ehss_check_vrs(inst, #fname, types, vr, nvr, v, nv, 0) != fmi3OK) return fmi3Error; \
+        if (ehss_check_vrs(inst, #fname, types, vr, nvr, v, nv, 0) != fmi3OK) return ehss_error_state(inst); \
         return fmi3OK;                                                                         \
     }
 #define EHSS_NO_SETTER(fname, ctype, types)                                                    \
@@ -883,7 +898,7 @@ EHSS_EXPORT fmi3Status fmi3SetString(fmi3Instance c, const fmi3ValueReference vr
                                  const ctype v[], size_t nv)                                   \
     {                                                                                          \
         EHSS_BEGIN(#fname, EHSS_ALL_SET_MODES | M(EHSS_CT_MODE));                              \
-        if (ehss_check_vrs(inst, #fname, types, vr, nvr, v, nv, 1) != fmi3OK) return fmi3Error; \
+        if (ehss_check_vrs(inst, #fname, types, vr, nvr, v, nv, 1) != fmi3OK) return ehss_error_state(inst); \
         return fmi3OK;                                                                         \
     }
 EHSS_NO_GETTER(fmi3GetFloat32, fmi3Float32, "f")
@@ -905,9 +920,10 @@ EHSS_EXPORT fmi3Status fmi3GetBinary(fmi3Instance c, const fmi3ValueReference vr
     EHSS_BEGIN("fmi3GetBinary", EHSS_ALL_GET_MODES);
     if (nv > 0 && sizes == NULL) {
         ehss_log(inst, fmi3Error, "fmi3GetBinary: nValues = %zu but valueSizes is NULL", nv);
-        return fmi3Error;
+        return ehss_error_state(inst);
     }
-    return ehss_check_vrs(inst, "fmi3GetBinary", "Y", vr, nvr, v, nv, 0);
+    if (ehss_check_vrs(inst, "fmi3GetBinary", "Y", vr, nvr, v, nv, 0) != fmi3OK) return ehss_error_state(inst);
+    return fmi3OK;
 }
 
 EHSS_EXPORT fmi3Status fmi3SetBinary(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr,
@@ -916,23 +932,26 @@ EHSS_EXPORT fmi3Status fmi3SetBinary(fmi3Instance c, const fmi3ValueReference vr
     EHSS_BEGIN("fmi3SetBinary", EHSS_ALL_SET_MODES);
     if (nv > 0 && sizes == NULL) {
         ehss_log(inst, fmi3Error, "fmi3SetBinary: nValues = %zu but valueSizes is NULL", nv);
-        return fmi3Error;
+        return ehss_error_state(inst);
     }
-    return ehss_check_vrs(inst, "fmi3SetBinary", "Y", vr, nvr, v, nv, 1);
+    if (ehss_check_vrs(inst, "fmi3SetBinary", "Y", vr, nvr, v, nv, 1) != fmi3OK) return ehss_error_state(inst);
+    return fmi3OK;
 }
 
 EHSS_EXPORT fmi3Status fmi3GetClock(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr,
                                     fmi3Clock v[])
 {
     EHSS_BEGIN("fmi3GetClock", EHSS_ALL_GET_MODES);
-    return ehss_check_vrs(inst, "fmi3GetClock", "K", vr, nvr, v, nvr, 0);
+    if (ehss_check_vrs(inst, "fmi3GetClock", "K", vr, nvr, v, nvr, 0) != fmi3OK) return ehss_error_state(inst);
+    return fmi3OK;
 }
 
 EHSS_EXPORT fmi3Status fmi3SetClock(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr,
                                     const fmi3Clock v[])
 {
     EHSS_BEGIN("fmi3SetClock", EHSS_ALL_SET_MODES);
-    return ehss_check_vrs(inst, "fmi3SetClock", "K", vr, nvr, v, nvr, 1);
+    if (ehss_check_vrs(inst, "fmi3SetClock", "K", vr, nvr, v, nvr, 1) != fmi3OK) return ehss_error_state(inst);
+    return fmi3OK;
 }
 
 /* ---- FMU states: the loader hands out its own handles ----------------------- */
@@ -974,7 +993,7 @@ static fmi3Status ehss_store_state(ehss_instance *inst, const char *fn, ehss_fmu
     if (h == NULL) {
         real.fmi3FreeFMUState(inst->real, &r);
         ehss_log(inst, fmi3Error, "%s: out of memory", fn);
-        return fmi3Error;
+        return ehss_error_state(inst);
     }
     h->magic = EHSS_STATE_MAGIC;
     h->owner = inst;
@@ -998,12 +1017,12 @@ EHSS_EXPORT fmi3Status fmi3GetFMUState(fmi3Instance c, fmi3FMUState *s)
     EHSS_NONNULL("fmi3GetFMUState", s, "the FMUState pointer");
     if (*s != NULL) { /* a previously returned state to overwrite */
         reuse = ehss_checked_state(inst, "fmi3GetFMUState", *s);
-        if (reuse == NULL) return fmi3Error;
+        if (reuse == NULL) return ehss_error_state(inst);
     }
     EHSS_FORWARD_CALL(inst, "fmi3GetFMUState", st, real.fmi3GetFMUState(inst->real, &r));
     if (st > fmi3Warning || r == NULL || r == ehss_py_none) {
         if (r != NULL && st != fmi3Fatal) real.fmi3FreeFMUState(inst->real, &r);
-        EHSS_RETURN(st > fmi3Warning ? st : fmi3Error);
+        EHSS_RETURN(st > fmi3Warning ? st : ehss_error_state(inst));
     }
     st2 = ehss_store_state(inst, "fmi3GetFMUState", reuse, r, inst->mode, inst->cs, s);
     EHSS_RETURN(st2 != fmi3OK ? st2 : st);
@@ -1015,16 +1034,16 @@ EHSS_EXPORT fmi3Status fmi3SetFMUState(fmi3Instance c, fmi3FMUState s)
     ehss_fmustate *h;
     EHSS_BEGIN("fmi3SetFMUState", EHSS_STATE_MODES);
     h = ehss_checked_state(inst, "fmi3SetFMUState", s);
-    if (h == NULL) return fmi3Error;
+    if (h == NULL) return ehss_error_state(inst);
     if (h->mode < 0 || h->mode > EHSS_TERMINATED) {
         ehss_log(inst, fmi3Error, "fmi3SetFMUState: the state was taken in state %s and cannot be "
                  "restored", h->mode >= 0 && h->mode <= EHSS_FATAL ? ehss_mode_names[h->mode] : "?");
-        return fmi3Error;
+        return ehss_error_state(inst);
     }
     if (h->cs != inst->cs) {
         ehss_log(inst, fmi3Error, "fmi3SetFMUState: the state was taken from a %s instance; this "
                  "one is %s", ehss_interface_name(h->cs), ehss_interface_name(inst->cs));
-        return fmi3Error;
+        return ehss_error_state(inst);
     }
     EHSS_FORWARD_CALL(inst, "fmi3SetFMUState", st, real.fmi3SetFMUState(inst->real, h->real));
     if (st <= fmi3Warning) inst->mode = h->mode;
@@ -1038,7 +1057,7 @@ EHSS_EXPORT fmi3Status fmi3FreeFMUState(fmi3Instance c, fmi3FMUState *s)
     EHSS_NONNULL("fmi3FreeFMUState", s, "the FMUState pointer");
     if (*s == NULL) return fmi3OK; /* nothing to free */
     h = ehss_checked_state(inst, "fmi3FreeFMUState", *s);
-    if (h == NULL) return fmi3Error;
+    if (h == NULL) return ehss_error_state(inst);
     ehss_release_state(h);
     *s = NULL;
     EHSS_RETURN(fmi3OK);
@@ -1052,7 +1071,7 @@ EHSS_EXPORT fmi3Status fmi3SerializedFMUStateSize(fmi3Instance c, fmi3FMUState s
     EHSS_BEGIN("fmi3SerializedFMUStateSize", EHSS_STATE_MODES);
     EHSS_NONNULL("fmi3SerializedFMUStateSize", n, "size");
     h = ehss_checked_state(inst, "fmi3SerializedFMUStateSize", s);
-    if (h == NULL) return fmi3Error;
+    if (h == NULL) return ehss_error_state(inst);
     EHSS_FORWARD_CALL(inst, "fmi3SerializedFMUStateSize", st,
                       real.fmi3SerializedFMUStateSize(inst->real, h->real, &inner));
     if (st <= fmi3Warning) *n = inner + EHSS_SERIAL_HEADER;
@@ -1067,7 +1086,7 @@ EHSS_EXPORT fmi3Status fmi3SerializeFMUState(fmi3Instance c, fmi3FMUState s, fmi
     size_t inner = 0;
     EHSS_BEGIN("fmi3SerializeFMUState", EHSS_STATE_MODES);
     h = ehss_checked_state(inst, "fmi3SerializeFMUState", s);
-    if (h == NULL) return fmi3Error;
+    if (h == NULL) return ehss_error_state(inst);
     EHSS_NONNULL("fmi3SerializeFMUState", b, "the byte array");
     EHSS_FORWARD_CALL(inst, "fmi3SerializeFMUState", st,
                       real.fmi3SerializedFMUStateSize(inst->real, h->real, &inner));
@@ -1075,7 +1094,7 @@ EHSS_EXPORT fmi3Status fmi3SerializeFMUState(fmi3Instance c, fmi3FMUState s, fmi
     if (n != inner + EHSS_SERIAL_HEADER) {
         ehss_log(inst, fmi3Error, "fmi3SerializeFMUState: size = %zu but the state has %zu bytes "
                  "(fmi3SerializedFMUStateSize)", n, inner + EHSS_SERIAL_HEADER);
-        EHSS_RETURN(fmi3Error);
+        EHSS_RETURN(ehss_error_state(inst));
     }
     memcpy(b, EHSS_SERIAL_MAGIC, 8);
     b[8] = (fmi3Byte)h->mode;
@@ -1091,20 +1110,19 @@ EHSS_EXPORT fmi3Status fmi3DeserializeFMUState(fmi3Instance c, const fmi3Byte b[
     fmi3Status st, st2;
     ehss_fmustate *reuse = NULL;
     void *r = NULL;
-    int mode, mode0, cs;
+    int mode, cs;
     EHSS_BEGIN("fmi3DeserializeFMUState", EHSS_STATE_MODES);
-    mode0 = inst->mode;
     EHSS_NONNULL("fmi3DeserializeFMUState", s, "the FMUState pointer");
     if (b == NULL && n > 0) EHSS_NONNULL("fmi3DeserializeFMUState", b, "the byte array");
     if (n < EHSS_SERIAL_HEADER || memcmp(b, EHSS_SERIAL_MAGIC, 8) != 0 ||
         (mode = b[8]) > EHSS_TERMINATED || (cs = b[9]) > 1) {
         ehss_log(inst, fmi3Error, "fmi3DeserializeFMUState: the %zu bytes are not an FMU state "
                  "serialized by %s (no ehss-fmi FMI 3.0 state header)", n, ehss_model_name());
-        return fmi3Error;
+        return ehss_error_state(inst);
     }
     if (*s != NULL) {
         reuse = ehss_checked_state(inst, "fmi3DeserializeFMUState", *s);
-        if (reuse == NULL) return fmi3Error;
+        if (reuse == NULL) return ehss_error_state(inst);
     }
     EHSS_FORWARD_CALL(inst, "fmi3DeserializeFMUState", st,
                       real.fmi3DeserializeFMUState(inst->real, b + EHSS_SERIAL_HEADER,
@@ -1113,11 +1131,10 @@ EHSS_EXPORT fmi3Status fmi3DeserializeFMUState(fmi3Instance c, const fmi3Byte b[
         /* the FMU's runtime rejected the bytes */
         ehss_log(inst, fmi3Error, "fmi3DeserializeFMUState: the %zu bytes are not a valid FMU "
                  "state of %s", n, ehss_model_name());
-        st = fmi3Error;
+        st = ehss_error_state(inst);
     }
     if (st > fmi3Warning) {
         if (r != NULL && st != fmi3Fatal) real.fmi3FreeFMUState(inst->real, &r);
-        if (st == fmi3Error) inst->mode = mode0; /* bad bytes leave the instance as it was */
         EHSS_RETURN(st);
     }
     st2 = ehss_store_state(inst, "fmi3DeserializeFMUState", reuse, r, mode, cs, s);
@@ -1134,7 +1151,7 @@ EHSS_EXPORT fmi3Status fmi3SetTime(fmi3Instance c, fmi3Float64 t)
     EHSS_BEGIN_ONLY("fmi3SetTime", M(EHSS_EVENT_MODE) | M(EHSS_CT_MODE), 0);
     if (!ehss_finite(t)) {
         ehss_log(inst, fmi3Error, "fmi3SetTime: time = %g is not finite", t);
-        return fmi3Error;
+        return ehss_error_state(inst);
     }
     EHSS_FORWARD_CALL(inst, "fmi3SetTime", st, real.fmi3SetTime(inst->real, t));
     EHSS_RETURN(st);
@@ -1146,7 +1163,7 @@ EHSS_EXPORT fmi3Status fmi3SetContinuousStates(fmi3Instance c, const fmi3Float64
     EHSS_BEGIN_ONLY("fmi3SetContinuousStates", M(EHSS_CT_MODE), 0);
     if (ehss_check_states(inst, "fmi3SetContinuousStates", x, n, "nContinuousStates",
                           "continuous_states") != fmi3OK)
-        return fmi3Error;
+        return ehss_error_state(inst);
     EHSS_FORWARD_CALL(inst, "fmi3SetContinuousStates", st,
                       real.fmi3SetContinuousStates(inst->real, x, n));
     EHSS_RETURN(st);
@@ -1157,7 +1174,7 @@ EHSS_EXPORT fmi3Status fmi3SetContinuousStates(fmi3Instance c, const fmi3Float64
     {                                                                                          \
         fmi3Status st;                                                                         \
         EHSS_BEGIN_ONLY(#fname, EHSS_ME_EVAL_MODES, 0);                                        \
-        if (ehss_check_states(inst, #fname, a, n, what, key) != fmi3OK) return fmi3Error;      \
+        if (ehss_check_states(inst, #fname, a, n, what, key) != fmi3OK) return ehss_error_state(inst);      \
         if (n == 0) return fmi3OK;                                                             \
         EHSS_FORWARD_CALL(inst, #fname, st, real.fname(inst->real, a, n));                     \
         EHSS_RETURN(st);                                                                       \
@@ -1189,7 +1206,7 @@ EHSS_EXPORT fmi3Status fmi3UpdateDiscreteStates(fmi3Instance c, fmi3Boolean *nee
     EHSS_BEGIN("fmi3UpdateDiscreteStates", M(EHSS_EVENT_MODE));
     if (!needUpdate || !terminate || !nominalsChanged || !valuesChanged || !nextDefined || !next) {
         ehss_log(inst, fmi3Error, "fmi3UpdateDiscreteStates: an output pointer is NULL");
-        return fmi3Error;
+        return ehss_error_state(inst);
     }
     *needUpdate = *terminate = *nominalsChanged = *valuesChanged = *nextDefined = false;
     *next = 0.0;
@@ -1208,7 +1225,7 @@ EHSS_EXPORT fmi3Status fmi3CompletedIntegratorStep(fmi3Instance c, fmi3Boolean n
     EHSS_BEGIN_ONLY("fmi3CompletedIntegratorStep", M(EHSS_CT_MODE), 0);
     if (enterEventMode == NULL || terminate == NULL) {
         ehss_log(inst, fmi3Error, "fmi3CompletedIntegratorStep: an output pointer is NULL");
-        return fmi3Error;
+        return ehss_error_state(inst);
     }
     /* no step events and no event indicators (needsCompletedIntegratorStep = false) */
     *enterEventMode = false;
@@ -1226,7 +1243,7 @@ EHSS_EXPORT fmi3Status fmi3DoStep(fmi3Instance c, fmi3Float64 t, fmi3Float64 h,
     EHSS_BEGIN_ONLY("fmi3DoStep", M(EHSS_STEP_MODE), 1);
     if (!eventHandlingNeeded || !terminate || !earlyReturn || !lastSuccessfulTime) {
         ehss_log(inst, fmi3Error, "fmi3DoStep: an output pointer is NULL");
-        return fmi3Error;
+        return ehss_error_state(inst);
     }
     *eventHandlingNeeded = *terminate = *earlyReturn = false;
     *lastSuccessfulTime = t;
@@ -1242,7 +1259,7 @@ static fmi3Status ehss_unsupported(fmi3Instance c, const char *fn, const char *w
 {
     EHSS_BEGIN(fn, EHSS_ANY_BUT_FATAL);
     ehss_log(inst, fmi3Error, "%s: not supported by %s (%s)", fn, ehss_model_name(), why);
-    return fmi3Error;
+    return ehss_error_state(inst);
 }
 
 EHSS_EXPORT fmi3Status fmi3GetOutputDerivatives(fmi3Instance c, const fmi3ValueReference vr[],
