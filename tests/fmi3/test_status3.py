@@ -123,20 +123,42 @@ CASES = [
 ]
 
 
+# mode -> a call that mode allows and FMI's error state refuses
+PROBES = {
+    "instantiated": ("fmi3EnterInitializationMode", lambda f: f.enterInitializationMode()),
+    "event": ("fmi3EnterContinuousTimeMode", lambda f: f.enterContinuousTimeMode()),
+    "continuous": ("fmi3SetTime", lambda f: f.setTime(0.0)),
+    "step": ("fmi3DoStep", lambda f: f.doStep(0.0, 1e-3)),
+}
+
+
 @pytest.mark.parametrize("case, cs, mode, call, status, message", CASES,
                          ids=[c[0] for c in CASES])
 def test_misuse_through_fmpy(host, case, cs, mode, call, status, message):
+    """Each fmi3Error puts the instance into FMI's error state; fmi3SetFMUState of a state
+    taken before brings it back to its mode. A rejected step (fmi3Discard) changes nothing."""
     fmu = host.instance(cs, mode)
+    good = fmu.getFMUState()
     with pytest.raises(FMICallException) as info:
         call(fmu, host.vr)
     assert info.value.status == status
     assert any(s == status and message in m for s, m in host.log), host.log
+    name, probe = PROBES[mode]
+    if status == ERROR:
+        with pytest.raises(FMICallException) as info:
+            probe(fmu)
+        assert info.value.status == ERROR
+        assert host.log[-1][1].startswith(f"{name} called in state error; allowed in: "), host.log
+        fmu.setFMUState(good)
+    probe(fmu)  # accepted again: the instance is in the mode it was in before the error
+    fmu.freeFMUState(good)
     fmu.freeInstance()
 
 
-def test_after_errors_the_instance_frees_and_new_ones_compute_the_same(host, plant_fmu):
-    """An invalid parameter (Python-side error), then free, then a fresh simulation in the
-    same process: identical to a simulation in a clean state of the process."""
+def test_after_errors_the_instance_resets_frees_and_new_ones_compute_the_same(host, plant_fmu):
+    """An invalid parameter (Python-side error), then fmi3Reset and a step, then free, then a
+    fresh simulation in the same process: identical to a simulation in a clean state of the
+    process."""
     before = simulate_fmu(str(plant_fmu), fmi_type="CoSimulation", stop_time=0.01,
                           output_interval=1e-3, start_values={"u": 0.01}, output=["x"])
     fmu = host.instance(True, "instantiated")
@@ -149,6 +171,12 @@ def test_after_errors_the_instance_frees_and_new_ones_compute_the_same(host, pla
         fmu.doStep(0.0, 1e-3)  # the instance is in FMI 3.0's error state
     assert info.value.status == ERROR
     assert fmu.getFloat64([host.vr["m"]]) == [-1.0]  # getters still work after an error
+    fmu.reset()  # FMI's way out of the error state: back to Instantiated, start values
+    fmu.setFloat64([host.vr["u"]], [0.01])
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    fmu.doStep(0.0, 1e-3)
+    assert fmu.getFloat64([host.vr["x"]]) == [before["x"][1]]  # the step to t = 1 ms
     fmu.freeInstance()
     after = simulate_fmu(str(plant_fmu), fmi_type="CoSimulation", stop_time=0.01,
                          output_interval=1e-3, start_values={"u": 0.01}, output=["x"])
