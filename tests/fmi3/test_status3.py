@@ -1,6 +1,8 @@
 """FMI 3.0 statuses (the native loader, fmu/native/loader3.c, in front of pythonfmu3): every
 misuse gives fmi3Error with a message naming the culprit, a rejected step fmi3Discard,
-never fmi3Fatal or a crash; after the errors instances are freed and new ones work. Through
+never fmi3Fatal or a crash; each fmi3Error leaves the instance in FMI's error state, which
+fmi3Reset and fmi3SetFMUState of an earlier state leave; after the errors instances are
+freed and new ones work. Through
 FMPy (a Python host) and through our own C host (no Python in it, built against FMPy's
 FMI 3.0 headers)."""
 

@@ -10,7 +10,8 @@
  *   - hands the host its own fmi3Instance and fmi3FMUState handles (a registry: a freed or
  *     foreign handle is an error, never a crash);
  *   - tracks the FMI 3.0 state machine (Instantiated, InitializationMode, EventMode,
- *     ContinuousTimeMode, StepMode, Terminated, error, fatal);
+ *     ContinuousTimeMode, StepMode, Terminated, error, fatal); every fmi3Error for a live
+ *     instance puts it into the error state (ehss_error_state);
  *   - checks every argument before any Python runs: value references, types, causality
  *     and variability against the variable table, nValueReferences/nValues, array sizes,
  *     NULL pointers, the instantiation token, serialized states;
