@@ -176,7 +176,7 @@ typedef struct {
 } ehss_fast;
 
 typedef struct ehss_instance {
-    unsigned magic;
+    ehss_handle h; /* first: the registry's link and tag */
     fmi2Component real;
     char name[256];
     fmi2CallbackLogger logger;
@@ -186,20 +186,17 @@ typedef struct ehss_instance {
     double last_successful_time; /* fmi2GetRealStatus(fmi2LastSuccessfulTime) */
     int wants_to_terminate;      /* fmi2GetBooleanStatus(fmi2Terminated) */
     ehss_fast fast;
-    struct ehss_instance *next;
 } ehss_instance;
 
 typedef struct ehss_fmustate {
-    unsigned magic;
+    ehss_handle h; /* first: the registry's link and tag */
     ehss_instance *owner;
     void *real; /* PythonFMU's state (a Python object) */
     int mode;   /* the instance's mode when the state was taken */
-    struct ehss_fmustate *next;
 } ehss_fmustate;
 
-static pthread_mutex_t ehss_registry_lock = PTHREAD_MUTEX_INITIALIZER;
-static ehss_instance *ehss_instances;
-static ehss_fmustate *ehss_states;
+static ehss_registry ehss_instances = EHSS_REGISTRY_INIT; /* live ehss_instance handles */
+static ehss_registry ehss_states = EHSS_REGISTRY_INIT;    /* live ehss_fmustate handles */
 
 /* Log through the host's logger (pyhost.c's ehss_log ends here). Warnings and worse always
    (as the Reference FMUs do); fmi2OK messages only with logging on. */
@@ -214,60 +211,27 @@ void ehss_front_log(void *p, int s, const char *msg)
 /* The instance behind c, or NULL (c NULL, freed or not from this FMU). */
 static ehss_instance *ehss_instance_of(fmi2Component c, const char *function)
 {
-    ehss_instance *p;
-    if (c == NULL) {
-        ehss_trace("%s: fmi2Component is NULL", function);
-        return NULL;
-    }
-    pthread_mutex_lock(&ehss_registry_lock);
-    for (p = ehss_instances; p != NULL && (void *)p != c; p = p->next) {
-    }
-    pthread_mutex_unlock(&ehss_registry_lock);
-    if (p == NULL) ehss_trace("%s: %p is not a live instance of this FMU", function, c);
-    return p;
+    return (ehss_instance *)ehss_live_instance(&ehss_instances, c, function, "fmi2Component");
 }
 
 /* The live FMU state s (of any instance of this FMU), or NULL. */
-static ehss_fmustate *ehss_state_of(void *s)
-{
-    ehss_fmustate *p;
-    pthread_mutex_lock(&ehss_registry_lock);
-    for (p = ehss_states; p != NULL && (void *)p != s; p = p->next) {
-    }
-    pthread_mutex_unlock(&ehss_registry_lock);
-    return p;
-}
+static ehss_fmustate *ehss_state_of(void *s) { return (ehss_fmustate *)ehss_live(&ehss_states, s); }
 
-static void ehss_unlink_state(ehss_fmustate *s)
+static void ehss_unlink_state(ehss_fmustate *s) { ehss_unregister(&ehss_states, &s->h); }
+
+static int ehss_owned_by(const ehss_handle *h, const void *inst)
 {
-    ehss_fmustate **pp;
-    pthread_mutex_lock(&ehss_registry_lock);
-    for (pp = &ehss_states; *pp != NULL; pp = &(*pp)->next)
-        if (*pp == s) {
-            *pp = s->next;
-            break;
-        }
-    pthread_mutex_unlock(&ehss_registry_lock);
+    return ((const ehss_fmustate *)h)->owner == inst;
 }
 
 /* Check that `function` may be called in the instance's current mode. */
+static const ehss_machine ehss_fmi2_machine = {ehss_mode_names, EHSS_ERROR, EHSS_FATAL,
+                                                "fmi2FreeInstance"};
+
 static fmi2Status ehss_allowed(ehss_instance *inst, const char *function, unsigned allowed)
 {
-    if (inst->mode == EHSS_FATAL) {
-        ehss_log(inst, fmi2Fatal, "%s: the instance was corrupted by an earlier fatal error; only "
-                 "fmi2FreeInstance is possible", function);
-        return fmi2Fatal;
-    }
-    if (allowed & M(inst->mode)) return fmi2OK;
-    {
-        char list[256] = "";
-        for (int m = 0; m <= EHSS_ERROR; ++m)
-            if (allowed & M(m))
-                ehss_append(list, sizeof list, "%s%s", list[0] ? ", " : "", ehss_mode_names[m]);
-        ehss_log(inst, fmi2Error, "%s called in state %s; allowed in: %s (FMI 2.0 state machine)",
-                 function, ehss_mode_names[inst->mode], list);
-    }
-    return fmi2Error;
+    return (fmi2Status)ehss_mode_allows(inst, &ehss_fmi2_machine, inst->mode, function, allowed,
+                                        "FMI 2.0 state machine");
 }
 
 /* Every fmi2Error the loader returns for a live instance puts it into FMI's error state
@@ -291,19 +255,8 @@ static fmi2Status ehss_error_state(ehss_instance *inst)
     }                                                                             \
     if (real.fmi2Instantiate == NULL) return fmi2Error
 
-/* Run a call into PythonFMU with the call record set, then merge what the Python side
-   reported (ehss_loader_report) into the status, and re-deliver a deferred SIGINT. */
-#define EHSS_FORWARD_CALL(inst_, fn, status_var, expr)                               \
-    do {                                                                             \
-        ehss_call call_ = {(inst_), (fn), 0, 0};                                     \
-        ehss_call *saved_ = ehss_current;                                            \
-        ehss_current = &call_;                                                       \
-        status_var = (expr);                                                         \
-        ehss_current = saved_;                                                       \
-        status_var = ehss_merge((inst_), (fn), status_var, &call_);                  \
-        if (call_.interrupt) ehss_pending_interrupt = 1;                             \
-    } while (0)
-
+/* The status of a call forwarded with EHSS_FORWARD_CALL (pyhost.h): what PythonFMU
+   returned, raised to what the Python side reported (ehss_loader_report). */
 static fmi2Status ehss_merge(ehss_instance *inst, const char *fn, fmi2Status st, ehss_call *call)
 {
     if (st == fmi2Fatal) {
@@ -320,12 +273,6 @@ static fmi2Status ehss_merge(ehss_instance *inst, const char *fn, fmi2Status st,
     return st;
 }
 
-#define EHSS_RETURN(st)            \
-    do {                           \
-        fmi2Status r_ = (st);      \
-        ehss_deliver_interrupt();  \
-        return r_;                 \
-    } while (0)
 
 /* ---- the fast path ------------------------------------------------------------
  *
@@ -750,7 +697,7 @@ EHSS_EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
         return NULL;
     }
     *inst = tmp;
-    inst->magic = EHSS_INSTANCE_MAGIC;
+    inst->h.magic = EHSS_INSTANCE_MAGIC;
     inst->mode = EHSS_INSTANTIATED;
     inst->last_successful_time = __builtin_nan("");
     {
@@ -775,10 +722,7 @@ EHSS_EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
         ehss_deliver_interrupt();
         return NULL;
     }
-    pthread_mutex_lock(&ehss_registry_lock);
-    inst->next = ehss_instances;
-    ehss_instances = inst;
-    pthread_mutex_unlock(&ehss_registry_lock);
+    ehss_register(&ehss_instances, &inst->h);
     ehss_deliver_interrupt();
     return inst;
 }
@@ -790,31 +734,19 @@ static void ehss_release_state(ehss_fmustate *s)
         void *r = s->real;
         real.fmi2FreeFMUstate(s->owner->real, &r);
     }
-    s->magic = 0;
+    s->h.magic = 0;
     free(s);
 }
 
 EHSS_EXPORT void fmi2FreeInstance(fmi2Component c)
 {
-    ehss_instance *inst = ehss_instance_of(c, "fmi2FreeInstance"), **pp;
+    ehss_instance *inst = ehss_instance_of(c, "fmi2FreeInstance");
     ehss_fmustate *s;
     if (inst == NULL) return;
     /* its FMU states go with it (FMI 2.0: fmi2FreeInstance frees all memory) */
-    for (;;) {
-        pthread_mutex_lock(&ehss_registry_lock);
-        for (s = ehss_states; s != NULL && s->owner != inst; s = s->next) {
-        }
-        pthread_mutex_unlock(&ehss_registry_lock);
-        if (s == NULL) break;
+    while ((s = (ehss_fmustate *)ehss_find(&ehss_states, ehss_owned_by, inst)) != NULL)
         ehss_release_state(s);
-    }
-    pthread_mutex_lock(&ehss_registry_lock);
-    for (pp = &ehss_instances; *pp != NULL; pp = &(*pp)->next)
-        if (*pp == inst) {
-            *pp = inst->next;
-            break;
-        }
-    pthread_mutex_unlock(&ehss_registry_lock);
+    ehss_unregister(&ehss_instances, &inst->h);
     if (inst->mode != EHSS_FATAL) ehss_fast_drop(inst);
     if (inst->mode != EHSS_FATAL && real.fmi2FreeInstance != NULL) {
         ehss_call call_ = {inst, "fmi2FreeInstance", 0, 0};
@@ -826,7 +758,7 @@ EHSS_EXPORT void fmi2FreeInstance(fmi2Component c)
     }
     /* after fmi2Fatal PythonFMU has already released the instance's Python objects once;
        freeing it again would release them twice, so it is leaked instead */
-    inst->magic = 0;
+    inst->h.magic = 0;
     free(inst);
     ehss_deliver_interrupt();
 }
@@ -1022,14 +954,11 @@ EHSS_EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s)
         ehss_log(inst, fmi2Error, "fmi2GetFMUstate: out of memory");
         EHSS_RETURN(ehss_error_state(inst));
     }
-    h->magic = EHSS_STATE_MAGIC;
+    h->h.magic = EHSS_STATE_MAGIC;
     h->owner = inst;
     h->real = r;
     h->mode = inst->mode;
-    pthread_mutex_lock(&ehss_registry_lock);
-    h->next = ehss_states;
-    ehss_states = h;
-    pthread_mutex_unlock(&ehss_registry_lock);
+    ehss_register(&ehss_states, &h->h);
     *s = h;
     EHSS_RETURN(st);
 }
@@ -1166,14 +1095,11 @@ EHSS_EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b
         ehss_log(inst, fmi2Error, "fmi2DeSerializeFMUstate: out of memory");
         EHSS_RETURN(ehss_error_state(inst));
     }
-    h->magic = EHSS_STATE_MAGIC;
+    h->h.magic = EHSS_STATE_MAGIC;
     h->owner = inst;
     h->real = r;
     h->mode = mode;
-    pthread_mutex_lock(&ehss_registry_lock);
-    h->next = ehss_states;
-    ehss_states = h;
-    pthread_mutex_unlock(&ehss_registry_lock);
+    ehss_register(&ehss_states, &h->h);
     *s = h;
     EHSS_RETURN(st);
 }

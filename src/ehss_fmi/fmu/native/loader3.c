@@ -161,7 +161,7 @@ static const char *const ehss_mode_names[] = {
 #define EHSS_SERIAL_HEADER 10 /* 8 bytes magic, 1 byte mode, 1 byte interface */
 
 typedef struct ehss_instance {
-    unsigned magic;
+    ehss_handle h; /* first: the registry's link and tag */
     fmi3Instance real;
     char name[256];
     fmi3LogMessageCallback logger;
@@ -169,21 +169,18 @@ typedef struct ehss_instance {
     int logging_on;
     int cs; /* 1: instantiated for co-simulation, 0: model exchange */
     int mode;
-    struct ehss_instance *next;
 } ehss_instance;
 
 typedef struct ehss_fmustate {
-    unsigned magic;
+    ehss_handle h; /* first: the registry's link and tag */
     ehss_instance *owner;
     void *real; /* pythonfmu3's state (a Python object) */
     int mode;   /* the instance's mode when the state was taken */
     int cs;     /* ... and its interface */
-    struct ehss_fmustate *next;
 } ehss_fmustate;
 
-static pthread_mutex_t ehss_registry_lock = PTHREAD_MUTEX_INITIALIZER;
-static ehss_instance *ehss_instances;
-static ehss_fmustate *ehss_states;
+static ehss_registry ehss_instances = EHSS_REGISTRY_INIT; /* live ehss_instance handles */
+static ehss_registry ehss_states = EHSS_REGISTRY_INIT;    /* live ehss_fmustate handles */
 
 /* Log through the host's logger (pyhost.c's ehss_log ends here). Warnings and worse always
    (as the Reference FMUs do); fmi3OK messages only with logging on. */
@@ -205,64 +202,34 @@ static void ehss_real_logger(fmi3InstanceEnvironment env, fmi3Status s, fmi3Stri
     inst->logger(inst->env, s, category ? category : "", message ? message : "");
 }
 
+/* The instance behind c, or NULL (c NULL, freed or not from this FMU). */
 static ehss_instance *ehss_instance_of(fmi3Instance c, const char *function)
 {
-    ehss_instance *p;
-    if (c == NULL) {
-        ehss_trace("%s: fmi3Instance is NULL", function);
-        return NULL;
-    }
-    pthread_mutex_lock(&ehss_registry_lock);
-    for (p = ehss_instances; p != NULL && (void *)p != c; p = p->next) {
-    }
-    pthread_mutex_unlock(&ehss_registry_lock);
-    if (p == NULL) ehss_trace("%s: %p is not a live instance of this FMU", function, c);
-    return p;
+    return (ehss_instance *)ehss_live_instance(&ehss_instances, c, function, "fmi3Instance");
 }
 
-static ehss_fmustate *ehss_state_of(void *s)
-{
-    ehss_fmustate *p;
-    pthread_mutex_lock(&ehss_registry_lock);
-    for (p = ehss_states; p != NULL && (void *)p != s; p = p->next) {
-    }
-    pthread_mutex_unlock(&ehss_registry_lock);
-    return p;
-}
+/* The live FMU state s (of any instance of this FMU), or NULL. */
+static ehss_fmustate *ehss_state_of(void *s) { return (ehss_fmustate *)ehss_live(&ehss_states, s); }
 
-static void ehss_unlink_state(ehss_fmustate *s)
+static void ehss_unlink_state(ehss_fmustate *s) { ehss_unregister(&ehss_states, &s->h); }
+
+static int ehss_owned_by(const ehss_handle *h, const void *inst)
 {
-    ehss_fmustate **pp;
-    pthread_mutex_lock(&ehss_registry_lock);
-    for (pp = &ehss_states; *pp != NULL; pp = &(*pp)->next)
-        if (*pp == s) {
-            *pp = s->next;
-            break;
-        }
-    pthread_mutex_unlock(&ehss_registry_lock);
+    return ((const ehss_fmustate *)h)->owner == inst;
 }
 
 static const char *ehss_interface_name(int cs) { return cs ? "co-simulation" : "model exchange"; }
 
 /* Check that `function` may be called in the instance's current mode. */
+static const ehss_machine ehss_fmi3_machine = {ehss_mode_names, EHSS_ERROR, EHSS_FATAL,
+                                                "fmi3FreeInstance"};
+
 static fmi3Status ehss_allowed(ehss_instance *inst, const char *function, unsigned allowed)
 {
-    if (inst->mode == EHSS_FATAL) {
-        ehss_log(inst, fmi3Fatal, "%s: the instance was corrupted by an earlier fatal error; only "
-                 "fmi3FreeInstance is possible", function);
-        return fmi3Fatal;
-    }
-    if (allowed & M(inst->mode)) return fmi3OK;
-    {
-        char list[256] = "";
-        for (int m = 0; m <= EHSS_ERROR; ++m)
-            if (allowed & M(m))
-                ehss_append(list, sizeof list, "%s%s", list[0] ? ", " : "", ehss_mode_names[m]);
-        ehss_log(inst, fmi3Error, "%s called in state %s; allowed in: %s (FMI 3.0 state machine, "
-                 "%s)", function, ehss_mode_names[inst->mode], list[0] ? list : "none",
-                 ehss_interface_name(inst->cs));
-    }
-    return fmi3Error;
+    char context[64];
+    snprintf(context, sizeof context, "FMI 3.0 state machine, %s", ehss_interface_name(inst->cs));
+    return (fmi3Status)ehss_mode_allows(inst, &ehss_fmi3_machine, inst->mode, function, allowed,
+                                        context);
 }
 
 /* Every fmi3Error the loader returns for a live instance puts it into FMI's error state
@@ -304,6 +271,8 @@ static fmi3Status ehss_error_state(ehss_instance *inst)
     }                                                                                         \
     if (real.fmi3FreeInstance == NULL) return fmi3Error
 
+/* The status of a call forwarded with EHSS_FORWARD_CALL (pyhost.h): what pythonfmu3
+   returned, raised to what the Python side reported (ehss_loader_report). */
 static fmi3Status ehss_merge(ehss_instance *inst, const char *fn, fmi3Status st, ehss_call *call)
 {
     if (st == fmi3Fatal) {
@@ -319,25 +288,6 @@ static fmi3Status ehss_merge(ehss_instance *inst, const char *fn, fmi3Status st,
     return st;
 }
 
-/* Run a call into pythonfmu3 with the call record set, then merge what the Python side
-   reported (ehss_loader_report) into the status. */
-#define EHSS_FORWARD_CALL(inst_, fn, status_var, expr)                               \
-    do {                                                                             \
-        ehss_call call_ = {(inst_), (fn), 0, 0};                                     \
-        ehss_call *saved_ = ehss_current;                                            \
-        ehss_current = &call_;                                                       \
-        status_var = (expr);                                                         \
-        ehss_current = saved_;                                                       \
-        status_var = ehss_merge((inst_), (fn), status_var, &call_);                  \
-        if (call_.interrupt) ehss_pending_interrupt = 1;                             \
-    } while (0)
-
-#define EHSS_RETURN(st)            \
-    do {                           \
-        fmi3Status r_ = (st);      \
-        ehss_deliver_interrupt();  \
-        return r_;                 \
-    } while (0)
 
 /* ---- the model (from the variable table) --------------------------------------- */
 static int ehss_has_interface(int cs)
@@ -571,7 +521,7 @@ static fmi3Instance ehss_instantiate(int cs, fmi3String instanceName, fmi3String
         return NULL;
     }
     *inst = tmp;
-    inst->magic = EHSS_INSTANCE_MAGIC;
+    inst->h.magic = EHSS_INSTANCE_MAGIC;
     inst->mode = EHSS_INSTANTIATED;
     {
         ehss_call call_ = {inst, fn, 0, 0};
@@ -604,10 +554,7 @@ static fmi3Instance ehss_instantiate(int cs, fmi3String instanceName, fmi3String
         ehss_deliver_interrupt();
         return NULL;
     }
-    pthread_mutex_lock(&ehss_registry_lock);
-    inst->next = ehss_instances;
-    ehss_instances = inst;
-    pthread_mutex_unlock(&ehss_registry_lock);
+    ehss_register(&ehss_instances, &inst->h);
     ehss_deliver_interrupt();
     return inst;
 }
@@ -663,33 +610,21 @@ static void ehss_release_state(ehss_fmustate *s)
         void *r = s->real;
         real.fmi3FreeFMUState(s->owner->real, &r);
     }
-    s->magic = 0;
+    s->h.magic = 0;
     free(s);
 }
 
 EHSS_EXPORT void fmi3FreeInstance(fmi3Instance c)
 {
-    ehss_instance *inst, **pp;
+    ehss_instance *inst;
     ehss_fmustate *s;
     if (c == NULL) return; /* FMI 3.0: nothing to free */
     inst = ehss_instance_of(c, "fmi3FreeInstance");
     if (inst == NULL) return;
     /* its FMU states go with it */
-    for (;;) {
-        pthread_mutex_lock(&ehss_registry_lock);
-        for (s = ehss_states; s != NULL && s->owner != inst; s = s->next) {
-        }
-        pthread_mutex_unlock(&ehss_registry_lock);
-        if (s == NULL) break;
+    while ((s = (ehss_fmustate *)ehss_find(&ehss_states, ehss_owned_by, inst)) != NULL)
         ehss_release_state(s);
-    }
-    pthread_mutex_lock(&ehss_registry_lock);
-    for (pp = &ehss_instances; *pp != NULL; pp = &(*pp)->next)
-        if (*pp == inst) {
-            *pp = inst->next;
-            break;
-        }
-    pthread_mutex_unlock(&ehss_registry_lock);
+    ehss_unregister(&ehss_instances, &inst->h);
     if (inst->mode != EHSS_FATAL && real.fmi3FreeInstance != NULL) {
         ehss_call call_ = {inst, "fmi3FreeInstance", 0, 0};
         ehss_call *saved_ = ehss_current;
@@ -700,7 +635,7 @@ EHSS_EXPORT void fmi3FreeInstance(fmi3Instance c)
     }
     /* after fmi3Fatal pythonfmu3 has already released the instance's Python objects once;
        freeing it again would release them twice, so it is leaked instead */
-    inst->magic = 0;
+    inst->h.magic = 0;
     free(inst);
     ehss_deliver_interrupt();
 }
@@ -996,15 +931,12 @@ static fmi3Status ehss_store_state(ehss_instance *inst, const char *fn, ehss_fmu
         ehss_log(inst, fmi3Error, "%s: out of memory", fn);
         return ehss_error_state(inst);
     }
-    h->magic = EHSS_STATE_MAGIC;
+    h->h.magic = EHSS_STATE_MAGIC;
     h->owner = inst;
     h->real = r;
     h->mode = mode;
     h->cs = cs;
-    pthread_mutex_lock(&ehss_registry_lock);
-    h->next = ehss_states;
-    ehss_states = h;
-    pthread_mutex_unlock(&ehss_registry_lock);
+    ehss_register(&ehss_states, &h->h);
     *s = h;
     return fmi3OK;
 }

@@ -616,3 +616,77 @@ EHSS_EXPORT void ehss_loader_request_interrupt(void)
 
 /* 1 inside a forwarded call on this thread (the runtime checks that it found the right library). */
 EHSS_EXPORT int ehss_loader_in_call(void) { return ehss_current != NULL; }
+
+/* ---- handles ------------------------------------------------------------- */
+void ehss_register(ehss_registry *r, ehss_handle *h)
+{
+    pthread_mutex_lock(&r->lock);
+    h->next = r->head;
+    r->head = h;
+    pthread_mutex_unlock(&r->lock);
+}
+
+void ehss_unregister(ehss_registry *r, ehss_handle *h)
+{
+    ehss_handle **pp;
+    pthread_mutex_lock(&r->lock);
+    for (pp = &r->head; *pp != NULL; pp = &(*pp)->next)
+        if (*pp == h) {
+            *pp = h->next;
+            break;
+        }
+    pthread_mutex_unlock(&r->lock);
+}
+
+ehss_handle *ehss_live(ehss_registry *r, const void *p)
+{
+    ehss_handle *h;
+    pthread_mutex_lock(&r->lock);
+    for (h = r->head; h != NULL && (const void *)h != p; h = h->next) {
+    }
+    pthread_mutex_unlock(&r->lock);
+    return h;
+}
+
+ehss_handle *ehss_live_instance(ehss_registry *r, const void *p, const char *function,
+                                const char *kind)
+{
+    ehss_handle *h;
+    if (p == NULL) {
+        ehss_trace("%s: %s is NULL", function, kind);
+        return NULL;
+    }
+    h = ehss_live(r, p);
+    if (h == NULL) ehss_trace("%s: %p is not a live instance of this FMU", function, p);
+    return h;
+}
+
+ehss_handle *ehss_find(ehss_registry *r, int (*match)(const ehss_handle *, const void *),
+                       const void *arg)
+{
+    ehss_handle *h;
+    pthread_mutex_lock(&r->lock);
+    for (h = r->head; h != NULL && !match(h, arg); h = h->next) {
+    }
+    pthread_mutex_unlock(&r->lock);
+    return h;
+}
+
+/* ---- the FMI state machine ------------------------------------------------ */
+int ehss_mode_allows(void *inst, const ehss_machine *machine, int mode, const char *function,
+                     unsigned allowed, const char *context)
+{
+    char list[256] = "";
+    if (mode == machine->fatal_mode) {
+        ehss_log(inst, EHSS_ST_FATAL, "%s: the instance was corrupted by an earlier fatal error; "
+                 "only %s is possible", function, machine->free_function);
+        return EHSS_ST_FATAL;
+    }
+    if (allowed & M(mode)) return EHSS_ST_OK;
+    for (int m = 0; m <= machine->error_mode; ++m)
+        if (allowed & M(m))
+            ehss_append(list, sizeof list, "%s%s", list[0] ? ", " : "", machine->names[m]);
+    ehss_log(inst, EHSS_ST_ERROR, "%s called in state %s; allowed in: %s (%s)", function,
+             machine->names[mode], list[0] ? list : "none", context);
+    return EHSS_ST_ERROR;
+}

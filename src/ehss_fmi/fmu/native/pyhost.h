@@ -18,6 +18,7 @@
 #define EHSS_PYHOST_H
 
 #define _GNU_SOURCE
+#include <pthread.h>
 #include <signal.h>
 #include <stddef.h>
 
@@ -105,6 +106,68 @@ extern __thread int ehss_pending_interrupt;
 
 /* The host sees a SIGINT that arrived during the call only now, in its own code. */
 void ehss_deliver_interrupt(void);
+
+/* Run `expr` (a call into the real library or the fast path) with the call record set, so
+   that what the Python side reports lands in it; then `merge(inst, fn, status, &record)`
+   (the front end's) gives the status, and a deferred SIGINT is noted for EHSS_RETURN. */
+#define EHSS_FORWARD_CALL(inst_, fn, status_var, expr)                               \
+    do {                                                                             \
+        ehss_call call_ = {(inst_), (fn), 0, 0};                                     \
+        ehss_call *saved_ = ehss_current;                                            \
+        ehss_current = &call_;                                                       \
+        status_var = (expr);                                                         \
+        ehss_current = saved_;                                                       \
+        status_var = ehss_merge((inst_), (fn), status_var, &call_);                  \
+        if (call_.interrupt) ehss_pending_interrupt = 1;                             \
+    } while (0)
+
+/* Return `st` after re-delivering a SIGINT deferred during the call. */
+#define EHSS_RETURN(st)                   \
+    do {                                  \
+        __typeof__(st) r_ = (st);         \
+        ehss_deliver_interrupt();         \
+        return r_;                        \
+    } while (0)
+
+/* ---- the FMI state machine ------------------------------------------------ */
+/* A front end's state machine: its mode names (indexed by mode, up to fatal), its error and
+   fatal modes, and the function a corrupted instance still allows. */
+typedef struct {
+    const char *const *names;
+    int error_mode, fatal_mode;
+    const char *free_function;
+} ehss_machine;
+/* EHSS_ST_OK if `function` may be called in `mode` (`allowed`: a mask of M(mode)); else it
+   logs why and returns EHSS_ST_FATAL for a corrupted (fatal) instance, EHSS_ST_ERROR
+   otherwise: "<function> called in state <mode>; allowed in: <modes> (<context>)". */
+int ehss_mode_allows(void *inst, const ehss_machine *machine, int mode, const char *function,
+                     unsigned allowed, const char *context);
+
+/* ---- handles: the instances and FMU states a front end gives the host -------- */
+/* A front end's instance and FMU-state structs start with an ehss_handle, and a registry
+   keeps the live ones: a pointer from the host is used only if it is one of them, so a
+   freed, foreign or garbage handle is refused without being dereferenced. */
+typedef struct ehss_handle {
+    unsigned magic; /* the front end's tag while live, 0 once freed */
+    struct ehss_handle *next;
+} ehss_handle;
+typedef struct {
+    pthread_mutex_t lock;
+    ehss_handle *head;
+} ehss_registry;
+#define EHSS_REGISTRY_INIT {PTHREAD_MUTEX_INITIALIZER, NULL}
+
+void ehss_register(ehss_registry *r, ehss_handle *h);
+void ehss_unregister(ehss_registry *r, ehss_handle *h);
+/* p if it is a live handle of r, else NULL (p is compared, never dereferenced). */
+ehss_handle *ehss_live(ehss_registry *r, const void *p);
+/* The live instance behind the host's pointer p, or NULL, traced as "<function>: <kind> is
+   NULL" or "... is not a live instance of this FMU". */
+ehss_handle *ehss_live_instance(ehss_registry *r, const void *p, const char *function,
+                                const char *kind);
+/* The first live handle of r for which match(h, arg) is true, or NULL. */
+ehss_handle *ehss_find(ehss_registry *r, int (*match)(const ehss_handle *, const void *),
+                       const void *arg);
 
 #define M(x) (1u << (x))
 
