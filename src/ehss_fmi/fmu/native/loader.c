@@ -701,17 +701,15 @@ EHSS_EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
     inst->mode = EHSS_INSTANTIATED;
     inst->last_successful_time = __builtin_nan("");
     {
-        ehss_call call_ = {inst, "fmi2Instantiate", 0, 0};
-        ehss_call *saved_ = ehss_current;
         ehss_sigint_guard sigint;
+        int reported;
         ehss_sigint_save(&sigint);
-        ehss_current = &call_;
-        inst->real = real.fmi2Instantiate(instanceName, fmuType, guid, resourceLocation, functions,
-                                          visible, loggingOn);
+        EHSS_RECORDED_CALL(inst, "fmi2Instantiate", reported,
+                           inst->real = real.fmi2Instantiate(instanceName, fmuType, guid,
+                                                             resourceLocation, functions,
+                                                             visible, loggingOn));
         ehss_sigint_restore(&sigint);
-        ehss_current = saved_;
-        if (call_.interrupt) ehss_pending_interrupt = 1;
-        st = (fmi2Status)call_.status;
+        st = (fmi2Status)reported;
     }
     if (inst->real == NULL || st >= fmi2Error) {
         ehss_log(inst, fmi2Error, "fmi2Instantiate: %s could not be instantiated%s",
@@ -749,12 +747,9 @@ EHSS_EXPORT void fmi2FreeInstance(fmi2Component c)
     ehss_unregister(&ehss_instances, &inst->h);
     if (inst->mode != EHSS_FATAL) ehss_fast_drop(inst);
     if (inst->mode != EHSS_FATAL && real.fmi2FreeInstance != NULL) {
-        ehss_call call_ = {inst, "fmi2FreeInstance", 0, 0};
-        ehss_call *saved_ = ehss_current;
-        ehss_current = &call_;
-        real.fmi2FreeInstance(inst->real);
-        ehss_current = saved_;
-        if (call_.interrupt) ehss_pending_interrupt = 1;
+        int reported;
+        EHSS_RECORDED_CALL(inst, "fmi2FreeInstance", reported, real.fmi2FreeInstance(inst->real));
+        (void)reported; /* nothing to return it to */
     }
     /* after fmi2Fatal PythonFMU has already released the instance's Python objects once;
        freeing it again would release them twice, so it is leaked instead */
@@ -768,15 +763,8 @@ EHSS_EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size
 {
     fmi2Status st;
     EHSS_BEGIN("fmi2SetDebugLogging", EHSS_ANY_BUT_FATAL);
-    if (n > 0 && cats == NULL) {
-        ehss_log(inst, fmi2Error, "fmi2SetDebugLogging: nCategories = %zu but categories is NULL", n);
+    if (ehss_check_categories(inst, "fmi2SetDebugLogging", n, cats) != EHSS_ST_OK)
         return ehss_error_state(inst);
-    }
-    for (size_t i = 0; i < n; ++i)
-        if (cats[i] == NULL) {
-            ehss_log(inst, fmi2Error, "fmi2SetDebugLogging: categories[%zu] is NULL", i);
-            return ehss_error_state(inst);
-        }
     inst->logging_on = on != 0;
     EHSS_FORWARD_CALL(inst, "fmi2SetDebugLogging", st, real.fmi2SetDebugLogging(inst->real, on, n, cats));
     EHSS_RETURN(st);

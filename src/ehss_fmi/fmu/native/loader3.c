@@ -524,27 +524,26 @@ static fmi3Instance ehss_instantiate(int cs, fmi3String instanceName, fmi3String
     inst->h.magic = EHSS_INSTANCE_MAGIC;
     inst->mode = EHSS_INSTANTIATED;
     {
-        ehss_call call_ = {inst, fn, 0, 0};
-        ehss_call *saved_ = ehss_current;
         ehss_sigint_guard sigint;
+        int reported;
         ehss_sigint_save(&sigint);
-        ehss_current = &call_;
         /* the real library logs through ehss_real_logger with the loader's instance as its
            environment; it never sees the host's intermediate-update callback (the FMU does
            not return early) */
-        if (cs)
-            inst->real = real.fmi3InstantiateCoSimulation(instanceName, token, resourcePath,
-                                                          visible, loggingOn, false,
-                                                          earlyReturnAllowed, required, nrequired,
-                                                          inst, ehss_real_logger, NULL);
-        else
-            inst->real = real.fmi3InstantiateModelExchange(instanceName, token, resourcePath,
-                                                           visible, loggingOn, inst,
-                                                           ehss_real_logger);
+        EHSS_RECORDED_CALL(inst, fn, reported, {
+            if (cs)
+                inst->real = real.fmi3InstantiateCoSimulation(instanceName, token, resourcePath,
+                                                              visible, loggingOn, false,
+                                                              earlyReturnAllowed, required,
+                                                              nrequired, inst, ehss_real_logger,
+                                                              NULL);
+            else
+                inst->real = real.fmi3InstantiateModelExchange(instanceName, token,
+                                                               resourcePath, visible, loggingOn,
+                                                               inst, ehss_real_logger);
+        });
         ehss_sigint_restore(&sigint);
-        ehss_current = saved_;
-        if (call_.interrupt) ehss_pending_interrupt = 1;
-        st = (fmi3Status)call_.status;
+        st = (fmi3Status)reported;
     }
     if (inst->real == NULL || st >= fmi3Error) {
         ehss_log(inst, fmi3Error, "%s: %s could not be instantiated%s", fn, ehss_model_name(),
@@ -626,12 +625,9 @@ EHSS_EXPORT void fmi3FreeInstance(fmi3Instance c)
         ehss_release_state(s);
     ehss_unregister(&ehss_instances, &inst->h);
     if (inst->mode != EHSS_FATAL && real.fmi3FreeInstance != NULL) {
-        ehss_call call_ = {inst, "fmi3FreeInstance", 0, 0};
-        ehss_call *saved_ = ehss_current;
-        ehss_current = &call_;
-        real.fmi3FreeInstance(inst->real);
-        ehss_current = saved_;
-        if (call_.interrupt) ehss_pending_interrupt = 1;
+        int reported;
+        EHSS_RECORDED_CALL(inst, "fmi3FreeInstance", reported, real.fmi3FreeInstance(inst->real));
+        (void)reported; /* nothing to return it to */
     }
     /* after fmi3Fatal pythonfmu3 has already released the instance's Python objects once;
        freeing it again would release them twice, so it is leaked instead */
@@ -645,15 +641,8 @@ EHSS_EXPORT fmi3Status fmi3SetDebugLogging(fmi3Instance c, fmi3Boolean on, size_
 {
     fmi3Status st;
     EHSS_BEGIN("fmi3SetDebugLogging", EHSS_ANY_BUT_FATAL);
-    if (n > 0 && cats == NULL) {
-        ehss_log(inst, fmi3Error, "fmi3SetDebugLogging: nCategories = %zu but categories is NULL", n);
+    if (ehss_check_categories(inst, "fmi3SetDebugLogging", n, cats) != EHSS_ST_OK)
         return ehss_error_state(inst);
-    }
-    for (size_t i = 0; i < n; ++i)
-        if (cats[i] == NULL) {
-            ehss_log(inst, fmi3Error, "fmi3SetDebugLogging: categories[%zu] is NULL", i);
-            return ehss_error_state(inst);
-        }
     inst->logging_on = on != 0;
     EHSS_FORWARD_CALL(inst, "fmi3SetDebugLogging", st, real.fmi3SetDebugLogging(inst->real, on, n, cats));
     EHSS_RETURN(st);

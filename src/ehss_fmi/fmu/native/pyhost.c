@@ -690,3 +690,17 @@ int ehss_mode_allows(void *inst, const ehss_machine *machine, int mode, const ch
              machine->names[mode], list[0] ? list : "none", context);
     return EHSS_ST_ERROR;
 }
+
+int ehss_check_categories(void *inst, const char *fn, size_t n, const char *const cats[])
+{
+    if (n > 0 && cats == NULL) {
+        ehss_log(inst, EHSS_ST_ERROR, "%s: nCategories = %zu but categories is NULL", fn, n);
+        return EHSS_ST_ERROR;
+    }
+    for (size_t i = 0; i < n; ++i)
+        if (cats[i] == NULL) {
+            ehss_log(inst, EHSS_ST_ERROR, "%s: categories[%zu] is NULL", fn, i);
+            return EHSS_ST_ERROR;
+        }
+    return EHSS_ST_OK;
+}

@@ -121,6 +121,20 @@ void ehss_deliver_interrupt(void);
         if (call_.interrupt) ehss_pending_interrupt = 1;                             \
     } while (0)
 
+/* Run the statements `body` (an instantiation or a free by the real library) with the call
+   record of `inst_` set; `status_var` gets the status the Python side reported, and a
+   deferred SIGINT is noted (delivered by the caller with ehss_deliver_interrupt). */
+#define EHSS_RECORDED_CALL(inst_, fn, status_var, body)                              \
+    do {                                                                             \
+        ehss_call call_ = {(inst_), (fn), 0, 0};                                     \
+        ehss_call *saved_ = ehss_current;                                            \
+        ehss_current = &call_;                                                       \
+        body;                                                                        \
+        ehss_current = saved_;                                                       \
+        if (call_.interrupt) ehss_pending_interrupt = 1;                             \
+        status_var = call_.status;                                                   \
+    } while (0)
+
 /* Return `st` after re-delivering a SIGINT deferred during the call. */
 #define EHSS_RETURN(st)                   \
     do {                                  \
@@ -142,6 +156,10 @@ typedef struct {
    otherwise: "<function> called in state <mode>; allowed in: <modes> (<context>)". */
 int ehss_mode_allows(void *inst, const ehss_machine *machine, int mode, const char *function,
                      unsigned allowed, const char *context);
+
+/* EHSS_ST_OK if the n logging categories of <fn>SetDebugLogging are there, else an error
+   logged ("categories is NULL", "categories[i] is NULL") and EHSS_ST_ERROR. */
+int ehss_check_categories(void *inst, const char *fn, size_t n, const char *const cats[]);
 
 /* ---- handles: the instances and FMU states a front end gives the host -------- */
 /* A front end's instance and FMU-state structs start with an ehss_handle, and a registry
