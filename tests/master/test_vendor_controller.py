@@ -60,3 +60,52 @@ def test_vendor_controller_with_enable_and_mode_drives_the_plant(fmus, plant_fmu
     np.testing.assert_allclose(r["plant.u"], us, rtol=1e-9, atol=1e-15)
     np.testing.assert_allclose(r["plant.x"], xs, rtol=1e-9, atol=1e-15)
     assert r["plant.x"][-1] > 5e-5  # it moved: a real closed loop, not zeros
+
+
+def test_fmpy_call_logging_takes_the_wrapper_path_with_the_same_results(fmus, plant_fmu, monkeypatch):
+    """With FMPy's call logger set the hot path goes through FMPy's wrappers (so that every
+    call is logged) instead of the ctypes functions behind them; the values, types and the
+    status policy are the same: here the same closed loop bit for bit with every doStep and
+    get logged, and a step the plant refuses through the wrapper still a StepDiscarded
+    naming the function and carrying the FMU's message."""
+    import fmpy.fmi1
+
+    def run(rec):
+        system = System(
+            [Component("supervisor", fmus["MockSupervisor"], {"t_enable": T_ENABLE, "t_switch": T_SWITCH}),
+             Component("controller", fmus["MockVendorController"], {"K_p": K_P}),
+             Component("plant", plant_fmu, {"m": 200.0, "F_ext": 0.0})],
+            [Connection("supervisor.enable", "controller.enable"), Connection("supervisor.mode", "controller.mode"),
+             Connection("supervisor.x_ref", "controller.x_ref"), Connection("plant.x", "controller.x"),
+             Connection("controller.u", "plant.u")])
+        return simulate(system, Experiment(stop=40 * H, step=H, algorithm=Algorithm.JACOBI), [rec])
+
+    direct = Recorder(["plant.x", "plant.u", "controller.enable", "controller.mode"])
+    assert run(direct).completed
+    logged: list[str] = []
+    init = fmpy.fmi1._FMU.__init__
+
+    def with_logger(self, *args, **kwargs):
+        init(self, *args, **kwargs)
+        self.fmiCallLogger = logged.append
+
+    monkeypatch.setattr(fmpy.fmi1._FMU, "__init__", with_logger)
+    wrapped = Recorder(["plant.x", "plant.u", "controller.enable", "controller.mode"])
+    assert run(wrapped).completed
+    assert wrapped.result.tobytes() == direct.result.tobytes()
+    assert wrapped.result.dtype == direct.result.dtype
+    assert sum(m.startswith("fmi2DoStep(") for m in logged) == 3 * 40
+    assert any(m.startswith("fmi2GetInteger(") for m in logged)
+    assert any(m.startswith("fmi2GetReal(") and m.endswith("-> OK") for m in logged)
+
+    from ehss_fmi.master import StepDiscarded
+    from ehss_fmi.master.fmi import open_fmu
+
+    instance = open_fmu(describe_fmu(plant_fmu), "plant")
+    try:  # a step before initialization: this plant (no native loader) discards it
+        with pytest.raises(StepDiscarded, match="'plant' discarded fmi2DoStep at t=0 s") as info:
+            instance.stepper(H)(0.0)
+        assert "do_step before exit_initialization_mode" in info.value.log[-1]
+        assert logged[-1].startswith("fmi2DoStep(") and logged[-1].endswith("-> DISCARD")
+    finally:
+        instance.close()

@@ -18,7 +18,7 @@ The hot-path calls (:meth:`FmuInstance.write_inputs`, :meth:`FmuInstance.read_ou
 :meth:`FmuInstance.do_step`) call the ctypes functions behind FMPy's low-level
 ``fmi2GetReal(c, vr, nvr, value)`` style wrappers (FMPy set their argument and result
 types; the status is checked here as FMPy's ``_call`` checks it, see
-:meth:`FmuInstance._raw`) with arguments converted once, on buffers prepared once by
+:meth:`FmuInstance._caller`) with arguments converted once, on buffers prepared once by
 :meth:`FmuInstance.configure_io`: one call per FMI type in use (a Real-only FMU makes
 exactly one get and one set call), no allocation per call for numeric types. With FMPy's
 ``fmiCallLogger`` set they go through the wrappers, so every call is logged.
@@ -650,17 +650,28 @@ class FmuInstance:
             f": {last[0]}" if last else "",
         )
 
-    def _raw(self, function: str) -> Any:
-        """The ctypes function behind FMPy's wrapper of ``function`` (argument and result
-        types set by FMPy), for the hot path: the same call without FMPy's two Python
-        frames, with the status checked here as FMPy's ``_call`` would (above warning is a
-        failure). ``None`` when FMPy logs the calls (``fmiCallLogger`` set) or does not
-        expose the function: the hot path then goes through the wrapper."""
-        if getattr(self._fmu, "fmiCallLogger", None) is not None:
-            return None
+    def _caller(self, function: str) -> Callable[..., int]:
+        """What the hot path calls for ``function``: a callable returning its FMI status,
+        which the caller checks as FMPy's ``_call`` would (above warning is a failure).
+
+        That is the ctypes function behind FMPy's wrapper (argument and result types set by
+        FMPy): the same call without FMPy's two Python frames. When FMPy logs the calls
+        (``fmiCallLogger`` set) or exposes no such function, it is FMPy's wrapper, with
+        its exception turned back into the status."""
         functions = getattr(self._fmu, "_functions", None)
         raw = functions.get(function) if isinstance(functions, dict) else None
-        return raw if getattr(raw, "restype", None) is c_int else None
+        if (getattr(self._fmu, "fmiCallLogger", None) is None
+                and getattr(raw, "restype", None) is c_int):
+            return raw
+        wrapper = getattr(self._fmu, function)
+
+        def through_fmpy(*args: Any) -> int:
+            try:
+                return wrapper(*args)
+            except FMICallException as exc:
+                return exc.status
+
+        return through_fmpy
 
     def _call(self, function: str, *args: Any, time: float | None = None) -> Any:
         """Call FMPy's low-level ``function`` with the status policy applied."""
@@ -776,38 +787,24 @@ class FmuInstance:
         """Closure doing one get/set call of ``channel`` (all lookups bound once)."""
         t = channel.type
         name = t.set if write else t.get
-        function = getattr(self._fmu, name)
         c, fail, warned = self._c, self._fail, self._warned
         vr, nvr, n = channel.refs, channel.n_refs, channel.n_values
         if t.numeric:
             ptr = channel.values.ctypes.data_as(POINTER(t.ctype))
-            args = (c, vr, nvr, ptr, n) if self.fmi3 else (c, vr, nvr, ptr)
-            raw = self._raw(name)
-            if raw is not None:
-                # the same arguments as ctypes objects of the declared types: ctypes then
-                # converts none of them per call
-                args = ((c_void_p(c), vr, c_size_t(nvr), ptr, c_size_t(n)) if self.fmi3
-                        else (c_void_p(c), vr, c_size_t(nvr), ptr))
-
-                def transfer_raw(time: float) -> None:
-                    status = raw(*args)
-                    if status:
-                        if status > WARNING:
-                            raise fail(name, status, time)
-                        warned(name, time)
-
-                return transfer_raw
+            call = self._caller(name)
+            # ctypes objects of the declared types: ctypes converts none of them per call
+            args = ((c_void_p(c), vr, c_size_t(nvr), ptr, c_size_t(n)) if self.fmi3
+                    else (c_void_p(c), vr, c_size_t(nvr), ptr))
 
             def transfer(time: float) -> None:
-                try:
-                    status = function(*args)
-                except FMICallException as exc:
-                    raise fail(name, exc.status, time) from None
+                status = call(*args)
                 if status:
+                    if status > WARNING:
+                        raise fail(name, status, time)
                     warned(name, time)
 
             return transfer
-        return self._object_transfer(channel, name, function, write)
+        return self._object_transfer(channel, name, getattr(self._fmu, name), write)
 
     def _object_transfer(self, channel: Channel, name: str, function: Any, write: bool) -> Callable[[float], None]:
         """String and Binary: copied between the FMU's buffers and Python ``str``/``bytes``."""
@@ -860,29 +857,17 @@ class FmuInstance:
 
     def stepper(self, step: float) -> Callable[[float], None]:
         """Closure ``f(t)`` doing ``doStep(t, step)`` with the status policy (s)."""
-        c, fail, warned, do_step, me = self._c, self._fail, self._warned, self._step, self
+        c, fail, warned, me = self._c, self._fail, self._warned, self
+        do_step = self._caller(self._fn("DoStep"))
         if not self.fmi3:
-            raw = self._raw("fmi2DoStep")
-            if raw is not None:
-                component, h, no_prior = c_void_p(c), c_double(step), c_int(1)
-
-                def advance2_raw(time: float) -> None:
-                    me.time = time
-                    status = raw(component, time, h, no_prior)
-                    if status:
-                        if status > WARNING:
-                            raise fail("fmi2DoStep", status, time)
-                        warned("fmi2DoStep", time)
-
-                return advance2_raw
+            component, h, no_prior = c_void_p(c), c_double(step), c_int(1)
 
             def advance2(time: float) -> None:
                 me.time = time
-                try:
-                    status = do_step(c, time, step, 1)
-                except FMICallException as exc:
-                    raise fail("fmi2DoStep", exc.status, time) from None
+                status = do_step(component, time, h, no_prior)
                 if status:
+                    if status > WARNING:
+                        raise fail("fmi2DoStep", status, time)
                     warned("fmi2DoStep", time)
 
             return advance2
@@ -893,11 +878,10 @@ class FmuInstance:
 
         def advance3(time: float) -> None:
             me.time = time
-            try:
-                status = do_step(c, time, step, True, e, term, early, last)
-            except FMICallException as exc:
-                raise fail("fmi3DoStep", exc.status, time) from None
+            status = do_step(c, time, step, True, e, term, early, last)
             if status:
+                if status > WARNING:
+                    raise fail("fmi3DoStep", status, time)
                 warned("fmi3DoStep", time)
             if flag.value:
                 raise TerminationRequested(name, time)
