@@ -25,6 +25,7 @@ import json
 import os
 import shlex
 import shutil
+import stat
 import sys
 import tempfile
 from contextlib import contextmanager
@@ -159,6 +160,79 @@ def describe_run(directory: str | os.PathLike) -> str | None:
     return f"{what}, finished {manifest.get('finished', '?')}"
 
 
+def _identity(path: Path) -> tuple[int, int] | None:
+    try:
+        info = path.stat()
+    except (OSError, ValueError):
+        return None
+    return info.st_dev, info.st_ino
+
+
+def check_not_an_input(output: str | os.PathLike, inputs: Mapping[str, str | os.PathLike],
+                       folder: bool = False) -> None:
+    """Refuse an ``output`` that would replace one of the ``inputs`` (what -> path).
+
+    A file output is refused when it is an input: the same resolved path, or the same
+    file under another name (a hard or symbolic link). A ``folder`` output, which is
+    replaced whole, is also refused when an input lies inside it. Raises
+    :class:`OutputError` naming the input.
+    """
+    out = Path(output)
+    try:
+        resolved = out.resolve()
+    except (OSError, RuntimeError):
+        return  # unresolvable: the writer reports it
+    same = _identity(out)
+    for what, path in inputs.items():
+        source = Path(path)
+        try:
+            real = source.resolve()
+        except (OSError, RuntimeError):
+            continue
+        if real == resolved or (same is not None and _identity(source) == same):
+            raise OutputError(out, f"is {what} ({source}), an input of this command: an output "
+                                   "never replaces an input (choose another output)", errno.EEXIST)
+        if folder and resolved in real.parents:
+            raise OutputError(out, f"holds {what} ({source}), an input of this command: the folder "
+                                   "is replaced whole (choose another output folder)", errno.EEXIST)
+
+
+def _sha256(path: str | os.PathLike) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def foreign_file(directory: str | os.PathLike, manifest: Mapping[str, Any]) -> str | None:
+    """What in a published ``directory`` its ``manifest`` does not account for, or None.
+
+    The first (in sorted order) file, link or special file that the manifest does not
+    list, or a listed file whose size or SHA-256 is no longer the recorded one (edited
+    since the run wrote it), as a phrase naming it. Folders count only by what they hold.
+    """
+    root = Path(directory)
+    files = manifest.get("files")
+    listed = files if isinstance(files, Mapping) else {}
+    for folder, dirs, names in os.walk(root):
+        dirs.sort()
+        here = Path(folder)
+        for name in sorted(names) + [d for d in dirs if (here / d).is_symlink()]:
+            path = here / name
+            rel = path.relative_to(root).as_posix()
+            if rel == MANIFEST_NAME:
+                continue
+            meta = listed.get(rel)
+            if path.is_symlink() or not path.is_file():
+                return f"holds {rel!r} (not a regular file), which no ehss-fmi run wrote there"
+            if not isinstance(meta, Mapping):
+                return f"holds {rel!r}, which no ehss-fmi run wrote there (not in its {MANIFEST_NAME})"
+            if path.stat().st_size != meta.get("bytes") or _sha256(path) != meta.get("sha256"):
+                return f"holds {rel!r}, changed since the run that wrote it"
+    return None
+
+
 class OutputDirectory:
     """Exclusive, all-or-nothing writing of one output directory.
 
@@ -173,9 +247,10 @@ class OutputDirectory:
     """
 
     def __init__(self, target: str | os.PathLike, *, replace: bool = True,
-                 info: Mapping[str, Any] | None = None) -> None:
+                 info: Mapping[str, Any] | None = None, force: bool = False) -> None:
         self.target = Path(target)
         self.replace = replace
+        self.force = force
         self.info = dict(info or {})
         self.lock_path = self.target.parent / f".{self.target.name}.lock"
         self._fd: int | None = None
@@ -201,10 +276,9 @@ class OutputDirectory:
         while True:
             try:
                 parent.mkdir(parents=True, exist_ok=True)
-                fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0),
-                             file_mode())
             except OSError as exc:
                 raise _located(exc, self.target) from None
+            fd = self._open_lock()
             if fcntl is None:
                 break
             try:
@@ -218,7 +292,7 @@ class OutputDirectory:
                 raise OutputBusyError(self.target, f"in use by {holder}; wait for it to finish "
                                                    "or choose another output directory") from None
             try:  # the holder before us may have unlinked the file it locked: retry
-                if os.fstat(fd).st_ino == os.stat(self.lock_path).st_ino:
+                if os.fstat(fd).st_ino == os.lstat(self.lock_path).st_ino:
                     break
             except FileNotFoundError:
                 pass
@@ -235,6 +309,60 @@ class OutputDirectory:
             self.release()
             raise
 
+    def _open_lock(self) -> int:
+        """The lock file, created exclusively, or an existing one of ours; never through a
+        symbolic link, never a file that is not a lock record of ours (the lock is
+        written: a planted link or hard link must not redirect that write)."""
+        flags = os.O_RDWR | os.O_NOFOLLOW | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0)
+        for _ in range(100):  # created or removed by another writer meanwhile: look again
+            try:
+                return os.open(self.lock_path, flags | os.O_CREAT | os.O_EXCL, file_mode())
+            except FileExistsError:
+                pass
+            except OSError as exc:
+                raise _located(exc, self.target) from None
+            try:
+                fd = os.open(self.lock_path, flags)
+            except FileNotFoundError:
+                continue
+            except OSError as exc:
+                if exc.errno == errno.ELOOP or os.path.islink(self.lock_path):
+                    raise self._foreign_lock("is a symbolic link") from None
+                raise _located(exc, self.target) from None
+            problem = self._lock_problem(fd)
+            if problem is None:
+                return fd
+            os.close(fd)
+            raise self._foreign_lock(problem)
+        raise OutputError(self.target, f"cannot create the lock {self.lock_path}", errno.EAGAIN)
+
+    @staticmethod
+    def _lock_problem(fd: int) -> str | None:
+        """Why the open file ``fd`` is not a lock file of ours, or None."""
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            return "is not a regular file"
+        if info.st_nlink != 1:
+            return f"has {info.st_nlink} hard links"
+        if hasattr(os, "geteuid") and info.st_uid != os.geteuid():
+            return f"belongs to another user (uid {info.st_uid})"
+        if info.st_size == 0:
+            return None  # a holder killed before it wrote its record
+        if info.st_size > 65536:
+            return "is not a lock record of ehss-fmi"
+        try:
+            record = json.loads(os.pread(fd, 65536, 0).decode("utf-8"))
+        except (OSError, ValueError):
+            return "is not a lock record of ehss-fmi"
+        if not (isinstance(record, dict) and {"pid", "command", "since"} <= set(record)):
+            return "is not a lock record of ehss-fmi"
+        return None
+
+    def _foreign_lock(self, problem: str) -> OutputError:
+        return OutputError(self.target, f"its lock {self.lock_path} {problem}: not used and not "
+                                        "touched (remove it if it is not needed, or choose another "
+                                        "output directory)", errno.EEXIST)
+
     @staticmethod
     def _holder(fd: int) -> str:
         try:
@@ -247,8 +375,9 @@ class OutputDirectory:
         fd, self._fd = self._fd, None
         if fd is None:
             return
-        try:
-            os.unlink(self.lock_path)  # while still locked: see the inode check in acquire
+        try:  # while still locked (see the inode check in acquire), and only our file
+            if os.lstat(self.lock_path).st_ino == os.fstat(fd).st_ino:
+                os.unlink(self.lock_path)
         except OSError:
             pass
         os.close(fd)
@@ -259,9 +388,10 @@ class OutputDirectory:
             entries = list(parent.iterdir())
         except OSError:
             return []
+        uid = os.geteuid() if hasattr(os, "geteuid") else None
         return [p for p in entries
                 if p.name.startswith((f".{name}.stage-", f".{name}.old-")) and p.is_dir()
-                and not p.is_symlink()]
+                and not p.is_symlink() and (uid is None or p.lstat().st_uid == uid)]
 
     def _remove_leftovers(self) -> None:
         for path in self._leftovers():  # we hold the lock: nobody else writes these
@@ -274,10 +404,18 @@ class OutputDirectory:
                               errno.EEXIST)
         if target.exists() and not target.is_dir():
             raise OutputError(target, "exists and is not a directory", errno.EEXIST)
-        if target.is_dir() and any(target.iterdir()) and read_manifest(target) is None:
+        if self.force or not target.is_dir() or not any(target.iterdir()):
+            return
+        manifest = read_manifest(target)
+        if manifest is None:
             raise OutputError(target, f"exists, is not empty and holds no {MANIFEST_NAME} of an "
                                       "earlier ehss-fmi run: not replaced (choose a new or empty "
-                                      "folder)", errno.ENOTEMPTY)
+                                      "folder, or replace it with --force)", errno.ENOTEMPTY)
+        problem = foreign_file(target, manifest)
+        if problem is not None:
+            raise OutputError(target, f"{problem}: not replaced, so as not to lose it (move it "
+                                      "away, choose another folder, or replace the folder with "
+                                      "--force)", errno.ENOTEMPTY)
 
     # -- staging and publishing
     @contextmanager
@@ -301,13 +439,9 @@ class OutputDirectory:
     def _write_manifest(self, stage: Path) -> None:
         files = {}
         for path in sorted(stage.rglob("*")):
-            if path.is_file() and path.name != MANIFEST_NAME:
-                digest = hashlib.sha256()
-                with open(path, "rb") as handle:
-                    for block in iter(lambda: handle.read(1 << 20), b""):
-                        digest.update(block)
-                files[path.relative_to(stage).as_posix()] = {
-                    "bytes": path.stat().st_size, "sha256": digest.hexdigest()}
+            rel = path.relative_to(stage).as_posix()
+            if path.is_file() and rel != MANIFEST_NAME:
+                files[rel] = {"bytes": path.stat().st_size, "sha256": _sha256(path)}
         from . import __version__
 
         manifest = {"kind": MANIFEST_KIND, "version": __version__, **self.info,

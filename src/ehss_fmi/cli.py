@@ -67,6 +67,13 @@ def _add_build_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(handler=_build)
 
 
+def add_force_option(parser: argparse.ArgumentParser) -> None:
+    """``--force``: replace an output folder that holds files no ehss-fmi run wrote there."""
+    parser.add_argument("--force", action="store_true",
+                        help="replace (sweep: write into) the output folder even when it holds "
+                             "files that no earlier ehss-fmi run wrote there (they are lost)")
+
+
 _OPEN_BARS: list = []  # closed before an error or interrupt line is printed
 
 
@@ -260,12 +267,12 @@ def _run(args: argparse.Namespace) -> int:
             from .ssp import run_ssp
 
             out = args.out if args.out is not None else Path("out") / args.scenario.stem
-            outputs = run_ssp(args.scenario, out, bars(args.scenario.stem))
+            outputs = run_ssp(args.scenario, out, bars(args.scenario.stem), force=args.force)
             scenario = outputs.scenario
         else:
             scenario = load_scenario(args.scenario)
             out = args.out if args.out is not None else Path("out") / scenario.name
-            outputs = run_scenario(scenario, out, bars(scenario.name))
+            outputs = run_scenario(scenario, out, bars(scenario.name), force=args.force)
     except KeyboardInterrupt as stop:
         return _report_interrupt("run", stop, out if out is not None and out.exists() else None)
     except _user_errors() as error:
@@ -311,6 +318,7 @@ def _add_run_parser(subparsers: argparse._SubParsersAction) -> None:
                         help="output directory (default: out/<scenario name>/)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
     parser.add_argument("--json", action="store_true", help="print summary.json to stdout")
+    add_force_option(parser)
     parser.set_defaults(handler=_run)
 
 
@@ -321,7 +329,7 @@ def _reproduce(args: argparse.Namespace) -> int:
 
     bars = _ProgressBars(not (args.quiet or args.json))
     try:
-        result = reproduce(args.out, args.scenarios, bars)
+        result = reproduce(args.out, args.scenarios, bars, force=args.force)
     except KeyboardInterrupt as stop:
         return _report_interrupt("reproduce", stop, args.out if args.out.exists() else None)
     except _user_errors() as error:
@@ -353,6 +361,7 @@ def _add_reproduce_parser(subparsers: argparse._SubParsersAction) -> None:
                         help="directory of the paper scenarios (default: the shipped ones)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars, no claim list")
     parser.add_argument("--json", action="store_true", help="print the claims as JSON")
+    add_force_option(parser)
     parser.set_defaults(handler=_reproduce)
 
 
@@ -408,7 +417,7 @@ def _validate(args: argparse.Namespace) -> int:
             bar.update(1)
 
     try:
-        report = validation.run_validation(settings, args.out, progress)
+        report = validation.run_validation(settings, args.out, progress, force=args.force)
     finally:
         if bar is not None:
             bar.close()
@@ -441,6 +450,7 @@ def _add_validate_parser(subparsers: argparse._SubParsersAction) -> None:
                              "instead of FMUS/EhssPlant.fmu")
     parser.add_argument("--build", action=argparse.BooleanOptionalAction, default=True,
                         help="(re)build missing or stale project FMUs first (default: on)")
+    add_force_option(parser)
     parser.set_defaults(handler=_validate)
 
 

@@ -172,17 +172,19 @@ def render_report(reproduction_claims: Sequence[Claim], comparison: Sequence[dic
 
 
 def reproduce(out_dir: str | Path | None, scenario_dir: str | Path | None = None,
-              progress: ScenarioProgress | None = None) -> Reproduction:
+              progress: ScenarioProgress | None = None, force: bool = False) -> Reproduction:
     """Run every paper scenario and judge every claim; with ``out_dir`` write all files.
 
     ``out_dir`` is published as a whole (:class:`ehss_fmi.atomic.OutputDirectory`): it
-    holds a complete reproduction, or what it held before.
+    holds a complete reproduction, or what it held before; a folder holding files that
+    no earlier ehss-fmi run wrote is not replaced unless ``force``.
     """
     directory = Path(scenario_dir) if scenario_dir is not None else shipped_scenario_dir()
     if out_dir is None:
         return _reproduce(directory, None, progress)
     out = Path(out_dir)
-    with OutputDirectory(out, info={"source": str(directory), "scenario": "reproduce"}) as output:
+    with OutputDirectory(out, info={"source": str(directory), "scenario": "reproduce"},
+                         force=force) as output:
         with output.staging() as stage:
             done = _reproduce(directory, stage, progress)
     runs = {name: replace(run, files=tuple(out / f.relative_to(stage) for f in run.files))

@@ -29,7 +29,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .atomic import OutputDirectory, write_text
+from .atomic import OutputDirectory, check_not_an_input, write_text
 from .figures import missing_panels, paper_figures, scenario_plot
 from .interrupts import Interrupted
 from .master import Outcome, ProgressReporter, Recorder
@@ -148,8 +148,11 @@ def warn_unitless_roles(scenario: Scenario, bindings: dict) -> list[str]:
 
 def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
                  progress: ProgressCallback | None = None, figures: bool = True,
-                 build: bool = True) -> RunOutputs:
+                 build: bool = True, force: bool = False) -> RunOutputs:
     """Run ``scenario``; with ``out_dir`` write results.csv, summary.json and figures there.
+
+    ``out_dir`` is replaced only when it is new, empty or holds exactly what an earlier
+    run wrote (its manifest); ``force`` replaces it anyway (the user's files in it go).
 
     Raises:
         RunFailed: the run ended before the stop time (the outcome's message says why).
@@ -162,7 +165,10 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
         return outputs
     check_output_names(scenario)
     out = Path(out_dir)
-    with OutputDirectory(out, info={"source": str(scenario.source), "scenario": scenario.name}) as output:
+    check_not_an_input(out, {"the scenario": scenario.source, **{
+        f"components.{c.name}.fmu": c.fmu_path for c in scenario.components}}, folder=True)
+    with OutputDirectory(out, info={"source": str(scenario.source), "scenario": scenario.name},
+                         force=force) as output:
         with output.staging() as stage:  # hidden sibling of out, renamed onto it at the end
             # rows are streamed into the staging folder (memory stays bounded)
             outputs, recorder = _simulate(scenario, progress, build, stage / "results.csv")

@@ -855,6 +855,131 @@ def modes_report(ctx: Ctx) -> None:
     expect(path.stat().st_mode & 0o777 == 0o640, oct(path.stat().st_mode))
 
 
+# =========================================================================== 6. files and locks (issue 21)
+
+
+@case("files")
+def lock_symlink_is_not_followed(ctx: Ctx) -> None:
+    victim = ctx.work / "victim.txt"
+    victim.write_text("precious")
+    (ctx.work / ".out.lock").symlink_to(victim)
+    scenario = ctx.scenario()
+    ctx.snapshot()
+    ctx.refused(ctx.cli("run", str(scenario), "--out", "out", "--quiet"), "run", r"out: its lock .*symbolic link")
+    expect(victim.read_text() == "precious", "the lock's target was written")
+
+
+@case("files")
+def lock_dangling_symlink_creates_nothing(ctx: Ctx) -> None:
+    (ctx.work / ".sw.lock").symlink_to(ctx.work / "planted")
+    spec = ctx.spec('[grid]\n"plant.m" = [100.0]\n')
+    ctx.snapshot()
+    ctx.refused(ctx.cli("sweep", str(spec), "--out", "sw", "--workers", "1", "--quiet"), "sweep", r"symbolic link")
+    expect(not (ctx.work / "planted").exists(), "the link's target was created")
+
+
+@case("files")
+def lock_hard_link_is_refused(ctx: Ctx) -> None:
+    victim = ctx.work / "victim.txt"
+    victim.write_text("precious")
+    os.link(victim, ctx.work / ".out.lock")
+    scenario = ctx.scenario()
+    ctx.snapshot()
+    ctx.refused(ctx.cli("run", str(scenario), "--out", "out", "--quiet"), "run", r"hard links")
+    expect(victim.read_text() == "precious", "the hard link's file was written")
+
+
+@case("files")
+def lock_foreign_file_is_refused(ctx: Ctx) -> None:
+    (ctx.work / ".out.lock").write_text("my shopping list")
+    scenario = ctx.scenario()
+    ctx.snapshot()
+    ctx.refused(ctx.cli("run", str(scenario), "--out", "out", "--quiet"), "run", r"not a lock record")
+    expect((ctx.work / ".out.lock").read_text() == "my shopping list", "changed")
+
+
+def _earlier_run_plus(ctx: Ctx, extra: str) -> Path:
+    scenario = ctx.scenario()
+    expect(ctx.cli("run", str(scenario), "--out", "out", "--quiet").returncode == 0, "first run")
+    (ctx.work / "out" / extra).parent.mkdir(parents=True, exist_ok=True)
+    (ctx.work / "out" / extra).write_text("the user's")
+    return scenario
+
+
+for _extra in ("notes.md", "fmus/EhssPlant.fmu", "figures/mine.png"):
+    def _foreign(ctx: Ctx, extra=_extra) -> None:
+        scenario = _earlier_run_plus(ctx, extra)
+        before = hashes(ctx.work / "out")
+        ctx.snapshot()
+        ctx.refused(ctx.cli("run", str(scenario), "--out", "out", "--quiet"), "run",
+                    rf"out: holds '{re.escape(extra)}', which no ehss-fmi run wrote there", r"--force")
+        expect(hashes(ctx.work / "out") == before, "out changed")
+    _foreign.__name__ = f"run_over_earlier_run_plus_{_extra.replace('/', '_').replace('.', '_')}"
+    case("files")(_foreign)
+
+
+@case("files")
+def run_over_edited_earlier_run(ctx: Ctx) -> None:
+    scenario = ctx.scenario()
+    expect(ctx.cli("run", str(scenario), "--out", "out", "--quiet").returncode == 0, "first run")
+    (ctx.work / "out" / "summary.json").write_text('{"edited": true}')
+    ctx.snapshot()
+    ctx.refused(ctx.cli("run", str(scenario), "--out", "out", "--quiet"), "run", r"summary\.json', changed since")
+
+
+@case("files")
+def run_force_replaces(ctx: Ctx) -> None:
+    scenario = _earlier_run_plus(ctx, "notes.md")
+    done = ctx.cli("run", str(scenario), "--out", "out", "--quiet", "--force")
+    expect(done.returncode == 0 and published(ctx.work / "out"), done.stderr[-300:])
+    expect(not (ctx.work / "out" / "notes.md").exists(), "--force kept the foreign file")
+
+
+@case("files")
+def run_out_holding_its_scenario(ctx: Ctx) -> None:
+    (ctx.work / "out").mkdir()
+    scenario = ctx.scenario(file="out/case.toml")
+    ctx.snapshot()
+    ctx.refused(ctx.cli("run", str(scenario), "--out", "out", "--quiet", "--force"), "run",
+                r"out: holds the scenario .*an input")
+
+
+for _target in ("scenario", "fmu", "fmu_symlink", "scenario_hard_link"):
+    def _export_onto_input(ctx: Ctx, target=_target) -> None:
+        scenario = ctx.scenario()
+        fmu = ctx.work / "Plant.fmu"
+        shutil.copy(ctx.fmus / "EhssPlant.fmu", fmu)
+        scenario.write_text(scenario.read_text().replace(f"{ctx.fmus}/EhssPlant.fmu", str(fmu)))
+        output = {"scenario": scenario, "fmu": fmu}.get(target)
+        if target == "fmu_symlink":
+            output = ctx.work / "alias.ssp"
+            output.symlink_to(fmu)
+        elif target == "scenario_hard_link":
+            output = ctx.work / "hard.ssp"
+            os.link(scenario, output)
+        before = hashes(ctx.work)
+        ctx.snapshot()
+        ctx.refused(ctx.cli("export-ssp", str(scenario), "-o", str(output)), "export-ssp",
+                    r"an input of this command")
+        expect(hashes(ctx.work) == before, "an input changed")
+    _export_onto_input.__name__ = f"export_ssp_onto_its_{_target}"
+    case("files")(_export_onto_input)
+
+
+@case("files")
+def stale_extractions_removed_at_next_start(ctx: Ctx) -> None:
+    scenario = ctx.scenario(stop=20.0)
+    done = interrupt_while_simulating(["run", str(scenario), "--out", "out", "--quiet"], ctx.work, ctx.tmp,
+                                      signal.SIGKILL)
+    expect(done.returncode == -9, f"status {done.returncode}")
+    left = extraction_dirs(ctx.tmp)
+    expect(len(left) == 3, f"expected the 3 folders of the killed run, found {left}")
+    done = ctx.cli("run", str(ctx.scenario()), "--out", "out2")
+    expect(done.returncode == 0, done.stderr[-300:])
+    expect("removed 3 FMU extraction folder(s)" in done.stderr, f"no note: {done.stderr[-300:]!r}")
+    expect(not extraction_dirs(ctx.tmp), f"left: {extraction_dirs(ctx.tmp)}")
+
+
 # =========================================================================== driver
 
 

@@ -29,8 +29,10 @@ from __future__ import annotations
 import enum
 import logging
 import math
+import os
 import re
 import shutil
+import stat
 import tempfile
 import zipfile
 from collections import deque
@@ -533,11 +535,68 @@ class Channel:
             raise ValueError(f"{fmi_type.name} channel needs a list of at least {offset + self.n_values} items")
 
 
+EXTRACTION_PREFIX = "ehss_"
+"""Extraction folders are ``$TMPDIR/ehss_p<pid>_<component>_<random>``."""
+_EXTRACTION_NAME = re.compile(rf"{EXTRACTION_PREFIX}p([0-9]+)_[A-Za-z0-9_.-]+")
+_STALE_CHECKED: list[bool] = []
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError):
+        return True  # someone else's live process (or not a pid): not ours to judge
+    return True
+
+
+def remove_stale_extractions(directory: str | Path | None = None) -> list[Path]:
+    """Remove the FMU extraction folders of ours that a killed process left behind.
+
+    A folder in ``directory`` (default: the temporary directory) named as
+    :data:`EXTRACTION_PREFIX` folders are, owned by this user, whose process (the pid in
+    its name) no longer exists. A live process's folders are never touched. Logs one
+    note with the count and size; returns the removed folders.
+    """
+    root = Path(directory) if directory is not None else Path(tempfile.gettempdir())
+    uid = os.geteuid() if hasattr(os, "geteuid") else None
+    removed: list[Path] = []
+    size = 0
+    try:
+        entries = list(os.scandir(root))
+    except OSError:
+        return removed
+    for entry in entries:
+        match = _EXTRACTION_NAME.fullmatch(entry.name)
+        if match is None or int(match.group(1)) == os.getpid():
+            continue
+        try:
+            info = entry.stat(follow_symlinks=False)
+        except OSError:
+            continue
+        if not stat.S_ISDIR(info.st_mode) or (uid is not None and info.st_uid != uid):
+            continue
+        if _pid_alive(int(match.group(1))):
+            continue
+        path = Path(entry.path)
+        size += sum(f.stat().st_size for f in path.rglob("*") if f.is_file() and not f.is_symlink())
+        shutil.rmtree(path, ignore_errors=True)
+        if not path.exists():
+            removed.append(path)
+    if removed:
+        _LOG.warning("removed %d FMU extraction folder(s) (%.1f MB) that killed runs left in %s",
+                     len(removed), size / 1e6, root)
+    return removed
+
+
 class FmuInstance:
     """One instantiated FMI 2.0 or 3.0 co-simulation FMU (use :func:`open_fmu`).
 
     The FMU is extracted to a private temporary directory that :meth:`close`
-    removes; :meth:`close` is idempotent and also frees the FMI instance.
+    removes; :meth:`close` is idempotent and also frees the FMI instance. The first
+    instance of a process removes the extraction folders that killed processes left
+    (:func:`remove_stale_extractions`).
     """
 
     def __init__(self, description: FmuDescription, name: str, log_capacity: int) -> None:
@@ -547,7 +606,10 @@ class FmuInstance:
         self.types = fmi_types(description.fmi_version)
         self.log = LogBuffer(name, log_capacity)
         self.time: float | None = None  # last communication point seen
-        self.unzip_dir = Path(tempfile.mkdtemp(prefix=f"ehss_{_safe(name)}_"))
+        if not _STALE_CHECKED:
+            _STALE_CHECKED.append(True)
+            remove_stale_extractions()
+        self.unzip_dir = Path(tempfile.mkdtemp(prefix=f"{EXTRACTION_PREFIX}p{os.getpid()}_{_safe(name)}_"))
         self._fmu: Any = None
         self._instantiated = False
         self._closed = False

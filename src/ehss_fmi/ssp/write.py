@@ -281,6 +281,10 @@ def export_ssp(scenario: Any, out: PathLike, *, build: bool = True, native_loade
         ehss_fmi.master.MasterError: (``check``) an FMU rejected a parameter or failed to
             initialize; the message names the component, the parameters and the FMU's log.
     """
+    from ..atomic import check_not_an_input
+
+    check_not_an_input(out, {"the scenario": scenario.source, **{
+        f"components.{c.name}.fmu": c.fmu_path for c in scenario.components}})
     if build:
         from ..run import prepare_fmus
 

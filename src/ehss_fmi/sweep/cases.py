@@ -74,6 +74,41 @@ def run_id(variant: str, parameters: tuple[tuple[str, ParamValue], ...]) -> str:
     return hashlib.sha256(canonical.encode()).hexdigest()[:16]
 
 
+def definition_hash(spec: SweepSpec) -> str:
+    """16 hex digits of a SHA-256 over what defines a spec's runs besides the varied
+    values: the base scenario, the seed, the metrics, the varied parameters' names, the
+    Monte Carlo distributions and each variant (scenario, fixed parameters, FMUs).
+
+    A spec that only grows (more grid values, more draws) keeps its hash, so its store
+    can be resumed; any other change gives another hash (another spec's store)."""
+    mc = spec.monte_carlo
+    definition = {
+        "base": str(spec.base), "seed": spec.seed, "metrics": list(spec.metrics),
+        "varied": list(spec.varied),
+        "distributions": [[p.name, p.distribution.kind.value,
+                           [repr(getattr(p.distribution, k)) for k in
+                            ("low", "high", "mean", "std", "median", "sigma")]]
+                          for p in (mc.parameters if mc else ())],
+        "variants": [[v.name, str(v.scenario), [[n, type(x).__name__, repr(x)] for n, x in v.parameters],
+                      [list(f) for f in v.fmus]] for v in spec.variants],
+    }
+    canonical = json.dumps(definition, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(canonical.encode()).hexdigest()[:16]
+
+
+def sample_cases(spec: SweepSpec) -> tuple[Case, ...]:
+    """One case per variant at the first grid point and draw (the first runs of
+    :func:`expand`, without expanding the spec): what checks a spec's scenarios."""
+    point = tuple((axis.name, axis.values[0]) for axis in spec.grid)
+    values = draw_values(spec, 0)
+    base_dir = str(spec.file.parent) if spec.file is not None else None
+    return tuple(Case(index=i, run_id=run_id(v.name, point + values), variant=v.name,
+                      scenario=str(v.scenario), parameters=point + values, fixed=v.parameters,
+                      fmus=v.fmus, seed=run_seed(spec.seed, i),
+                      draw=0 if spec.monte_carlo else None, metrics=spec.metrics, base_dir=base_dir)
+                 for i, v in enumerate(spec.variants))
+
+
 def draw_values(spec: SweepSpec, draw: int) -> tuple[tuple[str, float], ...]:
     """The Monte Carlo values of draw ``draw`` (reproducible from the spec's seed)."""
     if spec.monte_carlo is None:

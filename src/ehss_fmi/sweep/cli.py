@@ -49,9 +49,10 @@ def add_sweep_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
                         help="with --resume, run the stored failed runs again")
     parser.add_argument("--out", type=Path, default=None, metavar="DIR",
                         help=f"output directory (default: {DEFAULT_OUT}/<sweep name>)")
-    parser.add_argument("--max-runs", type=int, default=None, metavar="K",
+    parser.add_argument("--max-runs", type=_at_least_one("--max-runs"), default=None, metavar="K",
                         help="run at most K of the remaining runs (e.g. a CI subset)")
-    parser.add_argument("--max-in-flight", type=int, default=None, metavar="M",
+    parser.add_argument("--max-in-flight", type=_at_least_one("--max-in-flight"), default=None,
+                        metavar="M",
                         help="tasks submitted at a time (default: the cluster's threads)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.add_argument("--no-figures", action="store_true", help="do not draw figures")
@@ -62,6 +63,8 @@ def add_sweep_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
     parser.add_argument("--worker-path", action="append", default=None, metavar="DIR",
                         help="directory to put on sys.path of the workers (and of this process, "
                              "to import --runner); repeatable")
+    parser.add_argument("--force", action="store_true",
+                        help="write into OUT even when it holds files that no sweep wrote there")
     parser.set_defaults(handler=run_sweep_command)
     return parser
 
@@ -81,12 +84,117 @@ def _load_runner(text: str | None) -> object:
     return function
 
 
+def _at_least_one(option: str):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if value < 1:
+            raise argparse.ArgumentTypeError(f"{value}: must be at least 1")
+        return value
+    parse.__name__ = option
+    return parse
+
+
+OWN_FILES = ("results.csv", "spec.toml", "summary.json", "store.json")
+"""What a sweep writes into its ``--out`` (and ``figures/*.png``)."""
+
+
+def _foreign_entry(out: Path) -> str | None:
+    """The first file in ``out`` that a sweep did not write, as a phrase, or None."""
+    from ..atomic import MANIFEST_NAME
+
+    if (out / MANIFEST_NAME).exists():
+        return (f"holds {MANIFEST_NAME}: it is the output folder of an ehss-fmi run, not of a "
+                "sweep (use another --out)")
+    for entry in sorted(out.iterdir()):
+        name = entry.name
+        if entry.is_symlink():
+            return f"holds {name!r} (a symbolic link), which no sweep wrote there"
+        if name in OWN_FILES and entry.is_file():
+            continue
+        if name.startswith(tuple(f".{own}." for own in OWN_FILES)) and name.endswith(".tmp"):
+            continue  # a write that a killed sweep left
+        if name == "figures" and entry.is_dir():
+            for figure in sorted(entry.iterdir()):
+                if figure.is_symlink() or not figure.is_file() or not (
+                        figure.suffix == ".png" or figure.name.endswith(".png.tmp")):
+                    return f"holds 'figures/{figure.name}', which no sweep wrote there"
+            continue
+        return f"holds {name!r}, which no sweep wrote there"
+    return None
+
+
+def _check_out(out: Path, force: bool) -> None:
+    """Refuse an ``--out`` that is not a folder of this sweep's own (before any write)."""
+    if out.is_symlink():
+        raise SweepError(f"{out}: is a symbolic link: give the folder it points to")
+    if out.exists() and not out.is_dir():
+        raise SweepError(f"{out}: exists and is not a directory")
+    if not out.is_dir() or force:
+        return
+    problem = _foreign_entry(out)
+    if problem is not None:
+        raise SweepError(f"{out}: {problem}" + ("" if "ehss-fmi run" in problem else
+                         "; not written into (choose another --out, or --force)"))
+
+
+def _check_store(store, cases, definition: str, resume: bool) -> None:
+    """Everything about an existing store, before anything is written: its record (the
+    spec it belongs to), its columns, every row, and --resume."""
+    from .errors import StoreError
+    from .store import IDENTITY_NAME, read_identity
+
+    identity = read_identity(store.path.parent)
+    if identity is not None and identity["definition"] != definition:
+        raise StoreError(f"{store.path.parent / IDENTITY_NAME}: the store was written by another spec "
+                         f"(sweep {identity.get('sweep')!r}, definition {identity['definition']}; this "
+                         f"spec's is {definition}); use another --out")
+    if not store.exists():
+        return
+    rows = store.rows()  # columns and every field
+    if rows and not resume:
+        raise StoreError(f"{store.path} already holds results: resume the sweep "
+                         f"(--resume) or choose another output directory")
+    store.check_against(cases)
+
+
+def _check_scenarios(spec, say) -> dict:
+    """Load each variant's scenario once, with the sweep's changes of its first run, and
+    build its system (FMUs, connections, parameters): a bad base is refused before any
+    run. Returns :func:`~ehss_fmi.sweep.runner.metrics_missing_roles` of the variants."""
+    from ..master import MasterError, SystemConsistencyError
+    from .cases import sample_cases
+    from .runner import apply_case, load_scenario, metrics_missing_roles
+
+    samples = sample_cases(spec)
+    for case in samples:
+        try:
+            errors, _ = apply_case(load_scenario(case.scenario), case).system().problems()
+            if errors:  # warnings (unconnected inputs) are the runs' to give
+                raise SystemConsistencyError(errors)
+        except (SweepError, MasterError, ValueError, OSError) as exc:
+            raise SweepError(f"{spec.file or '<string>'}: variant {case.variant!r} "
+                             f"({case.scenario}): {exc}") from exc
+    missing_roles = metrics_missing_roles(samples)
+    for variant, metrics in missing_roles.items():
+        say(f"{spec.name}: variant {variant}: not computed (empty): " + ", ".join(
+            f"{m} (no role {', '.join(r)})" for m, r in metrics.items()))
+    return missing_roles
+
+
 def run_sweep_command(args: argparse.Namespace) -> int:
-    """Run the sweep described by parsed arguments; returns the exit status."""
-    from .cases import expand
+    """Run the sweep described by parsed arguments; returns the exit status.
+
+    Everything is checked before anything in ``--out`` is written: the spec, the
+    options, the base scenario (default runner), the folder (only a sweep's own files,
+    unless ``--force``) and the store (its spec, columns, every row, ``--resume``).
+    """
+    from .cases import definition_hash, expand
     from .execute import run_sweep
     from .spec import load_spec
-    from .store import ResultStore
+    from .store import IDENTITY_NAME, ResultStore, identity_record
 
     def say(text: str) -> None:
         if not args.quiet:
@@ -97,9 +205,8 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     lock = None
     try:
         spec = load_spec(args.spec)
-        cases = expand(spec)
-        if args.dry_run:
-            print(f"{spec.name}: {len(cases)} runs ({len(spec.variants)} variant(s) x "
+        if args.dry_run:  # counted from the spec: no run is expanded
+            print(f"{spec.name}: {spec.run_count} runs ({len(spec.variants)} variant(s) x "
                   f"{spec.grid_points} grid point(s) x "
                   f"{spec.monte_carlo.draws if spec.monte_carlo else 1} draw(s))")
             return EXIT_OK
@@ -110,23 +217,23 @@ def run_sweep_command(args: argparse.Namespace) -> int:
         out = args.out if args.out is not None else DEFAULT_OUT / spec.name
         if args.workers is not None and args.workers < 1:
             raise SweepError(f"--workers {args.workers}: need at least one worker")
+        # the default runner computes metrics from the scenarios' [roles]
+        missing_roles = _check_scenarios(spec, say) if runner is None else {}
         # One writer at a time (a second sweep into OUT is refused, naming the first);
         # the store grows run by run (--resume), summary.json is written last.
         lock = OutputDirectory(out, replace=False)
         lock.acquire()
+        _check_out(out, getattr(args, "force", False))
+        cases = expand(spec)
+        definition = definition_hash(spec)
+        store = ResultStore(out / "results.csv", spec.varied, spec.metrics)
+        _check_store(store, cases, definition, args.resume)
+        # checked: now write
         out.mkdir(parents=True, exist_ok=True)
         (out / "summary.json").unlink(missing_ok=True)
-        store = ResultStore(out / "results.csv", spec.varied, spec.metrics)
         write_text(out / "spec.toml", Path(args.spec).read_text(encoding="utf-8"))
+        write_text(out / IDENTITY_NAME, identity_record(spec.name, definition, store.columns))
         say(f"{spec.name}: {len(cases)} runs -> {store.path}")
-        missing_roles = {}
-        if runner is None:  # the default runner computes metrics from the scenarios' [roles]
-            from .runner import metrics_missing_roles
-
-            missing_roles = metrics_missing_roles(cases)
-            for variant, metrics in missing_roles.items():
-                say(f"{spec.name}: variant {variant}: not computed (empty): " + ", ".join(
-                    f"{m} (no role {', '.join(r)})" for m, r in metrics.items()))
         outcome = run_sweep(cases, store, runner, workers=args.workers,
                             scheduler=args.scheduler, resume=args.resume,
                             retry_failed=args.retry_failed, max_runs=args.max_runs,

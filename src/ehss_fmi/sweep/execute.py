@@ -256,6 +256,9 @@ def run_sweep(cases: Sequence[Case], store: ResultStore, runner: Runner | None =
     from .store import StoreError
 
     started = time.perf_counter()
+    for option, value in (("max_runs", max_runs), ("max_in_flight", max_in_flight)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+            raise SweepError(f"{option} = {value!r}: must be an integer >= 1")
     if runner is None:
         from .runner import run_case as runner
     done: set[str] = set()
@@ -267,7 +270,7 @@ def run_sweep(cases: Sequence[Case], store: ResultStore, runner: Runner | None =
     pending = [c for c in cases if c.run_id not in done]
     skipped = len(cases) - len(pending)
     if max_runs is not None:
-        pending = pending[:max(0, max_runs)]
+        pending = pending[:max_runs]
     counts = {Status.OK: 0, Status.FAILED: 0}
     store.open()
     try:

@@ -194,7 +194,9 @@ class GridAxis:
     values: tuple[ParamValue, ...]
 
 
-def _parse_axis(ctx: _Ctx, name: str, value: object) -> GridAxis:
+def _parse_axis(ctx: _Ctx, name: str, value: object, room: int = MAX_RUNS) -> GridAxis:
+    """One axis; ``room``: the most values it may have (the runs the axes before it leave),
+    checked before numpy builds it."""
     if isinstance(value, list):  # "plant.m" = [20.0, 75.0]: shorthand for values
         value = {"values": value}
     table = _table(ctx, value)
@@ -219,6 +221,9 @@ def _parse_axis(ctx: _Ctx, name: str, value: object) -> GridAxis:
     count = _integer(here.child(2), raw[2], 1)
     if count > MAX_RUNS:  # before numpy allocates the axis
         raise here.child(2).error(raw[2], f"more than {MAX_RUNS} values (the limit of runs of one spec)")
+    if count > room:
+        raise here.child(2).error(raw[2], f"with the axes before it, the grid makes more than "
+                                          f"{MAX_RUNS} runs (the limit of one spec)")
     if count > 1 and start == stop:
         raise here.error(raw, "start == stop would repeat one value")
     if kind is AxisKind.GEOMSPACE:
@@ -506,8 +511,16 @@ def parse_spec(data: Mapping[str, object], file: str | Path = "<string>",
     if "grid" in data:
         gctx = root.child("grid")
         gtable = _table(gctx, data["grid"])
-        grid = tuple(_parse_axis(here, pname, raw) for pname, here, raw in
-                     _flatten_parameters(gctx, gtable, tuple(k.value for k in AxisKind)))
+        axes: list[GridAxis] = []
+        points = 1
+        for pname, here, raw in _flatten_parameters(gctx, gtable, tuple(k.value for k in AxisKind)):
+            axes.append(_parse_axis(here, pname, raw, MAX_RUNS // points))
+            points *= len(axes[-1].values)
+            if points > MAX_RUNS:  # a values list: refused before the next axis is built
+                raise here.error(len(axes[-1].values), f"with the axes before it, the grid makes "
+                                                       f"more than {MAX_RUNS} runs (the limit of one "
+                                                       "spec)")
+        grid = tuple(axes)
     monte_carlo = None
     if "monte_carlo" in data:
         monte_carlo = _parse_monte_carlo(root.child("monte_carlo"), data["monte_carlo"])

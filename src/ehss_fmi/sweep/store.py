@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import math
 import os
+import re
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from enum import Enum
@@ -79,6 +81,25 @@ def _encode(value: object) -> str:
     return str(value)
 
 
+BOM = "\ufeff"
+"""A UTF-8 byte order mark (spreadsheets write one): skipped when reading."""
+
+RUN_ID = re.compile(r"[0-9a-f]{16}")
+TEXT_COLUMNS = ("run_id", "variant", "status", "error", "worker")
+
+
+def complete_length(text: str) -> int:
+    """Length of the complete rows at the start of ``text``: up to the last line end that
+    is outside a quoted field (a field may hold a newline; a cut after it is a cut row)."""
+    end, quoted = 0, False
+    for match in re.finditer(r'["\n]', text):
+        if match.group() == '"':
+            quoted = not quoted  # "" inside a quoted field toggles twice
+        elif not quoted:
+            end = match.end()
+    return end
+
+
 def _decode(text: str) -> float | int | str | None:
     if text == "":
         return None
@@ -120,30 +141,102 @@ class ResultStore:
         return self.path.is_file() and self.path.stat().st_size > 0
 
     def rows(self) -> list[dict[str, object]]:
-        """All complete rows, decoded (numbers as int/float, empty fields as None)."""
+        """All complete rows, decoded (numbers as int/float, empty fields as None) and
+        checked (:meth:`check_row`); a row cut short at the end is left out.
+
+        Raises:
+            StoreError: not a store of this sweep (columns), or a row that is not one the
+                sweep writes (hand-edited or damaged), naming the line, column and value.
+        """
+        return [row for _, row in self.numbered_rows()]
+
+    def numbered_rows(self) -> list[tuple[int, dict[str, object]]]:
+        """:meth:`rows` with the line number (1-based) on which each row starts."""
         if not self.exists():
             return []
         text = self._text(self.path.read_bytes())
-        if not text.endswith("\n"):  # a row cut short by an interruption
-            text = text[: text.rfind("\n") + 1]
+        text = text[: complete_length(text)]
         reader = csv.reader(io.StringIO(text))
-        header = next(reader, None)
+        header = next(self._records(reader), None)
         if header is None:
             return []
         self._check_header(header)
         out = []
+        line = reader.line_num + 1
         for record in self._records(reader):
             if len(record) != len(self.columns):
-                raise StoreError(f"{self.path}: line {reader.line_num}: {len(record)} "
+                raise StoreError(f"{self.path}: line {line}: {len(record)} "
                                  f"fields, expected {len(self.columns)}")
             row: dict[str, object] = {}
             for column, text_value in zip(self.columns, record):
-                if column in ("run_id", "variant", "status", "error", "worker"):
+                if column in TEXT_COLUMNS:
                     row[column] = text_value or None
                 else:
                     row[column] = _decode(text_value)
-            out.append(row)
+            self.check_row(row, line)
+            out.append((line, row))
+            line = reader.line_num + 1
         return out
+
+    def check_against(self, cases: Sequence[Case]) -> None:
+        """Refuse a store holding a row that is not a run of ``cases`` (another spec's
+        store, or an edited row): its run id, variant, draw and varied values must be
+        those of the case with that id.
+
+        Raises:
+            StoreError: naming the line and what differs.
+        """
+        by_id = {c.run_id: c for c in cases}
+        for line, row in self.numbered_rows():
+            case = by_id.get(str(row["run_id"]))
+            where = f"{self.path}: line {line}"
+            if case is None:
+                raise StoreError(f"{where}: run {row['run_id']} is not a run of this spec: the "
+                                 "store was written by another spec, or the spec lost runs (use "
+                                 "another --out)")
+            expected = {"variant": case.variant, "draw": case.draw, **dict(case.parameters)}
+            for column, value in expected.items():
+                if not _same(row[column], value):
+                    raise StoreError(f"{where}: {column} = {row[column]!r}, but run {case.run_id} "
+                                     f"of this spec has {value!r}: the row was edited, or the store "
+                                     "is another spec's (use another --out)")
+
+    def check_row(self, row: Mapping[str, object], line: int) -> None:
+        """Refuse a row the sweep would not have written: every field is checked.
+
+        Raises:
+            StoreError: naming the line, the column and the value.
+        """
+        def bad(column: str, reason: str) -> StoreError:
+            return StoreError(f"{self.path}: line {line}: {column} = {row.get(column)!r}: {reason}; "
+                              "not a row that ehss-fmi sweep writes (was the store edited? fix or "
+                              "remove the row, or use another --out)")
+
+        if not isinstance(row["run_id"], str) or not RUN_ID.fullmatch(row["run_id"]):
+            raise bad("run_id", "not a run id (16 hex digits)")
+        for column in ("index", "seed"):
+            if not isinstance(row[column], int) or row[column] < 0:
+                raise bad(column, "not an integer >= 0")
+        if row["draw"] is not None and (not isinstance(row["draw"], int) or row["draw"] < 0):
+            raise bad("draw", "not empty or an integer >= 0")
+        if not row["variant"]:
+            raise bad("variant", "empty")
+        if row["status"] not in (Status.OK.value, Status.FAILED.value):
+            raise bad("status", f"not {Status.OK.value!r} or {Status.FAILED.value!r}")
+        ok = row["status"] == Status.OK.value
+        if ok and row["error"] is not None:
+            raise bad("error", "an ok run has no error")
+        if not ok and row["error"] is None:
+            raise bad("error", "a failed run names its error")
+        wall = row["wall_time_s"]
+        if wall is not None and (isinstance(wall, str) or not math.isfinite(wall) or wall < 0):
+            raise bad("wall_time_s", "not empty or a duration >= 0")
+        for metric in self.metrics:
+            value = row[metric]
+            if not ok and value is not None:
+                raise bad(metric, "a failed run has no metrics")
+            if value is not None and (isinstance(value, str) or not math.isfinite(value)):
+                raise bad(metric, "not empty or a finite number")
 
     def latest(self) -> dict[str, dict[str, object]]:
         """Rows by run id; a run stored twice (a retried failure) keeps its last row."""
@@ -156,7 +249,7 @@ class ResultStore:
 
     def _text(self, data: bytes) -> str:
         try:
-            text = data.decode("utf-8")
+            text = data.decode("utf-8-sig")
         except UnicodeDecodeError as exc:
             raise StoreError(f"{self.path}: not a results store of ehss-fmi sweep (not UTF-8 "
                              f"text: byte {data[exc.start]:#04x} at offset {exc.start}); "
@@ -188,16 +281,16 @@ class ResultStore:
         if self.exists():
             with self.path.open("rb+") as raw:
                 data = raw.read()
-                header_end = data.find(b"\n")
-                text = self._text(data[:header_end] if header_end >= 0 else data)
+                text = self._text(data)
+                keep = complete_length(text)
                 expected = ",".join(self.columns)
-                if header_end < 0 and expected.startswith(text):  # header cut short
+                if keep == 0 and expected.startswith(text.lstrip(BOM)):  # header cut short
                     raw.seek(0)
                     raw.truncate()
                 else:
-                    self._check_header(next(self._records(csv.reader([text])), []))
-                    if not data.endswith(b"\n"):
-                        raw.truncate(data.rfind(b"\n") + 1)
+                    self._check_header(next(self._records(csv.reader(io.StringIO(text[:keep]))), []))
+                    if keep < len(text):  # drop exactly the row cut short
+                        raw.truncate(len(data) - len(text[keep:].encode("utf-8")))
         new = not self.exists()
         self._stream = self.path.open("a", newline="", encoding="utf-8")
         self._writer = csv.writer(self._stream, lineterminator="\n")
@@ -236,6 +329,49 @@ class ResultStore:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _same(stored: object, value: object) -> bool:
+    """Whether a decoded store value is the spec's value (numbers by value)."""
+    if isinstance(value, bool) or isinstance(stored, bool):
+        return str(stored) == _encode(value)
+    if isinstance(value, (int, float)) and isinstance(stored, (int, float)):
+        return float(stored) == float(value)
+    if value is None or stored is None:
+        return value is None and stored is None
+    return str(stored) == _encode(value)
+
+
+IDENTITY_NAME = "store.json"
+"""Beside ``results.csv``: which spec (its :func:`~ehss_fmi.sweep.cases.definition_hash`)
+the store belongs to."""
+IDENTITY_KIND = "ehss-fmi sweep store"
+
+
+def read_identity(folder: str | Path) -> dict | None:
+    """The identity record of the store in ``folder``, or None when there is none.
+
+    Raises:
+        StoreError: a file that is not such a record.
+    """
+    path = Path(folder) / IDENTITY_NAME
+    try:
+        data = json.loads(path.read_text(encoding="utf-8-sig"))
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError) as exc:
+        raise StoreError(f"{path}: not a store record of ehss-fmi sweep ({exc}); use another "
+                         "--out") from None
+    if not isinstance(data, dict) or data.get("kind") != IDENTITY_KIND or \
+            not isinstance(data.get("definition"), str):
+        raise StoreError(f"{path}: not a store record of ehss-fmi sweep; use another --out")
+    return data
+
+
+def identity_record(name: str, definition: str, columns: Sequence[str]) -> str:
+    """The JSON text of a store's identity record."""
+    return json.dumps({"kind": IDENTITY_KIND, "sweep": name, "definition": definition,
+                       "columns": list(columns)}, indent=2, allow_nan=False) + "\n"
 
 
 def finite_or_none(values: Mapping[str, object]) -> list[str]:

@@ -16,11 +16,28 @@ from .verdicts import (Check, Report, evaluate_algorithms, evaluate_convergence,
                        evaluate_plant)
 
 
-def run_validation(settings: Settings, out_dir, progress: Optional[Callable[[str], None]] = None
-                   ) -> Report:
-    """Run the four checks, write ``out_dir/validation.md`` (atomically) and figures."""
-    progress = progress or (lambda s: None)
+def run_validation(settings: Settings, out_dir, progress: Optional[Callable[[str], None]] = None,
+                   force: bool = False) -> Report:
+    """Run the four checks, write ``out_dir/validation.md`` and figures.
+
+    ``out_dir`` is published as a whole (:class:`ehss_fmi.atomic.OutputDirectory`): it
+    holds a complete report or what it held before; a folder holding files that no
+    earlier ehss-fmi run wrote is not replaced unless ``force``.
+    """
+    from ..atomic import OutputDirectory
+
     out = Path(out_dir)
+    with OutputDirectory(out, info={"source": "validation", "scenario": "validate"},
+                         force=force) as output:
+        with output.staging() as stage:
+            report = _run_validation(settings, stage, progress)
+    report.path = out / "validation.md"
+    return report
+
+
+def _run_validation(settings: Settings, out: Path, progress: Optional[Callable[[str], None]]
+                    ) -> Report:
+    progress = progress or (lambda s: None)
     t_start = _time.perf_counter()
     checks: List[Check] = []
     fmu_problems: Dict[str, List[str]] = {}
