@@ -253,6 +253,10 @@ def _run(args: argparse.Namespace) -> int:
     from .run import run_scenario
     from .scenario import load_scenario
 
+    if args.scenario.suffix.lower() == ".ssp" and args.realtime is not None:
+        print(f"ehss-fmi run: error: {args.scenario}: --realtime applies to scenario files (.toml), "
+              "not to SSP archives", file=sys.stderr)
+        return 2
     bars = _ProgressBars(not (args.quiet or args.json))
     out = args.out
     try:
@@ -265,7 +269,7 @@ def _run(args: argparse.Namespace) -> int:
         else:
             scenario = load_scenario(args.scenario)
             out = args.out if args.out is not None else Path("out") / scenario.name
-            outputs = run_scenario(scenario, out, bars(scenario.name))
+            outputs = run_scenario(scenario, out, bars(scenario.name), realtime=args.realtime)
     except KeyboardInterrupt as stop:
         return _report_interrupt("run", stop, out if out is not None and out.exists() else None)
     except _user_errors() as error:
@@ -277,6 +281,11 @@ def _run(args: argparse.Namespace) -> int:
     elif not args.quiet:
         print(f"{scenario.name}: {outputs.outcome.steps} steps to t = {outputs.outcome.time:g} s "
               f"in {outputs.outcome.wall_time:.2f} s")
+        pacing = outputs.outcome.pacing
+        if pacing is not None:
+            print(f"  real time x{pacing.factor:g}: achieved x{pacing.achieved_factor:.4g}, worst lag "
+                  f"{pacing.worst_lag * 1e3:.3g} ms, {pacing.overruns} overrun(s) of {pacing.points} points"
+                  + ("" if pacing.kept_up else " (could not keep up)"))
         print(_metrics_text(outputs.summary))
         print(f"files in {out}/: " + ", ".join(str(f.relative_to(out)) for f in outputs.files))
     return 0
@@ -311,7 +320,23 @@ def _add_run_parser(subparsers: argparse._SubParsersAction) -> None:
                         help="output directory (default: out/<scenario name>/)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
     parser.add_argument("--json", action="store_true", help="print summary.json to stdout")
+    parser.add_argument("--realtime", type=_realtime_factor, nargs="?", const=1.0, default=None, metavar="FACTOR",
+                        help="pace communication points to the wall clock (FACTOR 1.0 = real time, "
+                             "2 = twice as fast; default 1.0)")
     parser.set_defaults(handler=_run)
+
+
+def _realtime_factor(text: str) -> float:
+    """``--realtime FACTOR``: a finite number > 0."""
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--realtime {text!r}: must be a number > 0 (1.0 = wall clock)") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"--realtime {text!r}: must be a finite number > 0 (1.0 = wall clock)")
+    return value
 
 
 def _reproduce(args: argparse.Namespace) -> int:

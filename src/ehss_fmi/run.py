@@ -33,6 +33,7 @@ from .atomic import OutputDirectory, write_text
 from .figures import missing_panels, paper_figures, scenario_plot
 from .interrupts import Interrupted
 from .master import Outcome, ProgressReporter, Recorder
+from .master.actions import describe
 from .metrics import METRIC_ROLES, role_metrics
 from .names import check_name
 from .roles import RoleSignals
@@ -129,7 +130,10 @@ def summarize(scenario: Scenario, result: np.ndarray, outcome: Outcome,
         "metrics_missing_roles": missing,
         "panels_missing_roles": missing_panels(signals),
         "parameters": {c.name: dict(c.parameters) for c in scenario.components},
+        **describe(scenario.actions, scenario.noise),
     }
+    if outcome.pacing is not None:
+        summary["realtime"] = outcome.pacing.to_dict()
     if not_computed is not None:
         summary["metrics_not_computed"] = not_computed
     return summary
@@ -148,8 +152,12 @@ def warn_unitless_roles(scenario: Scenario, bindings: dict) -> list[str]:
 
 def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
                  progress: ProgressCallback | None = None, figures: bool = True,
-                 build: bool = True) -> RunOutputs:
+                 build: bool = True, realtime: float | None = None) -> RunOutputs:
     """Run ``scenario``; with ``out_dir`` write results.csv, summary.json and figures there.
+
+    ``realtime``: pace the communication points to the wall clock by this factor (1.0 =
+    wall clock); the outcome's ``pacing`` and summary.json's ``realtime`` say how it kept
+    up, and a warning is logged when it could not.
 
     Raises:
         RunFailed: the run ended before the stop time (the outcome's message says why).
@@ -157,7 +165,7 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
             log), rejected parameters.
     """
     if out_dir is None:
-        outputs, recorder = _simulate(scenario, progress, build, None)
+        outputs, recorder = _simulate(scenario, progress, build, None, realtime)
         recorder.discard()
         return outputs
     check_output_names(scenario)
@@ -165,7 +173,7 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
     with OutputDirectory(out, info={"source": str(scenario.source), "scenario": scenario.name}) as output:
         with output.staging() as stage:  # hidden sibling of out, renamed onto it at the end
             # rows are streamed into the staging folder (memory stays bounded)
-            outputs, recorder = _simulate(scenario, progress, build, stage / "results.csv")
+            outputs, recorder = _simulate(scenario, progress, build, stage / "results.csv", realtime)
             files = write_outputs(outputs, recorder, stage, figures)
         files = [out / f.relative_to(stage) for f in files]
     return replace(outputs, files=tuple(files))
@@ -179,7 +187,7 @@ def check_output_names(scenario: Scenario) -> None:
 
 
 def _simulate(scenario: Scenario, progress: ProgressCallback | None, build: bool,
-              stream_to: Path | None) -> tuple[RunOutputs, Recorder]:
+              stream_to: Path | None, realtime: float | None = None) -> tuple[RunOutputs, Recorder]:
     if build:
         prepare_fmus(scenario)
     bindings = scenario.role_bindings()  # bad [roles] or [[plots]]: refused before the run
@@ -191,8 +199,11 @@ def _simulate(scenario: Scenario, progress: ProgressCallback | None, build: bool
     outcome = None
     try:
         try:
-            with scenario.execution(observers) as execution:
+            with scenario.execution(observers, realtime) as execution:
                 outcome = execution.run()
+            late = outcome.pacing.warning() if outcome.pacing is not None else None
+            if late:
+                _LOG.warning("%s: %s", scenario.source.name, late)
         except Interrupted as stop:  # SIGINT/SIGTERM: FMUs freed, nothing published
             if stop.time is None and outcome is not None:
                 stop.time = outcome.time

@@ -9,6 +9,7 @@ See docs/master.md for the format.
 from __future__ import annotations
 
 import math
+import re
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -29,6 +30,7 @@ from .master import (
     System,
     VariableRef,
 )
+from .master.actions import Action, Noise, Ramp, grid_problem
 from .master.experiment import StepLimitError, steps_in
 from .names import name_problem
 from .roles import ROLE_KEYS, Role, RoleBinding, resolve_roles, variable_problem
@@ -40,7 +42,7 @@ else:  # pragma: no cover - Python 3.10
 
 ALGORITHMS = {a.value: a for a in Algorithm}
 
-_TOP_KEYS = {"scenario", "components", "connections", "experiment", "output", "plots", "roles"}
+_TOP_KEYS = {"scenario", "components", "connections", "experiment", "output", "plots", "roles", "actions", "noise"}
 _SCENARIO_KEYS = {"name", "description"}
 _COMPONENT_KEYS = {"fmu", "parameters", "step_multiple", "units", "descriptions", "event_mode", "early_return"}
 _CONNECTION_KEYS = {"source", "target", "scale", "offset", "convert"}
@@ -51,6 +53,9 @@ _EXPERIMENT_KEYS = {
 }
 _OUTPUT_KEYS = {"interval", "variables"}
 _PLOT_KEYS = {"name", "x", "y"}
+_ACTION_KEYS = {"at", "target", "set", "add", "ramp", "until"}
+_RAMP_KEYS = {"to", "duration", "from"}
+_NOISE_KEYS = {"target", "std", "seed", "band", "sample_time"}
 
 
 @dataclass(frozen=True)
@@ -74,6 +79,9 @@ class ScenarioFormatError(DefinitionError):
     def __init__(self, problems: Sequence[FormatProblem]) -> None:
         self.problems = tuple(problems)
         super().__init__("\n".join(str(p) for p in self.problems))
+
+
+_FIELD_PATH = re.compile(r"^(?P<table>actions|noise)\[(?P<index>\d+)\]\.(?P<field>[a-z_]+(?:\.[a-z_]+)?)$")
 
 
 class _Missing:
@@ -138,6 +146,10 @@ class Scenario:
     plots: tuple[PlotSpec, ...] = ()
     roles: Mapping[Role, VariableRef] = field(default_factory=dict)
     """``[roles]``: which variable is the position, the current, ... (:mod:`ehss_fmi.roles`)."""
+    actions: tuple[Action, ...] = ()
+    """``[[actions]]``: timed changes of inputs and tunable parameters (:mod:`ehss_fmi.master.actions`)."""
+    noise: tuple[Noise, ...] = ()
+    """``[[noise]]``: Gaussian noise on inputs."""
 
     def component(self, name: str) -> Component:
         """The component called ``name`` (KeyError if unknown)."""
@@ -226,9 +238,53 @@ class Scenario:
         ``stream_to``: the CSV file its rows are streamed to."""
         return Recorder(self.recorded_variables(), self.output.interval, stream_to=stream_to)
 
-    def execution(self, observers: Sequence[Observer] = ()) -> Execution:
-        """An :class:`~ehss_fmi.master.Execution` of this scenario (use ``with``)."""
-        return Execution(self.system(), self.experiment, tuple(observers))
+    def execution(self, observers: Sequence[Observer] = (), realtime: float | None = None) -> Execution:
+        """An :class:`~ehss_fmi.master.Execution` of this scenario with its actions and
+        noise (use ``with``); ``realtime``: pace to the wall clock by this factor."""
+        return Execution(self.system(), self.experiment, tuple(observers), self.actions, self.noise, realtime)
+
+    def with_field(self, path: str, value: Any) -> Scenario:
+        """A new scenario with one field of an action or noise replaced, named as a sweep
+        names it: ``"actions[0].set"``, ``"actions[1].ramp.to"``, ``"noise[0].std"``.
+
+        Raises:
+            ScenarioFormatError: no such entry or field, or a value the field refuses.
+        """
+        problem = lambda why: ScenarioFormatError([FormatProblem(self.source.name, path, value, why)])  # noqa: E731
+        match = _FIELD_PATH.match(path)
+        if match is None:
+            raise problem("not a field of [[actions]] or [[noise]] (e.g. actions[0].set, noise[0].std)")
+        table, index, names = match["table"], int(match["index"]), match["field"].split(".")
+        items = list(self.actions if table == "actions" else self.noise)
+        if index >= len(items):
+            raise problem(f"the scenario has {len(items)} [[{table}]] entr{'y' if len(items) == 1 else 'ies'}")
+        item = items[index]
+        try:
+            if names[0] == "ramp" and len(names) == 2 and isinstance(item, Action) and item.ramp is not None:
+                key = "start" if names[1] == "from" else names[1]
+                if key not in ("to", "duration", "start"):
+                    raise problem("ramp fields are to, duration, from")
+                items[index] = replace(item, ramp=replace(item.ramp, **{key: value}))
+            elif len(names) == 1 and names[0] in (_ACTION_KEYS if table == "actions" else _NOISE_KEYS) - {"target", "ramp"}:
+                current = getattr(item, names[0])
+                if current is None and names[0] in ("set", "add"):
+                    raise problem(f"{table}[{index}] is a {item.kind.value} action")  # type: ignore[union-attr]
+                if names[0] == "seed" and isinstance(value, float) and value.is_integer():
+                    value = int(value)
+                items[index] = replace(item, **{names[0]: value})
+            else:
+                raise problem(f"not a field of {table}[{index}]")
+        except DefinitionError as exc:
+            if isinstance(exc, ScenarioFormatError):
+                raise
+            raise problem(str(exc)) from None
+        changed = replace(self, **{table: tuple(items)})
+        for key in ("at", "until"):
+            t = getattr(items[index], key, None)
+            why = grid_problem(t, self.experiment, key == "until") if t is not None else None
+            if why:
+                raise problem(why)
+        return changed
 
 
 # --------------------------------------------------------------------------- loading
@@ -359,9 +415,12 @@ class _Parser:
         output = self.output(data.get("output", _MISSING), names, experiment)
         plots = self.plots(data.get("plots", []), names)
         roles = self.roles(data.get("roles", {}), names)
+        actions = self.actions(data.get("actions", []), names, experiment)
+        noise = self.noise(data.get("noise", []), names, experiment)
         if self.problems or experiment is None or output is None:
             return None
-        return Scenario(name or "", description or "", self.file, tuple(components), tuple(connections), experiment, output, tuple(plots), roles)
+        return Scenario(name or "", description or "", self.file, tuple(components), tuple(connections), experiment, output,
+                        tuple(plots), roles, tuple(actions), tuple(noise))
 
     def components(self, raw: Any) -> list[Component]:
         if raw is _MISSING:
@@ -555,6 +614,85 @@ class _Parser:
                 self.ref(x, f"{path}.x", names)
             if name and x and ys:
                 result.append(PlotSpec(name, x, tuple(ys)))
+        return result
+
+    def entries(self, raw: Any, key: str) -> list[tuple[str, dict]]:
+        """``[[key]]`` tables with their paths (``actions[2]``)."""
+        if not isinstance(raw, list):
+            self.problem(key, raw, f"must be an array of [[{key}]] tables")
+            return []
+        out = []
+        for i, spec in enumerate(raw):
+            path = f"{key}[{i}]"
+            if not isinstance(spec, dict):
+                self.problem(path, spec, "must be a table")
+                continue
+            out.append((path, spec))
+        return out
+
+    def time_point(self, table: dict, key: str, path: str, experiment: Experiment | None, last: bool) -> float | None:
+        value = self.number(table, key, path, default=None if key == "until" else _MISSING)
+        if value is not None and experiment is not None:
+            why = grid_problem(value, experiment, last)
+            if why:
+                self.problem(f"{path}.{key}", value, why)
+                return None
+        return value
+
+    def actions(self, raw: Any, names: set[str], experiment: Experiment | None) -> list[Action]:
+        result = []
+        for path, spec in self.entries(raw, "actions"):
+            table = self.table(spec, path, _ACTION_KEYS)
+            before = len(self.problems)
+            target = self.ref(table["target"], f"{path}.target", names) if "target" in table else self._required(f"{path}.target")
+            at = self.time_point(table, "at", path, experiment, last=False)
+            until = self.time_point(table, "until", path, experiment, last=True)
+            given = [k for k in ("set", "add", "ramp") if k in table]
+            if len(given) != 1:
+                self.problem(path, _MISSING, f"give exactly one of set, add, ramp (got {', '.join(given) or 'none'})")
+            values = {k: self.number(table, k, path) for k in ("set", "add") if k in table}
+            ramp = self.ramp(table["ramp"], f"{path}.ramp") if "ramp" in table else None
+            if at is not None and until is not None and until <= at:
+                self.problem(f"{path}.until", until, f"must be > {path}.at = {at!r}")
+            if len(self.problems) == before and target is not None and at is not None:
+                result.append(Action(at, target, until=until, ramp=ramp, **values))
+        return result
+
+    def ramp(self, raw: Any, path: str) -> Ramp | None:
+        table = self.table(raw, path, _RAMP_KEYS)
+        if not isinstance(raw, dict):
+            return None
+        to = self.number(table, "to", path)
+        duration = self.number(table, "duration", path, positive=True)
+        start = self.number(table, "from", path) if "from" in table else None
+        if to is None or duration is None or ("from" in table and start is None):
+            return None
+        return Ramp(to, duration, start)
+
+    def noise(self, raw: Any, names: set[str], experiment: Experiment | None) -> list[Noise]:
+        result = []
+        for path, spec in self.entries(raw, "noise"):
+            table = self.table(spec, path, _NOISE_KEYS)
+            before = len(self.problems)
+            target = self.ref(table["target"], f"{path}.target", names) if "target" in table else self._required(f"{path}.target")
+            std = self.number(table, "std", path)
+            if std is not None and std < 0:
+                self.problem(f"{path}.std", std, "must be >= 0")
+            seed = table.get("seed", _MISSING)
+            if seed is _MISSING:
+                self.problem(f"{path}.seed", _MISSING, "required (an integer >= 0: the noise is reproducible from it)")
+            elif isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+                self.problem(f"{path}.seed", seed, "must be an integer >= 0")
+            band = self.number(table, "band", path, default=None, positive=True)
+            sample_time = self.number(table, "sample_time", path, default=None, positive=True)
+            if sample_time is not None and experiment is not None:
+                try:
+                    steps_in(sample_time, experiment.step, f"{path}.sample_time")
+                except DefinitionError:
+                    self.problem(f"{path}.sample_time", sample_time,
+                                 f"must be an integer multiple of experiment.communication_step = {experiment.step!r}")
+            if len(self.problems) == before and target is not None and std is not None:
+                result.append(Noise(target, std, seed, band, sample_time))
         return result
 
     def roles(self, raw: Any, names: set[str]) -> dict[Role, VariableRef]:

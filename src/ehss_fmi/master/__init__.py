@@ -9,6 +9,7 @@ Public API::
 See ``docs/master.md`` for the stepping semantics.
 """
 
+from .actions import Action, ActionKind, Noise, Ramp
 from .dependencies import Dependencies, Group, analyze
 from .errors import (
     AlgebraicLoopError,
@@ -26,10 +27,16 @@ from .errors import (
 from .execution import Execution, Outcome, simulate
 from .experiment import Algorithm, Experiment, LoopSolver, StepControl
 from .fmi import FmuDescription, FmuInstance, LogMessage, VariableInfo, describe_fmu, open_fmu
+from .pacing import PacingReport
 from .observers import Observer, ObserverBinding, ProgressReporter, Recorder, ResultNotInMemory, ResultTooLarge
 from .system import Component, Connection, System, UnconnectedInput, ValidationReport, VariableRef
 
 __all__ = [
+    "Action",
+    "ActionKind",
+    "Noise",
+    "PacingReport",
+    "Ramp",
     "AlgebraicLoopError",
     "Algorithm",
     "Component",

@@ -60,12 +60,15 @@ def analyze(
     connections: Sequence[Connection],
     descriptions: Mapping[str, FmuDescription],
     observed: Iterable[VariableRef] = (),
+    actuated: Iterable[VariableRef] = (),
 ) -> Dependencies:
     """Order ``names`` for the exchange phase and find algebraic loops.
 
     ``observed`` are variables read for observers (recorded), which need a
     second read when they depend directly on a connected input of a component
-    that is not otherwise evaluated after its inputs.
+    that is not otherwise evaluated after its inputs. ``actuated`` are inputs that
+    actions or noise write (connected or not): a component whose connected outputs
+    depend on one of them is evaluated after writing its inputs (direct feedthrough).
     """
     edges: dict[str, set[str]] = {n: set() for n in names}
     feeding: list[Connection] = []
@@ -80,6 +83,13 @@ def analyze(
         if any((dst.component, out) in driving for out in dependent):
             edges[conn.source.component].add(dst.component)
             feeding.append(conn)
+            feedthrough[dst.component] = True
+        elif any((dst.component, out) in watched for out in dependent):
+            late[dst.component] = True
+    for dst in actuated:
+        desc = descriptions[dst.component]
+        dependent = [out.name for out in desc.outputs() if desc.depends_on(out.name, dst.name)]
+        if any((dst.component, out) in driving for out in dependent):
             feedthrough[dst.component] = True
         elif any((dst.component, out) in watched for out in dependent):
             late[dst.component] = True

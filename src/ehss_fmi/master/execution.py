@@ -14,6 +14,7 @@ import numpy as np
 
 from .. import interrupts
 from . import capabilities
+from .actions import Action, ActionPlan, Noise, action_problems
 from .dependencies import Dependencies, analyze
 from .errors import (
     AlgebraicLoopError,
@@ -28,7 +29,8 @@ from .errors import (
 from .experiment import Algorithm, Experiment
 from .fmi import Channel, FmiType, FmuDescription, FmuInstance, Kind, VariableInfo, open_fmu
 from .observers import Observer, ObserverBinding
-from .schedule import Feed, PlanBuilder, Plans, Slot, Unit
+from .pacing import Pacer, PacingReport
+from .schedule import Feed, Override, PlanBuilder, Plans, Slot, Unit
 from .system import System, VariableRef, resolve
 from .variable_step import VariableStepper
 
@@ -45,6 +47,8 @@ class Outcome:
     message: str | None = None
     wall_time: float = 0.0
     rejected_steps: int = 0
+    pacing: PacingReport | None = None
+    """How a run paced to the wall clock kept up (None: not paced)."""
 
 
 class Execution:
@@ -54,12 +58,22 @@ class Execution:
     validates (all problems at once), instantiates and initializes on entry and
     terminates/frees all FMUs and their extraction directories on exit, also
     when an error is raised.
+
+    ``actions`` and ``noise`` (:mod:`ehss_fmi.master.actions`) are applied at their
+    communication points; ``realtime`` (a factor, 1.0 = wall clock) paces the
+    communication points to the wall clock (:mod:`ehss_fmi.master.pacing`).
     """
 
-    def __init__(self, system: System, experiment: Experiment, observers: Sequence[Observer] = ()) -> None:
+    def __init__(self, system: System, experiment: Experiment, observers: Sequence[Observer] = (),
+                 actions: Sequence[Action] = (), noise: Sequence[Noise] = (),
+                 realtime: float | None = None) -> None:
         self.system = system
         self.experiment = experiment
-        self.observers = tuple(observers)
+        self.actions = tuple(actions)
+        self.noise = tuple(noise)
+        self.pacer = Pacer(realtime, experiment) if realtime is not None else None
+        self.observers = tuple(observers) + ((self.pacer,) if self.pacer is not None else ())
+        self.action_plan: ActionPlan | None = None
         self.instances: list[FmuInstance] = []
         self.units: list[Unit] = []
         self.values = np.zeros(0)
@@ -92,9 +106,12 @@ class Execution:
     def open(self) -> None:
         """Validate, instantiate, set parameters and initialize (dependency order)."""
         descriptions = self._validate()
+        if self.actions or self.noise:
+            self.action_plan = ActionPlan(self.actions, self.noise, self.system, self.experiment)
+        actuated = self.action_plan.input_targets if self.action_plan is not None else ()
         observed = [ref for obs in self.observers for ref in obs.variables()]
         self.dependencies = analyze([c.name for c in self.system.components], self.system.connections,
-                                    descriptions, observed)
+                                    descriptions, observed, actuated)
         if self.experiment.loop_solver.max_iterations == 0 and self.dependencies.loops:
             loop = self.dependencies.loops[0]
             raise AlgebraicLoopError(loop.variables, "algebraic loop not allowed (loop_solver.max_iterations = 0)")
@@ -104,11 +121,15 @@ class Execution:
         self._initialize()
 
     def _validate(self) -> dict[str, FmuDescription]:
-        errors, _warnings = self.system.problems()
+        errors, warnings = self.system.problems()
         errors += self._experiment_problems()
+        errors += action_problems(self.actions, self.noise, self.system, self.experiment)
         if errors:
             raise SystemConsistencyError(errors)
-        self.system.validate()  # logs the warnings
+        actuated = {f"components.{z.target.component}.inputs.{z.target.name}" for z in self.actions + self.noise}
+        for warning in warnings:  # as System.validate() logs them; an input an action drives is no warning
+            if warning.path not in actuated:
+                logging.getLogger(System.__module__).warning("%s", warning)
         return {c.name: self.system.description(c.name) for c in self.system.components}
 
     def _experiment_problems(self) -> list[Problem]:
@@ -183,6 +204,10 @@ class Execution:
             base = system.resolve(c.target).variable.name
             if base not in targets[c.target.component]:
                 targets[c.target.component].append(base)
+        for ref in self.action_plan.input_targets if self.action_plan is not None else ():
+            targets.setdefault(ref.component, [])  # inputs actions drive are sent like connected ones
+            if ref.name not in targets[ref.component]:
+                targets[ref.component].append(ref.name)
         reads: dict[str, list[str]] = {c.name: [] for c in comps}
         wanted = [c.source for c in system.connections]
         wanted += [ref for obs in self.observers for ref in obs.variables()]
@@ -261,8 +286,11 @@ class Execution:
         outputs = tuple(slot for (comp, side, _), slot in self.slots.items() if comp == name and side == "out")
         names = [c.name for c in self.system.components]
         drivers = frozenset(names.index(c.source.component) for c in incoming)
+        plan = self.action_plan
+        overrides = tuple(Override(self.slot(ref), plan.cells, k) for ref, k in plan.cell.items()
+                          if ref.component == name) if plan is not None else ()
         return Unit(i, name, k, instance, outputs, tuple(feeds),
-                    self.dependencies.feedthrough[name], drivers, self.dependencies.reread[name])
+                    self.dependencies.feedthrough[name], drivers, self.dependencies.reread[name], overrides)
 
     def _build_plans(self) -> Plans:
         exp = self.experiment
@@ -279,6 +307,10 @@ class Execution:
             self._set_parameters(comp.name, comp.parameters or {}, instance)
         for comp, instance in zip(self.system.components, self.instances):
             self._guard_parameters(comp.name, comp.parameters or {}, lambda i=instance: i.enter_initialization(exp.start, exp.stop, exp.tolerance))
+        if self.action_plan is not None:
+            by_name = {c.name: inst for c, inst in zip(self.system.components, self.instances)}
+            self.action_plan.bind(lambda component, parameter, value: by_name[component].set_value(parameter, value))
+            self.action_plan.apply(0)
         self._exchange_all(exp.start)
         for comp, instance in zip(self.system.components, self.instances):
             self._guard_parameters(comp.name, comp.parameters or {}, instance.exit_initialization)
@@ -330,12 +362,15 @@ class Execution:
             raise RuntimeError("run() needs a freshly opened execution (use 'with Execution(...)')")
         self._ran = True
         began = _clock.perf_counter()
+        if self.pacer is not None:
+            self.pacer.begin(began)
         if self.experiment.algorithm is Algorithm.VARIABLE_STEP:
             outcome = self._run_variable()
         else:
             outcome = self._run_fixed()
         outcome = Outcome(outcome.completed, outcome.time, outcome.steps, outcome.message,
-                          _clock.perf_counter() - began, outcome.rejected_steps)
+                          _clock.perf_counter() - began, outcome.rejected_steps,
+                          self.pacer.report() if self.pacer is not None else None)
         for obs in self.observers:
             obs.finish(outcome.steps, outcome.time)
         if outcome.message:
@@ -351,6 +386,7 @@ class Execution:
         phases = plans.phases
         t0, h, total = exp.start, exp.step, exp.steps
         observers = self.observers
+        apply = self.action_plan.apply if self.action_plan is not None else None
         n = 0
         if interrupts.requested():
             raise interrupts.take(t0)
@@ -361,6 +397,8 @@ class Execution:
                     op(t)
                 m = n + 1
                 t = t0 + m * h
+                if apply is not None:
+                    apply(m)
                 for op in exchanges[m % phases] if m < total else final:
                     op(t)
                 for obs in observers:
@@ -375,12 +413,16 @@ class Execution:
         exp = self.experiment
         others = [store for (side, _), store in self.stores.items() if side == "out" and store is not self.values]
         stepper = VariableStepper(self.units, self.values, self._plans.full_exchange, exp, self.index, others)  # type: ignore[union-attr]
+        plan = self.action_plan
         n = 0
         if interrupts.requested():
             raise interrupts.take(exp.start)
         try:
             for n in range(exp.steps):
                 stepper.advance_interval(exp.time(n), exp.time(n + 1))
+                if plan is not None and plan.changes_at(n + 1):
+                    plan.apply(n + 1)  # then exchange again: inputs of t_{n+1} with the actions
+                    self._exchange_all(exp.time(n + 1))
                 for obs in self.observers:
                     obs.observe(n + 1, exp.time(n + 1))
                 if interrupts.requested():
@@ -413,9 +455,10 @@ class Execution:
         return getattr(self, "_closed_instances", ())
 
 
-def simulate(system: System, experiment: Experiment, observers: Sequence[Observer] = ()) -> Outcome:
+def simulate(system: System, experiment: Experiment, observers: Sequence[Observer] = (),
+             actions: Sequence[Action] = (), noise: Sequence[Noise] = ()) -> Outcome:
     """Validate, initialize, run and free: ``with Execution(...) as e: return e.run()``."""
-    with Execution(system, experiment, observers) as execution:
+    with Execution(system, experiment, observers, actions, noise) as execution:
         return execution.run()
 
 

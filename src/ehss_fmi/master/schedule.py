@@ -82,6 +82,16 @@ class Feed:
     offset: float = 0.0
 
 
+@dataclass(frozen=True)
+class Override:
+    """An input driven by actions or noise: ``cells.forced[cell]``, ``cells.bias[cell]``
+    (an :class:`ehss_fmi.master.actions.OverrideCells`) applied to ``target``."""
+
+    target: Slot
+    cells: Any
+    cell: int
+
+
 @dataclass(eq=False)
 class Unit:
     """Runtime data of one component: its instance, what it reads and what it is fed.
@@ -100,6 +110,8 @@ class Unit:
     drivers: frozenset[int] = field(default_factory=frozenset)
     reread: bool = False
     """Read again after the exchange: an observed output depends on a written input."""
+    overrides: tuple[Override, ...] = ()
+    """Inputs that actions or noise drive (:mod:`ehss_fmi.master.actions`)."""
 
     def __post_init__(self) -> None:
         self.read: Op = self.instance.read_outputs  # read this unit's variables into the stores
@@ -111,7 +123,7 @@ class Unit:
         Many identity inputs of one numeric type from one store use one ``ndarray.take``;
         otherwise values are copied element-wise through ctypes views (no numpy scalars).
         """
-        write = self.instance.write_inputs
+        write = self._override(self.instance.write_inputs) if self.overrides else self.instance.write_inputs
         feeds = self.feeds
         targets = {id(f.target.store) for f in feeds}
         sources = {id(f.source.store) for f in feeds}
@@ -155,10 +167,28 @@ class Unit:
 
         return pull_each
 
+    def _override(self, write: Op) -> Op:
+        """``write`` preceded by the actions' values: an input set by an action takes
+        ``forced + bias``, one its connection drives gets ``bias`` added to the value just
+        copied (every pull copies all connected inputs first)."""
+        items = tuple((ctypes_view(o.target.store), o.target.index, o.cells.forced, o.cells.bias, o.cell)
+                      for o in self.overrides)
+
+        def write_overridden(t: float) -> None:
+            for dst, j, forced, bias, k in items:
+                value = forced[k]
+                if value == value:  # not NaN: set by an action (or an unconnected input's value)
+                    dst[j] = value + bias[k]
+                else:
+                    dst[j] += bias[k]
+            write(t)
+
+        return write_overridden
+
     @property
     def has_inputs(self) -> bool:
-        """True when a connection drives at least one input."""
-        return bool(self.feeds)
+        """True when a connection, an action or noise drives at least one input."""
+        return bool(self.feeds) or bool(self.overrides)
 
     @property
     def has_outputs(self) -> bool:

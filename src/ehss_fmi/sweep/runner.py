@@ -109,7 +109,7 @@ def run_case(case: Case) -> dict[str, float | int | None]:
     if not names:
         raise RunFailed(f"{case.scenario}: the scenario maps no [roles]: no metric can be computed")
     recorder = Recorder(names)
-    outcome = simulate(scenario.system(), scenario.experiment, [recorder])
+    outcome = simulate(scenario.system(), scenario.experiment, [recorder], scenario.actions, scenario.noise)
     if not outcome.completed:
         raise RunFailed(f"the run stopped at t = {outcome.time} s: {outcome.message}")
     data = recorder.result
