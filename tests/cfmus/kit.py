@@ -7,13 +7,15 @@ table-driven FMU runtime, ``c/kit_core.h``) with gcc against FMPy's FMI headers 
 zips the FMU.
 
 Models: :func:`feedthrough` (every type, FMI 3.0 arrays, optional Clock),
-:func:`fast` (the benchmark's native model) and :func:`units_model` (Float inputs and
-outputs in engineering units); options: :class:`Capabilities`, ``units``,
+:func:`fast` (the benchmark's native model), :func:`units_model` (Float inputs and
+outputs in engineering units) and :func:`faulty_plant` (the plant's interface, crashes or
+hangs in a chosen FMI call: :class:`Fault`, :class:`Phase`); options: :class:`Capabilities`, ``units``,
 ``unit_definitions``, ``rename``, ``platforms``.
 """
 
 from __future__ import annotations
 
+import enum
 import hashlib
 import math
 import os
@@ -104,6 +106,7 @@ class Model:
     variables: tuple[Var, ...]
     equations: tuple[tuple[str, ...], ...]
     description: str = ""
+    fault_watch: str | None = None  # the Float parameter compared with fault_value (faulty models)
 
     def var(self, name: str) -> Var:
         for v in self.variables:
@@ -211,6 +214,56 @@ def units_model(fmi_version: int = 2, names: Sequence[str] = ("a", "b", "c", "d"
         vs += [Var(f"{nm}_in", real, "input", start=0.0), Var(f"{nm}_out", real, "output")]
         eqs.append(("copy", f"{nm}_out", f"{nm}_in"))
     return Model(f"KitUnits{fmi_version}", fmi_version, tuple(vs), tuple(eqs), "feedthrough of Float signals in units")
+
+
+class Fault(enum.IntEnum):
+    """What a faulty model does (parameter ``fault``): nothing, a store through a NULL
+    pointer (SIGSEGV), ``abort()`` (SIGABRT), ``exit(fault_exit_status)``, sleep forever
+    (``nanosleep`` in a loop: no CPU, signals do not end it) or spin forever (busy loop)."""
+
+    NONE = 0
+    SEGV = 1
+    ABORT = 2
+    EXIT = 3
+    HANG = 4
+    SPIN = 5
+
+
+class Phase(enum.IntEnum):
+    """The FMI call in which a faulty model faults (parameter ``fault_phase``)."""
+
+    INSTANTIATE = 1     # fmi2Instantiate / fmi3InstantiateCoSimulation (start values only)
+    INITIALIZE = 2      # fmi2ExitInitializationMode / fmi3ExitInitializationMode
+    DO_STEP = 3         # fmi2DoStep / fmi3DoStep, the first with t >= fault_time
+    TERMINATE = 4       # fmi2Terminate / fmi3Terminate
+    FREE_INSTANCE = 5   # fmi2FreeInstance / fmi3FreeInstance
+
+
+def faulty_plant(fmi_version: int = 2, fault: Fault = Fault.NONE, phase: Phase = Phase.DO_STEP,
+                 at_time: float = 0.0, when_m: float = 0.0, exit_status: int = 0) -> Model:
+    """The plant's interface (``u``, ``F_ext`` -> ``x``, ``v``, ``a``, ``P_L``, ``F_L``,
+    ``Q_L``, ``x_v``; parameter ``m`` = 200 kg) with simple dynamics, ``v += h (u - v) /
+    tau`` (``tau`` = 0.01 s) and ``x += h v`` (no direct feedthrough; the other outputs stay
+    0), that faults as the fixed parameters say: ``fault`` (:class:`Fault`), ``fault_phase``
+    (:class:`Phase`), ``fault_time`` (s; doStep only), ``fault_value`` (kg: only when ``m``
+    equals it; 0 = any ``m``) and ``fault_exit_status``. The arguments are their start
+    values; a scenario may set them as parameters, except for ``Phase.INSTANTIATE``, which
+    only sees the start values."""
+    real, integer = ("Real", "Integer") if fmi_version == 2 else ("Float64", "Int32")
+    vs = [Var("u", real, "input", start=0.0), Var("F_ext", real, "input", start=0.0),
+          Var("m", real, "parameter", "fixed", start=200.0),
+          Var("tau", real, "parameter", "fixed", start=0.01),
+          Var("x", real, "output", start=0.0), Var("v", real, "output", start=0.0)]
+    vs += [Var(name, real, "output", start=0.0) for name in ("a", "P_L", "F_L", "Q_L", "x_v")]
+    vs += [Var("fault", integer, "parameter", "fixed", start=int(Fault(fault))),
+           Var("fault_phase", integer, "parameter", "fixed", start=int(Phase(phase))),
+           Var("fault_time", real, "parameter", "fixed", start=float(at_time)),
+           Var("fault_value", real, "parameter", "fixed", start=float(when_m)),
+           Var("fault_exit_status", integer, "parameter", "fixed", start=int(exit_status))]
+    eqs = (("integrate", "x", "v"), ("lag", "v", "u", "tau"))
+    name = "KitFaultyPlant" if fmi_version == 2 else "KitFaultyPlant3"
+    return Model(name, fmi_version, tuple(vs), eqs, "plant-like FMU that crashes or hangs on demand",
+                 fault_watch="m")
 
 
 # ---------------------------------------------------------------- layout
@@ -456,6 +509,15 @@ def _c_value(slot: str, value: Any, type_: str) -> str:
     return f"{slot}.v.i = INT64_C({int(value)});" if int(value) != -2**63 else f"{slot}.v.i = INT64_MIN;"
 
 
+def _fault_defines(lay: _Layout) -> list[str]:
+    """The value references kit_fault() reads (-1: the model has no faults)."""
+    names = {"FAULT": "fault", "FAULT_PHASE": "fault_phase", "FAULT_TIME": "fault_time",
+             "FAULT_VALUE": "fault_value", "FAULT_EXIT": "fault_exit_status",
+             "FAULT_WATCH": lay.model.fault_watch}
+    faulty = "fault" in lay.vr
+    return [f"#define KIT_{macro}_VR {lay.vr[name] if faulty else -1}" for macro, name in names.items()]
+
+
 def _header(lay: _Layout, guid: str, caps: Capabilities) -> str:
     m = lay.model
     kinds = FMI3_TYPES if m.fmi_version == 3 else FMI2_TYPES
@@ -474,6 +536,7 @@ def _header(lay: _Layout, guid: str, caps: Capabilities) -> str:
         f"#define KIT_EARLY_RETURN {int(caps.early_return)}",
         f"#define KIT_EVENT_EVERY {int(caps.event_every)}",
         f"#define KIT_EARLY_EVERY {int(caps.early_return_every)}",
+        *_fault_defines(lay),
         "static const KitVar KIT_VARS[KIT_NVARS] = {",
     ]
     for v in m.variables:
@@ -604,3 +667,8 @@ class Kit:
 
     def units(self, fmi_version: int = 2, units: Mapping[str, str] | None = None, **options: Any) -> Path:
         return self.build(units_model(fmi_version), units=units, **options)
+
+    def faulty(self, fmi_version: int = 2, fault: Fault = Fault.NONE, phase: Phase = Phase.DO_STEP, *,
+               at_time: float = 0.0, when_m: float = 0.0, exit_status: int = 0, **options: Any) -> Path:
+        """:func:`faulty_plant` with these start values (``KitFaultyPlant.fmu``)."""
+        return self.build(faulty_plant(fmi_version, fault, phase, at_time, when_m, exit_status), **options)

@@ -25,6 +25,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 
 enum { K_F64, K_F32, K_I8, K_U8, K_I16, K_U16, K_I32, K_U32, K_I64, K_U64, K_BOOL, K_STR, K_BIN, K_ENUM, K_CLOCK };
 enum { S_NEVER = 0, S_ALWAYS = 1, S_BEFORE_INIT_END = 2, S_STRUCTURAL = 3 };
@@ -78,6 +79,19 @@ typedef struct KitInstance {
 } KitInstance;
 
 static int kit_instances = 0; /* live instances in this process (this shared object) */
+
+/* Faults (models with the parameters fault, fault_phase, ..., see kit.py faulty_plant):
+ * kit_fault(c, phase, t) does what the parameter "fault" says when "fault_phase" is
+ * this phase, and, in doStep, when t >= fault_time and the watched parameter equals
+ * fault_value (fault_value = 0: any value). Real faults, no message: a store through
+ * a NULL pointer (SIGSEGV), abort(), exit(fault_exit_status), a sleeping hang and a
+ * busy hang. */
+enum { KF_NONE = 0, KF_SEGV = 1, KF_ABORT = 2, KF_EXIT = 3, KF_HANG = 4, KF_SPIN = 5 };
+enum { KP_INSTANTIATE = 1, KP_INITIALIZE = 2, KP_DO_STEP = 3, KP_TERMINATE = 4, KP_FREE_INSTANCE = 5 };
+static int *volatile kit_null = NULL;     /* opaque to the optimizer: the store really happens */
+static volatile uint64_t kit_spin = 0;
+
+static void kit_fault(const struct KitInstance *c, int phase, double t);
 
 static void kit_log(KitInstance *c, int status, const char *category, const char *fmt, ...) {
     char buf[1024];
@@ -219,6 +233,7 @@ static KitInstance *kit_new(const char *name, const char *token, void *env, cons
     c->state = ST_INSTANTIATED;
     kit_reset_values(c);
     kit_instances++;
+    kit_fault(c, KP_INSTANTIATE, 0.0);
     return c;
 }
 
@@ -301,6 +316,29 @@ static int kit_set_state(KitInstance *c, void *in) {
     }
     c->time = s->time; c->first_h = s->first_h; c->steps = s->steps; c->state = s->state;
     return KIT_OK;
+}
+
+static void kit_fault(const KitInstance *c, int phase, double t) {
+#if KIT_FAULT_VR >= 0
+    const KitSlot *s = c->slots;
+    int64_t kind = s[KIT_VARS[KIT_FAULT_VR].offset].v.i;
+    if (kind == KF_NONE || s[KIT_VARS[KIT_FAULT_PHASE_VR].offset].v.i != phase) return;
+    if (phase == KP_DO_STEP && t < s[KIT_VARS[KIT_FAULT_TIME_VR].offset].v.d - 1e-9) return;
+    double want = s[KIT_VARS[KIT_FAULT_VALUE_VR].offset].v.d;
+    if (want != 0.0 && s[KIT_VARS[KIT_FAULT_WATCH_VR].offset].v.d != want) return;
+    switch (kind) {
+    case KF_SEGV: *kit_null = 1; break;
+    case KF_ABORT: abort();
+    case KF_EXIT: exit((int)s[KIT_VARS[KIT_FAULT_EXIT_VR].offset].v.i);
+    case KF_HANG:
+        for (;;) { struct timespec ts = {0, 50000000}; nanosleep(&ts, NULL); }
+    case KF_SPIN:
+        for (;;) kit_spin++;
+    default: break;
+    }
+#else
+    (void)c; (void)phase; (void)t;
+#endif
 }
 
 static int kit_free_state(KitInstance *c, void **in) {

@@ -31,7 +31,10 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, f
     return k;
 }
 
-void fmi2FreeInstance(fmi2Component c) { kit_delete((KitInstance *)c); }
+void fmi2FreeInstance(fmi2Component c) {
+    if (c) kit_fault((KitInstance *)c, KP_FREE_INSTANCE, ((KitInstance *)c)->time);
+    kit_delete((KitInstance *)c);
+}
 
 fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean tolDefined, fmi2Real tol, fmi2Real start,
                                fmi2Boolean stopDefined, fmi2Real stop) {
@@ -44,12 +47,17 @@ fmi2Status fmi2EnterInitializationMode(fmi2Component c) { ((KitInstance *)c)->st
 
 fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
     KitInstance *k = (KitInstance *)c;
+    kit_fault(k, KP_INITIALIZE, k->time);
     kit_compute(k);
     k->state = ST_STEP;
     return fmi2OK;
 }
 
-fmi2Status fmi2Terminate(fmi2Component c) { ((KitInstance *)c)->state = ST_TERMINATED; return fmi2OK; }
+fmi2Status fmi2Terminate(fmi2Component c) {
+    kit_fault((KitInstance *)c, KP_TERMINATE, ((KitInstance *)c)->time);
+    ((KitInstance *)c)->state = ST_TERMINATED;
+    return fmi2OK;
+}
 
 fmi2Status fmi2Reset(fmi2Component c) {
     KitInstance *k = (KitInstance *)c;
@@ -129,6 +137,7 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReferenc
 
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior) {
     (void)noSetPrior;
+    kit_fault((KitInstance *)c, KP_DO_STEP, t);
     return (fmi2Status)kit_do_step((KitInstance *)c, t, h);
 }
 

@@ -66,7 +66,10 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String name, fmi3String token, fmi3
     return k;
 }
 
-void fmi3FreeInstance(fmi3Instance instance) { kit_delete(K3); }
+void fmi3FreeInstance(fmi3Instance instance) {
+    if (instance) kit_fault(K3, KP_FREE_INSTANCE, K3->time);
+    kit_delete(K3);
+}
 
 fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean tolDefined, fmi3Float64 tol, fmi3Float64 start,
                                        fmi3Boolean stopDefined, fmi3Float64 stop) {
@@ -78,6 +81,7 @@ fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean tolDef
 }
 
 fmi3Status fmi3ExitInitializationMode(fmi3Instance instance) {
+    kit_fault(K3, KP_INITIALIZE, K3->time);
     kit_compute(K3);
     K3->state = K3->event_mode_used ? ST_EVENT : ST_STEP;
     return fmi3OK;
@@ -106,7 +110,11 @@ fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance, fmi3Boolean *needUpda
     return fmi3OK;
 }
 
-fmi3Status fmi3Terminate(fmi3Instance instance) { K3->state = ST_TERMINATED; return fmi3OK; }
+fmi3Status fmi3Terminate(fmi3Instance instance) {
+    kit_fault(K3, KP_TERMINATE, K3->time);
+    K3->state = ST_TERMINATED;
+    return fmi3OK;
+}
 
 fmi3Status fmi3Reset(fmi3Instance instance) { kit_reset_values(K3); K3->state = ST_INSTANTIATED; return fmi3OK; }
 
@@ -337,6 +345,7 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 t, fmi3Float64 h, fmi3B
                       fmi3Float64 *lastSuccessfulTime) {
     (void)noSetPrior;
     int early = 0, status;
+    kit_fault(K3, KP_DO_STEP, t);
     K3->calls++;
     /* KIT_EARLY_EVERY: every n-th doStep returns early, half way (only if allowed) */
     if (K3->early_return_allowed && KIT_EARLY_EVERY > 0 && K3->calls % KIT_EARLY_EVERY == 0) {
