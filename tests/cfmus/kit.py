@@ -64,7 +64,7 @@ UNITS: dict[str, tuple[dict[str, int], float, float]] = {
 }
 
 CONTINUOUS_OPS = ("copy", "add", "gain")
-STEP_OPS = ("integrate", "lag", "count")
+STEP_OPS = ("integrate", "lag", "count", "vdp")
 
 
 @dataclass(frozen=True)
@@ -199,6 +199,18 @@ def fast(fmi_version: int = 2, n: int = 4) -> Model:
         vs += [Var(f"u{i}", real, "input", start=0.0), Var(f"y{i}", real, "output", start=0.0), Var(f"g{i}", real, "output")]
         eqs += [("lag", f"y{i}", f"u{i}", "tau"), ("gain", f"g{i}", f"u{i}", "k")]
     return Model(f"KitFast{fmi_version}", fmi_version, tuple(vs), tuple(eqs), f"{n} first-order lags and gains")
+
+
+def van_der_pol(fmi_version: int = 2) -> Model:
+    """The Van der Pol oscillator ``x0' = x1``, ``x1' = mu (1 - x0^2) x1 - x0`` (outputs
+    ``x0`` start 2, ``x1`` start 0; parameter ``mu`` = 1, fixed), one explicit Euler step per
+    doStep: ``x0 += h x1``, ``x1 += h (mu (1 - x0^2) x1 - x0)`` from the old values. No
+    inputs: the benchmarks' model of a cheap C FMU (benchmarks/c_fmu_overhead.py)."""
+    real = "Real" if fmi_version == 2 else "Float64"
+    vs = (Var("x0", real, "output", start=2.0), Var("x1", real, "output", start=0.0),
+          Var("mu", real, "parameter", "fixed", start=1.0))
+    return Model(f"KitVanDerPol{fmi_version}", fmi_version, vs, (("vdp", "x0", "x1", "mu"),),
+                 "Van der Pol oscillator, explicit Euler")
 
 
 def units_model(fmi_version: int = 2, names: Sequence[str] = ("a", "b", "c", "d")) -> Model:
@@ -482,7 +494,8 @@ def _header(lay: _Layout, guid: str, caps: Capabilities) -> str:
         lines.append(f"    {{{kinds[v.type]}, {lay.offset[v.name]}, {lay.fixed_size(v)}, {lay.size_vr(v)}, "
                      f"{lay.max_size(v)}, {_settable(v, m.fmi_version)}, {_c_string(lay.names[v.name].encode())}}},")
     lines.append("};")
-    ops = {"copy": "KIT_COPY", "add": "KIT_ADD", "gain": "KIT_GAIN", "integrate": "KIT_INTEGRATE", "lag": "KIT_LAG", "count": "KIT_COUNT"}
+    ops = {"copy": "KIT_COPY", "add": "KIT_ADD", "gain": "KIT_GAIN", "integrate": "KIT_INTEGRATE", "lag": "KIT_LAG", "count": "KIT_COUNT",
+           "vdp": "KIT_VDP"}
     lines.append("static const KitOp KIT_OPS[KIT_NOPS > 0 ? KIT_NOPS : 1] = {")
     for eq in m.equations:
         op, dst, *args = eq
@@ -601,6 +614,9 @@ class Kit:
 
     def fast(self, fmi_version: int = 2, n: int = 4, **options: Any) -> Path:
         return self.build(fast(fmi_version, n), **options)
+
+    def van_der_pol(self, fmi_version: int = 2, **options: Any) -> Path:
+        return self.build(van_der_pol(fmi_version), **options)
 
     def units(self, fmi_version: int = 2, units: Mapping[str, str] | None = None, **options: Any) -> Path:
         return self.build(units_model(fmi_version), units=units, **options)

@@ -107,6 +107,29 @@ def test_fast_lag_matches_closed_form(cfmu_kit):
     assert r["g1"][-1] == 12.0 and r["y2"][-1] == 0.0
 
 
+@pytest.mark.parametrize("fmi_version", [2, 3])
+def test_van_der_pol_is_explicit_euler(cfmu_kit, tmp_path, fmi_version):
+    md, slave = _open(cfmu_kit.van_der_pol(fmi_version), tmp_path)
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    get = slave.getReal if fmi_version == 2 else slave.getFloat64
+    slave.instantiate()
+    if fmi_version == 2:
+        slave.setupExperiment(startTime=0.0)
+    slave.enterInitializationMode()
+    slave.exitInitializationMode()
+    h, x0, x1, mu = 1e-3, 2.0, 0.0, 1.0  # the model's start values
+    try:
+        for n in range(200):
+            # the same IEEE double operations in the same order (no fused multiply-add on x86-64 at -O2)
+            assert get([vr["x0"], vr["x1"]]) == [x0, x1], n
+            slave.doStep(n * h, h)
+            x0, x1 = x0 + h * x1, x1 + h * (mu * (1.0 - x0 * x0) * x1 - x0)
+    finally:
+        slave.terminate()
+        slave.freeInstance()
+    assert 1.9 < x0 < 2.0 and -0.4 < x1 < -0.2  # moving back from x0 = 2 as the oscillator does
+
+
 def test_capability_flags_are_declared_and_enforced(cfmu_kit, tmp_path):
     caps = Capabilities(variable_step=False, get_set_state=False, once_per_process=True, needs_execution_tool=True)
     path = cfmu_kit.feedthrough(2, capabilities=caps)

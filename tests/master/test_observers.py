@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 from fmpy.util import read_csv, write_csv
 
-from ehss_fmi.master import observers
 from ehss_fmi.master import (
     Component,
     Connection,
@@ -58,7 +57,7 @@ def test_write_csv_is_atomic(ramp, tmp_path, monkeypatch):
     def broken_rows(*args, **kwargs):  # the header is written already: partial content, then failure
         raise OSError("disk full")
 
-    monkeypatch.setattr(observers, "_format_rows", broken_rows)
+    monkeypatch.setattr(rec, "_format", broken_rows)  # the chunk formatter (C kernel or Python)
     with pytest.raises(OSError, match="disk full"):
         rec.write_csv(target)
     assert target.read_text() == "previous complete result\n"

@@ -20,6 +20,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from ..atomic import atomic_path, file_mode
+from . import kernel
 from .errors import DefinitionError, MasterError
 from .experiment import Experiment, steps_in
 from .fmi import FmiType, Kind
@@ -100,10 +101,13 @@ def element_names(name: str, shape: tuple[int, ...]) -> list[str]:
     return [f"{name}[{','.join(map(str, index))}]" for index in np.ndindex(*shape)]
 
 
-def _formatter(t: FmiType | None) -> Callable[[Any], list[str]]:
+def _formatter(t: FmiType | None, rows: kernel.RowFormatter | None = None) -> Callable[[Any], list[str]]:
     """Formats one column chunk: shortest round-trip floats (0.03, not 0.029999999999999999),
-    integers as integers, booleans as true/false, strings quoted, Binary as hex."""
+    integers as integers, booleans as true/false, strings quoted, Binary as hex. Float64
+    columns go through the C kernel's ``repr`` when given (``rows``; the same text)."""
     if t is None or (t.kind is Kind.FLOAT and t.bits == 64):
+        if rows is not None:
+            return lambda column: rows([column], len(column)).split("\n")[:-1]
         return lambda column: list(map(repr, column.tolist()))
     if t.kind is Kind.FLOAT:
         return lambda column: [str(v) for v in column]  # numpy's shortest float32 repr
@@ -120,6 +124,18 @@ def _format_rows(formatters: Sequence[Callable[[Any], list[str]]], columns: Sequ
     """CSV text of a chunk (one line per row)."""
     text = [f(c) for f, c in zip(formatters, columns)]
     return "".join(",".join(row) + "\n" for row in zip(*text))
+
+
+def _chunk_formatter(types: Sequence[FmiType | None]) -> Callable[[Sequence[Any]], str]:
+    """CSV text of a chunk of columns of ``types`` (None: time): the C kernel writes a chunk
+    of float64 columns whole, and the float64 columns of a mixed chunk; Python the rest,
+    or everything without the kernel (:mod:`ehss_fmi.master.kernel`: the same bytes)."""
+    lib = kernel.library()
+    rows = kernel.RowFormatter(lib) if lib is not None else None
+    if rows is not None and all(t is None or (t.kind is Kind.FLOAT and t.bits == 64) for t in types):
+        return lambda columns: rows(columns, len(columns[0]))
+    formatters = [_formatter(t, rows) for t in types]
+    return lambda columns: _format_rows(formatters, columns)
 
 
 class Recorder:
@@ -198,7 +214,7 @@ class Recorder:
                 copies.append((ctypes_view(column), source, s.index + j))
         self._copies = tuple(copies)
         self._time = ctypes_view(self._columns[0])
-        self._formatters = [_formatter(t) for t in self._types]
+        self._format = _chunk_formatter(self._types)
         self._chunk = chunk
         self._chunks, self._kept_rows, self._row, self._streamed_rows = [], 0, 0, 0
         if self._stream_to is not None:
@@ -256,7 +272,7 @@ class Recorder:
     def _flush(self, rows: int) -> None:
         block = [c[:rows].copy() if isinstance(c, np.ndarray) else c[:rows] for c in self._columns]
         if self._stream is not None:
-            self._stream.write(_format_rows(self._formatters, block))
+            self._stream.write(self._format(block))
             self._streamed_rows += rows
         if self._keep:
             self._chunks.append(block)
@@ -337,7 +353,7 @@ class Recorder:
         with atomic_path(target) as tmp, open(tmp, "w", encoding="utf-8", newline="\n") as handle:
             handle.write(self._header())
             for block in self._blocks():
-                handle.write(_format_rows(self._formatters, block))
+                handle.write(self._format(block))
         return target
 
     def discard(self) -> None:

@@ -12,6 +12,9 @@
  *                                        exact for a held over the step)
  *   KIT_LAG       dst += h * (a - dst) / b  (first order lag, b = time constant)
  *   KIT_COUNT     dst += 1              (integer kinds, at each doStep)
+ *   KIT_VDP       Van der Pol oscillator, dst = x0, a = x1, b = mu, at each doStep
+ *                 (explicit Euler from the old values):
+ *                 x0 += h * x1, x1 += h * (mu * (1 - x0 * x0) * x1 - x0)
  *
  * "Continuous" equations are evaluated after every set, at exitInitializationMode and
  * after every doStep, so outputs are always consistent with inputs (direct feedthrough).
@@ -28,7 +31,7 @@
 
 enum { K_F64, K_F32, K_I8, K_U8, K_I16, K_U16, K_I32, K_U32, K_I64, K_U64, K_BOOL, K_STR, K_BIN, K_ENUM, K_CLOCK };
 enum { S_NEVER = 0, S_ALWAYS = 1, S_BEFORE_INIT_END = 2, S_STRUCTURAL = 3 };
-enum { KIT_COPY, KIT_ADD, KIT_GAIN, KIT_INTEGRATE, KIT_LAG, KIT_COUNT };
+enum { KIT_COPY, KIT_ADD, KIT_GAIN, KIT_INTEGRATE, KIT_LAG, KIT_COUNT, KIT_VDP };
 enum { ST_INSTANTIATED, ST_CONFIGURATION, ST_INITIALIZATION, ST_STEP, ST_EVENT, ST_TERMINATED };
 enum { KIT_OK = 0, KIT_WARNING = 1, KIT_DISCARD = 2, KIT_ERROR = 3, KIT_FATAL = 4 };
 
@@ -166,6 +169,15 @@ static void kit_advance(KitInstance *c, double h) {
         case KIT_LAG: {
             double tau = c->slots[KIT_VARS[op->b].offset].v.d;
             for (size_t j = 0; j < n; j++) kit_store_float(&ds[j], d->kind, ds[j].v.d + h * (as[j].v.d - ds[j].v.d) / tau);
+            break;
+        }
+        case KIT_VDP: {
+            double mu = c->slots[KIT_VARS[op->b].offset].v.d;
+            KitSlot *x1s = &c->slots[a->offset];
+            double x0 = ds[0].v.d, x1 = x1s[0].v.d;
+            double dx1 = mu * (1.0 - x0 * x0) * x1 - x0;
+            ds[0].v.d = x0 + h * x1;
+            x1s[0].v.d = x1 + h * dx1;
             break;
         }
         case KIT_COUNT:
