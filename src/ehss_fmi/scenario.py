@@ -193,7 +193,8 @@ class Scenario:
         """``[output]`` variables, then those of ``[roles]`` and ``[[plots]]`` not listed there."""
         variables = list(self.output.variables)
         extra = list(self.roles.values())
-        extra += [VariableRef.parse(n) for p in self.plots for n in (p.x, *p.y) if n != "time"]
+        names = [c.name for c in self.components]  # dotted paths of nested SSP systems
+        extra += [VariableRef.parse(n, names) for p in self.plots for n in (p.x, *p.y) if n != "time"]
         for ref in extra:
             if ref not in variables:
                 variables.append(ref)
@@ -214,7 +215,7 @@ class Scenario:
             named = [(f"plots[{i}].x", plot.x)] if plot.x != "time" else []
             named += [(f"plots[{i}].y[{j}]", y) for j, y in enumerate(plot.y)]
             for key, name in named:
-                why = variable_problem(system, VariableRef.parse(name), plotted=True)
+                why = variable_problem(system, VariableRef.parse(name, [c.name for c in self.components]), plotted=True)
                 if why is not None:
                     problems.append(FormatProblem(self.source.name, key, name, why))
         if problems:

@@ -74,25 +74,26 @@ def _rewrite(src: Path, dest: Path, edit) -> Path:
 
 
 def test_foreign_style_archive_inline_and_system_bindings_default_outputs(step_ssp, step_scenario, tmp_path):
-    """No ehss annotation, parameters inline and at system level: as another tool writes it."""
+    """No ehss annotation, parameters inline and at system level: as another tool writes it.
+    The controller's bare names are bound on the system with ``prefix="controller."``, which
+    SSP prepends to every name (SSP 1.0, ParameterBinding/@prefix)."""
     with zipfile.ZipFile(step_ssp) as zf:
         ssv_plant = zf.read("resources/plant.ssv").decode().split("?>", 1)[1]
         ssv_ctrl = zf.read("resources/controller.ssv").decode().split("?>", 1)[1]
         ssv_ref = zf.read("resources/reference.ssv").decode().split("?>", 1)[1]
 
-    prefixed = ssv_ctrl.replace('<ssv:Parameter name="', '<ssv:Parameter name="c_')
-
     def edit(ssd: str) -> str:
         ssd = re.sub(r"<ssd:Annotations>.*?</ssd:Annotations>", "", ssd, flags=re.S)
         ssd = ssd.replace('<ssd:ParameterBinding type="application/x-ssp-parameter-set" source="resources/plant.ssv"/>',
                           f"<ssd:ParameterBinding><ssd:ParameterValues>{ssv_plant}</ssd:ParameterValues></ssd:ParameterBinding>")
-        ssd = ssd.replace('<ssd:ParameterBinding type="application/x-ssp-parameter-set" source="resources/controller.ssv"/>',
-                          f'<ssd:ParameterBinding prefix="c_"><ssd:ParameterValues>{prefixed}</ssd:ParameterValues></ssd:ParameterBinding>')
+        ssd = re.sub(r'(<ssd:Component name="controller".*?)<ssd:ParameterBindings>.*?</ssd:ParameterBindings>', r"\1", ssd, flags=re.S)
         # the reference's parameters move to a system-level binding with qualified names
         ssd = re.sub(r'(<ssd:Component name="reference".*?)<ssd:ParameterBindings>.*?</ssd:ParameterBindings>', r"\1", ssd, flags=re.S)
         sys_ssv = ssv_ref.replace('<ssv:Parameter name="', '<ssv:Parameter name="reference.')
         ssd = ssd.replace("<ssd:Elements>", "<ssd:ParameterBindings><ssd:ParameterBinding><ssd:ParameterValues>"
-                          f"{sys_ssv}</ssd:ParameterValues></ssd:ParameterBinding></ssd:ParameterBindings>"
+                          f"{sys_ssv}</ssd:ParameterValues></ssd:ParameterBinding>"
+                          f'<ssd:ParameterBinding prefix="controller."><ssd:ParameterValues>{ssv_ctrl}'
+                          "</ssd:ParameterValues></ssd:ParameterBinding></ssd:ParameterBindings>"
                           "<ssd:Elements>", 1)
         return ssd
 

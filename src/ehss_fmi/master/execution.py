@@ -256,7 +256,7 @@ class Execution:
         for c in incoming:
             src, dst = self.slot(c.source), self.slot(c.target)
             feeds += [Feed(Slot(dst.store, dst.index + j, 1, dst.type), Slot(src.store, src.index + j, 1, src.type),
-                           c.scale, c.offset) for j in range(dst.size)]
+                           c.scale, c.offset, dict(c.mapping) if c.mapping else None) for j in range(dst.size)]
         instance.configure_io(self._channels[name]["in"], self._channels[name]["out"])
         outputs = tuple(slot for (comp, side, _), slot in self.slots.items() if comp == name and side == "out")
         names = [c.name for c in self.system.components]

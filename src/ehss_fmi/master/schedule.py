@@ -27,9 +27,9 @@ and components that drive later ones are read right after stepping).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Optional
 
 import numpy as np
 
@@ -74,12 +74,14 @@ class Slot:
 
 @dataclass(frozen=True)
 class Feed:
-    """One value a connection moves each exchange: ``target[j] = scale * source[i] + offset``."""
+    """One value a connection moves each exchange: ``target[j] = scale * source[i] + offset``,
+    or with ``mapping`` (integer/boolean values) ``target[j] = mapping.get(source[i], source[i])``."""
 
     target: Slot
     source: Slot
     scale: float = 1.0
     offset: float = 0.0
+    mapping: Optional[Mapping[int, int]] = None
 
 
 @dataclass(eq=False)
@@ -116,7 +118,7 @@ class Unit:
         targets = {id(f.target.store) for f in feeds}
         sources = {id(f.source.store) for f in feeds}
         if (len(feeds) >= NUMPY_GATHER_FROM and len(targets) == 1 and len(sources) == 1
-                and all(f.scale == 1.0 and f.offset == 0.0 for f in feeds)
+                and all(f.scale == 1.0 and f.offset == 0.0 and f.mapping is None for f in feeds)
                 and isinstance(feeds[0].target.store, np.ndarray)
                 and feeds[0].target.store.dtype == feeds[0].source.store.dtype
                 and [f.target.index for f in feeds] == list(range(feeds[0].target.index, feeds[0].target.index + len(feeds)))):
@@ -135,9 +137,23 @@ class Unit:
             return views.setdefault(id(store), ctypes_view(store))
 
         copies = tuple((view(f.target.store), f.target.index, view(f.source.store), f.source.index)
-                       for f in feeds if f.scale == 1.0 and f.offset == 0.0)
+                       for f in feeds if f.scale == 1.0 and f.offset == 0.0 and f.mapping is None)
         scaled = tuple((view(f.target.store), f.target.index, view(f.source.store), f.source.index, f.scale, f.offset)
-                       for f in feeds if not (f.scale == 1.0 and f.offset == 0.0))
+                       for f in feeds if not (f.scale == 1.0 and f.offset == 0.0) and f.mapping is None)
+        mapped = tuple((view(f.target.store), f.target.index, view(f.source.store), f.source.index, f.mapping)
+                       for f in feeds if f.mapping is not None)
+        if mapped:
+            def pull_mapped(t: float) -> None:
+                for dst, j, src, i in copies:
+                    dst[j] = src[i]
+                for dst, j, src, i, a, b in scaled:
+                    dst[j] = a * src[i] + b
+                for dst, j, src, i, table in mapped:
+                    value = src[i]
+                    dst[j] = table.get(value, value)
+                write(t)
+
+            return pull_mapped
         if not scaled:
             def pull_copies(t: float) -> None:
                 for dst, j, src, i in copies:

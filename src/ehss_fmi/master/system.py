@@ -24,30 +24,43 @@ _SETTABLE_CAUSALITIES = frozenset({"parameter", "input", "structuralParameter"})
 _SOURCE_CAUSALITIES = frozenset({"output"})
 
 
+def component_name_ok(name: str) -> bool:
+    """A component name: an identifier, or a path of identifiers joined by dots (the
+    components of nested SSP systems, ``SuT.edrive_mass``)."""
+    return bool(name) and all(part.isidentifier() for part in name.split("."))
+
+
 @dataclass(frozen=True, order=True)
 class VariableRef:
     """A variable of a component, written ``"component.variable"``.
 
     Only the first dot separates the component; the variable name may itself
-    contain dots (structured names such as ``"plant.valve.x"``).
+    contain dots (structured names such as ``"plant.valve.x"``). A component of a nested
+    SSP system is named by its path (``"SuT.edrive_mass"``, see :func:`component_name_ok`);
+    :meth:`parse` with ``components`` finds the longest component name a text starts with.
     """
 
     component: str
     name: str
 
     def __post_init__(self) -> None:
-        if not self.component or "." in self.component:
+        if not isinstance(self.component, str) or not component_name_ok(self.component):
             raise DefinitionError(f"invalid component name {self.component!r} in variable reference")
         if not self.name:
             raise DefinitionError(f"empty variable name in reference to component {self.component!r}")
 
     @classmethod
-    def parse(cls, text: str | VariableRef) -> VariableRef:
-        """Parse ``"plant.x"``; a :class:`VariableRef` is returned unchanged."""
+    def parse(cls, text: str | VariableRef, components: Iterable[str] = ()) -> VariableRef:
+        """Parse ``"plant.x"``; a :class:`VariableRef` is returned unchanged. With
+        ``components`` (the system's component names), ``"SuT.mass.x"`` is split after the
+        longest of them it starts with (``SuT.mass`` . ``x``)."""
         if isinstance(text, VariableRef):
             return text
         if not isinstance(text, str):
             raise DefinitionError(f"variable reference must be a string, got {text!r}")
+        for name in sorted((c for c in components if "." in c), key=len, reverse=True):
+            if text.startswith(name + ".") and len(text) > len(name) + 1:
+                return cls(name, text[len(name) + 1:])
         component, dot, name = text.partition(".")
         if not dot or not component or not name:
             raise DefinitionError(f"variable reference {text!r} must look like 'component.variable'")
@@ -70,7 +83,9 @@ class Connection:
     unless ``convert`` is True: then a lossless conversion is allowed (see
     :func:`ehss_fmi.master.fmi.lossless`: Int16 -> Int32, Int32 -> Float64, Boolean -> Int8,
     Float32 -> Float64, ...). Lossy conversions are always refused. Scale and offset apply
-    to floating-point targets only.
+    to floating-point targets only. ``mapping`` (Boolean, Integer, Enumeration values:
+    ``(source, target)`` pairs, an SSP mapping transformation) replaces each listed source
+    value by its target; values not listed pass unchanged.
     """
 
     source: VariableRef
@@ -78,6 +93,7 @@ class Connection:
     scale: float | None = None
     offset: float | None = None
     convert: bool = False
+    mapping: tuple[tuple[int, int], ...] = ()
 
     explicit: bool = field(init=False, default=False, compare=False)
 
@@ -94,6 +110,15 @@ class Connection:
             object.__setattr__(self, label, float(value))
         if not isinstance(self.convert, bool):
             raise DefinitionError(f"connection {self.source} -> {self.target}: convert must be true or false, got {self.convert!r}")
+        pairs = tuple(dict(self.mapping or ()).items())
+        for a, b in pairs:
+            if not all(isinstance(v, int) for v in (a, b)):  # bool is an int
+                raise DefinitionError(f"connection {self.source} -> {self.target}: mapping {a!r} -> {b!r} "
+                                      "must map integers or booleans")
+        if pairs and self.explicit and (self.scale != 1.0 or self.offset != 0.0):
+            raise DefinitionError(f"connection {self.source} -> {self.target}: a value mapping and a scale/offset "
+                                  "on one connection")
+        object.__setattr__(self, "mapping", pairs)
 
     @property
     def converts(self) -> bool:
@@ -125,8 +150,9 @@ class Component:
     early_return: bool = False
 
     def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name.isidentifier():
-            raise DefinitionError(f"component name {self.name!r} must be an identifier (no dots)")
+        if not isinstance(self.name, str) or not component_name_ok(self.name):
+            raise DefinitionError(f"component name {self.name!r} must be an identifier (or a path of identifiers "
+                                  "joined by dots, for nested SSP systems)")
         object.__setattr__(self, "fmu_path", Path(self.fmu_path))
         params = dict(self.parameters or {})
         for key, value in params.items():

@@ -20,11 +20,15 @@ class SspConnector:
     kind: str
     type: str
     unit: Optional[str] = None
+    dimensions: tuple[Optional[int], ...] = ()
+    """SSP 2.0 array connectors: the size of each dimension (None: given by a structural parameter)."""
 
 
 @dataclass(frozen=True)
 class SspComponent:
-    """An ``ssd:Component``: ``source`` is the entry name, ``fmu`` the extracted file."""
+    """An FMU component: ``name`` its path from the root system (``SuT.edrive_mass`` for a
+    component of the nested system ``SuT``), ``source`` the entry name, ``fmu`` the
+    extracted file."""
 
     name: str
     source: str
@@ -43,12 +47,16 @@ class SspComponent:
 
 @dataclass(frozen=True)
 class SspConnection:
-    """Data flows from ``source`` (an output) to ``target`` (an input): ``t = factor*s + offset``."""
+    """Data flows from ``source`` (an output) to ``target`` (an input): ``t = factor*s + offset``
+    (Real), or ``t = mapping.get(s, s)`` (Boolean, Integer, Enumeration: a partial map of
+    values; item names when ``item_names``), resolved through every system boundary."""
 
     source: VariableRef
     target: VariableRef
     factor: float = 1.0
     offset: float = 0.0
+    mapping: tuple[tuple[Union[bool, int, str], Union[bool, int, str]], ...] = ()
+    item_names: bool = False
 
 
 SspUnit = UnitDefinition
@@ -97,6 +105,17 @@ class SspSystem:
     ``oms:FixedStepMaster stepSize``), used when the ehss-fmi annotation gives none."""
     notes: tuple[str, ...] = ()
     """What was read but ignored (annotations of other tools, parts of them), one line each."""
+    version: str = "1.0"
+    vendor_algorithm: Optional[Algorithm] = None
+    """The algorithm another tool's annotation implies (OSP: delayed Jacobi)."""
+    vendor: str = ""
+    """Whose annotation gave ``vendor_step``/``vendor_algorithm`` (``OMSimulator``, ``OSP``)."""
+    root_outputs: Mapping[str, VariableRef] = field(default_factory=dict)
+    """The root system's output connectors and the FMU output each one is fed by."""
+    step_hints: Mapping[str, float] = field(default_factory=dict)
+    """Component path -> the step it asks for (s; OSP's ``StepSizeHint``)."""
+    parameter_sets: tuple[str, ...] = ()
+    """The names of the parameter sets bound anywhere in the archive, in document order."""
 
     def component(self, name: str) -> SspComponent:
         for c in self.components:
@@ -111,7 +130,7 @@ class SspSystem:
             for con in comp.connectors:
                 if con.kind == "output" and con.type != "Binary":
                     refs.append(VariableRef(comp.name, con.name))
-        for conn in self.connections:
-            if conn.source not in refs:
-                refs.append(conn.source)
+        for ref in [c.source for c in self.connections] + list(self.root_outputs.values()):
+            if ref not in refs:
+                refs.append(ref)
         return tuple(refs)

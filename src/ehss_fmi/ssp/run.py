@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any, Callable, Optional
 
 from ..master import (Algorithm, Component, Connection, DefinitionError, Experiment, LoopSolver, StepControl, VariableRef,
                       describe_fmu)
 from .archive import DEFAULT_MAX_BYTES
 from .errors import SspFormatError
-from .model import SspComponent, SspSystem
+from .model import SspComponent, SspConnection, SspSystem
 from .read import open_ssp
 from .schema import SSD_NAME, PathLike
 
@@ -51,45 +53,117 @@ def _declared_units(comp: SspComponent) -> dict[str, str]:
             if c.type == "Real" and c.unit and c.name in variables and not variables[c.name].unit}
 
 
+DEFAULT_ALGORITHM = Algorithm.GAUSS_SEIDEL
+"""The algorithm of an archive that names none (no ``algorithm=``, no annotation)."""
+
+
+@dataclass(frozen=True)
+class ExperimentChoice:
+    """The step and algorithm a run of an archive uses, and where each came from."""
+
+    step: float
+    step_from: str
+    algorithm: Algorithm
+    algorithm_from: str
+
+    def __str__(self) -> str:
+        return (f"communication step {self.step:g} s ({self.step_from}), algorithm {self.algorithm.value} "
+                f"({self.algorithm_from})")
+
+
+def choose_experiment(system: SspSystem, step: Optional[float] = None,
+                      algorithm: Optional[Algorithm] = None) -> ExperimentChoice:
+    """Step: ``step``, else the ehss-fmi annotation's, else a vendor annotation's
+    (OMSimulator's ``oms:FixedStepMaster stepSize``, OSP's ``baseStepSize``), else the
+    smallest DefaultExperiment stepSize of the FMUs. Algorithm: ``algorithm``, else the
+    ehss-fmi annotation's, else the vendor's (OSP: delayed Jacobi), else
+    :data:`DEFAULT_ALGORITHM`."""
+    s = system.settings
+    vendor = f"{system.vendor} annotation" if system.vendor else "vendor annotation"
+    steps = [(step, "given"), (s.step, "ehss-fmi annotation"), (system.vendor_step, vendor),
+             (_default_step(system), "smallest FMU DefaultExperiment stepSize")]
+    chosen = next(((v, why) for v, why in steps if v is not None), None)
+    if chosen is None:
+        raise SspFormatError(system.archive, SSD_NAME, "no communication step in the archive or its FMUs: give a step")
+    algorithms = [(algorithm, "given"), (s.algorithm, "ehss-fmi annotation"), (system.vendor_algorithm, vendor),
+                  (DEFAULT_ALGORITHM, "default")]
+    algo, algo_from = next((a, why) for a, why in algorithms if a is not None)
+    return ExperimentChoice(chosen[0], chosen[1], algo, algo_from)
+
+
+def _step_multiple(system: SspSystem, comp: SspComponent, step: float) -> int:
+    """A component's step multiple: the ehss-fmi annotation's, else its step hint (OSP's
+    ``StepSizeHint``) over the step, rounded up (as libcosim does) unless it is within 1e-9
+    relative of an integer."""
+    hint = system.step_hints.get(comp.name)
+    if comp.step_multiple != 1 or hint is None:
+        return comp.step_multiple
+    ratio = hint / step
+    k = round(ratio)
+    return max(1, k if abs(ratio - k) <= 1e-9 * max(1.0, ratio) else math.ceil(ratio))
+
+
+def _items(system: SspSystem, ref: VariableRef) -> dict[str, int]:
+    comp = system.component(ref.component)
+    var = next((v for v in describe_fmu(comp.fmu).model_description.modelVariables if v.name == ref.name), None)
+    declared = getattr(var, "declaredType", None)
+    return {i.name: int(i.value) for i in (declared.items if declared is not None else [])}
+
+
+def _connection(system: SspSystem, c: SspConnection) -> Connection:
+    """The master's connection; enumeration item names of a mapping become values (from
+    each end's FMU type definition)."""
+    if not c.mapping:
+        return Connection(c.source, c.target, c.factor, c.offset)
+    if not c.item_names:
+        return Connection(c.source, c.target, mapping=c.mapping)
+    source, target = _items(system, c.source), _items(system, c.target)
+    pairs = []
+    for a, b in c.mapping:
+        for name, items, ref in ((a, source, c.source), (b, target, c.target)):
+            if name not in items:
+                raise SspFormatError(system.archive, SSD_NAME, f"EnumerationMappingTransformation {c.source} -> "
+                                     f"{c.target}: {name!r} is not an item of {ref}'s enumeration "
+                                     f"({', '.join(items) or 'none declared'})")
+        pairs.append((source[a], target[b]))
+    return Connection(c.source, c.target, mapping=tuple(pairs))
+
+
 def to_scenario(system: SspSystem, *, variables: Optional[Sequence[str]] = None,
                 step: Optional[float] = None, stop: Optional[float] = None,
                 start: Optional[float] = None, algorithm: Optional[Algorithm] = None) -> Any:
     """A :class:`~ehss_fmi.scenario.Scenario` for an opened archive (FMU paths in its temp folder).
 
-    Defaults come from the SSD (DefaultExperiment, the ehss-fmi annotation), then from the
-    FMUs (the smallest DefaultExperiment stepSize). Recorded variables: the annotation's
-    list, else :meth:`SspSystem.default_outputs`; ``variables`` overrides both.
+    Start and stop come from the SSD (DefaultExperiment), step and algorithm from
+    :func:`choose_experiment`. Recorded variables: the annotation's list, else
+    :meth:`SspSystem.default_outputs`; ``variables`` overrides both (names by component
+    path: ``SuT.mass.x``).
     """
     from ..scenario import OutputSpec, PlotSpec, Scenario
 
     s = system.settings
     start = start if start is not None else (system.start if system.start is not None else 0.0)
     stop = stop if stop is not None else system.stop
-    for value in (s.step, system.vendor_step):
-        if step is None:
-            step = value
-    step = step if step is not None else _default_step(system)
     if stop is None:
         raise SspFormatError(system.archive, SSD_NAME, "no DefaultExperiment stopTime: give a stop time")
-    if step is None:
-        raise SspFormatError(system.archive, SSD_NAME, "no communication step in the archive or its FMUs: give a step")
-    components = tuple(Component(c.name, c.fmu, _typed_parameters(system, c), c.step_multiple,
+    choice = choose_experiment(system, step, algorithm)
+    names = [c.name for c in system.components]
+    components = tuple(Component(c.name, c.fmu, _typed_parameters(system, c), _step_multiple(system, c, choice.step),
                                  units=_declared_units(c)) for c in system.components)
-    connections = tuple(Connection(c.source, c.target, c.factor, c.offset) for c in system.connections)
+    connections = tuple(_connection(system, c) for c in system.connections)
     control = StepControl(
         rel_tolerance=s.tolerance or StepControl.rel_tolerance,
         abs_tolerance=s.abs_tolerance or StepControl.abs_tolerance,
         min_step=s.min_step or StepControl.min_step,
-        outputs=tuple(VariableRef.parse(o) for o in s.error_outputs))
+        outputs=tuple(VariableRef.parse(o, names) for o in s.error_outputs))
     loop = LoopSolver(max_iterations=LoopSolver.max_iterations if s.loop_max_iterations is None else s.loop_max_iterations,
                       rel_tolerance=s.loop_tolerance or LoopSolver.rel_tolerance)
-    experiment = Experiment(stop=stop, step=step, start=start,
-                            algorithm=algorithm or s.algorithm or Algorithm.GAUSS_SEIDEL,
+    experiment = Experiment(stop=stop, step=choice.step, start=start, algorithm=choice.algorithm,
                             order=s.order, loop_solver=loop, step_control=control)
     if variables is not None:
-        refs = tuple(VariableRef.parse(v) for v in variables)
+        refs = tuple(VariableRef.parse(v, names) for v in variables)
     elif s.output_variables is not None:
-        refs = tuple(VariableRef.parse(v) for v in s.output_variables)
+        refs = tuple(VariableRef.parse(v, names) for v in s.output_variables)
     else:
         refs = system.default_outputs()
     interval = s.output_interval if variables is None else None
@@ -108,7 +182,7 @@ def _roles(system: SspSystem) -> dict:
             raise SspFormatError(system.archive, SSD_NAME, f"ehss-fmi annotation: unknown role {key!r} "
                                                            f"(roles: {', '.join(ROLE_KEYS)})")
         try:
-            roles[Role.from_key(key)] = VariableRef.parse(variable)
+            roles[Role.from_key(key)] = VariableRef.parse(variable, [c.name for c in system.components])
         except DefinitionError:
             raise SspFormatError(system.archive, SSD_NAME, f"ehss-fmi annotation: role {key} = {variable!r}: "
                                                            "must be 'component.variable'") from None
@@ -121,7 +195,9 @@ ProgressCallback = Callable[[float, float], None]
 def run_ssp(path: PathLike, out_dir: Optional[PathLike] = None, progress: Optional[ProgressCallback] = None, *,
             variables: Optional[Sequence[str]] = None, step: Optional[float] = None,
             stop: Optional[float] = None, algorithm: Optional[Algorithm] = None,
-            figures: bool = True, max_bytes: int = DEFAULT_MAX_BYTES) -> Any:
+            figures: bool = True, max_bytes: int = DEFAULT_MAX_BYTES, start: Optional[float] = None,
+            parameter_set: Optional[str] = None,
+            on_choice: Optional[Callable[[ExperimentChoice], None]] = None) -> Any:
     """Run an SSP archive through the ehss-fmi master, like ``run_scenario`` for a TOML file.
 
     Returns a :class:`ehss_fmi.run.RunOutputs` whose ``scenario.source`` is the archive
@@ -135,6 +211,8 @@ def run_ssp(path: PathLike, out_dir: Optional[PathLike] = None, progress: Option
     """
     from ..run import run_scenario
 
-    with open_ssp(path, max_bytes=max_bytes) as system:
-        scenario = to_scenario(system, variables=variables, step=step, stop=stop, algorithm=algorithm)
+    with open_ssp(path, max_bytes=max_bytes, parameter_set=parameter_set) as system:
+        scenario = to_scenario(system, variables=variables, step=step, stop=stop, start=start, algorithm=algorithm)
+        if on_choice is not None:
+            on_choice(choose_experiment(system, step, algorithm))
         return run_scenario(scenario, out_dir, progress, figures=figures, build=False)

@@ -18,6 +18,7 @@ NS_SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 NS_SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
 NS_SSV = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
 NS_SSM = "http://ssp-standard.org/SSP1/SystemStructureParameterMapping"
+NS_SSB = "http://ssp-standard.org/SSP1/SystemStructureSignalDictionary"
 NS_EHSS = "urn:ehss-fmi:ssp-annotation:1"
 ANNOTATION_TYPE = "org.ehss-fmi.scenario"
 """``ssc:Annotation/@type`` of the scenario settings SSP 1.0 has no element for."""
@@ -29,12 +30,17 @@ OMS_ANNOTATION_TYPE = "org.openmodelica"
 SSD_NAME = "SystemStructure.ssd"
 FMU_MIME = "application/x-fmu-sharedlibrary"
 SSV_MIME = "application/x-ssp-parameter-set"
+SSM_MIME = "application/x-ssp-parameter-mapping"
+SSD_MIME = "application/x-ssp-definition"
 
 _NSMAP_SSD = {"ssd": NS_SSD, "ssc": NS_SSC, "ssv": NS_SSV, "oms": NS_OMS}
 _Q = {p: (lambda ns: (lambda tag: f"{{{ns}}}{tag}"))(ns) for p, ns in
       (("ssd", NS_SSD), ("ssc", NS_SSC), ("ssv", NS_SSV), ("ssm", NS_SSM), ("ehss", NS_EHSS),
        ("oms", NS_OMS))}
 _TYPE_TAGS = ("Real", "Integer", "Boolean", "String", "Enumeration", "Binary")
+TYPE_TAGS = frozenset(_TYPE_TAGS + ("Float64", "Float32", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32",
+                                    "Int64", "UInt64", "Clock"))
+"""The type elements of SSP 2.0 connectors and parameters (SSP 1.0's six and FMI 3.0's)."""
 _BASE_UNITS = BASE_UNITS
 """The SI base units of ``ssc:BaseUnit`` (and of FMI's ``BaseUnit``), in exponent order."""
 
@@ -56,13 +62,30 @@ def _parser() -> etree.XMLParser:
                            huge_tree=False, remove_comments=True)
 
 
+def parse_untrusted(xml: bytes) -> etree._Element:
+    """The root element of an untrusted XML document: no network, no entity expansion, no
+    huge trees, and no DTD at all (a document with ``<!DOCTYPE``, internal or external, is
+    refused). Raises :class:`ValueError` with a one-line reason."""
+    try:
+        tree = etree.ElementTree(etree.fromstring(xml, _parser()))
+    except etree.XMLSyntaxError as exc:
+        raise ValueError(f"not well-formed XML: {exc}") from exc
+    if tree.docinfo.doctype or tree.docinfo.internalDTD is not None:
+        raise ValueError("has a DTD (<!DOCTYPE ...>): DTDs and their entities (internal or external entity "
+                         "declarations) are refused")
+    return tree.getroot()
+
+
 def schema_errors(xml: bytes, kind: str) -> list[str]:
-    """Schema problems of an ``.ssd`` (``kind="ssd"``) or ``.ssv`` (``"ssv"``) document.
+    """Schema problems of an SSP 1.0 ``.ssd`` (``kind="ssd"``), ``.ssv`` (``"ssv"``),
+    ``.ssm`` (``"ssm"``) or ``.ssb`` (``"ssb"``) document.
 
     Raises :class:`etree.XMLSyntaxError` if ``xml`` is not well-formed XML.
     """
     filename = {"ssd": "SystemStructureDescription.xsd",
-                "ssv": "SystemStructureParameterValues.xsd"}[kind]
+                "ssv": "SystemStructureParameterValues.xsd",
+                "ssm": "SystemStructureParameterMapping.xsd",
+                "ssb": "SystemStructureSignalDictionary.xsd"}[kind]
     root = etree.fromstring(xml, _parser())
     schema = _schema(filename)
     if schema.validate(root):
