@@ -31,8 +31,13 @@ def test_definition_objects_are_frozen_and_checked(tmp_path):
         comp.parameters["m"] = 1.0  # read-only mapping, no shared mutable state
     with pytest.raises(DefinitionError, match="step_multiple"):
         Component("plant", tmp_path / "p.fmu", step_multiple=0)
-    with pytest.raises(DefinitionError, match="identifier"):
-        Component("pla.nt", tmp_path / "p.fmu")
+    for bad in ("pla..nt", "pla.nt-1", ".plant", "plant."):
+        with pytest.raises(DefinitionError, match="identifier"):
+            Component(bad, tmp_path / "p.fmu")
+    # a component of a nested SSP system is named by its path; references find it by name
+    assert Component("SuT.mass", tmp_path / "p.fmu").name == "SuT.mass"
+    assert VariableRef.parse("SuT.mass.x.y", ["SuT", "SuT.mass"]) == VariableRef("SuT.mass", "x.y")
+    assert VariableRef.parse("SuT.mass.x") == VariableRef("SuT", "mass.x")  # without the names: first dot
     with pytest.raises(DefinitionError, match="scale"):
         Connection("a.y", "b.u", scale=float("nan"))
     assert Component("c", tmp_path / "p.fmu").parameters == {}
