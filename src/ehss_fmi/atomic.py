@@ -23,6 +23,7 @@ import errno
 import hashlib
 import json
 import os
+import re
 import shlex
 import shutil
 import sys
@@ -148,6 +149,16 @@ def read_manifest(directory: str | os.PathLike) -> dict | None:
     except (OSError, ValueError):
         return None
     return data if isinstance(data, dict) and data.get("kind") == MANIFEST_KIND else None
+
+
+_STAGE_PATTERN = re.compile(r"(^|[\\/\s'\"(=])\.([^\\/\s'\"]+?)\.(?:stage|old)-[A-Za-z0-9_]+")
+
+
+def public_paths(text: str) -> str:
+    """``text`` with the hidden staging folders of :class:`OutputDirectory`
+    (``.<name>.stage-XXXX``, ``.<name>.old-XXXX``) shown as the folder they become, for
+    messages: ``out/.run.stage-3llz8i_n/results.csv`` -> ``out/run/results.csv``."""
+    return _STAGE_PATTERN.sub(lambda m: m.group(1) + m.group(2), text)
 
 
 def describe_run(directory: str | os.PathLike) -> str | None:

@@ -139,11 +139,11 @@ def _library(error: BaseException) -> Optional[str]:
 
 def describe_error(error: BaseException, source: Optional[Path] = None) -> str:
     """``<file>: <reason>`` for any exception (the text after ``error:``)."""
-    from .atomic import OutputError
+    from .atomic import OutputError, public_paths
 
     where = str(source) if source is not None else None
     if isinstance(error, OutputError):
-        return str(error)
+        return public_paths(str(error))
     if isinstance(error, OSError) and (error.filename is not None or error.strerror):
         reason = error.strerror or str(error)
         if error.filename2 is not None:
@@ -168,13 +168,17 @@ def describe_error(error: BaseException, source: Optional[Path] = None) -> str:
         elif not (isinstance(error, _user_errors()) or type(error).__module__.startswith("ehss_fmi")):
             text = f"internal error: {type(error).__name__}: {text} (--debug shows the traceback)"
     text = " ".join(text.split("\n")[:1]) if text.count("\n") > 50 else text
+    text = public_paths(text)
+    where = public_paths(where) if where is not None else None
     if where is not None and not (where in text or f"{Path(where).name}:" in text):
         text = f"{where}: {text}"
     return text
 
 
-def _report_error(command: str, error: BaseException, source: Optional[Path] = None) -> int:
-    """One message on stderr (prefixed with the file it concerns); exit code 1.
+def _report_error(command: str, error: BaseException, source: Optional[Path] = None,
+                  after: str = "") -> int:
+    """One message on stderr (prefixed with the file it concerns, ending with ``after``);
+    exit code 1.
 
     FMU call errors already carry the FMU's last log messages in their text.
     """
@@ -187,7 +191,7 @@ def _report_error(command: str, error: BaseException, source: Optional[Path] = N
         text = describe_error(error, source)
     except Exception:  # noqa: BLE001 - the boundary must not fail itself
         text = f"{source + ': ' if source else ''}{type(error).__name__}: {error}"
-    print(f"ehss-fmi {command}: error: {text}", file=sys.stderr)
+    print(f"ehss-fmi {command}: error: {text}{after}", file=sys.stderr)
     return 1
 
 
@@ -211,14 +215,13 @@ def _report_interrupt(command: str, stop: BaseException, out: Optional[Path] = N
     return stop.exit_code
 
 
-def _note_earlier_run(command: str, out: Optional[Path]) -> None:
-    """After a failed run: say that ``out`` still holds an earlier run, untouched."""
+def _earlier_run(out: Optional[Path]) -> str:
+    """After a failed run: ``; OUT still holds an earlier run (...), left unchanged``, the end
+    of the error line (empty when ``out`` holds no earlier run)."""
     from .atomic import describe_run
 
     earlier = describe_run(out) if out is not None else None
-    if earlier is not None:
-        print(f"ehss-fmi {command}: note: {out} still holds an earlier run ({earlier}), "
-              "left unchanged", file=sys.stderr)
+    return f"; {out} still holds an earlier run ({earlier}), left unchanged" if earlier else ""
 
 
 class _OneLineRecords:
@@ -269,9 +272,7 @@ def _run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt as stop:
         return _report_interrupt("run", stop, out if out is not None and out.exists() else None)
     except _user_errors() as error:
-        code = _report_error("run", error, args.scenario)
-        _note_earlier_run("run", out)
-        return code
+        return _report_error("run", error, args.scenario, _earlier_run(out))
     if args.json:
         print(json.dumps({**outputs.summary, "files": [str(f) for f in outputs.files]}, indent=2))
     elif not args.quiet:
@@ -302,14 +303,16 @@ def _metrics_text(summary: dict) -> str:
 
 def _add_run_parser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "run", help="run one scenario (TOML)",
+        "run", help="run one scenario (TOML) or SSP archive (.ssp)",
         description="Run one scenario: build missing or stale FMUs, co-simulate, write "
                     "results.csv, summary.json and figures.")
     parser.add_argument("scenario", type=Path,
                         help="scenario file (.toml) or SSP archive (.ssp, e.g. from export-ssp)")
     parser.add_argument("--out", type=Path, default=None,
-                        help="output directory (default: out/<scenario name>/)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+                        help="output directory (default: out/<scenario name>/, the TOML's "
+                             "scenario.name; for an .ssp: out/<archive file name>/)")
+    parser.add_argument("--quiet", action="store_true",
+                        help="no progress bar, notes or summary (errors and warnings stay)")
     parser.add_argument("--json", action="store_true", help="print summary.json to stdout")
     parser.set_defaults(handler=_run)
 
@@ -325,17 +328,16 @@ def _reproduce(args: argparse.Namespace) -> int:
     except KeyboardInterrupt as stop:
         return _report_interrupt("reproduce", stop, args.out if args.out.exists() else None)
     except _user_errors() as error:
-        code = _report_error("reproduce", error)
-        _note_earlier_run("reproduce", args.out)
-        return code
+        return _report_error("reproduce", error, after=_earlier_run(args.out))
     if args.json:
         print(json.dumps({"passed": result.passed, "report": str(result.report),
                           "claims": [c.__dict__ for c in result.claims],
                           "comparison": list(result.comparison)}, indent=2))
-    elif not args.quiet:
+    else:  # --quiet: no progress and no claim list, but the verdict
         width = max(len(c.key) for c in result.claims)
         for c in result.claims:
-            print(f"{'PASS' if c.passed else 'FAIL'}  {c.key:<{width}}  {c.figure:<11} {c.measured}")
+            if not args.quiet or not c.passed:
+                print(f"{'PASS' if c.passed else 'FAIL'}  {c.key:<{width}}  {c.figure:<11} {c.measured}")
         passed = sum(c.passed for c in result.claims)
         print(f"{passed}/{len(result.claims)} claims pass; report: {result.report}")
     return 0 if result.passed else 1
@@ -351,7 +353,8 @@ def _add_reproduce_parser(subparsers: argparse._SubParsersAction) -> None:
                         help="output directory (default: out/reproduce/)")
     parser.add_argument("--scenarios", type=Path, default=None,
                         help="directory of the paper scenarios (default: the shipped ones)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bars, no claim list")
+    parser.add_argument("--quiet", action="store_true",
+                        help="no progress bars and notes; only failed claims and the verdict")
     parser.add_argument("--json", action="store_true", help="print the claims as JSON")
     parser.set_defaults(handler=_reproduce)
 
@@ -523,6 +526,13 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.ERROR if quiet else logging.WARNING,
                         format="ehss-fmi: %(levelname)s: %(message)s", stream=sys.stderr)
     logging.getLogger("ehss_fmi.master.fmi").addFilter(_DropFmuErrors())
+    if not quiet:  # notes (ehss_fmi.notes): INFO records marked as notes, each once
+        from .notes import NoteFilter
+
+        logging.getLogger("ehss_fmi").setLevel(logging.INFO)
+        logging.getLogger("ehss_fmi.master.fmi").setLevel(logging.WARNING)  # FMU log texts
+        for handler in logging.getLogger().handlers:
+            handler.addFilter(NoteFilter())
     for handler in logging.getLogger().handlers:
         handler.addFilter(_OneLineRecords())
     # Dask's cluster chatter: distributed sets its loggers' levels from its config when it

@@ -38,6 +38,11 @@ CAPABILITIES = (
     "hasEventMode",
     "fixedInternalStepSize",
 )
+FMI3_ONLY = frozenset({"hasEventMode", "fixedInternalStepSize"})
+"""Capability flags FMI 3.0 defines (FMPy's interface objects carry them for every version)."""
+FMI2_ONLY = frozenset({"canRunAsynchronuously", "canNotUseMemoryManagementFunctions",
+                       "completedIntegratorStepNotNeeded"})
+"""Capability flags of FMI 1.0/2.0 that FMI 3.0 dropped."""
 BUILD_RECORD = "resources/ehss_build.json"
 
 
@@ -50,10 +55,11 @@ class FmuInfoError(Exception):
         super().__init__(f"{self.path}: {reason}")
 
 
-def _capabilities(interface: Any) -> dict[str, Any]:
+def _capabilities(interface: Any, fmi_version: str) -> dict[str, Any]:
     out: dict[str, Any] = {"modelIdentifier": interface.modelIdentifier}
+    other = FMI2_ONLY if fmi_version.startswith("3") else FMI3_ONLY
     for name in CAPABILITIES:
-        if hasattr(interface, name):
+        if name not in other and hasattr(interface, name):
             value = getattr(interface, name)
             if value is not None:
                 out[name] = value
@@ -146,11 +152,11 @@ def fmu_info(path: PathLike) -> dict[str, Any]:
     tool = md.generationTool or ""
     interfaces = {}
     if md.coSimulation is not None:
-        interfaces["CoSimulation"] = _capabilities(md.coSimulation)
+        interfaces["CoSimulation"] = _capabilities(md.coSimulation, md.fmiVersion)
     if md.modelExchange is not None:
-        interfaces["ModelExchange"] = _capabilities(md.modelExchange)
+        interfaces["ModelExchange"] = _capabilities(md.modelExchange, md.fmiVersion)
     if getattr(md, "scheduledExecution", None) is not None:
-        interfaces["ScheduledExecution"] = _capabilities(md.scheduledExecution)
+        interfaces["ScheduledExecution"] = _capabilities(md.scheduledExecution, md.fmiVersion)
     variables = [_variable(v) for v in md.modelVariables]
     de = md.defaultExperiment
     info: dict[str, Any] = {
@@ -178,20 +184,23 @@ def fmu_info(path: PathLike) -> dict[str, Any]:
 
 
 def _table(rows: list[dict[str, Any]], with_start: bool) -> list[str]:
+    """One line per variable, in aligned columns: name, type, [unit], start=, description."""
     if not rows:
         return ["  (none)"]
-    lines = []
-    width = max(len(r["name"]) for r in rows)
+    cells = []
     for r in rows:
+        kind = "Enumeration" if r.get("items") else str(r["type"])
         unit = f"[{r['unit']}]" if r["unit"] else "[-]"
-        start = f" start={r['start']}" if with_start and r["start"] is not None else ""
-        desc = f"  {r['description']}" if r["description"] else ""
-        items = r.get("items")
-        kind = f"{r['type']:<8}" if not items else f"Enumeration"
-        lines.append(f"  {r['name']:<{width}}  {kind} {unit:<14}{start}{desc}")
-        if items:
-            lines.append(f"  {'':<{width}}  items: "
-                         + ", ".join(f"{k} = {v}" for k, v in items.items()))
+        start = f"start={r['start']}" if with_start and r["start"] is not None else ""
+        cells.append((r["name"], kind, unit, start, r["description"] or ""))
+    widths = [max(len(c[i]) for c in cells) for i in range(4)]
+    lines = []
+    for r, c in zip(rows, cells):
+        columns = [c[i].ljust(widths[i]) for i in range(4) if widths[i]] + [c[4]]
+        lines.append(("  " + "  ".join(columns)).rstrip())
+        if r.get("items"):
+            lines.append(f"  {'':<{widths[0]}}  items: "
+                         + ", ".join(f"{k} = {v}" for k, v in r["items"].items()))
     return lines
 
 

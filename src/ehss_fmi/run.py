@@ -35,6 +35,7 @@ from .interrupts import Interrupted
 from .master import Outcome, ProgressReporter, Recorder
 from .metrics import METRIC_ROLES, role_metrics
 from .names import check_name
+from .notes import NOTE
 from .roles import RoleSignals
 from .scenario import Scenario
 
@@ -61,27 +62,36 @@ class RunOutputs:
     """The result's ``[roles]`` signals in SI units (:class:`~ehss_fmi.roles.RoleSignals`)."""
 
 
-def prepare_fmus(scenario: Scenario) -> list[Path]:
-    """Build the project FMUs a scenario refers to when they are missing or stale
+def prepare_fmus(*scenarios: Scenario) -> list[Path]:
+    """Build the project FMUs the scenarios refer to when they are missing or stale
     (:func:`ehss_fmi.fmu.rebuild.refresh_project_fmu`: a vendor's FMU under a project name
     is never touched). Returns the paths that were (re)built.
 
     A missing file is built only in an existing folder, never over a (dangling or
-    looping) symbolic link, and a warning says so: a typo in a path must not go unnoticed.
+    looping) symbolic link, and one note (:mod:`ehss_fmi.notes`) names the FMUs built and their
+    folder: a typo in a path must not go unnoticed, but an expected first build is no
+    warning.
     """
     from .fmu.rebuild import refresh_project_fmu
 
-    built = []
-    for comp in scenario.components:
-        path = Path(comp.fmu_path)
-        missing = not path.exists()
-        if missing and (path.is_symlink() or not path.parent.is_dir()):
-            continue  # the master reports "no such FMU file" for this component
-        if refresh_project_fmu(path):
-            built.append(path)
-            if missing:
-                _LOG.warning("%s: components.%s.fmu = %s did not exist: built the project's "
-                             "%s FMU there", scenario.source, comp.name, path, path.stem)
+    built: list[Path] = []
+    created: list[Path] = []
+    for scenario in scenarios:
+        for comp in scenario.components:
+            path = Path(comp.fmu_path)
+            missing = not path.exists()
+            if missing and (path.is_symlink() or not path.parent.is_dir()):
+                continue  # the master reports "no such FMU file" for this component
+            if path not in built and refresh_project_fmu(path):
+                built.append(path)
+                if missing:
+                    created.append(path)
+    if created:
+        folders = {p.parent for p in created}
+        where = (f"{', '.join(p.stem for p in created)} in {created[0].parent}/" if len(folders) == 1
+                 else ", ".join(str(p) for p in created))
+        source = scenarios[0].source.name if len(scenarios) == 1 else "the scenarios"
+        _LOG.info("%s: built the missing project FMU(s) %s", source, where, extra=NOTE)
     return built
 
 

@@ -8,6 +8,7 @@ See docs/master.md for the format.
 
 from __future__ import annotations
 
+import difflib
 import math
 import sys
 from collections.abc import Mapping, Sequence
@@ -63,6 +64,8 @@ class FormatProblem:
     message: str
 
     def __str__(self) -> str:
+        if not self.key:  # the file as a whole (cannot be read, not TOML)
+            return f"{self.file}: {self.message}"
         if self.value is _MISSING:
             return f"{self.file}: {self.key}: {self.message}"
         return f"{self.file}: {self.key} = {_show(self.value)}: {self.message}"
@@ -239,10 +242,11 @@ def load_scenario(path: str | Path) -> Scenario:
     file = Path(path)
     try:
         text = file.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ScenarioFormatError([FormatProblem(file.name, "<file>", _MISSING, f"cannot read: {exc.strerror}")]) from exc
+    except OSError as exc:  # the path as given: the directory matters for "no such file"
+        raise ScenarioFormatError([FormatProblem(str(file), "", _MISSING,
+                                                 f"cannot read: {exc.strerror or exc}")]) from exc
     except UnicodeDecodeError as exc:
-        raise ScenarioFormatError([FormatProblem(file.name, "<file>", _MISSING,
+        raise ScenarioFormatError([FormatProblem(str(file), "", _MISSING,
                                                  f"not UTF-8 text (byte {exc.object[exc.start]:#04x} at line "
                                                  f"{exc.object.count(10, 0, exc.start) + 1}, offset {exc.start})")]) from exc
     return parse_scenario(text, file)
@@ -253,7 +257,7 @@ def parse_scenario(text: str, file: Path) -> Scenario:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ScenarioFormatError([FormatProblem(file.name, "<toml>", _MISSING, str(exc))]) from exc
+        raise ScenarioFormatError([FormatProblem(file.name, "", _MISSING, f"not valid TOML: {exc}")]) from exc
     parser = _Parser(file)
     scenario = parser.scenario(data)
     if parser.problems:
@@ -269,6 +273,7 @@ class _Parser:
         self.file = file
         self.base = file.parent
         self.problems: list[FormatProblem] = []
+        self.misspelled: set[str] = set()  # key paths an unknown key was a misspelling of
 
     def problem(self, key: str, value: Any, message: str) -> None:
         self.problems.append(FormatProblem(self.file.name, key, value, message))
@@ -282,14 +287,24 @@ class _Parser:
             return {}
         for name in value:
             if name not in allowed:
-                self.problem(f"{key}.{name}" if key else name, value[name], f"unknown key (allowed: {', '.join(sorted(allowed))})")
+                close = difflib.get_close_matches(str(name), sorted(allowed - set(value)), n=1)
+                hint = f"did you mean {close[0]!r}? " if close else ""
+                if close:  # no second line "required" for the key it meant
+                    self.misspelled.add(f"{key}.{close[0]}" if key else close[0])
+                self.problem(f"{key}.{name}" if key else name, value[name],
+                             f"unknown key ({hint}allowed: {', '.join(sorted(allowed))})")
         return value
+
+    def missing(self, path: str, message: str = "required") -> None:
+        """A required key is absent (unless an unknown key was a misspelling of it)."""
+        if path not in self.misspelled:
+            self.problem(path, _MISSING, message)
 
     def number(self, table: dict, key: str, path: str, default: Any = _MISSING, positive: bool = False) -> float | None:
         value = table.get(key, _MISSING)
         if value is _MISSING:
             if default is _MISSING:
-                self.problem(f"{path}.{key}", _MISSING, "required")
+                self.missing(f"{path}.{key}")
             return None if default is _MISSING else default
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             self.problem(f"{path}.{key}", value, "must be a finite number")
@@ -303,7 +318,7 @@ class _Parser:
         value = table.get(key, _MISSING)
         if value is _MISSING:
             if default is _MISSING:
-                self.problem(f"{path}.{key}", _MISSING, "required")
+                self.missing(f"{path}.{key}")
             return None if default is _MISSING else default
         if not isinstance(value, str) or not value:
             self.problem(f"{path}.{key}", value, "must be a non-empty string")
@@ -346,7 +361,7 @@ class _Parser:
         self.table(data, "", _TOP_KEYS)
         head = self.table(data.get("scenario", _MISSING), "scenario", _SCENARIO_KEYS)
         if "scenario" not in data:
-            self.problem("scenario", _MISSING, "required table")
+            self.missing("scenario", "required table")
         name = self.string(head, "name", "scenario") if "scenario" in data else None
         if name is not None and name_problem(name):
             self.problem("scenario.name", name, name_problem(name))
@@ -365,7 +380,7 @@ class _Parser:
 
     def components(self, raw: Any) -> list[Component]:
         if raw is _MISSING:
-            self.problem("components", _MISSING, "required table (at least one [components.<name>])")
+            self.missing("components", "required table (at least one [components.<name>])")
             return []
         if not isinstance(raw, dict) or not raw:
             self.problem("components", raw, "must be a table of [components.<name>] tables")
@@ -447,15 +462,15 @@ class _Parser:
         return result
 
     def _required(self, path: str) -> None:
-        self.problem(path, _MISSING, "required")
+        self.missing(path)
         return None
 
     def experiment(self, raw: Any, names: set[str]) -> Experiment | None:
         if raw is _MISSING:
-            self.problem("experiment", _MISSING, "required table")
+            self.missing("experiment", "required table")
             return None
+        before = len(self.problems)  # an unknown key may stand for a required one
         table = self.table(raw, "experiment", _EXPERIMENT_KEYS)
-        before = len(self.problems)
         start = self.number(table, "start", "experiment", default=0.0)
         stop = self.number(table, "stop", "experiment")
         step = self.number(table, "communication_step", "experiment", positive=True)

@@ -677,7 +677,7 @@ def missing_project_fmu_is_announced(ctx: Ctx) -> None:
     scenario = ctx.scenario(edit=lambda t: t.replace(f"{ctx.fmus}/Reference.fmu", "Reference.fmu"))
     done = ctx.cli("run", str(scenario), "--out", "out")
     expect(done.returncode == 0, done.stderr[-300:])
-    expect(re.search(r"WARNING: .*components\.reference\.fmu = .*did not exist: built", done.stderr) is not None,
+    expect(re.search(r"note: .*built the missing project FMU\(s\) Reference in", done.stderr) is not None,
            "built without a word")
 
 

@@ -172,7 +172,7 @@ def test_a_scenario_that_is_not_utf8(tmp_path):
     scenario = tmp_path / "latin1.toml"
     scenario.write_bytes('[scenario]\nname = "m\xfcller"\n'.encode("latin-1"))
     _one_error(cli("run", str(scenario), cwd=tmp_path), "run",
-               r"latin1\.toml: <file>: not UTF-8 text \(byte 0xfc at line 2, offset 20\)")
+               r"latin1\.toml: not UTF-8 text \(byte 0xfc at line 2, offset 20\)")
 
 
 def test_a_sweep_spec_that_is_not_utf8(tmp_path):
@@ -245,12 +245,15 @@ def test_a_missing_project_fmu_in_a_missing_folder_is_not_built(fmus, tmp_path):
     assert not (tmp_path / "typo").exists()
 
 
-def test_a_missing_project_fmu_is_built_with_a_warning(fmus, tmp_path):
+def test_a_missing_project_fmu_is_built_with_one_note(fmus, tmp_path):
     scenario = write_scenario(tmp_path, fmus, edit=lambda t: t.replace(f"{fmus}/Reference.fmu", "Reference.fmu"))
     done = cli("run", str(scenario), "--out", "out", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
-    assert re.search(r"WARNING: .*case\.toml: components\.reference\.fmu = .*Reference\.fmu did not exist: "
-                     r"built the project's Reference FMU there", done.stderr)
+    # an expected first build: a note naming the FMU and its folder, once, no warning
+    notes = re.findall(r"ehss-fmi: note: case\.toml: built the missing project FMU\(s\) Reference in "
+                       + re.escape(str(tmp_path.resolve())) + "/", done.stderr)
+    assert len(notes) == 1, done.stderr
+    assert "WARNING" not in done.stderr
     assert zipfile.is_zipfile(tmp_path / "Reference.fmu")
 
 

@@ -152,4 +152,4 @@ def test_modes_follow_the_umask(fmus, tmp_path, umask, file_mode, dir_mode):
         assert path.stat().st_mode & 0o777 == file_mode, path
     for path in (out, out / "figures"):
         assert path.stat().st_mode & 0o777 == dir_mode, path
-    assert "did not exist: built the project's Reference FMU there" in done.stderr
+    assert "built the missing project FMU(s) Reference in" in done.stderr

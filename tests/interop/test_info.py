@@ -45,7 +45,12 @@ def test_our_fmi2_plant(fmu_dir, capsys):
     code, out, _ = _cli(["info", str(fmu)], capsys)
     assert code == 0
     assert "CoSimulation (modelIdentifier EhssPlant): needsExecutionTool=false" in out
-    assert re.search(r"^  m +Real +\[kg\] +start=200.0  load mass m", out, re.M)
+    assert re.search(r"^  m +Real +\[kg\] +start=200.0 +load mass m", out, re.M)
+    # aligned columns, also past a long unit (m2.sqrt(m/kg)); no FMI 3.0 flag for FMI 2.0
+    parameters = out.split("parameters (")[1].split("ehss-fmi build record")[0].splitlines()[1:]
+    assert len({line.index("start=") for line in parameters}) == 1
+    assert len({line.index("[") for line in parameters}) == 1
+    assert "hasEventMode" not in out and "fixedInternalStepSize" not in out
     assert f"source_hash: {source_hash()}" in out
     assert ("native loader: NOT installed" in out) is (find_c_compiler() is None)
     code, out, _ = _cli(["info", "--json", str(fmu)], capsys)

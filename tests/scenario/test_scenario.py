@@ -126,7 +126,7 @@ def test_single_mistakes(folder, edit, expected):
 
 
 def test_toml_syntax_and_missing_sections(folder):
-    with pytest.raises(ScenarioFormatError, match="paper.toml: <toml>"):
+    with pytest.raises(ScenarioFormatError, match="paper.toml: not valid TOML"):
         parse_scenario("[scenario\n", folder / "paper.toml")
     with pytest.raises(ScenarioFormatError) as info:
         parse_scenario('[scenario]\nname = "x"\n', folder / "paper.toml")

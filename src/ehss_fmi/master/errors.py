@@ -34,7 +34,10 @@ class _ProblemList(MasterError):
 
     def __init__(self, problems: Iterable[Problem], headline: str) -> None:
         self.problems: tuple[Problem, ...] = tuple(problems)
-        lines = [f"{headline} ({len(self.problems)} problem(s)):"]
+        if len(self.problems) == 1:  # one problem, one line
+            super().__init__(f"{headline}: {self.problems[0]}")
+            return
+        lines = [f"{headline} ({len(self.problems)} problems):"]
         lines.extend(f"  {p}" for p in self.problems)
         super().__init__("\n".join(lines))
 

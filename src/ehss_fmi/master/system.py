@@ -14,11 +14,15 @@ from typing import Any
 
 import numpy as np
 
+from ..notes import NOTE
 from . import capabilities, units
 from .errors import DefinitionError, FmuLoadError, Problem, SystemConsistencyError
 from .fmi import FmiType, FmuDescription, Kind, VariableInfo, describe_fmu, lossless
 
 _LOG = logging.getLogger(__name__)
+
+UNCONNECTED = "unconnected input keeps the value"
+"""How the note on an unconnected input (that the scenario does not set) begins."""
 
 _SETTABLE_CAUSALITIES = frozenset({"parameter", "input", "structuralParameter"})
 _SOURCE_CAUSALITIES = frozenset({"output"})
@@ -294,7 +298,7 @@ class System:
         # An input the scenario sets to a value is a deliberate constant: listed by
         # unconnected_inputs(), but no warning.
         warnings = [Problem(f"components.{u.variable.component}.inputs.{u.variable.name}",
-                            f"unconnected input keeps the value {u.start}")
+                            f"{UNCONNECTED} {u.start}")
                     for u in self.unconnected_inputs()
                     if u.variable.name not in (self._components[u.variable.component].parameters or {})]
         more_errors, more_warnings = capabilities.system_problems(self._components.values(), self._describe)
@@ -317,13 +321,19 @@ class System:
     def validate(self) -> ValidationReport:
         """Check everything at once; raise :class:`SystemConsistencyError` listing all errors.
 
-        Warnings (unconnected inputs with their start values) are logged and returned.
+        Warnings are logged and returned; an unconnected input with its start value is
+        expected (e.g. no external force) and logged as a note (:mod:`ehss_fmi.notes`;
+        setting the input's value in the component's parameters silences it).
         """
         errors, warnings = self.problems()
         if errors:
             raise SystemConsistencyError(errors)
         for w in warnings:
-            _LOG.warning("%s", w)
+            if w.message.startswith(UNCONNECTED):
+                _LOG.info("%s (set it in the component's parameters to silence this note)", w,
+                          extra=NOTE)
+            else:
+                _LOG.warning("%s", w)
         return ValidationReport(tuple(warnings))
 
     def _component_problems(self, comp: Component) -> list[Problem]:

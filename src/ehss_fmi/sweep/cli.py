@@ -52,8 +52,9 @@ def add_sweep_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
     parser.add_argument("--max-runs", type=int, default=None, metavar="K",
                         help="run at most K of the remaining runs (e.g. a CI subset)")
     parser.add_argument("--max-in-flight", type=int, default=None, metavar="M",
-                        help="tasks submitted at a time (default: the cluster's threads)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+                        help="tasks submitted at a time (default: 4 per thread of the cluster)")
+    parser.add_argument("--quiet", action="store_true",
+                        help="no progress bar or start line; the final counts stay")
     parser.add_argument("--no-figures", action="store_true", help="do not draw figures")
     parser.add_argument("--dry-run", action="store_true",
                         help="validate the spec, print the run count and exit")
@@ -132,7 +133,13 @@ def run_sweep_command(args: argparse.Namespace) -> int:
                             retry_failed=args.retry_failed, max_runs=args.max_runs,
                             max_in_flight=args.max_in_flight, progress=not args.quiet,
                             worker_paths=[str(Path(p).resolve()) for p in args.worker_path or ()])
-        return _finish(args, spec, cases, store, outcome, out, say, missing_roles)
+        with _DeferredInterrupt() as interrupt:  # the runs are done: write the rest first
+            code = _finish(args, spec, cases, store, outcome, out, say, missing_roles)
+        if interrupt.requested:
+            print("ehss-fmi sweep: interrupted after the runs finished; figures and "
+                  "summary.json were written first", file=sys.stderr)
+            return EXIT_INTERRUPTED
+        return code
     except KeyboardInterrupt:
         print("ehss-fmi sweep: interrupted; finished runs are stored, continue with "
               "--resume", file=sys.stderr)
@@ -143,6 +150,34 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     finally:
         if lock is not None:
             lock.release()
+
+
+class _DeferredInterrupt:
+    """``with``: a first Ctrl-C (SIGINT) is recorded (``requested``) and acted on after the
+    block; a second one interrupts at once. Outside the main thread: no change."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._previous = None
+
+    def _handle(self, signum, frame) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __enter__(self) -> "_DeferredInterrupt":
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        import signal
+
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
 
 
 def _finish(args: argparse.Namespace, spec, cases, store, outcome, out: Path, say,
@@ -166,9 +201,9 @@ def _finish(args: argparse.Namespace, spec, cases, store, outcome, out: Path, sa
 
         figures = plot_sweep(spec, rows, out / "figures")
     write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")  # last: complete
-    say(f"{spec.name}: {counts['ok']} ok, {counts['failed']} failed of {len(cases)} runs "
-        f"({outcome.skipped} skipped, {outcome.runs} run in {outcome.wall_time_s:.1f} s); "
-        f"{len(figures)} figure(s) in {out / 'figures'}")
+    print(f"{spec.name}: {counts['ok']} ok, {counts['failed']} failed of {len(cases)} runs "
+          f"({outcome.skipped} skipped, {outcome.runs} run in {outcome.wall_time_s:.1f} s); "
+          f"{len(figures)} figure(s) in {out / 'figures'}", file=sys.stderr)  # also --quiet
     return EXIT_OK
 
 

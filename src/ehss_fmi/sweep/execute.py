@@ -389,10 +389,10 @@ def _drive(client: object, pending: Sequence[Case], store: ResultStore, runner: 
             if result.restart_worker and result.worker is not None:
                 _restart(client, result.worker)
             counts[result.status] += 1
-            bar.update(1)
+            # the counts first, then the step that redraws the bar: no lag of one run
             bar.set_postfix({"ok": counts[Status.OK], "failed": counts[Status.FAILED],
-                             "left": len(pending) - counts[Status.OK] - counts[Status.FAILED]},
-                            refresh=False)
+                             "left": len(pending) - bar.n - 1}, refresh=False)
+            bar.update(1)
             if on_result is not None:
                 on_result(case, result)
             submit_next()
