@@ -13,7 +13,19 @@ Limits (bytes; suffixes K, M, G, T, KiB... accepted):
 - ``EHSS_FMI_MAX_UNPACKED_ENTRY``: one entry, default 256 MiB;
 
 or ``ehss-fmi --max-unpacked SIZE ...`` (sets both for the command). Each of the project's
-FMUs expands to about 0.8 MB. Standard library only.
+FMUs expands to about 0.8 MB.
+
+What grows with the input besides bytes is limited too, checked before the work (the
+limits grow in proportion when the total is raised above its default):
+
+- :data:`MAX_VARIABLES` variables in one model description (counted as its
+  ``valueReference`` attributes before the XML is parsed);
+- :data:`MAX_COMPONENTS` components and :data:`MAX_CONNECTIONS` connections in one
+  system (the master checks them, for scenarios and SSPs alike), and every FMU
+  extraction of a system counts toward the total: 200 components of one 3 MB FMU
+  extract 600 MB.
+
+Standard library only.
 """
 
 from __future__ import annotations
@@ -32,6 +44,12 @@ TOTAL_ENV = "EHSS_FMI_MAX_UNPACKED"
 ENTRY_ENV = "EHSS_FMI_MAX_UNPACKED_ENTRY"
 DEFAULT_TOTAL = 512 * 1024**2
 DEFAULT_ENTRY = 256 * 1024**2
+MAX_VARIABLES = 200_000
+"""Variables of one model description (at the default total; more in proportion)."""
+MAX_COMPONENTS = 1_000
+"""Components of one system (at the default total; more in proportion)."""
+MAX_CONNECTIONS = 10_000
+"""Connections of one system (at the default total; more in proportion)."""
 NESTED_SUFFIXES = (".fmu",)
 """Entries counted by their own uncompressed content when ``nested`` is asked for."""
 
@@ -88,6 +106,29 @@ class Limits:
         return (f"the limits are {_show(self.entry)} per entry and {_show(self.total)} in total; "
                 f"raise them with --max-unpacked SIZE or ${TOTAL_ENV} / ${ENTRY_ENV}")
 
+    def _scaled(self, base: int) -> int:
+        return int(base * max(1.0, self.total / DEFAULT_TOTAL))
+
+    @property
+    def variables(self) -> int:
+        """Most variables of one model description."""
+        return self._scaled(MAX_VARIABLES)
+
+    @property
+    def components(self) -> int:
+        """Most components of one system."""
+        return self._scaled(MAX_COMPONENTS)
+
+    @property
+    def connections(self) -> int:
+        """Most connections of one system."""
+        return self._scaled(MAX_CONNECTIONS)
+
+    def count_hint(self) -> str:
+        return (f"the limits are {self.components} components, {self.connections} connections and "
+                f"{self.variables} variables per model description, at a total of "
+                f"{_show(self.total)}; raise them with --max-unpacked SIZE or ${TOTAL_ENV}")
+
 
 def _check_name(archive: PathLike, info: zipfile.ZipInfo, seen: set[str]) -> str:
     name = info.filename
@@ -132,21 +173,99 @@ def check_zip(archive: PathLike, zf: zipfile.ZipFile, limits: Optional[Limits] =
     limits = limits or Limits.from_env()
     total = 0
     seen: set[str] = set()
+    nested_sizes: dict[str, int] = {}
     for info in zf.infolist():
-        _check_name(archive, info, seen)
+        norm = _check_name(archive, info, seen)
         if info.file_size > limits.entry:
             raise ArchiveLimitError(archive, info.filename,
                                     f"expands to {_show(info.file_size)}, more than one entry may "
                                     f"({limits.hint()})")
         size = info.file_size
         if nested and info.filename.lower().endswith(NESTED_SUFFIXES) and not info.is_dir():
-            size = max(size, _nested_size(archive, zf, info, limits))
+            size = nested_sizes[norm] = max(size, _nested_size(archive, zf, info, limits))
         total += size
         if total > limits.total:
             raise ArchiveLimitError(archive, info.filename,
                                     f"the archive expands to more than {_show(limits.total)} "
                                     f"({limits.hint()})")
+    if nested:
+        for info in zf.infolist():
+            if info.filename.lower().endswith(SYSTEM_SUFFIXES) and not info.is_dir():
+                _check_system(archive, zf, info, nested_sizes, limits)
     return total
+
+
+SYSTEM_SUFFIXES = (".ssd",)
+"""Entries of an SSP whose components and connections are counted (:func:`check_zip`)."""
+_COMPONENT = re.compile(rb"<(?:[A-Za-z_][\w.-]*:)?Component\b([^>]*)>")
+_CONNECTION = re.compile(rb"<(?:[A-Za-z_][\w.-]*:)?Connection\b")
+_SOURCE = re.compile(rb"""\bsource\s*=\s*(["'])(.*?)\1""")
+
+
+def _check_system(archive: PathLike, zf: zipfile.ZipFile, info: zipfile.ZipInfo,
+                  nested_sizes: dict[str, int], limits: Limits) -> None:
+    """Count the components and connections of a system description before it is parsed,
+    and what extracting each component's FMU (one copy per component) would write."""
+    data = zf.read(info)
+    components = [m.group(1) for m in _COMPONENT.finditer(data)]
+    if len(components) > limits.components:
+        raise ArchiveLimitError(archive, info.filename, f"{len(components)} components, more than a "
+                                                        f"system may have ({limits.count_hint()})")
+    connections = len(_CONNECTION.findall(data))
+    if connections > limits.connections:
+        raise ArchiveLimitError(archive, info.filename, f"{connections} connections, more than a "
+                                                        f"system may have ({limits.count_hint()})")
+    folder = PurePosixPath(info.filename).parent
+    extracted: dict[str, int] = {}
+    for attributes in components:
+        source = _SOURCE.search(attributes)
+        if source is None:
+            continue
+        name = source.group(2).decode("utf-8", "replace")
+        parts = [p for p in (folder / name).parts if p not in ("", ".")]
+        entry = "/".join(parts)
+        if entry in nested_sizes:
+            extracted[entry] = extracted.get(entry, 0) + 1
+    total = sum(nested_sizes[e] * n for e, n in extracted.items())
+    if total > limits.total:
+        entry = max(extracted, key=lambda e: nested_sizes[e] * extracted[e])
+        raise ArchiveLimitError(archive, info.filename,
+                                f"its {sum(extracted.values())} components extract their FMUs to "
+                                f"about {total / 1e6:.0f} MB in all (each component its own copy; "
+                                f"{extracted[entry]} of {entry}, {nested_sizes[entry] / 1e6:.1f} MB "
+                                f"each), more than an extraction may write ({limits.hint()})")
+
+
+MODEL_DESCRIPTION = "modelDescription.xml"
+_VARIABLE_TOKEN = b"valueReference"
+
+
+def count_variables(archive: PathLike, zf: zipfile.ZipFile, limits: Optional[Limits] = None) -> int:
+    """The variables ``modelDescription.xml`` declares, counted (its ``valueReference``
+    attributes, read in blocks) before the XML is parsed; 0 without one.
+
+    Raises:
+        ArchiveLimitError: more than :attr:`Limits.variables`, with the count.
+    """
+    limits = limits or Limits.from_env()
+    try:
+        info = zf.getinfo(MODEL_DESCRIPTION)
+    except KeyError:
+        return 0
+    count, tail = 0, b""
+    with zf.open(info) as stream:
+        while True:
+            block = stream.read(1 << 20)
+            if not block:
+                break
+            data = tail + block
+            count += data.count(_VARIABLE_TOKEN)
+            tail = data[-(len(_VARIABLE_TOKEN) - 1):]  # a token cut by the boundary: counted next
+    if count > limits.variables:
+        raise ArchiveLimitError(archive, MODEL_DESCRIPTION,
+                                f"declares about {count} variables, more than a model description may "
+                                f"({limits.count_hint()})")
+    return count
 
 
 def check_archive(path: PathLike, limits: Optional[Limits] = None, nested: bool = False) -> int:

@@ -22,6 +22,7 @@ import datetime
 import errno
 import hashlib
 import json
+import math
 import os
 import re
 import shlex
@@ -106,6 +107,29 @@ def write_bytes(target: str | os.PathLike, data: bytes) -> Path:
     with atomic_path(target) as tmp:
         tmp.write_bytes(data)
     return Path(target)
+
+
+def finite_json(data: Any) -> Any:
+    """``data`` with every float that is not finite as a string (``"nan"``, ``"inf"``,
+    ``"-inf"``): JSON has no such numbers, and Python's ``NaN``/``Infinity`` tokens are
+    not JSON."""
+    if isinstance(data, float) and not math.isfinite(data):
+        return "nan" if math.isnan(data) else ("inf" if data > 0 else "-inf")
+    if isinstance(data, Mapping):
+        return {key: finite_json(value) for key, value in data.items()}
+    if isinstance(data, (list, tuple)):
+        return [finite_json(value) for value in data]
+    return data
+
+
+def json_text(data: Any, indent: int | None = 2, **options: Any) -> str:
+    """Standard JSON of ``data`` (:func:`finite_json`, ``allow_nan=False``), newline-ended."""
+    return json.dumps(finite_json(data), indent=indent, allow_nan=False, **options) + "\n"
+
+
+def write_json(target: str | os.PathLike, data: Any) -> Path:
+    """Write ``data`` as standard JSON (:func:`json_text`) to ``target`` atomically."""
+    return write_text(target, json_text(data))
 
 
 # --------------------------------------------------------------------------- directories
@@ -309,7 +333,7 @@ class OutputDirectory:
                 pass
             os.close(fd)
         self._fd = fd
-        record = json.dumps({"pid": os.getpid(), "command": _command(), "since": self.started})
+        record = json_text({"pid": os.getpid(), "command": _command(), "since": self.started}, None)
         os.ftruncate(fd, 0)
         os.pwrite(fd, record.encode("utf-8"), 0)
         try:
@@ -458,7 +482,7 @@ class OutputDirectory:
         manifest = {"kind": MANIFEST_KIND, "version": __version__, **self.info,
                     "command": _command(), "pid": os.getpid(), "started": self.started,
                     "finished": _now(), "files": files}
-        write_text(stage / MANIFEST_NAME, json.dumps(manifest, indent=2) + "\n")
+        write_json(stage / MANIFEST_NAME, manifest)
 
     def _swap(self, stage: Path) -> None:
         target = self.target

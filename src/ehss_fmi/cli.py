@@ -198,7 +198,9 @@ def _report_error(command: str, error: BaseException, source: Optional[Path] = N
         text = describe_error(error, source)
     except Exception:  # noqa: BLE001 - the boundary must not fail itself
         text = f"{source + ': ' if source else ''}{type(error).__name__}: {error}"
-    print(f"ehss-fmi {command}: error: {text}{after}", file=sys.stderr)
+    from .terminal import escape_controls
+
+    print(f"ehss-fmi {command}: error: {escape_controls(text, keep=chr(10))}{after}", file=sys.stderr)
     return 1
 
 
@@ -248,6 +250,76 @@ class _OneLineRecords:
         return True
 
 
+class _FmuMessages:
+    """Handler filter of the terminal: each distinct FMU message (records with
+    ``ehss_fmi.master.fmi.FMU_RECORD``) is shown once, cut to :attr:`SHOWN_CHARS`, at most
+    :attr:`SHOWN_DISTINCT` per component; the repeats are counted (:meth:`summary`)."""
+
+    SHOWN_CHARS = 500
+    SHOWN_DISTINCT = 10
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        self.counts: dict[tuple, int] = {}
+        self.distinct: dict[str, int] = {}
+        self.total = 0
+
+    def filter(self, record) -> bool:
+        from .master.fmi import FMU_RECORD
+        from .terminal import shorten
+
+        fields = getattr(record, FMU_RECORD, None)
+        if fields is None:
+            return True
+        self.total += 1
+        count = self.counts.get(fields, 0)
+        self.counts[fields] = count + 1
+        if count:
+            return False
+        component = fields[0]
+        shown = self.distinct[component] = self.distinct.get(component, 0) + 1
+        if shown > self.SHOWN_DISTINCT + 1:
+            return False
+        if shown == self.SHOWN_DISTINCT + 1:
+            record.msg, record.args = (f"{component}: further distinct messages of this FMU are "
+                                       "not shown here"), ()
+            return True
+        text = record.getMessage()
+        if len(text) > self.SHOWN_CHARS:
+            record.msg, record.args = shorten(text, self.SHOWN_CHARS), ()
+        return True
+
+    def summary(self) -> Optional[str]:
+        """One line on what was not shown, or None when every message was."""
+        if self.total == len(self.counts) and all(n <= self.SHOWN_DISTINCT for n in self.distinct.values()):
+            return None
+        hidden = sum(max(0, n - self.SHOWN_DISTINCT) for n in self.distinct.values())
+        where = f"; all of them are in {_FMU_LOG[0]}" if _FMU_LOG and _FMU_LOG[0].is_file() else ""
+        return (f"the FMUs sent {self.total} message(s), {len(self.counts)} distinct: each shown "
+                f"once" + (f" ({hidden} not shown)" if hidden else "") + where)
+
+
+_FMU_MESSAGES = _FmuMessages()
+_FMU_LOG: list = []  # the fmu.log of the run (for the closing summary)
+
+
+class _EscapingFormatter:
+    """Wraps a formatter: control characters of the text escaped (newlines kept)."""
+
+    def __init__(self, inner) -> None:
+        self.inner = inner
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def format(self, record) -> str:
+        from .terminal import escape_controls
+
+        return escape_controls(self.inner.format(record), keep="\n")
+
+
 class _DropFmuErrors:
     """Logging filter: FMU error/fatal messages reach the user inside the raised error."""
 
@@ -258,9 +330,9 @@ class _DropFmuErrors:
 
 
 def _run(args: argparse.Namespace) -> int:
-    import json
+    from .atomic import json_text
 
-    from .run import run_scenario
+    from .run import FMU_LOG_NAME, run_scenario
     from .scenario import load_scenario
 
     if args.scenario.suffix.lower() == ".ssp" and args.realtime is not None:
@@ -285,8 +357,9 @@ def _run(args: argparse.Namespace) -> int:
         return _report_interrupt("run", stop, out if out is not None and out.exists() else None)
     except _user_errors() as error:
         return _report_error("run", error, args.scenario, _earlier_run(out))
+    _FMU_LOG[:] = [out / FMU_LOG_NAME]
     if args.json:
-        print(json.dumps({**outputs.summary, "files": [str(f) for f in outputs.files]}, indent=2))
+        print(json_text({**outputs.summary, "files": [str(f) for f in outputs.files]}), end="")
     elif not args.quiet:
         print(f"{scenario.name}: {outputs.outcome.steps} steps to t = {outputs.outcome.time:g} s "
               f"in {outputs.outcome.wall_time:.2f} s")
@@ -309,9 +382,12 @@ def _metrics_text(summary: dict) -> str:
         return f"  metrics not computed: {summary['metrics_not_computed']}"
     lines = []
     missing = summary.get("metrics_missing_roles", {})
+    invalid = summary.get("metrics_invalid", {})
     for key, value in summary["metrics"].items():
         if key in missing:
             text = f"not computed: no role {', '.join(missing[key])} in [roles]"
+        elif key in invalid:
+            text = f"not computed: {invalid[key]}"
         else:
             text = format_metric(key, value)
         lines.append(f"  {key:<20} {text}")
@@ -352,7 +428,7 @@ def _realtime_factor(text: str) -> float:
 
 
 def _reproduce(args: argparse.Namespace) -> int:
-    import json
+    from .atomic import json_text
 
     from .reproduce import reproduce
 
@@ -364,9 +440,9 @@ def _reproduce(args: argparse.Namespace) -> int:
     except _user_errors() as error:
         return _report_error("reproduce", error, after=_earlier_run(args.out))
     if args.json:
-        print(json.dumps({"passed": result.passed, "report": str(result.report),
-                          "claims": [c.__dict__ for c in result.claims],
-                          "comparison": list(result.comparison)}, indent=2))
+        print(json_text({"passed": result.passed, "report": str(result.report),
+                         "claims": [c.__dict__ for c in result.claims],
+                         "comparison": list(result.comparison)}), end="")
     else:  # --quiet: no progress and no claim list, but the verdict
         width = max(len(c.key) for c in result.claims)
         for c in result.claims:
@@ -484,7 +560,7 @@ def _add_validate_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _info(args: argparse.Namespace) -> int:
-    import json
+    from .atomic import json_text
 
     from .info import FmuInfoError, fmu_info, format_info
 
@@ -493,9 +569,11 @@ def _info(args: argparse.Namespace) -> int:
     except FmuInfoError as error:
         return _report_error("info", error)
     if args.json:
-        print(json.dumps(info, indent=2, default=str))
+        print(json_text(info, default=str), end="")
     else:
-        print(format_info(info))
+        from .terminal import escape_controls
+
+        print(escape_controls(format_info(info), keep="\n"))
     return 0
 
 
@@ -569,8 +647,13 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         logging.getLogger("ehss_fmi.master.fmi").setLevel(logging.WARNING)  # FMU log texts
         for handler in logging.getLogger().handlers:
             handler.addFilter(NoteFilter())
+    _FMU_MESSAGES.reset()
+    _FMU_LOG.clear()
     for handler in logging.getLogger().handlers:
         handler.addFilter(_OneLineRecords())
+        handler.addFilter(_FMU_MESSAGES)
+        if not isinstance(handler.formatter, _EscapingFormatter):
+            handler.setFormatter(_EscapingFormatter(handler.formatter or logging.Formatter()))
     # Dask's cluster chatter: distributed sets its loggers' levels from its config when it
     # is imported (here and in worker processes, which inherit the environment).
     import os
@@ -597,7 +680,11 @@ def _main(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     except ArchiveLimitError as error:  # a bad $EHSS_FMI_MAX_UNPACKED*: once, up front
         print(f"ehss-fmi {args.command}: error: {error.reason}", file=sys.stderr)
         return 1
-    return _call(handler, args)
+    code = _call(handler, args)
+    summary = _FMU_MESSAGES.summary()
+    if summary is not None and not quiet:
+        print(f"ehss-fmi {args.command}: note: {summary}", file=sys.stderr)
+    return code
 
 
 def _source(args: argparse.Namespace) -> Optional[Path]:

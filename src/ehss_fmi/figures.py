@@ -62,6 +62,22 @@ def missing_panels(signals: RoleSignals) -> dict[str, list[str]]:
             for p in PAPER_PANELS if signals.missing(*p.roles)}
 
 
+DRAWABLE = 1e300
+"""Largest magnitude drawn: beyond it (and nan, +-inf, which an FMU may send) a value
+is left out of its line, as matplotlib's axis ranges would overflow."""
+
+
+def drawable(values: object) -> np.ndarray:
+    """Numbers as floats, those that cannot be drawn (see :data:`DRAWABLE`) as nan (a gap);
+    other values (strings) as they are."""
+    array = np.asarray(values)
+    if array.dtype.kind not in "biuf":
+        return array
+    array = array.astype(float)
+    with np.errstate(invalid="ignore"):
+        return np.where(np.abs(array) <= DRAWABLE, array, np.nan)
+
+
 def save_figure(fig: plt.Figure, path: Path) -> Path:
     """Write a figure atomically (temporary name, then rename) and close it."""
     try:
@@ -84,7 +100,7 @@ def paper_figures(signals: RoleSignals, out_dir: Path, title: str) -> list[Path]
         fig, ax = plt.subplots(figsize=(6.4, 4.0))
         _draw(ax, signals, panel)
         if panel.y is Role.POSITION and Role.REFERENCE in signals:
-            ax.plot(signals.time, signals[Role.REFERENCE] * panel.y_scale, "--",
+            ax.plot(signals.time, drawable(signals[Role.REFERENCE] * panel.y_scale), "--",
                     color="0.5", label="x_ref")
             ax.legend()
         ax.set_title(f"{panel.title} - {title}")
@@ -107,7 +123,7 @@ def paper_figures(signals: RoleSignals, out_dir: Path, title: str) -> list[Path]
 
 def _draw(ax: plt.Axes, signals: RoleSignals, panel: Panel) -> None:
     x = signals.time if panel.x is None else signals[panel.x]
-    ax.plot(x * panel.x_scale, signals[panel.y] * panel.y_scale)
+    ax.plot(drawable(x * panel.x_scale), drawable(signals[panel.y] * panel.y_scale))
     ax.set_xlabel(panel.x_label)
     ax.set_ylabel(panel.y_label)
     ax.grid(True, alpha=0.3)
@@ -119,7 +135,7 @@ def overlay(runs: Mapping[str, RoleSignals], role: Role, path: Path, title: str,
     one line per label."""
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     for label, signals in runs.items():
-        ax.plot(signals.time, signals[role] * y_scale, label=label)
+        ax.plot(signals.time, drawable(signals[role] * y_scale), label=label)
     ax.set_xlabel("t [s]")
     ax.set_ylabel(y_label)
     ax.set_title(title)
@@ -133,7 +149,7 @@ def scenario_plot(result: np.ndarray, x: str, ys: Sequence[str], path: Path, tit
     """A plot a scenario asks for in its ``[[plots]]`` table: several columns against one."""
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     for y in ys:
-        ax.plot(result[x], result[y], label=y)
+        ax.plot(drawable(result[x]), drawable(result[y]), label=y)
     ax.set_xlabel(x)
     ax.set_title(title)
     ax.grid(True, alpha=0.3)

@@ -19,7 +19,7 @@ import zipfile
 from pathlib import Path
 from typing import Any, Optional, Union
 
-from .archive_limits import ArchiveLimitError, check_zip
+from .archive_limits import ArchiveLimitError, check_zip, count_variables
 
 PathLike = Union[str, Path]
 
@@ -138,6 +138,7 @@ def fmu_info(path: PathLike) -> dict[str, Any]:
     with zipfile.ZipFile(fmu) as zf:
         try:
             check_zip(fmu, zf)  # names and uncompressed sizes, before anything is read
+            count_variables(fmu, zf)  # and how many variables the XML declares
         except ArchiveLimitError as exc:
             raise FmuInfoError(fmu, f"{exc.entry}: {exc.reason}" if exc.entry else exc.reason) from exc
         if "modelDescription.xml" not in zf.namelist():

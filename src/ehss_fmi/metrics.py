@@ -10,7 +10,7 @@ metric whose roles the scenario maps, naming the missing roles of the others.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -86,7 +86,7 @@ def chattering_index(u: np.ndarray) -> float:
     peak = float(np.max(np.abs(u)))
     if peak == 0.0:
         return 0.0
-    return float(np.sum(np.abs(np.diff(u)))) / (2.0 * peak)
+    return float(np.sum(np.abs(np.diff(u / peak)))) / 2.0  # scaled first: no overflow near 1e308
 
 
 def sign_changes_of_slope(u: np.ndarray, relative_threshold: float = 1e-6) -> int:
@@ -156,11 +156,14 @@ class RoleMetrics:
     """The metrics of one run computed from its roles.
 
     ``values``: every metric name -> value (None when undefined or not computable);
-    ``missing``: metric name -> the roles it needs that the scenario does not map.
+    ``missing``: metric name -> the roles it needs that the scenario does not map;
+    ``invalid``: metric name -> why it is None although its roles are mapped (a signal
+    that is not finite, nan or +-inf, from some time on; a result that overflowed).
     """
 
     values: dict[str, float | int | None]
     missing: dict[str, tuple[Role, ...]]
+    invalid: dict[str, str] = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         """The metric values for JSON (nan becomes None), in :data:`METRIC_ROLES` order."""
@@ -171,27 +174,66 @@ class RoleMetrics:
         return {k: [r.key for r in roles] for k, roles in self.missing.items()}
 
 
+def _not_finite(signals: RoleSignals, role: Role) -> str | None:
+    """Why a role's signal cannot feed a metric (its first non-finite sample), or None."""
+    values = signals[role]
+    bad = ~np.isfinite(values)
+    if not bad.any():
+        return None
+    first = int(np.argmax(bad))
+    kinds = sorted({"nan" if math.isnan(v) else ("+inf" if v > 0 else "-inf") for v in values[bad][:1000]})
+    return (f"{signals.bindings[role].variable} ({role.key}) is not finite ({', '.join(kinds)}) "
+            f"from t = {float(signals.time[first]):.6g} s")
+
+
 def role_metrics(signals: RoleSignals) -> RoleMetrics:
     """Every metric whose roles ``signals`` has; the others are None and listed as missing.
 
-    The numbers are those of :func:`response_metrics` on the same arrays.
+    The numbers are those of :func:`response_metrics` on the same arrays. A metric whose
+    signals are not all finite (an FMU sent nan or inf), or whose value overflows, is
+    None with the reason in :attr:`RoleMetrics.invalid`; numpy's warnings about it are
+    silenced (the reason says it).
     """
     computed: dict[str, float | int] = {}
+    invalid: dict[str, str] = {}
     t = signals.time
-    if not signals.missing(Role.SWITCHING_FUNCTION):
-        computed["reaching_time"] = reaching_time(t, signals[Role.SWITCHING_FUNCTION])
-    if not signals.missing(Role.POSITION, Role.REFERENCE):
-        computed.update(tracking_metrics(t, signals[Role.POSITION], signals[Role.REFERENCE]))
-    if not signals.missing(Role.LOAD_PRESSURE):
-        computed["max_abs_P_L"] = float(np.max(np.abs(signals[Role.LOAD_PRESSURE])))
-    if not signals.missing(Role.LOAD_FORCE):
-        computed["max_abs_F_L"] = float(np.max(np.abs(signals[Role.LOAD_FORCE])))
-    if not signals.missing(Role.CURRENT):
-        computed.update(current_metrics(signals[Role.CURRENT]))
+
+    def usable(*roles: Role) -> str | None:
+        for role in roles:
+            why = _not_finite(signals, role)
+            if why is not None:
+                return why
+        return None
+
+    groups = ((("reaching_time",), (Role.SWITCHING_FUNCTION,),
+               lambda: {"reaching_time": reaching_time(t, signals[Role.SWITCHING_FUNCTION])}),
+              (("settling_time", "overshoot_percent", "steady_state_error"), (Role.POSITION, Role.REFERENCE),
+               lambda: tracking_metrics(t, signals[Role.POSITION], signals[Role.REFERENCE])),
+              (("max_abs_P_L",), (Role.LOAD_PRESSURE,),
+               lambda: {"max_abs_P_L": float(np.max(np.abs(signals[Role.LOAD_PRESSURE])))}),
+              (("max_abs_F_L",), (Role.LOAD_FORCE,),
+               lambda: {"max_abs_F_L": float(np.max(np.abs(signals[Role.LOAD_FORCE])))}),
+              (("max_abs_u", "chattering_index", "u_sign_changes"), (Role.CURRENT,),
+               lambda: current_metrics(signals[Role.CURRENT])))
+    with np.errstate(all="ignore"):
+        for names, roles, compute in groups:
+            if signals.missing(*roles):
+                continue
+            why = usable(*roles) if len(t) else None
+            if why is None and len(t) and not np.all(np.isfinite(t)):
+                why = f"the time column is not finite from row {int(np.argmax(~np.isfinite(t)))}"
+            if why is not None:
+                invalid.update({name: why for name in names})
+                continue
+            for name, value in compute().items():
+                if isinstance(value, float) and math.isinf(value):
+                    invalid[name] = f"overflowed ({value}) for the recorded values"
+                else:
+                    computed[name] = value
     values = {name: computed.get(name) for name in METRIC_ROLES}
     missing = {name: tuple(signals.missing(*roles)) for name, roles in METRIC_ROLES.items()
-               if name not in computed}
-    return RoleMetrics(values, missing)
+               if name not in computed and name not in invalid}
+    return RoleMetrics(values, missing, {k: invalid[k] for k in METRIC_ROLES if k in invalid})
 
 
 _PREFIXES = ((1e6, "M"), (1e3, "k"), (1.0, ""), (1e-3, "m"), (1e-6, "u"), (1e-9, "n"))

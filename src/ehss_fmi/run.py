@@ -11,7 +11,8 @@ This is what ``ehss-fmi run SCENARIO`` does, as a Python function::
     outputs.summary["metrics"]         # what summary.json holds
     outputs.signals[Role.POSITION]     # the [roles] signals, in SI units
 
-Files in the output directory: ``results.csv``, ``summary.json``, PNG figures and
+Files in the output directory: ``results.csv``, ``summary.json``, PNG figures,
+``fmu.log`` (when the FMUs sent messages: each distinct one in full, with counts) and
 ``manifest.json`` (written last: every file with its size and SHA-256). The directory is
 published as a whole (:class:`ehss_fmi.atomic.OutputDirectory`): the files are written
 into a hidden sibling that replaces the directory by a rename, so it holds a complete
@@ -21,7 +22,6 @@ naming the first). A run that fails, is interrupted or killed leaves it unchange
 
 from __future__ import annotations
 
-import json
 import logging
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -29,10 +29,11 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .atomic import OutputDirectory, check_not_an_input, write_text
+from .atomic import OutputDirectory, check_not_an_input, write_json
 from .figures import missing_panels, paper_figures, scenario_plot
 from .interrupts import Interrupted
 from .master import Outcome, ProgressReporter, Recorder
+from .master.fmi import log_to_file
 from .master.actions import describe
 from .metrics import METRIC_ROLES, role_metrics
 from .names import check_name
@@ -41,6 +42,10 @@ from .roles import RoleSignals
 from .scenario import Scenario
 
 _LOG = logging.getLogger(__name__)
+
+FMU_LOG_NAME = "fmu.log"
+"""In a run's output folder when its FMUs sent messages or the master warned
+(:class:`ehss_fmi.master.fmi.FmuLogFile`)."""
 
 ProgressCallback = Callable[[float, float], None]
 """Called with (simulation time in s, fraction done in [0, 1])."""
@@ -103,7 +108,9 @@ def summarize(scenario: Scenario, result: np.ndarray, outcome: Outcome,
     ``metrics`` holds every metric (None when undefined or not computable);
     ``metrics_missing_roles`` names, for each metric that could not be computed, the
     roles the scenario's ``[roles]`` table does not map (``panels_missing_roles`` the
-    same for the paper's figure panels). ``bindings``: the scenario's
+    same for the paper's figure panels); ``metrics_invalid`` says, for each metric that
+    is None although its roles are mapped, why (a signal that is not finite from some
+    time on: an FMU sent nan or inf; the results are kept). ``bindings``: the scenario's
     resolved roles (:meth:`Scenario.role_bindings` when not given). ``not_computed``: why
     no metric could be computed at all (e.g. a result only on disk); it is stored as
     ``metrics_not_computed`` and every metric is None.
@@ -115,9 +122,9 @@ def summarize(scenario: Scenario, result: np.ndarray, outcome: Outcome,
         not_computed = "the result has no rows"
     if not_computed is None:
         metrics = role_metrics(signals)
-        values, missing = metrics.to_dict(), metrics.missing_roles()
+        values, missing, invalid = metrics.to_dict(), metrics.missing_roles(), metrics.invalid
     else:
-        values, missing = {name: None for name in METRIC_ROLES}, {}
+        values, missing, invalid = {name: None for name in METRIC_ROLES}, {}, {}
     summary = {
         "scenario": scenario.name,
         "description": scenario.description,
@@ -138,6 +145,7 @@ def summarize(scenario: Scenario, result: np.ndarray, outcome: Outcome,
         "roles": {role.key: binding.to_dict() for role, binding in bindings.items()},
         "metrics": values,
         "metrics_missing_roles": missing,
+        "metrics_invalid": invalid,
         "panels_missing_roles": missing_panels(signals),
         "parameters": {c.name: dict(c.parameters) for c in scenario.components},
         **describe(scenario.actions, scenario.noise),
@@ -188,7 +196,8 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
                          force=force) as output:
         with output.staging() as stage:  # hidden sibling of out, renamed onto it at the end
             # rows are streamed into the staging folder (memory stays bounded)
-            outputs, recorder = _simulate(scenario, progress, build, stage / "results.csv", realtime)
+            with log_to_file(stage / FMU_LOG_NAME):  # every FMU message, each in full once
+                outputs, recorder = _simulate(scenario, progress, build, stage / "results.csv", realtime)
             files = write_outputs(outputs, recorder, stage, figures)
         files = [out / f.relative_to(stage) for f in files]
     return replace(outputs, files=tuple(files))
@@ -232,6 +241,10 @@ def _simulate(scenario: Scenario, progress: ProgressCallback | None, build: bool
             f"the result ({recorder.rows} rows) is larger than the recorder's memory limit: "
             "it is in results.csv only")
         summary = summarize(scenario, result, outcome, bindings, reason)
+        invalid = summary["metrics_invalid"]
+        if invalid:
+            _LOG.warning("%s: %d metric(s) not computed: %s; the results are kept",
+                         scenario.source, len(invalid), "; ".join(dict.fromkeys(invalid.values())))
     except BaseException:
         recorder.discard()
         raise
@@ -244,7 +257,7 @@ def write_outputs(outputs: RunOutputs, recorder: Recorder, out: Path, figures: b
     try:
         recorder.write_csv(out / "results.csv")  # a streamed temporary file is renamed
         files.append(out / "results.csv")
-        files.append(write_text(out / "summary.json", json.dumps(outputs.summary, indent=2) + "\n"))
+        files.append(write_json(out / "summary.json", outputs.summary))  # standard JSON: no NaN
         if figures and recorder.in_memory:
             files.extend(draw_figures(outputs.scenario, outputs.result, out, outputs.signals))
     except Interrupted as stop:
@@ -262,8 +275,9 @@ def draw_figures(scenario: Scenario, result: np.ndarray, out_dir: Path,
     (their variables are recorded and checked by :meth:`Scenario.role_bindings`)."""
     if signals is None:
         signals = RoleSignals(result, scenario.role_bindings())
-    files = list(paper_figures(signals, out_dir / "figures", scenario.name))
-    for plot in scenario.plots:
-        files.append(scenario_plot(result, plot.x, list(plot.y), out_dir / "figures" / f"{plot.name}.png",
-                                   f"{plot.name} - {scenario.name}"))
+    with np.errstate(all="ignore"):  # values an FMU sent (nan, inf) are gaps in the lines
+        files = list(paper_figures(signals, out_dir / "figures", scenario.name))
+        for plot in scenario.plots:
+            files.append(scenario_plot(result, plot.x, list(plot.y), out_dir / "figures" / f"{plot.name}.png",
+                                       f"{plot.name} - {scenario.name}"))
     return files

@@ -980,6 +980,123 @@ def stale_extractions_removed_at_next_start(ctx: Ctx) -> None:
     expect(not extraction_dirs(ctx.tmp), f"left: {extraction_dirs(ctx.tmp)}")
 
 
+# =========================================================================== 7. what an FMU sends back (issue 21)
+
+_PROBE_FMU: list[Path] = []
+_RAW_CONTROLS = re.compile("[\x00-\x09\x0b-\x1f\x7f-\x9f\u202a-\u202e\u2066-\u2069]")
+
+
+def _probe(ctx: Ctx, **kwargs) -> Path:
+    """A scenario around the probe FMU (tests/faults/probe_fmu.c), built once per probe run."""
+    from probe_fmus import build_probe_fmu, probe_scenario
+
+    if not _PROBE_FMU:
+        _PROBE_FMU.append(build_probe_fmu(ctx.fmus.parent / "probe_fmu"))
+    return probe_scenario(ctx.work, _PROBE_FMU[0], **kwargs)
+
+
+def _strict_json(path: Path) -> dict:
+    def refuse(token: str) -> None:
+        raise Problem(f"{path.name}: {token} is not JSON")
+    return json.loads(path.read_text(), parse_constant=refuse)
+
+
+def _clean_run(ctx: Ctx, scenario: Path, *extra: str) -> subprocess.CompletedProcess:
+    done = ctx.cli("run", str(scenario), "--out", "out", *extra)
+    expect(done.returncode == 0, f"exit {done.returncode}: {done.stderr[-300:]!r}")
+    expect(TRACEBACK not in done.stderr and "internal error" not in done.stderr, done.stderr[-300:])
+    expect("RuntimeWarning" not in done.stderr and "Warning:" not in done.stderr, f"raw warning: {done.stderr[-300:]!r}")
+    expect(published(ctx.work / "out"), "not published")
+    return done
+
+
+for _kind, _name, _token in [(1, "nan", "nan"), (2, "inf", "+inf"), (3, "minus_inf", "-inf")]:
+    def _non_finite(ctx: Ctx, kind=_kind, token=_token) -> None:
+        _clean_run(ctx, _probe(ctx, bad_kind=kind, bad_from=0.005))
+        summary = _strict_json(ctx.work / "out" / "summary.json")
+        expect(all(v is None for v in summary["metrics"].values()), f"metrics {summary['metrics']}")
+        expect(summary["metrics_invalid"].get("settling_time") ==
+               f"plant.x (position) is not finite ({token}) from t = 0.005 s", str(summary["metrics_invalid"]))
+        rows = (ctx.work / "out" / "results.csv").read_text().splitlines()
+        expect(len(rows) == 202, f"{len(rows)} rows: results not kept")
+    _non_finite.__name__ = f"fmu_sends_{_name}"
+    case("fmu-output")(_non_finite)
+
+
+@case("fmu-output")
+def fmu_sends_values_near_overflow(ctx: Ctx) -> None:
+    _clean_run(ctx, _probe(ctx, bad_kind=4, bad_from=0.005))
+    summary = _strict_json(ctx.work / "out" / "summary.json")
+    expect(summary["metrics"]["max_abs_u"] == 1e308, str(summary["metrics"]))
+    expect(summary["metrics"]["chattering_index"] is not None, "chattering index overflowed")
+
+
+@case("fmu-output")
+def fmu_sends_nan_into_one_signal_only(ctx: Ctx) -> None:
+    _clean_run(ctx, _probe(ctx, bad_kind=1, bad_from=0.01, bad_outputs=8))  # P_L only
+    summary = _strict_json(ctx.work / "out" / "summary.json")
+    expect(list(summary["metrics_invalid"]) == ["max_abs_P_L"], str(summary["metrics_invalid"]))
+    expect(summary["metrics"]["max_abs_u"] is not None, "a finite signal lost its metric")
+
+
+@case("fmu-output")
+def fmu_infinite_parameter_in_summary_is_json(ctx: Ctx) -> None:
+    scenario = _probe(ctx, bad_from=0.0)
+    scenario.write_text(scenario.read_text().replace("bad_from = 0.0", "bad_from = inf"))
+    _clean_run(ctx, scenario)
+    summary = _strict_json(ctx.work / "out" / "summary.json")
+    expect(summary["parameters"]["plant"]["bad_from"] == "inf", str(summary["parameters"]))
+
+
+@case("fmu-output")
+def fmu_warns_every_step(ctx: Ctx) -> None:
+    done = _clean_run(ctx, _probe(ctx, stop=0.1, warn_every=1, figures=False))
+    expect(done.stderr.count("probe warning") == 1, f"{done.stderr.count('probe warning')} copies")
+    expect("1000 message(s), 1 distinct" in done.stderr, "no summary")
+    expect("#1 came 1000 times" in (ctx.work / "out" / "fmu.log").read_text(), "no count in fmu.log")
+
+
+@case("fmu-output")
+def fmu_warns_a_long_message_every_step(ctx: Ctx) -> None:
+    done = _clean_run(ctx, _probe(ctx, stop=0.1, warn_every=1, warn_bytes=1_000_000, figures=False))
+    expect(len(done.stderr) < 8000, f"{len(done.stderr)} bytes on the terminal")
+
+
+@case("fmu-output")
+def fmu_warns_distinct_messages(ctx: Ctx) -> None:
+    done = _clean_run(ctx, _probe(ctx, stop=0.1, warn_every=1, warn_distinct=1, figures=False))
+    expect(done.stderr.count("probe warning at step") == 10, f"{done.stderr.count('probe warning at step')} shown")
+    expect("(990 not shown)" in done.stderr, done.stderr[-300:])
+    expect((ctx.work / "out" / "fmu.log").read_text().count("probe warning at step") == 1000, "fmu.log incomplete")
+
+
+@case("fmu-output")
+def fmu_log_with_escape_sequences(ctx: Ctx) -> None:
+    done = _clean_run(ctx, _probe(ctx, stop=0.002, warn_every=1, escapes=1, warn_distinct=1, figures=False))
+    shown = re.sub(r"\r?probe +\d+%\|[^\r\n]*", "", done.stderr)  # tqdm redraws its own line
+    expect(not _RAW_CONTROLS.search(shown), f"raw control characters: {shown[-200:]!r}")
+    expect("\\x1b]0;pwned\\x07" in done.stderr, "not shown escaped")
+
+
+@case("fmu-output")
+def fmu_error_with_escape_sequences(ctx: Ctx) -> None:
+    scenario = _probe(ctx, escapes=1, fail_step=3, figures=False)
+    ctx.snapshot()
+    ctx.refused(ctx.cli("run", str(scenario), "--out", "out", "--quiet"), "run", r"probe failure \\x1b\[31m")
+    expect(not _RAW_CONTROLS.search(ctx.cli("run", str(scenario), "--out", "out", "--quiet").stderr), "raw")
+
+
+@case("fmu-output")
+def fmu_nan_in_a_sweep(ctx: Ctx) -> None:
+    scenario = _probe(ctx, bad_from=0.005)
+    spec = ctx.work / "spec.toml"
+    spec.write_text(f'[sweep]\nname = "p"\nbase = "{scenario}"\nseed = 1\n[grid]\n"plant.bad_kind" = [0, 1, 2]\n')
+    done = ctx.cli("sweep", str(spec), "--out", "sw", "--workers", "1", "--quiet", "--no-figures")
+    expect(done.returncode == 0 and TRACEBACK not in done.stderr, done.stderr[-300:])
+    summary = _strict_json(ctx.work / "sw" / "summary.json")
+    expect((summary["ok"], summary["failed"]) == (1, 2), str(summary))
+
+
 # =========================================================================== driver
 
 

@@ -266,7 +266,7 @@ def test_dry_run_of_thirty_huge_axes_is_refused_without_building_them(tmp_path, 
         tracemalloc.stop()
     assert time.perf_counter() - started < 20  # 1 axis of 1e6 floats is built: ~0.5 s
     assert peak < 200e6  # one axis (1e6 floats as a tuple ~ 56 MB), never 30 (1.2 GB)
-    assert 'grid."plant.p1".linspace[2] = 1000000: with the axes before it, the grid makes more than 1000000 runs' \
+    assert 'grid."plant.p1".linspace[2] = 1000000: with the axes before it, the grid expands to more than 1000000 runs' \
         in capsys.readouterr().err
 
 

@@ -36,7 +36,8 @@ import stat
 import tempfile
 import zipfile
 from collections import deque
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from ctypes import (
     POINTER,
     byref,
@@ -69,7 +70,9 @@ import numpy as np
 from fmpy.fmi1 import FMICallException
 from fmpy.model_description import ModelDescription, ValidationError
 
-from ..archive_limits import ArchiveLimitError, check_archive, extract_zip
+from ..archive_limits import ArchiveLimitError, Limits, check_zip, count_variables, extract_zip
+from ..notes import NOTE
+from ..terminal import escape_controls
 from .errors import FmuCallError, FmuLoadError, StepDiscarded, TerminationRequested
 
 _LOG = logging.getLogger(__name__)
@@ -265,7 +268,8 @@ class FmuDescription:
 
     ``output_dependencies`` maps each output name to the names of the inputs it
     depends on directly (ModelStructure), or to ``None`` when the FMU does not say;
-    ``None`` is treated conservatively as "depends on every input".
+    ``None`` is treated conservatively as "depends on every input". ``unpacked_bytes``:
+    what one extraction of the FMU writes (its entries' uncompressed sizes).
     """
 
     path: Path
@@ -278,6 +282,7 @@ class FmuDescription:
     can_get_set_state: bool
     can_handle_variable_step: bool
     model_description: ModelDescription = field(repr=False, compare=False)
+    unpacked_bytes: int = 0
 
     def inputs(self) -> tuple[VariableInfo, ...]:
         """Variables with causality ``input``, in model-description order."""
@@ -314,15 +319,43 @@ class FmuDescription:
         return math.prod(self.shape(name, parameters))
 
 
+_DESCRIPTIONS: dict[tuple, FmuDescription] = {}
+_DESCRIPTIONS_KEPT = 64
+
+
 def describe_fmu(path: str | Path) -> FmuDescription:
-    """Read an FMU's model description; every unusable file raises :class:`FmuLoadError`."""
+    """Read an FMU's model description; every unusable file raises :class:`FmuLoadError`.
+
+    Descriptions are immutable and kept per file (path, inode, size, modification time:
+    a changed file is read again), so that a system of many components of one FMU, or
+    the layers that each ask, read its model description once, not once per component.
+    """
     fmu_path = Path(path)
+    try:
+        info = fmu_path.stat()
+        key = (str(fmu_path.resolve()), info.st_dev, info.st_ino, info.st_size, info.st_mtime_ns,
+               Limits.from_env())  # another limit: checked again
+    except (OSError, RuntimeError, ArchiveLimitError):
+        key = None
+    if key is not None and key in _DESCRIPTIONS:
+        return _DESCRIPTIONS[key]
+    description = _describe_fmu(fmu_path)
+    if key is not None:
+        if len(_DESCRIPTIONS) >= _DESCRIPTIONS_KEPT:
+            _DESCRIPTIONS.pop(next(iter(_DESCRIPTIONS)))
+        _DESCRIPTIONS[key] = description
+    return description
+
+
+def _describe_fmu(fmu_path: Path) -> FmuDescription:
     if not fmu_path.is_file():
         raise FmuLoadError(fmu_path, "no such FMU file")
     if not zipfile.is_zipfile(fmu_path):
         raise FmuLoadError(fmu_path, "not an FMU (not a zip archive)")
-    try:  # sizes and names, before anything is read from it
-        check_archive(fmu_path)
+    try:  # sizes, names and the number of variables, before anything is read from it
+        with zipfile.ZipFile(fmu_path) as zf:
+            unpacked = check_zip(fmu_path, zf)
+            count_variables(fmu_path, zf)
     except (ArchiveLimitError, zipfile.BadZipFile, OSError) as exc:
         where = f"{exc.entry}: " if getattr(exc, "entry", None) else ""
         raise FmuLoadError(fmu_path, where + (getattr(exc, "reason", None) or str(exc))) from exc
@@ -347,6 +380,7 @@ def describe_fmu(path: str | Path) -> FmuDescription:
         can_get_set_state=bool(md.coSimulation.canGetAndSetFMUstate),
         can_handle_variable_step=bool(md.coSimulation.canHandleVariableCommunicationStepSize),
         model_description=md,
+        unpacked_bytes=unpacked,
     )
 
 
@@ -421,23 +455,34 @@ class LogMessage:
         return f"[{label}] {self.category}: {self.message}"
 
 
+FMU_RECORD = "fmu_message"
+"""Attribute of the log records that carry an FMU's message: ``(component, status,
+category, message)``, the text with its control characters escaped (what the CLI
+counts, shows once and writes to ``fmu.log``)."""
+
+
 class LogBuffer:
     """Bounded per-component buffer of FMU log messages (oldest dropped first).
 
     Every message is also forwarded to the Python logger ``ehss_fmi.master.fmi``
-    (debug for ok, warning for warning/discard, error above), so nothing is lost
-    even when the buffer wraps.
+    (debug for ok, warning for warning/discard, error above) with the attribute
+    :data:`FMU_RECORD`, so nothing is lost even when the buffer wraps. The text is the
+    FMU's with control characters escaped (:func:`ehss_fmi.terminal.escape_controls`):
+    an FMU's bytes never reach a terminal raw.
     """
 
     def __init__(self, component: str, capacity: int = DEFAULT_LOG_CAPACITY) -> None:
         self.component = component
         self._messages: deque[LogMessage] = deque(maxlen=capacity)
+        self.received = 0
+        """Messages received so far."""
 
     def append(self, status: int, category: bytes | None, message: bytes | None) -> None:
         """Store one message (called from the C logger callback)."""
         entry = LogMessage(status, _decode(category), _decode(message))
         self._messages.append(entry)
-        _LOG.log(_PY_LEVEL.get(status, logging.ERROR), "%s: %s", self.component, entry)
+        self.received += 1
+        _log_fmu_message(self.component, entry)
 
     def last(self, count: int = 5) -> tuple[str, ...]:
         """The ``count`` most recent messages as text, oldest first."""
@@ -475,8 +520,7 @@ class _LogRouter:
                  message: bytes) -> None:
         sink = self._sinks.get(env or 0)
         if sink is None:  # an FMU that does not pass its environment back
-            _LOG.log(_PY_LEVEL.get(status, logging.ERROR), "%s: [%s] %s: %s", _decode(name),
-                     status, _decode(category), _decode(message))
+            _log_fmu_message(_decode(name), LogMessage(status, _decode(category), _decode(message)))
             return
         sink.append(status, category, message)
 
@@ -495,9 +539,83 @@ def _router_logger(logger_type: Any) -> Any:
 
 
 def _decode(raw: bytes | None) -> str:
+    """An FMU's bytes as text, control characters escaped."""
     if raw is None:
         return ""
-    return raw.decode("utf-8", errors="replace")
+    return escape_controls(raw.decode("utf-8", errors="replace"))
+
+
+def _log_fmu_message(component: str, entry: LogMessage) -> None:
+    level = _PY_LEVEL.get(entry.status, logging.ERROR)
+    if _LOG.isEnabledFor(level):
+        _LOG.log(level, "%s: %s", component, entry, extra={
+            FMU_RECORD: (component, entry.status, entry.category, entry.message)})
+
+
+FMU_LOG_LIMIT = 64 * 1024**2
+"""Largest ``fmu.log`` (bytes): what comes after is counted, not written."""
+
+
+class FmuLogFile(logging.Handler):
+    """Writes the FMUs' messages (records with :data:`FMU_RECORD`) and the master's
+    warnings to a file: each distinct message in full, once, numbered; at the end how
+    often each repeated one came. At most ``limit`` bytes (then one line says how many
+    messages were left out). The file is created with the first message."""
+
+    def __init__(self, path: str | Path, limit: int = FMU_LOG_LIMIT) -> None:
+        super().__init__(logging.DEBUG)
+        self.path = Path(path)
+        self.limit = limit
+        self.written = 0
+        self.dropped = 0
+        self._counts: dict[tuple, list[int]] = {}  # key -> [number, count]
+        self._stream: Any = None
+
+    def emit(self, record: logging.LogRecord) -> None:
+        fields = getattr(record, FMU_RECORD, None)
+        key = fields if fields is not None else (record.getMessage(),)
+        seen = self._counts.get(key)
+        if seen is not None:
+            seen[1] += 1
+            return
+        self._counts[key] = [len(self._counts) + 1, 1]
+        text = f"#{len(self._counts)} {record.levelname.lower()}: {record.getMessage()}\n"
+        if self.written + len(text) > self.limit:
+            self.dropped += 1
+            return
+        self._write(text)
+
+    def _write(self, text: str) -> None:
+        if self._stream is None:
+            self._stream = open(self.path, "a", encoding="utf-8")
+        self._stream.write(text)
+        self.written += len(text)
+
+    def close(self) -> None:
+        repeated = [(n, c) for n, c in self._counts.values() if c > 1]
+        if repeated:
+            self._write("".join(f"#{n} came {c} times\n" for n, c in repeated))
+        if self.dropped:
+            self._write(f"... {self.dropped} more distinct message(s) not written (the limit of "
+                        f"{self.limit} bytes of this file)\n")
+        if self._stream is not None:
+            self._stream.close()
+            self._stream = None
+        super().close()
+
+
+@contextmanager
+def log_to_file(path: str | Path) -> Iterator[FmuLogFile]:
+    """While in the block, the FMU messages and warnings that the master logs (logger
+    ``ehss_fmi.master``, at its level) also go to ``path`` (:class:`FmuLogFile`)."""
+    logger = logging.getLogger("ehss_fmi.master")
+    handler = FmuLogFile(path)
+    logger.addHandler(handler)
+    try:
+        yield handler
+    finally:
+        logger.removeHandler(handler)
+        handler.close()
 
 
 # --------------------------------------------------------------------------- instances
@@ -585,8 +703,9 @@ def remove_stale_extractions(directory: str | Path | None = None) -> list[Path]:
         if not path.exists():
             removed.append(path)
     if removed:
-        _LOG.warning("removed %d FMU extraction folder(s) (%.1f MB) that killed runs left in %s",
-                     len(removed), size / 1e6, root)
+        logging.getLogger("ehss_fmi.master.extraction").info(
+            "removed %d FMU extraction folder(s) (%.1f MB) that killed runs left in %s",
+            len(removed), size / 1e6, root, extra=NOTE)
     return removed
 
 
@@ -605,6 +724,7 @@ class FmuInstance:
         self.fmi3 = description.fmi_version == 3
         self.types = fmi_types(description.fmi_version)
         self.log = LogBuffer(name, log_capacity)
+        self._warned_at = 0  # self.log.received at the last warning status
         self.time: float | None = None  # last communication point seen
         if not _STALE_CHECKED:
             _STALE_CHECKED.append(True)
@@ -703,14 +823,16 @@ class FmuInstance:
         return FmuCallError(self.name, function, status, time, log)
 
     def _warned(self, function: str, time: float | None) -> None:
+        """A call returned warning: said once per message (the FMU's own message, when it
+        sent one since the last warning, already says it: then only in the log file)."""
+        explained = self.log.received != self._warned_at
+        self._warned_at = self.log.received
         last = self.log.last(1)
-        _LOG.warning(
-            "%s: %s returned warning at t=%s%s",
-            self.name,
-            function,
-            time,
-            f": {last[0]}" if last else "",
-        )
+        _LOG.log(logging.DEBUG if explained else logging.WARNING,
+                 "%s: %s returned warning at t=%s%s", self.name, function, time,
+                 f": {last[0]}" if last else "",
+                 extra={FMU_RECORD: (self.name, WARNING, function, "returned warning"
+                                     + (f": {last[0]}" if last else ""))})
 
     def _caller(self, function: str) -> Callable[..., int]:
         """What the hot path calls for ``function``: a callable returning its FMI status,

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from ..archive_limits import Limits
 from ..notes import NOTE
 from . import capabilities, units
 from .errors import DefinitionError, FmuLoadError, Problem, SystemConsistencyError
@@ -298,8 +299,39 @@ class System:
                     result.append(UnconnectedInput(ref, value))
         return result
 
+    def size_problems(self) -> list[Problem]:
+        """What is too large to start with (:mod:`ehss_fmi.archive_limits`): more components
+        or connections than a system may have (checked before any FMU is read), or FMU
+        extractions (one per component) that add up to more than the total; the message
+        gives the count or the estimate."""
+        limits = Limits.from_env()
+        components, connections = len(self._components), len(self._connections)
+        if components > limits.components:
+            return [Problem("components", f"{components} components, more than a system may have "
+                                          f"({limits.count_hint()})")]
+        if connections > limits.connections:
+            return [Problem("connections", f"{connections} connections, more than a system may have "
+                                           f"({limits.count_hint()})")]
+        sizes = {}
+        for comp in self._components.values():
+            desc = self._describe(comp)
+            if not isinstance(desc, FmuLoadError):
+                sizes[comp.name] = (desc.unpacked_bytes, desc.path)
+        total = sum(size for size, _ in sizes.values())
+        if total <= limits.total:
+            return []
+        largest = max(sizes, key=lambda name: sizes[name][0])
+        return [Problem("components", f"the {len(sizes)} components extract their FMUs to about "
+                                      f"{total / 1e6:.0f} MB in all (each component its own copy; "
+                                      f"the largest, {largest}, {sizes[largest][0] / 1e6:.1f} MB of "
+                                      f"{sizes[largest][1].name}), more than the total an "
+                                      f"extraction may write ({limits.hint()})")]
+
     def problems(self) -> tuple[list[Problem], list[Problem]]:
         """All ``(errors, warnings)`` of the definition, without raising."""
+        too_large = self.size_problems()
+        if too_large:  # nothing else is looked at: that would be the work the limit avoids
+            return too_large, []
         errors: list[Problem] = [Problem(f"components.{n}", "component defined twice") for n in self._duplicate_components]
         for comp in self._components.values():
             errors.extend(self._component_problems(comp))

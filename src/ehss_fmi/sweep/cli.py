@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import sys
 from pathlib import Path
 
@@ -290,7 +289,7 @@ class _DeferredInterrupt:
 def _finish(args: argparse.Namespace, spec, cases, store, outcome, out: Path, say,
             missing_roles: dict) -> int:
     """summary.json (written last: its presence marks a complete invocation) and figures."""
-    from ..atomic import write_text
+    from ..atomic import write_json
     from .store import summarise
 
     rows = list(store.latest().values())
@@ -307,7 +306,7 @@ def _finish(args: argparse.Namespace, spec, cases, store, outcome, out: Path, sa
         from .figures import plot_sweep
 
         figures = plot_sweep(spec, rows, out / "figures")
-    write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")  # last: complete
+    write_json(out / "summary.json", summary)  # last: complete (standard JSON)
     print(f"{spec.name}: {counts['ok']} ok, {counts['failed']} failed of {len(cases)} runs "
           f"({outcome.skipped} skipped, {outcome.runs} run in {outcome.wall_time_s:.1f} s); "
           f"{len(figures)} figure(s) in {out / 'figures'}", file=sys.stderr)  # also --quiet

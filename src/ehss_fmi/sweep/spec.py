@@ -222,7 +222,7 @@ def _parse_axis(ctx: _Ctx, name: str, value: object, room: int = MAX_RUNS) -> Gr
     if count > MAX_RUNS:  # before numpy allocates the axis
         raise here.child(2).error(raw[2], f"more than {MAX_RUNS} values (the limit of runs of one spec)")
     if count > room:
-        raise here.child(2).error(raw[2], f"with the axes before it, the grid makes more than "
+        raise here.child(2).error(raw[2], f"with the axes before it, the grid expands to more than "
                                           f"{MAX_RUNS} runs (the limit of one spec)")
     if count > 1 and start == stop:
         raise here.error(raw, "start == stop would repeat one value")
@@ -517,7 +517,7 @@ def parse_spec(data: Mapping[str, object], file: str | Path = "<string>",
             axes.append(_parse_axis(here, pname, raw, MAX_RUNS // points))
             points *= len(axes[-1].values)
             if points > MAX_RUNS:  # a values list: refused before the next axis is built
-                raise here.error(len(axes[-1].values), f"with the axes before it, the grid makes "
+                raise here.error(len(axes[-1].values), f"with the axes before it, the grid expands to "
                                                        f"more than {MAX_RUNS} runs (the limit of one "
                                                        "spec)")
         grid = tuple(axes)

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import List, Mapping, Optional, Sequence
 
 import numpy as np
 
+from ..atomic import json_text
 from .closed_loop import ClosedLoopStudy
 from .plant import schedule_value
 from .settings import P_S_DEFAULT, Segment
@@ -216,7 +216,7 @@ def render_report(report: Report, fmu_problems: Mapping[str, Sequence[str]],
             lines += pair_table(pair)
     lines += verdict("algorithms")
     lines += ["", "## Settings", "", "```json",
-              json.dumps({k: (str(v) if isinstance(v, Path) else v) for k, v in
-                          s.__dict__.items() if k != "plant_schedule"}, indent=1, default=str),
+              json_text({k: (str(v) if isinstance(v, Path) else v) for k, v in
+                         s.__dict__.items() if k != "plant_schedule"}, indent=1, default=str).rstrip(),
               "```", ""]
     return "\n".join(lines)
