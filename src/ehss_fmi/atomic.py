@@ -31,6 +31,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator, Mapping
 
+from . import supervision
+
 MANIFEST_NAME = "manifest.json"
 """Written last into a published directory; lists its files (bytes, sha256)."""
 MANIFEST_KIND = "ehss-fmi output"
@@ -80,6 +82,7 @@ def atomic_path(target: str | os.PathLike) -> Iterator[Path]:
         fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     except OSError as exc:  # name the file the user asked for, not the temporary one
         raise _located(exc, target) from None
+    supervision.created(tmp, supervision.FILE)  # removed if the process dies
     try:
         os.fchmod(fd, file_mode())
     finally:
@@ -90,6 +93,7 @@ def atomic_path(target: str | os.PathLike) -> Iterator[Path]:
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        supervision.removed(tmp)
 
 
 def write_text(target: str | os.PathLike, text: str) -> Path:
@@ -224,6 +228,7 @@ class OutputDirectory:
                 pass
             os.close(fd)
         self._fd = fd
+        supervision.created(self.target, supervision.OUTPUT)  # released if the process dies
         record = json.dumps({"pid": os.getpid(), "command": _command(), "since": self.started})
         os.ftruncate(fd, 0)
         os.pwrite(fd, record.encode("utf-8"), 0)
@@ -252,6 +257,7 @@ class OutputDirectory:
         except OSError:
             pass
         os.close(fd)
+        supervision.removed(self.target)
 
     def _leftovers(self) -> list[Path]:
         parent, name = self.target.parent, self.target.name

@@ -8,6 +8,11 @@ The error boundary: every error reaches the user as one line
 the traceback. SIGINT and SIGTERM stop a simulation at its next communication point
 (:mod:`ehss_fmi.interrupts`): ``ehss-fmi <command>: interrupted at t = ... s``, exit
 status 130 or 143, nothing written. ``sweep`` keeps its own interrupt handling.
+
+``run``, ``reproduce``, ``validate`` and ``export-ssp`` run in a supervised child process
+(:mod:`ehss_fmi.supervision`): an FMU that kills the process (SIGSEGV, ``abort()``,
+``exit()``) gives one error line naming the component and FMI call (exit status 1), and
+one that does not return within 5 s of an interrupt is stopped (exit status 130 or 143).
 """
 
 from __future__ import annotations
@@ -95,11 +100,13 @@ class _ProgressBars:
                                  mininterval=0.5,
                                  bar_format="{desc} {percentage:3.0f}%|{bar:20}| [{elapsed}<{remaining}]"))
                 _OPEN_BARS.append(bars[0])
+                _progress_line(True)
             bar = bars[0]
             bar.update(round(fraction * 100) - bar.n)
             if fraction >= 1.0:
                 bar.close()
                 _OPEN_BARS.remove(bar)
+                _progress_line(False)
 
         return update
 
@@ -107,6 +114,15 @@ class _ProgressBars:
 def _close_bars() -> None:
     while _OPEN_BARS:
         _OPEN_BARS.pop().close()
+    _progress_line(False)
+
+
+def _progress_line(open_: bool) -> None:
+    """Tell a supervisor that a progress bar's line is unfinished (it ends the line
+    before its own message if the process dies)."""
+    from .supervision import progress_line
+
+    progress_line(open_)
 
 
 def _user_errors() -> tuple:
@@ -401,6 +417,7 @@ def _validate(args: argparse.Namespace) -> int:
 
         bar = tqdm(total=validation.task_count(settings), file=sys.stderr, unit="run",
                    desc="validate", dynamic_ncols=True)
+        _progress_line(True)
 
     def progress(text: str) -> None:
         if bar is not None:
@@ -412,6 +429,7 @@ def _validate(args: argparse.Namespace) -> int:
     finally:
         if bar is not None:
             bar.close()
+            _progress_line(False)
     if not args.quiet:
         for check in report.checks:
             print(f"{'pass' if check.passed else 'FAIL'}  {check.title}", file=sys.stderr)
@@ -563,7 +581,65 @@ def _source(args: argparse.Namespace) -> Optional[Path]:
     return None
 
 
+_SUPERVISED = ("run", "reproduce", "validate", "export-ssp")
+"""Commands run in a supervised child process (:mod:`ehss_fmi.supervision`)."""
+
+
 def _call(handler, args: argparse.Namespace) -> int:
+    """Run a subcommand: supervised (:data:`_SUPERVISED`) or in this process."""
+    if args.command not in _SUPERVISED:
+        return _call_here(handler, args)
+    from .supervision import Abort, supervise
+
+    outcome = supervise(lambda: _call_here(handler, args))
+    if isinstance(outcome, Abort):
+        return _report_abort(args.command, outcome, _source(args))
+    return outcome
+
+
+def _report_abort(command: str, abort, source: Optional[Path]) -> int:
+    """The one line for a supervised child that did not finish (:class:`~ehss_fmi.
+    supervision.Abort`); exit status 1, or 128 + the signal after an interrupt."""
+    from .interrupts import Interrupted
+    from .supervision import GRACE, describe_signal
+
+    if abort.progress_open:
+        print(file=sys.stderr)  # end the dead child's unfinished progress bar line
+    at = f" at t = {abort.time:.6g} s" if abort.time is not None else ""
+    outputs = ", ".join(str(o) for o in abort.outputs)
+    left = f"; {outputs} {'was' if len(abort.outputs) == 1 else 'were'} left as it was" if outputs else ""
+    if abort.signum:
+        name = Interrupted(abort.signum).signal_name
+        if abort.forced:
+            again = Interrupted(abort.second or abort.signum).signal_name
+            name, how = f"{name}, then {again}" if again != name else f"{name} twice", "killed at once"
+        else:
+            how = f"killed {GRACE:g} s after the {name}"
+        if abort.component:
+            what = f"component {abort.component} did not return from {abort.function}{at}"
+        elif abort.function is not None:
+            what = f"{abort.function} did not return{at}"
+        else:
+            what = "no communication point was reached"
+        print(f"ehss-fmi {command}: interrupted ({name}): {what}: {how}{left}", file=sys.stderr)
+        return abort.exit_code
+    if abort.child_signal is not None:
+        how = describe_signal(abort.child_signal)
+    else:
+        how = f"exit status {abort.exit_status} (exit() called before the command finished)"
+    if abort.function is None:
+        text = f"the process died outside any FMI call: {how}"
+    elif abort.component:
+        verb = "crashed" if abort.child_signal is not None else "ended"
+        text = f"component {abort.component} {verb} the process in {abort.function}{at}: {how}"
+    else:
+        text = f"the process died in {abort.function}{at}: {how}"
+    prefix = f"{source}: " if source is not None else ""
+    print(f"ehss-fmi {command}: error: {prefix}{text}{left}", file=sys.stderr)
+    return abort.exit_code
+
+
+def _call_here(handler, args: argparse.Namespace) -> int:
     """Run a subcommand inside the error boundary (and, but for sweeps, the signal handlers)."""
     from contextlib import nullcontext
 

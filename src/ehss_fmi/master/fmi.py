@@ -67,6 +67,7 @@ import numpy as np
 from fmpy.fmi1 import FMICallException
 from fmpy.model_description import ModelDescription, ValidationError
 
+from .. import supervision
 from ..archive_limits import ArchiveLimitError, check_archive, extract_zip
 from .errors import FmuCallError, FmuLoadError, StepDiscarded, TerminationRequested
 
@@ -548,6 +549,7 @@ class FmuInstance:
         self.log = LogBuffer(name, log_capacity)
         self.time: float | None = None  # last communication point seen
         self.unzip_dir = Path(tempfile.mkdtemp(prefix=f"ehss_{_safe(name)}_"))
+        supervision.created(self.unzip_dir, supervision.DIRECTORY)  # removed if the process dies
         self._fmu: Any = None
         self._instantiated = False
         self._closed = False
@@ -559,7 +561,9 @@ class FmuInstance:
         self.events = 0            # event iterations handled (event mode)
         try:
             extract_zip(description.path, self.unzip_dir)  # checked: names, sizes
+            supervision.enter(supervision.label(name, "loading its binary"), None)
             self._fmu = self._load()
+            supervision.left()
         except ArchiveLimitError as exc:
             self.close()
             raise FmuLoadError(description.path, f"cannot extract: {exc.reason}") from exc
@@ -587,6 +591,8 @@ class FmuInstance:
 
     def instantiate(self) -> None:
         """Create the FMI instance with a logger that fills :attr:`log`."""
+        function = self._fn("InstantiateCoSimulation" if self.fmi3 else "Instantiate")
+        supervision.enter(supervision.label(self.name, function), None)
         try:
             if self.fmi3:
                 log = self.log
@@ -600,8 +606,9 @@ class FmuInstance:
             else:
                 self._fmu.instantiate(callbacks=self._fmi2_callbacks(), loggingOn=True)
         except Exception as exc:  # FMPy raises bare Exception on a NULL instance
-            function = self._fn("InstantiateCoSimulation" if self.fmi3 else "Instantiate")
             raise FmuCallError(self.name, function, FATAL, None, self.log.last(), str(exc)) from exc
+        finally:
+            supervision.left()
         self._instantiated = True
         self._c = self._fmu.component
         self._step = getattr(self._fmu, self._fn("DoStep"))
@@ -675,10 +682,13 @@ class FmuInstance:
 
     def _call(self, function: str, *args: Any, time: float | None = None) -> Any:
         """Call FMPy's low-level ``function`` with the status policy applied."""
+        supervision.enter(supervision.label(self.name, function), time)
         try:
             result = getattr(self._fmu, function)(*args)
         except FMICallException as exc:
             raise self._fail(function, exc.status, time) from None
+        finally:
+            supervision.left()
         if result == WARNING and isinstance(result, int):
             self._warned(function, time)
         return result
@@ -733,6 +743,7 @@ class FmuInstance:
             if reached >= end - 1e-12 * max(abs(end), step):
                 return
             self._early.value = self._event.value = False
+            supervision.enter(supervision.label(self.name, "fmi3DoStep"), reached)
             try:
                 status = self._step(self._c, reached, end - reached, True, *self._step_refs)
             except FMICallException as exc:
@@ -789,6 +800,7 @@ class FmuInstance:
         name = t.set if write else t.get
         c, fail, warned = self._c, self._fail, self._warned
         vr, nvr, n = channel.refs, channel.n_refs, channel.n_values
+        crumb, site = supervision.CALL, supervision.label(self.name, name)  # the breadcrumb
         if t.numeric:
             ptr = channel.values.ctypes.data_as(POINTER(t.ctype))
             call = self._caller(name)
@@ -797,6 +809,7 @@ class FmuInstance:
                     else (c_void_p(c), vr, c_size_t(nvr), ptr))
 
             def transfer(time: float) -> None:
+                crumb[0] = site
                 status = call(*args)
                 if status:
                     if status > WARNING:
@@ -819,8 +832,10 @@ class FmuInstance:
         else:
             args = (c, vr, nvr, raw, n) if self.fmi3 else (c, vr, nvr, raw)
         keep: list[Any] = [None] * n
+        crumb, site = supervision.CALL, supervision.label(self.name, name)
 
         def call(time: float) -> None:
+            crumb[0] = site
             try:
                 status = function(*args)
             except FMICallException as exc:
@@ -859,11 +874,13 @@ class FmuInstance:
         """Closure ``f(t)`` doing ``doStep(t, step)`` with the status policy (s)."""
         c, fail, warned, me = self._c, self._fail, self._warned, self
         do_step = self._caller(self._fn("DoStep"))
+        crumb, clock, site = supervision.CALL, supervision.TIME, supervision.label(self.name, self._fn("DoStep"))
         if not self.fmi3:
             component, h, no_prior = c_void_p(c), c_double(step), c_int(1)
 
             def advance2(time: float) -> None:
-                me.time = time
+                me.time = clock[0] = time
+                crumb[0] = site
                 status = do_step(component, time, h, no_prior)
                 if status:
                     if status > WARNING:
@@ -877,7 +894,8 @@ class FmuInstance:
         slow = self._after_step if (self.event_mode or self.early_return) else None
 
         def advance3(time: float) -> None:
-            me.time = time
+            me.time = clock[0] = time
+            crumb[0] = site
             status = do_step(c, time, step, True, e, term, early, last)
             if status:
                 if status > WARNING:
@@ -983,10 +1001,13 @@ class FmuInstance:
             # freeInstance: the instance is abandoned (a leak, not a crash of the host).
             if self._fmu is not None and self._instantiated and not self._fatal:
                 self._instantiated = False
+                supervision.enter(supervision.label(self.name, self._fn("FreeInstance")), self.time)
                 self._fmu.freeInstance()
         finally:
+            supervision.left()
             _ROUTER.unregister(getattr(self, "_log_key", 0))
             shutil.rmtree(self.unzip_dir, ignore_errors=True)
+            supervision.removed(self.unzip_dir)
 
     def __enter__(self) -> FmuInstance:
         return self

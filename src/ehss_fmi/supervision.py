@@ -1,0 +1,424 @@
+"""Commands in a supervised child process: an FMU that crashes the process (SIGSEGV,
+``abort()``, ``exit()``) or does not return after an interrupt ends the command with one
+line, nothing published and nothing left behind.
+
+:func:`supervise` forks; the child runs the command as before (its own output, error
+lines, interrupt handling and exit status) and the parent only waits, so the cost is one
+``fork()`` and a pipe (docs/faults.md, "Crashes"). The child tells the parent, through
+the pipe, what it created and must not leave behind (:func:`created`, :func:`removed`:
+FMU extraction folders, temporary files, locked output directories, helper processes),
+and the master writes a breadcrumb before each FMI call into memory shared with the
+parent (:func:`label` once per call site, then ``CALL[0] = id`` and ``TIME[0] = t``: two
+stores). When the child dies without saying that it finished, the parent removes what is
+still listed, releases the output directories (their stages and locks) and returns a
+:class:`Abort` naming the signal or exit status and the FMI call under way.
+
+Interrupts: the first SIGINT or SIGTERM reaches the child (which stops at its next
+communication point, as before); if it has not ended 5 s later (:data:`GRACE`), or at a
+second signal, the parent kills it (and the helper processes it listed) and returns an
+:class:`Abort` with ``signum`` set. Without a supervisor (scripts, tests, sweep workers)
+every function here is a cheap no-op. Standard library only (layer 0).
+"""
+
+from __future__ import annotations
+
+import errno
+import mmap
+import os
+import select
+import shutil
+import signal
+import sys
+import threading
+import time as _clock
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+GRACE = 5.0
+"""Seconds between the first interrupt and killing a child that did not stop (s)."""
+
+DISABLE_ENV = "EHSS_FMI_SUPERVISE"
+"""``EHSS_FMI_SUPERVISE=0`` runs commands in process (no crash line, no 5 s limit)."""
+
+FILE, DIRECTORY, OUTPUT, PROCESS = "file", "dir", "output", "pid"
+"""Kinds of what :func:`created` lists: removed (file, folder), released
+(:class:`~ehss_fmi.atomic.OutputDirectory`: its stage and lock) or killed (process)."""
+
+_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+# The breadcrumb: CALL[0] = label id of the FMI call the master started last (0: none),
+# TIME[0] = its time (s). In a supervised child both are views of memory shared with the
+# parent; otherwise of private memory (the stores cost the same and go nowhere).
+CALL = memoryview(bytearray(8)).cast("q")
+TIME = memoryview(bytearray(8)).cast("d")
+
+_channel: int | None = None  # the child's end of the pipe to the supervisor
+_labels: dict[tuple[str, str], int] = {}
+
+
+def supervised() -> bool:
+    """True in a supervised child (what :func:`created` and :func:`label` send is read)."""
+    return _channel is not None
+
+
+def _send(*fields: str) -> None:
+    if _channel is None:
+        return
+    line = ("\t".join(f.replace("\t", " ").replace("\n", " ") for f in fields) + "\n").encode("utf-8", "replace")
+    try:
+        os.write(_channel, line)  # < PIPE_BUF: one atomic write
+    except OSError:
+        pass  # the supervisor is gone: nothing to tell
+
+
+def label(component: str, function: str) -> int:
+    """The breadcrumb id of an FMI call site (``component``, ``function``): write it into
+    ``CALL[0]`` (and the time into ``TIME[0]``) right before the call."""
+    key = (component, function)
+    found = _labels.get(key)
+    if found is None:
+        found = _labels[key] = len(_labels) + 1
+        _send("L", str(found), component, function)
+    return found
+
+
+def enter(call: int, time: float | None) -> None:
+    """Breadcrumb of a call off the hot path (``time`` in s, None: unknown)."""
+    TIME[0] = time if time is not None else float("nan")
+    CALL[0] = call
+
+
+def left() -> None:
+    """No FMI call under way (after a call off the hot path returned)."""
+    CALL[0] = 0
+
+
+def created(path: str | os.PathLike | int, kind: str) -> None:
+    """List ``path`` (a file, a folder, an output directory, or a process id) as made by
+    this process and to be cleaned up by the supervisor if the process dies."""
+    _send("+", kind, os.fspath(path) if not isinstance(path, int) else str(path))
+
+
+def removed(path: str | os.PathLike | int) -> None:
+    """``path`` (listed with :func:`created`) is cleaned up: nothing to do for it."""
+    _send("-", os.fspath(path) if not isinstance(path, int) else str(path))
+
+
+def progress_line(open_: bool) -> None:
+    """A progress bar line is open (unfinished) on stderr, or closed again."""
+    _send("B", "1" if open_ else "0")
+
+
+# --------------------------------------------------------------------------- parent side
+
+
+@dataclass
+class Abort:
+    """Why a supervised child did not finish: killed by ``child_signal``, or exited with
+    ``exit_status`` without finishing, or stopped by the supervisor after the interrupt
+    ``signum`` (``forced``: at a second interrupt, else after :data:`GRACE`)."""
+
+    component: str | None = None    # the FMI call under way, when there was one
+    function: str | None = None
+    time: float | None = None       # its time (s)
+    child_signal: int | None = None
+    exit_status: int | None = None
+    signum: int | None = None
+    forced: bool = False            # stopped at a second interrupt (``second``), not after GRACE
+    second: int | None = None
+    outputs: tuple[Path, ...] = ()  # output directories the child was writing
+    progress_open: bool = False     # a progress bar line was left unfinished
+
+    @property
+    def call(self) -> str | None:
+        """``component plant's fmi2DoStep``, when known."""
+        if self.function is None:
+            return None
+        return f"component {self.component}'s {self.function}" if self.component else self.function
+
+    @property
+    def exit_code(self) -> int:
+        """1 for a crash; 128 + the signal number after an interrupt."""
+        return 128 + self.signum if self.signum else 1
+
+
+class _Child:
+    """The parent's view of the child: what it listed, its breadcrumb labels."""
+
+    def __init__(self, pid: int, read_fd: int, shared: mmap.mmap) -> None:
+        self.pid = pid
+        self.fd = read_fd
+        self.shared = shared
+        self.buffer = b""
+        self.labels: dict[int, tuple[str, str]] = {}
+        self.listed: dict[str, str] = {}  # path -> kind, in creation order
+        self.done: int | None = None
+        self.progress = False
+
+    def drain(self) -> None:
+        while True:
+            try:
+                data = os.read(self.fd, 65536)
+            except BlockingIOError:
+                return
+            except OSError:
+                return
+            if not data:
+                return
+            self.buffer += data
+            *lines, self.buffer = self.buffer.split(b"\n")
+            for raw in lines:
+                self._record(raw.decode("utf-8", "replace").split("\t"))
+
+    def _record(self, fields: list[str]) -> None:
+        tag = fields[0]
+        if tag == "L" and len(fields) == 4:
+            self.labels[int(fields[1])] = (fields[2], fields[3])
+        elif tag == "+" and len(fields) == 3:
+            self.listed[fields[2]] = fields[1]
+        elif tag == "-" and len(fields) == 2:
+            self.listed.pop(fields[1], None)
+        elif tag == "B" and len(fields) == 2:
+            self.progress = fields[1] == "1"
+        elif tag == "D" and len(fields) == 2:
+            self.done = int(fields[1])
+
+    def breadcrumb(self) -> tuple[str | None, str | None, float | None]:
+        call = memoryview(self.shared)[:8].cast("q")[0]
+        t = memoryview(self.shared)[8:16].cast("d")[0]
+        component, function = self.labels.get(call, (None, None))
+        return component, function, (None if t != t else t)
+
+    def kill(self) -> None:
+        """SIGKILL the (live, not yet reaped) child and the helper processes it listed."""
+        self.kill_helpers()
+        _kill(self.pid)
+
+    def kill_helpers(self) -> None:
+        for path, kind in list(self.listed.items()):
+            if kind == PROCESS:
+                _kill(int(path))
+
+    def clean_up(self) -> None:
+        """Remove what the dead child listed; release its output directories."""
+        for path, kind in reversed(list(self.listed.items())):
+            try:
+                if kind == FILE:
+                    os.unlink(path)
+                elif kind == DIRECTORY:
+                    shutil.rmtree(path, ignore_errors=True)
+                elif kind == OUTPUT:
+                    _release_output(Path(path))
+            except OSError:
+                pass
+
+    def outputs(self) -> tuple[Path, ...]:
+        return tuple(Path(p) for p, kind in self.listed.items() if kind == OUTPUT)
+
+
+def _kill(pid: int) -> None:
+    try:
+        os.kill(pid, signal.SIGKILL)
+    except OSError:
+        pass
+
+
+def _release_output(target: Path) -> None:
+    """Take and drop the lock of ``target``: removes a dead writer's stage and lock."""
+    from .atomic import OutputDirectory, OutputError
+
+    try:
+        with OutputDirectory(target, replace=False):
+            pass
+    except OutputError:
+        pass  # another writer holds it now: its business
+
+
+def enabled() -> bool:
+    """Whether :func:`supervise` forks here (POSIX, main thread, not disabled)."""
+    return (hasattr(os, "fork") and hasattr(signal, "sigtimedwait")
+            and threading.current_thread() is threading.main_thread()
+            and os.environ.get(DISABLE_ENV, "1").strip().lower() not in ("0", "no", "false", "off"))
+
+
+def supervise(body: Callable[[], int]) -> int | Abort:
+    """Run ``body`` (returning an exit status) in a supervised child process.
+
+    Returns the child's exit status when it finished (whatever the status), else an
+    :class:`Abort`. Where :func:`enabled` is false, returns ``body()``.
+    """
+    if not enabled():
+        return body()
+    shared = mmap.mmap(-1, mmap.PAGESIZE)
+    read_fd, write_fd = os.pipe()
+    try:
+        import fcntl
+
+        fcntl.fcntl(write_fd, 1031, 1 << 20)  # F_SETPIPE_SZ: room for many records
+    except (ImportError, OSError):
+        pass
+    watched = {*_SIGNALS, signal.SIGCHLD}
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    parent = os.getpid()
+    previous_mask = signal.pthread_sigmask(signal.SIG_BLOCK, watched)
+    try:
+        pid = os.fork()
+    except OSError:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous_mask)
+        os.close(read_fd)
+        os.close(write_fd)
+        return body()
+    if pid == 0:
+        os.close(read_fd)
+        _become_child(write_fd, shared, previous_mask, parent)
+        code = 1
+        try:
+            code = body()
+        finally:
+            _finish_child(code)
+    os.close(write_fd)
+    os.set_blocking(read_fd, False)
+    try:
+        return _watch(_Child(pid, read_fd, shared), watched)
+    finally:
+        os.close(read_fd)
+        _discard_pending(watched)
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous_mask)
+
+
+def _become_child(write_fd: int, shared: mmap.mmap, mask: set, parent: int) -> None:
+    global _channel, CALL, TIME
+    _channel = write_fd
+    CALL = memoryview(shared)[:8].cast("q")
+    TIME = memoryview(shared)[8:16].cast("d")
+    TIME[0] = float("nan")
+    _labels.clear()
+    _set_parent_death_signal()
+    if os.getppid() != parent:  # the supervisor died before the death signal was set
+        os._exit(1)
+    signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+
+
+def _set_parent_death_signal() -> None:
+    """Linux: the child is killed when the supervisor dies (no orphan keeps a hung FMU)."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def _finish_child(code: int) -> None:
+    """Flush, tell the supervisor the exit status, and end the child (never returns)."""
+    import logging
+
+    try:
+        logging.shutdown()
+    except Exception:  # noqa: BLE001 - the child ends regardless
+        pass
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    _send("D", str(code if isinstance(code, int) else 1))
+    # os._exit: the child skips the interpreter's shutdown (its exit handlers and
+    # PythonFMU's library destructors: docs/fmus.md, "Exit"); the parent exits normally.
+    os._exit(code if isinstance(code, int) else 1)
+
+
+def _watch(child: _Child, watched: set) -> int | Abort:
+    first: int | None = None      # the first interrupt
+    second: int | None = None
+    deadline: float | None = None
+    stopped: str | None = None    # "grace": not ended GRACE s after it, "forced": 2nd interrupt
+    while True:
+        timeout = 0.2 if deadline is None else max(0.0, min(0.2, deadline - _clock.monotonic()))
+        info = signal.sigtimedwait(watched, timeout)
+        child.drain()
+        status = _reaped(child.pid)
+        if status is not None:
+            break
+        if info is not None and info.si_signo in _SIGNALS:
+            if first is None:
+                first = info.si_signo
+                deadline = _clock.monotonic() + GRACE
+                if info.si_code != _SI_KERNEL:  # a terminal's Ctrl-C reached the child too
+                    _forward(child.pid, first)
+            else:
+                stopped, second = "forced", info.si_signo
+        if stopped is None and deadline is not None and _clock.monotonic() >= deadline:
+            stopped = "grace"
+        if stopped is not None:
+            child.kill()
+            status = _reap(child.pid)
+            break
+    child.drain()
+    if stopped is None and child.done is not None and os.WIFEXITED(status) \
+            and os.WEXITSTATUS(status) == child.done:
+        return child.done
+    component, function, t = child.breadcrumb()
+    abort = Abort(component, function, t, outputs=child.outputs(), progress_open=child.progress)
+    if stopped is not None:
+        abort.signum, abort.forced, abort.second = first, stopped == "forced", second
+    elif os.WIFSIGNALED(status):
+        abort.child_signal = os.WTERMSIG(status)
+    else:
+        abort.exit_status = os.WEXITSTATUS(status)
+    child.kill_helpers()  # helper processes it listed, if any are left
+    child.clean_up()
+    return abort
+
+
+_SI_KERNEL = 0x80
+
+
+def _forward(pid: int, signum: int) -> None:
+    try:
+        os.kill(pid, signum)
+    except OSError:
+        pass
+
+
+def _reaped(pid: int) -> int | None:
+    try:
+        done, status = os.waitpid(pid, os.WNOHANG)
+    except ChildProcessError:
+        return 0
+    return status if done else None
+
+
+def _reap(pid: int) -> int:
+    while True:
+        try:
+            return os.waitpid(pid, 0)[1]
+        except ChildProcessError:
+            return 0
+        except OSError as exc:
+            if exc.errno != errno.EINTR:
+                raise
+
+
+def _discard_pending(watched: set) -> None:
+    """Consume signals that arrived after the child ended (they must not reach the
+    parent's handlers when the mask is restored)."""
+    while signal.sigtimedwait(watched, 0) is not None:
+        pass
+
+
+def describe_signal(signum: int) -> str:
+    """``SIGSEGV (segmentation fault)``."""
+    try:
+        name = signal.Signals(signum).name
+    except ValueError:
+        return f"signal {signum}"
+    text = signal.strsignal(signum) if hasattr(signal, "strsignal") else None
+    return f"{name} ({text[0].lower() + text[1:]})" if text else name
