@@ -67,7 +67,8 @@ def _send(*fields: str) -> None:
         return
     line = ("\t".join(f.replace("\t", " ").replace("\n", " ") for f in fields) + "\n").encode("utf-8", "replace")
     try:
-        os.write(_channel, line)  # < PIPE_BUF: one atomic write
+        while line:  # short records (< PIPE_BUF) go in one atomic write
+            line = line[os.write(_channel, line):]
     except OSError:
         pass  # the supervisor is gone: nothing to tell
 
@@ -127,6 +128,7 @@ class Abort:
     signum: int | None = None
     forced: bool = False            # stopped at a second interrupt (``second``), not after GRACE
     second: int | None = None
+    timed_out: float | None = None  # killed after this wall-time limit (s; call_in_child)
     outputs: tuple[Path, ...] = ()  # output directories the child was writing
     progress_open: bool = False     # a progress bar line was left unfinished
 
@@ -136,6 +138,30 @@ class Abort:
         if self.function is None:
             return None
         return f"component {self.component}'s {self.function}" if self.component else self.function
+
+    def cause(self) -> str:
+        """What ended the process, e.g. ``component plant crashed the process in fmi2DoStep
+        at t = 0.01 s: SIGSEGV (segmentation fault)`` (for a crash or an exit)."""
+        at = f" at t = {self.time:.6g} s" if self.time is not None else ""
+        if self.child_signal is not None:
+            how, verb = describe_signal(self.child_signal), "crashed"
+        else:
+            how, verb = f"exit status {self.exit_status} (exit() called before the work was done)", "ended"
+        if self.function is None:
+            return f"the process died outside any FMI call: {how}"
+        if self.component:
+            return f"component {self.component} {verb} the process in {self.function}{at}: {how}"
+        return f"the process died in {self.function}{at}: {how}"
+
+    def stuck(self) -> str:
+        """What did not return, e.g. ``component plant did not return from fmi2DoStep at
+        t = 0.01 s`` (for a process that was killed)."""
+        at = f" at t = {self.time:.6g} s" if self.time is not None else ""
+        if self.component:
+            return f"component {self.component} did not return from {self.function}{at}"
+        if self.function is not None:
+            return f"{self.function} did not return{at}"
+        return "the master was not in an FMI call"
 
     @property
     def exit_code(self) -> int:
@@ -154,7 +180,9 @@ class _Child:
         self.labels: dict[int, tuple[str, str]] = {}
         self.listed: dict[str, str] = {}  # path -> kind, in creation order
         self.done: int | None = None
+        self.result: bytes | None = None
         self.progress = False
+        self.eof = False
 
     def drain(self) -> None:
         while True:
@@ -165,6 +193,7 @@ class _Child:
             except OSError:
                 return
             if not data:
+                self.eof = True
                 return
             self.buffer += data
             *lines, self.buffer = self.buffer.split(b"\n")
@@ -183,6 +212,10 @@ class _Child:
             self.progress = fields[1] == "1"
         elif tag == "D" and len(fields) == 2:
             self.done = int(fields[1])
+        elif tag == "R" and len(fields) == 2:
+            import base64
+
+            self.result = base64.b64decode(fields[1])
 
     def breadcrumb(self) -> tuple[str | None, str | None, float | None]:
         call = memoryview(self.shared)[:8].cast("q")[0]
@@ -251,6 +284,7 @@ def supervise(body: Callable[[], int]) -> int | Abort:
     if not enabled():
         return body()
     shared = mmap.mmap(-1, mmap.PAGESIZE)
+    _prctl()
     read_fd, write_fd = os.pipe()
     try:
         import fcntl
@@ -291,7 +325,69 @@ def supervise(body: Callable[[], int]) -> int | Abort:
         signal.pthread_sigmask(signal.SIG_SETMASK, previous_mask)
 
 
-def _become_child(write_fd: int, shared: mmap.mmap, mask: set, parent: int) -> None:
+def call_in_child(function: Callable[[], object], timeout: float | None = None) -> object:
+    """``function()`` in a forked child process (from any thread); its result (pickled)
+    or an :class:`Abort` when the child crashed, exited, or ran longer than ``timeout``
+    seconds (then it is killed: ``timed_out``). An exception ``function`` raises is
+    raised here. Without ``os.fork``, ``function()`` runs here."""
+    if not hasattr(os, "fork"):
+        return function()
+    import base64
+    import pickle
+
+    shared = mmap.mmap(-1, mmap.PAGESIZE)
+    _prctl()  # resolved here, not in each child
+    read_fd, write_fd = os.pipe()
+    parent = os.getpid()
+    pid = os.fork()
+    if pid == 0:
+        os.close(read_fd)
+        _become_child(write_fd, shared, None, parent)
+        try:
+            try:
+                payload = pickle.dumps((True, function()))
+            except BaseException as exc:  # noqa: BLE001 - handed to the caller to raise
+                payload = pickle.dumps((False, exc))
+            _send("R", base64.b64encode(payload).decode("ascii"))
+        finally:
+            os._exit(0)
+    os.close(write_fd)
+    os.set_blocking(read_fd, False)
+    child = _Child(pid, read_fd, shared)
+    deadline = None if timeout is None else _clock.monotonic() + timeout
+    timed_out = False
+    try:
+        status = None
+        while status is None:
+            wait = 0.5 if deadline is None else max(0.0, min(0.5, deadline - _clock.monotonic()))
+            select.select([read_fd], [], [], wait)  # returns at the child's exit (EOF)
+            child.drain()
+            status = _reap(pid) if child.eof else _reaped(pid)
+            if status is None and deadline is not None and _clock.monotonic() >= deadline:
+                child.kill()
+                status, timed_out = _reap(pid), True
+        child.drain()
+    finally:
+        os.close(read_fd)
+    if child.result is not None and os.WIFEXITED(status):
+        ok, value = pickle.loads(child.result)
+        if not ok:
+            raise value
+        return value
+    component, function_name, t = child.breadcrumb()
+    abort = Abort(component, function_name, t, outputs=child.outputs())
+    if timed_out:
+        abort.timed_out = timeout
+    elif os.WIFSIGNALED(status):
+        abort.child_signal = os.WTERMSIG(status)
+    else:
+        abort.exit_status = os.WEXITSTATUS(status)
+    child.kill_helpers()
+    child.clean_up()
+    return abort
+
+
+def _become_child(write_fd: int, shared: mmap.mmap, mask: set | None, parent: int) -> None:
     global _channel, CALL, TIME
     _channel = write_fd
     CALL = memoryview(shared)[:8].cast("q")
@@ -301,19 +397,34 @@ def _become_child(write_fd: int, shared: mmap.mmap, mask: set, parent: int) -> N
     _set_parent_death_signal()
     if os.getppid() != parent:  # the supervisor died before the death signal was set
         os._exit(1)
-    signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+    if mask is not None:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+
+
+_PRCTL: list = []
+
+
+def _prctl() -> object:
+    """libc's ``prctl`` (Linux), or None; looked up once, before forking."""
+    if not _PRCTL:
+        found = None
+        if sys.platform.startswith("linux"):
+            try:
+                import ctypes
+
+                found = ctypes.CDLL(None).prctl
+            except (OSError, AttributeError):
+                found = None
+        _PRCTL.append(found)
+    return _PRCTL[0]
 
 
 def _set_parent_death_signal() -> None:
-    """Linux: the child is killed when the supervisor dies (no orphan keeps a hung FMU)."""
-    if not sys.platform.startswith("linux"):
-        return
-    try:
-        import ctypes
-
-        ctypes.CDLL(None).prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
+    """Linux: the child is killed when the thread that forked it ends (the supervisor
+    dies), so that no orphan keeps a hung FMU."""
+    prctl = _prctl()
+    if prctl is not None:
+        prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
 
 
 def _finish_child(code: int) -> None:

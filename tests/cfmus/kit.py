@@ -62,6 +62,8 @@ UNITS: dict[str, tuple[dict[str, int], float, float]] = {
     "rad/s": ({"rad": 1, "s": -1}, 1.0, 0.0),
     "rpm": ({"rad": 1, "s": -1}, 2 * math.pi / 60, 0.0),
     "m/s": ({"m": 1, "s": -1}, 1.0, 0.0),
+    "m/s2": ({"m": 1, "s": -2}, 1.0, 0.0),
+    "m3/s": ({"m": 3, "s": -1}, 1.0, 0.0),
     "1": ({}, 1.0, 0.0),
 }
 
@@ -250,11 +252,12 @@ def faulty_plant(fmi_version: int = 2, fault: Fault = Fault.NONE, phase: Phase =
     values; a scenario may set them as parameters, except for ``Phase.INSTANTIATE``, which
     only sees the start values."""
     real, integer = ("Real", "Integer") if fmi_version == 2 else ("Float64", "Int32")
-    vs = [Var("u", real, "input", start=0.0), Var("F_ext", real, "input", start=0.0),
-          Var("m", real, "parameter", "fixed", start=200.0),
-          Var("tau", real, "parameter", "fixed", start=0.01),
-          Var("x", real, "output", start=0.0), Var("v", real, "output", start=0.0)]
-    vs += [Var(name, real, "output", start=0.0) for name in ("a", "P_L", "F_L", "Q_L", "x_v")]
+    vs = [Var("u", real, "input", start=0.0, unit="A"), Var("F_ext", real, "input", start=0.0, unit="N"),
+          Var("m", real, "parameter", "fixed", start=200.0, unit="kg"),
+          Var("tau", real, "parameter", "fixed", start=0.01, unit="s"),
+          Var("x", real, "output", start=0.0, unit="m"), Var("v", real, "output", start=0.0, unit="m/s")]
+    vs += [Var(name, real, "output", start=0.0, unit=unit)
+           for name, unit in (("a", "m/s2"), ("P_L", "Pa"), ("F_L", "N"), ("Q_L", "m3/s"), ("x_v", "m"))]
     vs += [Var("fault", integer, "parameter", "fixed", start=int(Fault(fault))),
            Var("fault_phase", integer, "parameter", "fixed", start=int(Phase(phase))),
            Var("fault_time", real, "parameter", "fixed", start=float(at_time)),
@@ -388,7 +391,7 @@ def _xml(lay: _Layout, guid: str, caps: Capabilities, units: Mapping[str, str], 
     v3 = m.fmi_version == 3
     deps = _dependencies(m)
     names = lay.names
-    used_units = {u for u in units.values()}
+    used_units = {u for u in units.values()} | {v.unit for v in m.variables if v.unit}
     head = [
         '<?xml version="1.0" encoding="UTF-8"?>',
         f'<fmiModelDescription fmiVersion="{"3.0" if v3 else "2.0"}" modelName="{m.name}" '

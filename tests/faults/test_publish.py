@@ -15,7 +15,7 @@ import textwrap
 
 import pytest
 
-from faults_helpers import (TRACEBACK, cli, environment, error_lines, looks_like_results,
+from faults_helpers import (TRACEBACK, cli, environment, error_lines, extraction_dirs, looks_like_results,
                             published, write_scenario)
 
 
@@ -106,19 +106,25 @@ def test_sigkill_while_figures_are_written_leaves_nothing_that_looks_complete(fm
         from ehss_fmi.cli import main
         sys.exit(main(["run", {str(scenario)!r}, "--out", "out", "--quiet"]))
     """)
-    for attempt in ("first", "over an earlier run"):
-        before = _hashes(tmp_path / "out") if (tmp_path / "out").exists() else None
-        done = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True,
-                              env=environment(tmp_path / ".tmp"), timeout=300)
-        assert done.returncode == -9, done.stderr
-        if before is None:
-            assert not (tmp_path / "out").exists()
-        else:
-            assert _hashes(tmp_path / "out") == before
-        assert list(tmp_path.glob(".out.stage-*"))  # the killed run's hidden staging folder
-        # the next run removes what the killed one left and publishes
-        assert cli("run", str(scenario), "--out", "out", "--quiet", cwd=tmp_path).returncode == 0
-        assert published(tmp_path / "out") and not list(tmp_path.glob(".out.*"))
+    # unsupervised (EHSS_FMI_SUPERVISE=0): the process dies, its stage stays until the next run
+    done = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True,
+                          env=environment(tmp_path / ".tmp", {"EHSS_FMI_SUPERVISE": "0"}), timeout=300)
+    assert done.returncode == -9, done.stderr
+    assert not (tmp_path / "out").exists()
+    assert list(tmp_path.glob(".out.stage-*"))  # the killed run's hidden staging folder
+    # the next run removes what the killed one left and publishes
+    assert cli("run", str(scenario), "--out", "out", "--quiet", cwd=tmp_path).returncode == 0
+    assert published(tmp_path / "out") and not list(tmp_path.glob(".out.*"))
+    # supervised (the default): the supervisor says so in one line and removes the stage
+    before = _hashes(tmp_path / "out")
+    done = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True,
+                          env=environment(tmp_path / ".tmp"), timeout=300)
+    assert done.returncode == 1, done.stderr
+    assert error_lines(done.stderr, "run") == [
+        f"ehss-fmi run: error: {scenario}: the process died outside any FMI call: SIGKILL (killed); "
+        "out was left as it was"]
+    assert _hashes(tmp_path / "out") == before and published(tmp_path / "out")
+    assert not list(tmp_path.glob(".out.*")) and not extraction_dirs(tmp_path / ".tmp")
 
 
 def test_a_folder_of_the_user_is_never_replaced(fmus, tmp_path):

@@ -5,10 +5,13 @@ Usage::
     ehss-fmi sweep SPEC [--workers N] [--scheduler ADDRESS] [--resume] [--out DIR]
                         [--retry-failed] [--max-runs K] [--max-in-flight M]
                         [--quiet] [--no-figures] [--dry-run] [--runner MODULE:FUNC]
+                        [--run-timeout SECONDS]
 
-Exit status: 0 when every requested run was stored (failed runs included: they are
-results), 1 for an unusable spec, store or runner, 130 when interrupted (the store
-keeps every finished run; ``--resume`` continues).
+Exit status: 0 when every run of the spec stored so far is ok; 1 when a run failed
+(stderr gets one line: how many failed, and the first failure's reason; the store keeps
+them, ``--resume --retry-failed`` runs them again), and for an unusable spec, store or
+runner; 130 when interrupted (the store keeps every finished run; ``--resume``
+continues).
 """
 
 from __future__ import annotations
@@ -57,6 +60,9 @@ def add_sweep_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
     parser.add_argument("--no-figures", action="store_true", help="do not draw figures")
     parser.add_argument("--dry-run", action="store_true",
                         help="validate the spec, print the run count and exit")
+    parser.add_argument("--run-timeout", type=float, default=None, metavar="SECONDS",
+                        help="wall-time limit of one run (default: the spec's sweep.run_timeout, "
+                             "else none); a run that exceeds it is killed and stored failed")
     parser.add_argument("--runner", default=None, metavar="MODULE:FUNC",
                         help="run function (default: ehss_fmi.sweep.runner:run_case)")
     parser.add_argument("--worker-path", action="append", default=None, metavar="DIR",
@@ -98,6 +104,13 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     try:
         spec = load_spec(args.spec)
         cases = expand(spec)
+        run_timeout = spec.run_timeout if args.run_timeout is None else args.run_timeout
+        if run_timeout is not None and not (run_timeout > 0 and run_timeout < float("inf")):
+            raise SweepError(f"--run-timeout {args.run_timeout}: must be a number of seconds > 0")
+        if args.runner is None:  # the real runner: every varied name must exist in the FMUs
+            from .runner import check_parameter_names
+
+            check_parameter_names(spec, cases)
         if args.dry_run:
             print(f"{spec.name}: {len(cases)} runs ({len(spec.variants)} variant(s) x "
                   f"{spec.grid_points} grid point(s) x "
@@ -131,7 +144,8 @@ def run_sweep_command(args: argparse.Namespace) -> int:
                             scheduler=args.scheduler, resume=args.resume,
                             retry_failed=args.retry_failed, max_runs=args.max_runs,
                             max_in_flight=args.max_in_flight, progress=not args.quiet,
-                            worker_paths=[str(Path(p).resolve()) for p in args.worker_path or ()])
+                            worker_paths=[str(Path(p).resolve()) for p in args.worker_path or ()],
+                            run_timeout=run_timeout)
         return _finish(args, spec, cases, store, outcome, out, say, missing_roles)
     except KeyboardInterrupt:
         print("ehss-fmi sweep: interrupted; finished runs are stored, continue with "
@@ -169,7 +183,25 @@ def _finish(args: argparse.Namespace, spec, cases, store, outcome, out: Path, sa
     say(f"{spec.name}: {counts['ok']} ok, {counts['failed']} failed of {len(cases)} runs "
         f"({outcome.skipped} skipped, {outcome.runs} run in {outcome.wall_time_s:.1f} s); "
         f"{len(figures)} figure(s) in {out / 'figures'}")
-    return EXIT_OK
+    return _failure_line(spec, cases, store.latest(), out)
+
+
+def _failure_line(spec, cases, latest: dict, out: Path) -> int:
+    """Exit status of a finished sweep: 0 when every stored run is ok; else 1 and one line
+    on stderr with the count of failed runs and the first one's reason (in run order)."""
+    failed = [c for c in cases if c.run_id in latest and latest[c.run_id]["status"] != "ok"]
+    if not failed:
+        return EXIT_OK
+    first = failed[0]
+    where = ", ".join(f"{name} = {value:g}" if isinstance(value, float) else f"{name} = {value!r}"
+                      for name, value in first.parameters)
+    label = f"run {first.run_id} ({first.variant}{', ' + where if where else ''})"
+    stored = sum(1 for c in cases if c.run_id in latest)
+    count = (f"all {stored} runs failed" if len(failed) == stored
+             else f"{len(failed)} of {stored} runs failed")
+    print(f"ehss-fmi sweep: {count} (stored in {out / 'results.csv'}; --resume --retry-failed "
+          f"runs them again); the first, {label}: {latest[first.run_id]['error']}", file=sys.stderr)
+    return EXIT_ERROR
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -6,6 +6,12 @@ thousands of runs never floods the scheduler. Each task runs
 :func:`execute_case`, which turns a runner's exception or non-finite metrics into a
 failed result; a run that kills its worker process comes back as ``KilledWorker``
 (after ``allowed-failures`` + 1 attempts) and is stored as failed too.
+
+Runs of the default runner (real FMUs), and every run when a ``run_timeout`` is set, go
+in a forked child of the worker (:func:`ehss_fmi.supervision.call_in_child`): an FMU
+that crashes or exits the process fails that run with the component, the FMI call and
+the signal, and a run longer than ``run_timeout`` is killed and stored failed with the
+simulated time it reached; the worker itself goes on with the next run.
 """
 
 from __future__ import annotations
@@ -20,7 +26,7 @@ import time
 import uuid
 import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from distributed.diagnostics.plugin import WorkerPlugin
 
@@ -94,13 +100,37 @@ def _taints_process(exc: BaseException) -> bool:
     return isinstance(exc, (errors.FmuCallError, errors.StepDiscarded))
 
 
-def execute_case(runner: Runner, case: Case) -> RunResult:
+def execute_case(runner: Runner, case: Case, run_timeout: float | None = None,
+                 own_process: bool = False) -> RunResult:
     """Run one case with ``runner`` and judge the outcome (this is the Dask task).
 
     A run fails when the runner raises, when it returns no value for a requested
     metric, or when a metric is not finite (nan or +-inf: the simulation diverged).
     ``None`` is a valid value (undefined, e.g. no reaching time for a PID run).
+
+    With ``own_process`` or a ``run_timeout`` (s, wall time) the run goes in a forked
+    child process: a crash (signal, ``exit()``) or a run longer than ``run_timeout``
+    (killed) is a failed result naming the FMI call under way and the simulated time.
     """
+    if not (own_process or run_timeout is not None):
+        return _judged_run(runner, case)
+    from ..supervision import Abort, call_in_child
+
+    start = time.perf_counter()
+    outcome = call_in_child(lambda: _judged_run(runner, case), run_timeout)
+    if not isinstance(outcome, Abort):
+        return replace(outcome, restart_worker=False)  # the worker ran no FMU code itself
+    if outcome.timed_out is not None:
+        reached = f"t = {outcome.time:.6g} s" if outcome.time is not None else "none (not started)"
+        reason = (f"run_timeout: still running after {outcome.timed_out:g} s (wall time), killed; "
+                  f"simulated time reached: {reached}; {outcome.stuck()}")
+    else:
+        reason = outcome.cause()
+    return RunResult(case.run_id, Status.FAILED, one_line(reason), time.perf_counter() - start,
+                     _worker_address(), {})
+
+
+def _judged_run(runner: Runner, case: Case) -> RunResult:
     start = time.perf_counter()
     worker = _worker_address()
 
@@ -232,7 +262,8 @@ def run_sweep(cases: Sequence[Case], store: ResultStore, runner: Runner | None =
               retry_failed: bool = False, max_in_flight: int | None = None,
               max_runs: int | None = None, progress: bool = True,
               on_result: Callback | None = None,
-              worker_paths: Sequence[str] | None = None) -> SweepOutcome:
+              worker_paths: Sequence[str] | None = None,
+              run_timeout: float | None = None) -> SweepOutcome:
     """Run ``cases`` on Dask and append each result to ``store`` as it arrives.
 
     Args:
@@ -249,6 +280,9 @@ def run_sweep(cases: Sequence[Case], store: ResultStore, runner: Runner | None =
         progress: show a tqdm bar (completed, failed, remaining, ETA).
         on_result: called in the client after each stored result (may raise
             ``KeyboardInterrupt`` to stop: runs in flight are cancelled, not stored).
+        run_timeout: wall-time limit of one run, s (None: none); a run that exceeds it
+            is killed and stored failed. Runs of the default runner, and every run with
+            a limit, go in a child process of their worker (:func:`execute_case`).
 
     Raises:
         StoreError: a non-empty store without ``resume``, or one of another spec.
@@ -256,6 +290,7 @@ def run_sweep(cases: Sequence[Case], store: ResultStore, runner: Runner | None =
     from .store import StoreError
 
     started = time.perf_counter()
+    own_process = runner is None  # real FMUs: a crash or hang must not take the worker
     if runner is None:
         from .runner import run_case as runner
     done: set[str] = set()
@@ -276,10 +311,10 @@ def run_sweep(cases: Sequence[Case], store: ResultStore, runner: Runner | None =
                 with open_client(workers, scheduler, worker_paths,
                                  quiet=not progress) as own:
                     _drive(own, pending, store, runner, counts, max_in_flight, progress,
-                           on_result)
+                           on_result, (run_timeout, own_process))
             else:
                 _drive(client, pending, store, runner, counts, max_in_flight, progress,
-                       on_result)
+                       on_result, (run_timeout, own_process))
     finally:
         store.close()
     return SweepOutcome(len(cases), skipped, counts[Status.OK], counts[Status.FAILED],
@@ -330,7 +365,7 @@ def _completed(futures: object, client: object) -> Iterator[object]:
 
 def _drive(client: object, pending: Sequence[Case], store: ResultStore, runner: Runner,
            counts: dict[Status, int], max_in_flight: int | None, progress: bool,
-           on_result: Callback | None) -> None:
+           on_result: Callback | None, how: tuple[float | None, bool] = (None, False)) -> None:
     from concurrent.futures import CancelledError
 
     from distributed import as_completed
@@ -347,7 +382,7 @@ def _drive(client: object, pending: Sequence[Case], store: ResultStore, runner: 
     def submit(case: Case) -> None:
         n = submissions.get(case.run_id, 0) + 1
         submissions[case.run_id] = n
-        future = client.submit(execute_case, runner, case, pure=False,
+        future = client.submit(execute_case, runner, case, *how, pure=False,
                                key=f"ehss-run-{case.run_id}-{token}-{n}")
         by_key[future.key] = (case, future)
         futures.add(future)

@@ -120,3 +120,64 @@ def run_case(case: Case) -> dict[str, float | int | None]:
         raise DivergenceError(f"non-finite {', '.join(bad)} from t = "
                               f"{float(data['time'][first])} s")
     return role_metrics(RoleSignals(data, bindings)).to_dict()
+
+
+def check_parameter_names(spec: object, cases: Sequence[Case]) -> None:
+    """Refuse a spec whose grid, draw or variant parameter names a component or a variable
+    that the variant's scenario and FMUs lack (run before any run, and by ``--dry-run``).
+
+    Only the model descriptions are read (no FMU is run). A scenario that does not load,
+    or an FMU that cannot be read, is left to its runs to report.
+
+    Raises:
+        SweepSpecError: located at the key, e.g. ``grid."plant.mm"``, with close matches.
+    """
+    import difflib
+
+    from ..master import MasterError
+    from ..master.fmi import describe_fmu
+    from .errors import SweepSpecError
+    from .spec import _key_path
+
+    firsts: dict[str, Case] = {}
+    for case in cases:
+        firsts.setdefault(case.variant, case)
+    described: dict[Path, object] = {}
+    mc = spec.monte_carlo.parameters if spec.monte_carlo else ()
+    varied = [(("grid", a.name), a.name) for a in spec.grid]
+    varied += [(("monte_carlo", "parameters", p.name), p.name) for p in mc]
+    for index, variant in enumerate(spec.variants):
+        case = firsts.get(variant.name)
+        if case is None:
+            continue
+        try:
+            scenario = load_scenario(case.scenario)
+        except (MasterError, RunFailed, OSError):
+            continue
+        fmus = {c.name: Path(c.fmu_path) for c in scenario.components}
+        base_dir = Path(case.base_dir) if case.base_dir else Path(case.scenario).parent
+        for component, fmu in case.fmus:
+            path = Path(fmu)
+            fmus[component] = path if path.is_absolute() else (base_dir / path).resolve()
+        names = varied + [(("variants", index, "parameters", n), n) for n, _ in variant.parameters]
+        for key, name in names:
+            component, _, parameter = name.partition(".")
+            where = f"variant {variant.name}" if len(spec.variants) > 1 else Path(case.scenario).name
+            if component not in fmus:
+                raise SweepSpecError(spec.file or "<string>", _key_path(key), name,
+                                     f"no component {component!r} in {where} (components: "
+                                     f"{', '.join(fmus)})")
+            path = fmus[component]
+            if path not in described:
+                try:
+                    described[path] = describe_fmu(path)
+                except (MasterError, OSError):
+                    described[path] = None
+            description = described[path]
+            if description is None or parameter in description.variables:
+                continue
+            close = difflib.get_close_matches(parameter, list(description.variables), n=3)
+            hint = f" (did you mean {', '.join(close)}?)" if close else ""
+            raise SweepSpecError(spec.file or "<string>", _key_path(key), name,
+                                 f"component {component} ({path.name}, {where}) has no variable "
+                                 f"{parameter!r}{hint}")

@@ -436,6 +436,7 @@ class SweepSpec:
         variants: the variants (at least one; a spec without ``[[variants]]`` has one
             called ``base`` running the base scenario).
         description: free text, or ``None``.
+        run_timeout: wall-time limit of one run, s (``sweep.run_timeout``), or ``None``.
     """
 
     file: Path | None
@@ -447,6 +448,7 @@ class SweepSpec:
     monte_carlo: MonteCarlo | None
     variants: tuple[Variant, ...]
     description: str | None = None
+    run_timeout: float | None = None
 
     @property
     def varied(self) -> tuple[str, ...]:
@@ -465,7 +467,7 @@ class SweepSpec:
 
 
 _TOP_KEYS = ("sweep", "grid", "monte_carlo", "variants")
-_SWEEP_KEYS = ("name", "base", "seed", "metrics", "description")
+_SWEEP_KEYS = ("name", "base", "seed", "metrics", "description", "run_timeout")
 
 
 def parse_spec(data: Mapping[str, object], file: str | Path = "<string>",
@@ -501,6 +503,9 @@ def parse_spec(data: Mapping[str, object], file: str | Path = "<string>",
     description = None
     if "description" in sweep:
         description = _string(sctx.child("description"), sweep["description"])
+    run_timeout = None
+    if "run_timeout" in sweep:
+        run_timeout = _positive(sctx.child("run_timeout"), sweep["run_timeout"])
 
     grid: tuple[GridAxis, ...] = ()
     if "grid" in data:
@@ -530,7 +535,7 @@ def parse_spec(data: Mapping[str, object], file: str | Path = "<string>",
             seen.add(variant.name)
 
     spec = SweepSpec(Path(source).resolve() if source != "<string>" else None, name, base,
-                     seed, metrics, grid, monte_carlo, variants, description)
+                     seed, metrics, grid, monte_carlo, variants, description, run_timeout)
     varied = spec.varied
     for pname in varied:
         if varied.count(pname) > 1:
