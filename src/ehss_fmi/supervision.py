@@ -29,11 +29,13 @@ import select
 import shutil
 import signal
 import sys
+import tempfile
 import threading
 import time as _clock
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 GRACE = 5.0
 """Seconds between the first interrupt and killing a child that did not stop (s)."""
@@ -104,6 +106,17 @@ def created(path: str | os.PathLike | int, kind: str) -> None:
 def removed(path: str | os.PathLike | int) -> None:
     """``path`` (listed with :func:`created`) is cleaned up: nothing to do for it."""
     _send("-", os.fspath(path) if not isinstance(path, int) else str(path))
+
+
+@contextmanager
+def temporary_directory(prefix: str) -> Iterator[str]:
+    """``tempfile.TemporaryDirectory(prefix=prefix)``, listed with :func:`created`."""
+    with tempfile.TemporaryDirectory(prefix=prefix) as path:
+        created(path, DIRECTORY)
+        try:
+            yield path
+        finally:
+            removed(path)
 
 
 def progress_line(open_: bool) -> None:

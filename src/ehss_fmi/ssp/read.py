@@ -6,7 +6,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
-import tempfile
 import zipfile
 from collections.abc import Iterator, Mapping
 from pathlib import Path, PurePosixPath
@@ -15,6 +14,7 @@ from typing import Optional, Union
 from lxml import etree
 
 from ..master import Algorithm, FmuLoadError, VariableRef, describe_fmu
+from ..supervision import temporary_directory
 from .archive import DEFAULT_MAX_BYTES, _extract, check_entries
 from .errors import SspFormatError, UnsafeArchiveError
 from ..master.units import conversion
@@ -366,7 +366,7 @@ def open_ssp(path: PathLike, *, max_bytes: int = DEFAULT_MAX_BYTES) -> Iterator[
         zf = zipfile.ZipFile(archive)
     except zipfile.BadZipFile as exc:
         raise SspFormatError(archive, None, f"not an SSP archive (not a zip file: {exc})") from exc
-    with zf, tempfile.TemporaryDirectory(prefix="ehss_ssp_") as tmp:
+    with zf, temporary_directory(prefix="ehss_ssp_") as tmp:
         names = check_entries(archive, zf, max_bytes)
         small = {n: zf.read(n) for n in names if n.endswith((".ssd", ".ssv"))}
         files = {n: small.get(n, b"") for n in names if not n.endswith("/")}

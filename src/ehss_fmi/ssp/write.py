@@ -7,7 +7,6 @@ import logging
 import re
 import shutil
 import stat
-import tempfile
 import warnings
 import zipfile
 from collections.abc import Mapping
@@ -17,6 +16,7 @@ from typing import Any, Optional
 from lxml import etree
 
 from ..master import Algorithm, SystemConsistencyError, VariableRef
+from ..supervision import temporary_directory
 from ..master.fmi import FmuDescription
 from .errors import SspExportError
 from ..master.units import conversion, fmu_unit_definitions
@@ -301,7 +301,7 @@ def export_ssp(scenario: Any, out: PathLike, *, build: bool = True, native_loade
     files: dict[str, bytes] = {}
     sources: dict[str, str] = {}
     by_path: dict[Path, str] = {}
-    with tempfile.TemporaryDirectory(prefix="ehss_ssp_export_") as tmp_name:
+    with temporary_directory(prefix="ehss_ssp_export_") as tmp_name:
         tmp, loader_cache = Path(tmp_name), {}
         for comp in scenario.components:
             key = Path(comp.fmu_path).resolve()

@@ -46,20 +46,29 @@ def run_plant_cs(fmu: Path, schedule: Sequence[Segment], step: float, stop: floa
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
+    from .. import supervision
+
+    def crumb(function: str, t: Optional[float] = None) -> None:  # the FMI call under way
+        supervision.enter(supervision.label("plant", function), t)
+
     md = read_model_description(str(fmu))
     vr = {v.name: v.valueReference for v in md.modelVariables}
     unzipped = extract(str(fmu))
+    supervision.created(unzipped, supervision.DIRECTORY)
     n = int(round(stop / step))
     out = np.full((n + 1, 1 + len(outputs)), np.nan)
     slave = FMU2Slave(guid=md.guid, unzipDirectory=unzipped,
                       modelIdentifier=md.coSimulation.modelIdentifier, instanceName="plant")
     try:
+        crumb("fmi2Instantiate")
         slave.instantiate()
         try:
+            crumb("fmi2EnterInitializationMode", 0.0)
             slave.setupExperiment(startTime=0.0)
             slave.enterInitializationMode()
             for name, value in (start_values or {}).items():
                 slave.setReal([vr[name]], [float(value)])
+            crumb("fmi2ExitInitializationMode", 0.0)
             slave.exitInitializationMode()
             out_vrs = [vr[name] for name in outputs]
             in_vrs = [vr["u"], vr["F_ext"]]
@@ -71,12 +80,17 @@ def run_plant_cs(fmu: Path, schedule: Sequence[Segment], step: float, stop: floa
                     break
                 seg = schedule_value(schedule, t)
                 slave.setReal(in_vrs, [seg.u, seg.F_ext])
+                crumb("fmi2DoStep", t)
                 slave.doStep(currentCommunicationPoint=t, communicationStepSize=step)
+            crumb("fmi2Terminate", stop)
             slave.terminate()
         finally:
+            crumb("fmi2FreeInstance", stop)
             slave.freeInstance()
     finally:
+        supervision.left()
         shutil.rmtree(unzipped, ignore_errors=True)
+        supervision.removed(unzipped)
     return out
 
 
