@@ -601,11 +601,10 @@ def _report_abort(command: str, abort, source: Optional[Path]) -> int:
     """The one line for a supervised child that did not finish (:class:`~ehss_fmi.
     supervision.Abort`); exit status 1, or 128 + the signal after an interrupt."""
     from .interrupts import Interrupted
-    from .supervision import GRACE, describe_signal
+    from .supervision import GRACE
 
     if abort.progress_open:
         print(file=sys.stderr)  # end the dead child's unfinished progress bar line
-    at = f" at t = {abort.time:.6g} s" if abort.time is not None else ""
     outputs = ", ".join(str(o) for o in abort.outputs)
     left = f"; {outputs} {'was' if len(abort.outputs) == 1 else 'were'} left as it was" if outputs else ""
     if abort.signum:
@@ -615,27 +614,10 @@ def _report_abort(command: str, abort, source: Optional[Path]) -> int:
             name, how = f"{name}, then {again}" if again != name else f"{name} twice", "killed at once"
         else:
             how = f"killed {GRACE:g} s after the {name}"
-        if abort.component:
-            what = f"component {abort.component} did not return from {abort.function}{at}"
-        elif abort.function is not None:
-            what = f"{abort.function} did not return{at}"
-        else:
-            what = "no communication point was reached"
-        print(f"ehss-fmi {command}: interrupted ({name}): {what}: {how}{left}", file=sys.stderr)
+        print(f"ehss-fmi {command}: interrupted ({name}): {abort.stuck()}: {how}{left}", file=sys.stderr)
         return abort.exit_code
-    if abort.child_signal is not None:
-        how = describe_signal(abort.child_signal)
-    else:
-        how = f"exit status {abort.exit_status} (exit() called before the command finished)"
-    if abort.function is None:
-        text = f"the process died outside any FMI call: {how}"
-    elif abort.component:
-        verb = "crashed" if abort.child_signal is not None else "ended"
-        text = f"component {abort.component} {verb} the process in {abort.function}{at}: {how}"
-    else:
-        text = f"the process died in {abort.function}{at}: {how}"
     prefix = f"{source}: " if source is not None else ""
-    print(f"ehss-fmi {command}: error: {prefix}{text}{left}", file=sys.stderr)
+    print(f"ehss-fmi {command}: error: {prefix}{abort.cause()}{left}", file=sys.stderr)
     return abort.exit_code
 
 

@@ -197,8 +197,10 @@ def _failure_line(spec, cases, latest: dict, out: Path) -> int:
                       for name, value in first.parameters)
     label = f"run {first.run_id} ({first.variant}{', ' + where if where else ''})"
     stored = sum(1 for c in cases if c.run_id in latest)
-    count = (f"all {stored} runs failed" if len(failed) == stored
-             else f"{len(failed)} of {stored} runs failed")
+    if len(failed) < stored:
+        count = f"{len(failed)} of {stored} runs failed"
+    else:
+        count = f"all {stored} runs failed" if stored > 1 else "the only run failed"
     print(f"ehss-fmi sweep: {count} (stored in {out / 'results.csv'}; --resume --retry-failed "
           f"runs them again); the first, {label}: {latest[first.run_id]['error']}", file=sys.stderr)
     return EXIT_ERROR

@@ -85,7 +85,8 @@ static int kit_instances = 0; /* live instances in this process (this shared obj
  * this phase, and, in doStep, when t >= fault_time and the watched parameter equals
  * fault_value (fault_value = 0: any value). Real faults, no message: a store through
  * a NULL pointer (SIGSEGV), abort(), exit(fault_exit_status), a sleeping hang and a
- * busy hang. */
+ * busy hang. With $KIT_FAULT_MARKER set, the file it names is created first (so that a
+ * test knows that the fault has begun, e.g. before it signals a hung process). */
 enum { KF_NONE = 0, KF_SEGV = 1, KF_ABORT = 2, KF_EXIT = 3, KF_HANG = 4, KF_SPIN = 5 };
 enum { KP_INSTANTIATE = 1, KP_INITIALIZE = 2, KP_DO_STEP = 3, KP_TERMINATE = 4, KP_FREE_INSTANCE = 5 };
 static int *volatile kit_null = NULL;     /* opaque to the optimizer: the store really happens */
@@ -326,6 +327,11 @@ static void kit_fault(const KitInstance *c, int phase, double t) {
     if (phase == KP_DO_STEP && t < s[KIT_VARS[KIT_FAULT_TIME_VR].offset].v.d - 1e-9) return;
     double want = s[KIT_VARS[KIT_FAULT_VALUE_VR].offset].v.d;
     if (want != 0.0 && s[KIT_VARS[KIT_FAULT_WATCH_VR].offset].v.d != want) return;
+    const char *marker = getenv("KIT_FAULT_MARKER"); /* tests wait for this file */
+    if (marker && *marker) {
+        FILE *f = fopen(marker, "w");
+        if (f) fclose(f);
+    }
     switch (kind) {
     case KF_SEGV: *kit_null = 1; break;
     case KF_ABORT: abort();
