@@ -27,9 +27,9 @@ and components that drive later ones are read right after stepping).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Optional
 
 import numpy as np
 
@@ -74,12 +74,24 @@ class Slot:
 
 @dataclass(frozen=True)
 class Feed:
-    """One value a connection moves each exchange: ``target[j] = scale * source[i] + offset``."""
+    """One value a connection moves each exchange: ``target[j] = scale * source[i] + offset``,
+    or with ``mapping`` (integer/boolean values) ``target[j] = mapping.get(source[i], source[i])``."""
 
     target: Slot
     source: Slot
     scale: float = 1.0
     offset: float = 0.0
+    mapping: Optional[Mapping[int, int]] = None
+
+
+@dataclass(frozen=True)
+class Override:
+    """An input driven by actions or noise: ``cells.forced[cell]``, ``cells.bias[cell]``
+    (an :class:`ehss_fmi.master.actions.OverrideCells`) applied to ``target``."""
+
+    target: Slot
+    cells: Any
+    cell: int
 
 
 @dataclass(eq=False)
@@ -100,6 +112,8 @@ class Unit:
     drivers: frozenset[int] = field(default_factory=frozenset)
     reread: bool = False
     """Read again after the exchange: an observed output depends on a written input."""
+    overrides: tuple[Override, ...] = ()
+    """Inputs that actions or noise drive (:mod:`ehss_fmi.master.actions`)."""
 
     def __post_init__(self) -> None:
         self.read: Op = self.instance.read_outputs  # read this unit's variables into the stores
@@ -111,12 +125,12 @@ class Unit:
         Many identity inputs of one numeric type from one store use one ``ndarray.take``;
         otherwise values are copied element-wise through ctypes views (no numpy scalars).
         """
-        write = self.instance.write_inputs
+        write = self._override(self.instance.write_inputs) if self.overrides else self.instance.write_inputs
         feeds = self.feeds
         targets = {id(f.target.store) for f in feeds}
         sources = {id(f.source.store) for f in feeds}
         if (len(feeds) >= NUMPY_GATHER_FROM and len(targets) == 1 and len(sources) == 1
-                and all(f.scale == 1.0 and f.offset == 0.0 for f in feeds)
+                and all(f.scale == 1.0 and f.offset == 0.0 and f.mapping is None for f in feeds)
                 and isinstance(feeds[0].target.store, np.ndarray)
                 and feeds[0].target.store.dtype == feeds[0].source.store.dtype
                 and [f.target.index for f in feeds] == list(range(feeds[0].target.index, feeds[0].target.index + len(feeds)))):
@@ -135,9 +149,23 @@ class Unit:
             return views.setdefault(id(store), ctypes_view(store))
 
         copies = tuple((view(f.target.store), f.target.index, view(f.source.store), f.source.index)
-                       for f in feeds if f.scale == 1.0 and f.offset == 0.0)
+                       for f in feeds if f.scale == 1.0 and f.offset == 0.0 and f.mapping is None)
         scaled = tuple((view(f.target.store), f.target.index, view(f.source.store), f.source.index, f.scale, f.offset)
-                       for f in feeds if not (f.scale == 1.0 and f.offset == 0.0))
+                       for f in feeds if not (f.scale == 1.0 and f.offset == 0.0) and f.mapping is None)
+        mapped = tuple((view(f.target.store), f.target.index, view(f.source.store), f.source.index, f.mapping)
+                       for f in feeds if f.mapping is not None)
+        if mapped:
+            def pull_mapped(t: float) -> None:
+                for dst, j, src, i in copies:
+                    dst[j] = src[i]
+                for dst, j, src, i, a, b in scaled:
+                    dst[j] = a * src[i] + b
+                for dst, j, src, i, table in mapped:
+                    value = src[i]
+                    dst[j] = table.get(value, value)
+                write(t)
+
+            return pull_mapped
         if not scaled:
             def pull_copies(t: float) -> None:
                 for dst, j, src, i in copies:
@@ -155,10 +183,28 @@ class Unit:
 
         return pull_each
 
+    def _override(self, write: Op) -> Op:
+        """``write`` preceded by the actions' values: an input set by an action takes
+        ``forced + bias``, one its connection drives gets ``bias`` added to the value just
+        copied (every pull copies all connected inputs first)."""
+        items = tuple((ctypes_view(o.target.store), o.target.index, o.cells.forced, o.cells.bias, o.cell)
+                      for o in self.overrides)
+
+        def write_overridden(t: float) -> None:
+            for dst, j, forced, bias, k in items:
+                value = forced[k]
+                if value == value:  # not NaN: set by an action (or an unconnected input's value)
+                    dst[j] = value + bias[k]
+                else:
+                    dst[j] += bias[k]
+            write(t)
+
+        return write_overridden
+
     @property
     def has_inputs(self) -> bool:
-        """True when a connection drives at least one input."""
-        return bool(self.feeds)
+        """True when a connection, an action or noise drives at least one input."""
+        return bool(self.feeds) or bool(self.overrides)
 
     @property
     def has_outputs(self) -> bool:

@@ -109,7 +109,7 @@ def run_case(case: Case) -> dict[str, float | int | None]:
     if not names:
         raise RunFailed(f"{case.scenario}: the scenario maps no [roles]: no metric can be computed")
     recorder = Recorder(names)
-    outcome = simulate(scenario.system(), scenario.experiment, [recorder])
+    outcome = simulate(scenario.system(), scenario.experiment, [recorder], scenario.actions, scenario.noise)
     if not outcome.completed:
         raise RunFailed(f"the run stopped at t = {outcome.time} s: {outcome.message}")
     data = recorder.result
@@ -122,7 +122,7 @@ def run_case(case: Case) -> dict[str, float | int | None]:
     return role_metrics(RoleSignals(data, bindings)).to_dict()
 
 
-def check_parameter_names(spec: object, cases: Sequence[Case]) -> None:
+def check_parameter_names(spec: object) -> None:
     """Refuse a spec whose grid, draw or variant parameter names a component or a variable
     that the variant's scenario and FMUs lack (run before any run, and by ``--dry-run``).
 
@@ -137,11 +137,10 @@ def check_parameter_names(spec: object, cases: Sequence[Case]) -> None:
     from ..master import MasterError
     from ..master.fmi import describe_fmu
     from .errors import SweepSpecError
+    from .cases import sample_cases
     from .spec import _key_path
 
-    firsts: dict[str, Case] = {}
-    for case in cases:
-        firsts.setdefault(case.variant, case)
+    firsts = {case.variant: case for case in sample_cases(spec)}  # one case per variant
     described: dict[Path, object] = {}
     mc = spec.monte_carlo.parameters if spec.monte_carlo else ()
     varied = [(("grid", a.name), a.name) for a in spec.grid]
