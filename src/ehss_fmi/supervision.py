@@ -52,7 +52,7 @@ _SIGNALS = (signal.SIGINT, signal.SIGTERM)
 # The breadcrumb: CALL[0] = label id of the FMI call the master started last (0: none),
 # TIME[0] = its time (s). In a supervised child both are views of memory shared with the
 # parent; otherwise of private memory (the stores cost the same and go nowhere).
-CALL = memoryview(bytearray(8)).cast("q")
+CALL = memoryview(bytearray(4)).cast("i")
 TIME = memoryview(bytearray(8)).cast("d")
 
 _channel: int | None = None  # the child's end of the pipe to the supervisor
@@ -231,7 +231,7 @@ class _Child:
             self.result = base64.b64decode(fields[1])
 
     def breadcrumb(self) -> tuple[str | None, str | None, float | None]:
-        call = memoryview(self.shared)[:8].cast("q")[0]
+        call = memoryview(self.shared)[:4].cast("i")[0]
         t = memoryview(self.shared)[8:16].cast("d")[0]
         component, function = self.labels.get(call, (None, None))
         return component, function, (None if t != t else t)
@@ -403,7 +403,7 @@ def call_in_child(function: Callable[[], object], timeout: float | None = None) 
 def _become_child(write_fd: int, shared: mmap.mmap, mask: set | None, parent: int) -> None:
     global _channel, CALL, TIME
     _channel = write_fd
-    CALL = memoryview(shared)[:8].cast("q")
+    CALL = memoryview(shared)[:4].cast("i")
     TIME = memoryview(shared)[8:16].cast("d")
     TIME[0] = float("nan")
     _labels.clear()

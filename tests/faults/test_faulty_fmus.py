@@ -59,7 +59,8 @@ def earlier_run(cfmu_kit, tmp_path_factory) -> Path:
     assert published(folder / "out")
     rows = (folder / "out" / "results.csv").read_text().splitlines()
     # x_{n+1} = x_n + h v_n, v_{n+1} = v_n + h (1 - v_n) / tau with h = tau / 10: v_1 = 0.1
-    assert rows[2] == "0.001,0.0,0.1" and len(rows) == 12
+    assert rows[0] == '"time","plant.x","plant.v","plant.u"'  # the roles' variables too
+    assert rows[2] == "0.001,0.0,0.1,1.0" and len(rows) == 12
     return folder / "out"
 
 
@@ -207,8 +208,8 @@ def test_a_sweep_stores_crashed_and_timed_out_runs_and_exits_1(cfmu_kit, workers
     # u is held at 1 A: max |u| = 1 in the runs that finished
     assert rows["segv", 200.0]["max_abs_u"] == 1.0 and rows["hang", 200.0]["max_abs_u"] == 1.0
     first = next(c for c in expand(spec) if c.variant == "segv" and dict(c.parameters)["plant.m"] == 300.0)
-    err = capsys.readouterr().err
-    assert err.splitlines() == [
+    err = capsys.readouterr().err  # the sweep's summary line, and the failure line
+    assert [line for line in err.splitlines() if line.startswith("ehss-fmi sweep:")] == [
         f"ehss-fmi sweep: 2 of 4 runs failed (stored in {tmp_path / 'sw' / 'results.csv'}; --resume "
         f"--retry-failed runs them again); the first, run {first.run_id} (segv, plant.m = 300): {segv}"]
     assert not list(worker_tmp.glob("ehss_*"))  # the killed runs' extraction folders
@@ -238,6 +239,6 @@ def test_an_all_failed_sweep_says_so_and_a_misspelt_parameter_is_refused(cfmu_ki
         "values = [200.0, 300.0]", "values = [300.0]").split("[[variants]]\nname = \"hang\"")[0])
     assert main(["sweep", str(spec_path), "--scheduler", workers[0], "--out", str(tmp_path / "sw"), "--quiet",
                  "--no-figures"]) == EXIT_ERROR
-    err = capsys.readouterr().err.splitlines()
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("ehss-fmi sweep:")]
     assert len(err) == 1 and err[0].startswith("ehss-fmi sweep: the only run failed")
     assert err[0].endswith("fmi2DoStep at t = 0 s: SIGSEGV (segmentation fault)")
