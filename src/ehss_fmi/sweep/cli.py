@@ -218,7 +218,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
         if args.runner is None:  # the real runner: every varied name must exist in the FMUs
             from .runner import check_parameter_names
 
-            check_parameter_names(spec)
+            check_parameter_names(spec, args.spec)
         if args.dry_run:  # counted from the spec: no run is expanded
             print(f"{spec.name}: {spec.run_count} runs ({len(spec.variants)} variant(s) x "
                   f"{spec.grid_points} grid point(s) x "

@@ -122,11 +122,12 @@ def run_case(case: Case) -> dict[str, float | int | None]:
     return role_metrics(RoleSignals(data, bindings)).to_dict()
 
 
-def check_parameter_names(spec: object) -> None:
+def check_parameter_names(spec: object, source: str | Path | None = None) -> None:
     """Refuse a spec whose grid, draw or variant parameter names a component or a variable
     that the variant's scenario and FMUs lack (run before any run, and by ``--dry-run``).
 
-    Only the model descriptions are read (no FMU is run). A scenario that does not load,
+    ``source``: the spec's path as the user gave it (default: ``spec.file``). Only the
+    model descriptions are read (no FMU is run). A scenario that does not load,
     or an FMU that cannot be read, is left to its runs to report.
 
     Raises:
@@ -141,6 +142,7 @@ def check_parameter_names(spec: object) -> None:
     from .spec import _key_path
 
     firsts = {case.variant: case for case in sample_cases(spec)}  # one case per variant
+    source = source or spec.file or "<string>"
     described: dict[Path, object] = {}
     mc = spec.monte_carlo.parameters if spec.monte_carlo else ()
     varied = [(("grid", a.name), a.name) for a in spec.grid]
@@ -163,7 +165,7 @@ def check_parameter_names(spec: object) -> None:
             component, _, parameter = name.partition(".")
             where = f"variant {variant.name}" if len(spec.variants) > 1 else Path(case.scenario).name
             if component not in fmus:
-                raise SweepSpecError(spec.file or "<string>", _key_path(key), name,
+                raise SweepSpecError(source, _key_path(key), name,
                                      f"no component {component!r} in {where} (components: "
                                      f"{', '.join(fmus)})")
             path = fmus[component]
@@ -177,6 +179,6 @@ def check_parameter_names(spec: object) -> None:
                 continue
             close = difflib.get_close_matches(parameter, list(description.variables), n=3)
             hint = f" (did you mean {', '.join(close)}?)" if close else ""
-            raise SweepSpecError(spec.file or "<string>", _key_path(key), name,
+            raise SweepSpecError(source, _key_path(key), name,
                                  f"component {component} ({path.name}, {where}) has no variable "
                                  f"{parameter!r}{hint}")
