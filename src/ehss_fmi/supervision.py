@@ -282,10 +282,19 @@ def _release_output(target: Path) -> None:
 
 
 def enabled() -> bool:
-    """Whether :func:`supervise` forks here (POSIX, main thread, not disabled)."""
-    return (hasattr(os, "fork") and hasattr(signal, "sigtimedwait")
+    """Whether :func:`supervise` forks here: POSIX, the main thread, not disabled, and
+    stdout and stderr real files (a child's output would not reach an in-memory stream,
+    such as pytest's ``capsys``)."""
+    if not (hasattr(os, "fork") and hasattr(signal, "sigtimedwait")
             and threading.current_thread() is threading.main_thread()
-            and os.environ.get(DISABLE_ENV, "1").strip().lower() not in ("0", "no", "false", "off"))
+            and os.environ.get(DISABLE_ENV, "1").strip().lower() not in ("0", "no", "false", "off")):
+        return False
+    try:
+        sys.stdout.fileno()
+        sys.stderr.fileno()
+    except (AttributeError, OSError, ValueError):  # io.UnsupportedOperation is an OSError
+        return False
+    return True
 
 
 def supervise(body: Callable[[], int]) -> int | Abort:
