@@ -3,10 +3,22 @@ for byte, and the recorder writes the same CSV with and without it."""
 
 from __future__ import annotations
 
+import signal
+
 import numpy as np
 import pytest
 
-from ehss_fmi.master import Recorder, kernel
+from ehss_fmi.master import (
+    Algorithm,
+    Component,
+    Connection,
+    Execution,
+    Experiment,
+    ProgressReporter,
+    Recorder,
+    System,
+    kernel,
+)
 
 from test_results import drive  # feeds a recorder as the master does
 
@@ -49,3 +61,100 @@ def test_recorded_csv_is_the_same_with_and_without_the_kernel(tmp_path, monkeypa
     drive(plain, 3000)
     assert plain.write_csv(tmp_path / "p.csv").read_bytes() == text
     assert text.splitlines()[8].startswith(b"0.007,7.0") and len(text.splitlines()) == 3002
+
+
+# --------------------------------------------------------------------------- the loop in C
+
+
+def _kit_system(cfmu_kit, step_multiple: int = 1) -> System:
+    """Van der Pol -> two fast kit FMUs (a feedthrough chain a -> b, feedback b.y1 -> a.u3
+    through a lag, a scaled connection) -> the typed feedthrough FMU (Integer, Boolean)."""
+    fast = cfmu_kit.fast(2)
+    return System(
+        [Component("vdp", cfmu_kit.van_der_pol(2)), Component("a", fast, {"k": 3.0}),
+         Component("b", fast, step_multiple=step_multiple), Component("ft", cfmu_kit.feedthrough(2))],
+        [Connection("vdp.x0", "a.u1"), Connection("vdp.x1", "a.u2", scale=1e-3, offset=0.5),
+         Connection("a.g1", "b.u1"), Connection("b.y1", "a.u3"), Connection("b.g1", "ft.Real_input"),
+         Connection("ft.Integer_counter", "ft.Integer_input"),
+         Connection("ft.Boolean_parameter_output", "ft.Boolean_input")])
+
+
+RECORDED = ["vdp.x0", "a.g1", "a.g2", "a.y3", "b.y1", "b.g1", "ft.Real_integral", "ft.Integer_output",
+            "ft.Boolean_output", "ft.Real_output"]
+
+
+def _run(system: System, experiment: Experiment, observers=()) -> tuple[Recorder, bool, object]:
+    rec = Recorder(RECORDED, chunk_rows=700)  # chunks end inside the kernel's segments
+    with Execution(system, experiment, [rec, *observers]) as execution:
+        outcome = execution.run()
+    return rec, execution.native_loop, outcome
+
+
+@pytest.mark.parametrize("algorithm", [Algorithm.JACOBI, Algorithm.GAUSS_SEIDEL, Algorithm.JACOBI_DELAYED])
+def test_native_loop_is_bit_identical_to_the_python_loop(cfmu_kit, monkeypatch, algorithm):
+    system, exp = _kit_system(cfmu_kit), Experiment(stop=3.0, step=1e-3, algorithm=algorithm)
+    native, used, outcome = _run(system, exp)
+    assert used and outcome.completed
+    monkeypatch.setattr(kernel, "_loaded", [None])  # the Python loop, the reference
+    python, used, _ = _run(system, exp)
+    assert not used
+    assert python.result.dtype == native.result.dtype and python.result.tobytes() == native.result.tobytes()
+    r = native.result
+    assert len(r) == 3001 and r["ft.Integer_output"][-1] in (2999, 3000) and r["ft.Boolean_output"].all()
+    assert np.ptp(r["b.y1"]) > 0.1 and np.ptp(r["b.g1"]) > 1.0  # the lag and the chain moved
+    if algorithm is not Algorithm.JACOBI_DELAYED:  # b's gain of a's output of the same point
+        assert np.array_equal(r["b.g1"], 2.0 * r["a.g1"])
+
+
+def test_what_the_kernel_does_not_run_keeps_the_python_loop(cfmu_kit):
+    exp = Experiment(stop=0.1, step=1e-3)
+    assert _run(_kit_system(cfmu_kit), exp)[1]
+    assert not _run(_kit_system(cfmu_kit, step_multiple=2), exp)[1]  # multi-rate steps: Python
+    _, used, _ = _run(_kit_system(cfmu_kit), exp, [Recorder(["vdp.x1"])])  # a second recorder: Python
+    assert not used
+
+
+def test_progress_and_interrupts_at_the_same_points_in_both_loops(cfmu_kit, monkeypatch):
+    from ehss_fmi import interrupts
+
+    def run() -> tuple[list, float, int, bool]:
+        calls = []
+
+        def progress(t, fraction):
+            calls.append((t, fraction))
+            if fraction >= 0.5:
+                monkeypatch.setattr(interrupts, "_pending", signal.SIGINT)  # as the handler does
+
+        rec = Recorder(RECORDED)
+        with pytest.raises(interrupts.Interrupted) as stop:
+            with Execution(_kit_system(cfmu_kit), Experiment(stop=4.0, step=1e-3),
+                           [rec, ProgressReporter(progress, updates=8)]) as execution:
+                execution.run()
+        return calls, stop.value.time, rec.rows, execution.native_loop
+
+    native = run()
+    monkeypatch.setattr(kernel, "_loaded", [None])
+    python = run()
+    assert native[3] and not python[3]
+    assert native[:3] == python[:3]
+    assert native[0][-1] == (2.0, 0.5) and native[1] == 2.0 and native[2] == 2001  # stopped at t = 2 s
+
+
+def test_discarded_step_ends_the_run_at_the_same_point_in_both_loops(fmus, monkeypatch):
+    def run():
+        system = System([Component("src", fmus["MockSource"], {"a": 1.0}),
+                         Component("dut", fmus["MockDiscard"], {"discard_at": 0.5})],
+                        [Connection("src.y", "dut.u")])
+        rec = Recorder(["dut.x", "src.y"])
+        with Execution(system, Experiment(stop=1.0, step=0.01), [rec]) as execution:
+            outcome = execution.run()
+        return outcome, rec.result, execution.native_loop
+
+    native = run()
+    monkeypatch.setattr(kernel, "_loaded", [None])
+    python = run()
+    assert native[2] and not python[2]
+    assert (native[0].completed, native[0].steps, native[0].time, native[0].message) == \
+        (python[0].completed, python[0].steps, python[0].time, python[0].message)
+    assert native[0].steps == 50 and "discarded fmi2DoStep at t=0.5" in native[0].message
+    assert native[1].tobytes() == python[1].tobytes() and len(native[1]) == 51

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from .. import interrupts
-from . import capabilities
+from . import capabilities, kernel
 from .actions import Action, ActionPlan, Noise, action_problems
 from .dependencies import Dependencies, analyze
 from .errors import (
@@ -81,6 +81,8 @@ class Execution:
         self._plans: Plans | None = None
         self._initialized = False
         self._ran = False
+        self.native_loop = False
+        """Whether the fixed-step loop ran in C (:class:`ehss_fmi.master.kernel.NativeLoop`)."""
 
     # -- context manager
     def __enter__(self) -> Execution:
@@ -390,6 +392,14 @@ class Execution:
         n = 0
         if interrupts.requested():
             raise interrupts.take(t0)
+        native = kernel.NativeLoop.of(plans, observers, exp) if apply is None else None
+        self.native_loop = native is not None
+        if native is not None:  # the same calls, in C (ehss_fmi.master.kernel)
+            try:
+                native.run(interrupts)
+            except (StepDiscarded, TerminationRequested) as stop:
+                return Outcome(False, t0 + native.steps * h, native.steps, str(stop))
+            return Outcome(True, t0 + total * h, total)
         try:
             for n in range(total):
                 t = t0 + n * h

@@ -37,6 +37,7 @@ from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from ctypes import (
     POINTER,
+    addressof,
     byref,
     c_bool,
     c_char_p,
@@ -533,6 +534,40 @@ class Channel:
             raise ValueError(f"{fmi_type.name} channel needs a list of at least {offset + self.n_values} items")
 
 
+class NativeKind(enum.IntEnum):
+    """What a :class:`NativeCall` calls (the numbering of ``EHSS_*`` in kernel.c)."""
+
+    GET_SET2 = 0  # fmi2Get/SetX(c, vr, nvr, values)
+    GET_SET3 = 1  # fmi3Get/SetX(c, vr, nvr, values, nValues)
+    DO_STEP2 = 2  # fmi2DoStep(c, t, h, noSetFMUStatePriorToCurrentPoint = true)
+
+
+@dataclass(frozen=True)
+class NativeCall:
+    """One hot-path FMI call as data, for a loop in C (:mod:`ehss_fmi.master.kernel`): the
+    C function's address and the arguments the Python closure passes (addresses of the
+    value-reference array and of the value buffer, which the closure keeps alive). The
+    status goes through ``instance``'s policy (``name``: the FMI function)."""
+
+    kind: NativeKind
+    function: int
+    component: int
+    instance: FmuInstance
+    name: str
+    refs: int = 0
+    n_refs: int = 0
+    values: int = 0
+    n_values: int = 0
+    step: float = 0.0
+
+
+def _c_function(call: Any) -> int | None:
+    """The address of a ctypes function returning ``int`` (FMPy's raw FMI function), else None."""
+    if getattr(call, "restype", None) is not c_int:
+        return None
+    return cast(call, c_void_p).value
+
+
 class FmuInstance:
     """One instantiated FMI 2.0 or 3.0 co-simulation FMU (use :func:`open_fmu`).
 
@@ -763,16 +798,25 @@ class FmuInstance:
 
     @staticmethod
     def _sequence(calls: list[Callable[[float], None]]) -> Callable[[float], None]:
+        """One operation making ``calls`` in order; its ``native`` attribute is the calls as
+        :class:`NativeCall` data when each has them, else None (see :meth:`_transfer`)."""
         if len(calls) == 1:
             return calls[0]
         if not calls:
-            return lambda time: None
+            def nothing(time: float) -> None:
+                return None
+
+            nothing.native = ()  # type: ignore[attr-defined]
+            return nothing
         calls_ = tuple(calls)
 
         def each(time: float) -> None:
             for call in calls_:
                 call(time)
 
+        natives = [getattr(call, "native", None) for call in calls_]
+        each.native = (None if any(n is None for n in natives)  # type: ignore[attr-defined]
+                       else tuple(c for n in natives for c in n))
         return each
 
     def write_inputs(self, time: float) -> None:  # replaced per instance by configure_io
@@ -803,6 +847,10 @@ class FmuInstance:
                         raise fail(name, status, time)
                     warned(name, time)
 
+            address = _c_function(call)
+            transfer.native = None if address is None else (NativeCall(  # type: ignore[attr-defined]
+                NativeKind.GET_SET3 if self.fmi3 else NativeKind.GET_SET2, address, c or 0, self, name,
+                addressof(vr), nvr, channel.values.ctypes.data, n),)
             return transfer
         return self._object_transfer(channel, name, getattr(self._fmu, name), write)
 
@@ -870,6 +918,9 @@ class FmuInstance:
                         raise fail("fmi2DoStep", status, time)
                     warned("fmi2DoStep", time)
 
+            address = _c_function(do_step)
+            advance2.native = None if address is None else (NativeCall(  # type: ignore[attr-defined]
+                NativeKind.DO_STEP2, address, c or 0, self, "fmi2DoStep", step=step),)
             return advance2
         e, term, early, last = self._step_refs
         flag, name = self._terminate_flag, self.name

@@ -167,3 +167,138 @@ long ehss_format_rows(const double *const *cols, long ncols, long rows, char *ou
     }
     return (long)(o - out);
 }
+
+/* ------------------------------------------------------------------ the fixed-step loop
+ *
+ * The Python loop (execution.py, _run_fixed) as data: the operations of every phase
+ * (FMI calls with the arguments the Python closures pass, and element copies of the
+ * feeds), run for the steps n_begin .. n_end - 1:
+ *
+ *   t = t0 + n h: the step operations of phase n mod L;
+ *   m = n + 1, t = t0 + m h: the exchange of phase m mod L (the final one at m = total);
+ *   the recorder's row when m mod every == 0 or m == last.
+ *
+ * It returns (res->steps: the next step to run, all before it complete) after a row that
+ * fills the recorder's chunk, before a step whose calls might overflow the warning
+ * buffer, and at the first call with a status above warning (res->status, res->op,
+ * res->time; that step unfinished). Warnings (status 1) are collected for Python's
+ * policy. Built with -ffp-contract=off: t0 + m h and scale * x + offset round as in Python.
+ */
+
+enum { EHSS_GET_SET2 = 0, EHSS_GET_SET3 = 1, EHSS_DO_STEP2 = 2, EHSS_COPY = 3, EHSS_AFFINE = 4 };
+
+typedef struct {
+    int kind, size;
+    void *function, *component;
+    const unsigned int *refs;
+    size_t n_refs;
+    void *values;
+    size_t n_values;
+    double step, scale, offset;
+    char *target;
+    const char *source;
+} EhssOp;
+
+typedef struct {
+    double *time;           /* the time column of the chunk */
+    long row, chunk, every, last;
+    long n;                 /* columns besides time */
+    char *const *column;    /* column[i] + row * size[i] <- source[i]; size -1: C int -> bool */
+    const char *const *source;
+    const long *size;
+} EhssRecord;
+
+typedef struct {
+    long steps;
+    int status, op;
+    double time;
+    long n_warnings, capacity; /* capacity >= the calls of any one step */
+    int *warning_op;
+    double *warning_time;
+} EhssResult;
+
+typedef int (*get_set2_fn)(void *, const unsigned int *, size_t, void *);
+typedef int (*get_set3_fn)(void *, const unsigned int *, size_t, void *, size_t);
+typedef int (*do_step2_fn)(void *, double, double, int);
+
+/* 0: done; -1: a call failed (res->status, res->op, res->time) */
+static int run_ops(const EhssOp *ops, int lo, int hi, double t, EhssResult *res)
+{
+    for (int i = lo; i < hi; i++) {
+        const EhssOp *op = &ops[i];
+        int status = 0;
+        switch (op->kind) {
+        case EHSS_GET_SET2:
+            status = ((get_set2_fn)op->function)(op->component, op->refs, op->n_refs, op->values);
+            break;
+        case EHSS_GET_SET3:
+            status = ((get_set3_fn)op->function)(op->component, op->refs, op->n_refs, op->values, op->n_values);
+            break;
+        case EHSS_DO_STEP2:
+            status = ((do_step2_fn)op->function)(op->component, t, op->step, 1);
+            break;
+        case EHSS_COPY:
+            memcpy(op->target, op->source, (size_t)op->size);
+            break;
+        case EHSS_AFFINE: {
+            double x;
+            memcpy(&x, op->source, sizeof x);
+            x = op->scale * x + op->offset;
+            memcpy(op->target, &x, sizeof x);
+            break;
+        }
+        default:
+            break;
+        }
+        if (status) {
+            if (status > 1) {
+                res->status = status;
+                res->op = i;
+                res->time = t;
+                return -1;
+            }
+            res->warning_op[res->n_warnings] = i;
+            res->warning_time[res->n_warnings] = t;
+            res->n_warnings++;
+        }
+    }
+    return 0;
+}
+
+void ehss_run(const EhssOp *ops, const int *step_offsets, const int *exchange_offsets, int phases,
+              int final_lo, int final_hi, long total, double t0, double h, long n_begin, long n_end,
+              EhssRecord *rec, EhssResult *res)
+{
+    res->status = 0;
+    res->n_warnings = 0;
+    long n = n_begin;
+    while (n < n_end) {
+        int p = (int)(n % phases);
+        long m = n + 1;
+        int q = (int)(m % phases);
+        int lo = m < total ? exchange_offsets[q] : final_lo, hi = m < total ? exchange_offsets[q + 1] : final_hi;
+        long calls = (step_offsets[p + 1] - step_offsets[p]) + (hi - lo);
+        if (res->n_warnings + calls > res->capacity) break;
+        if (run_ops(ops, step_offsets[p], step_offsets[p + 1], t0 + (double)n * h, res) < 0) break;
+        double t = t0 + (double)m * h;
+        if (run_ops(ops, lo, hi, t, res) < 0) break;
+        n = m;
+        if (rec && (m % rec->every == 0 || m == rec->last)) {
+            long r = rec->row;
+            rec->time[r] = t;
+            for (long i = 0; i < rec->n; i++) {
+                long size = rec->size[i];
+                if (size > 0) {
+                    memcpy(rec->column[i] + r * size, rec->source[i], (size_t)size);
+                } else { /* an FMI 2.0 Boolean (a C int) into a bool column */
+                    int b;
+                    memcpy(&b, rec->source[i], sizeof b);
+                    rec->column[i][r] = (char)(b != 0);
+                }
+            }
+            rec->row = r + 1;
+            if (rec->row == rec->chunk) break;
+        }
+    }
+    res->steps = n;
+}

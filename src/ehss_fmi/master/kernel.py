@@ -39,6 +39,7 @@ REPR_MAX = 25
 
 _COMPILE_TIMEOUT_S = 120
 _loaded: list[Any] = []  # [library or None] once tried
+_loop: list[tuple[Any, Any]] = []  # [(library, its ehss_run without the GIL)]
 
 
 def scale_header() -> str:
@@ -159,3 +160,169 @@ def format_rows(columns: Sequence[np.ndarray], rows: int | None = None) -> str |
     if lib is None:
         return None
     return RowFormatter(lib)(columns, len(columns[0]) if rows is None else rows)
+
+
+# --------------------------------------------------------------------------- the fixed-step loop
+
+SEGMENT_STEPS = 1024
+"""Most steps the kernel runs before Python looks at interrupts, warnings and observers."""
+
+_KINDS = {"copy": 3, "affine": 4}  # EHSS_COPY, EHSS_AFFINE (the FMI calls: NativeKind)
+
+
+class _Op(ctypes.Structure):
+    _fields_ = [("kind", ctypes.c_int), ("size", ctypes.c_int), ("function", ctypes.c_void_p),
+                ("component", ctypes.c_void_p), ("refs", ctypes.c_void_p), ("n_refs", ctypes.c_size_t),
+                ("values", ctypes.c_void_p), ("n_values", ctypes.c_size_t), ("step", ctypes.c_double),
+                ("scale", ctypes.c_double), ("offset", ctypes.c_double), ("target", ctypes.c_void_p),
+                ("source", ctypes.c_void_p)]
+
+
+class _Record(ctypes.Structure):
+    _fields_ = [("time", ctypes.c_void_p), ("row", ctypes.c_long), ("chunk", ctypes.c_long),
+                ("every", ctypes.c_long), ("last", ctypes.c_long), ("n", ctypes.c_long),
+                ("column", ctypes.c_void_p), ("source", ctypes.c_void_p), ("size", ctypes.c_void_p)]
+
+
+class _Result(ctypes.Structure):
+    _fields_ = [("steps", ctypes.c_long), ("status", ctypes.c_int), ("op", ctypes.c_int),
+                ("time", ctypes.c_double), ("n_warnings", ctypes.c_long), ("capacity", ctypes.c_long),
+                ("warning_op", ctypes.c_void_p), ("warning_time", ctypes.c_void_p)]
+
+
+def _loop_function() -> Any:
+    """``ehss_run`` of the kernel, called without the GIL (FMUs written in Python take it)."""
+    lib = library()
+    if lib is None:
+        return None
+    if not _loop or _loop[0][0] is not lib:
+        run = ctypes.CDLL(lib._name).ehss_run
+        run.restype = None
+        _loop[:] = [(lib, run)]
+    return _loop[0][1]
+
+
+class NativeLoop:
+    """The fixed-step loop of :meth:`Execution._run_fixed` in C, for plans whose every
+    operation is described as data (``op.native``: :class:`~ehss_fmi.master.fmi.NativeCall`
+    and :class:`~ehss_fmi.master.schedule.ElementCopy`; FMI 2.0 calls through FMPy's raw
+    functions, numeric feeds without type conversion), at most one recorder whose values
+    copy byte for byte and other observers that act only at known points (``next_call``).
+    The same calls in the same order on the same buffers as the Python loop: the results
+    are bit-identical (tests/run/test_speed_paths.py). Statuses go through each instance's
+    policy: warnings are logged after the segment, a failure raises the instance's
+    exception for the failing call. Interrupts are honoured between segments of at most
+    :data:`SEGMENT_STEPS` steps."""
+
+    def __init__(self, run: Any, calls: list[Any], offsets: tuple[list[int], list[int], int, int],
+                 recorder: Any, record: tuple | None, sparse: list[Any], experiment: Any, phases: int) -> None:
+        self._run, self._calls, self._recorder, self._sparse = run, calls, recorder, sparse
+        self._experiment, self._phases = experiment, phases
+        self._ops = (_Op * max(1, len(calls)))()
+        for i, call in enumerate(calls):
+            op = self._ops[i]
+            if hasattr(call, "instance"):  # an FMI call
+                op.kind, op.function, op.component = int(call.kind), call.function, call.component or None
+                op.refs, op.n_refs, op.values, op.n_values = call.refs or None, call.n_refs, call.values or None, call.n_values
+                op.step = call.step
+            else:
+                op.kind, op.size = _KINDS["affine" if call.affine else "copy"], call.size
+                op.target, op.source, op.scale, op.offset = call.target, call.source, call.scale, call.offset
+        steps, exchanges, self._final_lo, self._final_hi = offsets
+        self._step_offsets = (ctypes.c_int * len(steps))(*steps)
+        self._exchange_offsets = (ctypes.c_int * len(exchanges))(*exchanges)
+        self._record = None
+        if record is not None:
+            time_column, copies, row, chunk, every, last = record
+            n = len(copies)
+            self._columns = (ctypes.c_void_p * max(1, n))(*[c[0] for c in copies])
+            self._sources = (ctypes.c_void_p * max(1, n))(*[c[1] for c in copies])
+            self._sizes = (ctypes.c_long * max(1, n))(*[c[2] for c in copies])
+            self._record = _Record(time_column, row, chunk, every, last, n, ctypes.addressof(self._columns),
+                                   ctypes.addressof(self._sources), ctypes.addressof(self._sizes))
+        capacity = len(calls) + 64  # at least the calls of any one step
+        self._warning_op = (ctypes.c_int * capacity)()
+        self._warning_time = (ctypes.c_double * capacity)()
+        self._result = _Result(0, 0, 0, 0.0, 0, capacity, ctypes.addressof(self._warning_op),
+                               ctypes.addressof(self._warning_time))
+        self._stepping = {c.instance for c in calls if getattr(c, "name", "").endswith("DoStep")}
+        self.steps = 0
+        """Steps completed (the step that failed, after a failure)."""
+
+    @classmethod
+    def of(cls, plans: Any, observers: Sequence[Any], experiment: Any) -> NativeLoop | None:
+        """The kernel's loop for these plans and observers, or None (the Python loop)."""
+        run = _loop_function()
+        if run is None:
+            return None
+        calls: list[Any] = []
+
+        def add(ops: Sequence[Any]) -> int | None:
+            for op in ops:
+                native = getattr(op, "native", None)
+                if native is None:
+                    return None
+                calls.extend(native)
+            return len(calls)
+
+        steps = [0]
+        for ops in plans.steps:
+            end = add(ops)
+            if end is None:
+                return None
+            steps.append(end)
+        exchanges = [len(calls)]
+        for ops in plans.exchanges:
+            end = add(ops)
+            if end is None:
+                return None
+            exchanges.append(end)
+        final_lo = len(calls)
+        final_hi = add(plans.final_exchange or plans.full_exchange)
+        if final_hi is None or len(calls) > 1_000_000:
+            return None
+        recorder, record, sparse = None, None, []
+        for obs in observers:
+            native_record = getattr(obs, "native_record", None)
+            if native_record is not None and recorder is None:
+                record = native_record()
+                if record is None:
+                    return None
+                recorder = obs
+            elif callable(getattr(obs, "next_call", None)):
+                sparse.append(obs)
+            else:
+                return None
+        return cls(run, calls, (steps, exchanges, final_lo, final_hi), recorder, record, sparse, experiment,
+                   plans.phases)
+
+    def run(self, interrupts: Any) -> None:
+        """Run every step (``interrupts``: :mod:`ehss_fmi.interrupts`); :attr:`steps` says how
+        far it got when an exception (the failing call's, or an interrupt) leaves."""
+        exp = self._experiment
+        t0, h, total = exp.start, exp.step, exp.steps
+        res, rec = self._result, self._record
+        rec_ref = ctypes.byref(rec) if rec is not None else None
+        n = 0
+        while n < total:
+            end = min(total, n + SEGMENT_STEPS, *(obs.next_call(n) for obs in self._sparse))
+            self._run(self._ops, self._step_offsets, self._exchange_offsets, self._phases, self._final_lo,
+                      self._final_hi, ctypes.c_long(total), ctypes.c_double(t0), ctypes.c_double(h),
+                      ctypes.c_long(n), ctypes.c_long(end), rec_ref, ctypes.byref(res))
+            n = self.steps = res.steps
+            for k in range(res.n_warnings):
+                call = self._calls[self._warning_op[k]]
+                call.instance._warned(call.name, self._warning_time[k])
+            if rec is not None:
+                rec.row = self._recorder.native_rows(rec.row)
+            if n:
+                for instance in self._stepping:  # as the Python closures set it: the last step's start
+                    instance.time = t0 + (n - 1 if res.status == 0 else n) * h
+            if res.status:
+                call = self._calls[res.op]
+                raise call.instance._fail(call.name, res.status, res.time)
+            t = t0 + n * h
+            for obs in self._sparse:
+                obs.observe(n, t)
+            if interrupts.requested():
+                raise interrupts.take(t)

@@ -175,6 +175,7 @@ class Recorder:
         self._names = ["time"] + [str(v) for v in self._variables]
         self._columns: list[Any] = [np.zeros(0)]
         self._copies: tuple = ()
+        self._native: list[tuple[int, int, int]] | None = None
         self._chunks: list[list[Any]] = []
         self._kept_rows = 0
         self._row = 0
@@ -206,13 +207,25 @@ class Recorder:
         self._columns = [np.zeros(chunk)]
         copies = []
         views: dict[int, Any] = {}
+        native: list[tuple[int, int, int]] | None = []
         for s in slots:
             source = views.setdefault(id(s.store), ctypes_view(s.store))
             for j in range(s.size):
                 column = np.zeros(chunk, dtype=s.type.dtype) if s.type.numeric else [None] * chunk
                 self._columns.append(column)
                 copies.append((ctypes_view(column), source, s.index + j))
+                if native is None or not (isinstance(column, np.ndarray) and isinstance(s.store, np.ndarray)):
+                    native = None  # a str/bytes value
+                    continue
+                source_at = s.store.ctypes.data + (s.index + j) * s.store.dtype.itemsize
+                if s.store.dtype == column.dtype:
+                    native.append((column.ctypes.data, source_at, column.dtype.itemsize))
+                elif s.store.dtype == np.int32 and column.dtype == np.bool_:
+                    native.append((column.ctypes.data, source_at, -1))  # FMI 2.0 Boolean: a C int
+                else:
+                    native = None
         self._copies = tuple(copies)
+        self._native = native
         self._time = ctypes_view(self._columns[0])
         self._format = _chunk_formatter(self._types)
         self._chunk = chunk
@@ -268,6 +281,23 @@ class Recorder:
                 self._flush(r)
                 r = 0
             self._row = r
+
+    # -- the C kernel's recording (ehss_fmi.master.kernel)
+    def native_record(self) -> tuple[int, list[tuple[int, int, int]], int, int, int, int] | None:
+        """What the C kernel needs to record rows as :meth:`observe` does: (address of the
+        time column, (column, source, bytes; -1: a C int into a bool) per value, current row,
+        rows per chunk, output interval in steps, last step); None for str/bytes values."""
+        if self._native is None:
+            return None
+        return self._columns[0].ctypes.data, self._native, self._row, self._chunk, self._every, self._last
+
+    def native_rows(self, row: int) -> int:
+        """The kernel filled the chunk up to ``row``: flush a full chunk; the row to go on at."""
+        if row == self._chunk:
+            self._flush(row)
+            row = 0
+        self._row = row
+        return row
 
     def _flush(self, rows: int) -> None:
         block = [c[:rows].copy() if isinstance(c, np.ndarray) else c[:rows] for c in self._columns]
@@ -390,6 +420,11 @@ class ProgressReporter:
     def observe(self, n: int, t: float) -> None:
         if n % self._every == 0:
             self._callback(t, n / self._total)
+
+    def next_call(self, n: int) -> int:
+        """The next communication point after ``n`` at which :meth:`observe` does anything
+        (a loop in C calls it only there)."""
+        return (n // self._every + 1) * self._every
 
     def finish(self, n: int, t: float) -> None:
         if n % self._every != 0:

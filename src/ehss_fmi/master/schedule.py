@@ -83,6 +83,38 @@ class Feed:
 
 
 @dataclass(frozen=True)
+class ElementCopy:
+    """One feed as data for a loop in C: ``size`` bytes from address ``source`` to ``target``,
+    or (``affine``, float64) ``target = scale * source + offset``."""
+
+    target: int
+    source: int
+    size: int
+    affine: bool = False
+    scale: float = 1.0
+    offset: float = 0.0
+
+
+def _element_copies(feeds: Sequence[Feed]) -> tuple[ElementCopy, ...] | None:
+    """The feeds as :class:`ElementCopy` data, or None when one of them converts between
+    types or is not numeric (only the Python loop does those)."""
+    copies = []
+    for f in feeds:
+        dst, src = f.target.store, f.source.store
+        if not (isinstance(dst, np.ndarray) and isinstance(src, np.ndarray) and dst.dtype == src.dtype):
+            return None
+        size = dst.dtype.itemsize
+        to, frm = dst.ctypes.data + f.target.index * size, src.ctypes.data + f.source.index * size
+        if f.scale == 1.0 and f.offset == 0.0:
+            copies.append(ElementCopy(to, frm, size))
+        elif dst.dtype == np.float64:
+            copies.append(ElementCopy(to, frm, size, True, float(f.scale), float(f.offset)))
+        else:
+            return None
+    return tuple(copies)
+
+
+@dataclass(frozen=True)
 class Override:
     """An input driven by actions or noise: ``cells.forced[cell]``, ``cells.bias[cell]``
     (an :class:`ehss_fmi.master.actions.OverrideCells`) applied to ``target``."""
@@ -116,6 +148,10 @@ class Unit:
     def __post_init__(self) -> None:
         self.read: Op = self.instance.read_outputs  # read this unit's variables into the stores
         self.pull: Op = self._make_pull()
+        write = getattr(self.instance.write_inputs, "native", None)
+        copies = _element_copies(self.feeds) if write is not None and not self.overrides else None
+        # the pull as data for the C kernel (None: the Python loop only; see ehss_fmi.master.kernel)
+        self.pull.native = None if copies is None else copies + write  # type: ignore[attr-defined]
 
     def _make_pull(self) -> Op:
         """Closure: copy the connected inputs from the stores (scale/offset applied), write them.
