@@ -4,6 +4,7 @@ for byte, and the recorder writes the same CSV with and without it."""
 from __future__ import annotations
 
 import signal
+import tracemalloc
 
 import numpy as np
 import pytest
@@ -158,3 +159,20 @@ def test_discarded_step_ends_the_run_at_the_same_point_in_both_loops(fmus, monke
         (python[0].completed, python[0].steps, python[0].time, python[0].message)
     assert native[0].steps == 50 and "discarded fmi2DoStep at t=0.5" in native[0].message
     assert native[1].tobytes() == python[1].tobytes() and len(native[1]) == 51
+
+
+def test_native_loop_streams_a_long_run_in_bounded_memory(cfmu_kit, tmp_path):
+    steps = 200_000  # 200001 rows x 3 float64 = 4.8 MB if kept, 11 MB of CSV text
+    rec = Recorder(["vdp.x0", "vdp.x1"], stream_to=tmp_path / "r.csv", memory_limit=0, chunk_rows=1000)
+    with Execution(System([Component("vdp", cfmu_kit.van_der_pol(2))]), Experiment(stop=steps * 1e-3, step=1e-3),
+                   [rec]) as execution:
+        tracemalloc.start()
+        try:
+            assert execution.run().completed
+            _, peak = tracemalloc.get_traced_memory()
+        finally:
+            tracemalloc.stop()
+    assert execution.native_loop and not rec.in_memory
+    assert peak < 1_000_000, peak  # a chunk of 1000 rows and its text (~70 kB), not the run
+    with rec.write_csv(tmp_path / "r.csv").open() as handle:
+        assert sum(1 for _ in handle) == steps + 2
