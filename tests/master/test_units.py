@@ -82,13 +82,24 @@ def test_explicit_scale_and_offset_override_the_units(cfmu_kit):
 
 
 def test_different_dimensions_are_refused_naming_both_units(cfmu_kit):
-    conns = [Connection("src.a_out", "dst.b_in"), Connection("src.c_out", "dst.a_in", scale=1.0)]
+    conns = [Connection("src.a_out", "dst.b_in"), Connection("src.c_out", "dst.a_in")]
     with pytest.raises(SystemConsistencyError) as info:
         _chain(cfmu_kit, connections=conns).validate()
     text = str(info.value)
     assert "connections[0]: unit dimensions differ: src.a_out [mm] is m, dst.b_in [A] is A" in text
-    # an explicit scale does not make pressure a length
     assert "connections[1]: unit dimensions differ: src.c_out [bar] is kg.m-1.s-2, dst.a_in [m] is m" in text
+
+
+def test_explicit_scale_connects_different_dimensions_as_a_gain(cfmu_kit):
+    """Issue 20: a metre-valued source on a newton input, with an explicit scale (N/m),
+    is used as given, with a warning naming both units."""
+    system = _chain(cfmu_kit, src_units={"a_out": "m"}, dst_units={"a_in": "N"},
+                    connections=[Connection("src.a_out", "dst.a_in", scale=3e6)])
+    warnings = [str(w) for w in system.validate().warnings if w.path.startswith("connections")]
+    assert warnings == ["connections[0]: src.a_out [m] -> dst.a_in [N]: units of different dimensions (m, "
+                        "kg.m.s-2): the explicit scale = 3000000.0, offset = 0.0 is used as given (a gain in N/m)"]
+    assert system.converted_connections()[0].scale == 3e6
+    assert _run(system)["a_out"] == 2.5 * 3e6  # the source holds 2.5 m: exactly 7.5e6 N
 
 
 def test_unit_on_one_side_only_warns_naming_both_variables(cfmu_kit):

@@ -14,7 +14,9 @@ For a connection ``source -> target`` (:func:`connection_units`):
   ``scale = f_s / f_t`` and ``offset = (o_s - o_t) / f_t`` (mm -> m: 1e-3; degC -> K:
   offset 273.15; the offsets are dropped when either variable is a
   ``relativeQuantity``, e.g. a temperature difference);
-* different dimensions: refused, naming both units (also with an override);
+* different dimensions: refused, naming both units; with an explicit ``scale``/``offset``
+  accepted as given (a gain with a unit, e.g. a metre-valued signal source driving a
+  newton input) with a warning naming both units;
 * a unit without a definition, differing from the other side's: refused (give
   ``scale``/``offset``, or declare units in the scenario);
 * a unit on one side only: a warning naming both variables (none with an override).
@@ -200,8 +202,14 @@ def connection_units(source: VariableUnit, target: VariableUnit, explicit: bool,
         return ConnectionUnits(scale, offset)
     a, b = source.definition, target.definition
     if a is not None and b is not None and a.exponents != b.exponents:
+        if explicit:  # a gain with a unit (a metre-valued signal source on a newton input)
+            return ConnectionUnits(scale, offset, warning=(
+                f"{source.text} -> {target.text}: units of different dimensions ({a.dimension}, {b.dimension}): "
+                f"the explicit scale = {scale!r}, offset = {offset!r} is used as given "
+                f"(a gain in {target.name}/{source.name})"))
         return ConnectionUnits(scale, offset, error=(
-            f"unit dimensions differ: {source.text} is {a.dimension}, {target.text} is {b.dimension}"))
+            f"unit dimensions differ: {source.text} is {a.dimension}, {target.text} is {b.dimension}; "
+            "give scale/offset to connect them as a gain"))
     if explicit:
         return ConnectionUnits(scale, offset)
     if a is None or b is None:
