@@ -41,14 +41,22 @@ def load_scenario(path: str | Path) -> object:
 
 def apply_case(scenario: object, case: Case) -> object:
     """A new scenario with the case's FMU swaps and parameter overrides applied
-    (``Scenario.with_component``; FMU paths relative to the spec's directory).
+    (``Scenario.with_component``; FMU paths relative to the spec's directory) and its
+    action and noise fields (``Scenario.with_field``: ``"actions[0].set"``).
 
     Raises:
         RunFailed: an override or FMU swap names a component the scenario lacks.
+        ehss_fmi.scenario.ScenarioFormatError: an action or noise field the scenario lacks.
     """
+    from .spec import is_action_field
+
     names = [c.name for c in scenario.components]
     params: dict[str, dict[str, object]] = defaultdict(dict)
-    for name, value in case.overrides().items():
+    overrides = case.overrides()
+    for name, value in overrides.items():
+        if is_action_field(name):
+            scenario = scenario.with_field(name, value)  # "actions[0].set", "noise[0].std"
+            continue
         component, _, parameter = name.partition(".")
         params[component][parameter] = value
     unknown = sorted((set(params) | {c for c, _ in case.fmus}) - set(names))

@@ -39,6 +39,13 @@ MAX_RUNS = 1_000_000
 """Upper bound on the number of runs of one spec (guards against typos like 1e9 draws)."""
 
 _PARAMETER_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*\.[A-Za-z_][A-Za-z0-9_]*$")
+_ACTION_FIELD = re.compile(r"^(?:actions|noise)\[\d+\]\.[a-z_]+(?:\.[a-z_]+)?$")
+
+
+def is_action_field(name: str) -> bool:
+    """True for a field of the scenario's ``[[actions]]``/``[[noise]]``: ``"actions[0].set"``,
+    ``"actions[1].ramp.to"``, ``"noise[0].std"`` (applied by ``Scenario.with_field``)."""
+    return _ACTION_FIELD.match(name) is not None
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
 
 
@@ -134,9 +141,9 @@ def _scalar(ctx: _Ctx, value: object) -> ParamValue:
 
 
 def _parameter_name(ctx: _Ctx, name: str, value: object) -> str:
-    if not _PARAMETER_NAME.match(name):
+    if not _PARAMETER_NAME.match(name) and not is_action_field(name):
         raise ctx.error(value, f"{name!r} is not a parameter: a parameter is named 'component.parameter', "
-                              "e.g. 'plant.m'")
+                              "e.g. 'plant.m', or a field of an action or noise, e.g. 'actions[0].set'")
     return name
 
 
@@ -368,6 +375,9 @@ def _parse_monte_carlo(ctx: _Ctx, value: object) -> MonteCarlo:
         raise pctx.error(dict(params), "name at least one parameter")
     out = tuple(RandomParameter(name, _parse_distribution(here, raw))
                 for name, here, raw in _flatten_parameters(pctx, params, ("distribution",)))
+    for name, here, raw in _flatten_parameters(pctx, params, ("distribution",)):
+        if is_action_field(name) and name.endswith(".seed"):
+            raise here.error(raw, "a noise seed is an integer: vary it in [grid] (values = [1, 2, 3])")
     return MonteCarlo(draws, out)
 
 
