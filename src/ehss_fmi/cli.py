@@ -356,7 +356,9 @@ def _reproduce(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"passed": result.passed, "report": str(result.report),
                           "claims": [c.__dict__ for c in result.claims],
-                          "comparison": list(result.comparison)}, indent=2))
+                          "comparison": list(result.comparison),
+                          "disturbance": ({"load": list(result.disturbance.load), "noise": list(result.disturbance.noise)}
+                                          if result.disturbance is not None else None)}, indent=2))
     elif not args.quiet:
         width = max(len(c.key) for c in result.claims)
         for c in result.claims:

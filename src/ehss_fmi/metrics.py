@@ -215,3 +215,27 @@ def format_metric(name: str, value: float | int | None, digits: int = 4) -> str:
         return f"{value:.{digits - 1}e} {unit}"
     text = f"{value:.{digits}g}"
     return f"{text} {unit}" if unit else text
+
+
+# --------------------------------------------------------------------------- disturbances
+
+
+def disturbance_response(time: np.ndarray, x: np.ndarray, x_ref: np.ndarray, since: float,
+                         band: float) -> tuple[float, float]:
+    """(peak deviation, recovery time) after a disturbance that starts at ``since`` (s).
+
+    The peak deviation is the largest |x - x_ref| from ``since`` on (m); the recovery
+    time is the time (s, counted from ``since``) after which |x - x_ref| stays within
+    ``band`` (m) to the end of the run: nan when it does not within the run.
+    """
+    after = time >= since
+    error = np.abs(x[after] - x_ref[after])
+    if error.size == 0:
+        return math.nan, math.nan
+    back = time_inside_for_good(time[after], error <= band)
+    return float(np.max(error)), back - since if math.isfinite(back) else math.nan
+
+
+def rms(values: np.ndarray) -> float:
+    """Root mean square of ``values`` (nan when empty)."""
+    return float(np.sqrt(np.mean(np.square(values)))) if values.size else math.nan

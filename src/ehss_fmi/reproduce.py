@@ -21,6 +21,7 @@ import numpy as np
 from . import __version__
 from .atomic import OutputDirectory, write_text
 from .claims import Claim, piecewise_claims, robustness_claim, step_claims
+from .disturbance import Study, report_section, run_study
 from .figures import overlay
 from .roles import Role, RoleSignals
 from .run import RunOutputs, run_scenario
@@ -71,6 +72,8 @@ class Reproduction:
     claims: tuple[Claim, ...]
     comparison: tuple[dict, ...]
     report: Path | None
+    disturbance: Study | None = None
+    """The study beyond the paper (scenarios/disturbance/; None when they are missing)."""
 
     @property
     def passed(self) -> bool:
@@ -118,7 +121,7 @@ def _fmt(value: object, scale: float = 1.0, digits: int = 4) -> str:
 
 
 def render_report(reproduction_claims: Sequence[Claim], comparison: Sequence[dict],
-                  runs: Mapping[str, RunOutputs], out_dir: Path) -> str:
+                  runs: Mapping[str, RunOutputs], out_dir: Path, study: Study | None = None) -> str:
     """The Markdown of report.md."""
     passed = sum(c.passed for c in reproduction_claims)
     lines = [
@@ -159,6 +162,7 @@ def render_report(reproduction_claims: Sequence[Claim], comparison: Sequence[dic
             f"{_fmt(row['overshoot_percent'], digits=3)} | {_fmt(row['steady_state_error'], digits=2)} | "
             f"{_fmt(row['max_abs_u'], 1e3)} | {_fmt(row['max_abs_P_L'], 1e-3)} | "
             f"{_fmt(row['chattering_index'], digits=3)} | {_fmt(row['max_x_difference_75_200'], 1e6)} |")
+    lines += report_section(study)
     lines += ["", "## Figures", ""]
     for name in runs:
         lines.append(f"- `{name}`: [overview]({name}/figures/overview.png), files in `{name}/`")
@@ -166,7 +170,7 @@ def render_report(reproduction_claims: Sequence[Claim], comparison: Sequence[dic
         if (out_dir / "figures" / f"{stem}.png").exists():
             lines.append(f"- ![{stem}](figures/{stem}.png)")
     lines += ["", "## Runs", "", "| scenario | steps | wall time [s] |", "|---|---|---|"]
-    for name, run in runs.items():
+    for name, run in {**runs, **(study.runs if study is not None else {})}.items():
         lines.append(f"| {name} | {run.outcome.steps} | {run.outcome.wall_time:.2f} |")
     return "\n".join(lines) + "\n"
 
@@ -187,7 +191,7 @@ def reproduce(out_dir: str | Path | None, scenario_dir: str | Path | None = None
             done = _reproduce(directory, stage, progress)
     runs = {name: replace(run, files=tuple(out / f.relative_to(stage) for f in run.files))
             for name, run in done.runs.items()}
-    return Reproduction(runs, done.claims, done.comparison, out / "report.md")
+    return Reproduction(runs, done.claims, done.comparison, out / "report.md", done.disturbance)
 
 
 def _reproduce(directory: Path, out: Path | None, progress: ScenarioProgress | None) -> Reproduction:
@@ -198,6 +202,7 @@ def _reproduce(directory: Path, out: Path | None, progress: ScenarioProgress | N
         runs[name] = run_scenario(scenario, out / name if out is not None else None, callback)
     claims = evaluate(runs)
     comparison = compare_controllers(runs)
+    study = run_study(directory, out, runs, progress)
     report = None
     if out is not None:
         figures = out / "figures"
@@ -210,5 +215,5 @@ def _reproduce(directory: Path, out: Path | None, progress: ScenarioProgress | N
         overlay({f"{c} 200 kg": _signals(runs[f"paper_step_200kg{s}"])
                  for c, s in (("SMC", ""), ("PID", "_pid"))},
                 Role.CURRENT, figures / "u_smc_pid.png", "SMC against PID: current", "u [mA]", 1e3)
-        report = write_text(out / "report.md", render_report(claims, comparison, runs, out))
-    return Reproduction(runs, claims, comparison, report)
+        report = write_text(out / "report.md", render_report(claims, comparison, runs, out, study))
+    return Reproduction(runs, claims, comparison, report, study)

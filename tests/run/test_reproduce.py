@@ -39,3 +39,21 @@ def test_reproduce_passes_every_claim_and_writes_the_report(project_fmus, tmp_pa
         assert (out / name / "figures" / "overview.png").exists()
     for stem in ("x_smc_200_75", "x_smc_pid", "u_smc_pid"):
         assert (out / "figures" / f"{stem}.png").exists()
+    # The study beyond the paper (scenarios/disturbance/): measured 697/957 um peak and no
+    # recovery for the SMC at 200/75 kg against 102/95 um and 0.11 s for the PID; under 5 um
+    # position noise the RMS current grows x1.06 (SMC) and x2.8 (PID, K_p * 5 um = 0.15 mA).
+    study = report["disturbance"]
+    load = {(r["controller"], r["mass"]): r for r in study["load"]}
+    assert set(load) == {(c, m) for c in ("SMC", "PID") for m in ("200 kg", "75 kg")}
+    for mass in ("200 kg", "75 kg"):
+        assert load["PID", mass]["recovery_time"] < 0.2 and load["SMC", mass]["recovery_time"] is None
+        assert load["SMC", mass]["peak_deviation"] > 3 * load["PID", mass]["peak_deviation"]
+        assert 3e-5 < load["PID", mass]["peak_deviation"] < 3e-4  # F / (hydraulic stiffness) scale
+    noise = {r["controller"]: r for r in study["noise"]}
+    assert noise["PID"]["rms_u_noisy"] > 2 * noise["PID"]["rms_u_clean"]
+    assert noise["SMC"]["rms_u_noisy"] < 1.2 * noise["SMC"]["rms_u_clean"]
+    assert "## Beyond the paper: disturbance rejection and measurement noise" in text
+    assert "**What the paper claims.**" in text and "**What the runs show.**" in text
+    for stem in ("disturbance_load_step", "disturbance_noise"):
+        assert (out / "figures" / f"{stem}.png").exists()
+    assert (out / "disturbance" / "load_step_200kg_smc" / "summary.json").exists()
