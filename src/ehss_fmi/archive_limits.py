@@ -4,8 +4,10 @@ An FMU or SSP archive is checked before anything in it is read or extracted: eve
 entry's uncompressed size and the total are compared with the limits, the sizes of
 FMUs nested in an SSP counted by their own uncompressed content (not the nested file's
 compressed size). Extraction (:func:`extract_zip`) refuses unsafe entry names (absolute,
-``..``, backslashes, drive letters, NUL, symbolic links, devices, duplicates) and counts
-the bytes it writes, so a size that lies cannot get past either.
+``..``, backslashes, drive letters, NUL, symbolic links, devices, duplicates whose bytes
+differ) and counts the bytes it writes, so a size that lies cannot get past either. An
+entry stored twice with identical bytes (the Reference FMUs' Roberts.fmu has its
+``extra/`` files twice) is extracted once.
 
 Limits (bytes; suffixes K, M, G, T, KiB... accepted):
 
@@ -89,7 +91,10 @@ class Limits:
                 f"raise them with --max-unpacked SIZE or ${TOTAL_ENV} / ${ENTRY_ENV}")
 
 
-def _check_name(archive: PathLike, info: zipfile.ZipInfo, seen: set[str]) -> str:
+def _check_name(archive: PathLike, info: zipfile.ZipInfo, seen: dict[str, zipfile.ZipInfo],
+                zf: Optional[zipfile.ZipFile] = None) -> Optional[str]:
+    """The normalized name of entry ``info``; None for a byte-identical repeat of an earlier
+    entry (``seen``: the first entry of each name). Raises :class:`ArchiveLimitError`."""
     name = info.filename
     mode = info.external_attr >> 16
     if "\x00" in name or "\\" in name:
@@ -105,10 +110,28 @@ def _check_name(archive: PathLike, info: zipfile.ZipInfo, seen: set[str]) -> str
     if info.create_system == 3 and kind and kind not in (stat.S_IFREG, stat.S_IFDIR):
         raise ArchiveLimitError(archive, name, f"not a regular file (mode {oct(mode)})")
     norm = "/".join(p for p in parts if p not in ("", "."))
-    if norm in seen:
-        raise ArchiveLimitError(archive, name, "entry appears twice")
-    seen.add(norm)
+    first = seen.get(norm)
+    if first is not None:
+        if zf is not None and _same_bytes(zf, first, info):
+            return None
+        raise ArchiveLimitError(archive, name, "entry appears twice, with different contents")
+    seen[norm] = info
     return norm
+
+
+def _same_bytes(zf: zipfile.ZipFile, a: zipfile.ZipInfo, b: zipfile.ZipInfo) -> bool:
+    """Whether two entries hold the same bytes (sizes and CRC first, then the data)."""
+    if a.is_dir() != b.is_dir() or a.file_size != b.file_size or a.CRC != b.CRC:
+        return False
+    if a.is_dir():
+        return True
+    with zf.open(a) as x, zf.open(b) as y:
+        while True:
+            block = x.read(1 << 20)
+            if block != y.read(1 << 20):
+                return False
+            if not block:
+                return True
 
 
 def _nested_size(archive: PathLike, zf: zipfile.ZipFile, info: zipfile.ZipInfo, limits: Limits) -> int:
@@ -131,13 +154,14 @@ def check_zip(archive: PathLike, zf: zipfile.ZipFile, limits: Optional[Limits] =
     """
     limits = limits or Limits.from_env()
     total = 0
-    seen: set[str] = set()
+    seen: dict[str, zipfile.ZipInfo] = {}
     for info in zf.infolist():
-        _check_name(archive, info, seen)
-        if info.file_size > limits.entry:
+        if info.file_size > limits.entry:  # before any byte is read, even of a repeat
             raise ArchiveLimitError(archive, info.filename,
                                     f"expands to {_show(info.file_size)}, more than one entry may "
                                     f"({limits.hint()})")
+        if _check_name(archive, info, seen, zf) is None:
+            continue  # an identical repeat: neither counted nor extracted
         size = info.file_size
         if nested and info.filename.lower().endswith(NESTED_SUFFIXES) and not info.is_dir():
             size = max(size, _nested_size(archive, zf, info, limits))
@@ -181,7 +205,10 @@ def extract_zip(path: PathLike, dest: PathLike, limits: Optional[Limits] = None,
     with zipfile.ZipFile(path) as zf:
         check_zip(path, zf, limits, nested)
         budget = limits.total
+        seen: dict[str, zipfile.ZipInfo] = {}
         for info in zf.infolist():
+            if _check_name(path, info, seen, zf) is None:
+                continue  # identical repeat (checked above)
             # After _check_name, belt and braces, lexically: extraction writes only regular
             # files and folders into a folder of our own, so no symbolic link can redirect
             # a path (and no realpath per entry is needed).

@@ -106,6 +106,11 @@ def test_fmpy_call_logging_takes_the_wrapper_path_with_the_same_results(fmus, pl
         with pytest.raises(StepDiscarded, match="'plant' discarded fmi2DoStep at t=0 s") as info:
             instance.stepper(H)(0.0)
         assert "do_step before exit_initialization_mode" in info.value.log[-1]
-        assert logged[-1].startswith("fmi2DoStep(") and logged[-1].endswith("-> DISCARD")
+        steps = [m for m in logged if m.startswith("fmi2DoStep(")]
+        assert steps[-1].endswith("-> DISCARD")
+        # then the status policy asks whether the FMU wants to terminate, and where it got to
+        # (PythonFMU: yes, at the step's start: no further than the start, so a refused step)
+        after = logged[logged.index(steps[-1]) + 1:]
+        assert [m.split("(")[0] for m in after] == ["fmi2GetBooleanStatus", "fmi2GetRealStatus"]
     finally:
         instance.close()

@@ -108,7 +108,8 @@ class StepDiscarded(MasterError):
 
 
 class TerminationRequested(MasterError):
-    """An FMI 3 FMU set terminateSimulation in ``fmi3DoStep``."""
+    """An FMU asked to end the run: FMI 2.0 ``fmi2Discard`` from ``fmi2DoStep`` with
+    ``fmi2Terminated`` true, FMI 3.0 ``terminateSimulation``. ``time``: where it stopped (s)."""
 
     def __init__(self, component: str, time: float) -> None:
         self.component = component

@@ -37,7 +37,11 @@ _LOG = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class Outcome:
-    """How a run ended. ``time`` is the last consistent communication point (s)."""
+    """How a run ended. ``time`` is the last consistent communication point (s).
+
+    A run that an FMU asked to end (:class:`~ehss_fmi.master.errors.TerminationRequested`)
+    is ``completed``, at the time that FMU reached; ``terminated_by`` names it and
+    ``message`` says so."""
 
     completed: bool
     time: float
@@ -45,6 +49,7 @@ class Outcome:
     message: str | None = None
     wall_time: float = 0.0
     rejected_steps: int = 0
+    terminated_by: str | None = None
 
 
 class Execution:
@@ -266,7 +271,8 @@ class Execution:
 
     def _build_plans(self) -> Plans:
         exp = self.experiment
-        builder = PlanBuilder(self.units, self.dependencies.groups, exp.loop_solver, exp.step, exp.start, exp.steps)
+        builder = PlanBuilder(self.units, self.dependencies.groups, exp.loop_solver, exp.step, exp.start, exp.steps,
+                              exp.stop)
         if exp.algorithm is Algorithm.GAUSS_SEIDEL:
             return builder.gauss_seidel(exp.order or self.dependencies.order)
         if exp.algorithm is Algorithm.JACOBI_DELAYED:
@@ -335,12 +341,27 @@ class Execution:
         else:
             outcome = self._run_fixed()
         outcome = Outcome(outcome.completed, outcome.time, outcome.steps, outcome.message,
-                          _clock.perf_counter() - began, outcome.rejected_steps)
+                          _clock.perf_counter() - began, outcome.rejected_steps, outcome.terminated_by)
         for obs in self.observers:
             obs.finish(outcome.steps, outcome.time)
-        if outcome.message:
+        if outcome.terminated_by is not None:
+            _LOG.warning("run ended at t = %.12g s: component '%s' asked to terminate the simulation",
+                         outcome.time, outcome.terminated_by)
+        elif outcome.message:
             _LOG.warning("simulation stopped early: %s", outcome.message)
         return outcome
+
+    def _terminated(self, request: TerminationRequested, steps: int, rejected: int = 0) -> Outcome:
+        """An FMU asked to end the run at ``request.time``: read every output there (get
+        calls only: FMI 2.0 allows nothing else after the discard) and let the observers
+        see that point (step ``steps``), as fmusim and FMPy record it."""
+        for unit in self.units:
+            if unit.has_outputs:
+                unit.read(request.time)
+        for obs in self.observers:
+            getattr(obs, "observe_end", obs.observe)(steps, request.time)
+        return Outcome(True, request.time, steps, str(request), rejected_steps=rejected,
+                       terminated_by=request.component)
 
     def _run_fixed(self) -> Outcome:
         exp = self.experiment
@@ -360,16 +381,18 @@ class Execution:
                 for op in steps[n % phases]:
                     op(t)
                 m = n + 1
-                t = t0 + m * h
+                t = t0 + m * h if m < total else exp.stop  # the last step ends exactly on stop
                 for op in exchanges[m % phases] if m < total else final:
                     op(t)
                 for obs in observers:
                     obs.observe(m, t)
                 if interrupts.requested():
                     raise interrupts.take(t)
-        except (StepDiscarded, TerminationRequested) as stop:
+        except StepDiscarded as stop:
             return Outcome(False, t0 + n * h, n, str(stop))
-        return Outcome(True, t0 + total * h, total)
+        except TerminationRequested as request:
+            return self._terminated(request, n + 1 if request.time > t0 + n * h else n)
+        return Outcome(True, exp.stop, total)
 
     def _run_variable(self) -> Outcome:
         exp = self.experiment
@@ -385,8 +408,8 @@ class Execution:
                     obs.observe(n + 1, exp.time(n + 1))
                 if interrupts.requested():
                     raise interrupts.take(exp.time(n + 1))
-        except TerminationRequested as stop:
-            return Outcome(False, exp.time(n), n, str(stop), rejected_steps=stepper.rejected)
+        except TerminationRequested as request:
+            return self._terminated(request, n + 1 if request.time > exp.time(n) else n, stepper.rejected)
         return Outcome(True, exp.stop, exp.steps, rejected_steps=stepper.rejected)
 
     # -- tear-down

@@ -152,5 +152,7 @@ class Experiment:
         return steps_in(self.stop - self.start, self.step, "stop - start")
 
     def time(self, n: int) -> float:
-        """Communication point ``t_n = start + n * step`` in s."""
-        return self.start + n * self.step
+        """Communication point ``t_n = start + n * step`` in s; ``t_N`` is ``stop`` itself
+        (``start + N * step`` can differ from it by an ulp)."""
+        t = self.start + n * self.step
+        return self.stop if n >= 1 and abs(t - self.stop) <= GRID_TOLERANCE * max(abs(self.stop), self.step) else t

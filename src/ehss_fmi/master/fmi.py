@@ -10,7 +10,10 @@ Status policy (the single choke point is :meth:`FmuInstance._fail`):
 
 * ok / warning -> the call is done; warnings are logged on the
   ``ehss_fmi.master.fmi`` logger together with the FMU's last message;
-* discard -> :class:`~ehss_fmi.master.errors.StepDiscarded` (the algorithm decides);
+* discard -> :class:`~ehss_fmi.master.errors.StepDiscarded` (the algorithm decides),
+  except a discarded fmi2DoStep with fmi2Terminated true (and FMI 3.0's
+  terminateSimulation): :class:`~ehss_fmi.master.errors.TerminationRequested`, at the
+  time the FMU reached (the run ends normally there);
 * error / fatal -> :class:`~ehss_fmi.master.errors.FmuCallError` naming the component,
   the FMI function, the simulation time and the FMU's last log messages.
 
@@ -349,14 +352,91 @@ def describe_fmu(path: str | Path) -> FmuDescription:
 
 
 def _read_model_description(fmu_path: Path) -> ModelDescription:
+    """FMPy's reader with its validator. Schema errors and the validator's problems that
+    would make a run wrong are refused; the others give one warning each (see
+    :func:`classify_problem`) and the FMU is read without the validator."""
     try:
         return fmpy.read_model_description(str(fmu_path))
     except KeyError as exc:  # zip without modelDescription.xml
         raise FmuLoadError(fmu_path, f"not an FMU ({exc.args[0]})") from exc
     except ValidationError as exc:
-        raise FmuLoadError(fmu_path, f"invalid modelDescription.xml: {exc}") from exc
+        return _tolerate(fmu_path, exc)
     except Exception as exc:  # FMPy and lxml raise bare Exception / XMLSyntaxError
         raise FmuLoadError(fmu_path, f"unreadable model description: {exc}") from exc
+
+
+class Severity(enum.Enum):
+    """What a problem FMPy's validator reports means for a run (:data:`VALIDATOR_PROBLEMS`)."""
+
+    HARMLESS = "warning"
+    """The run is not affected: one warning, the run goes on."""
+    WRONG_RESULTS = "refused"
+    """The master could exchange the wrong values: the FMU is refused."""
+
+
+VALIDATOR_PROBLEMS: tuple[tuple[str, Severity, str], ...] = (
+    (r"is of type \w+ and must have variability != \"continuous\"", Severity.HARMLESS,
+     "variability only says when the value may change; the master exchanges it at communication points"),
+    (r"has no start value", Severity.HARMLESS,
+     "the master does not read the start value: the FMU's own value is used, and an input gets "
+     "the value of its connection or parameter (0 when it has neither)"),
+    (r"The combination causality=\"\w+\" and variability=\"\w+\"", Severity.HARMLESS,
+     "the master uses the causality only"),
+    (r"has initial=\"calculated\" but provides a start value", Severity.HARMLESS,
+     "the master never sends that start value"),
+    (r"has causality=\"independent\" but provides a start value", Severity.HARMLESS,
+     "the master never sends a value to the independent variable"),
+    (r"The unit \"[^\"]*\" of variable", Severity.HARMLESS,
+     "the unit is taken by its name: connections convert only to and from units with a definition"),
+    (r"The display unit", Severity.HARMLESS, "display units are not used"),
+    (r"Exactly one independent variable must be defined", Severity.HARMLESS,
+     "the master does not read the independent variable"),
+    (r"The variable name \"[^\"]*\" .* is not unique", Severity.WRONG_RESULTS,
+     "variables are looked up by name: a connection or parameter could reach the wrong one"),
+    (r"has the same value reference as variable", Severity.WRONG_RESULTS,
+     "a value set on one variable would change the other"),
+)
+"""FMPy's validator problems (:func:`fmpy.validation.validate_model_description`): a pattern
+of its message, what it means for a run, and why (docs/interop.md has the table). A
+problem no pattern matches gives a warning that says so."""
+
+
+def classify_problem(problem: str) -> tuple[Severity, str]:
+    """Severity and reason of one problem message of FMPy's validator."""
+    for pattern, severity, reason in VALIDATOR_PROBLEMS:
+        if re.search(pattern, problem):
+            return severity, reason
+    return Severity.HARMLESS, "not a problem the master knows to affect a run"
+
+
+_WARNED: set[tuple[str, str]] = set()
+
+
+def _tolerate(fmu_path: Path, error: ValidationError) -> ModelDescription:
+    """After FMPy's validator refused ``fmu_path``: refuse schema errors and problems that
+    make results wrong, warn once for each other problem and return the description."""
+    from fmpy.validation import validate_model_description
+
+    try:
+        md = fmpy.read_model_description(str(fmu_path), validate=False)
+    except Exception as exc:  # FMPy raises bare Exception / ValidationError while parsing
+        raise FmuLoadError(fmu_path, f"invalid modelDescription.xml: {exc}") from exc
+    found = list(validate_model_description(md))
+    if not found or set(error.problems) - set(found):  # schema errors come before these checks
+        raise FmuLoadError(fmu_path, f"invalid modelDescription.xml: {error}")
+    judged = [(problem, *classify_problem(problem)) for problem in found]
+    wrong = [(problem, reason) for problem, severity, reason in judged if severity is Severity.WRONG_RESULTS]
+    if wrong:
+        problem, reason = wrong[0]
+        more = f" (and {len(wrong) - 1} more such problem(s))" if len(wrong) > 1 else ""
+        raise FmuLoadError(fmu_path, f"modelDescription.xml: {problem} Refused: {reason}{more}")
+    for problem, _severity, reason in judged:
+        key = (str(fmu_path.resolve()), problem)
+        if key not in _WARNED:
+            _WARNED.add(key)
+            _LOG.warning("%s: modelDescription.xml: %s Run anyway: %s (FMPy's validator flags this)",
+                         fmu_path, problem, reason)
+    return md
 
 
 def _variable_info(v: Any, table: Mapping[str, FmiType], by_vr: Mapping[int, str]) -> VariableInfo:
@@ -431,11 +511,12 @@ class LogBuffer:
         self.component = component
         self._messages: deque[LogMessage] = deque(maxlen=capacity)
 
-    def append(self, status: int, category: bytes | None, message: bytes | None) -> None:
-        """Store one message (called from the C logger callback)."""
+    def append(self, status: int, category: bytes | None, message: bytes | None, echo: bool = True) -> None:
+        """Store one message (called from the C logger callback); ``echo``: also log it."""
         entry = LogMessage(status, _decode(category), _decode(message))
         self._messages.append(entry)
-        _LOG.log(_PY_LEVEL.get(status, logging.ERROR), "%s: %s", self.component, entry)
+        if echo:
+            _LOG.log(_PY_LEVEL.get(status, logging.ERROR), "%s: %s", self.component, entry)
 
     def last(self, count: int = 5) -> tuple[str, ...]:
         """The ``count`` most recent messages as text, oldest first."""
@@ -454,11 +535,17 @@ class _LogRouter:
     instance. So every instance installs the same router and identifies itself
     through ``componentEnvironment`` (a small integer key), which FMI passes back
     with each message.
+
+    Some FMUs pass another ``componentEnvironment`` (20-sim's do) or another instance
+    name. Such a message goes to the instance of that name, else to the only live
+    instance, else it waits in :attr:`orphans` until the next failed call takes it
+    (:meth:`FmuInstance._fail`: the message came from the call that failed).
     """
 
     def __init__(self) -> None:
         self._sinks: dict[int, LogBuffer] = {}
         self._next = 1
+        self.orphans: deque[tuple[int, bytes | None, bytes | None]] = deque(maxlen=DEFAULT_LOG_CAPACITY)
 
     def register(self, sink: LogBuffer) -> int:
         key = self._next
@@ -469,14 +556,29 @@ class _LogRouter:
     def unregister(self, key: int) -> None:
         self._sinks.pop(key, None)
 
+    def _sink(self, env: int | None, name: bytes | None) -> LogBuffer | None:
+        sink = self._sinks.get(env or 0)
+        if sink is not None:
+            return sink
+        named = [s for s in self._sinks.values() if s.component == _decode(name)]
+        if len(named) == 1:
+            return named[0]
+        return next(iter(self._sinks.values())) if len(self._sinks) == 1 else None
+
     def __call__(self, env: int | None, name: bytes | None, status: int, category: bytes,
                  message: bytes) -> None:
-        sink = self._sinks.get(env or 0)
-        if sink is None:  # an FMU that does not pass its environment back
+        sink = self._sink(env, name)
+        if sink is None:  # no instance of that environment or name: the failing call takes it
             _LOG.log(_PY_LEVEL.get(status, logging.ERROR), "%s: [%s] %s: %s", _decode(name),
                      status, _decode(category), _decode(message))
+            self.orphans.append((status, category, message))
             return
         sink.append(status, category, message)
+
+    def take_orphans(self, sink: LogBuffer) -> None:
+        """Move the messages no instance could be found for into ``sink`` (already logged)."""
+        while self.orphans:
+            sink.append(*self.orphans.popleft(), echo=False)
 
 
 _ROUTER = _LogRouter()
@@ -632,13 +734,42 @@ class FmuInstance:
 
     # -- status policy: the single choke point
     def _fail(self, function: str, status: int, time: float | None) -> Exception:
-        """Build the exception for a non-ok status (the caller raises it)."""
+        """Build the exception for a non-ok status (the caller raises it). A discarded
+        fmi2DoStep after which fmi2GetBooleanStatus(fmi2Terminated) is true and
+        fmi2LastSuccessfulTime is past the step's start is the FMU asking to end the run:
+        :class:`TerminationRequested` at that time. One that got no further than the start
+        is a refused step whatever fmi2Terminated says (PythonFMU says true after every
+        refused step)."""
+        if _ROUTER.orphans:
+            _ROUTER.take_orphans(self.log)
         log = self.log.last()
         if status == DISCARD:
+            if function == "fmi2DoStep" and time is not None:
+                reached = self._terminated_at()
+                if reached is not None and reached > time:
+                    return TerminationRequested(self.name, reached)
             return StepDiscarded(self.name, function, time if time is not None else float("nan"), log)
         self._failed = True
         self._fatal = self._fatal or status >= FATAL
         return FmuCallError(self.name, function, status, time, log)
+
+    def _terminated_at(self) -> float | None:
+        """FMI 2.0 after a discarded doStep: fmi2LastSuccessfulTime (s; NaN if the FMU does not
+        say) when fmi2GetBooleanStatus(fmi2Terminated) is true, else None."""
+        from fmpy.fmi2 import fmi2LastSuccessfulTime, fmi2Terminated
+
+        terminated, reached = c_int(0), c_double(math.nan)
+        try:
+            self._fmu.fmi2GetBooleanStatus(self._c, fmi2Terminated, byref(terminated))
+        except (FMICallException, AttributeError):  # an FMU that cannot tell: a plain discard
+            return None
+        if not terminated.value:
+            return None
+        try:
+            self._fmu.fmi2GetRealStatus(self._c, fmi2LastSuccessfulTime, byref(reached))
+        except (FMICallException, AttributeError):
+            return math.nan  # not past the start: a refused step
+        return reached.value
 
     def _warned(self, function: str, time: float | None) -> None:
         last = self.log.last(1)
@@ -740,7 +871,7 @@ class FmuInstance:
             if status:
                 self._warned("fmi3DoStep", reached)
             if self._terminate_flag.value:
-                raise TerminationRequested(self.name, reached)
+                raise TerminationRequested(self.name, self._last_time.value if self._early.value else end)
 
     def configure(self, structural: Mapping[str, Any]) -> None:
         """FMI 3.0: set structural parameters in configuration mode (before initialization)."""
@@ -855,16 +986,19 @@ class FmuInstance:
 
         return get
 
-    def stepper(self, step: float) -> Callable[[float], None]:
-        """Closure ``f(t)`` doing ``doStep(t, step)`` with the status policy (s)."""
+    def stepper(self, step: float, stop: float | None = None) -> Callable[[float], None]:
+        """Closure ``f(t)`` doing ``doStep(t, step)`` with the status policy (s). With
+        ``stop``, the step from the last communication point before it is
+        :func:`final_step` (it ends exactly on ``stop``)."""
         c, fail, warned, me = self._c, self._fail, self._warned, self
         do_step = self._caller(self._fn("DoStep"))
+        last_from = math.inf if stop is None else stop - 1.5 * step
         if not self.fmi3:
             component, h, no_prior = c_void_p(c), c_double(step), c_int(1)
 
             def advance2(time: float) -> None:
                 me.time = time
-                status = do_step(component, time, h, no_prior)
+                status = do_step(component, time, h if time < last_from else final_step(time, stop), no_prior)
                 if status:
                     if status > WARNING:
                         raise fail("fmi2DoStep", status, time)
@@ -876,15 +1010,18 @@ class FmuInstance:
         event_flag, early_flag = self._event, self._early
         slow = self._after_step if (self.event_mode or self.early_return) else None
 
+        reached = self._last_time
+
         def advance3(time: float) -> None:
             me.time = time
-            status = do_step(c, time, step, True, e, term, early, last)
+            h = step if time < last_from else final_step(time, stop)
+            status = do_step(c, time, h, True, e, term, early, last)
             if status:
                 if status > WARNING:
                     raise fail("fmi3DoStep", status, time)
                 warned("fmi3DoStep", time)
-            if flag.value:
-                raise TerminationRequested(name, time)
+            if flag.value:  # the step is done (to lastSuccessfulTime if it returned early)
+                raise TerminationRequested(name, reached.value if early_flag.value else time + h)
             if slow is not None and (event_flag.value or early_flag.value):
                 slow(time, step)
 
@@ -993,6 +1130,14 @@ class FmuInstance:
 
     def __exit__(self, *exc_info: object) -> None:
         self.close()
+
+
+def final_step(time: float, stop: float) -> float:
+    """The step from ``time`` that ends exactly on ``stop`` (s): ``stop - time``, one ulp
+    less if ``time + (stop - time)`` would round above ``stop`` (FMUs that refuse a
+    ``t + h`` past their stopTime, as 20-sim's do)."""
+    h = stop - time
+    return h if time + h <= stop else math.nextafter(h, 0.0)
 
 
 def _add_logger_proxy(callbacks: Any) -> None:

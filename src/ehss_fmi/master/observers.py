@@ -55,6 +55,9 @@ class Observer(Protocol):
     def finish(self, n: int, t: float) -> None:
         """Called once with the last communication point reached."""
 
+    # Optional: ``observe_end(n, t)``, called instead of ``observe`` at the point where an
+    # FMU ended the run (a Recorder records it whatever its output interval).
+
 
 DEFAULT_CHUNK_ROWS = 4096
 """Rows a :class:`Recorder` buffers before it streams them to disk (or keeps them)."""
@@ -252,6 +255,14 @@ class Recorder:
                 self._flush(r)
                 r = 0
             self._row = r
+
+    def observe_end(self, n: int, t: float) -> None:
+        """The point where an FMU ended the run (step ``n``, ``t`` in s): always recorded."""
+        every, self._every = self._every, 1
+        try:
+            self.observe(n, t)
+        finally:
+            self._every = every
 
     def _flush(self, rows: int) -> None:
         block = [c[:rows].copy() if isinstance(c, np.ndarray) else c[:rows] for c in self._columns]

@@ -36,7 +36,7 @@ import numpy as np
 from .dependencies import Group
 from .errors import AlgebraicLoopError
 from .experiment import LoopSolver
-from .fmi import FmiType, FmuInstance
+from .fmi import FmiType, FmuInstance, final_step
 
 Op = Callable[[float], None]
 
@@ -169,16 +169,17 @@ class Unit:
         """Whether macro step ``n`` is a communication point of this unit."""
         return n % self.step_multiple == 0
 
-    def stepper(self, h: float, start: float, steps: int) -> Op:
-        """Operation doing this unit's step of ``k * h`` (shortened at the end)."""
+    def stepper(self, h: float, start: float, steps: int, stop: float | None = None) -> Op:
+        """Operation doing this unit's step of ``k * h`` (shortened at the end); with
+        ``stop``, the last step ends exactly on it (:func:`~ehss_fmi.master.fmi.final_step`)."""
         k = self.step_multiple
         if k == 1:
-            return self.instance.stepper(h)
+            return self.instance.stepper(h, stop)
         do_step = self.instance.do_step
 
         def step(t: float) -> None:
             remaining = steps - round((t - start) / h)
-            do_step(t, min(k, remaining) * h)
+            do_step(t, min(k, remaining) * h if remaining > k or stop is None else final_step(t, stop))
 
         return step
 
@@ -274,6 +275,7 @@ class PlanBuilder:
         step: float,
         start: float,
         steps: int,
+        stop: float | None = None,
     ) -> None:
         self.units = tuple(units)
         self.by_name = {u.name: u for u in units}
@@ -284,7 +286,7 @@ class PlanBuilder:
         self.phases = math.lcm(*(u.step_multiple for u in units)) if units else 1
         if self.phases > MAX_PHASES:
             raise ValueError(f"least common multiple of the step multiples is {self.phases} > {MAX_PHASES}")
-        self.steppers = {u.name: u.stepper(step, start, steps) for u in units}
+        self.steppers = {u.name: u.stepper(step, start, steps, stop) for u in units}
         self.sweeps = {g: LoopSweep([self.by_name[m] for m in g.members], g, solver) for g in groups if g.loop}
 
     # -- exchange phase

@@ -28,7 +28,7 @@ def check_entries(archive: PathLike, zf: zipfile.ZipFile, max_bytes: int = DEFAU
         check_zip(archive, zf, limits, nested=True)
     except ArchiveLimitError as exc:
         raise UnsafeArchiveError(archive, exc.entry, exc.reason) from exc
-    return [info.filename for info in zf.infolist()]
+    return list(dict.fromkeys(info.filename for info in zf.infolist()))  # identical repeats once
 
 
 def _extract(archive: Path, zf: zipfile.ZipFile, names: Sequence[str], dest: Path) -> None:
