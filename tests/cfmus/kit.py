@@ -95,6 +95,10 @@ class Capabilities:
     early_return: bool = False          # FMI 3.0 mightReturnEarlyFromDoStep (else earlyReturnAllowed=true fails)
     event_every: int = 0                # FMI 3.0, with event mode used: eventHandlingNeeded after every n-th doStep
     early_return_every: int = 0         # FMI 3.0, with early return allowed: every n-th doStep stops half way
+    terminate_at: float = 0.0           # > 0: the step reaching this time (s) asks to terminate (FMI 2.0: stops
+                                        # there, discard + fmi2Terminated; FMI 3.0: completes, terminateSimulation)
+    strict_stop_time: bool = False      # doStep with t + h > the stopTime set up is an error (as 20-sim's FMUs)
+    foreign_log_env: bool = False       # the logger gets another componentEnvironment and instance name (20-sim)
 
 
 @dataclass(frozen=True)
@@ -474,6 +478,9 @@ def _header(lay: _Layout, guid: str, caps: Capabilities) -> str:
         f"#define KIT_EARLY_RETURN {int(caps.early_return)}",
         f"#define KIT_EVENT_EVERY {int(caps.event_every)}",
         f"#define KIT_EARLY_EVERY {int(caps.early_return_every)}",
+        f"#define KIT_TERMINATE_AT {float(caps.terminate_at)!r}",
+        f"#define KIT_STRICT_STOP {int(caps.strict_stop_time)}",
+        f"#define KIT_FOREIGN_LOG_ENV {int(caps.foreign_log_env)}",
         "static const KitVar KIT_VARS[KIT_NVARS] = {",
     ]
     for v in m.variables:

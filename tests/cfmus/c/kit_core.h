@@ -64,6 +64,9 @@ _Static_assert(sizeof(void *) * 8 <= 64, "callback buffer");
 typedef struct KitInstance {
     KitSlot slots[KIT_NSLOTS];
     double time;
+    double stop_time;  /* given to setupExperiment / enterInitializationMode */
+    int stop_defined;
+    int terminated;    /* the FMU asked to terminate (KIT_TERMINATE_AT) */
     double first_h;
     int64_t steps;
     int state;
@@ -190,6 +193,7 @@ static void kit_reset_values(KitInstance *c) {
     c->time = 0.0;
     c->first_h = 0.0;
     c->steps = 0;
+    c->terminated = 0;
     kit_compute(c);
 }
 
@@ -260,14 +264,33 @@ static void kit_set_time(KitInstance *c, double t) {
     if (KIT_TIME_VR >= 0) c->slots[KIT_VARS[KIT_TIME_VR].offset].v.d = t;
 }
 
-/* One step; h must stay the first step size unless KIT_VARIABLE_STEP. */
-static int kit_do_step(KitInstance *c, double t, double h) {
+/* One step; h must stay the first step size unless KIT_VARIABLE_STEP.
+ * KIT_STRICT_STOP: t + h past the stopTime given at set-up (by as little as one ulp) is an
+ * error, as 20-sim's FMUs refuse it. KIT_TERMINATE_AT > 0: the step that reaches that time
+ * asks to terminate; with `partial` (FMI 2.0) it stops there and returns discard
+ * (fmi2LastSuccessfulTime = KIT_TERMINATE_AT), else (FMI 3.0) it completes. */
+static int kit_do_step(KitInstance *c, double t, double h, int partial) {
     if (c->state != ST_STEP) return KIT_FAIL(c, "doStep: not in step mode");
     if (!(h > 0.0)) return KIT_FAIL(c, "doStep: communication step size %g must be > 0", h);
+    if (c->terminated) return KIT_FAIL(c, "doStep: the FMU asked to terminate at t=%.17g", c->time);
+    if (KIT_STRICT_STOP && c->stop_defined && t + h > c->stop_time)
+        return KIT_FAIL(c, "Exceeded model finish time: %.17g > %.17g", t + h, c->stop_time);
     if (fabs(t - c->time) > 1e-9 * (1.0 + fabs(t))) return KIT_FAIL(c, "doStep: currentCommunicationPoint %.17g, but the FMU is at %.17g", t, c->time);
     if (c->steps == 0) c->first_h = h;
     else if (!KIT_VARIABLE_STEP && fabs(h - c->first_h) > 1e-12 * c->first_h)
         return KIT_FAIL(c, "doStep: communication step size %.17g differs from the first %.17g; this FMU cannot handle a variable communication step size", h, c->first_h);
+    if (KIT_TERMINATE_AT > 0 && t + h >= KIT_TERMINATE_AT) {
+        c->terminated = 1;
+        if (partial) {
+            kit_advance(c, KIT_TERMINATE_AT - t);
+            c->steps++;
+            kit_set_time(c, KIT_TERMINATE_AT);
+            kit_compute(c);
+            kit_log(c, KIT_DISCARD, "logStatusDiscard", "end of the counter: terminating at t=%.17g", c->time);
+            return KIT_DISCARD;
+        }
+        kit_log(c, KIT_OK, "logAll", "end of the counter: terminating at t=%.17g", t + h);
+    }
     kit_advance(c, h);
     c->steps++;
     c->time = t + h;

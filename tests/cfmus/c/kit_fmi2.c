@@ -5,7 +5,11 @@
 static void kit2_log(KitInstance *c, int status, const char *category, const char *message) {
     fmi2CallbackFunctions cb;
     memcpy(&cb, c->cb, sizeof cb);
-    if (cb.logger) cb.logger(cb.componentEnvironment, c->name, (fmi2Status)status, category, "%s", message);
+    if (!cb.logger) return;
+    if (KIT_FOREIGN_LOG_ENV)  /* as 20-sim's FMUs: not the environment nor the name it was given */
+        cb.logger((fmi2ComponentEnvironment)c, "kit-model", (fmi2Status)status, category, "%s", message);
+    else
+        cb.logger(cb.componentEnvironment, c->name, (fmi2Status)status, category, "%s", message);
 }
 
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
@@ -35,8 +39,10 @@ void fmi2FreeInstance(fmi2Component c) { kit_delete((KitInstance *)c); }
 
 fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean tolDefined, fmi2Real tol, fmi2Real start,
                                fmi2Boolean stopDefined, fmi2Real stop) {
-    (void)tolDefined; (void)tol; (void)stopDefined; (void)stop;
+    (void)tolDefined; (void)tol;
     kit_set_time((KitInstance *)c, start);
+    ((KitInstance *)c)->stop_defined = stopDefined;
+    ((KitInstance *)c)->stop_time = stop;
     return fmi2OK;
 }
 
@@ -129,7 +135,7 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReferenc
 
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior) {
     (void)noSetPrior;
-    return (fmi2Status)kit_do_step((KitInstance *)c, t, h);
+    return (fmi2Status)kit_do_step((KitInstance *)c, t, h, 1);
 }
 
 fmi2Status fmi2CancelStep(fmi2Component c) { return (fmi2Status)KIT_FAIL((KitInstance *)c, "fmi2CancelStep: no asynchronous step"); }
@@ -147,7 +153,7 @@ fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Int
     return (fmi2Status)KIT_FAIL((KitInstance *)c, "fmi2GetIntegerStatus: not provided");
 }
 fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *v) {
-    if (s == fmi2Terminated) { *v = fmi2False; return fmi2OK; }
+    if (s == fmi2Terminated) { *v = ((KitInstance *)c)->terminated ? fmi2True : fmi2False; return fmi2OK; }
     return (fmi2Status)KIT_FAIL((KitInstance *)c, "fmi2GetBooleanStatus: not provided");
 }
 fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *v) {

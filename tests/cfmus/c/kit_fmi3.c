@@ -7,7 +7,7 @@ typedef struct { fmi3LogMessageCallback log; } Kit3Callbacks;
 static void kit3_log(KitInstance *c, int status, const char *category, const char *message) {
     Kit3Callbacks cb;
     memcpy(&cb, c->cb, sizeof cb);
-    if (cb.log) cb.log(c->env, (fmi3Status)status, category, message);
+    if (cb.log) cb.log(KIT_FOREIGN_LOG_ENV ? (void *)c : c->env, (fmi3Status)status, category, message);
 }
 
 #define K3 ((KitInstance *)instance)
@@ -70,8 +70,10 @@ void fmi3FreeInstance(fmi3Instance instance) { kit_delete(K3); }
 
 fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean tolDefined, fmi3Float64 tol, fmi3Float64 start,
                                        fmi3Boolean stopDefined, fmi3Float64 stop) {
-    (void)tolDefined; (void)tol; (void)stopDefined; (void)stop;
+    (void)tolDefined; (void)tol;
     kit_set_time(K3, start);
+    K3->stop_defined = stopDefined;
+    K3->stop_time = stop;
     K3->state = ST_INITIALIZATION;
     kit_compute(K3);
     return fmi3OK;
@@ -341,16 +343,16 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 t, fmi3Float64 h, fmi3B
     /* KIT_EARLY_EVERY: every n-th doStep returns early, half way (only if allowed) */
     if (K3->early_return_allowed && KIT_EARLY_EVERY > 0 && K3->calls % KIT_EARLY_EVERY == 0) {
         early = 1;
-        status = kit_do_step(K3, t, h / 2);
+        status = kit_do_step(K3, t, h / 2, 0);
         kit_log(K3, KIT_OK, "logEvents", "returned early at t=%.17g (asked for %.17g)", K3->time, t + h);
     } else {
-        status = kit_do_step(K3, t, h);
+        status = kit_do_step(K3, t, h, 0);
     }
     if (eventHandlingNeeded) {
         /* KIT_EVENT_EVERY: an event after every n-th doStep (only with event mode) */
         *eventHandlingNeeded = K3->event_mode_used && KIT_EVENT_EVERY > 0 && K3->calls % KIT_EVENT_EVERY == 0;
     }
-    if (terminateSimulation) *terminateSimulation = fmi3False;
+    if (terminateSimulation) *terminateSimulation = K3->terminated ? fmi3True : fmi3False;
     if (earlyReturn) *earlyReturn = early ? fmi3True : fmi3False;
     if (lastSuccessfulTime) *lastSuccessfulTime = K3->time;
     return (fmi3Status)status;
