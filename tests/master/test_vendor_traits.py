@@ -99,11 +99,13 @@ def test_last_step_ends_exactly_on_stop_for_an_fmu_that_refuses_one_ulp_more(cfm
     assert final_step(299.90000000000003, 300.0) + 299.90000000000003 <= 300.0
 
 
-def test_refused_step_log_reaches_the_error_with_a_foreign_component_environment(cfmu_kit):
-    """The FMU logs with another componentEnvironment and instance name ("kit-model");
-    the message still reaches the error line: with one live instance, and with two (the
-    message waits until the failing call takes it)."""
-    path = cfmu_kit.feedthrough(2, capabilities=Capabilities(strict_stop_time=True, foreign_log_env=True))
+@pytest.mark.parametrize("env", ["null", "component"])
+def test_refused_step_log_reaches_the_error_with_a_foreign_component_environment(cfmu_kit, env):
+    """The FMU logs with another componentEnvironment (NULL, or its own instance pointer)
+    and instance name ("kit-model"); the message still reaches the error line: with one
+    live instance, and with two (then a NULL one waits until the failing call takes it,
+    after the messages that came before it)."""
+    path = cfmu_kit.feedthrough(2, capabilities=Capabilities(strict_stop_time=True, foreign_log_env=env))
     desc = describe_fmu(path)
     other = open_fmu(desc, "other")
     try:
@@ -122,6 +124,7 @@ def test_refused_step_log_reaches_the_error_with_a_foreign_component_environment
                 assert "component 'vendor': fmi2DoStep returned error at t=0.2 s" in text
                 assert "Exceeded model finish time: 0.30000000000000004 > 0.29999999999999999" in text
                 assert "the FMU logged no message" not in text
+                assert info.value.log[-1].startswith("[error] logStatusError: Exceeded model finish time")
             finally:
                 inst.close()
     finally:
@@ -129,7 +132,7 @@ def test_refused_step_log_reaches_the_error_with_a_foreign_component_environment
 
 
 def test_fmi3_log_with_a_foreign_instance_environment_reaches_the_error(cfmu_kit):
-    path = cfmu_kit.feedthrough(3, capabilities=Capabilities(strict_stop_time=True, foreign_log_env=True))
+    path = cfmu_kit.feedthrough(3, capabilities=Capabilities(strict_stop_time=True, foreign_log_env="null"))
     with open_fmu(describe_fmu(path), "vendor3") as inst:
         inst.enter_initialization(0.0, 0.3, None)
         inst.exit_initialization()

@@ -30,6 +30,7 @@ exactly one get and one set call), no allocation per call for numeric types. Wit
 from __future__ import annotations
 
 import enum
+import itertools
 import logging
 import math
 import re
@@ -493,10 +494,15 @@ class LogMessage:
     status: int
     category: str
     message: str
+    order: int = field(default_factory=lambda: next(_ARRIVALS), compare=False)
+    """Arrival number (process-wide): messages taken over later keep their place."""
 
     def __str__(self) -> str:
         label = _STATUS_NAMES[self.status] if 0 <= self.status < 6 else str(self.status)
         return f"[{label}] {self.category}: {self.message}"
+
+
+_ARRIVALS = itertools.count()
 
 
 class LogBuffer:
@@ -518,6 +524,11 @@ class LogBuffer:
         if echo:
             _LOG.log(_PY_LEVEL.get(status, logging.ERROR), "%s: %s", self.component, entry)
 
+    def adopt(self, entries: Sequence[LogMessage]) -> None:
+        """Take over messages that reached no buffer, in their order of arrival."""
+        merged = sorted([*self._messages, *entries], key=lambda m: m.order)
+        self._messages = deque(merged, maxlen=self._messages.maxlen)
+
     def last(self, count: int = 5) -> tuple[str, ...]:
         """The ``count`` most recent messages as text, oldest first."""
         items = list(self._messages)[-count:] if count > 0 else []
@@ -537,15 +548,17 @@ class _LogRouter:
     with each message.
 
     Some FMUs pass another ``componentEnvironment`` (20-sim's do) or another instance
-    name. Such a message goes to the instance of that name, else to the only live
-    instance, else it waits in :attr:`orphans` until the next failed call takes it
-    (:meth:`FmuInstance._fail`: the message came from the call that failed).
+    name. Such a message goes to the instance whose component pointer it passes, else to
+    the instance of that name, else to the only live instance, else it waits in
+    :attr:`orphans` (marked with the name it came with) until the next failed call takes
+    it (:meth:`FmuInstance._fail`: the message most likely came from the call that failed).
     """
 
     def __init__(self) -> None:
         self._sinks: dict[int, LogBuffer] = {}
+        self._components: dict[int, LogBuffer] = {}
         self._next = 1
-        self.orphans: deque[tuple[int, bytes | None, bytes | None]] = deque(maxlen=DEFAULT_LOG_CAPACITY)
+        self.orphans: deque[LogMessage] = deque(maxlen=DEFAULT_LOG_CAPACITY)
 
     def register(self, sink: LogBuffer) -> int:
         key = self._next
@@ -553,11 +566,19 @@ class _LogRouter:
         self._sinks[key] = sink
         return key
 
+    def register_component(self, component: int | None, sink: LogBuffer) -> None:
+        """Also route messages whose environment is the instance's fmi2Component."""
+        if component:
+            self._components[component] = sink
+
     def unregister(self, key: int) -> None:
-        self._sinks.pop(key, None)
+        sink = self._sinks.pop(key, None)
+        self._components = {c: s for c, s in self._components.items() if s is not sink}
+        if not self._sinks:
+            self.orphans.clear()  # no instance left that could have sent them
 
     def _sink(self, env: int | None, name: bytes | None) -> LogBuffer | None:
-        sink = self._sinks.get(env or 0)
+        sink = self._sinks.get(env or 0) or self._components.get(env or 0)
         if sink is not None:
             return sink
         named = [s for s in self._sinks.values() if s.component == _decode(name)]
@@ -571,14 +592,16 @@ class _LogRouter:
         if sink is None:  # no instance of that environment or name: the failing call takes it
             _LOG.log(_PY_LEVEL.get(status, logging.ERROR), "%s: [%s] %s: %s", _decode(name),
                      status, _decode(category), _decode(message))
-            self.orphans.append((status, category, message))
+            sent = _decode(name)
+            self.orphans.append(LogMessage(status, _decode(category), _decode(message)
+                                           + f" (logged as {sent!r}, with an unknown componentEnvironment)"))
             return
         sink.append(status, category, message)
 
     def take_orphans(self, sink: LogBuffer) -> None:
         """Move the messages no instance could be found for into ``sink`` (already logged)."""
-        while self.orphans:
-            sink.append(*self.orphans.popleft(), echo=False)
+        sink.adopt(list(self.orphans))
+        self.orphans.clear()
 
 
 _ROUTER = _LogRouter()
@@ -706,6 +729,8 @@ class FmuInstance:
             raise FmuCallError(self.name, function, FATAL, None, self.log.last(), str(exc)) from exc
         self._instantiated = True
         self._c = self._fmu.component
+        if not self.fmi3:
+            _ROUTER.register_component(self._c, self.log)
         self._step = getattr(self._fmu, self._fn("DoStep"))
         if self.fmi3:
             self._event, self._terminate_flag, self._early = c_bool(), c_bool(), c_bool()

@@ -12,6 +12,9 @@
  *                                        exact for a held over the step)
  *   KIT_LAG       dst += h * (a - dst) / b  (first order lag, b = time constant)
  *   KIT_COUNT     dst += 1              (integer kinds, at each doStep)
+ *   KIT_VDP       Van der Pol oscillator, dst = x0, a = x1, b = mu, at each doStep
+ *                 (explicit Euler from the old values):
+ *                 x0 += h * x1, x1 += h * (mu * (1 - x0 * x0) * x1 - x0)
  *
  * "Continuous" equations are evaluated after every set, at exitInitializationMode and
  * after every doStep, so outputs are always consistent with inputs (direct feedthrough).
@@ -25,10 +28,11 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 
 enum { K_F64, K_F32, K_I8, K_U8, K_I16, K_U16, K_I32, K_U32, K_I64, K_U64, K_BOOL, K_STR, K_BIN, K_ENUM, K_CLOCK };
 enum { S_NEVER = 0, S_ALWAYS = 1, S_BEFORE_INIT_END = 2, S_STRUCTURAL = 3 };
-enum { KIT_COPY, KIT_ADD, KIT_GAIN, KIT_INTEGRATE, KIT_LAG, KIT_COUNT };
+enum { KIT_COPY, KIT_ADD, KIT_GAIN, KIT_INTEGRATE, KIT_LAG, KIT_COUNT, KIT_VDP };
 enum { ST_INSTANTIATED, ST_CONFIGURATION, ST_INITIALIZATION, ST_STEP, ST_EVENT, ST_TERMINATED };
 enum { KIT_OK = 0, KIT_WARNING = 1, KIT_DISCARD = 2, KIT_ERROR = 3, KIT_FATAL = 4 };
 
@@ -81,6 +85,19 @@ typedef struct KitInstance {
 } KitInstance;
 
 static int kit_instances = 0; /* live instances in this process (this shared object) */
+
+/* Faults (models with the parameters fault, fault_phase, ..., see kit.py faulty_plant):
+ * kit_fault(c, phase, t) does what the parameter "fault" says when "fault_phase" is
+ * this phase, and, in doStep, when t >= fault_time and the watched parameter equals
+ * fault_value (fault_value = 0: any value). Real faults, no message: a store through
+ * a NULL pointer (SIGSEGV), abort(), exit(fault_exit_status), a sleeping hang and a
+ * busy hang. */
+enum { KF_NONE = 0, KF_SEGV = 1, KF_ABORT = 2, KF_EXIT = 3, KF_HANG = 4, KF_SPIN = 5 };
+enum { KP_INSTANTIATE = 1, KP_INITIALIZE = 2, KP_DO_STEP = 3, KP_TERMINATE = 4, KP_FREE_INSTANCE = 5 };
+static int *volatile kit_null = NULL;     /* opaque to the optimizer: the store really happens */
+static volatile uint64_t kit_spin = 0;
+
+static void kit_fault(const struct KitInstance *c, int phase, double t);
 
 static void kit_log(KitInstance *c, int status, const char *category, const char *fmt, ...) {
     char buf[1024];
@@ -171,6 +188,15 @@ static void kit_advance(KitInstance *c, double h) {
             for (size_t j = 0; j < n; j++) kit_store_float(&ds[j], d->kind, ds[j].v.d + h * (as[j].v.d - ds[j].v.d) / tau);
             break;
         }
+        case KIT_VDP: {
+            double mu = c->slots[KIT_VARS[op->b].offset].v.d;
+            KitSlot *x1s = &c->slots[a->offset];
+            double x0 = ds[0].v.d, x1 = x1s[0].v.d;
+            double dx1 = mu * (1.0 - x0 * x0) * x1 - x0;
+            ds[0].v.d = x0 + h * x1;
+            x1s[0].v.d = x1 + h * dx1;
+            break;
+        }
         case KIT_COUNT:
             for (size_t j = 0; j < n; j++) {
                 if (kit_is_unsigned(d->kind)) ds[j].v.u += 1; else ds[j].v.i += 1;
@@ -223,6 +249,7 @@ static KitInstance *kit_new(const char *name, const char *token, void *env, cons
     c->state = ST_INSTANTIATED;
     kit_reset_values(c);
     kit_instances++;
+    kit_fault(c, KP_INSTANTIATE, 0.0);
     return c;
 }
 
@@ -324,6 +351,29 @@ static int kit_set_state(KitInstance *c, void *in) {
     }
     c->time = s->time; c->first_h = s->first_h; c->steps = s->steps; c->state = s->state;
     return KIT_OK;
+}
+
+static void kit_fault(const KitInstance *c, int phase, double t) {
+#if KIT_FAULT_VR >= 0
+    const KitSlot *s = c->slots;
+    int64_t kind = s[KIT_VARS[KIT_FAULT_VR].offset].v.i;
+    if (kind == KF_NONE || s[KIT_VARS[KIT_FAULT_PHASE_VR].offset].v.i != phase) return;
+    if (phase == KP_DO_STEP && t < s[KIT_VARS[KIT_FAULT_TIME_VR].offset].v.d - 1e-9) return;
+    double want = s[KIT_VARS[KIT_FAULT_VALUE_VR].offset].v.d;
+    if (want != 0.0 && s[KIT_VARS[KIT_FAULT_WATCH_VR].offset].v.d != want) return;
+    switch (kind) {
+    case KF_SEGV: *kit_null = 1; break;
+    case KF_ABORT: abort();
+    case KF_EXIT: exit((int)s[KIT_VARS[KIT_FAULT_EXIT_VR].offset].v.i);
+    case KF_HANG:
+        for (;;) { struct timespec ts = {0, 50000000}; nanosleep(&ts, NULL); }
+    case KF_SPIN:
+        for (;;) kit_spin++;
+    default: break;
+    }
+#else
+    (void)c; (void)phase; (void)t;
+#endif
 }
 
 static int kit_free_state(KitInstance *c, void **in) {
