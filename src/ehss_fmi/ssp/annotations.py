@@ -150,8 +150,37 @@ def _ehss_scenario(annotation: Annotation, context: AnnotationContext, out: Anno
         description=el.get("description", ""),
         step_multiples=tuple(multiples),
         roles=tuple((r.get("name", ""), r.get("variable", "")) for r in el.findall(f"{_E}Role")),
+        actions=tuple(_action(context, annotation, a) for a in el.findall(f"{_E}Action")),
+        noise=tuple(_noise(context, annotation, z) for z in el.findall(f"{_E}Noise")),
     )
     return []
+
+
+def _action(context: AnnotationContext, annotation: Annotation, a: etree._Element) -> dict:
+    """One ``ehss:Action``: ``at``, ``target``, one of ``set``/``add``/``rampTo``+``rampDuration``
+    (optional ``rampFrom``), optional ``until``."""
+    where = Location(annotation.location.entry, a.sourceline)
+    out: dict = {"target": a.get("target", ""), "at": _number(context, where, a, "at")}
+    for key in ("set", "add", "until"):
+        if a.get(key) is not None:
+            out[key] = _number(context, where, a, key)
+    if a.get("rampTo") is not None or a.get("rampDuration") is not None:
+        out["ramp"] = {"to": _number(context, where, a, "rampTo"),
+                       "duration": _number(context, where, a, "rampDuration"),
+                       "from": _number(context, where, a, "rampFrom")}
+    if out["at"] is None or not out["target"]:
+        raise context.error(where, "ehss:Action needs at and target")
+    return out
+
+
+def _noise(context: AnnotationContext, annotation: Annotation, z: etree._Element) -> dict:
+    """One ``ehss:Noise``: ``target``, ``std``, ``seed``, optional ``band``, ``sampleTime``."""
+    where = Location(annotation.location.entry, z.sourceline)
+    seed = z.get("seed", "")
+    if not seed.isdigit():
+        raise context.error(where, f"ehss:Noise seed = {seed!r} is not an integer >= 0")
+    return {"target": z.get("target", ""), "std": _number(context, where, z, "std"), "seed": int(seed),
+            "band": _number(context, where, z, "band"), "sample_time": _number(context, where, z, "sampleTime")}
 
 
 _OMS = f"{{{NS_OMS}}}"

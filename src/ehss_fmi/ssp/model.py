@@ -86,6 +86,11 @@ class ScenarioSettings:
     """``(component, multiple)`` for components stepped every ``multiple`` communication steps."""
     roles: tuple[tuple[str, str], ...] = ()
     """``[roles]`` as (role key, ``component.variable``) pairs."""
+    actions: tuple[dict, ...] = ()
+    """``[[actions]]`` as read (``at``, ``target`` text, ``set``/``add``/``ramp``, ``until``);
+    the targets are resolved against the components by :func:`ehss_fmi.ssp.run.to_scenario`."""
+    noise: tuple[dict, ...] = ()
+    """``[[noise]]`` as read (``target`` text, ``std``, ``seed``, ``band``, ``sample_time``)."""
 
 
 @dataclass(frozen=True)

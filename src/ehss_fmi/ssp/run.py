@@ -168,8 +168,32 @@ def to_scenario(system: SspSystem, *, variables: Optional[Sequence[str]] = None,
         refs = system.default_outputs()
     interval = s.output_interval if variables is None else None
     plots = tuple(PlotSpec(n, x, y) for n, x, y in s.plots)
+    actions, noise = _actions(system, names)
     return Scenario(system.name or system.archive.stem, s.description, system.archive, components,
-                    connections, experiment, OutputSpec(refs, interval), plots, _roles(system))
+                    connections, experiment, OutputSpec(refs, interval), plots, _roles(system), actions, noise)
+
+
+def _actions(system: SspSystem, names: Sequence[str]) -> tuple[tuple, tuple]:
+    """The annotation's ``ehss:Action`` and ``ehss:Noise`` entries as ``Scenario.actions``,
+    ``Scenario.noise`` (targets by component path)."""
+    from ..master import Action, Noise, Ramp
+
+    actions, noise = [], []
+    for kind, entries in (("Action", system.settings.actions), ("Noise", system.settings.noise)):
+        for i, entry in enumerate(entries):
+            try:
+                target = VariableRef.parse(entry["target"], names)
+                if kind == "Noise":
+                    noise.append(Noise(target, entry["std"], entry["seed"], entry["band"], entry["sample_time"]))
+                    continue
+                ramp = entry.get("ramp")
+                actions.append(Action(entry["at"], target, set=entry.get("set"), add=entry.get("add"),
+                                      ramp=Ramp(ramp["to"], ramp["duration"], ramp["from"]) if ramp else None,
+                                      until=entry.get("until")))
+            except DefinitionError as exc:
+                raise SspFormatError(system.archive, SSD_NAME,
+                                     f"ehss-fmi annotation: ehss:{kind} [{i}] ({entry['target']}): {exc}") from None
+    return tuple(actions), tuple(noise)
 
 
 def _roles(system: SspSystem) -> dict:

@@ -163,6 +163,34 @@ def _scenario_annotation(parent: etree._Element, scenario: Any) -> None:
         r = etree.SubElement(el, _Q["ehss"]("Role"))
         r.set("name", role.key)
         r.set("variable", str(ref))
+    _actions_annotation(el, scenario)
+
+
+def _actions_annotation(el: etree._Element, scenario: Any) -> None:
+    """``[[actions]]`` and ``[[noise]]`` as ``ehss:Action`` / ``ehss:Noise`` (SSP has no
+    element for timed events); read back by :mod:`ehss_fmi.ssp.annotations`."""
+    for action in getattr(scenario, "actions", ()):
+        a = etree.SubElement(el, _Q["ehss"]("Action"))
+        a.set("at", _fmt(action.at))
+        a.set("target", str(action.target))
+        if action.ramp is not None:
+            a.set("rampTo", _fmt(action.ramp.to))
+            a.set("rampDuration", _fmt(action.ramp.duration))
+            if action.ramp.start is not None:
+                a.set("rampFrom", _fmt(action.ramp.start))
+        else:
+            a.set(action.kind.value, _fmt(getattr(action, action.kind.value)))
+        if action.until is not None:
+            a.set("until", _fmt(action.until))
+    for noise in getattr(scenario, "noise", ()):
+        z = etree.SubElement(el, _Q["ehss"]("Noise"))
+        z.set("target", str(noise.target))
+        z.set("std", _fmt(noise.std))
+        z.set("seed", str(noise.seed))
+        if noise.band is not None:
+            z.set("band", _fmt(noise.band))
+        if noise.sample_time is not None:
+            z.set("sampleTime", _fmt(noise.sample_time))
 
 
 def _units_element(parent: etree._Element, prefix: str, units: Mapping[str, SspUnit]) -> None:
