@@ -126,3 +126,59 @@ def test_real_runner_sweep_on_one_worker(study):
     case = next(c for c in cases if c.variant == "smc" and dict(c.parameters)["plant.m"] == 135.0)
     again = run_case(case)
     assert all(again[k] == rows["smc", 135.0][k] for k in spec.metrics)
+
+
+def test_sweep_over_action_and_noise_fields_is_the_same_on_any_number_of_workers(study):
+    """Grid dimensions may name action and noise fields ("actions[0].set", "noise[0].seed");
+    each run's noise depends only on its seed, so two workers and this process give the
+    same metrics, bit for bit."""
+    from ehss_fmi.sweep.cases import expand
+    from ehss_fmi.sweep.execute import run_sweep
+    from ehss_fmi.sweep.runner import run_case
+    from ehss_fmi.sweep.spec import load_spec
+    from ehss_fmi.sweep.store import ResultStore
+
+    smc = (study / "smc.toml").read_text().replace("stop = 0.1", "stop = 0.05").replace("step_smc", "step_acts")
+    smc += ('\n[[actions]]\nat = 0.02\ntarget = "plant.F_ext"\nset = 1000.0\n'
+            '\n[[noise]]\ntarget = "controller.x"\nstd = 2e-6\nseed = 1\n')
+    (study / "acts.toml").write_text(smc)
+    (study / "acts_spec.toml").write_text("""
+[sweep]
+name = "acts"
+base = "acts.toml"
+seed = 5
+metrics = ["max_abs_u", "max_abs_P_L", "chattering_index"]
+[grid]
+"actions[0].set" = [1000.0, 3000.0]
+"noise[0].seed" = [1, 2]
+""")
+    spec = load_spec(study / "acts_spec.toml")
+    assert spec.varied == ("actions[0].set", "noise[0].seed")
+    cases = expand(spec)
+    store = ResultStore(study / "acts.csv", spec.varied, spec.metrics)
+    outcome = run_sweep(cases, store, workers=2, progress=False, worker_paths=[str(ROOT / "src")])
+    assert (outcome.ok, outcome.failed) == (4, 0)
+    rows = {(r["actions[0].set"], r["noise[0].seed"]): r for r in store.rows()}
+    for case in cases:
+        here = run_case(case)  # this process, not a worker
+        stored = rows[dict(case.parameters)["actions[0].set"], dict(case.parameters)["noise[0].seed"]]
+        assert all(here[m] == stored[m] for m in spec.metrics), case
+    # the fields reached the runs: another force, another pressure; another seed, another current
+    assert rows[3000.0, 1]["max_abs_P_L"] != rows[1000.0, 1]["max_abs_P_L"]
+    assert rows[1000.0, 1]["chattering_index"] != rows[1000.0, 2]["chattering_index"]
+
+
+def test_action_fields_in_a_spec_are_checked(tmp_path):
+    from ehss_fmi.sweep.errors import SweepSpecError
+    from ehss_fmi.sweep.spec import loads_spec
+
+    (tmp_path / "base.toml").write_text("# stand-in\n")
+    head = '[sweep]\nname = "x"\nbase = "base.toml"\nseed = 1\n'
+    with pytest.raises(SweepSpecError, match=r"noise\[0\]\.seed.*a noise seed is an integer: vary it in \[grid\]"):
+        loads_spec(head + '[monte_carlo]\ndraws = 2\n[monte_carlo.parameters]\n'
+                   '"noise[0].seed" = { distribution = "uniform", low = 0.0, high = 9.0 }\n', tmp_path)
+    with pytest.raises(SweepSpecError, match=r"'actions\[0\]set' is not a parameter.*or a field of an action or "
+                                             r"noise, e.g. 'actions\[0\].set'"):
+        loads_spec(head + '[grid]\n"actions[0]set" = [1.0, 2.0]\n', tmp_path)
+    spec = loads_spec(head + '[grid]\n"actions[1].ramp.to" = [1.0, 2.0]\n', tmp_path)
+    assert spec.varied == ("actions[1].ramp.to",)
