@@ -18,6 +18,7 @@
  * repr(v) in every case. The layout is repr's: exponent form when the decimal point
  * position decpt (v = 0.d1d2... 10^decpt) is <= -4 or > 16, as "d.ddde-05".
  */
+#include <math.h>
 #include <stdint.h>
 #include <string.h>
 
@@ -175,7 +176,8 @@ long ehss_format_rows(const double *const *cols, long ncols, long rows, char *ou
  * feeds), run for the steps n_begin .. n_end - 1:
  *
  *   t = t0 + n h: the step operations of phase n mod L;
- *   m = n + 1, t = t0 + m h: the exchange of phase m mod L (the final one at m = total);
+ *   m = n + 1, t = t0 + m h: the exchange of phase m mod L (the final one at m = total,
+ *   at t = stop; the steps' last_from/stop give the last step, which ends on stop);
  *   the recorder's row when m mod every == 0 or m == last.
  *
  * It returns (res->steps: the next step to run, all before it complete) after a row that
@@ -194,7 +196,7 @@ typedef struct {
     size_t n_refs;
     void *values;
     size_t n_values;
-    double step, scale, offset;
+    double step, last_from, stop, scale, offset;
     char *target;
     const char *source;
 } EhssOp;
@@ -234,9 +236,15 @@ static int run_ops(const EhssOp *ops, int lo, int hi, double t, EhssResult *res)
         case EHSS_GET_SET3:
             status = ((get_set3_fn)op->function)(op->component, op->refs, op->n_refs, op->values, op->n_values);
             break;
-        case EHSS_DO_STEP2:
-            status = ((do_step2_fn)op->function)(op->component, t, op->step, 1);
+        case EHSS_DO_STEP2: {
+            double h = op->step;
+            if (!(t < op->last_from)) { /* the last step ends exactly on stop (fmi.final_step) */
+                h = op->stop - t;
+                if (t + h > op->stop) h = nextafter(h, 0.0);
+            }
+            status = ((do_step2_fn)op->function)(op->component, t, h, 1);
             break;
+        }
         case EHSS_COPY:
             memcpy(op->target, op->source, (size_t)op->size);
             break;
@@ -266,8 +274,8 @@ static int run_ops(const EhssOp *ops, int lo, int hi, double t, EhssResult *res)
 }
 
 void ehss_run(const EhssOp *ops, const int *step_offsets, const int *exchange_offsets, int phases,
-              int final_lo, int final_hi, long total, double t0, double h, long n_begin, long n_end,
-              EhssRecord *rec, EhssResult *res)
+              int final_lo, int final_hi, long total, double t0, double h, double stop, long n_begin,
+              long n_end, EhssRecord *rec, EhssResult *res)
 {
     res->status = 0;
     res->n_warnings = 0;
@@ -280,7 +288,7 @@ void ehss_run(const EhssOp *ops, const int *step_offsets, const int *exchange_of
         long calls = (step_offsets[p + 1] - step_offsets[p]) + (hi - lo);
         if (res->n_warnings + calls > res->capacity) break;
         if (run_ops(ops, step_offsets[p], step_offsets[p + 1], t0 + (double)n * h, res) < 0) break;
-        double t = t0 + (double)m * h;
+        double t = m < total ? t0 + (double)m * h : stop; /* the last point is stop itself */
         if (run_ops(ops, lo, hi, t, res) < 0) break;
         n = m;
         if (rec && (m % rec->every == 0 || m == rec->last)) {

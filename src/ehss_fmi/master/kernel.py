@@ -174,7 +174,7 @@ class _Op(ctypes.Structure):
     _fields_ = [("kind", ctypes.c_int), ("size", ctypes.c_int), ("function", ctypes.c_void_p),
                 ("component", ctypes.c_void_p), ("refs", ctypes.c_void_p), ("n_refs", ctypes.c_size_t),
                 ("values", ctypes.c_void_p), ("n_values", ctypes.c_size_t), ("step", ctypes.c_double),
-                ("scale", ctypes.c_double), ("offset", ctypes.c_double), ("target", ctypes.c_void_p),
+                ("last_from", ctypes.c_double), ("stop", ctypes.c_double), ("scale", ctypes.c_double), ("offset", ctypes.c_double), ("target", ctypes.c_void_p),
                 ("source", ctypes.c_void_p)]
 
 
@@ -224,7 +224,7 @@ class NativeLoop:
             if hasattr(call, "instance"):  # an FMI call
                 op.kind, op.function, op.component = int(call.kind), call.function, call.component or None
                 op.refs, op.n_refs, op.values, op.n_values = call.refs or None, call.n_refs, call.values or None, call.n_values
-                op.step = call.step
+                op.step, op.last_from, op.stop = call.step, call.last_from, call.stop
             else:
                 op.kind, op.size = _KINDS["affine" if call.affine else "copy"], call.size
                 op.target, op.source, op.scale, op.offset = call.target, call.source, call.scale, call.offset
@@ -308,7 +308,7 @@ class NativeLoop:
             end = min(total, n + SEGMENT_STEPS, *(obs.next_call(n) for obs in self._sparse))
             self._run(self._ops, self._step_offsets, self._exchange_offsets, self._phases, self._final_lo,
                       self._final_hi, ctypes.c_long(total), ctypes.c_double(t0), ctypes.c_double(h),
-                      ctypes.c_long(n), ctypes.c_long(end), rec_ref, ctypes.byref(res))
+                      ctypes.c_double(exp.stop), ctypes.c_long(n), ctypes.c_long(end), rec_ref, ctypes.byref(res))
             n = self.steps = res.steps
             for k in range(res.n_warnings):
                 call = self._calls[self._warning_op[k]]
@@ -321,7 +321,7 @@ class NativeLoop:
             if res.status:
                 call = self._calls[res.op]
                 raise call.instance._fail(call.name, res.status, res.time)
-            t = t0 + n * h
+            t = t0 + n * h if n < total else exp.stop
             for obs in self._sparse:
                 obs.observe(n, t)
             if interrupts.requested():
