@@ -1,29 +1,124 @@
-"""Figures of recorded results (matplotlib, Agg backend: no display needed).
+"""Figures of recorded results (matplotlib's Agg canvas: no display, no pyplot state).
 
 ``paper_figures`` draws the paper's set (s(t), x1(t), x(t), the (x1, x2) phase plot,
-P_L(t), F_L(t), u(t)) from one run's role signals (:class:`~ehss_fmi.roles.RoleSignals`,
-SI units, so a vendor FMU's mm or mA show as the same panels); ``overlay`` draws one role
-of several runs on one axis (200 kg against 75 kg, SMC against PID).
+P_L(t), F_L(t), u(t)) and an overview from one run's role signals
+(:class:`~ehss_fmi.roles.RoleSignals`, SI units, so a vendor FMU's mm or mA show as the
+same panels); ``position_comparison`` shows several runs' positions with a zoom and
+their differences in um (the 200 kg against 75 kg claim); ``overlay`` draws one role of
+several runs on one axis, with marked levels; ``scenario_plot`` draws a scenario's
+``[[plots]]`` entry in display units (mm, kPa, mA, ...) with the variables' descriptions.
+
+Every text that comes from a name (an FMI variable, a scenario, a label) goes through
+:func:`plain_text`, so that ``a$\\foo$`` shows as written instead of being parsed as
+mathtext. matplotlib is imported only when a figure is drawn (``import ehss_fmi.run``
+stays fast).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import TYPE_CHECKING, Mapping, Sequence
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from .atomic import atomic_path
+from .master import units
+from .metrics import SETTLING_BAND, last_change, reaching_time, tracking_metrics
+from .roles import Role, RoleSignals
 
-from .atomic import atomic_path  # noqa: E402
-from .roles import Role, RoleSignals  # noqa: E402
-
+if TYPE_CHECKING:  # pragma: no cover
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
 
 TIME = None
 """A panel's x axis when it is time."""
+
+TIME_LABEL = "time [s]"
+"""The label of every time axis."""
+
+ZOOM_UNTIL = 0.4
+"""End of the zoomed time window of the position comparisons (s): the step's transient."""
+
+MICRO = "\u00b5"
+
+
+def plain_text(text: object) -> str:
+    """``text`` shown literally by matplotlib: every ``$`` escaped (no mathtext), and a
+    leading ``_`` kept visible in legends (matplotlib hides labels starting with it)."""
+    shown = str(text).replace("$", r"\$")
+    return " " + shown if shown.startswith("_") else shown
+
+
+def new_figure(width: float = 6.4, height: float = 4.0, layout: str = "constrained") -> "Figure":
+    """An empty figure on an Agg canvas (matplotlib imported here, not at module import)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(width, height), layout=layout)
+    FigureCanvasAgg(figure)
+    return figure
+
+
+def save_figure(fig: "Figure", path: Path, dpi: int = 110) -> Path:
+    """Write a figure atomically (temporary name, then rename)."""
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
+    return path
+
+
+# --------------------------------------------------------------------------- units
+
+
+DISPLAY_UNITS: Mapping[str, str] = {
+    "m": "mm", "m/s": "mm/s", "Pa": "kPa", "A": "mA", "m3/s": "L/min", "m3": "L",
+}
+"""Display unit per SI unit (a quantity): lengths in mm, pressures in kPa, currents in mA,
+as in the paper's figures; other quantities are shown in their own unit."""
+
+_BY_DIMENSION = {units.KNOWN_UNITS[si].dimension: units.KNOWN_UNITS[shown]
+                 for si, shown in DISPLAY_UNITS.items()}
+
+
+@dataclass(frozen=True)
+class Shown:
+    """How a variable is drawn: ``label``, the display ``unit`` ("" for none) and
+    ``shown = value * factor + offset``."""
+
+    label: str
+    unit: str
+    factor: float = 1.0
+    offset: float = 0.0
+
+
+def display(unit: units.UnitDefinition | None, name: str | None) -> tuple[str, float, float]:
+    """(display unit, factor, offset) for a variable in ``unit`` (its definition; ``name``
+    as written): the display unit of its quantity (:data:`DISPLAY_UNITS`), else its own."""
+    if unit is None:
+        return (name or "", 1.0, 0.0)
+    target = _BY_DIMENSION.get(unit.dimension)
+    if target is None or target.name == unit.name:
+        return (name or unit.name, 1.0, 0.0)
+    factor, offset = units.conversion(unit, target)
+    return target.name, factor, offset
+
+
+def unit_text(unit: str) -> str:
+    """A unit for an axis label: ``um`` as ``µm``, ``m/s2`` as ``m/s²``, ... (plain text)."""
+    shown = plain_text(unit).replace("um", MICRO + "m")
+    for digit, sup in (("2", "\u00b2"), ("3", "\u00b3")):
+        if shown.endswith(digit) and not shown[:-1].endswith(("/", ".")) and len(shown) > 1:
+            shown = shown[:-1] + sup
+    return shown
+
+
+def axis_label(quantity: str, unit: str) -> str:
+    """``quantity [unit]`` (``[-]`` without a unit)."""
+    return f"{quantity} [{unit_text(unit) if unit else '-'}]"
+
+
+# --------------------------------------------------------------------------- paper panels
 
 
 @dataclass(frozen=True)
@@ -45,15 +140,18 @@ class Panel:
 
 
 PAPER_PANELS = (
-    Panel("s", "Switching function s(t)", TIME, Role.SWITCHING_FUNCTION, "t [s]", "s [m/s$^2$]"),
-    Panel("x1", "Position error x1(t)", TIME, Role.ERROR, "t [s]", "x1 [mm]", y_scale=1e3),
-    Panel("x", "Position x(t)", TIME, Role.POSITION, "t [s]", "x [mm]", y_scale=1e3),
+    Panel("s", "Switching function s(t)", TIME, Role.SWITCHING_FUNCTION, TIME_LABEL, "s [m/s²]"),
+    Panel("x1", "Position error x1(t)", TIME, Role.ERROR, TIME_LABEL, "x1 [mm]", y_scale=1e3),
+    Panel("x", "Position x(t)", TIME, Role.POSITION, TIME_LABEL, "x [mm]", y_scale=1e3),
     Panel("phase", "Error phase plot (x1, x2)", Role.ERROR, Role.ERROR_RATE, "x1 [mm]",
           "x2 [mm/s]", x_scale=1e3, y_scale=1e3),
-    Panel("P_L", "Load pressure P_L(t)", TIME, Role.LOAD_PRESSURE, "t [s]", "P_L [kPa]", y_scale=1e-3),
-    Panel("F_L", "Hydraulic force F_L(t) = P_L*Omega", TIME, Role.LOAD_FORCE, "t [s]", "F_L [N]"),
-    Panel("u", "Control current u(t)", TIME, Role.CURRENT, "t [s]", "u [mA]", y_scale=1e3),
+    Panel("P_L", "Load pressure P_L(t)", TIME, Role.LOAD_PRESSURE, TIME_LABEL, "P_L [kPa]", y_scale=1e-3),
+    Panel("F_L", "Hydraulic force F_L(t) = P_L*Omega", TIME, Role.LOAD_FORCE, TIME_LABEL, "F_L [N]"),
+    Panel("u", "Control current u(t)", TIME, Role.CURRENT, TIME_LABEL, "u [mA]", y_scale=1e3),
 )
+
+RESERVED_STEMS = frozenset({p.file_stem for p in PAPER_PANELS} | {"overview"})
+"""File stems of a run's paper figures: a ``[[plots]]`` name may not take one."""
 
 
 def missing_panels(signals: RoleSignals) -> dict[str, list[str]]:
@@ -62,81 +160,221 @@ def missing_panels(signals: RoleSignals) -> dict[str, list[str]]:
             for p in PAPER_PANELS if signals.missing(*p.roles)}
 
 
-def save_figure(fig: plt.Figure, path: Path) -> Path:
-    """Write a figure atomically (temporary name, then rename) and close it."""
-    try:
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, dpi=110, format=path.suffix.lstrip(".") or "png")
-    finally:
-        plt.close(fig)
-    return path
-
-
 def paper_figures(signals: RoleSignals, out_dir: Path, title: str) -> list[Path]:
     """The paper's figures for one run, one PNG per panel plus an overview; returns paths.
 
     Panels whose roles the scenario does not map (e.g. s for a PID run) are skipped
-    (:func:`missing_panels` names them).
+    (:func:`missing_panels` names them). ``title``: the run's (e.g. the scenario's
+    description), on every figure.
     """
     panels = [p for p in PAPER_PANELS if not signals.missing(*p.roles)]
     written = []
     for panel in panels:
-        fig, ax = plt.subplots(figsize=(6.4, 4.0))
-        _draw(ax, signals, panel)
-        if panel.y is Role.POSITION and Role.REFERENCE in signals:
-            ax.plot(signals.time, signals[Role.REFERENCE] * panel.y_scale, "--",
-                    color="0.5", label="x_ref")
-            ax.legend()
-        ax.set_title(f"{panel.title} - {title}")
-        fig.tight_layout()
+        fig = new_figure()
+        ax = fig.add_subplot()
+        _draw(ax, signals, panel, detail=True)
+        ax.set_title(f"{panel.title}\n{plain_text(title)}", fontsize=10)
         written.append(save_figure(fig, out_dir / f"{panel.file_stem}.png"))
     if panels:
-        cols = 2
-        rows = (len(panels) + 1) // cols
-        fig, axes = plt.subplots(rows, cols, figsize=(11, 2.8 * rows))
-        for ax, panel in zip(np.ravel(axes), panels):
-            _draw(ax, signals, panel)
+        rows = (len(panels) + 1) // 2
+        fig = new_figure(11, 2.9 * rows + 0.6)
+        grid = fig.add_gridspec(rows, 2)
+        for i, panel in enumerate(panels):
+            last_alone = i == len(panels) - 1 and len(panels) % 2 == 1
+            ax = fig.add_subplot(grid[i // 2, :] if last_alone else grid[i // 2, i % 2])
+            _draw(ax, signals, panel, detail=True)
             ax.set_title(panel.title, fontsize=9)
-        for ax in np.ravel(axes)[len(panels):]:
-            ax.axis("off")
-        fig.suptitle(title)
-        fig.tight_layout()
+        fig.suptitle(plain_text(title))
         written.append(save_figure(fig, out_dir / "overview.png"))
     return written
 
 
-def _draw(ax: plt.Axes, signals: RoleSignals, panel: Panel) -> None:
+def _draw(ax: "Axes", signals: RoleSignals, panel: Panel, detail: bool = False) -> None:
     x = signals.time if panel.x is None else signals[panel.x]
-    ax.plot(x * panel.x_scale, signals[panel.y] * panel.y_scale)
+    y = signals[panel.y]
+    ax.plot(x * panel.x_scale, y * panel.y_scale, label=panel.y_label.split(" [")[0])
     ax.set_xlabel(panel.x_label)
     ax.set_ylabel(panel.y_label)
     ax.grid(True, alpha=0.3)
+    if not detail:
+        return
+    if panel.y is Role.POSITION and Role.REFERENCE in signals:
+        reference = signals[Role.REFERENCE]
+        ax.plot(signals.time, reference * panel.y_scale, "--", color="0.4", lw=1, label="x_ref")
+        settled = settled_at(signals.time, y, reference)
+        if settled is not None:
+            t_change, settle = settled
+            after = f" after the last step at {t_change:g} s" if t_change > signals.time[0] else ""
+            ax.axvline(t_change + settle, color="C3", ls=":", lw=1,
+                       label=f"settled (1 %) {settle:.3f} s{after}")
+        ax.legend(fontsize=8, loc="lower right")
+    if panel.y is Role.SWITCHING_FUNCTION:
+        end = signals.time.size
+        if Role.REFERENCE in signals:  # the reaching phase of the first step only
+            later = np.flatnonzero(np.diff(signals[Role.REFERENCE])[1:] != 0.0)
+            end = int(later[0]) + 2 if later.size else end
+        _reaching_inset(ax, signals.time[:end], y[:end])
 
 
-def overlay(runs: Mapping[str, RoleSignals], role: Role, path: Path, title: str,
-            y_label: str, y_scale: float = 1.0) -> Path:
-    """One role of several runs against time (in the role's SI unit times ``y_scale``),
-    one line per label."""
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
-    for label, signals in runs.items():
-        ax.plot(signals.time, signals[role] * y_scale, label=label)
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel(y_label)
-    ax.set_title(title)
-    ax.grid(True, alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
+def settled_at(time: np.ndarray, x: np.ndarray, reference: np.ndarray) -> tuple[float, float] | None:
+    """(time of the reference's last change, settling time after it) in s
+    (:func:`~ehss_fmi.metrics.tracking_metrics`); None when x never settles."""
+    t_change = last_change(time, reference)[0]
+    settle = tracking_metrics(time, x, reference)["settling_time"]
+    return (t_change, settle) if math.isfinite(settle) else None
+
+
+def _reaching_inset(ax: "Axes", time: np.ndarray, s: np.ndarray) -> None:
+    """The reaching phase of s (hidden by the t = 0 spike at full scale) in an inset on a
+    symmetric-log axis, with the band of :func:`~ehss_fmi.metrics.reaching_time` shaded and
+    the reaching time marked."""
+    t_reach = reaching_time(time, s)
+    if not math.isfinite(t_reach) or time.size < 3 or not np.any(s):
+        return
+    band = SETTLING_BAND * (abs(float(s[0])) or float(np.max(np.abs(s))))
+    until = min(float(time[-1]), max(4 * t_reach, 20 * float(time[1] - time[0])))
+    inside = time <= until
+    inset = ax.inset_axes([0.42, 0.12, 0.55, 0.6])
+    inset.plot(time[inside], s[inside])
+    inset.set_yscale("symlog", linthresh=band)  # linear inside the band, log outside
+    inset.axhspan(-band, band, color="C2", alpha=0.15, lw=0)
+    inset.axvline(t_reach, color="C3", ls=":", lw=1)
+    inset.set_title(f"first {until:.3g} s, symmetric log: |s| within {SETTLING_BAND:.0%} of |s(0)| "
+                    f"from t_reach = {t_reach:.4f} s", fontsize=6)
+    inset.tick_params(labelsize=6)
+    inset.grid(True, alpha=0.3)
+    ax.axvline(t_reach, color="C3", ls=":", lw=1)
+
+
+_STYLES = ("-", "--", "-.", ":")
+
+
+def position_comparison(runs: Mapping[str, RoleSignals], differences: Sequence[tuple[str, str, str]],
+                        path: Path, title: str, zoom_until: float = ZOOM_UNTIL) -> Path:
+    """Positions of several runs (mm) over the whole run and zoomed on ``[0, zoom_until]``
+    s with each run's settling time marked, and below them ``differences`` in um: each
+    ``(label, run_a, run_b)`` draws x_a - x_b (runs on the same time grid)."""
+    fig = new_figure(11, 7.2)
+    grid = fig.add_gridspec(2, 2, height_ratios=(3, 2))
+    full, zoom, diff = fig.add_subplot(grid[0, 0]), fig.add_subplot(grid[0, 1]), fig.add_subplot(grid[1, :])
+    first = next(iter(runs.values()))
+    if Role.REFERENCE in first:
+        window = first.time <= zoom_until
+        full.plot(first.time, first[Role.REFERENCE] * 1e3, color="0.6", lw=1, label="x_ref")
+        zoom.plot(first.time[window], first[Role.REFERENCE][window] * 1e3, color="0.6", lw=1)
+    for i, (label, signals) in enumerate(runs.items()):
+        x = signals[Role.POSITION] * 1e3
+        style = dict(ls=_STYLES[i % len(_STYLES)], lw=2.2 - 0.4 * (i % 4), color=f"C{i}")
+        full.plot(signals.time, x, label=plain_text(label), **style)
+        window = signals.time <= zoom_until
+        zoom.plot(signals.time[window], x[window], **style)
+        settled = settled_at(signals.time, signals[Role.POSITION], signals[Role.REFERENCE]) \
+            if Role.REFERENCE in signals else None
+        if settled is not None and sum(settled) <= zoom_until:
+            settle = sum(settled)
+            at = int(np.searchsorted(signals.time, settle))
+            zoom.plot([settle], [x[min(at, x.size - 1)]], "o", color=f"C{i}", ms=6,
+                      label=f"{plain_text(label)}: settled at {settle:.3f} s")
+    full.set_title("position x(t)", fontsize=10)
+    zoom.set_title(f"first {zoom_until:g} s, o: settled within 1 % of the step", fontsize=10)
+    zoom.legend(fontsize=7, loc="lower right")
+    full.legend(fontsize=8, loc="lower right")
+    for ax in (full, zoom):
+        ax.set_xlabel(TIME_LABEL)
+        ax.set_ylabel("x [mm]")
+        ax.grid(True, alpha=0.3)
+    for i, (label, a, b) in enumerate(differences):
+        delta = (runs[a][Role.POSITION] - runs[b][Role.POSITION]) * 1e6
+        peak = float(np.max(np.abs(delta)))
+        window = runs[a].time <= zoom_until
+        diff.plot(runs[a].time[window], delta[window], color=f"C{i + len(runs)}", lw=1.5,
+                  label=f"{plain_text(label)} (largest |difference| = {peak:.3g} {MICRO}m)")
+    diff.axhline(0.0, color="0.5", lw=0.6)
+    diff.set_xlabel(TIME_LABEL)
+    diff.set_ylabel(f"difference [{MICRO}m]")
+    diff.set_title(f"difference between the positions, first {zoom_until:g} s "
+                   "(the largest over the whole run in the legend)", fontsize=10)
+    diff.grid(True, alpha=0.3)
+    diff.legend(fontsize=8)
+    fig.suptitle(plain_text(title))
     return save_figure(fig, path)
 
 
-def scenario_plot(result: np.ndarray, x: str, ys: Sequence[str], path: Path, title: str) -> Path:
-    """A plot a scenario asks for in its ``[[plots]]`` table: several columns against one."""
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
-    for y in ys:
-        ax.plot(result[x], result[y], label=y)
-    ax.set_xlabel(x)
-    ax.set_title(title)
+def overlay(runs: Mapping[str, RoleSignals], role: Role, path: Path, title: str,
+            y_label: str, y_scale: float = 1.0, *, levels: Mapping[str, float] | None = None) -> Path:
+    """One role of several runs against time (in the role's SI unit times ``y_scale``),
+    one line per label; ``levels``: horizontal lines (label -> value in the role's SI
+    unit), e.g. a controller's largest current."""
+    fig = new_figure()
+    ax = fig.add_subplot()
+    for i, (label, signals) in enumerate(runs.items()):
+        ax.plot(signals.time, signals[role] * y_scale, ls=_STYLES[i % len(_STYLES)],
+                label=plain_text(label))
+    for j, (label, value) in enumerate((levels or {}).items()):
+        ax.axhline(value * y_scale, color="0.3", ls=(0, (1, 2 + j)), lw=1, label=plain_text(label))
+    ax.set_xlabel(TIME_LABEL)
+    ax.set_ylabel(y_label)
+    ax.set_title(plain_text(title))
     ax.grid(True, alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
+    ax.legend(fontsize=8)
+    return save_figure(fig, path)
+
+
+# --------------------------------------------------------------------------- [[plots]]
+
+
+@dataclass(frozen=True)
+class Curve:
+    """One variable of a ``[[plots]]`` entry: its result column, description and unit."""
+
+    column: str
+    description: str | None = None
+    unit: units.UnitDefinition | None = None
+    unit_name: str | None = None
+
+    def shown(self) -> Shown:
+        """Its legend label (description and name) and display unit."""
+        unit, factor, offset = display(self.unit, self.unit_name)
+        label = f"{self.description} ({self.column})" if self.description else self.column
+        return Shown(plain_text(label), unit, factor, offset)
+
+
+def scenario_plot(result: np.ndarray, x: Curve | None, ys: Sequence[Curve], path: Path,
+                  title: str) -> Path:
+    """A plot a scenario asks for in its ``[[plots]]`` table: several variables against
+    time (``x`` None) or one variable, each in the display unit of its quantity
+    (:data:`DISPLAY_UNITS`); a second unit gets the right-hand axis, more are named in
+    the axis labels."""
+    fig = new_figure()
+    ax = fig.add_subplot()
+    if x is None:
+        xs, x_label = result["time"], TIME_LABEL
+    else:
+        sx = x.shown()
+        xs = np.asarray(result[x.column], dtype=float) * sx.factor + sx.offset
+        x_label = axis_label(sx.label, sx.unit)
+    groups: dict[str, list[tuple[Curve, Shown]]] = {}
+    for curve in ys:
+        shown = curve.shown()
+        groups.setdefault(shown.unit, []).append((curve, shown))
+    axes = [ax] if len(groups) < 2 else [ax, ax.twinx()]
+    lines = []
+    for i, (unit, members) in enumerate(groups.items()):
+        target = axes[min(i, len(axes) - 1)]
+        for curve, shown in members:
+            values = np.asarray(result[curve.column], dtype=float) * shown.factor + shown.offset
+            (line,) = target.plot(xs, values, color=f"C{len(lines)}", label=shown.label,
+                                  ls=_STYLES[len(lines) % len(_STYLES)])
+            lines.append(line)
+    names = [", ".join(plain_text(c.column.split(".")[-1]) for c, _ in members) + f" [{unit_text(unit) or '-'}]"
+             for unit, members in groups.items()]
+    if len(axes) == 1:
+        ax.set_ylabel("; ".join(names))
+    else:
+        ax.set_ylabel(names[0])
+        axes[1].set_ylabel("; ".join(names[1:]))
+    ax.set_xlabel(x_label)
+    ax.set_title(plain_text(title))
+    ax.grid(True, alpha=0.3)
+    ax.legend(lines, [line.get_label() for line in lines], fontsize=8)
     return save_figure(fig, path)

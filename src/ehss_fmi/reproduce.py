@@ -21,9 +21,9 @@ import numpy as np
 from . import __version__
 from .atomic import OutputDirectory, write_text
 from .claims import Claim, piecewise_claims, robustness_claim, step_claims
-from .figures import overlay
+from .figures import overlay, position_comparison
 from .roles import Role, RoleSignals
-from .run import RunOutputs, run_scenario
+from .run import RunOutputs, prepare_fmus, run_scenario
 from .scenario import load_scenario
 
 SCENARIO_DIR_VARIABLE = "EHSS_FMI_SCENARIOS"
@@ -190,25 +190,41 @@ def reproduce(out_dir: str | Path | None, scenario_dir: str | Path | None = None
     return Reproduction(runs, done.claims, done.comparison, out / "report.md")
 
 
+def comparison_figures(runs: Mapping[str, RunOutputs], figures: Path) -> list[Path]:
+    """x_smc_200_75.png and x_smc_pid.png (positions, a zoom on the step's first 0.4 s
+    with settling times, and the 75 kg - 200 kg differences in um that the robustness
+    claim is about), u_smc_pid.png (the currents, each controller's largest marked)."""
+    signals = {f"{c} {m} kg": _signals(runs[f"paper_step_{m}kg{s}"])
+               for c, s in (("SMC", ""), ("PID", "_pid")) for m in (200, 75)}
+    smc = {k: v for k, v in signals.items() if k.startswith("SMC")}
+    written = [
+        position_comparison(smc, [("SMC: x_75 - x_200", "SMC 75 kg", "SMC 200 kg")],
+                            figures / "x_smc_200_75.png", "SMC: position for 200 and 75 kg"),
+        position_comparison(signals, [(f"{c}: x_75 - x_200", f"{c} 75 kg", f"{c} 200 kg")
+                                      for c in ("SMC", "PID")],
+                            figures / "x_smc_pid.png", "SMC against PID: position for 200 and 75 kg"),
+    ]
+    currents = {k: v for k, v in signals.items() if k.endswith("200 kg")}
+    peaks = {f"{k.split()[0]} largest |u| = {np.max(np.abs(v[Role.CURRENT])) * 1e3:.3g} mA"
+             + (" (K_p x 1 mm; no limit set)" if k.startswith("PID") else ""):
+             float(np.max(np.abs(v[Role.CURRENT]))) for k, v in currents.items()}
+    written.append(overlay(currents, Role.CURRENT, figures / "u_smc_pid.png",
+                           "SMC against PID: current at 200 kg", "u [mA]", 1e3, levels=peaks))
+    return written
+
+
 def _reproduce(directory: Path, out: Path | None, progress: ScenarioProgress | None) -> Reproduction:
     runs: dict[str, RunOutputs] = {}
+    scenarios = {name: load_scenario(directory / f"{name}.toml") for name in PAPER_SCENARIOS}
+    prepare_fmus(*scenarios.values())  # missing FMUs: built first, named in one note
     for name in PAPER_SCENARIOS:
-        scenario = load_scenario(directory / f"{name}.toml")
+        scenario = scenarios[name]
         callback = progress(name) if progress is not None else None
         runs[name] = run_scenario(scenario, out / name if out is not None else None, callback)
     claims = evaluate(runs)
     comparison = compare_controllers(runs)
     report = None
     if out is not None:
-        figures = out / "figures"
-        overlay({"200 kg": _signals(runs["paper_step_200kg"]), "75 kg": _signals(runs["paper_step_75kg"])},
-                Role.POSITION, figures / "x_smc_200_75.png", "SMC: position for 200 and 75 kg",
-                "x [mm]", 1e3)
-        overlay({f"{c} {m} kg": _signals(runs[f"paper_step_{m}kg{s}"])
-                 for c, s in (("SMC", ""), ("PID", "_pid")) for m in (200, 75)},
-                Role.POSITION, figures / "x_smc_pid.png", "SMC against PID: position", "x [mm]", 1e3)
-        overlay({f"{c} 200 kg": _signals(runs[f"paper_step_200kg{s}"])
-                 for c, s in (("SMC", ""), ("PID", "_pid"))},
-                Role.CURRENT, figures / "u_smc_pid.png", "SMC against PID: current", "u [mA]", 1e3)
+        comparison_figures(runs, out / "figures")
         report = write_text(out / "report.md", render_report(claims, comparison, runs, out))
     return Reproduction(runs, claims, comparison, report)

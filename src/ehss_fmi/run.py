@@ -30,7 +30,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .atomic import OutputDirectory, write_text
-from .figures import missing_panels, paper_figures, scenario_plot
+from .figures import missing_panels
 from .interrupts import Interrupted
 from .master import Outcome, ProgressReporter, Recorder
 from .master.actions import describe
@@ -191,9 +191,19 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
 
 def check_output_names(scenario: Scenario) -> None:
     """Refuse plot names that would become paths outside the output directory
-    (:mod:`ehss_fmi.names`; scenario files are checked, with their key, when loaded)."""
+    (:mod:`ehss_fmi.names`; scenario files are checked, with their key, when loaded) or
+    the file of one of the paper's figures (``x`` would replace figures/x.png)."""
+    from .figures import RESERVED_STEMS
+    from .scenario import FormatProblem, ScenarioFormatError
+
+    reserved = {stem.casefold() for stem in RESERVED_STEMS}
     for i, plot in enumerate(scenario.plots):
         check_name(plot.name, f"{scenario.source}: plots[{i}].name")
+        if plot.name.casefold() in reserved:
+            raise ScenarioFormatError([FormatProblem(
+                str(scenario.source), f"plots[{i}].name", plot.name,
+                f"figures/{plot.name}.png is a paper figure of every run (reserved: "
+                f"{', '.join(sorted(RESERVED_STEMS))}); choose another name")])
 
 
 def _simulate(scenario: Scenario, progress: ProgressCallback | None, build: bool,
@@ -254,11 +264,28 @@ def write_outputs(outputs: RunOutputs, recorder: Recorder, out: Path, figures: b
 def draw_figures(scenario: Scenario, result: np.ndarray, out_dir: Path,
                  signals: RoleSignals | None = None) -> Sequence[Path]:
     """The paper's panels (those whose roles the scenario maps) and the scenario's own plots
-    (their variables are recorded and checked by :meth:`Scenario.role_bindings`)."""
+    (their variables are recorded and checked by :meth:`Scenario.role_bindings`), in
+    display units, labelled with the variables' descriptions."""
+    from .figures import paper_figures, scenario_plot
+
     if signals is None:
         signals = RoleSignals(result, scenario.role_bindings())
-    files = list(paper_figures(signals, out_dir / "figures", scenario.name))
+    title = f"{scenario.name}: {scenario.description}" if scenario.description else scenario.name
+    files = list(paper_figures(signals, out_dir / "figures", title))
+    system = scenario.system()
     for plot in scenario.plots:
-        files.append(scenario_plot(result, plot.x, list(plot.y), out_dir / "figures" / f"{plot.name}.png",
+        x = None if plot.x == "time" else _curve(system, plot.x)
+        files.append(scenario_plot(result, x, [_curve(system, y) for y in plot.y],
+                                   out_dir / "figures" / f"{plot.name}.png",
                                    f"{plot.name} - {scenario.name}"))
     return files
+
+
+def _curve(system, name: str):
+    """A ``[[plots]]`` variable with its description and unit (:class:`ehss_fmi.figures.Curve`)."""
+    from .figures import Curve
+    from .master import VariableRef
+
+    ref = VariableRef.parse(name)
+    unit = system.variable_unit(ref)
+    return Curve(name, system.variable_description(ref), unit.definition, unit.name)

@@ -615,6 +615,7 @@ class _Parser:
             self.problem("plots", raw, "must be an array of [[plots]] tables")
             return []
         result = []
+        taken: dict[str, int] = {}  # file names (case-folded: one file on macOS/Windows)
         for i, spec in enumerate(raw):
             path = f"plots[{i}]"
             table = self.table(spec, path, _PLOT_KEYS)
@@ -622,6 +623,12 @@ class _Parser:
             if name is not None and name_problem(name):
                 self.problem(f"{path}.name", name, name_problem(name))
                 name = None
+            if name is not None and name.casefold() in taken:
+                self.problem(f"{path}.name", name, f"already the name of plots[{taken[name.casefold()]}] "
+                                                   "(each plot is the file figures/<name>.png)")
+                name = None
+            elif name is not None:
+                taken[name.casefold()] = i
             x = self.string(table, "x", path, default="time")
             ys = self.strings(table.get("y", _MISSING), f"{path}.y") if "y" in table else self._required(f"{path}.y")
             for j, y in enumerate(ys or []):

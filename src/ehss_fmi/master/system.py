@@ -422,6 +422,23 @@ class System:
         return units.VariableUnit(str(ref), name or None, units.resolve(name, defs) if name else None,
                                   declared=bool(declared) and not (info is not None and info.unit), relative=relative)
 
+    def variable_description(self, ref: VariableRef) -> str | None:
+        """What ``ref`` is: the component's ``descriptions`` entry, else the FMU's
+        description of the variable (of the array, for an element); None when neither."""
+        comp = self._components[ref.component]
+        info = None
+        desc = self._describe(comp)
+        if not isinstance(desc, FmuLoadError):
+            info = _variable_of(desc, ref.name)
+        name = info.name if info is not None else ref.name
+        declared = (comp.descriptions or {}).get(name) or (comp.descriptions or {}).get(ref.name)
+        if declared or info is None or isinstance(desc, FmuLoadError):
+            return declared or None
+        cache = self.__dict__.setdefault("_variable_texts", {})
+        if desc.path not in cache:
+            cache[desc.path] = {v.name: v.description for v in desc.model_description.modelVariables}
+        return cache[desc.path].get(name) or None
+
     def _unit_definitions(self, desc: FmuDescription) -> dict[str, units.UnitDefinition | None]:
         key = desc.path
         cache = self.__dict__.setdefault("_unit_defs", {})

@@ -197,9 +197,11 @@ def _finish(args: argparse.Namespace, spec, cases, store, outcome, out: Path, sa
     }
     figures: list[Path] = []
     if not args.no_figures:
-        from .figures import plot_sweep
+        from .figures import figure_files, plot_sweep
 
-        figures = plot_sweep(spec, rows, out / "figures")
+        figures = plot_sweep(spec, rows, out / "figures", missing_roles)
+        drawn = {p.name for p in figures}  # file -> what it shows (names made unique)
+        summary["figures"] = {name: what for name, what in figure_files(spec).items() if name in drawn}
     write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")  # last: complete
     print(f"{spec.name}: {counts['ok']} ok, {counts['failed']} failed of {len(cases)} runs "
           f"({outcome.skipped} skipped, {outcome.runs} run in {outcome.wall_time_s:.1f} s); "
