@@ -67,6 +67,13 @@ def _add_build_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(handler=_build)
 
 
+def add_force_option(parser: argparse.ArgumentParser) -> None:
+    """``--force``: replace an output folder that holds files no ehss-fmi run wrote there."""
+    parser.add_argument("--force", action="store_true",
+                        help="replace (sweep: write into) the output folder even when it holds "
+                             "files that no earlier ehss-fmi run wrote there (they are lost)")
+
+
 _OPEN_BARS: list = []  # closed before an error or interrupt line is printed
 
 
@@ -267,12 +274,13 @@ def _run(args: argparse.Namespace) -> int:
             from .ssp import run_ssp
 
             out = args.out if args.out is not None else Path("out") / args.scenario.stem
-            outputs = run_ssp(args.scenario, out, bars(args.scenario.stem))
+            outputs = run_ssp(args.scenario, out, bars(args.scenario.stem), force=args.force)
             scenario = outputs.scenario
         else:
             scenario = load_scenario(args.scenario)
             out = args.out if args.out is not None else Path("out") / scenario.name
-            outputs = run_scenario(scenario, out, bars(scenario.name), realtime=args.realtime)
+            outputs = run_scenario(scenario, out, bars(scenario.name), realtime=args.realtime,
+                                   force=args.force)
     except KeyboardInterrupt as stop:
         return _report_interrupt("run", stop, out if out is not None and out.exists() else None)
     except _user_errors() as error:
@@ -326,6 +334,7 @@ def _add_run_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--realtime", type=_realtime_factor, nargs="?", const=1.0, default=None, metavar="FACTOR",
                         help="pace communication points to the wall clock (FACTOR 1.0 = real time, "
                              "2 = twice as fast; default 1.0)")
+    add_force_option(parser)
     parser.set_defaults(handler=_run)
 
 
@@ -349,7 +358,7 @@ def _reproduce(args: argparse.Namespace) -> int:
 
     bars = _ProgressBars(not (args.quiet or args.json))
     try:
-        result = reproduce(args.out, args.scenarios, bars)
+        result = reproduce(args.out, args.scenarios, bars, force=args.force)
     except KeyboardInterrupt as stop:
         return _report_interrupt("reproduce", stop, args.out if args.out.exists() else None)
     except _user_errors() as error:
@@ -357,7 +366,9 @@ def _reproduce(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"passed": result.passed, "report": str(result.report),
                           "claims": [c.__dict__ for c in result.claims],
-                          "comparison": list(result.comparison)}, indent=2))
+                          "comparison": list(result.comparison),
+                          "disturbance": ({"load": list(result.disturbance.load), "noise": list(result.disturbance.noise)}
+                                          if result.disturbance is not None else None)}, indent=2))
     else:  # --quiet: no progress and no claim list, but the verdict
         width = max(len(c.key) for c in result.claims)
         for c in result.claims:
@@ -381,6 +392,7 @@ def _add_reproduce_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--quiet", action="store_true",
                         help="no progress bars and notes; only failed claims and the verdict")
     parser.add_argument("--json", action="store_true", help="print the claims as JSON")
+    add_force_option(parser)
     parser.set_defaults(handler=_reproduce)
 
 
@@ -436,7 +448,7 @@ def _validate(args: argparse.Namespace) -> int:
             bar.update(1)
 
     try:
-        report = validation.run_validation(settings, args.out, progress)
+        report = validation.run_validation(settings, args.out, progress, force=args.force)
     finally:
         if bar is not None:
             bar.close()
@@ -469,6 +481,7 @@ def _add_validate_parser(subparsers: argparse._SubParsersAction) -> None:
                              "instead of FMUS/EhssPlant.fmu")
     parser.add_argument("--build", action=argparse.BooleanOptionalAction, default=True,
                         help="(re)build missing or stale project FMUs first (default: on)")
+    add_force_option(parser)
     parser.set_defaults(handler=_validate)
 
 

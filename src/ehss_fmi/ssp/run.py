@@ -168,8 +168,32 @@ def to_scenario(system: SspSystem, *, variables: Optional[Sequence[str]] = None,
         refs = system.default_outputs()
     interval = s.output_interval if variables is None else None
     plots = tuple(PlotSpec(n, x, y) for n, x, y in s.plots)
+    actions, noise = _actions(system, names)
     return Scenario(system.name or system.archive.stem, s.description, system.archive, components,
-                    connections, experiment, OutputSpec(refs, interval), plots, _roles(system))
+                    connections, experiment, OutputSpec(refs, interval), plots, _roles(system), actions, noise)
+
+
+def _actions(system: SspSystem, names: Sequence[str]) -> tuple[tuple, tuple]:
+    """The annotation's ``ehss:Action`` and ``ehss:Noise`` entries as ``Scenario.actions``,
+    ``Scenario.noise`` (targets by component path)."""
+    from ..master import Action, Noise, Ramp
+
+    actions, noise = [], []
+    for kind, entries in (("Action", system.settings.actions), ("Noise", system.settings.noise)):
+        for i, entry in enumerate(entries):
+            try:
+                target = VariableRef.parse(entry["target"], names)
+                if kind == "Noise":
+                    noise.append(Noise(target, entry["std"], entry["seed"], entry["band"], entry["sample_time"]))
+                    continue
+                ramp = entry.get("ramp")
+                actions.append(Action(entry["at"], target, set=entry.get("set"), add=entry.get("add"),
+                                      ramp=Ramp(ramp["to"], ramp["duration"], ramp["from"]) if ramp else None,
+                                      until=entry.get("until")))
+            except DefinitionError as exc:
+                raise SspFormatError(system.archive, SSD_NAME,
+                                     f"ehss-fmi annotation: ehss:{kind} [{i}] ({entry['target']}): {exc}") from None
+    return tuple(actions), tuple(noise)
 
 
 def _roles(system: SspSystem) -> dict:
@@ -197,7 +221,7 @@ def run_ssp(path: PathLike, out_dir: Optional[PathLike] = None, progress: Option
             stop: Optional[float] = None, algorithm: Optional[Algorithm] = None,
             figures: bool = True, max_bytes: int = DEFAULT_MAX_BYTES, start: Optional[float] = None,
             parameter_set: Optional[str] = None,
-            on_choice: Optional[Callable[[ExperimentChoice], None]] = None) -> Any:
+            on_choice: Optional[Callable[[ExperimentChoice], None]] = None, force: bool = False) -> Any:
     """Run an SSP archive through the ehss-fmi master, like ``run_scenario`` for a TOML file.
 
     Returns a :class:`ehss_fmi.run.RunOutputs` whose ``scenario.source`` is the archive
@@ -215,4 +239,4 @@ def run_ssp(path: PathLike, out_dir: Optional[PathLike] = None, progress: Option
         scenario = to_scenario(system, variables=variables, step=step, stop=stop, start=start, algorithm=algorithm)
         if on_choice is not None:
             on_choice(choose_experiment(system, step, algorithm))
-        return run_scenario(scenario, out_dir, progress, figures=figures, build=False)
+        return run_scenario(scenario, out_dir, progress, figures=figures, build=False, force=force)

@@ -39,6 +39,13 @@ MAX_RUNS = 1_000_000
 """Upper bound on the number of runs of one spec (guards against typos like 1e9 draws)."""
 
 _PARAMETER_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*\.[A-Za-z_][A-Za-z0-9_]*$")
+_ACTION_FIELD = re.compile(r"^(?:actions|noise)\[\d+\]\.[a-z_]+(?:\.[a-z_]+)?$")
+
+
+def is_action_field(name: str) -> bool:
+    """True for a field of the scenario's ``[[actions]]``/``[[noise]]``: ``"actions[0].set"``,
+    ``"actions[1].ramp.to"``, ``"noise[0].std"`` (applied by ``Scenario.with_field``)."""
+    return _ACTION_FIELD.match(name) is not None
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
 
 
@@ -134,9 +141,9 @@ def _scalar(ctx: _Ctx, value: object) -> ParamValue:
 
 
 def _parameter_name(ctx: _Ctx, name: str, value: object) -> str:
-    if not _PARAMETER_NAME.match(name):
+    if not _PARAMETER_NAME.match(name) and not is_action_field(name):
         raise ctx.error(value, f"{name!r} is not a parameter: a parameter is named 'component.parameter', "
-                              "e.g. 'plant.m'")
+                              "e.g. 'plant.m', or a field of an action or noise, e.g. 'actions[0].set'")
     return name
 
 
@@ -194,7 +201,9 @@ class GridAxis:
     values: tuple[ParamValue, ...]
 
 
-def _parse_axis(ctx: _Ctx, name: str, value: object) -> GridAxis:
+def _parse_axis(ctx: _Ctx, name: str, value: object, room: int = MAX_RUNS) -> GridAxis:
+    """One axis; ``room``: the most values it may have (the runs the axes before it leave),
+    checked before numpy builds it."""
     if isinstance(value, list):  # "plant.m" = [20.0, 75.0]: shorthand for values
         value = {"values": value}
     table = _table(ctx, value)
@@ -219,6 +228,9 @@ def _parse_axis(ctx: _Ctx, name: str, value: object) -> GridAxis:
     count = _integer(here.child(2), raw[2], 1)
     if count > MAX_RUNS:  # before numpy allocates the axis
         raise here.child(2).error(raw[2], f"more than {MAX_RUNS} values (the limit of runs of one spec)")
+    if count > room:
+        raise here.child(2).error(raw[2], f"with the axes before it, the grid makes more than "
+                                          f"{MAX_RUNS} runs (the limit of one spec)")
     if count > 1 and start == stop:
         raise here.error(raw, "start == stop would repeat one value")
     if kind is AxisKind.GEOMSPACE:
@@ -368,6 +380,9 @@ def _parse_monte_carlo(ctx: _Ctx, value: object) -> MonteCarlo:
         raise pctx.error(dict(params), "name at least one parameter")
     out = tuple(RandomParameter(name, _parse_distribution(here, raw))
                 for name, here, raw in _flatten_parameters(pctx, params, ("distribution",)))
+    for name, here, raw in _flatten_parameters(pctx, params, ("distribution",)):
+        if is_action_field(name) and name.endswith(".seed"):
+            raise here.error(raw, "a noise seed is an integer: vary it in [grid] (values = [1, 2, 3])")
     return MonteCarlo(draws, out)
 
 
@@ -506,8 +521,16 @@ def parse_spec(data: Mapping[str, object], file: str | Path = "<string>",
     if "grid" in data:
         gctx = root.child("grid")
         gtable = _table(gctx, data["grid"])
-        grid = tuple(_parse_axis(here, pname, raw) for pname, here, raw in
-                     _flatten_parameters(gctx, gtable, tuple(k.value for k in AxisKind)))
+        axes: list[GridAxis] = []
+        points = 1
+        for pname, here, raw in _flatten_parameters(gctx, gtable, tuple(k.value for k in AxisKind)):
+            axes.append(_parse_axis(here, pname, raw, MAX_RUNS // points))
+            points *= len(axes[-1].values)
+            if points > MAX_RUNS:  # a values list: refused before the next axis is built
+                raise here.error(len(axes[-1].values), f"with the axes before it, the grid makes "
+                                                       f"more than {MAX_RUNS} runs (the limit of one "
+                                                       "spec)")
+        grid = tuple(axes)
     monte_carlo = None
     if "monte_carlo" in data:
         monte_carlo = _parse_monte_carlo(root.child("monte_carlo"), data["monte_carlo"])
