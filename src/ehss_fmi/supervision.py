@@ -86,6 +86,16 @@ def label(component: str, function: str) -> int:
     return found
 
 
+def addresses() -> tuple[int, int]:
+    """The memory addresses of ``CALL[0]`` (a C ``int``) and ``TIME[0]`` (a ``double``),
+    for code in C that calls FMUs itself (the master's kernel) and leaves the same
+    breadcrumbs."""
+    import ctypes
+
+    return (ctypes.addressof(ctypes.c_int.from_buffer(CALL)),
+            ctypes.addressof(ctypes.c_double.from_buffer(TIME)))
+
+
 def enter(call: int, time: float | None) -> None:
     """Breadcrumb of a call off the hot path (``time`` in s, None: unknown)."""
     TIME[0] = time if time is not None else float("nan")

@@ -199,6 +199,7 @@ typedef struct {
     double step, last_from, stop, scale, offset;
     char *target;
     const char *source;
+    int site; /* the breadcrumb of an FMI call (ehss_fmi.supervision.label) */
 } EhssOp;
 
 typedef struct {
@@ -223,12 +224,27 @@ typedef int (*get_set2_fn)(void *, const unsigned int *, size_t, void *);
 typedef int (*get_set3_fn)(void *, const unsigned int *, size_t, void *, size_t);
 typedef int (*do_step2_fn)(void *, double, double, int);
 
+/* The breadcrumb (ehss_fmi.supervision): before each FMI call its site, before each
+ * doStep its time, into memory a supervising process reads if the FMU kills this one. */
+static int *ehss_crumb_call;
+static double *ehss_crumb_time;
+
+void ehss_breadcrumb(int *call, double *time)
+{
+    ehss_crumb_call = call;
+    ehss_crumb_time = time;
+}
+
 /* 0: done; -1: a call failed (res->status, res->op, res->time) */
 static int run_ops(const EhssOp *ops, int lo, int hi, double t, EhssResult *res)
 {
     for (int i = lo; i < hi; i++) {
         const EhssOp *op = &ops[i];
         int status = 0;
+        if (op->kind <= EHSS_DO_STEP2 && ehss_crumb_call) {
+            if (op->kind == EHSS_DO_STEP2) *ehss_crumb_time = t;
+            *ehss_crumb_call = op->site;
+        }
         switch (op->kind) {
         case EHSS_GET_SET2:
             status = ((get_set2_fn)op->function)(op->component, op->refs, op->n_refs, op->values);

@@ -31,6 +31,8 @@ from typing import Any
 
 import numpy as np
 
+from .. import supervision
+
 _LOG = logging.getLogger(__name__)
 
 SOURCE = Path(__file__).with_name("kernel.c")
@@ -175,7 +177,7 @@ class _Op(ctypes.Structure):
                 ("component", ctypes.c_void_p), ("refs", ctypes.c_void_p), ("n_refs", ctypes.c_size_t),
                 ("values", ctypes.c_void_p), ("n_values", ctypes.c_size_t), ("step", ctypes.c_double),
                 ("last_from", ctypes.c_double), ("stop", ctypes.c_double), ("scale", ctypes.c_double), ("offset", ctypes.c_double), ("target", ctypes.c_void_p),
-                ("source", ctypes.c_void_p)]
+                ("source", ctypes.c_void_p), ("site", ctypes.c_int)]
 
 
 class _Record(ctypes.Structure):
@@ -225,6 +227,7 @@ class NativeLoop:
                 op.kind, op.function, op.component = int(call.kind), call.function, call.component or None
                 op.refs, op.n_refs, op.values, op.n_values = call.refs or None, call.n_refs, call.values or None, call.n_values
                 op.step, op.last_from, op.stop = call.step, call.last_from, call.stop
+                op.site = supervision.label(call.instance.name, call.name)
             else:
                 op.kind, op.size = _KINDS["affine" if call.affine else "copy"], call.size
                 op.target, op.source, op.scale, op.offset = call.target, call.source, call.scale, call.offset
@@ -303,6 +306,9 @@ class NativeLoop:
         t0, h, total = exp.start, exp.step, exp.steps
         res, rec = self._result, self._record
         rec_ref = ctypes.byref(rec) if rec is not None else None
+        crumb = library().ehss_breadcrumb  # where the supervisor reads the call under way
+        crumb.restype, crumb.argtypes = None, (ctypes.c_void_p, ctypes.c_void_p)
+        crumb(*supervision.addresses())
         n = 0
         while n < total:
             end = min(total, n + SEGMENT_STEPS, *(obs.next_call(n) for obs in self._sparse))
