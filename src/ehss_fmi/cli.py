@@ -260,12 +260,12 @@ def _run(args: argparse.Namespace) -> int:
             from .ssp import run_ssp
 
             out = args.out if args.out is not None else Path("out") / args.scenario.stem
-            outputs = run_ssp(args.scenario, out, bars(args.scenario.stem))
+            outputs = run_ssp(args.scenario, out, bars(args.scenario.stem), isolate=args.isolate)
             scenario = outputs.scenario
         else:
             scenario = load_scenario(args.scenario)
             out = args.out if args.out is not None else Path("out") / scenario.name
-            outputs = run_scenario(scenario, out, bars(scenario.name))
+            outputs = run_scenario(scenario, out, bars(scenario.name), isolate=args.isolate)
     except KeyboardInterrupt as stop:
         return _report_interrupt("run", stop, out if out is not None and out.exists() else None)
     except _user_errors() as error:
@@ -311,6 +311,10 @@ def _add_run_parser(subparsers: argparse._SubParsersAction) -> None:
                         help="output directory (default: out/<scenario name>/)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
     parser.add_argument("--json", action="store_true", help="print summary.json to stdout")
+    parser.add_argument("--isolate", action="store_true",
+                        help="run every FMU in a process of its own: a crash of an FMU ends the run "
+                             "with one error line and keeps the partial results in OUT.partial/ "
+                             "(docs/master.md, \"Isolation\")")
     parser.set_defaults(handler=_run)
 
 

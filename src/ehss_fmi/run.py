@@ -32,7 +32,7 @@ import numpy as np
 from .atomic import OutputDirectory, write_text
 from .figures import missing_panels, paper_figures, scenario_plot
 from .interrupts import Interrupted
-from .master import Outcome, ProgressReporter, Recorder
+from .master import FmuCrashed, Outcome, ProgressReporter, Recorder
 from .metrics import METRIC_ROLES, role_metrics
 from .names import check_name
 from .roles import RoleSignals
@@ -148,14 +148,24 @@ def warn_unitless_roles(scenario: Scenario, bindings: dict) -> list[str]:
 
 def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
                  progress: ProgressCallback | None = None, figures: bool = True,
-                 build: bool = True) -> RunOutputs:
+                 build: bool = True, isolate: bool = False) -> RunOutputs:
     """Run ``scenario``; with ``out_dir`` write results.csv, summary.json and figures there.
+
+    ``isolate``: run every component's FMU in a process of its own
+    (:meth:`Scenario.isolated`; components may also set ``isolate = true`` each). When an
+    isolated FMU's process dies, the rows recorded up to the last completed communication
+    point are written to :func:`partial_dir` (``<out>.partial/``: ``results.partial.csv``
+    and a ``summary.json`` with ``"partial": true``); ``out_dir`` is left as it was.
 
     Raises:
         RunFailed: the run ended before the stop time (the outcome's message says why).
+        ehss_fmi.master.FmuCrashed: an isolated FMU's process died (its ``partial`` names
+            the folder of the partial results).
         ehss_fmi.master.MasterError subclasses: invalid system, FMU errors (with the FMU's
             log), rejected parameters.
     """
+    if isolate:
+        scenario = scenario.isolated()
     if out_dir is None:
         outputs, recorder = _simulate(scenario, progress, build, None)
         recorder.discard()
@@ -165,10 +175,37 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
     with OutputDirectory(out, info={"source": str(scenario.source), "scenario": scenario.name}) as output:
         with output.staging() as stage:  # hidden sibling of out, renamed onto it at the end
             # rows are streamed into the staging folder (memory stays bounded)
-            outputs, recorder = _simulate(scenario, progress, build, stage / "results.csv")
+            outputs, recorder = _simulate(scenario, progress, build, stage / "results.csv", partial_dir(out))
             files = write_outputs(outputs, recorder, stage, figures)
         files = [out / f.relative_to(stage) for f in files]
     return replace(outputs, files=tuple(files))
+
+
+def partial_dir(out: str | Path) -> Path:
+    """Where the partial results of a failed run to ``out`` go: ``<out>.partial`` beside it."""
+    out = Path(out)
+    return out.parent / f"{out.name}.partial"
+
+
+def write_partial(scenario: Scenario, recorder: Recorder, crash: FmuCrashed, bindings: dict,
+                  target: Path) -> Path:
+    """Publish the rows of a run that an isolated FMU's crash ended into ``target``
+    (whole, as a run's folder): ``results.partial.csv`` and ``summary.json`` with
+    ``"partial": true``, the failure, and no metrics (``metrics_not_computed``)."""
+    reached = crash.reached if crash.reached is not None else scenario.experiment.start
+    outcome = Outcome(False, reached, crash.steps or 0, str(crash))
+    result = recorder.result if recorder.in_memory else recorder.empty_result()
+    summary = summarize(scenario, result, outcome, bindings,
+                        f"partial results of a failed run (up to t = {reached:g} s)")
+    summary["partial"] = True
+    summary["failure"] = str(crash)
+    info = {"source": str(scenario.source), "scenario": scenario.name, "partial": True}
+    with OutputDirectory(target, info=info) as output:
+        with output.staging() as stage:
+            recorder.write_csv(stage / "results.partial.csv")
+            write_text(stage / "summary.json", json.dumps(summary, indent=2) + "\n")
+    crash.partial = str(target)
+    return target
 
 
 def check_output_names(scenario: Scenario) -> None:
@@ -179,7 +216,7 @@ def check_output_names(scenario: Scenario) -> None:
 
 
 def _simulate(scenario: Scenario, progress: ProgressCallback | None, build: bool,
-              stream_to: Path | None) -> tuple[RunOutputs, Recorder]:
+              stream_to: Path | None, partial_to: Path | None = None) -> tuple[RunOutputs, Recorder]:
     if build:
         prepare_fmus(scenario)
     bindings = scenario.role_bindings()  # bad [roles] or [[plots]]: refused before the run
@@ -196,6 +233,10 @@ def _simulate(scenario: Scenario, progress: ProgressCallback | None, build: bool
         except Interrupted as stop:  # SIGINT/SIGTERM: FMUs freed, nothing published
             if stop.time is None and outcome is not None:
                 stop.time = outcome.time
+            raise
+        except FmuCrashed as crash:  # an isolated FMU's process died: keep what was recorded
+            if partial_to is not None and crash.reached is not None:
+                write_partial(scenario, recorder, crash, bindings, partial_to)
             raise
         if not outcome.completed:
             raise RunFailed(f"{scenario.source}: run stopped at t = {outcome.time:g} s: {outcome.message}")

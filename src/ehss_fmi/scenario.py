@@ -42,7 +42,8 @@ ALGORITHMS = {a.value: a for a in Algorithm}
 
 _TOP_KEYS = {"scenario", "components", "connections", "experiment", "output", "plots", "roles"}
 _SCENARIO_KEYS = {"name", "description"}
-_COMPONENT_KEYS = {"fmu", "parameters", "step_multiple", "units", "descriptions", "event_mode", "early_return"}
+_COMPONENT_KEYS = {"fmu", "parameters", "step_multiple", "units", "descriptions", "event_mode", "early_return",
+                   "isolate"}
 _CONNECTION_KEYS = {"source", "target", "scale", "offset", "convert"}
 _EXPERIMENT_KEYS = {
     "start", "stop", "communication_step", "algorithm", "order",
@@ -165,6 +166,11 @@ class Scenario:
         new = old.replace(fmu_path=Path(fmu) if fmu is not None else None, parameters=parameters)
         comps = tuple(new if c.name == name else c for c in self.components)
         return replace(self, components=comps)
+
+    def isolated(self) -> Scenario:
+        """A new scenario in which every component runs isolated, its FMU in a process of
+        its own (``ehss-fmi run --isolate``; docs/master.md, "Isolation")."""
+        return replace(self, components=tuple(replace(c, isolate=True) for c in self.components))
 
     def with_connections(self, connections: Sequence[Connection]) -> Scenario:
         """A new scenario with these connections (checked when the system is validated)."""
@@ -402,7 +408,7 @@ class _Parser:
         units = self.text_table(table, "units", path)
         descriptions = self.text_table(table, "descriptions", path)
         flags = {}
-        for key in ("event_mode", "early_return"):
+        for key in ("event_mode", "early_return", "isolate"):
             flags[key] = table.get(key, False)
             if not isinstance(flags[key], bool):
                 self.problem(f"{path}.{key}", flags[key], "must be true or false")

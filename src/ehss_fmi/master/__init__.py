@@ -14,6 +14,7 @@ from .errors import (
     AlgebraicLoopError,
     DefinitionError,
     FmuCallError,
+    FmuCrashed,
     FmuLoadError,
     MasterError,
     ParameterRejectedError,
@@ -26,6 +27,7 @@ from .errors import (
 from .execution import Execution, Outcome, simulate
 from .experiment import Algorithm, Experiment, LoopSolver, StepControl
 from .fmi import FmuDescription, FmuInstance, LogMessage, VariableInfo, describe_fmu, open_fmu
+from .isolation import IsolatedFmu, open_isolated_fmu
 from .observers import Observer, ObserverBinding, ProgressReporter, Recorder, ResultNotInMemory, ResultTooLarge
 from .system import Component, Connection, System, UnconnectedInput, ValidationReport, VariableRef
 
@@ -39,8 +41,10 @@ __all__ = [
     "Execution",
     "Experiment",
     "FmuCallError",
+    "FmuCrashed",
     "FmuDescription",
     "FmuInstance",
+    "IsolatedFmu",
     "FmuLoadError",
     "Group",
     "LogMessage",
@@ -68,5 +72,6 @@ __all__ = [
     "analyze",
     "describe_fmu",
     "open_fmu",
+    "open_isolated_fmu",
     "simulate",
 ]

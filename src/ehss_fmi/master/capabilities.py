@@ -8,7 +8,9 @@ Every refusal names the component, the FMU file and the capability flag of its
 * ``canHandleVariableCommunicationStepSize``: the variable-step algorithm, and a
   multi-rate component whose last step is shortened, need it;
 * ``canGetAndSetFMUState``: the variable-step algorithm (rollback) needs it;
-* ``canBeInstantiatedOnlyOncePerProcess``: two components of one FMU are refused;
+* ``canBeInstantiatedOnlyOncePerProcess``: of two or more components of one such FMU,
+  all but the first run isolated, each in a process of its own (:func:`auto_isolated`),
+  with a note;
 * ``needsExecutionTool``: a warning (the tool must be installed and running);
 * FMI 3.0 ``hasEventMode`` / ``mightReturnEarlyFromDoStep``: the master never asks for
   event mode or early return unless a component sets ``event_mode``/``early_return``;
@@ -88,9 +90,9 @@ def system_problems(components: Iterable[Any], describe: Callable[[Any], FmuDesc
                     ) -> tuple[list[Problem], list[Problem]]:
     """``(errors, warnings)`` about the FMUs' capabilities for a system's components
     (``describe(component)``: its description, or the load error already reported)."""
+    components = list(components)
     errors: list[Problem] = []
     warnings: list[Problem] = []
-    by_fmu: dict[tuple[str, str], list[str]] = {}
     for comp in components:
         desc = describe(comp)
         if not isinstance(desc, FmuDescription):
@@ -99,8 +101,6 @@ def system_problems(components: Iterable[Any], describe: Callable[[Any], FmuDesc
         why = platform_problem(desc)
         if why:
             errors.append(Problem(f"{path}.fmu", why))
-        if _flag(desc, "canBeInstantiatedOnlyOncePerProcess"):
-            by_fmu.setdefault((desc.guid, desc.model_identifier), []).append(comp.name)
         if _flag(desc, "needsExecutionTool"):
             warnings.append(Problem(f"{path}.fmu", f"{desc.path.name} declares needsExecutionTool=\"true\": "
                                     "its tool must be installed (and may have to be running) on this machine"))
@@ -112,13 +112,30 @@ def system_problems(components: Iterable[Any], describe: Callable[[Any], FmuDesc
                 errors.append(Problem(f"{path}.{key}", f"{label} is an FMI 3.0 feature; {desc.path.name} is FMI {desc.fmi_version}"))
             elif not _flag(desc, flag):
                 errors.append(Problem(f"{path}.{key}", f"{label} requested, but {desc.path.name} does not declare {flag}=\"true\""))
-    for (_guid, ident), names in by_fmu.items():
-        if len(names) > 1:
-            errors.append(Problem(f"components.{names[1]}.fmu",
-                                  f"components {', '.join(names)} are instances of one FMU ({ident}), which declares "
-                                  "canBeInstantiatedOnlyOncePerProcess=\"true\": use one instance, or run them in "
-                                  "separate processes"))
+    for name, note in auto_isolated(components, describe).items():
+        warnings.append(Problem(f"components.{name}", note))
     return errors, warnings
+
+
+def auto_isolated(components: Iterable[Any], describe: Callable[[Any], FmuDescription | Exception]
+                  ) -> dict[str, str]:
+    """Components that must run isolated because they share an FMU that declares
+    ``canBeInstantiatedOnlyOncePerProcess``: of those not isolated already
+    (``component.isolate``), all but the first; each with the note that says so."""
+    by_fmu: dict[tuple[str, str], list[Any]] = {}
+    for comp in components:
+        desc = describe(comp)
+        if isinstance(desc, FmuDescription) and _flag(desc, "canBeInstantiatedOnlyOncePerProcess"):
+            by_fmu.setdefault((desc.guid, desc.model_identifier), []).append(comp)
+    notes: dict[str, str] = {}
+    for (_guid, ident), comps in by_fmu.items():
+        in_process = [c for c in comps if not getattr(c, "isolate", False)]
+        names = ", ".join(c.name for c in comps)
+        for comp in in_process[1:]:
+            notes[comp.name] = (f"components {names} are instances of one FMU ({ident}), which declares "
+                                f"canBeInstantiatedOnlyOncePerProcess=\"true\": {comp.name} runs in a process "
+                                "of its own (isolated automatically)")
+    return notes
 
 
 def experiment_problems(components: Sequence[Any], describe: Callable[[Any], FmuDescription | Exception],

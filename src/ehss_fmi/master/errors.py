@@ -72,6 +72,7 @@ class FmuCallError(MasterError):
         self.status = status
         self.time = time
         self.log = tuple(log)
+        self.detail = detail
         super().__init__(self._compose(detail))
 
     def _compose(self, detail: str) -> str:
@@ -124,6 +125,48 @@ class AlgebraicLoopError(MasterError):
     def __init__(self, variables: Sequence[str], reason: str) -> None:
         self.variables = tuple(variables)
         super().__init__(f"algebraic loop over {', '.join(self.variables)}: {reason}")
+
+
+class FmuCrashed(MasterError):
+    """The process of an isolated FMU died (a signal such as SIGSEGV, or an exit) while
+    it executed ``function`` for component ``component`` at ``time`` (s; None before the
+    first communication point). ``signal``: the signal number that ended it, else None
+    and ``exit_code`` holds its exit status. ``reached``: the last communication point
+    (s) the run completed, set by the master; ``partial``: where the run's partial
+    results were written (set by :func:`ehss_fmi.run.run_scenario`). One line.
+    """
+
+    def __init__(self, component: str, function: str, time: float | None, signal: int | None,
+                 exit_code: int | None) -> None:
+        self.component = component
+        self.function = function
+        self.time = time
+        self.signal = signal
+        self.exit_code = exit_code
+        self.reached: float | None = None
+        self.steps: int | None = None
+        self.partial: str | None = None
+        super().__init__(component, function, time, signal, exit_code)
+
+    @property
+    def cause(self) -> str:
+        """``SIGSEGV`` (the signal's name), or ``exit status 3``."""
+        if self.signal is not None:
+            import signal as _signal
+
+            try:
+                return _signal.Signals(self.signal).name
+            except ValueError:
+                return f"signal {self.signal}"
+        return f"exit status {self.exit_code}"
+
+    def __str__(self) -> str:
+        when = "" if self.time is None else f" at t={self.time:.12g} s"
+        how = "killed by " if self.signal is not None else "ended with "
+        text = f"component '{self.component}': the process of its isolated FMU was {how}{self.cause} in {self.function}{when}"
+        if self.partial is not None:
+            text += f"; partial results up to t={self.reached:.12g} s in {self.partial}"
+        return text
 
 
 class StepSizeTooSmall(MasterError):

@@ -18,6 +18,7 @@ from .dependencies import Dependencies, analyze
 from .errors import (
     AlgebraicLoopError,
     FmuCallError,
+    FmuCrashed,
     FmuLoadError,
     ParameterRejectedError,
     Problem,
@@ -27,6 +28,7 @@ from .errors import (
 )
 from .experiment import Algorithm, Experiment
 from .fmi import Channel, FmiType, FmuDescription, FmuInstance, Kind, VariableInfo, open_fmu
+from .isolation import IsolatedFmu
 from .observers import Observer, ObserverBinding
 from .schedule import Feed, PlanBuilder, Plans, Slot, Unit
 from .system import System, VariableRef, resolve
@@ -60,7 +62,7 @@ class Execution:
         self.system = system
         self.experiment = experiment
         self.observers = tuple(observers)
-        self.instances: list[FmuInstance] = []
+        self.instances: list[FmuInstance | IsolatedFmu] = []
         self.units: list[Unit] = []
         self.values = np.zeros(0)
         self.index: dict[VariableRef, int] = {}
@@ -244,11 +246,27 @@ class Execution:
 
     def _instantiate(self, descriptions: dict[str, FmuDescription]) -> None:
         self._converted = self.system.converted_connections()  # unit conversions, once
-        for i, comp in enumerate(self.system.components):
-            desc = descriptions[comp.name]
-            instance = open_fmu(desc, comp.name, event_mode=comp.event_mode, early_return=comp.early_return)
-            self.instances.append(instance)
-            self.units.append(self._unit(i, comp.name, comp.step_multiple, instance, desc))
+        isolated = self.system.isolated()
+        # the processes of isolated FMUs start (import FMPy) side by side, then instantiate in order
+        started: dict[str, IsolatedFmu] = {}
+        try:
+            for c in self.system.components:
+                if c.name in isolated:
+                    started[c.name] = IsolatedFmu(descriptions[c.name], c.name, event_mode=c.event_mode,
+                                                  early_return=c.early_return)
+            for i, comp in enumerate(self.system.components):
+                desc = descriptions[comp.name]
+                if comp.name in started:
+                    instance: FmuInstance | IsolatedFmu = started.pop(comp.name)
+                    self.instances.append(instance)
+                    instance.instantiate()
+                else:
+                    instance = open_fmu(desc, comp.name, event_mode=comp.event_mode, early_return=comp.early_return)
+                    self.instances.append(instance)
+                self.units.append(self._unit(i, comp.name, comp.step_multiple, instance, desc))
+        finally:
+            for waiting in started.values():
+                waiting.close()
 
     def _unit(self, i: int, name: str, k: int, instance: FmuInstance, desc: FmuDescription) -> Unit:
         incoming = [c for c in self._converted if c.target.component == name]
@@ -369,6 +387,9 @@ class Execution:
                     raise interrupts.take(t)
         except (StepDiscarded, TerminationRequested) as stop:
             return Outcome(False, t0 + n * h, n, str(stop))
+        except FmuCrashed as crash:  # the observers hold the points up to t_n
+            crash.reached, crash.steps = t0 + n * h, n
+            raise
         return Outcome(True, t0 + total * h, total)
 
     def _run_variable(self) -> Outcome:
@@ -387,6 +408,9 @@ class Execution:
                     raise interrupts.take(exp.time(n + 1))
         except TerminationRequested as stop:
             return Outcome(False, exp.time(n), n, str(stop), rejected_steps=stepper.rejected)
+        except FmuCrashed as crash:
+            crash.reached, crash.steps = exp.time(n), n
+            raise
         return Outcome(True, exp.stop, exp.steps, rejected_steps=stepper.rejected)
 
     # -- tear-down

@@ -55,6 +55,7 @@ from ctypes import (
     c_uint64,
     c_void_p,
     cast,
+    create_string_buffer,
     string_at,
 )
 from dataclasses import dataclass, field
@@ -943,11 +944,7 @@ class FmuInstance:
     # -- FMU state
     def get_state(self) -> Any:
         """Snapshot the FMU state (requires canGetAndSetFMUstate)."""
-        if self.fmi3:
-            from fmpy.fmi3 import fmi3FMUState as state_type
-        else:
-            from fmpy.fmi2 import fmi2FMUstate as state_type
-        state = state_type()
+        state = self._state_type()()
         self._call(self._fn("GetFMUState" if self.fmi3 else "GetFMUstate"), self._c, byref(state), time=self.time)
         return state
 
@@ -958,6 +955,38 @@ class FmuInstance:
     def free_state(self, state: Any) -> None:
         """Release a snapshot taken with :meth:`get_state`."""
         self._call(self._fn("FreeFMUState" if self.fmi3 else "FreeFMUstate"), self._c, byref(state), time=self.time)
+
+    def serialize_state(self, state: Any) -> bytes:
+        """The bytes of a snapshot taken with :meth:`get_state` (requires canSerializeFMUstate)."""
+        size = c_size_t()
+        if self.fmi3:
+            self._call("fmi3SerializedFMUStateSize", self._c, state, byref(size), time=self.time)
+            buffer = create_string_buffer(size.value)
+            self._call("fmi3SerializeFMUState", self._c, state, cast(buffer, POINTER(c_uint8)), size, time=self.time)
+        else:
+            self._call("fmi2SerializedFMUstateSize", self._c, state, byref(size), time=self.time)
+            buffer = create_string_buffer(size.value)
+            self._call("fmi2SerializeFMUstate", self._c, state, buffer, size, time=self.time)
+        return buffer.raw
+
+    def deserialize_state(self, data: bytes) -> Any:
+        """A snapshot made from the bytes of :meth:`serialize_state` (restore it with
+        :meth:`set_state`, release it with :meth:`free_state`)."""
+        state = self._state_type()()
+        buffer = create_string_buffer(bytes(data), size=len(data))
+        if self.fmi3:
+            self._call("fmi3DeserializeFMUState", self._c, cast(buffer, POINTER(c_uint8)), len(data), byref(state),
+                       time=self.time)
+        else:
+            self._call("fmi2DeSerializeFMUstate", self._c, buffer, len(data), byref(state), time=self.time)
+        return state
+
+    def _state_type(self) -> Any:
+        if self.fmi3:
+            from fmpy.fmi3 import fmi3FMUState
+            return fmi3FMUState
+        from fmpy.fmi2 import fmi2FMUstate
+        return fmi2FMUstate
 
     def terminate(self) -> None:
         """Terminate the simulation run of this instance."""

@@ -112,7 +112,9 @@ class Component:
     component step every k macro steps with a step of k * h (multi-rate). ``units`` declares units for variables the FMU gives
     none (``{"i_cmd": "mA"}``; see :mod:`ehss_fmi.master.units`), ``descriptions``
     describes them. ``event_mode``/``early_return`` ask an FMI 3.0 FMU for event mode
-    and early return from doStep (never asked otherwise).
+    and early return from doStep (never asked otherwise). ``isolate`` runs the FMU in a
+    process of its own (:mod:`ehss_fmi.master.isolation`): a crash there ends the run
+    with :class:`~ehss_fmi.master.errors.FmuCrashed`, not the master.
     """
 
     name: str
@@ -123,6 +125,7 @@ class Component:
     descriptions: Mapping[str, str] | None = None
     event_mode: bool = False
     early_return: bool = False
+    isolate: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.isidentifier():
@@ -143,7 +146,7 @@ class Component:
                 if not isinstance(key, str) or not isinstance(text, str):
                     raise DefinitionError(f"component {self.name}: {label}.{key} = {text!r} must be a string")
             object.__setattr__(self, label, MappingProxyType(table))
-        for label in ("event_mode", "early_return"):
+        for label in ("event_mode", "early_return", "isolate"):
             if not isinstance(getattr(self, label), bool):
                 raise DefinitionError(f"component {self.name}: {label} = {getattr(self, label)!r} must be true or false")
 
@@ -249,6 +252,12 @@ class System:
             except FmuLoadError as exc:
                 self._descriptions[key] = exc
         return self._descriptions[key]
+
+    def isolated(self) -> frozenset[str]:
+        """Names of the components whose FMU runs in a process of its own: those that set
+        ``isolate``, and those isolated automatically (:func:`capabilities.auto_isolated`)."""
+        auto = capabilities.auto_isolated(self._components.values(), self._describe)
+        return frozenset(c.name for c in self._components.values() if c.isolate) | frozenset(auto)
 
     # -- checks
     def unconnected_inputs(self) -> list[UnconnectedInput]:

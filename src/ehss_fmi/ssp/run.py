@@ -121,13 +121,13 @@ ProgressCallback = Callable[[float, float], None]
 def run_ssp(path: PathLike, out_dir: Optional[PathLike] = None, progress: Optional[ProgressCallback] = None, *,
             variables: Optional[Sequence[str]] = None, step: Optional[float] = None,
             stop: Optional[float] = None, algorithm: Optional[Algorithm] = None,
-            figures: bool = True, max_bytes: int = DEFAULT_MAX_BYTES) -> Any:
+            figures: bool = True, max_bytes: int = DEFAULT_MAX_BYTES, isolate: bool = False) -> Any:
     """Run an SSP archive through the ehss-fmi master, like ``run_scenario`` for a TOML file.
 
     Returns a :class:`ehss_fmi.run.RunOutputs` whose ``scenario.source`` is the archive
     (its FMU paths pointed into a temporary folder that no longer exists). With
     ``out_dir``: results.csv, summary.json, figures. Overrides: ``variables`` (recorded
-    outputs), ``step``, ``stop``, ``algorithm``.
+    outputs), ``step``, ``stop``, ``algorithm``; ``isolate``: every FMU in a process of its own.
 
     Raises:
         UnsafeArchiveError, SspFormatError: see :func:`open_ssp`.
@@ -137,4 +137,4 @@ def run_ssp(path: PathLike, out_dir: Optional[PathLike] = None, progress: Option
 
     with open_ssp(path, max_bytes=max_bytes) as system:
         scenario = to_scenario(system, variables=variables, step=step, stop=stop, algorithm=algorithm)
-        return run_scenario(scenario, out_dir, progress, figures=figures, build=False)
+        return run_scenario(scenario, out_dir, progress, figures=figures, build=False, isolate=isolate)
