@@ -64,15 +64,17 @@ def test_multi_rate_last_step_would_be_short_for_a_fixed_step_fmu(cfmu_kit):
     assert rec.result["slow.y1"][-1] == pytest.approx(9.0, rel=1e-12)
 
 
-def test_once_per_process_refuses_two_components_of_one_fmu(cfmu_kit):
+def test_once_per_process_fmu_twice_is_isolated_with_a_note(cfmu_kit):
+    """Two components of a once-per-process FMU: the second runs in a process of its own
+    (tests/master/test_isolation.py runs it); one instance stays in process."""
     path = cfmu_kit.fast(2, capabilities=Capabilities(once_per_process=True))
     system = System([Component("a", path), Component("b", path)], [Connection("a.y1", "b.u1")])
-    with pytest.raises(SystemConsistencyError) as info:
-        system.validate()
-    assert ('components.b.fmu: components a, b are instances of one FMU (KitFast2), which declares '
-            'canBeInstantiatedOnlyOncePerProcess="true"') in str(info.value)
-    # one instance is fine
-    assert simulate(System([Component("a", path)]), Experiment(stop=0.02, step=0.01)).completed
+    report = system.validate()
+    assert ("components.b", 'components a, b are instances of one FMU (KitFast2), which declares '
+            'canBeInstantiatedOnlyOncePerProcess="true": b runs in a process of its own (isolated automatically)'
+            ) in [(w.path, w.message) for w in report.warnings]
+    assert system.isolated() == {"b"}
+    assert System([Component("a", path)]).isolated() == frozenset()
 
 
 def test_needs_execution_tool_is_a_warning_naming_fmu_and_flag(cfmu_kit, caplog):

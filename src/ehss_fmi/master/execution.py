@@ -69,6 +69,9 @@ class Execution:
         self._plans: Plans | None = None
         self._initialized = False
         self._ran = False
+        self._outcome: Outcome | None = None
+        self.crash: FmuCrashed | None = None
+        """An isolated FMU's process that died in terminate or freeInstance (raised on leaving ``with``)."""
 
     # -- context manager
     def __enter__(self) -> Execution:
@@ -89,6 +92,14 @@ class Execution:
             self.close()
         finally:
             self._deferral.__exit__(exc_type, exc, tb)
+        crash, self.crash = self.crash, None
+        if crash is not None:
+            if exc is not None:  # the error in flight says more; the crash is logged
+                _LOG.warning("%s", crash)
+                return
+            if self._outcome is not None:  # the run was over: every point is recorded
+                crash.reached, crash.steps = self._outcome.time, self._outcome.steps
+            raise crash
 
     # -- set-up
     def open(self) -> None:
@@ -354,6 +365,7 @@ class Execution:
             outcome = self._run_fixed()
         outcome = Outcome(outcome.completed, outcome.time, outcome.steps, outcome.message,
                           _clock.perf_counter() - began, outcome.rejected_steps)
+        self._outcome = outcome
         for obs in self.observers:
             obs.finish(outcome.steps, outcome.time)
         if outcome.message:
@@ -415,7 +427,8 @@ class Execution:
 
     # -- tear-down
     def close(self) -> None:
-        """Terminate (when initialized and healthy) and free every FMU; idempotent."""
+        """Terminate (when initialized and healthy) and free every FMU; idempotent. An
+        isolated FMU whose process dies meanwhile is kept in :attr:`crash`."""
         instances, self.instances = self.instances, []
         first_error: BaseException | None = None
         for instance in instances:
@@ -424,8 +437,13 @@ class Execution:
                     instance.terminate()
             except FmuCallError as exc:
                 first_error = first_error or exc
+            except FmuCrashed as crash:
+                self.crash = self.crash or crash
             finally:
-                instance.close()
+                try:
+                    instance.close()
+                except FmuCrashed as crash:
+                    self.crash = self.crash or crash
         self._closed_instances = tuple(instances)
         self._initialized = False
         if first_error is not None:

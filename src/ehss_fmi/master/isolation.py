@@ -224,7 +224,7 @@ class IsolatedFmu:
         self.time: float | None = None
         self.structural_values: Mapping[str, Any] = {}
         self.event_mode, self.early_return = bool(event_mode), bool(early_return)
-        self.events = 0
+        self._events = 0
         self.isolated = True
         self.pid: int | None = None
         self._failed = self._fatal = False
@@ -380,7 +380,14 @@ class IsolatedFmu:
 
     def exit_initialization(self) -> None:
         """As :meth:`FmuInstance.exit_initialization`."""
-        self.events = self._call("exit_initialization", function=self._fn("ExitInitializationMode"), time=self.time)
+        self._events = self._call("exit_initialization", function=self._fn("ExitInitializationMode"), time=self.time)
+
+    @property
+    def events(self) -> int:
+        """Event iterations handled (FMI 3.0 event mode), as counted by the child."""
+        if not (self._dead or self._closed):
+            self._events = self._call("events", function="events", time=self.time)
+        return self._events
 
     def configure(self, structural: Mapping[str, Any]) -> None:
         """As :meth:`FmuInstance.configure` (FMI 3.0 structural parameters)."""

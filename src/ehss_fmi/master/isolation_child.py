@@ -128,6 +128,7 @@ class _Server:
             "free_state": lambda k: self.fmu.free_state(self.states.pop(k)),
             "serialize_state": lambda k: self.fmu.serialize_state(self.states[k]),
             "deserialize_state": self._deserialize_state,
+            "events": lambda: self.fmu.events,
         }
 
     @property
@@ -357,5 +358,20 @@ def main(argv: list[str]) -> int:
     return 0
 
 
+def _exit_now(code: int) -> None:
+    """End without the interpreter's shutdown (the FMU is freed; nothing else to do):
+    flush what the FMU or Python printed, then ``_exit``. Fast, and no library's
+    exit handlers run after its instance is gone (docs/fmus.md, "Exit")."""
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        import ctypes
+
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError, ValueError):
+        pass
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
+    _exit_now(main(sys.argv[1:]))
