@@ -162,8 +162,8 @@ class FmuCrashed(MasterError):
 
     def __str__(self) -> str:
         when = "" if self.time is None else f" at t={self.time:.12g} s"
-        how = "killed by " if self.signal is not None else "ended with "
-        text = f"component '{self.component}': the process of its isolated FMU was {how}{self.cause} in {self.function}{when}"
+        how = f"was killed by {self.cause}" if self.signal is not None else f"exited with status {self.exit_code}"
+        text = f"component '{self.component}': the process of its isolated FMU {how} in {self.function}{when}"
         if self.partial is not None:
             text += f"; partial results up to t={self.reached:.12g} s in {self.partial}"
         return text

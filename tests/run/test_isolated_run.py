@@ -1,0 +1,103 @@
+"""Isolated runs with real FMUs (issue 16 item 1): the paper scenario isolated gives the
+in-process result bit for bit; an isolated FMU that crashes ends ``ehss-fmi run`` with one
+line and exit 1, keeps the partial results (marked) and leaves ``--out`` alone."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from cfmus.kit import Fault, Phase
+from ehss_fmi.master import FmuCrashed
+from ehss_fmi.run import run_scenario
+from ehss_fmi.scenario import load_scenario
+from run_helpers import run_cli, scenario_copy
+
+
+def test_paper_scenario_isolated_is_bit_identical_to_in_process(project_fmus, tmp_path):
+    """plant, controller and reference (PythonFMU FMUs) each in a process of its own, 0.02 s
+    (200 steps of 1e-4 s, Gauss-Seidel): every recorded column equal to the last bit."""
+    path = scenario_copy(tmp_path, "paper_step_200kg", project_fmus, lambda t: t.replace("stop = 1.5", "stop = 0.02"))
+    scenario = load_scenario(path)
+    plain = run_scenario(scenario, None, build=False)
+    isolated = run_scenario(scenario, None, build=False, isolate=True)
+    assert plain.result.dtype == isolated.result.dtype and len(isolated.result) == 201
+    for name in plain.result.dtype.names:
+        np.testing.assert_array_equal(plain.result[name], isolated.result[name], err_msg=name)
+    assert isolated.result["plant.x"][-1] > 0.0  # the piston moved: not two empty results
+    assert plain.summary["metrics"] == isolated.summary["metrics"]
+
+
+FAULTY = """
+[scenario]
+name = "faulty"
+[components.source]
+fmu = "{fast}"
+parameters = {{ u1 = 1.0 }}
+[components.plant]
+fmu = "{faulty}"
+isolate = {isolate}
+parameters = {{ fault = {fault}, fault_phase = {phase}, fault_time = 0.03, fault_exit_status = 3 }}
+[[connections]]
+source = "source.y1"
+target = "plant.u"
+[experiment]
+stop = 0.1
+communication_step = 0.01
+[output]
+variables = ["plant.x", "plant.v", "source.y1"]
+"""
+
+
+def _faulty(tmp_path, cfmu_kit, fault: Fault, isolate: str = "true"):
+    text = FAULTY.format(fast=cfmu_kit.fast(2), faulty=cfmu_kit.faulty(2), isolate=isolate,
+                         fault=int(fault), phase=int(Phase.DO_STEP))
+    path = tmp_path / "faulty.toml"
+    path.write_text(text)
+    return path
+
+
+def test_crash_of_an_isolated_fmu_in_the_cli(cfmu_kit, tmp_path):
+    """The faulty plant stores through NULL in its first doStep at t >= 0.03 s: one line,
+    exit 1, nothing in --out, no stage or lock left, and out.partial/ with the rows of
+    t = 0 .. 0.03 s marked partial."""
+    path = _faulty(tmp_path, cfmu_kit, Fault.SEGV)
+    out = tmp_path / "out"
+    done = run_cli("run", str(path), "--out", str(out), "--quiet")
+    assert done.returncode == 1
+    partial = tmp_path / "out.partial"
+    assert done.stderr.splitlines() == [
+        f"ehss-fmi run: error: {path}: component 'plant': the process of its isolated FMU was killed by "
+        f"SIGSEGV in fmi2DoStep at t=0.03 s; partial results up to t=0.03 s in {partial}"]
+    assert not out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["faulty.toml", "out.partial"]
+    assert sorted(p.name for p in partial.iterdir()) == ["manifest.json", "results.partial.csv", "summary.json"]
+    summary = json.loads((partial / "summary.json").read_text())
+    assert summary["partial"] is True and summary["outcome"]["completed"] is False
+    assert summary["outcome"]["time"] == 0.03 and summary["outcome"]["steps"] == 3
+    assert summary["failure"].startswith("component 'plant': the process of its isolated FMU was killed by SIGSEGV")
+    assert summary["metrics_not_computed"] == "partial results of a failed run (up to t = 0.03 s)"
+    with (partial / "results.partial.csv").open() as handle:
+        rows = list(csv.reader(handle))
+    assert rows[0] == ["time", "plant.x", "plant.v", "source.y1"]
+    assert [float(r[0]) for r in rows[1:]] == pytest.approx([0.0, 0.01, 0.02, 0.03], abs=1e-15)
+    # the kit's plant: v += h (u - v) / tau with tau = h, so v(t_n+1) = u; Gauss-Seidel: u is
+    # source.y1 after the source's step, and that lag (tau = h) gives y1 = 1 from t = 0.01 s
+    assert [float(r[2]) for r in rows[1:]] == [0.0, 1.0, 1.0, 1.0]
+
+
+def test_exit_of_an_isolated_fmu_through_the_python_api(cfmu_kit, tmp_path):
+    """exit(3) in doStep, run --isolate's Python form: FmuCrashed with the exit status,
+    the partial results beside the output folder."""
+    scenario = load_scenario(_faulty(tmp_path, cfmu_kit, Fault.EXIT, isolate="false"))
+    with pytest.raises(FmuCrashed) as info:
+        run_scenario(scenario, tmp_path / "out", build=False, isolate=True)
+    crash = info.value
+    assert (crash.component, crash.function, crash.time, crash.signal, crash.exit_code) == (
+        "plant", "fmi2DoStep", 0.03, None, 3)
+    assert str(crash) == ("component 'plant': the process of its isolated FMU exited with status 3 in fmi2DoStep "
+                          f"at t=0.03 s; partial results up to t=0.03 s in {tmp_path / 'out.partial'}")
+    assert not (tmp_path / "out").exists()
