@@ -34,7 +34,10 @@ class _ProblemList(MasterError):
 
     def __init__(self, problems: Iterable[Problem], headline: str) -> None:
         self.problems: tuple[Problem, ...] = tuple(problems)
-        lines = [f"{headline} ({len(self.problems)} problem(s)):"]
+        if len(self.problems) == 1:  # one problem, one line
+            super().__init__(f"{headline}: {self.problems[0]}")
+            return
+        lines = [f"{headline} ({len(self.problems)} problems):"]
         lines.extend(f"  {p}" for p in self.problems)
         super().__init__("\n".join(lines))
 
@@ -109,7 +112,8 @@ class StepDiscarded(MasterError):
 
 
 class TerminationRequested(MasterError):
-    """An FMI 3 FMU set terminateSimulation in ``fmi3DoStep``."""
+    """An FMU asked to end the run: FMI 2.0 ``fmi2Discard`` from ``fmi2DoStep`` with
+    ``fmi2Terminated`` true, FMI 3.0 ``terminateSimulation``. ``time``: where it stopped (s)."""
 
     def __init__(self, component: str, time: float) -> None:
         self.component = component
