@@ -55,6 +55,7 @@ import numpy as np
 from .errors import FmuCallError, FmuCrashed, FmuLoadError, TerminationRequested
 from .fmi import (
     DEFAULT_LOG_CAPACITY,
+    EXTRACTION_PREFIX,
     Channel,
     FmuDescription,
     FmuInstance,
@@ -230,8 +231,9 @@ class IsolatedFmu:
         self._failed = self._fatal = False
         self._closed = False
         self._dead = False
-        self._steppers: dict[float, Callable[[float], None]] = {}
-        self.unzip_dir = Path(tempfile.mkdtemp(prefix=f"ehss_iso_{_safe(name)}_"))
+        self._steppers: dict[tuple[float, float | None], Callable[[float], None]] = {}
+        # named as FmuInstance's folders (remove_stale_extractions cleans up after a killed master)
+        self.unzip_dir = Path(tempfile.mkdtemp(prefix=f"{EXTRACTION_PREFIX}p{os.getpid()}_iso_{_safe(name)}_"))
         self._buffer = bytearray(BUFFER_SIZE)
         self._view = memoryview(self._buffer)
         self._big: bytes = b""
@@ -331,6 +333,11 @@ class IsolatedFmu:
                     "OverflowError": OverflowError, "RuntimeError": RuntimeError}.get(failure[1], RuntimeError)
             return kind(failure[2])
         return RuntimeError(f"{self.name}: isolated FMU: unknown reply {failure!r}")
+
+    def _terminated_at(self) -> float | None:
+        """FMI 2.0, after a discarded doStep: asked of the FMU in the child (the status
+        policy, :meth:`FmuInstance._fail`, needs it)."""
+        return self._call("terminated_at", function="fmi2GetBooleanStatus", time=self.time)
 
     def _crashed(self, function: str, time: float | None) -> FmuCrashed:
         self._dead = True
@@ -533,12 +540,13 @@ class IsolatedFmu:
 
         return read
 
-    def stepper(self, step: float) -> Callable[[float], None]:
-        """Closure ``f(t)`` doing ``doStep(t, step)`` in the child (s)."""
-        found = self._steppers.get(step)
+    def stepper(self, step: float, stop: float | None = None) -> Callable[[float], None]:
+        """Closure ``f(t)`` doing ``doStep(t, step)`` in the child (s); with ``stop``, the
+        last step ends exactly on it (as :meth:`FmuInstance.stepper`)."""
+        found = self._steppers.get((step, stop))
         if found is not None:
             return found
-        index = self._call("stepper", step, function="stepper")
+        index = self._call("stepper", step, stop, function="stepper")
         function = self._fn("DoStep")
         request = bytearray(8 + STEP.size)
         HEADER.pack_into(request, 0, OP_STEP, STEP.size)
@@ -560,7 +568,7 @@ class IsolatedFmu:
             if kind != R_OK or end != 8:
                 settle(kind, me._payload(end), function, time)
 
-        self._steppers[step] = advance
+        self._steppers[(step, stop)] = advance
         return advance
 
     def do_step(self, time: float, step: float) -> None:

@@ -63,7 +63,7 @@ class _ForwardingLog(LogBuffer):
         super().__init__(component, capacity)
         self.events = events
 
-    def append(self, status: int, category: bytes | None, message: bytes | None) -> None:
+    def append(self, status: int, category: bytes | None, message: bytes | None, echo: bool = True) -> None:
         self._messages.append(LogMessage(status, _decode(category), _decode(message)))
         self.events.append(("log", status, category, message))
 
@@ -129,6 +129,7 @@ class _Server:
             "serialize_state": lambda k: self.fmu.serialize_state(self.states[k]),
             "deserialize_state": self._deserialize_state,
             "events": lambda: self.fmu.events,
+            "terminated_at": lambda: self.fmu._terminated_at(),
         }
 
     @property
@@ -300,8 +301,8 @@ class _Server:
                 channels.append(Channel(t, refs, [empty] * n, n))
         return channels
 
-    def _stepper(self, step: float) -> int:
-        self.steppers.append(self.fmu.stepper(step))
+    def _stepper(self, step: float, stop: float | None) -> int:
+        self.steppers.append(self.fmu.stepper(step, stop))
         return len(self.steppers) - 1
 
     def _get_state(self) -> int:
