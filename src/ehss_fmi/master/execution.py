@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from .. import interrupts
-from . import capabilities
+from . import capabilities, kernel
 from .actions import Action, ActionPlan, Noise, action_problems
 from .dependencies import Dependencies, analyze
 from .errors import (
@@ -91,6 +91,8 @@ class Execution:
         self._outcome: Outcome | None = None
         self.crash: FmuCrashed | None = None
         """An isolated FMU's process that died in terminate or freeInstance (raised on leaving ``with``)."""
+        self.native_loop = False
+        """Whether the fixed-step loop ran in C (:class:`ehss_fmi.master.kernel.NativeLoop`)."""
 
     # -- context manager
     def __enter__(self) -> Execution:
@@ -441,6 +443,17 @@ class Execution:
         n = 0
         if interrupts.requested():
             raise interrupts.take(t0)
+        native = kernel.NativeLoop.of(plans, observers, exp) if apply is None else None
+        self.native_loop = native is not None
+        if native is not None:  # the same calls, in C (ehss_fmi.master.kernel)
+            try:
+                native.run(interrupts)
+            except StepDiscarded as stop:
+                return Outcome(False, t0 + native.steps * h, native.steps, str(stop))
+            except TerminationRequested as request:
+                n = native.steps
+                return self._terminated(request, n + 1 if request.time > t0 + n * h else n)
+            return Outcome(True, exp.stop, total)
         try:
             for n in range(total):
                 t = t0 + n * h
