@@ -59,7 +59,6 @@ from .fmi import (
     Channel,
     FmuDescription,
     FmuInstance,
-    Kind,
     LogBuffer,
     _safe,
     fmi_types,
@@ -116,6 +115,29 @@ class Layout:
     def views(self, buffer: bytearray, start: int) -> list[np.ndarray | None]:
         """numpy views of the numeric sections in ``buffer`` (data beginning at ``start``)."""
         return [None if s is None else np.frombuffer(buffer, s[2], s[1], start + s[0]) for s in self.sections]
+
+
+def receive(fd: int, buffer: bytearray, view: memoryview) -> tuple[int, int, bytes]:
+    """Read one message into ``buffer`` (``view``: a memoryview of it):
+    ``(opcode or reply kind, end, rest)``; the payload is ``buffer[8:end]`` followed by
+    ``rest`` (a message longer than the buffer). EOFError at the end of the pipe."""
+    n = os.readv(fd, (buffer,))
+    while n < 8:
+        if n == 0:
+            raise EOFError
+        more = os.readv(fd, (view[n:],))
+        if more == 0:
+            raise EOFError
+        n += more
+    kind, length = HEADER.unpack_from(buffer)
+    end = 8 + length
+    full = end if end <= len(buffer) else len(buffer)
+    while n < full:
+        more = os.readv(fd, (view[n:full],))
+        if more == 0:
+            raise EOFError
+        n += more
+    return kind, full, (read_rest(fd, end - full) if end > full else b"")
 
 
 def read_rest(fd: int, left: int) -> bytes:
@@ -256,26 +278,23 @@ class IsolatedFmu:
     def _recv(self, function: str, time: float | None) -> tuple[int, int]:
         """Read one reply: ``(kind, end)``; the payload is ``buffer[8:end]`` (and, when
         longer than the buffer, continues in ``self._big``)."""
-        buf, view, fd = self._buffer, self._view, self._in
         try:
-            n = os.readv(fd, (buf,))
-            while n < 8:
-                if n == 0 or (more := os.readv(fd, (view[n:],))) == 0:
-                    raise EOFError
-                n += more
-            kind, length = HEADER.unpack_from(buf)
-            end = 8 + length
-            full = end if end <= len(buf) else len(buf)
-            while n < full:
-                more = os.readv(fd, (view[n:full],))
-                if more == 0:
-                    raise EOFError
-                n += more
-            if end > full:
-                self._big = read_rest(fd, end - full)
-            return kind, full
+            kind, end, self._big = receive(self._in, self._buffer, self._view)
         except (EOFError, OSError):
             raise self._crashed(function, time) from None
+        return kind, end
+
+    def _roundtrip(self, data: bytes | bytearray, function: str, time: float | None) -> tuple[int, int]:
+        """Send one request, read its reply (``(kind, end)`` as :meth:`_recv`)."""
+        if self._dead:
+            raise FmuCrashed(self.name, function, time, *self._death())
+        try:
+            self._send(data, function, time)
+            return self._recv(function, time)
+        except BaseException as exc:
+            if not isinstance(exc, FmuCrashed):
+                self._abandon()  # interrupted half way: the pipe is out of step
+            raise
 
     def _payload(self, end: int) -> bytes:
         data = bytes(self._view[8:end])
@@ -285,15 +304,7 @@ class IsolatedFmu:
 
     def _exchange(self, op: int, payload: bytes, function: str, time: float | None) -> bytes:
         """One request and its reply (events replayed, failures raised): the reply's data."""
-        if self._dead:
-            raise FmuCrashed(self.name, function, time, *self._death())
-        try:
-            self._send(HEADER.pack(op, len(payload)) + payload, function, time)
-            kind, end = self._recv(function, time)
-        except BaseException as exc:
-            if not isinstance(exc, FmuCrashed):
-                self._abandon()  # interrupted half way: the pipe is out of step
-            raise
+        kind, end = self._roundtrip(HEADER.pack(op, len(payload)) + payload, function, time)
         data = self._payload(end)
         if kind == R_OK:
             return data
@@ -398,12 +409,9 @@ class IsolatedFmu:
 
     def configure(self, structural: Mapping[str, Any]) -> None:
         """As :meth:`FmuInstance.configure` (FMI 3.0 structural parameters)."""
-        if not structural:
-            return
-        if not self.fmi3:
-            raise TypeError(f"{self.name}: structural parameters are FMI 3.0 only")
-        self.structural_values = dict(structural)
-        self._call("configure", dict(structural), function="fmi3EnterConfigurationMode", time=self.time)
+        if structural:
+            self._call("configure", dict(structural), function="fmi3EnterConfigurationMode", time=self.time)
+            self.structural_values = dict(structural)
 
     def terminate(self) -> None:
         """Terminate the simulation run of this instance (not after a failure or a crash)."""
@@ -475,12 +483,10 @@ class IsolatedFmu:
         HEADER.pack_into(message, 0, OP_WRITE, 8 + layout.size)
         copies = [(view, ch.values) for view, ch in zip(layout.views(message, 16), channels) if view is not None]
         objects = [channels[i] for i in layout.objects]
-        send, recv, settle, pack_time = self._send, self._recv, self._settle, TIME.pack_into
+        roundtrip, settle, pack_time = self._roundtrip, self._settle, TIME.pack_into
         me = self
 
         def write(time: float) -> None:
-            if me._dead:
-                raise FmuCrashed(me.name, function, time, *me._death())
             pack_time(message, 8, time)
             for view, values in copies:
                 view[:] = values
@@ -490,13 +496,7 @@ class IsolatedFmu:
                 HEADER.pack_into(data, 0, OP_WRITE, 8 + layout.size + len(extra))
             else:
                 data = message
-            try:
-                send(data, function, time)
-                kind, end = recv(function, time)
-            except BaseException as exc:
-                if not isinstance(exc, FmuCrashed):
-                    me._abandon()
-                raise
+            kind, end = roundtrip(data, function, time)
             if kind != R_OK or end != 8:
                 settle(kind, me._payload(end), function, time)
 
@@ -511,20 +511,12 @@ class IsolatedFmu:
         sections = [(ch.values, s) for s, ch in zip(layout.sections, channels) if s is not None]
         objects = [channels[i] for i in layout.objects]
         fixed = 8 + layout.size
-        send, recv, settle, pack_time = self._send, self._recv, self._settle, TIME.pack_into
+        roundtrip, settle, pack_time = self._roundtrip, self._settle, TIME.pack_into
         me = self
 
         def read(time: float) -> None:
-            if me._dead:
-                raise FmuCrashed(me.name, function, time, *me._death())
             pack_time(request, 8, time)
-            try:
-                send(request, function, time)
-                kind, end = recv(function, time)
-            except BaseException as exc:
-                if not isinstance(exc, FmuCrashed):
-                    me._abandon()
-                raise
+            kind, end = roundtrip(request, function, time)
             if kind == R_OK and not objects and end == fixed:
                 for values, view in copies:
                     values[:] = view
@@ -550,21 +542,13 @@ class IsolatedFmu:
         function = self._fn("DoStep")
         request = bytearray(8 + STEP.size)
         HEADER.pack_into(request, 0, OP_STEP, STEP.size)
-        send, recv, settle, pack = self._send, self._recv, self._settle, STEP.pack_into
+        roundtrip, settle, pack = self._roundtrip, self._settle, STEP.pack_into
         me = self
 
         def advance(time: float) -> None:
-            if me._dead:
-                raise FmuCrashed(me.name, function, time, *me._death())
             me.time = time
             pack(request, 8, index, time)
-            try:
-                send(request, function, time)
-                kind, end = recv(function, time)
-            except BaseException as exc:
-                if not isinstance(exc, FmuCrashed):
-                    me._abandon()
-                raise
+            kind, end = roundtrip(request, function, time)
             if kind != R_OK or end != 8:
                 settle(kind, me._payload(end), function, time)
 

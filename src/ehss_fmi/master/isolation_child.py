@@ -38,7 +38,7 @@ from .isolation import (
     STEP,
     TIME,
     Layout,
-    read_rest,
+    receive,
 )
 
 PARENT_POLL = 0.25
@@ -141,27 +141,8 @@ class _Server:
     # -- transport
     def recv(self) -> tuple[int, int]:
         """``(opcode, end)``: the payload is ``buffer[8:end]`` (then ``self.big``); EOF ends."""
-        buf, fd = self.buffer, self.rfd
-        view = memoryview(buf)
-        n = os.readv(fd, (buf,))
-        while n < 8:
-            if n == 0:
-                raise EOFError
-            more = os.readv(fd, (view[n:],))
-            if more == 0:
-                raise EOFError
-            n += more
-        op, length = HEADER.unpack_from(buf)
-        end = 8 + length
-        full = end if end <= len(buf) else len(buf)
-        while n < full:
-            more = os.readv(fd, (view[n:full],))
-            if more == 0:
-                raise EOFError
-            n += more
-        if end > full:
-            self.big = read_rest(fd, end - full)
-        return op, full
+        op, end, self.big = receive(self.rfd, self.buffer, memoryview(self.buffer))
+        return op, end
 
     def payload(self, end: int) -> bytes:
         data = bytes(memoryview(self.buffer)[8:end])
