@@ -290,13 +290,14 @@ def _run(args: argparse.Namespace) -> int:
             from .ssp import run_ssp
 
             out = args.out if args.out is not None else Path("out") / args.scenario.stem
-            outputs = run_ssp(args.scenario, out, bars(args.scenario.stem), force=args.force)
+            outputs = run_ssp(args.scenario, out, bars(args.scenario.stem), force=args.force,
+                              isolate=args.isolate)
             scenario = outputs.scenario
         else:
             scenario = load_scenario(args.scenario)
             out = args.out if args.out is not None else Path("out") / scenario.name
             outputs = run_scenario(scenario, out, bars(scenario.name), realtime=args.realtime,
-                                   force=args.force)
+                                   force=args.force, isolate=args.isolate)
     except KeyboardInterrupt as stop:
         return _report_interrupt("run", stop, out if out is not None and out.exists() else None)
     except _user_errors() as error:
@@ -350,6 +351,10 @@ def _add_run_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--realtime", type=_realtime_factor, nargs="?", const=1.0, default=None, metavar="FACTOR",
                         help="pace communication points to the wall clock (FACTOR 1.0 = real time, "
                              "2 = twice as fast; default 1.0)")
+    parser.add_argument("--isolate", action="store_true",
+                        help="run every FMU in a process of its own: a crash of an FMU ends the run "
+                             "with one error line and keeps the partial results in OUT.partial/ "
+                             "(docs/master.md, \"Isolation\")")
     add_force_option(parser)
     parser.set_defaults(handler=_run)
 
