@@ -52,6 +52,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import supervision
 from .errors import FmuCallError, FmuCrashed, FmuLoadError, TerminationRequested
 from .fmi import (
     DEFAULT_LOG_CAPACITY,
@@ -256,6 +257,7 @@ class IsolatedFmu:
         self._steppers: dict[tuple[float, float | None], Callable[[float], None]] = {}
         # named as FmuInstance's folders (remove_stale_extractions cleans up after a killed master)
         self.unzip_dir = Path(tempfile.mkdtemp(prefix=f"{EXTRACTION_PREFIX}p{os.getpid()}_iso_{_safe(name)}_"))
+        supervision.created(self.unzip_dir, supervision.DIRECTORY)  # removed if this process dies
         self._buffer = bytearray(BUFFER_SIZE)
         self._view = memoryview(self._buffer)
         self._big: bytes = b""
@@ -265,6 +267,7 @@ class IsolatedFmu:
             shutil.rmtree(self.unzip_dir, ignore_errors=True)
             raise FmuLoadError(description.path, f"cannot start the process of an isolated FMU: {exc}") from exc
         self.pid = self._proc.pid
+        supervision.created(self.pid, supervision.PROCESS)  # killed with this process by a supervisor
 
     # -- transport
     def _send(self, data: bytes | bytearray | memoryview, function: str, time: float | None) -> None:
@@ -288,6 +291,7 @@ class IsolatedFmu:
         """Send one request, read its reply (``(kind, end)`` as :meth:`_recv`)."""
         if self._dead:
             raise FmuCrashed(self.name, function, time, *self._death())
+        supervision.enter(supervision.label(self.name, function), time)  # the call under way
         try:
             self._send(data, function, time)
             return self._recv(function, time)
@@ -445,6 +449,9 @@ class IsolatedFmu:
                 except OSError:
                     pass
             shutil.rmtree(self.unzip_dir, ignore_errors=True)
+            supervision.removed(self.unzip_dir)
+            if self._proc.poll() is not None:
+                supervision.removed(self.pid)
 
     def __enter__(self) -> IsolatedFmu:
         return self
