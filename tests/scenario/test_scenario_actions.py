@@ -203,3 +203,20 @@ def test_ctrl_c_stops_a_paced_run_at_once(folder):
     elapsed = time.perf_counter() - began
     assert info.value.time is not None and info.value.time < 1.0
     assert elapsed < 2.0  # of a 20 s paced run: the sleep ends within one slice (10 ms) of the signal
+
+
+@pytest.mark.parametrize("bad", ["-1", "0", "inf", "nan", "fast"])
+def test_realtime_option_refuses_a_bad_factor(bad, capsys):
+    from ehss_fmi.cli import main
+
+    with pytest.raises(SystemExit) as info:
+        main(["run", "acts.toml", "--realtime", bad])
+    assert info.value.code == 2
+    assert f"--realtime {bad!r}: must be" in capsys.readouterr().err
+
+
+def test_realtime_is_refused_for_an_ssp_archive(tmp_path, capsys):
+    from ehss_fmi.cli import main
+
+    assert main(["run", str(tmp_path / "system.ssp"), "--realtime"]) == 2
+    assert "--realtime applies to scenario files (.toml), not to SSP archives" in capsys.readouterr().err
