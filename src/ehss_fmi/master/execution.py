@@ -132,9 +132,8 @@ class Execution:
         if errors:
             raise SystemConsistencyError(errors)
         actuated = {f"components.{z.target.component}.inputs.{z.target.name}" for z in self.actions + self.noise}
-        for warning in warnings:  # as System.validate() logs them; an input an action drives is no warning
-            if warning.path not in actuated:
-                logging.getLogger(System.__module__).warning("%s", warning)
+        # as System.validate() logs them; an input an action drives is no unconnected input
+        self.system.log_warnings(w for w in warnings if w.path not in actuated)
         return {c.name: self.system.description(c.name) for c in self.system.components}
 
     def _experiment_problems(self) -> list[Problem]:

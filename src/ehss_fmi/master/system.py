@@ -354,13 +354,18 @@ class System:
         errors, warnings = self.problems()
         if errors:
             raise SystemConsistencyError(errors)
+        self.log_warnings(warnings)
+        return ValidationReport(tuple(warnings))
+
+    @staticmethod
+    def log_warnings(warnings: Iterable[Problem]) -> None:
+        """Log warnings as :meth:`validate` does (an unconnected input as a note)."""
         for w in warnings:
             if w.message.startswith(UNCONNECTED):
                 _LOG.info("%s (set it in the component's parameters to silence this note)", w,
                           extra=NOTE)
             else:
                 _LOG.warning("%s", w)
-        return ValidationReport(tuple(warnings))
 
     def _component_problems(self, comp: Component) -> list[Problem]:
         desc = self._describe(comp)
