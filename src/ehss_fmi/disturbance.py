@@ -124,22 +124,20 @@ def draw(runs: Mapping[str, RunOutputs], clean: Mapping[str, RunOutputs], folder
 
 def x_and_u(runs: Mapping[str, RoleSignals], path: Path, title: str) -> Path:
     """Two panels against time: position x [mm] and current u [mA], one line per run."""
-    import matplotlib.pyplot as plt
+    from .figures import TIME_LABEL, new_figure, plain_text, save_figure
 
-    from .figures import save_figure
-
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(6.4, 6.0), sharex=True)
+    fig = new_figure(6.4, 6.0)
+    top, bottom = fig.subplots(2, 1, sharex=True)
     for label, signals in runs.items():
-        top.plot(signals.time, signals[Role.POSITION] * 1e3, label=label, linewidth=1.0)
-        bottom.plot(signals.time, signals[Role.CURRENT] * 1e3, label=label, linewidth=0.8)
+        top.plot(signals.time, signals[Role.POSITION] * 1e3, label=plain_text(label), linewidth=1.0)
+        bottom.plot(signals.time, signals[Role.CURRENT] * 1e3, label=plain_text(label), linewidth=0.8)
     top.set_ylabel("x [mm]")
     bottom.set_ylabel("u [mA]")
-    bottom.set_xlabel("t [s]")
-    top.set_title(title)
+    bottom.set_xlabel(TIME_LABEL)
+    top.set_title(plain_text(title))
     for ax in (top, bottom):
         ax.grid(True, alpha=0.3)
     top.legend(fontsize="small")
-    fig.tight_layout()
     return save_figure(fig, path)
 
 
