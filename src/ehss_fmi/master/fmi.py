@@ -10,7 +10,10 @@ Status policy (the single choke point is :meth:`FmuInstance._fail`):
 
 * ok / warning -> the call is done; warnings are logged on the
   ``ehss_fmi.master.fmi`` logger together with the FMU's last message;
-* discard -> :class:`~ehss_fmi.master.errors.StepDiscarded` (the algorithm decides);
+* discard -> :class:`~ehss_fmi.master.errors.StepDiscarded` (the algorithm decides),
+  except a discarded fmi2DoStep with fmi2Terminated true (and FMI 3.0's
+  terminateSimulation): :class:`~ehss_fmi.master.errors.TerminationRequested`, at the
+  time the FMU reached (the run ends normally there);
 * error / fatal -> :class:`~ehss_fmi.master.errors.FmuCallError` naming the component,
   the FMI function, the simulation time and the FMU's last log messages.
 
@@ -27,6 +30,7 @@ exactly one get and one set call), no allocation per call for numeric types. Wit
 from __future__ import annotations
 
 import enum
+import itertools
 import logging
 import math
 import os
@@ -40,6 +44,7 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from ctypes import (
     POINTER,
+    addressof,
     byref,
     c_bool,
     c_char_p,
@@ -58,6 +63,7 @@ from ctypes import (
     c_uint64,
     c_void_p,
     cast,
+    create_string_buffer,
     string_at,
 )
 from dataclasses import dataclass, field
@@ -70,6 +76,7 @@ import numpy as np
 from fmpy.fmi1 import FMICallException
 from fmpy.model_description import ModelDescription, ValidationError
 
+from .. import supervision
 from ..archive_limits import ArchiveLimitError, Limits, check_zip, count_variables, extract_zip
 from ..notes import NOTE
 from ..terminal import escape_controls
@@ -385,14 +392,91 @@ def _describe_fmu(fmu_path: Path) -> FmuDescription:
 
 
 def _read_model_description(fmu_path: Path) -> ModelDescription:
+    """FMPy's reader with its validator. Schema errors and the validator's problems that
+    would make a run wrong are refused; the others give one warning each (see
+    :func:`classify_problem`) and the FMU is read without the validator."""
     try:
         return fmpy.read_model_description(str(fmu_path))
     except KeyError as exc:  # zip without modelDescription.xml
         raise FmuLoadError(fmu_path, f"not an FMU ({exc.args[0]})") from exc
     except ValidationError as exc:
-        raise FmuLoadError(fmu_path, f"invalid modelDescription.xml: {exc}") from exc
+        return _tolerate(fmu_path, exc)
     except Exception as exc:  # FMPy and lxml raise bare Exception / XMLSyntaxError
         raise FmuLoadError(fmu_path, f"unreadable model description: {exc}") from exc
+
+
+class Severity(enum.Enum):
+    """What a problem FMPy's validator reports means for a run (:data:`VALIDATOR_PROBLEMS`)."""
+
+    HARMLESS = "warning"
+    """The run is not affected: one warning, the run goes on."""
+    WRONG_RESULTS = "refused"
+    """The master could exchange the wrong values: the FMU is refused."""
+
+
+VALIDATOR_PROBLEMS: tuple[tuple[str, Severity, str], ...] = (
+    (r"is of type \w+ and must have variability != \"continuous\"", Severity.HARMLESS,
+     "variability only says when the value may change; the master exchanges it at communication points"),
+    (r"has no start value", Severity.HARMLESS,
+     "the master does not read the start value: the FMU's own value is used, and an input gets "
+     "the value of its connection or parameter (0 when it has neither)"),
+    (r"The combination causality=\"\w+\" and variability=\"\w+\"", Severity.HARMLESS,
+     "the master uses the causality only"),
+    (r"has initial=\"calculated\" but provides a start value", Severity.HARMLESS,
+     "the master never sends that start value"),
+    (r"has causality=\"independent\" but provides a start value", Severity.HARMLESS,
+     "the master never sends a value to the independent variable"),
+    (r"The unit \"[^\"]*\" of variable", Severity.HARMLESS,
+     "the unit is taken by its name: connections convert only to and from units with a definition"),
+    (r"The display unit", Severity.HARMLESS, "display units are not used"),
+    (r"Exactly one independent variable must be defined", Severity.HARMLESS,
+     "the master does not read the independent variable"),
+    (r"The variable name \"[^\"]*\" .* is not unique", Severity.WRONG_RESULTS,
+     "variables are looked up by name: a connection or parameter could reach the wrong one"),
+    (r"has the same value reference as variable", Severity.WRONG_RESULTS,
+     "a value set on one variable would change the other"),
+)
+"""FMPy's validator problems (:func:`fmpy.validation.validate_model_description`): a pattern
+of its message, what it means for a run, and why (docs/interop.md has the table). A
+problem no pattern matches gives a warning that says so."""
+
+
+def classify_problem(problem: str) -> tuple[Severity, str]:
+    """Severity and reason of one problem message of FMPy's validator."""
+    for pattern, severity, reason in VALIDATOR_PROBLEMS:
+        if re.search(pattern, problem):
+            return severity, reason
+    return Severity.HARMLESS, "not a problem the master knows to affect a run"
+
+
+_WARNED: set[tuple[str, str]] = set()
+
+
+def _tolerate(fmu_path: Path, error: ValidationError) -> ModelDescription:
+    """After FMPy's validator refused ``fmu_path``: refuse schema errors and problems that
+    make results wrong, warn once for each other problem and return the description."""
+    from fmpy.validation import validate_model_description
+
+    try:
+        md = fmpy.read_model_description(str(fmu_path), validate=False)
+    except Exception as exc:  # FMPy raises bare Exception / ValidationError while parsing
+        raise FmuLoadError(fmu_path, f"invalid modelDescription.xml: {exc}") from exc
+    found = list(validate_model_description(md))
+    if not found or set(error.problems) - set(found):  # schema errors come before these checks
+        raise FmuLoadError(fmu_path, f"invalid modelDescription.xml: {error}")
+    judged = [(problem, *classify_problem(problem)) for problem in found]
+    wrong = [(problem, reason) for problem, severity, reason in judged if severity is Severity.WRONG_RESULTS]
+    if wrong:
+        problem, reason = wrong[0]
+        more = f" (and {len(wrong) - 1} more such problem(s))" if len(wrong) > 1 else ""
+        raise FmuLoadError(fmu_path, f"modelDescription.xml: {problem} Refused: {reason}{more}")
+    for problem, _severity, reason in judged:
+        key = (str(fmu_path.resolve()), problem)
+        if key not in _WARNED:
+            _WARNED.add(key)
+            _LOG.warning("%s: modelDescription.xml: %s Run anyway: %s (FMPy's validator flags this)",
+                         fmu_path, problem, reason)
+    return md
 
 
 def _variable_info(v: Any, table: Mapping[str, FmiType], by_vr: Mapping[int, str]) -> VariableInfo:
@@ -449,11 +533,15 @@ class LogMessage:
     status: int
     category: str
     message: str
+    order: int = field(default_factory=lambda: next(_ARRIVALS), compare=False)
+    """Arrival number (process-wide): messages taken over later keep their place."""
 
     def __str__(self) -> str:
         label = _STATUS_NAMES[self.status] if 0 <= self.status < 6 else str(self.status)
         return f"[{label}] {self.category}: {self.message}"
 
+
+_ARRIVALS = itertools.count()
 
 FMU_RECORD = "fmu_message"
 """Attribute of the log records that carry an FMU's message: ``(component, status,
@@ -477,12 +565,18 @@ class LogBuffer:
         self.received = 0
         """Messages received so far."""
 
-    def append(self, status: int, category: bytes | None, message: bytes | None) -> None:
-        """Store one message (called from the C logger callback)."""
+    def append(self, status: int, category: bytes | None, message: bytes | None, echo: bool = True) -> None:
+        """Store one message (called from the C logger callback); ``echo``: also log it."""
         entry = LogMessage(status, _decode(category), _decode(message))
         self._messages.append(entry)
         self.received += 1
-        _log_fmu_message(self.component, entry)
+        if echo:
+            _log_fmu_message(self.component, entry)
+
+    def adopt(self, entries: Sequence[LogMessage]) -> None:
+        """Take over messages that reached no buffer, in their order of arrival."""
+        merged = sorted([*self._messages, *entries], key=lambda m: m.order)
+        self._messages = deque(merged, maxlen=self._messages.maxlen)
 
     def last(self, count: int = 5) -> tuple[str, ...]:
         """The ``count`` most recent messages as text, oldest first."""
@@ -501,11 +595,19 @@ class _LogRouter:
     instance. So every instance installs the same router and identifies itself
     through ``componentEnvironment`` (a small integer key), which FMI passes back
     with each message.
+
+    Some FMUs pass another ``componentEnvironment`` (20-sim's do) or another instance
+    name. Such a message goes to the instance whose component pointer it passes, else to
+    the instance of that name, else to the only live instance, else it waits in
+    :attr:`orphans` (marked with the name it came with) until the next failed call takes
+    it (:meth:`FmuInstance._fail`: the message most likely came from the call that failed).
     """
 
     def __init__(self) -> None:
         self._sinks: dict[int, LogBuffer] = {}
+        self._components: dict[int, LogBuffer] = {}
         self._next = 1
+        self.orphans: deque[LogMessage] = deque(maxlen=DEFAULT_LOG_CAPACITY)
 
     def register(self, sink: LogBuffer) -> int:
         key = self._next
@@ -513,16 +615,41 @@ class _LogRouter:
         self._sinks[key] = sink
         return key
 
+    def register_component(self, component: int | None, sink: LogBuffer) -> None:
+        """Also route messages whose environment is the instance's fmi2Component."""
+        if component:
+            self._components[component] = sink
+
     def unregister(self, key: int) -> None:
-        self._sinks.pop(key, None)
+        sink = self._sinks.pop(key, None)
+        self._components = {c: s for c, s in self._components.items() if s is not sink}
+        if not self._sinks:
+            self.orphans.clear()  # no instance left that could have sent them
+
+    def _sink(self, env: int | None, name: bytes | None) -> LogBuffer | None:
+        sink = self._sinks.get(env or 0) or self._components.get(env or 0)
+        if sink is not None:
+            return sink
+        named = [s for s in self._sinks.values() if s.component == _decode(name)]
+        if len(named) == 1:
+            return named[0]
+        return next(iter(self._sinks.values())) if len(self._sinks) == 1 else None
 
     def __call__(self, env: int | None, name: bytes | None, status: int, category: bytes,
                  message: bytes) -> None:
-        sink = self._sinks.get(env or 0)
-        if sink is None:  # an FMU that does not pass its environment back
+        sink = self._sink(env, name)
+        if sink is None:  # no instance of that environment or name: the failing call takes it
             _log_fmu_message(_decode(name), LogMessage(status, _decode(category), _decode(message)))
+            sent = _decode(name)
+            self.orphans.append(LogMessage(status, _decode(category), _decode(message)
+                                           + f" (logged as {sent!r}, with an unknown componentEnvironment)"))
             return
         sink.append(status, category, message)
+
+    def take_orphans(self, sink: LogBuffer) -> None:
+        """Move the messages no instance could be found for into ``sink`` (already logged)."""
+        sink.adopt(list(self.orphans))
+        self.orphans.clear()
 
 
 _ROUTER = _LogRouter()
@@ -653,6 +780,43 @@ class Channel:
             raise ValueError(f"{fmi_type.name} channel needs a list of at least {offset + self.n_values} items")
 
 
+class NativeKind(enum.IntEnum):
+    """What a :class:`NativeCall` calls (the numbering of ``EHSS_*`` in kernel.c)."""
+
+    GET_SET2 = 0  # fmi2Get/SetX(c, vr, nvr, values)
+    GET_SET3 = 1  # fmi3Get/SetX(c, vr, nvr, values, nValues)
+    DO_STEP2 = 2  # fmi2DoStep(c, t, h, noSetFMUStatePriorToCurrentPoint = true)
+
+
+@dataclass(frozen=True)
+class NativeCall:
+    """One hot-path FMI call as data, for a loop in C (:mod:`ehss_fmi.master.kernel`): the
+    C function's address and the arguments the Python closure passes (addresses of the
+    value-reference array and of the value buffer, which the closure keeps alive). The
+    status goes through ``instance``'s policy (``name``: the FMI function)."""
+
+    kind: NativeKind
+    function: int
+    component: int
+    instance: FmuInstance
+    name: str
+    refs: int = 0
+    n_refs: int = 0
+    values: int = 0
+    n_values: int = 0
+    step: float = 0.0
+    last_from: float = math.inf
+    """From this communication point on (s) the step is :func:`final_step` to ``stop``."""
+    stop: float = math.inf
+
+
+def _c_function(call: Any) -> int | None:
+    """The address of a ctypes function returning ``int`` (FMPy's raw FMI function), else None."""
+    if getattr(call, "restype", None) is not c_int:
+        return None
+    return cast(call, c_void_p).value
+
+
 EXTRACTION_PREFIX = "ehss_"
 """Extraction folders are ``$TMPDIR/ehss_p<pid>_<component>_<random>``."""
 _EXTRACTION_NAME = re.compile(rf"{EXTRACTION_PREFIX}p([0-9]+)_[A-Za-z0-9_.-]+")
@@ -730,6 +894,7 @@ class FmuInstance:
             _STALE_CHECKED.append(True)
             remove_stale_extractions()
         self.unzip_dir = Path(tempfile.mkdtemp(prefix=f"{EXTRACTION_PREFIX}p{os.getpid()}_{_safe(name)}_"))
+        supervision.created(self.unzip_dir, supervision.DIRECTORY)  # removed if the process dies
         self._fmu: Any = None
         self._instantiated = False
         self._closed = False
@@ -741,7 +906,9 @@ class FmuInstance:
         self.events = 0            # event iterations handled (event mode)
         try:
             extract_zip(description.path, self.unzip_dir)  # checked: names, sizes
+            supervision.enter(supervision.label(name, "loading its binary"), None)
             self._fmu = self._load()
+            supervision.left()
         except ArchiveLimitError as exc:
             self.close()
             raise FmuLoadError(description.path, f"cannot extract: {exc.reason}") from exc
@@ -769,6 +936,8 @@ class FmuInstance:
 
     def instantiate(self) -> None:
         """Create the FMI instance with a logger that fills :attr:`log`."""
+        function = self._fn("InstantiateCoSimulation" if self.fmi3 else "Instantiate")
+        supervision.enter(supervision.label(self.name, function), None)
         try:
             if self.fmi3:
                 log = self.log
@@ -782,10 +951,13 @@ class FmuInstance:
             else:
                 self._fmu.instantiate(callbacks=self._fmi2_callbacks(), loggingOn=True)
         except Exception as exc:  # FMPy raises bare Exception on a NULL instance
-            function = self._fn("InstantiateCoSimulation" if self.fmi3 else "Instantiate")
             raise FmuCallError(self.name, function, FATAL, None, self.log.last(), str(exc)) from exc
+        finally:
+            supervision.left()
         self._instantiated = True
         self._c = self._fmu.component
+        if not self.fmi3:
+            _ROUTER.register_component(self._c, self.log)
         self._step = getattr(self._fmu, self._fn("DoStep"))
         if self.fmi3:
             self._event, self._terminate_flag, self._early = c_bool(), c_bool(), c_bool()
@@ -814,13 +986,42 @@ class FmuInstance:
 
     # -- status policy: the single choke point
     def _fail(self, function: str, status: int, time: float | None) -> Exception:
-        """Build the exception for a non-ok status (the caller raises it)."""
+        """Build the exception for a non-ok status (the caller raises it). A discarded
+        fmi2DoStep after which fmi2GetBooleanStatus(fmi2Terminated) is true and
+        fmi2LastSuccessfulTime is past the step's start is the FMU asking to end the run:
+        :class:`TerminationRequested` at that time. One that got no further than the start
+        is a refused step whatever fmi2Terminated says (PythonFMU says true after every
+        refused step)."""
+        if _ROUTER.orphans:
+            _ROUTER.take_orphans(self.log)
         log = self.log.last()
         if status == DISCARD:
+            if function == "fmi2DoStep" and time is not None:
+                reached = self._terminated_at()
+                if reached is not None and reached > time:
+                    return TerminationRequested(self.name, reached)
             return StepDiscarded(self.name, function, time if time is not None else float("nan"), log)
         self._failed = True
         self._fatal = self._fatal or status >= FATAL
         return FmuCallError(self.name, function, status, time, log)
+
+    def _terminated_at(self) -> float | None:
+        """FMI 2.0 after a discarded doStep: fmi2LastSuccessfulTime (s; NaN if the FMU does not
+        say) when fmi2GetBooleanStatus(fmi2Terminated) is true, else None."""
+        from fmpy.fmi2 import fmi2LastSuccessfulTime, fmi2Terminated
+
+        terminated, reached = c_int(0), c_double(math.nan)
+        try:
+            self._fmu.fmi2GetBooleanStatus(self._c, fmi2Terminated, byref(terminated))
+        except (FMICallException, AttributeError):  # an FMU that cannot tell: a plain discard
+            return None
+        if not terminated.value:
+            return None
+        try:
+            self._fmu.fmi2GetRealStatus(self._c, fmi2LastSuccessfulTime, byref(reached))
+        except (FMICallException, AttributeError):
+            return math.nan  # not past the start: a refused step
+        return reached.value
 
     def _warned(self, function: str, time: float | None) -> None:
         """A call returned warning: said once per message (the FMU's own message, when it
@@ -859,10 +1060,13 @@ class FmuInstance:
 
     def _call(self, function: str, *args: Any, time: float | None = None) -> Any:
         """Call FMPy's low-level ``function`` with the status policy applied."""
+        supervision.enter(supervision.label(self.name, function), time)
         try:
             result = getattr(self._fmu, function)(*args)
         except FMICallException as exc:
             raise self._fail(function, exc.status, time) from None
+        finally:
+            supervision.left()
         if result == WARNING and isinstance(result, int):
             self._warned(function, time)
         return result
@@ -917,6 +1121,7 @@ class FmuInstance:
             if reached >= end - 1e-12 * max(abs(end), step):
                 return
             self._early.value = self._event.value = False
+            supervision.enter(supervision.label(self.name, "fmi3DoStep"), reached)
             try:
                 status = self._step(self._c, reached, end - reached, True, *self._step_refs)
             except FMICallException as exc:
@@ -924,7 +1129,7 @@ class FmuInstance:
             if status:
                 self._warned("fmi3DoStep", reached)
             if self._terminate_flag.value:
-                raise TerminationRequested(self.name, reached)
+                raise TerminationRequested(self.name, self._last_time.value if self._early.value else end)
 
     def configure(self, structural: Mapping[str, Any]) -> None:
         """FMI 3.0: set structural parameters in configuration mode (before initialization)."""
@@ -947,16 +1152,25 @@ class FmuInstance:
 
     @staticmethod
     def _sequence(calls: list[Callable[[float], None]]) -> Callable[[float], None]:
+        """One operation making ``calls`` in order; its ``native`` attribute is the calls as
+        :class:`NativeCall` data when each has them, else None (see :meth:`_transfer`)."""
         if len(calls) == 1:
             return calls[0]
         if not calls:
-            return lambda time: None
+            def nothing(time: float) -> None:
+                return None
+
+            nothing.native = ()  # type: ignore[attr-defined]
+            return nothing
         calls_ = tuple(calls)
 
         def each(time: float) -> None:
             for call in calls_:
                 call(time)
 
+        natives = [getattr(call, "native", None) for call in calls_]
+        each.native = (None if any(n is None for n in natives)  # type: ignore[attr-defined]
+                       else tuple(c for n in natives for c in n))
         return each
 
     def write_inputs(self, time: float) -> None:  # replaced per instance by configure_io
@@ -973,6 +1187,7 @@ class FmuInstance:
         name = t.set if write else t.get
         c, fail, warned = self._c, self._fail, self._warned
         vr, nvr, n = channel.refs, channel.n_refs, channel.n_values
+        crumb, site = supervision.CALL, supervision.label(self.name, name)  # the breadcrumb
         if t.numeric:
             ptr = channel.values.ctypes.data_as(POINTER(t.ctype))
             call = self._caller(name)
@@ -981,12 +1196,17 @@ class FmuInstance:
                     else (c_void_p(c), vr, c_size_t(nvr), ptr))
 
             def transfer(time: float) -> None:
+                crumb[0] = site
                 status = call(*args)
                 if status:
                     if status > WARNING:
                         raise fail(name, status, time)
                     warned(name, time)
 
+            address = _c_function(call)
+            transfer.native = None if address is None else (NativeCall(  # type: ignore[attr-defined]
+                NativeKind.GET_SET3 if self.fmi3 else NativeKind.GET_SET2, address, c or 0, self, name,
+                addressof(vr), nvr, channel.values.ctypes.data, n),)
             return transfer
         return self._object_transfer(channel, name, getattr(self._fmu, name), write)
 
@@ -1003,8 +1223,10 @@ class FmuInstance:
         else:
             args = (c, vr, nvr, raw, n) if self.fmi3 else (c, vr, nvr, raw)
         keep: list[Any] = [None] * n
+        crumb, site = supervision.CALL, supervision.label(self.name, name)
 
         def call(time: float) -> None:
+            crumb[0] = site
             try:
                 status = function(*args)
             except FMICallException as exc:
@@ -1039,36 +1261,49 @@ class FmuInstance:
 
         return get
 
-    def stepper(self, step: float) -> Callable[[float], None]:
-        """Closure ``f(t)`` doing ``doStep(t, step)`` with the status policy (s)."""
+    def stepper(self, step: float, stop: float | None = None) -> Callable[[float], None]:
+        """Closure ``f(t)`` doing ``doStep(t, step)`` with the status policy (s). With
+        ``stop``, the step from the last communication point before it is
+        :func:`final_step` (it ends exactly on ``stop``)."""
         c, fail, warned, me = self._c, self._fail, self._warned, self
         do_step = self._caller(self._fn("DoStep"))
+        crumb, clock, site = supervision.CALL, supervision.TIME, supervision.label(self.name, self._fn("DoStep"))
+        last_from = math.inf if stop is None else stop - 1.5 * step
         if not self.fmi3:
             component, h, no_prior = c_void_p(c), c_double(step), c_int(1)
 
             def advance2(time: float) -> None:
-                me.time = time
-                status = do_step(component, time, h, no_prior)
+                me.time = clock[0] = time
+                crumb[0] = site
+                status = do_step(component, time, h if time < last_from else final_step(time, stop), no_prior)
                 if status:
                     if status > WARNING:
                         raise fail("fmi2DoStep", status, time)
                     warned("fmi2DoStep", time)
 
+            address = _c_function(do_step)
+            advance2.native = None if address is None else (NativeCall(  # type: ignore[attr-defined]
+                NativeKind.DO_STEP2, address, c or 0, self, "fmi2DoStep", step=step, last_from=last_from,
+                stop=math.inf if stop is None else stop),)
             return advance2
         e, term, early, last = self._step_refs
         flag, name = self._terminate_flag, self.name
         event_flag, early_flag = self._event, self._early
         slow = self._after_step if (self.event_mode or self.early_return) else None
 
+        reached = self._last_time
+
         def advance3(time: float) -> None:
-            me.time = time
-            status = do_step(c, time, step, True, e, term, early, last)
+            me.time = clock[0] = time
+            crumb[0] = site
+            h = step if time < last_from else final_step(time, stop)
+            status = do_step(c, time, h, True, e, term, early, last)
             if status:
                 if status > WARNING:
                     raise fail("fmi3DoStep", status, time)
                 warned("fmi3DoStep", time)
-            if flag.value:
-                raise TerminationRequested(name, time)
+            if flag.value:  # the step is done (to lastSuccessfulTime if it returned early)
+                raise TerminationRequested(name, reached.value if early_flag.value else time + h)
             if slow is not None and (event_flag.value or early_flag.value):
                 slow(time, step)
 
@@ -1127,11 +1362,7 @@ class FmuInstance:
     # -- FMU state
     def get_state(self) -> Any:
         """Snapshot the FMU state (requires canGetAndSetFMUstate)."""
-        if self.fmi3:
-            from fmpy.fmi3 import fmi3FMUState as state_type
-        else:
-            from fmpy.fmi2 import fmi2FMUstate as state_type
-        state = state_type()
+        state = self._state_type()()
         self._call(self._fn("GetFMUState" if self.fmi3 else "GetFMUstate"), self._c, byref(state), time=self.time)
         return state
 
@@ -1142,6 +1373,38 @@ class FmuInstance:
     def free_state(self, state: Any) -> None:
         """Release a snapshot taken with :meth:`get_state`."""
         self._call(self._fn("FreeFMUState" if self.fmi3 else "FreeFMUstate"), self._c, byref(state), time=self.time)
+
+    def serialize_state(self, state: Any) -> bytes:
+        """The bytes of a snapshot taken with :meth:`get_state` (requires canSerializeFMUstate)."""
+        size = c_size_t()
+        if self.fmi3:
+            self._call("fmi3SerializedFMUStateSize", self._c, state, byref(size), time=self.time)
+            buffer = create_string_buffer(size.value)
+            self._call("fmi3SerializeFMUState", self._c, state, cast(buffer, POINTER(c_uint8)), size, time=self.time)
+        else:
+            self._call("fmi2SerializedFMUstateSize", self._c, state, byref(size), time=self.time)
+            buffer = create_string_buffer(size.value)
+            self._call("fmi2SerializeFMUstate", self._c, state, buffer, size, time=self.time)
+        return buffer.raw
+
+    def deserialize_state(self, data: bytes) -> Any:
+        """A snapshot made from the bytes of :meth:`serialize_state` (restore it with
+        :meth:`set_state`, release it with :meth:`free_state`)."""
+        state = self._state_type()()
+        buffer = create_string_buffer(bytes(data), size=len(data))
+        if self.fmi3:
+            self._call("fmi3DeserializeFMUState", self._c, cast(buffer, POINTER(c_uint8)), len(data), byref(state),
+                       time=self.time)
+        else:
+            self._call("fmi2DeSerializeFMUstate", self._c, buffer, len(data), byref(state), time=self.time)
+        return state
+
+    def _state_type(self) -> Any:
+        if self.fmi3:
+            from fmpy.fmi3 import fmi3FMUState
+            return fmi3FMUState
+        from fmpy.fmi2 import fmi2FMUstate
+        return fmi2FMUstate
 
     def terminate(self) -> None:
         """Terminate the simulation run of this instance."""
@@ -1167,16 +1430,27 @@ class FmuInstance:
             # freeInstance: the instance is abandoned (a leak, not a crash of the host).
             if self._fmu is not None and self._instantiated and not self._fatal:
                 self._instantiated = False
+                supervision.enter(supervision.label(self.name, self._fn("FreeInstance")), self.time)
                 self._fmu.freeInstance()
         finally:
+            supervision.left()
             _ROUTER.unregister(getattr(self, "_log_key", 0))
             shutil.rmtree(self.unzip_dir, ignore_errors=True)
+            supervision.removed(self.unzip_dir)
 
     def __enter__(self) -> FmuInstance:
         return self
 
     def __exit__(self, *exc_info: object) -> None:
         self.close()
+
+
+def final_step(time: float, stop: float) -> float:
+    """The step from ``time`` that ends exactly on ``stop`` (s): ``stop - time``, one ulp
+    less if ``time + (stop - time)`` would round above ``stop`` (FMUs that refuse a
+    ``t + h`` past their stopTime, as 20-sim's do)."""
+    h = stop - time
+    return h if time + h <= stop else math.nextafter(h, 0.0)
 
 
 def _add_logger_proxy(callbacks: Any) -> None:

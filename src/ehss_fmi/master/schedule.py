@@ -36,7 +36,7 @@ import numpy as np
 from .dependencies import Group
 from .errors import AlgebraicLoopError
 from .experiment import LoopSolver
-from .fmi import FmiType, FmuInstance
+from .fmi import FmiType, FmuInstance, final_step
 
 Op = Callable[[float], None]
 
@@ -85,6 +85,38 @@ class Feed:
 
 
 @dataclass(frozen=True)
+class ElementCopy:
+    """One feed as data for a loop in C: ``size`` bytes from address ``source`` to ``target``,
+    or (``affine``, float64) ``target = scale * source + offset``."""
+
+    target: int
+    source: int
+    size: int
+    affine: bool = False
+    scale: float = 1.0
+    offset: float = 0.0
+
+
+def _element_copies(feeds: Sequence[Feed]) -> tuple[ElementCopy, ...] | None:
+    """The feeds as :class:`ElementCopy` data, or None when one of them converts between
+    types, maps values or is not numeric (only the Python loop does those)."""
+    copies = []
+    for f in feeds:
+        dst, src = f.target.store, f.source.store
+        if f.mapping is not None or not (isinstance(dst, np.ndarray) and isinstance(src, np.ndarray) and dst.dtype == src.dtype):
+            return None
+        size = dst.dtype.itemsize
+        to, frm = dst.ctypes.data + f.target.index * size, src.ctypes.data + f.source.index * size
+        if f.scale == 1.0 and f.offset == 0.0:
+            copies.append(ElementCopy(to, frm, size))
+        elif dst.dtype == np.float64:
+            copies.append(ElementCopy(to, frm, size, True, float(f.scale), float(f.offset)))
+        else:
+            return None
+    return tuple(copies)
+
+
+@dataclass(frozen=True)
 class Override:
     """An input driven by actions or noise: ``cells.forced[cell]``, ``cells.bias[cell]``
     (an :class:`ehss_fmi.master.actions.OverrideCells`) applied to ``target``."""
@@ -118,6 +150,10 @@ class Unit:
     def __post_init__(self) -> None:
         self.read: Op = self.instance.read_outputs  # read this unit's variables into the stores
         self.pull: Op = self._make_pull()
+        write = getattr(self.instance.write_inputs, "native", None)
+        copies = _element_copies(self.feeds) if write is not None and not self.overrides else None
+        # the pull as data for the C kernel (None: the Python loop only; see ehss_fmi.master.kernel)
+        self.pull.native = None if copies is None else copies + write  # type: ignore[attr-defined]
 
     def _make_pull(self) -> Op:
         """Closure: copy the connected inputs from the stores (scale/offset applied), write them.
@@ -215,16 +251,17 @@ class Unit:
         """Whether macro step ``n`` is a communication point of this unit."""
         return n % self.step_multiple == 0
 
-    def stepper(self, h: float, start: float, steps: int) -> Op:
-        """Operation doing this unit's step of ``k * h`` (shortened at the end)."""
+    def stepper(self, h: float, start: float, steps: int, stop: float | None = None) -> Op:
+        """Operation doing this unit's step of ``k * h`` (shortened at the end); with
+        ``stop``, the last step ends exactly on it (:func:`~ehss_fmi.master.fmi.final_step`)."""
         k = self.step_multiple
         if k == 1:
-            return self.instance.stepper(h)
+            return self.instance.stepper(h, stop)
         do_step = self.instance.do_step
 
         def step(t: float) -> None:
             remaining = steps - round((t - start) / h)
-            do_step(t, min(k, remaining) * h)
+            do_step(t, min(k, remaining) * h if remaining > k or stop is None else final_step(t, stop))
 
         return step
 
@@ -320,6 +357,7 @@ class PlanBuilder:
         step: float,
         start: float,
         steps: int,
+        stop: float | None = None,
     ) -> None:
         self.units = tuple(units)
         self.by_name = {u.name: u for u in units}
@@ -330,7 +368,7 @@ class PlanBuilder:
         self.phases = math.lcm(*(u.step_multiple for u in units)) if units else 1
         if self.phases > MAX_PHASES:
             raise ValueError(f"least common multiple of the step multiples is {self.phases} > {MAX_PHASES}")
-        self.steppers = {u.name: u.stepper(step, start, steps) for u in units}
+        self.steppers = {u.name: u.stepper(step, start, steps, stop) for u in units}
         self.sweeps = {g: LoopSweep([self.by_name[m] for m in g.members], g, solver) for g in groups if g.loop}
 
     # -- exchange phase

@@ -7,7 +7,6 @@ import logging
 import re
 import shutil
 import stat
-import tempfile
 import warnings
 import zipfile
 from collections.abc import Mapping
@@ -17,6 +16,7 @@ from typing import Any, Optional
 from lxml import etree
 
 from ..master import Algorithm, SystemConsistencyError, VariableRef
+from ..supervision import temporary_directory
 from ..master.fmi import FmuDescription
 from .errors import SspExportError
 from ..master.units import conversion, fmu_unit_definitions
@@ -163,6 +163,34 @@ def _scenario_annotation(parent: etree._Element, scenario: Any) -> None:
         r = etree.SubElement(el, _Q["ehss"]("Role"))
         r.set("name", role.key)
         r.set("variable", str(ref))
+    _actions_annotation(el, scenario)
+
+
+def _actions_annotation(el: etree._Element, scenario: Any) -> None:
+    """``[[actions]]`` and ``[[noise]]`` as ``ehss:Action`` / ``ehss:Noise`` (SSP has no
+    element for timed events); read back by :mod:`ehss_fmi.ssp.annotations`."""
+    for action in getattr(scenario, "actions", ()):
+        a = etree.SubElement(el, _Q["ehss"]("Action"))
+        a.set("at", _fmt(action.at))
+        a.set("target", str(action.target))
+        if action.ramp is not None:
+            a.set("rampTo", _fmt(action.ramp.to))
+            a.set("rampDuration", _fmt(action.ramp.duration))
+            if action.ramp.start is not None:
+                a.set("rampFrom", _fmt(action.ramp.start))
+        else:
+            a.set(action.kind.value, _fmt(getattr(action, action.kind.value)))
+        if action.until is not None:
+            a.set("until", _fmt(action.until))
+    for noise in getattr(scenario, "noise", ()):
+        z = etree.SubElement(el, _Q["ehss"]("Noise"))
+        z.set("target", str(noise.target))
+        z.set("std", _fmt(noise.std))
+        z.set("seed", str(noise.seed))
+        if noise.band is not None:
+            z.set("band", _fmt(noise.band))
+        if noise.sample_time is not None:
+            z.set("sampleTime", _fmt(noise.sample_time))
 
 
 def _units_element(parent: etree._Element, prefix: str, units: Mapping[str, SspUnit]) -> None:
@@ -305,7 +333,7 @@ def export_ssp(scenario: Any, out: PathLike, *, build: bool = True, native_loade
     files: dict[str, bytes] = {}
     sources: dict[str, str] = {}
     by_path: dict[Path, str] = {}
-    with tempfile.TemporaryDirectory(prefix="ehss_ssp_export_") as tmp_name:
+    with temporary_directory(prefix="ehss_ssp_export_") as tmp_name:
         tmp, loader_cache = Path(tmp_name), {}
         for comp in scenario.components:
             key = Path(comp.fmu_path).resolve()

@@ -39,6 +39,13 @@ MAX_RUNS = 1_000_000
 """Upper bound on the number of runs of one spec (guards against typos like 1e9 draws)."""
 
 _PARAMETER_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*\.[A-Za-z_][A-Za-z0-9_]*$")
+_ACTION_FIELD = re.compile(r"^(?:actions|noise)\[\d+\]\.[a-z_]+(?:\.[a-z_]+)?$")
+
+
+def is_action_field(name: str) -> bool:
+    """True for a field of the scenario's ``[[actions]]``/``[[noise]]``: ``"actions[0].set"``,
+    ``"actions[1].ramp.to"``, ``"noise[0].std"`` (applied by ``Scenario.with_field``)."""
+    return _ACTION_FIELD.match(name) is not None
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
 
 
@@ -134,9 +141,9 @@ def _scalar(ctx: _Ctx, value: object) -> ParamValue:
 
 
 def _parameter_name(ctx: _Ctx, name: str, value: object) -> str:
-    if not _PARAMETER_NAME.match(name):
+    if not _PARAMETER_NAME.match(name) and not is_action_field(name):
         raise ctx.error(value, f"{name!r} is not a parameter: a parameter is named 'component.parameter', "
-                              "e.g. 'plant.m'")
+                              "e.g. 'plant.m', or a field of an action or noise, e.g. 'actions[0].set'")
     return name
 
 
@@ -373,6 +380,9 @@ def _parse_monte_carlo(ctx: _Ctx, value: object) -> MonteCarlo:
         raise pctx.error(dict(params), "name at least one parameter")
     out = tuple(RandomParameter(name, _parse_distribution(here, raw))
                 for name, here, raw in _flatten_parameters(pctx, params, ("distribution",)))
+    for name, here, raw in _flatten_parameters(pctx, params, ("distribution",)):
+        if is_action_field(name) and name.endswith(".seed"):
+            raise here.error(raw, "a noise seed is an integer: vary it in [grid] (values = [1, 2, 3])")
     return MonteCarlo(draws, out)
 
 
@@ -441,6 +451,7 @@ class SweepSpec:
         variants: the variants (at least one; a spec without ``[[variants]]`` has one
             called ``base`` running the base scenario).
         description: free text, or ``None``.
+        run_timeout: wall-time limit of one run, s (``sweep.run_timeout``), or ``None``.
     """
 
     file: Path | None
@@ -452,6 +463,7 @@ class SweepSpec:
     monte_carlo: MonteCarlo | None
     variants: tuple[Variant, ...]
     description: str | None = None
+    run_timeout: float | None = None
 
     @property
     def varied(self) -> tuple[str, ...]:
@@ -470,7 +482,7 @@ class SweepSpec:
 
 
 _TOP_KEYS = ("sweep", "grid", "monte_carlo", "variants")
-_SWEEP_KEYS = ("name", "base", "seed", "metrics", "description")
+_SWEEP_KEYS = ("name", "base", "seed", "metrics", "description", "run_timeout")
 
 
 def parse_spec(data: Mapping[str, object], file: str | Path = "<string>",
@@ -506,6 +518,9 @@ def parse_spec(data: Mapping[str, object], file: str | Path = "<string>",
     description = None
     if "description" in sweep:
         description = _string(sctx.child("description"), sweep["description"])
+    run_timeout = None
+    if "run_timeout" in sweep:
+        run_timeout = _positive(sctx.child("run_timeout"), sweep["run_timeout"])
 
     grid: tuple[GridAxis, ...] = ()
     if "grid" in data:
@@ -543,7 +558,7 @@ def parse_spec(data: Mapping[str, object], file: str | Path = "<string>",
             seen.add(variant.name)
 
     spec = SweepSpec(Path(source).resolve() if source != "<string>" else None, name, base,
-                     seed, metrics, grid, monte_carlo, variants, description)
+                     seed, metrics, grid, monte_carlo, variants, description, run_timeout)
     varied = spec.varied
     for pname in varied:
         if varied.count(pname) > 1:
