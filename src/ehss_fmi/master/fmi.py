@@ -564,12 +564,15 @@ class LogBuffer:
         self._messages: deque[LogMessage] = deque(maxlen=capacity)
         self.received = 0
         """Messages received so far."""
+        self.warnings = 0
+        """Messages of status warning received so far."""
 
     def append(self, status: int, category: bytes | None, message: bytes | None, echo: bool = True) -> None:
         """Store one message (called from the C logger callback); ``echo``: also log it."""
         entry = LogMessage(status, _decode(category), _decode(message))
         self._messages.append(entry)
         self.received += 1
+        self.warnings += status == WARNING
         if echo:
             _log_fmu_message(self.component, entry)
 
@@ -888,7 +891,7 @@ class FmuInstance:
         self.fmi3 = description.fmi_version == 3
         self.types = fmi_types(description.fmi_version)
         self.log = LogBuffer(name, log_capacity)
-        self._warned_at = 0  # self.log.received at the last warning status
+        self._warned_at = 0  # warning messages of the FMU that explained a warning status
         self.time: float | None = None  # last communication point seen
         if not _STALE_CHECKED:
             _STALE_CHECKED.append(True)
@@ -1024,10 +1027,12 @@ class FmuInstance:
         return reached.value
 
     def _warned(self, function: str, time: float | None) -> None:
-        """A call returned warning: said once per message (the FMU's own message, when it
-        sent one since the last warning, already says it: then only in the log file)."""
-        explained = self.log.received != self._warned_at
-        self._warned_at = self.log.received
+        """A call returned warning: said unless the FMU said it itself (a warning message of
+        its own for this status, counted: the C kernel reports a segment's warnings after
+        the segment, its messages came during it)."""
+        used = getattr(self, "_warned_at", 0)  # also for classes that share this method
+        explained = self.log.warnings > used
+        self._warned_at = used + 1 if explained else self.log.warnings
         last = self.log.last(1)
         _LOG.log(logging.DEBUG if explained else logging.WARNING,
                  "%s: %s returned warning at t=%s%s", self.name, function, time,
