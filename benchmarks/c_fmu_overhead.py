@@ -103,7 +103,7 @@ def master_command(scenario: Path, out: Path) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])  # the first paragraph, whole
     parser.add_argument("--steps", type=int, default=2_000_000)
     parser.add_argument("--repeat", type=int, default=3, help="pairs of processes")
     args = parser.parse_args(argv)

@@ -106,7 +106,7 @@ _timed.cpu_before = 0.0  # type: ignore[attr-defined]
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])  # the first paragraph, whole
     parser.add_argument("--child", choices=("master", "loop"), help=argparse.SUPPRESS)
     parser.add_argument("--fmus", type=Path, help="use the plant, SMC and reference FMUs of "
                         "this directory (default: build them from the sources)")

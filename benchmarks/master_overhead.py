@@ -230,7 +230,7 @@ def report(label: str, setup: Setup, steps: int, h: float, repeat: int) -> float
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])  # the first paragraph, whole
     parser.add_argument("--plant", type=Path)
     parser.add_argument("--controller", type=Path)
     parser.add_argument("--reference", type=Path)

@@ -93,7 +93,33 @@ def prepare_fmus(*scenarios: Scenario) -> list[Path]:
                  else ", ".join(str(p) for p in created))
         source = scenarios[0].source.name if len(scenarios) == 1 else "the scenarios"
         _LOG.info("%s: built the missing project FMU(s) %s", source, where, extra=NOTE)
+    _refuse_missing(scenarios)
     return built
+
+
+def _refuse_missing(scenarios: Sequence[Scenario]) -> None:
+    """A component FMU that still does not exist: one located error with a hint (only the
+    project's own FMUs are built, and only in an existing folder)."""
+    from .fmu.build import Model
+    from .scenario import FormatProblem, ScenarioFormatError
+
+    ours = sorted(f"{m.identifier}.fmu" for m in Model)
+    for scenario in scenarios:
+        for comp in scenario.components:
+            path = Path(comp.fmu_path)
+            if path.exists() or path.is_symlink():
+                continue  # a dangling or looping link: the master says what it is
+            folder = "" if path.parent.is_dir() else f"; its folder {path.parent} does not exist"
+            if path.name in ours:
+                if not folder:
+                    continue  # a project FMU that could not be built: the build said why
+                why = (f"no such FMU file ({path}){folder} (the project's FMUs are built when "
+                       "missing, but only in an existing folder: is the path right?)")
+            else:
+                why = (f"no such FMU file ({path}){folder}; it is not one of the project's FMUs "
+                       f"({', '.join(ours)}), which are built when missing: build or copy it "
+                       "there first (the scenario's comments may say how)")
+            raise ScenarioFormatError([FormatProblem.at(str(scenario.source), f"components.{comp.name}.fmu", why)])
 
 
 def summarize(scenario: Scenario, result: np.ndarray, outcome: Outcome,

@@ -68,6 +68,11 @@ class FormatProblem:
     value: Any
     message: str
 
+    @classmethod
+    def at(cls, file: str, key: str, message: str) -> "FormatProblem":
+        """A problem of ``key`` itself (no value shown: e.g. a missing file it names)."""
+        return cls(file, key, _MISSING, message)
+
     def __str__(self) -> str:
         if not self.key:  # the file as a whole (cannot be read, not TOML)
             return f"{self.file}: {self.message}"

@@ -1,0 +1,63 @@
+"""The commands and outputs the docs show are generated (docs/examples/regenerate.py):
+every marked block of README.md and docs/*.md equals its stored transcripts, and the
+quick examples, run again now, still print what is stored (timings, dates, pids and
+hashes masked). ``python docs/examples/regenerate.py`` rewrites both after a change."""
+
+from __future__ import annotations
+
+import importlib.util
+import re
+import sys
+
+import pytest
+
+from run_helpers import ROOT
+
+_SPEC = importlib.util.spec_from_file_location("regenerate", ROOT / "docs" / "examples" / "regenerate.py")
+regenerate = importlib.util.module_from_spec(_SPEC)
+sys.modules.setdefault("regenerate", regenerate)  # dataclasses look their module up
+_SPEC.loader.exec_module(regenerate)
+
+RERUN = ("help", "error-step", "error-key", "error-missing", "error-fmu")
+"""Re-run here (about 10 s on 2 busy cores); ``regenerate.py --check`` compares every example."""
+
+
+def test_every_marked_block_is_its_stored_transcript():
+    blocks = []
+    for doc in regenerate.DOCS:
+        text = doc.read_text(encoding="utf-8")
+        found = regenerate.marked_blocks(text)
+        # a marker that the pattern does not take (e.g. no fenced block after it) is a mistake
+        assert len(found) == text.count("<!-- example:"), doc
+        blocks += [(doc, names, block) for names, block in found]
+    assert {n for _, names, _ in blocks for n in names} == set(regenerate.BY_NAME)  # each shown
+    for doc, names, block in blocks:
+        assert block == "".join(regenerate.stored(n) for n in names), (
+            f"{doc.name}: the block of {' '.join(names)} differs from docs/examples/ "
+            "(run python docs/examples/regenerate.py)")
+
+
+def test_transcripts_are_commands_with_their_output():
+    for example in regenerate.EXAMPLES:
+        text = regenerate.stored(example.name)
+        commands = [line[2:] for line in text.splitlines() if line.startswith("$ ")]
+        assert commands == list(example.commands), example.name
+        assert "Traceback" not in text and "WARNING" not in text, example.name
+
+
+def test_masks_cover_only_what_changes_between_runs():
+    line = ("paper_step_200kg: 15000 steps to t = 1.5 s in 2.67 s; finished 2026-12-18 10:39:56 UTC "
+            "pid 20313 guid: {59bc3146-06fa-57f1-a0ab-7d63ce8da7a7} source_hash: c318691fb42a")
+    assert regenerate.normalise(line) == ("paper_step_200kg: 15000 steps to t = 1.5 s in <seconds> s; "
+                                          "finished <date> pid <pid> guid: <guid> source_hash: <hash>")
+    # the numbers a claim or metric shows are compared as they are
+    assert regenerate.normalise("t_reach = 0.0163 s, 35.52 kPa") == "t_reach = 0.0163 s, 35.52 kPa"
+
+
+@pytest.mark.parametrize("name", RERUN)
+def test_quick_examples_print_what_the_docs_show(name, project_fmus):
+    example = regenerate.BY_NAME[name]
+    assert example.quick
+    now = regenerate.transcript(example, project_fmus)
+    assert regenerate.normalise(now) == regenerate.normalise(regenerate.stored(name))
+    assert not re.search(r"<file>|\.stage-", now)
