@@ -32,7 +32,7 @@ import numpy as np
 from .atomic import OutputDirectory, check_not_an_input, write_text
 from .figures import missing_panels
 from .interrupts import Interrupted
-from .master import Outcome, ProgressReporter, Recorder
+from .master import FmuCrashed, Outcome, ProgressReporter, Recorder
 from .master.actions import describe
 from .metrics import METRIC_ROLES, role_metrics
 from .names import check_name
@@ -188,7 +188,8 @@ def warn_unitless_roles(scenario: Scenario, bindings: dict) -> list[str]:
 
 def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
                  progress: ProgressCallback | None = None, figures: bool = True,
-                 build: bool = True, realtime: float | None = None, force: bool = False) -> RunOutputs:
+                 build: bool = True, realtime: float | None = None, force: bool = False,
+                 isolate: bool = False) -> RunOutputs:
     """Run ``scenario``; with ``out_dir`` write results.csv, summary.json and figures there.
 
     ``realtime``: pace the communication points to the wall clock by this factor (1.0 =
@@ -197,11 +198,21 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
     is new, empty or holds exactly what an earlier run wrote (its manifest); ``force``
     replaces it anyway (the user's files in it go).
 
+    ``isolate``: run every component's FMU in a process of its own
+    (:meth:`Scenario.isolated`; components may also set ``isolate = true`` each). When an
+    isolated FMU's process dies, the rows recorded up to the last completed communication
+    point are written to :func:`partial_dir` (``<out>.partial/``: ``results.partial.csv``
+    and a ``summary.json`` with ``"partial": true``); ``out_dir`` is left as it was.
+
     Raises:
         RunFailed: the run ended before the stop time (the outcome's message says why).
+        ehss_fmi.master.FmuCrashed: an isolated FMU's process died (its ``partial`` names
+            the folder of the partial results).
         ehss_fmi.master.MasterError subclasses: invalid system, FMU errors (with the FMU's
             log), rejected parameters.
     """
+    if isolate:
+        scenario = scenario.isolated()
     if out_dir is None:
         outputs, recorder = _simulate(scenario, progress, build, None, realtime)
         recorder.discard()
@@ -214,10 +225,38 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
                          force=force) as output:
         with output.staging() as stage:  # hidden sibling of out, renamed onto it at the end
             # rows are streamed into the staging folder (memory stays bounded)
-            outputs, recorder = _simulate(scenario, progress, build, stage / "results.csv", realtime)
+            outputs, recorder = _simulate(scenario, progress, build, stage / "results.csv", realtime,
+                                          partial_dir(out))
             files = write_outputs(outputs, recorder, stage, figures)
         files = [out / f.relative_to(stage) for f in files]
     return replace(outputs, files=tuple(files))
+
+
+def partial_dir(out: str | Path) -> Path:
+    """Where the partial results of a failed run to ``out`` go: ``<out>.partial`` beside it."""
+    out = Path(out)
+    return out.parent / f"{out.name}.partial"
+
+
+def write_partial(scenario: Scenario, recorder: Recorder, crash: FmuCrashed, bindings: dict,
+                  target: Path) -> Path:
+    """Publish the rows of a run that an isolated FMU's crash ended into ``target``
+    (whole, as a run's folder): ``results.partial.csv`` and ``summary.json`` with
+    ``"partial": true``, the failure, and no metrics (``metrics_not_computed``)."""
+    reached = crash.reached if crash.reached is not None else scenario.experiment.start
+    outcome = Outcome(False, reached, crash.steps or 0, str(crash))
+    result = recorder.result if recorder.in_memory else recorder.empty_result()
+    summary = summarize(scenario, result, outcome, bindings,
+                        f"partial results of a failed run (up to t = {reached:g} s)")
+    summary["partial"] = True
+    summary["failure"] = str(crash)
+    info = {"source": str(scenario.source), "scenario": scenario.name, "partial": True}
+    with OutputDirectory(target, info=info) as output:
+        with output.staging() as stage:
+            recorder.write_csv(stage / "results.partial.csv")
+            write_text(stage / "summary.json", json.dumps(summary, indent=2) + "\n")
+    crash.partial = str(target)
+    return target
 
 
 def check_output_names(scenario: Scenario) -> None:
@@ -238,7 +277,8 @@ def check_output_names(scenario: Scenario) -> None:
 
 
 def _simulate(scenario: Scenario, progress: ProgressCallback | None, build: bool,
-              stream_to: Path | None, realtime: float | None = None) -> tuple[RunOutputs, Recorder]:
+              stream_to: Path | None, realtime: float | None = None,
+              partial_to: Path | None = None) -> tuple[RunOutputs, Recorder]:
     if build:
         prepare_fmus(scenario)
     bindings = scenario.role_bindings()  # bad [roles] or [[plots]]: refused before the run
@@ -258,6 +298,13 @@ def _simulate(scenario: Scenario, progress: ProgressCallback | None, build: bool
         except Interrupted as stop:  # SIGINT/SIGTERM: FMUs freed, nothing published
             if stop.time is None and outcome is not None:
                 stop.time = outcome.time
+            raise
+        except FmuCrashed as crash:  # an isolated FMU's process died: keep what was recorded
+            if partial_to is not None and crash.reached is not None:
+                try:
+                    write_partial(scenario, recorder, crash, bindings, partial_to)
+                except OSError as exc:  # e.g. a folder of the user's there: the crash is the news
+                    _LOG.warning("%s: partial results not written: %s", partial_to, exc)
             raise
         if not outcome.completed:
             raise RunFailed(f"{scenario.source}: run stopped at t = {outcome.time:g} s: {outcome.message}")

@@ -43,6 +43,7 @@ from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from ctypes import (
     POINTER,
+    addressof,
     byref,
     c_bool,
     c_char_p,
@@ -61,6 +62,7 @@ from ctypes import (
     c_uint64,
     c_void_p,
     cast,
+    create_string_buffer,
     string_at,
 )
 from dataclasses import dataclass, field
@@ -73,6 +75,7 @@ import numpy as np
 from fmpy.fmi1 import FMICallException
 from fmpy.model_description import ModelDescription, ValidationError
 
+from .. import supervision
 from ..archive_limits import ArchiveLimitError, check_archive, extract_zip
 from .errors import FmuCallError, FmuLoadError, StepDiscarded, TerminationRequested
 
@@ -660,6 +663,43 @@ class Channel:
             raise ValueError(f"{fmi_type.name} channel needs a list of at least {offset + self.n_values} items")
 
 
+class NativeKind(enum.IntEnum):
+    """What a :class:`NativeCall` calls (the numbering of ``EHSS_*`` in kernel.c)."""
+
+    GET_SET2 = 0  # fmi2Get/SetX(c, vr, nvr, values)
+    GET_SET3 = 1  # fmi3Get/SetX(c, vr, nvr, values, nValues)
+    DO_STEP2 = 2  # fmi2DoStep(c, t, h, noSetFMUStatePriorToCurrentPoint = true)
+
+
+@dataclass(frozen=True)
+class NativeCall:
+    """One hot-path FMI call as data, for a loop in C (:mod:`ehss_fmi.master.kernel`): the
+    C function's address and the arguments the Python closure passes (addresses of the
+    value-reference array and of the value buffer, which the closure keeps alive). The
+    status goes through ``instance``'s policy (``name``: the FMI function)."""
+
+    kind: NativeKind
+    function: int
+    component: int
+    instance: FmuInstance
+    name: str
+    refs: int = 0
+    n_refs: int = 0
+    values: int = 0
+    n_values: int = 0
+    step: float = 0.0
+    last_from: float = math.inf
+    """From this communication point on (s) the step is :func:`final_step` to ``stop``."""
+    stop: float = math.inf
+
+
+def _c_function(call: Any) -> int | None:
+    """The address of a ctypes function returning ``int`` (FMPy's raw FMI function), else None."""
+    if getattr(call, "restype", None) is not c_int:
+        return None
+    return cast(call, c_void_p).value
+
+
 EXTRACTION_PREFIX = "ehss_"
 """Extraction folders are ``$TMPDIR/ehss_p<pid>_<component>_<random>``."""
 _EXTRACTION_NAME = re.compile(rf"{EXTRACTION_PREFIX}p([0-9]+)_[A-Za-z0-9_.-]+")
@@ -735,6 +775,7 @@ class FmuInstance:
             _STALE_CHECKED.append(True)
             remove_stale_extractions()
         self.unzip_dir = Path(tempfile.mkdtemp(prefix=f"{EXTRACTION_PREFIX}p{os.getpid()}_{_safe(name)}_"))
+        supervision.created(self.unzip_dir, supervision.DIRECTORY)  # removed if the process dies
         self._fmu: Any = None
         self._instantiated = False
         self._closed = False
@@ -746,7 +787,9 @@ class FmuInstance:
         self.events = 0            # event iterations handled (event mode)
         try:
             extract_zip(description.path, self.unzip_dir)  # checked: names, sizes
+            supervision.enter(supervision.label(name, "loading its binary"), None)
             self._fmu = self._load()
+            supervision.left()
         except ArchiveLimitError as exc:
             self.close()
             raise FmuLoadError(description.path, f"cannot extract: {exc.reason}") from exc
@@ -774,6 +817,8 @@ class FmuInstance:
 
     def instantiate(self) -> None:
         """Create the FMI instance with a logger that fills :attr:`log`."""
+        function = self._fn("InstantiateCoSimulation" if self.fmi3 else "Instantiate")
+        supervision.enter(supervision.label(self.name, function), None)
         try:
             if self.fmi3:
                 log = self.log
@@ -787,8 +832,9 @@ class FmuInstance:
             else:
                 self._fmu.instantiate(callbacks=self._fmi2_callbacks(), loggingOn=True)
         except Exception as exc:  # FMPy raises bare Exception on a NULL instance
-            function = self._fn("InstantiateCoSimulation" if self.fmi3 else "Instantiate")
             raise FmuCallError(self.name, function, FATAL, None, self.log.last(), str(exc)) from exc
+        finally:
+            supervision.left()
         self._instantiated = True
         self._c = self._fmu.component
         if not self.fmi3:
@@ -893,10 +939,13 @@ class FmuInstance:
 
     def _call(self, function: str, *args: Any, time: float | None = None) -> Any:
         """Call FMPy's low-level ``function`` with the status policy applied."""
+        supervision.enter(supervision.label(self.name, function), time)
         try:
             result = getattr(self._fmu, function)(*args)
         except FMICallException as exc:
             raise self._fail(function, exc.status, time) from None
+        finally:
+            supervision.left()
         if result == WARNING and isinstance(result, int):
             self._warned(function, time)
         return result
@@ -951,6 +1000,7 @@ class FmuInstance:
             if reached >= end - 1e-12 * max(abs(end), step):
                 return
             self._early.value = self._event.value = False
+            supervision.enter(supervision.label(self.name, "fmi3DoStep"), reached)
             try:
                 status = self._step(self._c, reached, end - reached, True, *self._step_refs)
             except FMICallException as exc:
@@ -981,16 +1031,25 @@ class FmuInstance:
 
     @staticmethod
     def _sequence(calls: list[Callable[[float], None]]) -> Callable[[float], None]:
+        """One operation making ``calls`` in order; its ``native`` attribute is the calls as
+        :class:`NativeCall` data when each has them, else None (see :meth:`_transfer`)."""
         if len(calls) == 1:
             return calls[0]
         if not calls:
-            return lambda time: None
+            def nothing(time: float) -> None:
+                return None
+
+            nothing.native = ()  # type: ignore[attr-defined]
+            return nothing
         calls_ = tuple(calls)
 
         def each(time: float) -> None:
             for call in calls_:
                 call(time)
 
+        natives = [getattr(call, "native", None) for call in calls_]
+        each.native = (None if any(n is None for n in natives)  # type: ignore[attr-defined]
+                       else tuple(c for n in natives for c in n))
         return each
 
     def write_inputs(self, time: float) -> None:  # replaced per instance by configure_io
@@ -1007,6 +1066,7 @@ class FmuInstance:
         name = t.set if write else t.get
         c, fail, warned = self._c, self._fail, self._warned
         vr, nvr, n = channel.refs, channel.n_refs, channel.n_values
+        crumb, site = supervision.CALL, supervision.label(self.name, name)  # the breadcrumb
         if t.numeric:
             ptr = channel.values.ctypes.data_as(POINTER(t.ctype))
             call = self._caller(name)
@@ -1015,12 +1075,17 @@ class FmuInstance:
                     else (c_void_p(c), vr, c_size_t(nvr), ptr))
 
             def transfer(time: float) -> None:
+                crumb[0] = site
                 status = call(*args)
                 if status:
                     if status > WARNING:
                         raise fail(name, status, time)
                     warned(name, time)
 
+            address = _c_function(call)
+            transfer.native = None if address is None else (NativeCall(  # type: ignore[attr-defined]
+                NativeKind.GET_SET3 if self.fmi3 else NativeKind.GET_SET2, address, c or 0, self, name,
+                addressof(vr), nvr, channel.values.ctypes.data, n),)
             return transfer
         return self._object_transfer(channel, name, getattr(self._fmu, name), write)
 
@@ -1037,8 +1102,10 @@ class FmuInstance:
         else:
             args = (c, vr, nvr, raw, n) if self.fmi3 else (c, vr, nvr, raw)
         keep: list[Any] = [None] * n
+        crumb, site = supervision.CALL, supervision.label(self.name, name)
 
         def call(time: float) -> None:
+            crumb[0] = site
             try:
                 status = function(*args)
             except FMICallException as exc:
@@ -1079,18 +1146,24 @@ class FmuInstance:
         :func:`final_step` (it ends exactly on ``stop``)."""
         c, fail, warned, me = self._c, self._fail, self._warned, self
         do_step = self._caller(self._fn("DoStep"))
+        crumb, clock, site = supervision.CALL, supervision.TIME, supervision.label(self.name, self._fn("DoStep"))
         last_from = math.inf if stop is None else stop - 1.5 * step
         if not self.fmi3:
             component, h, no_prior = c_void_p(c), c_double(step), c_int(1)
 
             def advance2(time: float) -> None:
-                me.time = time
+                me.time = clock[0] = time
+                crumb[0] = site
                 status = do_step(component, time, h if time < last_from else final_step(time, stop), no_prior)
                 if status:
                     if status > WARNING:
                         raise fail("fmi2DoStep", status, time)
                     warned("fmi2DoStep", time)
 
+            address = _c_function(do_step)
+            advance2.native = None if address is None else (NativeCall(  # type: ignore[attr-defined]
+                NativeKind.DO_STEP2, address, c or 0, self, "fmi2DoStep", step=step, last_from=last_from,
+                stop=math.inf if stop is None else stop),)
             return advance2
         e, term, early, last = self._step_refs
         flag, name = self._terminate_flag, self.name
@@ -1100,7 +1173,8 @@ class FmuInstance:
         reached = self._last_time
 
         def advance3(time: float) -> None:
-            me.time = time
+            me.time = clock[0] = time
+            crumb[0] = site
             h = step if time < last_from else final_step(time, stop)
             status = do_step(c, time, h, True, e, term, early, last)
             if status:
@@ -1167,11 +1241,7 @@ class FmuInstance:
     # -- FMU state
     def get_state(self) -> Any:
         """Snapshot the FMU state (requires canGetAndSetFMUstate)."""
-        if self.fmi3:
-            from fmpy.fmi3 import fmi3FMUState as state_type
-        else:
-            from fmpy.fmi2 import fmi2FMUstate as state_type
-        state = state_type()
+        state = self._state_type()()
         self._call(self._fn("GetFMUState" if self.fmi3 else "GetFMUstate"), self._c, byref(state), time=self.time)
         return state
 
@@ -1182,6 +1252,38 @@ class FmuInstance:
     def free_state(self, state: Any) -> None:
         """Release a snapshot taken with :meth:`get_state`."""
         self._call(self._fn("FreeFMUState" if self.fmi3 else "FreeFMUstate"), self._c, byref(state), time=self.time)
+
+    def serialize_state(self, state: Any) -> bytes:
+        """The bytes of a snapshot taken with :meth:`get_state` (requires canSerializeFMUstate)."""
+        size = c_size_t()
+        if self.fmi3:
+            self._call("fmi3SerializedFMUStateSize", self._c, state, byref(size), time=self.time)
+            buffer = create_string_buffer(size.value)
+            self._call("fmi3SerializeFMUState", self._c, state, cast(buffer, POINTER(c_uint8)), size, time=self.time)
+        else:
+            self._call("fmi2SerializedFMUstateSize", self._c, state, byref(size), time=self.time)
+            buffer = create_string_buffer(size.value)
+            self._call("fmi2SerializeFMUstate", self._c, state, buffer, size, time=self.time)
+        return buffer.raw
+
+    def deserialize_state(self, data: bytes) -> Any:
+        """A snapshot made from the bytes of :meth:`serialize_state` (restore it with
+        :meth:`set_state`, release it with :meth:`free_state`)."""
+        state = self._state_type()()
+        buffer = create_string_buffer(bytes(data), size=len(data))
+        if self.fmi3:
+            self._call("fmi3DeserializeFMUState", self._c, cast(buffer, POINTER(c_uint8)), len(data), byref(state),
+                       time=self.time)
+        else:
+            self._call("fmi2DeSerializeFMUstate", self._c, buffer, len(data), byref(state), time=self.time)
+        return state
+
+    def _state_type(self) -> Any:
+        if self.fmi3:
+            from fmpy.fmi3 import fmi3FMUState
+            return fmi3FMUState
+        from fmpy.fmi2 import fmi2FMUstate
+        return fmi2FMUstate
 
     def terminate(self) -> None:
         """Terminate the simulation run of this instance."""
@@ -1207,10 +1309,13 @@ class FmuInstance:
             # freeInstance: the instance is abandoned (a leak, not a crash of the host).
             if self._fmu is not None and self._instantiated and not self._fatal:
                 self._instantiated = False
+                supervision.enter(supervision.label(self.name, self._fn("FreeInstance")), self.time)
                 self._fmu.freeInstance()
         finally:
+            supervision.left()
             _ROUTER.unregister(getattr(self, "_log_key", 0))
             shutil.rmtree(self.unzip_dir, ignore_errors=True)
+            supervision.removed(self.unzip_dir)
 
     def __enter__(self) -> FmuInstance:
         return self
