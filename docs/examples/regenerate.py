@@ -89,6 +89,9 @@ EXAMPLES = (
     Example("run-ssp", (f"ehss-fmi export-ssp {STEP} -o paper_step_200kg.ssp --stop 0.05",
                         "ehss-fmi run paper_step_200kg.ssp --out out_ssp"), quick=False),
     Example("reproduce", ("ehss-fmi reproduce --out out/reproduce",), quick=False),
+    Example("vendor", ("python examples/vendor_controller/run_example.py",
+                       "ehss-fmi info examples/vendor_controller/build/VendorServoAmp.fmu",
+                       "ehss-fmi run examples/vendor_controller/vendor_step_200kg.toml"), quick=False),
 )
 BY_NAME = {e.name: e for e in EXAMPLES}
 
@@ -110,8 +113,10 @@ def normalise(text: str) -> str:
 
 
 def prepare(work: Path, fmus: Path) -> None:
-    """The work folder: ``scenarios/`` copied, the FMUs copied into ``fmus/``."""
+    """The work folder: ``scenarios/`` and ``examples/`` copied, the FMUs into ``fmus/``."""
     shutil.copytree(ROOT / "scenarios", work / "scenarios")
+    shutil.copytree(ROOT / "examples", work / "examples",
+                    ignore=shutil.ignore_patterns("build", "__pycache__", "*.fmu"))
     shutil.copytree(fmus, work / "fmus", ignore=shutil.ignore_patterns("*.lock", ".*"))
 
 

@@ -205,7 +205,7 @@ def test_stale_extraction_folders_of_dead_processes_are_removed_with_a_note(tmp_
             (folder / "binaries").mkdir(parents=True)
             (folder / "binaries" / "lib.so").write_bytes(bytes(300_000))
         (tmp_path / f"ehss_p{dead}_file_x").write_text("a file, not a folder")
-        with caplog.at_level("WARNING", logger="ehss_fmi.master.fmi"):
+        with caplog.at_level("INFO", logger="ehss_fmi.master.cleanup"):  # a note
             removed = remove_stale_extractions(tmp_path)
     finally:
         sleeper.kill()

@@ -101,11 +101,17 @@ def test_unit_conversion_makes_a_unit_mismatch_acceptable(fmus):
     assert report.warnings == ()
 
 
-def test_unconnected_inputs_are_listed_with_their_start_values(fmus):
+def test_unconnected_inputs_are_listed_with_their_start_values(fmus, caplog):
     system = System([Component("integ", fmus["MockIntegrator"]), Component("gain", fmus["MockGain"])],
                     [Connection("integ.x", "gain.u")])
     assert [str(u) for u in system.unconnected_inputs()] == ["integ.u (keeps value 0)"]
-    report = system.validate()
+    with caplog.at_level("INFO", logger="ehss_fmi.master.system"):
+        report = system.validate()
+    # expected (a start value): a note saying how to silence it, not a warning
+    unconnected = [r for r in caplog.records if "unconnected input" in r.getMessage()]
+    assert [(r.levelname, getattr(r, "note", False)) for r in unconnected] == [("INFO", True)]
+    assert unconnected[0].getMessage() == ("components.integ.inputs.u: unconnected input keeps the value 0 "
+                                           "(set it in the component's parameters to silence this note)")
     # (integ.x has no unit, gain.u is in m: also a one-sided unit warning, test_units.py)
     assert [w.path for w in report.warnings] == ["components.integ.inputs.u", "connections[0]"]
     # an input the scenario sets as a constant keeps that value, and the warning says so

@@ -95,3 +95,16 @@ def test_figures_skip_failed_and_undefined_values(write_spec, tmp_path):
     # overshoot is nan everywhere: no figure; reaching time: only the SMC line
     assert names == ["hist_reaching_time.png", "hist_settling_time.png",
                      "reaching_time_vs_plant_m.png", "settling_time_vs_plant_m.png"]
+
+
+def test_an_interrupt_after_the_runs_waits_for_the_figures_and_summary():
+    import os
+    import signal
+
+    from ehss_fmi.sweep.cli import _DeferredInterrupt
+
+    with _DeferredInterrupt() as interrupt:
+        os.kill(os.getpid(), signal.SIGINT)  # delivered to the main thread at once
+        finished = True                      # the block goes on: figures, summary.json
+    assert finished and interrupt.requested
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored

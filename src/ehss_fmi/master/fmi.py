@@ -76,6 +76,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.model_description import ModelDescription, ValidationError
 
 from .. import supervision
+from ..notes import NOTE
 from ..archive_limits import ArchiveLimitError, check_archive, extract_zip
 from .errors import FmuCallError, FmuLoadError, StepDiscarded, TerminationRequested
 
@@ -750,8 +751,10 @@ def remove_stale_extractions(directory: str | Path | None = None) -> list[Path]:
         if not path.exists():
             removed.append(path)
     if removed:
-        _LOG.warning("removed %d FMU extraction folder(s) (%.1f MB) that killed runs left in %s",
-                     len(removed), size / 1e6, root)
+        # expected after a kill: a note (its own logger: the CLI hides this module's INFO records)
+        logging.getLogger("ehss_fmi.master.cleanup").info(
+            "removed %d FMU extraction folder(s) (%.1f MB) that killed runs left in %s",
+            len(removed), size / 1e6, root, extra=NOTE)
     return removed
 
 
