@@ -82,11 +82,11 @@ def test_gauss_seidel_steps_with_the_action_of_the_step_start(fmus):
 @pytest.mark.parametrize("algorithm", [Algorithm.JACOBI, Algorithm.VARIABLE_STEP])
 def test_set_overrides_a_connection_and_ramp_on_a_tunable_parameter(fmus, algorithm):
     actions = [Action(0.3, "gain.u", set=5.0, until=0.5),                 # the connection drives again at 0.5
-               Action(0.6, "gain.k", ramp=Ramp(to=3.0, duration=0.2))]   # k = 1 -> 3 over two steps, then held
+               Action(0.6, "gain.k", ramp=Ramp(to=3.0, duration=0.2), until=0.9)]  # k = 1 -> 3, held, 1 again
     r = run(chain(fmus), ["gain.u", "gain.y"], actions, algorithm=algorithm)
     n = np.arange(11)
     u = np.where((n >= 3) & (n < 5), 5.0, 1e-3 * n * H)
-    k = np.select([n < 6, n == 6, n == 7], [1.0, 1.0, 2.0], 3.0)
+    k = np.select([n < 6, n == 6, n == 7, n == 8], [1.0, 1.0, 2.0, 3.0], 1.0)  # the start value 1 returns
     np.testing.assert_allclose(r["gain.u"], u, rtol=0, atol=ROUNDING)
     np.testing.assert_allclose(r["gain.y"], k * u, rtol=0, atol=ROUNDING)
 
