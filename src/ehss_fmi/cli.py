@@ -257,17 +257,29 @@ def _run(args: argparse.Namespace) -> int:
         print(f"ehss-fmi run: error: {args.scenario}: --realtime applies to scenario files (.toml), "
               "not to SSP archives", file=sys.stderr)
         return 2
+    if args.scenario.suffix.lower() != ".ssp" and args.parameter_set is not None:
+        print(f"ehss-fmi run: error: {args.scenario}: --parameter-set applies to SSP archives (.ssp)", file=sys.stderr)
+        return 2
     bars = _ProgressBars(not (args.quiet or args.json))
     out = args.out
+    experiment = {k: v for k, v in (("start", args.start), ("stop", args.stop), ("step", args.step),
+                                    ("algorithm", args.algorithm)) if v is not None}
     try:
         if args.scenario.suffix.lower() == ".ssp":
             from .ssp import run_ssp
 
+            def announce(choice) -> None:
+                if not (args.quiet or args.json):
+                    print(f"{args.scenario.name}: {choice}")
+
             out = args.out if args.out is not None else Path("out") / args.scenario.stem
-            outputs = run_ssp(args.scenario, out, bars(args.scenario.stem))
+            outputs = run_ssp(args.scenario, out, bars(args.scenario.stem), parameter_set=args.parameter_set,
+                              on_choice=announce, **experiment)
             scenario = outputs.scenario
         else:
             scenario = load_scenario(args.scenario)
+            if experiment:
+                scenario = scenario.with_experiment(**experiment)
             out = args.out if args.out is not None else Path("out") / scenario.name
             outputs = run_scenario(scenario, out, bars(scenario.name), realtime=args.realtime)
     except KeyboardInterrupt as stop:
@@ -323,7 +335,38 @@ def _add_run_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--realtime", type=_realtime_factor, nargs="?", const=1.0, default=None, metavar="FACTOR",
                         help="pace communication points to the wall clock (FACTOR 1.0 = real time, "
                              "2 = twice as fast; default 1.0)")
+    from .master import Algorithm
+
+    parser.add_argument("--start", type=_time_option("--start", positive=False), default=None, metavar="S",
+                        help="start time (s; default: the scenario's, or the archive's DefaultExperiment)")
+    parser.add_argument("--stop", type=_time_option("--stop", positive=False), default=None, metavar="S",
+                        help="stop time (s; default: the scenario's, or the archive's DefaultExperiment)")
+    parser.add_argument("--step", type=_time_option("--step", positive=True), default=None, metavar="S",
+                        help="communication step (s; default for an archive: its annotations, else the FMUs' "
+                             "DefaultExperiment step; the run prints which)")
+    parser.add_argument("--algorithm", type=Algorithm, choices=list(Algorithm), default=None, metavar="NAME",
+                        help="co-simulation algorithm: " + ", ".join(a.value for a in Algorithm)
+                             + " (default for an archive: its annotations, else gauss-seidel)")
+    parser.add_argument("--parameter-set", default=None, metavar="NAME",
+                        help="SSP archives: apply only the parameter sets named NAME (default: every "
+                             "parameter binding, later ones and higher levels taking priority, as SSP says)")
     parser.set_defaults(handler=_run)
+
+
+def _time_option(flag: str, positive: bool):
+    """``--start``/``--stop``/``--step S``: a finite number (> 0 for the step)."""
+    import math
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{flag} {text!r}: must be a number of seconds") from None
+        if not math.isfinite(value) or (positive and value <= 0) or (not positive and value < 0):
+            raise argparse.ArgumentTypeError(f"{flag} {text!r}: must be a finite number "
+                                             + ("> 0" if positive else ">= 0"))
+        return value
+    return parse
 
 
 def _realtime_factor(text: str) -> float:

@@ -48,8 +48,13 @@ def apply_case(scenario: object, case: Case) -> object:
     """
     names = [c.name for c in scenario.components]
     params: dict[str, dict[str, object]] = defaultdict(dict)
+    dotted = sorted((n for n in names if "." in n), key=len, reverse=True)  # nested SSP paths: longest first
     for name, value in case.overrides().items():
-        component, _, parameter = name.partition(".")
+        component = next((n for n in dotted if name.startswith(n + ".")), None)
+        if component is not None:
+            parameter = name[len(component) + 1:]
+        else:
+            component, _, parameter = name.partition(".")
         params[component][parameter] = value
     unknown = sorted((set(params) | {c for c, _ in case.fmus}) - set(names))
     if unknown:
