@@ -212,6 +212,9 @@ class Flattener:
         where = f"{conn.location} (connection {index})"
         a, ra = self._end(system, path, dictionaries, where, "start", conn.start_element, conn.start_connector)
         b, rb = self._end(system, path, dictionaries, where, "end", conn.end_element, conn.end_connector)
+        if "Clock" in (a.type, b.type):
+            raise self.error(where, f"connects {a.label} to {b.label}: clock connections are not supported "
+                             "(the master has no clocked partitions); clock connectors may be declared, not connected")
         if (ra, rb) in (("source", "destination"), ("source", None), (None, "destination"), (None, None)):
             src, dst = a, b
         elif (ra, rb) in (("destination", "source"), ("destination", None), (None, "source")):
