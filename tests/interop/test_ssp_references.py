@@ -182,3 +182,56 @@ def test_ssp_2_structure_is_checked_with_located_errors(cfmu_kit, tmp_path, edit
         run_ssp(path, None, figures=False)
     assert words in str(caught.value)
     assert caught.value.entry.startswith("SystemStructure.ssd line ")
+
+
+def test_export_writes_ssp_2_only_when_the_scenario_needs_it(cfmu_kit, tmp_path):
+    """FMI 3.0 arrays and a Float32 connection need SSP 2.0; the archive reads back and runs
+    bit-identically to the scenario (same FMU, same doubles: exact equality is right)."""
+    from lxml import etree
+
+    from ehss_fmi.run import run_scenario
+    from ehss_fmi.scenario import load_scenario
+    from ehss_fmi.ssp import export_ssp
+
+    f3 = cfmu_kit.feedthrough(3)
+    toml = tmp_path / "v2.toml"
+    toml.write_text(f'''
+[scenario]
+name = "v2"
+[components.a]
+fmu = "{f3}"
+parameters = {{ Float32_parameter = 0.75, Float64_vector_parameter = [1.0, 2.0, 3.0] }}
+[components.b]
+fmu = "{f3}"
+[[connections]]
+source = "a.Float32_parameter_output"
+target = "b.Float32_input"
+[[connections]]
+source = "a.Float64_vector_output"
+target = "b.Float64_vector_input"
+[experiment]
+stop = 0.05
+communication_step = 0.01
+[output]
+variables = ["b.Float32_output", "b.Float64_vector_output"]
+''', encoding="utf-8")
+    scenario = load_scenario(toml)
+    path = export_ssp(scenario, tmp_path / "v2.ssp", build=False, native_loader=False)
+    with zipfile.ZipFile(path) as zf:
+        root = etree.fromstring(zf.read("SystemStructure.ssd"))
+        ssv = etree.fromstring(zf.read("resources/a.ssv"))
+    ns = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+          "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
+          "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues"}
+    assert root.get("version") == "2.0" and ssv.get("version") == "2.0"
+    (vec,) = root.findall(".//ssd:Component[@name='b']/ssd:Connectors/ssd:Connector[@name='Float64_vector_input']", ns)
+    assert vec.find("ssc:Float64", ns) is not None and vec.find("ssc:Dimension", ns).get("sizeConnector") == "n"
+    assert root.find(".//ssd:Connector[@name='Float32_input']/ssc:Float32", ns) is not None
+    (param,) = ssv.findall(".//ssv:Parameter[@name='Float64_vector_parameter']", ns)
+    assert param.find("ssv:Float64", ns).get("value") == "1.0 2.0 3.0"
+    assert param.find("ssc:Dimension", ns).get("size") == "3"
+    via = run_ssp(path, None, figures=False).result
+    direct = run_scenario(scenario, None, figures=False, build=False).result
+    assert np.array_equal(via["b.Float32_output"], direct["b.Float32_output"]) and via["b.Float32_output"][0] == 0.75
+    assert np.array_equal(via["b.Float64_vector_output"], direct["b.Float64_vector_output"])
+    assert np.all(via["b.Float64_vector_output"] == [11.0, 22.0, 33.0])  # (1, 2, 3) + b's (10, 20, 30)

@@ -355,7 +355,7 @@ class Flattener:
             v = value.factor * v + value.offset
             if not math.isfinite(v):
                 raise self.error(param.location, f"parameter {param.name!r}: the transformed value is not finite")
-        elif value.mapping is not None:
+        elif value.mapping is not None and not isinstance(v, list):
             v = value.mapping.get(v, v)
         return v
 

@@ -381,6 +381,10 @@ class Reader:
             text = typed.get("value")
             where = self.at(entry, typed)
             value: Value
+            dims = p.findall(f"{{{NS_SSC}}}Dimension")
+            if dims:
+                params.append(Parameter(name, kind, self.array_value(entry, p, name, kind, dims), where, typed.get("unit")))
+                continue
             if kind in ("Real", "Float64", "Float32"):
                 value = self.number(entry, typed, "value")
             elif kind == "Boolean":
@@ -399,6 +403,27 @@ class Reader:
                 raise self.error(where, f"parameter {name!r}: {kind} values are not supported")
             params.append(Parameter(name, kind, value, where, typed.get("unit")))
         return tuple(params)
+
+    def array_value(self, entry: str, p: etree._Element, name: str, kind: str, dims: list) -> list:
+        """An SSP 2.0 array parameter: space-separated values in row-major order, as many as
+        the product of its ``ssc:Dimension`` sizes (returned flat)."""
+        typed = next(c for c in _children(p) if _local(c) in TYPE_TAGS)
+        where = self.at(entry, typed)
+        sizes = []
+        for d in dims:
+            size = d.get("size", "")
+            if not size.isdigit():
+                raise self.error(self.at(entry, d), f"parameter {name!r}: Dimension size = {size!r} is not a "
+                                 "non-negative integer (array parameters have fixed sizes)")
+            sizes.append(int(size))
+        words = (typed.get("value") or "").split()
+        if len(words) != math.prod(sizes):
+            raise self.error(where, f"parameter {name!r}: {len(words)} values for dimensions {sizes}")
+        convert = float if kind in ("Real", "Float64", "Float32") else self._boolean_text if kind == "Boolean" else int
+        try:
+            return [convert(w) for w in words]
+        except ValueError:
+            raise self.error(where, f"parameter {name!r}: a value of {typed.get('value')!r} is not {kind}") from None
 
     def mapping(self, entry: str, m: etree._Element) -> tuple[MappingEntry, ...]:
         where = self.at(entry, m)

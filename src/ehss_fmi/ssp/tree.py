@@ -14,8 +14,8 @@ from typing import Optional, Union
 
 from .model import SspUnit
 
-Value = Union[float, int, bool, str]
-"""A parameter value as read: Real float, Integer int, Boolean bool, String/Binary/Enumeration str."""
+Value = Union[float, int, bool, str, list]
+"""A parameter value as read: Real float, Integer int, Boolean bool, String/Binary/Enumeration str, an SSP 2.0 array a flat list."""
 
 
 @dataclass(frozen=True)

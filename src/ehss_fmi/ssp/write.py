@@ -1,5 +1,7 @@
 """SSP export: a scenario as an SSP 1.0 archive (``SystemStructure.ssd``, the FMUs,
-one ``.ssv`` parameter set per component), written deterministically and atomically."""
+one ``.ssv`` parameter set per component), written deterministically and atomically; as
+SSP 2.0 when the scenario needs it (:func:`needs_ssp2`: FMI 3.0 arrays or types SSP 1.0
+cannot name)."""
 
 from __future__ import annotations
 
@@ -14,11 +16,12 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Optional
 
+import numpy as np
 from lxml import etree
 
 from ..master import Algorithm, SystemConsistencyError, VariableRef
 from ..master.fmi import FmuDescription
-from .errors import SspExportError
+from .errors import SspExportError, SspFormatError
 from ..master.units import conversion, fmu_unit_definitions
 from .model import SspUnit
 from .schema import (ANNOTATION_TYPE, FMU_MIME, NS_EHSS, NS_SSC, NS_SSV, OMS_ANNOTATION_TYPE, SSD_NAME,
@@ -52,12 +55,31 @@ def _sub(parent: etree._Element, prefix: str, tag: str, **attrs: Any) -> etree._
     return el
 
 
-def _type_of(var_type: str) -> Optional[str]:
-    """The SSP 1.0 connector type (``ssc:Real`` ...) of an FMI 2.0/3.0 variable type.
+FMI3_ONLY_TYPES = frozenset({"Float32", "Int8", "UInt8", "Int16", "UInt16", "UInt32", "Int64", "UInt64"})
+"""FMI 3.0 types SSP 1.0 has no connector type for (it has Real and a 32-bit Integer)."""
 
-    FMI 3.0's Float32/Float64 are ``Real``, its (U)Int8..64 ``Integer``; ``None`` for a
-    Clock, which is not a value the master exchanges.
+
+def needs_ssp2(scenario: Any, descs: Mapping[str, FmuDescription]) -> bool:
+    """Whether the scenario needs SSP 2.0: a connection or parameter of an FMI 3.0 array,
+    or of an FMI 3.0 type SSP 1.0 cannot name (Float32, (U)Int8/16/64, UInt32)."""
+    used = [(c.name, n) for c in scenario.components for n in (c.parameters or {})]
+    used += [(e.component, e.name) for c in scenario.connections for e in (c.source, c.target)]
+    for comp, name in used:
+        var = descs[comp].variables.get(name)
+        if var is not None and (var.is_array or var.type in FMI3_ONLY_TYPES):
+            return True
+    return False
+
+
+def _type_of(var_type: str, version: str = "1.0") -> Optional[str]:
+    """The SSP connector type (``ssc:Real`` ...) of an FMI 2.0/3.0 variable type.
+
+    SSP 1.0: FMI 3.0's Float32/Float64 are ``Real``, its (U)Int8..64 ``Integer``; SSP 2.0
+    names them as FMI 3.0 does. ``None`` for a Clock, which is not a value the master
+    exchanges.
     """
+    if version != "1.0" and (var_type in FMI3_ONLY_TYPES or var_type in ("Float64", "Int32")):
+        return var_type
     if var_type in ("Real", "Float64", "Float32"):
         return "Real"
     if var_type.startswith(("Int", "UInt")):
@@ -179,12 +201,14 @@ def _units_element(parent: etree._Element, prefix: str, units: Mapping[str, SspU
             base.set("offset", _fmt(u.offset))
 
 
-def _ssv_document(set_name: str, values: Mapping[str, Any], desc: FmuDescription) -> bytes:
+def _ssv_document(set_name: str, values: Mapping[str, Any], desc: FmuDescription, version: str = "1.0") -> bytes:
     """One component's parameter set. Enumeration values are written as ``ssv:Integer``
     (the FMI value): OMSimulator applies only Real, Integer and Boolean parameters, and
-    FMPy's SSP runner sets an Enumeration from an integer, not from an item name."""
+    FMPy's SSP runner sets an Enumeration from an integer, not from an item name. SSP 2.0:
+    FMI 3.0 types by their names, arrays as space-separated values in row-major order
+    with one ``ssc:Dimension`` per axis."""
     root = etree.Element(_Q["ssv"]("ParameterSet"), nsmap={"ssv": NS_SSV, "ssc": NS_SSC})
-    root.set("version", "1.0")
+    root.set("version", version)
     root.set("name", set_name)
     params = _sub(root, "ssv", "Parameters")
     defined, used = fmu_unit_definitions(desc.model_description), {}
@@ -193,11 +217,22 @@ def _ssv_document(set_name: str, values: Mapping[str, Any], desc: FmuDescription
         var = desc.variables.get(pname)
         if var is None:  # system.validate() refuses these; a bug if reached
             raise SspExportError(f"parameter {pname}: the FMU has no such variable")
-        kind = _type_of(var.type)
+        kind = _type_of(var.type, version)
         if isinstance(value, (list, tuple)):
-            raise SspExportError(f"parameter {pname}: an array value; SSP 1.0 parameters are scalars")
+            if version == "1.0":
+                raise SspExportError(f"parameter {pname}: an array value; SSP 1.0 parameters are scalars")
+            array = np.asarray(value)
+            p = _sub(params, "ssv", "Parameter", name=pname)
+            text = " ".join(_fmt(float(v)) if array.dtype.kind == "f" else str(v) for v in array.ravel().tolist())
+            _sub(p, "ssv", kind or var.type, value=text)
+            for size in array.shape:
+                _sub(p, "ssc", "Dimension", size=str(size))
+            continue
         p = _sub(params, "ssv", "Parameter", name=pname)
-        if kind == "Real":
+        if kind in FMI3_ONLY_TYPES or kind in ("Float64", "Int32"):
+            number = _fmt(value) if kind.startswith("Float") else str(int(value))
+            _sub(p, "ssv", kind, value=number)
+        elif kind == "Real":
             unit = var.unit if defined.get(var.unit or "") else None
             _sub(p, "ssv", "Real", value=_fmt(value), unit=unit)
             if unit:
@@ -317,8 +352,9 @@ def export_ssp(scenario: Any, out: PathLike, *, build: bool = True, native_loade
     if odd:
         _LOG.warning("%s: OMSimulator accepts only names of letters, digits, '_' and '-' starting "
                      "with a letter; it will refuse %s", out, ", ".join(repr(n) for n in odd))
+    version = "2.0" if needs_ssp2(scenario, descs) else "1.0"
     root = etree.Element(_Q["ssd"]("SystemStructureDescription"), nsmap=_NSMAP_SSD)
-    root.set("version", "1.0")
+    root.set("version", version)
     root.set("name", scenario.name)
     root.set("generationTool", f"ehss-fmi {_version()}")
     system_el = _sub(root, "ssd", "System", name=scenario.name,
@@ -338,14 +374,16 @@ def export_ssp(scenario: Any, out: PathLike, *, build: bool = True, native_loade
             if var.causality in ("input", "output"):
                 kind = var.causality
             elif var.name in params:
-                kind = "parameter"
+                kind = "structuralParameter" if var.causality == "structuralParameter" and version != "1.0" else "parameter"
             else:
                 continue
-            ctype = _type_of(var.type)
-            if ctype is None or var.name in arrays:
+            ctype = _type_of(var.type, version)
+            if ctype is None or (var.name in arrays and version == "1.0"):
                 continue  # a Clock; an array (SSP 1.0 connectors are scalars)
             con = _sub(connectors, "ssd", "Connector", name=var.name, kind=kind)
-            if ctype == "Real":
+            if ctype in FMI3_ONLY_TYPES or ctype in ("Float64", "Int32"):
+                _sub(con, "ssc", ctype)
+            elif ctype == "Real":
                 # the FMU's unit, else the one the scenario declares (Component.units); written
                 # only with a definition (SI exponents), which ssc:Unit requires
                 unit, definition = _connector_unit(system, VariableRef(comp.name, var.name))
@@ -363,12 +401,14 @@ def export_ssp(scenario: Any, out: PathLike, *, build: bool = True, native_loade
                 _sub(con, "ssc", "Integer")
             else:
                 _sub(con, "ssc", ctype)
+            for size in var.dimensions:  # SSP 2.0 array connectors
+                _sub(con, "ssc", "Dimension", **({"size": str(size)} if isinstance(size, int) else {"sizeConnector": size}))
         if params:
             entry = f"resources/{comp.name}.ssv"
-            files[entry] = _ssv_document(scenario.name, params, desc)
+            files[entry] = _ssv_document(scenario.name, params, desc, version)
             bindings = _sub(el, "ssd", "ParameterBindings")
             _sub(bindings, "ssd", "ParameterBinding", type=SSV_MIME, source=entry)
-    for i, c in enumerate(scenario.connections):
+    for i, c in enumerate(scenario.connections if version == "1.0" else ()):
         for end in (c.source, c.target):
             if end.name in _arrays(descs[end.component]):
                 raise SspExportError(f"{scenario.source}: connections[{i}]: {end} is an array; SSP 1.0 "
@@ -403,11 +443,19 @@ def export_ssp(scenario: Any, out: PathLike, *, build: bool = True, native_loade
     ssd = etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True)
     files[SSD_NAME] = ssd
 
-    for entry, content in files.items():
-        if entry.endswith((".ssd", ".ssv")):
-            problems = schema_errors(content, entry[-3:])
-            if problems:  # a bug here, not a user error
-                raise SspExportError(f"{entry} does not validate: " + "; ".join(problems))
+    if version == "1.0":
+        for entry, content in files.items():
+            if entry.endswith((".ssd", ".ssv")):
+                problems = schema_errors(content, entry[-3:])
+                if problems:  # a bug here, not a user error
+                    raise SspExportError(f"{entry} does not validate: " + "; ".join(problems))
+    else:  # no schema ships for SSP 2.0: our reader's structure checks instead
+        from .parse import Reader
+
+        try:
+            Reader(Path(out), files, files.keys()).document(SSD_NAME)
+        except SspFormatError as exc:  # a bug here, not a user error
+            raise SspExportError(f"the SSP 2.0 archive does not read back: {exc}") from exc
     return _write_zip(Path(out), files)
 
 
