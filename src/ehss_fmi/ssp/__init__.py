@@ -1,4 +1,4 @@
-"""SSP 1.0 archives: export a scenario as ``SYSTEM.ssp``, read and run any SSP archive.
+"""SSP 1.0/2.0 archives: export a scenario as ``SYSTEM.ssp``, read and run any SSP archive.
 
 Export (``ehss-fmi export-ssp SCENARIO -o SYSTEM.ssp``)::
 
@@ -34,10 +34,18 @@ The parts:
 
 - :mod:`.schema`: namespaces, entry names, MIME types, the safe XML parser, schema checks;
 - :mod:`.errors`: :class:`SspError` and its subclasses;
-- :mod:`.model`: the system read from an archive (:class:`SspSystem` and its parts);
+- :mod:`.model`: the flat system read from an archive (:class:`SspSystem` and its parts);
+- :mod:`.tree`: the archive as read (systems, elements, connectors, connections, bindings,
+  dictionaries, annotations), each node with its file and line;
+- :mod:`.parse`: XML -> tree, one function per construct; SSP 2.0 structure checks; safe
+  resolution of every ``source``;
+- :mod:`.flatten`: tree -> components named by path and FMU-to-FMU connections, in one
+  place (chains through system connectors, unit conversion then transformation,
+  parameter levels);
+- :mod:`.annotations`: vendor annotation handlers, registered by annotation type;
 - :mod:`.archive`: archive safety (which zip entries are refused; extraction);
 - :mod:`.write`: export (:func:`export_ssp`);
-- :mod:`.read`: import (:func:`read_ssd`, :func:`open_ssp`);
+- :mod:`.read`: import (:func:`read_ssd` = parse + flatten, :func:`open_ssp`);
 - :mod:`.run`: running an archive (:func:`to_scenario`, :func:`run_ssp`).
 
 The command line (``export-ssp``, ``run SYSTEM.ssp``) is wired in :mod:`ehss_fmi.cli`.
