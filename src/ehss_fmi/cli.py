@@ -529,16 +529,18 @@ def _add_validate_parser(subparsers: argparse._SubParsersAction) -> None:
 def _info(args: argparse.Namespace) -> int:
     import json
 
-    from .info import FmuInfoError, fmu_info, format_info
+    from .info import FmuInfoError, fmu_info, format_info, format_ssp_info, ssp_info
+    from .ssp import SspError
 
+    archive = args.fmu.suffix.lower() == ".ssp"
     try:
-        info = fmu_info(args.fmu)
-    except FmuInfoError as error:
+        info = ssp_info(args.fmu) if archive else fmu_info(args.fmu)
+    except (FmuInfoError, SspError) as error:
         return _report_error("info", error)
     if args.json:
         print(json.dumps(info, indent=2, default=str))
     else:
-        print(format_info(info))
+        print(format_ssp_info(info) if archive else format_info(info))
     return 0
 
 
@@ -548,7 +550,8 @@ def _add_info_parser(subparsers: argparse._SubParsersAction) -> None:
         description="Print the interface of any FMU (FMI 1/2/3): inputs, outputs, parameters "
                     "with units and start values, capabilities; for ehss-fmi FMUs also the "
                     "build record and what the target machine needs.")
-    parser.add_argument("fmu", type=Path, help="the .fmu file")
+    parser.add_argument("fmu", type=Path, help="the .fmu file, or an SSP archive (.ssp: its flat system, "
+                                                 "components named by path)")
     parser.add_argument("--json", action="store_true", help="print JSON (for scripts)")
     parser.set_defaults(handler=_info)
 

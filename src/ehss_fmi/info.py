@@ -248,3 +248,56 @@ def format_info(info: dict[str, Any]) -> str:
 
 
 __all__ = ["FmuInfoError", "fmu_info", "format_info"]
+
+
+def ssp_info(path: PathLike) -> dict[str, Any]:
+    """``ehss-fmi info SYSTEM.ssp``: the flat system an SSP archive describes, components
+    and variables named by their path (``SuT.edrive_mass.wB``), the step and algorithm a
+    run would use and where they come from, the parameter sets, the root system's outputs.
+
+    Raises:
+        ehss_fmi.ssp.SspError: the archive is unsafe or malformed (see ``open_ssp``).
+    """
+    from .ssp import open_ssp
+    from .ssp.run import choose_experiment
+
+    with open_ssp(path) as system:
+        choice = choose_experiment(system)
+        return {
+            "file": str(path), "name": system.name, "sspVersion": system.version,
+            "start": system.start, "stop": system.stop,
+            "step": choice.step, "stepFrom": choice.step_from,
+            "algorithm": choice.algorithm.value, "algorithmFrom": choice.algorithm_from,
+            "parameterSets": list(system.parameter_sets),
+            "components": [{"name": c.name, "source": c.source, "stepMultiple": c.step_multiple,
+                            "stepHint": system.step_hints.get(c.name), "parameters": dict(c.parameters)}
+                           for c in system.components],
+            "connections": [{"source": str(c.source), "target": str(c.target), "factor": c.factor,
+                             "offset": c.offset, "mapping": [list(p) for p in c.mapping] or None}
+                            for c in system.connections],
+            "rootOutputs": {k: str(v) for k, v in system.root_outputs.items()},
+            "notes": list(system.notes),
+        }
+
+
+def format_ssp_info(info: dict[str, Any]) -> str:
+    """:func:`ssp_info` as text."""
+    lines = [f"SSP: {info['file']}", f"system: {info['name']} (SSP {info['sspVersion']})",
+             f"experiment: start={info['start']}, stop={info['stop']}, step={info['step']:g} s ({info['stepFrom']}), "
+             f"algorithm {info['algorithm']} ({info['algorithmFrom']})"]
+    if any(info["parameterSets"]):
+        lines.append("parameter sets: " + ", ".join(n for n in info["parameterSets"] if n))
+    lines.append(f"components ({len(info['components'])}):")
+    for c in info["components"]:
+        extra = f", every {c['stepMultiple']} steps" if c["stepMultiple"] != 1 else ""
+        extra += f", step hint {c['stepHint']:g} s" if c["stepHint"] else ""
+        params = ", ".join(f"{k} = {v!r}" for k, v in c["parameters"].items())
+        lines.append(f"  {c['name']}  {c['source']}{extra}" + (f"  ({params})" if params else ""))
+    lines.append(f"connections ({len(info['connections'])}):")
+    for c in info["connections"]:
+        how = f"  map {c['mapping']}" if c["mapping"] else (
+            f"  x{c['factor']:g} {c['offset']:+g}" if (c["factor"], c["offset"]) != (1.0, 0.0) else "")
+        lines.append(f"  {c['source']} -> {c['target']}{how}")
+    if info["rootOutputs"]:
+        lines.append("root system outputs: " + ", ".join(f"{k} = {v}" for k, v in info["rootOutputs"].items()))
+    return "\n".join(lines)

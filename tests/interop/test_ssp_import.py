@@ -121,6 +121,17 @@ variables = ["sink.Real_output", "sink.Integer_output", "ft.Real_output"]
     assert np.array_equal(r["SuT.Inner.Core.ft.Real_output"], direct["ft.Real_output"])
 
 
+def test_info_shows_the_flat_system_by_path(ft2, tmp_path, capsys):
+    path = write_archive(tmp_path / "nested.ssp", _nested_ssd(), {FT: ft2},
+                         {"resources/src.ssv": parameter_set("src", {"Real_parameter": ("Real", 2.5)})})
+    assert main(["info", str(path)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert "system: nested (SSP 1.0)" in lines
+    assert "  SuT.Inner.Core.ft  resources/KitFeedthrough.fmu" in lines
+    assert "  src.Real_parameter_output -> SuT.Inner.Core.ft.Real_input  x2000 +1" in lines
+    assert "root system outputs: y = sink.Real_output" in lines
+
+
 def test_signal_dictionary_carries_a_signal_between_references(ft2, tmp_path):
     dictionary = ('<ssd:SignalDictionaries><ssd:SignalDictionary name="bus"><ssb:SignalDictionary version="1.0" '
                   'name="bus"><ssb:DictionaryEntry name="speed"><ssc:Real unit="m"/></ssb:DictionaryEntry>'
