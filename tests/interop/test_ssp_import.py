@@ -132,10 +132,22 @@ def test_info_shows_the_flat_system_by_path(ft2, tmp_path, capsys):
     assert "root system outputs: y = sink.Real_output" in lines
 
 
-def test_signal_dictionary_carries_a_signal_between_references(ft2, tmp_path):
-    dictionary = ('<ssd:SignalDictionaries><ssd:SignalDictionary name="bus"><ssb:SignalDictionary version="1.0" '
-                  'name="bus"><ssb:DictionaryEntry name="speed"><ssc:Real unit="m"/></ssb:DictionaryEntry>'
-                  "</ssb:SignalDictionary></ssd:SignalDictionary></ssd:SignalDictionaries>")
+BUS = ('<ssb:SignalDictionary version="1.0" {ns}><ssb:DictionaryEntry name="speed">'
+       '<ssc:Real unit="m"/></ssb:DictionaryEntry></ssb:SignalDictionary>')
+
+
+@pytest.mark.parametrize("by_source", [False, True])
+def test_signal_dictionary_carries_a_signal_between_references(ft2, tmp_path, by_source):
+    from ssp_builder import NS
+
+    if by_source:  # an .ssb entry of the archive
+        dictionary = ('<ssd:SignalDictionaries><ssd:SignalDictionary name="bus" source="resources/bus.ssb"/>'
+                      "</ssd:SignalDictionaries>")
+        extra = {"resources/bus.ssb": '<?xml version="1.0" encoding="UTF-8"?>' + BUS.format(ns=NS)}
+    else:
+        dictionary = ('<ssd:SignalDictionaries><ssd:SignalDictionary name="bus">' + BUS.format(ns="")
+                      + "</ssd:SignalDictionary></ssd:SignalDictionaries>")
+        extra = {}
     refs = ('<ssd:SignalDictionaryReference name="w" dictionary="bus">'
             + connectors(connector("speed", "input", unit="m")) + "</ssd:SignalDictionaryReference>"
             '<ssd:SignalDictionaryReference name="r" dictionary="bus">'
@@ -145,7 +157,7 @@ def test_signal_dictionary_carries_a_signal_between_references(ft2, tmp_path):
     b = _ft("b", connectors(connector("Real_input", "input", unit="mm"), connector("Real_output", "output")))
     text = ssd("dict", system("Root", a + b + refs, "", connection("a.Real_parameter_output", "w.speed")
                               + connection("r.speed", "b.Real_input"), extra=dictionary))
-    out = run_ssp(write_archive(tmp_path / "dict.ssp", text, {FT: ft2}), None, figures=False)
+    out = run_ssp(write_archive(tmp_path / "dict.ssp", text, {FT: ft2}, extra), None, figures=False)
     assert np.all(out.result["b.Real_output"] == 750.0)  # 0.75 m through the bus, converted to mm
 
 

@@ -24,7 +24,6 @@ The rules (SSP 1.0/2.0, section 5):
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Union
@@ -316,7 +315,7 @@ class Flattener:
                                  f"(valid for {', '.join(sorted(allowed))})")
 
     # -- parameters
-    def _parameters(self, fed) -> dict[str, dict[str, Value]]:  # noqa: C901
+    def _parameters(self, fed) -> dict[str, dict[str, Value]]:
         bound = self._bound(self.doc.system, "")
         values: dict[str, dict[str, Value]] = {}
         for key, (param, chain) in bound.items():
