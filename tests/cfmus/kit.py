@@ -62,6 +62,8 @@ UNITS: dict[str, tuple[dict[str, int], float, float]] = {
     "rad/s": ({"rad": 1, "s": -1}, 1.0, 0.0),
     "rpm": ({"rad": 1, "s": -1}, 2 * math.pi / 60, 0.0),
     "m/s": ({"m": 1, "s": -1}, 1.0, 0.0),
+    "m/s2": ({"m": 1, "s": -2}, 1.0, 0.0),
+    "m3/s": ({"m": 3, "s": -1}, 1.0, 0.0),
     "1": ({}, 1.0, 0.0),
 }
 
@@ -97,6 +99,11 @@ class Capabilities:
     early_return: bool = False          # FMI 3.0 mightReturnEarlyFromDoStep (else earlyReturnAllowed=true fails)
     event_every: int = 0                # FMI 3.0, with event mode used: eventHandlingNeeded after every n-th doStep
     early_return_every: int = 0         # FMI 3.0, with early return allowed: every n-th doStep stops half way
+    terminate_at: float = 0.0           # > 0: the step reaching this time (s) asks to terminate (FMI 2.0: stops
+                                        # there, discard + fmi2Terminated; FMI 3.0: completes, terminateSimulation)
+    strict_stop_time: bool = False      # doStep with t + h > the stopTime set up is an error (as 20-sim's FMUs)
+    foreign_log_env: str = ""           # "null" / "component": the logger gets NULL / the instance pointer as
+                                        # componentEnvironment, and FMI 2.0 another instance name (as 20-sim's)
 
 
 @dataclass(frozen=True)
@@ -262,11 +269,12 @@ def faulty_plant(fmi_version: int = 2, fault: Fault = Fault.NONE, phase: Phase =
     values; a scenario may set them as parameters, except for ``Phase.INSTANTIATE``, which
     only sees the start values."""
     real, integer = ("Real", "Integer") if fmi_version == 2 else ("Float64", "Int32")
-    vs = [Var("u", real, "input", start=0.0), Var("F_ext", real, "input", start=0.0),
-          Var("m", real, "parameter", "fixed", start=200.0),
-          Var("tau", real, "parameter", "fixed", start=0.01),
-          Var("x", real, "output", start=0.0), Var("v", real, "output", start=0.0)]
-    vs += [Var(name, real, "output", start=0.0) for name in ("a", "P_L", "F_L", "Q_L", "x_v")]
+    vs = [Var("u", real, "input", start=0.0, unit="A"), Var("F_ext", real, "input", start=0.0, unit="N"),
+          Var("m", real, "parameter", "fixed", start=200.0, unit="kg"),
+          Var("tau", real, "parameter", "fixed", start=0.01, unit="s"),
+          Var("x", real, "output", start=0.0, unit="m"), Var("v", real, "output", start=0.0, unit="m/s")]
+    vs += [Var(name, real, "output", start=0.0, unit=unit)
+           for name, unit in (("a", "m/s2"), ("P_L", "Pa"), ("F_L", "N"), ("Q_L", "m3/s"), ("x_v", "m"))]
     vs += [Var("fault", integer, "parameter", "fixed", start=int(Fault(fault))),
            Var("fault_phase", integer, "parameter", "fixed", start=int(Phase(phase))),
            Var("fault_time", real, "parameter", "fixed", start=float(at_time)),
@@ -400,7 +408,7 @@ def _xml(lay: _Layout, guid: str, caps: Capabilities, units: Mapping[str, str], 
     v3 = m.fmi_version == 3
     deps = _dependencies(m)
     names = lay.names
-    used_units = {u for u in units.values()}
+    used_units = {u for u in units.values()} | {v.unit for v in m.variables if v.unit}
     head = [
         '<?xml version="1.0" encoding="UTF-8"?>',
         f'<fmiModelDescription fmiVersion="{"3.0" if v3 else "2.0"}" modelName="{m.name}" '
@@ -548,6 +556,9 @@ def _header(lay: _Layout, guid: str, caps: Capabilities) -> str:
         f"#define KIT_EARLY_RETURN {int(caps.early_return)}",
         f"#define KIT_EVENT_EVERY {int(caps.event_every)}",
         f"#define KIT_EARLY_EVERY {int(caps.early_return_every)}",
+        f"#define KIT_TERMINATE_AT {float(caps.terminate_at)!r}",
+        f"#define KIT_STRICT_STOP {int(caps.strict_stop_time)}",
+        f"#define KIT_FOREIGN_LOG_ENV {({'': 0, 'null': 1, 'component': 2})[caps.foreign_log_env]}",
         *_fault_defines(lay),
         "static const KitVar KIT_VARS[KIT_NVARS] = {",
     ]

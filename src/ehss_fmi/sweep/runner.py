@@ -41,15 +41,23 @@ def load_scenario(path: str | Path) -> object:
 
 def apply_case(scenario: object, case: Case) -> object:
     """A new scenario with the case's FMU swaps and parameter overrides applied
-    (``Scenario.with_component``; FMU paths relative to the spec's directory).
+    (``Scenario.with_component``; FMU paths relative to the spec's directory) and its
+    action and noise fields (``Scenario.with_field``: ``"actions[0].set"``).
 
     Raises:
         RunFailed: an override or FMU swap names a component the scenario lacks.
+        ehss_fmi.scenario.ScenarioFormatError: an action or noise field the scenario lacks.
     """
+    from .spec import is_action_field
+
     names = [c.name for c in scenario.components]
     params: dict[str, dict[str, object]] = defaultdict(dict)
     dotted = sorted((n for n in names if "." in n), key=len, reverse=True)  # nested SSP paths: longest first
-    for name, value in case.overrides().items():
+    overrides = case.overrides()
+    for name, value in overrides.items():
+        if is_action_field(name):
+            scenario = scenario.with_field(name, value)  # "actions[0].set", "noise[0].std"
+            continue
         component = next((n for n in dotted if name.startswith(n + ".")), None)
         if component is not None:
             parameter = name[len(component) + 1:]
@@ -125,3 +133,65 @@ def run_case(case: Case) -> dict[str, float | int | None]:
         raise DivergenceError(f"non-finite {', '.join(bad)} from t = "
                               f"{float(data['time'][first])} s")
     return role_metrics(RoleSignals(data, bindings)).to_dict()
+
+
+def check_parameter_names(spec: object, source: str | Path | None = None) -> None:
+    """Refuse a spec whose grid, draw or variant parameter names a component or a variable
+    that the variant's scenario and FMUs lack (run before any run, and by ``--dry-run``).
+
+    ``source``: the spec's path as the user gave it (default: ``spec.file``). Only the
+    model descriptions are read (no FMU is run). A scenario that does not load,
+    or an FMU that cannot be read, is left to its runs to report.
+
+    Raises:
+        SweepSpecError: located at the key, e.g. ``grid."plant.mm"``, with close matches.
+    """
+    import difflib
+
+    from ..master import MasterError
+    from ..master.fmi import describe_fmu
+    from .errors import SweepSpecError
+    from .cases import sample_cases
+    from .spec import _key_path
+
+    firsts = {case.variant: case for case in sample_cases(spec)}  # one case per variant
+    source = source or spec.file or "<string>"
+    described: dict[Path, object] = {}
+    mc = spec.monte_carlo.parameters if spec.monte_carlo else ()
+    varied = [(("grid", a.name), a.name) for a in spec.grid]
+    varied += [(("monte_carlo", "parameters", p.name), p.name) for p in mc]
+    for index, variant in enumerate(spec.variants):
+        case = firsts.get(variant.name)
+        if case is None:
+            continue
+        try:
+            scenario = load_scenario(case.scenario)
+        except (MasterError, RunFailed, OSError):
+            continue
+        fmus = {c.name: Path(c.fmu_path) for c in scenario.components}
+        base_dir = Path(case.base_dir) if case.base_dir else Path(case.scenario).parent
+        for component, fmu in case.fmus:
+            path = Path(fmu)
+            fmus[component] = path if path.is_absolute() else (base_dir / path).resolve()
+        names = varied + [(("variants", index, "parameters", n), n) for n, _ in variant.parameters]
+        for key, name in names:
+            component, _, parameter = name.partition(".")
+            where = f"variant {variant.name}" if len(spec.variants) > 1 else Path(case.scenario).name
+            if component not in fmus:
+                raise SweepSpecError(source, _key_path(key), name,
+                                     f"no component {component!r} in {where} (components: "
+                                     f"{', '.join(fmus)})")
+            path = fmus[component]
+            if path not in described:
+                try:
+                    described[path] = describe_fmu(path)
+                except (MasterError, OSError):
+                    described[path] = None
+            description = described[path]
+            if description is None or parameter in description.variables:
+                continue
+            close = difflib.get_close_matches(parameter, list(description.variables), n=3)
+            hint = f" (did you mean {', '.join(close)}?)" if close else ""
+            raise SweepSpecError(source, _key_path(key), name,
+                                 f"component {component} ({path.name}, {where}) has no variable "
+                                 f"{parameter!r}{hint}")
