@@ -320,6 +320,7 @@ def test_omsimulator_style_archive_runs_like_the_scenario(pid_scenario, tmp_path
     via = run_ssp(ssp, None, figures=False)
     direct = run_scenario(pid_scenario, None, figures=False, build=False)
     assert len(via.result) == 201 and via.scenario.experiment.step == 1e-4
+    assert via.scenario.experiment.algorithm.value == "jacobi"  # OMSimulator's fixed-step master
     _identical(direct.result, via.result, direct.result.dtype.names[1:])
 
 

@@ -6,7 +6,10 @@ give one note each. Registered here:
 
 - ``org.ehss-fmi.scenario`` (ours, on the DefaultExperiment): the scenario settings SSP
   has no element for (:class:`~ehss_fmi.ssp.model.ScenarioSettings`);
-- ``org.openmodelica`` (OMSimulator, on the root system): ``oms:FixedStepMaster stepSize``;
+- ``org.openmodelica`` (OMSimulator, on the root system): ``oms:FixedStepMaster stepSize``
+  (the step) and its algorithm: OMSimulator's fixed-step master steps every FMU, then
+  updates the inputs along its sorted dependency graph (``SystemWC::doStep``,
+  ``updateInputs``), so feedthrough is resolved in the exchange: the master's Jacobi;
 - ``com.opensimulationplatform`` (OSP: libcosim, ecos): on the DefaultExperiment
   ``osp:Algorithm/osp:FixedStepAlgorithm baseStepSize`` (the step; OSP tools step every
   FMU, then exchange: delayed Jacobi), on a component ``osp:StepSizeHint value`` (its
@@ -201,6 +204,7 @@ def _omsimulator(annotation: Annotation, context: AnnotationContext, out: Annota
             continue
         if local == "FixedStepMaster" and child.get("stepSize") is not None:
             out.vendor_step = _positive(context, where, child, "stepSize")
+            out.vendor_algorithm = Algorithm.JACOBI  # see the module docstring
             out.vendor = out.vendor or "OMSimulator"
             continue
         notes.append(f"{where}: OMSimulator annotation oms:{local} ignored")
