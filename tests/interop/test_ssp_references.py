@@ -235,3 +235,30 @@ variables = ["b.Float32_output", "b.Float64_vector_output"]
     assert np.array_equal(via["b.Float32_output"], direct["b.Float32_output"]) and via["b.Float32_output"][0] == 0.75
     assert np.array_equal(via["b.Float64_vector_output"], direct["b.Float64_vector_output"])
     assert np.all(via["b.Float64_vector_output"] == [11.0, 22.0, 33.0])  # (1, 2, 3) + b's (10, 20, 30)
+
+
+def _two(connections_: str, extra_elements: str = "") -> str:
+    a = component("a", FT, connectors(connector("Real_output", "output"), connector("Real_input", "input")))
+    b = component("b", FT, connectors(connector("Real_output", "output"), connector("Real_input", "input")))
+    return ssd("x", system("Root", a + b + extra_elements, "", connections_))
+
+
+@pytest.mark.parametrize("text, words", [
+    (_two(connection("a.Real_output", "b.Real_output")),
+     "connects a.Real_output (output) to b.Real_output (output); need a data flow"),
+    (_two(connection("a.Real_output", "b.Real_input") + connection("b.Real_output", "b.Real_input")),
+     "b.Real_input is driven by two connections"),
+    (_two(connection(".nope", "b.Real_input")),
+     "startConnector 'nope' without startElement: system 'Root' has no such connector"),
+    # two systems whose connectors feed each other, no FMU in the loop
+    (_two(connection("P.o", "Q.i") + connection("Q.o", "P.i") + connection("P.o", "b.Real_input"),
+          system("P", "", connectors(connector("i", "input"), connector("o", "output")), connection(".i", ".o"))
+          + system("Q", "", connectors(connector("i", "input"), connector("o", "output")), connection(".i", ".o"))),
+     "connections form a cycle through"),
+])
+def test_data_flow_errors_are_located(cfmu_kit, tmp_path, text, words):
+    path = write_archive(tmp_path / "flow.ssp", text, {FT: cfmu_kit.feedthrough(2)})
+    with pytest.raises(SspFormatError) as caught:
+        run_ssp(path, None, figures=False)
+    assert words in str(caught.value)
+    assert caught.value.entry.startswith("SystemStructure.ssd line ") and "(connection " in caught.value.entry
