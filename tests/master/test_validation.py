@@ -40,6 +40,12 @@ def test_definition_objects_are_frozen_and_checked(tmp_path):
     assert VariableRef.parse("SuT.mass.x") == VariableRef("SuT", "mass.x")  # without the names: first dot
     with pytest.raises(DefinitionError, match="scale"):
         Connection("a.y", "b.u", scale=float("nan"))
+    # value maps (SSP mapping transformations): integers/booleans, never with a scale
+    assert Connection("a.y", "b.u", mapping=[(7, 42), (True, False)]).mapping == ((7, 42), (True, False))
+    with pytest.raises(DefinitionError, match=r"mapping 1\.5 -> 2 must map integers or booleans"):
+        Connection("a.y", "b.u", mapping=((1.5, 2),))
+    with pytest.raises(DefinitionError, match="a value mapping and a scale/offset"):
+        Connection("a.y", "b.u", scale=2.0, mapping=((1, 2),))
     assert Component("c", tmp_path / "p.fmu").parameters == {}
     assert comp.replace(parameters={"b": 1.0}).parameters == {"m": 200.0, "b": 1.0}
 
