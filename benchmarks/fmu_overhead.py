@@ -12,11 +12,17 @@ imports, loading and instantiating the FMUs, the run, exit):
   ``PlantIntegrator.advance``; Jacobi: the controller acts on the outputs at t_n),
   recording the same twelve signals at every step.
 
+- ``run``: the scenario as a user runs it, ``ehss-fmi run SCENARIO --quiet --out DIR`` on a
+  copy of the scenario file pointing at the same FMUs (results.csv, summary.json, the
+  figures, manifest.json).
+
 Both print the final plant position; the parent checks that they agree to 1e-14 m (the
-same floating-point operations in the same order) and prints each process's wall and CPU
-time (``--repeat`` pairs, each pair run back to back), the median CPU ratio and, as its
-last line, ``ratio=<master wall / loop wall>``, the median over the pairs (target <= 2.5).
-On a loaded machine the walls stretch unevenly; the CPU ratio is the steadier number.
+same floating-point operations in the same order) and that results.csv of ``run`` ends on
+the same position, and prints each process's wall and CPU time (``--repeat`` triples, each
+run back to back), ``run_cpu_ratio=`` and ``run_ratio=<run wall / loop wall>`` (target
+<= 2.5), ``cpu_ratio=`` and, as its last line, ``ratio=<master wall / loop wall>``, medians
+over the repeats. On a loaded machine the walls stretch unevenly; the CPU ratios are the
+steadier numbers.
 
     python benchmarks/fmu_overhead.py [--repeat 3] [--fmus DIR]
 """
@@ -27,6 +33,7 @@ import argparse
 import json
 import os
 import resource
+import shutil
 import statistics
 import subprocess
 import sys
@@ -87,10 +94,11 @@ def child_loop() -> dict:
     return {"x_end": rows[-1][1], "rows": len(rows)}
 
 
-def _timed(args: list[str], env: dict) -> tuple[float, float, dict]:
-    """(wall, CPU = user + system, result) of one child process."""
+def _timed(args: list[str], env: dict, command: list[str] | None = None) -> tuple[float, float, dict]:
+    """(wall, CPU = user + system, result) of one child process: this script with ``args``,
+    or ``command`` (its result: ``{}``)."""
     began = time.perf_counter()
-    child = subprocess.Popen([sys.executable, __file__, *args], stdout=subprocess.PIPE,
+    child = subprocess.Popen(command or [sys.executable, __file__, *args], stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, text=True, env=env)
     out, err = child.communicate()
     wall = time.perf_counter() - began
@@ -98,8 +106,27 @@ def _timed(args: list[str], env: dict) -> tuple[float, float, dict]:
     cpu = usage.ru_utime + usage.ru_stime - _timed.cpu_before  # type: ignore[attr-defined]
     _timed.cpu_before += cpu  # type: ignore[attr-defined]
     if child.returncode != 0:
-        raise SystemExit(f"child {args[1]} failed ({child.returncode}):\n{err[-3000:]}")
-    return wall, cpu, json.loads(out.strip().splitlines()[-1])
+        raise SystemExit(f"child {(command or args)[1]} failed ({child.returncode}):\n{err[-3000:]}")
+    return wall, cpu, json.loads(out.strip().splitlines()[-1]) if command is None else {}
+
+
+def run_command(fmu_dir: Path, work: Path) -> list[str]:
+    """``ehss-fmi run --quiet`` on a copy of the scenario whose FMUs are those of ``fmu_dir``."""
+    text = SCENARIO.read_text(encoding="utf-8")
+    for filename in COMPONENT_FMUS.values():
+        text = text.replace(f'"../fmus/{filename}"', json.dumps(str(fmu_dir / filename)))
+    scenario = work / SCENARIO.name
+    scenario.write_text(text, encoding="utf-8")
+    script = Path(sys.executable).with_name("ehss-fmi")
+    head = [str(script)] if script.exists() else [sys.executable, "-m", "ehss_fmi.cli"]
+    return [*head, "run", str(scenario), "--quiet", "--out", str(work / "out")]
+
+
+def _last_position(results: Path) -> float:
+    with results.open(encoding="utf-8") as handle:
+        names = next(handle).strip().replace('"', "").split(",")
+        *_, last = handle
+    return float(last.split(",")[names.index("plant.x")])
 
 
 _timed.cpu_before = 0.0  # type: ignore[attr-defined]
@@ -110,7 +137,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--child", choices=("master", "loop"), help=argparse.SUPPRESS)
     parser.add_argument("--fmus", type=Path, help="use the plant, SMC and reference FMUs of "
                         "this directory (default: build them from the sources)")
-    parser.add_argument("--repeat", type=int, default=3, help="best of N processes each")
+    parser.add_argument("--repeat", type=int, default=3, help="N processes each (medians)")
     args = parser.parse_args(argv)
     if args.child == "master":
         print(json.dumps(child_master(args.fmus)))
@@ -130,22 +157,31 @@ def main(argv: list[str] | None = None) -> None:
         # children's CPU so far (the builder's compiler runs) is not the first child's
         usage = resource.getrusage(resource.RUSAGE_CHILDREN)
         _timed.cpu_before = usage.ru_utime + usage.ru_stime  # type: ignore[attr-defined]
+        work = Path(tmp) / "run"
+        work.mkdir()
+        command = run_command(Path(fmus), work)
         walls, cpus = [], []
-        for _ in range(args.repeat):  # each pair back to back, under the same load
+        for _ in range(args.repeat):  # each triple back to back, under the same load
+            shutil.rmtree(work / "out", ignore_errors=True)
             master_wall, master_cpu, master = _timed(["--child", "master", "--fmus", fmus], env)
             loop_wall, loop_cpu, loop = _timed(["--child", "loop"], env)
-            walls.append((master_wall, loop_wall))
-            cpus.append((master_cpu, loop_cpu))
-    if master["rows"] != loop["rows"] or abs(master["x_end"] - loop["x_end"]) > 1e-14:
-        raise SystemExit(f"the runs disagree: master {master}, loop {loop}")
+            run_wall, run_cpu, _ = _timed([], env, command)
+            walls.append((master_wall, loop_wall, run_wall))
+            cpus.append((master_cpu, loop_cpu, run_cpu))
+        run_x = _last_position(work / "out" / "results.csv")
+    if master["rows"] != loop["rows"] or abs(master["x_end"] - loop["x_end"]) > 1e-14 or run_x != master["x_end"]:
+        raise SystemExit(f"the runs disagree: master {master}, loop {loop}, ehss-fmi run x_end {run_x!r}")
     print(f"x(1.5 s): master {master['x_end']!r} m, loop {loop['x_end']!r} m "
-          f"({master['rows']} rows each)")
-    print("master process walls: " + ", ".join(f"{m:.3f}" for m, _ in walls) + " s")
-    print("loop process walls:   " + ", ".join(f"{lp:.3f}" for _, lp in walls) + " s")
-    print("CPU (user + system) master / loop: "
-          + ", ".join(f"{m:.2f}/{lp:.2f}" for m, lp in cpus) + " s")
-    print(f"cpu_ratio={statistics.median(m / lp for m, lp in cpus):.2f}")
-    print(f"ratio={statistics.median(m / lp for m, lp in walls):.2f}")
+          f"({master['rows']} rows each), ehss-fmi run {run_x!r} m")
+    print("master process walls:        " + ", ".join(f"{w[0]:.3f}" for w in walls) + " s")
+    print("loop process walls:          " + ", ".join(f"{w[1]:.3f}" for w in walls) + " s")
+    print("ehss-fmi run --quiet walls:  " + ", ".join(f"{w[2]:.3f}" for w in walls) + " s")
+    print("CPU (user + system) master / loop / run: "
+          + ", ".join(f"{c[0]:.2f}/{c[1]:.2f}/{c[2]:.2f}" for c in cpus) + " s")
+    print(f"run_cpu_ratio={statistics.median(c[2] / c[1] for c in cpus):.2f}")
+    print(f"run_ratio={statistics.median(w[2] / w[1] for w in walls):.2f}")
+    print(f"cpu_ratio={statistics.median(c[0] / c[1] for c in cpus):.2f}")
+    print(f"ratio={statistics.median(w[0] / w[1] for w in walls):.2f}")
 
 
 if __name__ == "__main__":

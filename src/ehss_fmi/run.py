@@ -188,7 +188,8 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
                          force=force) as output:
         with output.staging() as stage:  # hidden sibling of out, renamed onto it at the end
             # rows are streamed into the staging folder (memory stays bounded)
-            outputs, recorder = _simulate(scenario, progress, build, stage / "results.csv", realtime)
+            outputs, recorder = _simulate(scenario, progress, build, stage / scenario.output.format.file_name,
+                                          realtime)
             files = write_outputs(outputs, recorder, stage, figures)
         files = [out / f.relative_to(stage) for f in files]
     return replace(outputs, files=tuple(files))
@@ -240,7 +241,7 @@ def _simulate(scenario: Scenario, progress: ProgressCallback | None, build: bool
         signals = RoleSignals(result, bindings)
         reason = None if recorder.in_memory else (
             f"the result ({recorder.rows} rows) is larger than the recorder's memory limit: "
-            "it is in results.csv only")
+            f"it is in {scenario.output.format.file_name} only")
         summary = summarize(scenario, result, outcome, bindings, reason)
     except BaseException:
         recorder.discard()
@@ -252,8 +253,8 @@ def write_outputs(outputs: RunOutputs, recorder: Recorder, out: Path, figures: b
     """results.csv, summary.json and (``figures``) the figures of a run, into ``out``."""
     files: list[Path] = []
     try:
-        recorder.write_csv(out / "results.csv")  # a streamed temporary file is renamed
-        files.append(out / "results.csv")
+        name = outputs.scenario.output.format.file_name  # results.csv unless [output] format = "npy"
+        files.append(recorder.write_result(out / name))  # a streamed temporary file is renamed
         files.append(write_text(out / "summary.json", json.dumps(outputs.summary, indent=2) + "\n"))
         if figures and recorder.in_memory:
             files.extend(draw_figures(outputs.scenario, outputs.result, out, outputs.signals))

@@ -27,6 +27,7 @@ from .master import (
     LoopSolver,
     Observer,
     Recorder,
+    ResultFormat,
     StepControl,
     System,
     VariableRef,
@@ -52,7 +53,7 @@ _EXPERIMENT_KEYS = {
     "tolerance", "abs_tolerance", "min_step", "error_outputs",
     "loop_tolerance", "loop_max_iterations",
 }
-_OUTPUT_KEYS = {"interval", "variables"}
+_OUTPUT_KEYS = {"format", "interval", "variables"}
 _PLOT_KEYS = {"name", "x", "y"}
 _ACTION_KEYS = {"at", "target", "set", "add", "ramp", "until"}
 _RAMP_KEYS = {"to", "duration", "from"}
@@ -133,6 +134,8 @@ class OutputSpec:
 
     variables: tuple[VariableRef, ...]
     interval: float | None = None
+    format: ResultFormat = ResultFormat.CSV
+    """The result file: ``results.csv`` (default) or, with ``format = "npy"``, ``results.npy``."""
 
 
 @dataclass(frozen=True)
@@ -188,7 +191,8 @@ class Scenario:
     def with_outputs(self, variables: Sequence[VariableRef | str], interval: float | None = None) -> Scenario:
         """A new scenario recording ``variables`` (``interval``: None keeps the current one)."""
         refs = tuple(v if isinstance(v, VariableRef) else VariableRef.parse(v) for v in variables)
-        return replace(self, output=OutputSpec(refs, interval if interval is not None else self.output.interval))
+        return replace(self, output=OutputSpec(refs, interval if interval is not None else self.output.interval,
+                                                self.output.format))
 
     def with_experiment(self, **changes: Any) -> Scenario:
         """A new scenario with experiment fields replaced (e.g. ``stop=0.5``)."""
@@ -240,7 +244,8 @@ class Scenario:
     def recorder(self, stream_to: str | Path | None = None) -> Recorder:
         """A recorder for ``[output]`` (and the variables of ``[roles]`` and ``[[plots]]``);
         ``stream_to``: the CSV file its rows are streamed to."""
-        return Recorder(self.recorded_variables(), self.output.interval, stream_to=stream_to)
+        return Recorder(self.recorded_variables(), self.output.interval, stream_to=stream_to,
+                        result_format=self.output.format)
 
     def execution(self, observers: Sequence[Observer] = (), realtime: float | None = None) -> Execution:
         """An :class:`~ehss_fmi.master.Execution` of this scenario with its actions and
@@ -608,7 +613,14 @@ class _Parser:
                 self.problem(f"output.variables[{i}]", v, "listed twice")
             elif ref is not None:
                 variables.append(ref)
-        return OutputSpec(tuple(variables), interval)
+        raw_format = table.get("format", ResultFormat.CSV.value)
+        try:
+            result_format = ResultFormat(raw_format)
+        except ValueError:
+            self.problem("output.format", raw_format,
+                         "must be one of " + ", ".join(f'"{f.value}"' for f in ResultFormat))
+            result_format = ResultFormat.CSV
+        return OutputSpec(tuple(variables), interval, result_format)
 
     def plots(self, raw: Any, names: set[str]) -> list[PlotSpec]:
         if not isinstance(raw, list):

@@ -226,3 +226,29 @@ y = ["src.y"]
     assert summary["outcome"]["completed"] and len(done.result) == 0
     assert not (tmp_path / "out" / "figures").exists()
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["manifest.json", "results.csv", "summary.json"]
+
+
+def test_npy_result_is_the_recorded_array_streamed_or_kept(tmp_path):
+    from ehss_fmi.master import ResultFormat
+
+    kept = Recorder(["m.x", "m.k", "m.b"], result_format=ResultFormat.NPY)
+    drive(kept, 3000)
+    streamed = Recorder(["m.x", "m.k", "m.b"], stream_to=tmp_path / "s.npy", memory_limit=0, chunk_rows=256,
+                        result_format=ResultFormat.NPY)
+    drive(streamed, 3000)  # 12 chunks of rows' bytes, then the header in front
+    assert not streamed.in_memory
+    from_stream = np.load(streamed.write_result(tmp_path / "s.npy"))
+    from_memory = np.load(kept.write_result(tmp_path / "k.npy"))
+    assert [p.name for p in sorted(tmp_path.iterdir())] == ["k.npy", "s.npy"]  # the stream was moved in
+    assert from_stream.dtype == from_memory.dtype == kept.result.dtype
+    assert from_stream.tobytes() == from_memory.tobytes() == kept.result.tobytes()
+    assert from_stream["m.k"][10] == 3 and from_stream["m.b"][3] == False and from_stream["time"][-1] == 3.0  # noqa: E712
+
+
+def test_npy_result_refuses_strings():
+    from ehss_fmi.master import ResultFormat
+
+    rec = Recorder(["m.label"], result_format=ResultFormat.NPY)
+    slots = {VariableRef("m", "label"): Slot([""], 0, 1, FMI2_TYPES["String"])}
+    with pytest.raises(DefinitionError, match=r"recorder: m\.label is String: a \.npy result holds numbers and booleans"):
+        rec.start(ObserverBinding(slots, Experiment(stop=1.0, step=0.1)))

@@ -7,10 +7,12 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from ehss_fmi.master import kernel
-from ehss_fmi.scenario import load_scenario
+from ehss_fmi.run import run_scenario
+from ehss_fmi.scenario import ScenarioFormatError, load_scenario, parse_scenario
 
 from run_helpers import SCENARIOS, scenario_copy
 
@@ -48,3 +50,19 @@ def test_results_are_the_python_loops_bytes(project_fmus, tmp_path, monkeypatch,
     assert len(fast[0]) == 501 and all(fast[0].dtype[n].kind == "f" for n in fast[0].dtype.names)
     assert fast[0].dtype == python[0].dtype and fast[0].tobytes() == python[0].tobytes()
     assert fast[2] == python[2] == reference_csv(python[0])
+
+
+def test_output_format_npy_writes_results_npy(project_fmus, tmp_path):
+    edit = lambda text: short(text).replace("[output]\n", '[output]\nformat = "npy"\n')  # noqa: E731
+    scenario = load_scenario(scenario_copy(tmp_path, "paper_step_200kg", project_fmus, edit))
+    outputs = run_scenario(scenario, tmp_path / "out", figures=False, build=False)
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["manifest.json", "results.npy", "summary.json"]
+    stored = np.load(tmp_path / "out" / "results.npy")
+    assert stored.dtype == outputs.result.dtype and stored.tobytes() == outputs.result.tobytes()
+    assert outputs.summary["metrics"]["max_abs_u"] > 0  # metrics from the same run
+
+
+def test_output_format_must_be_known(tmp_path):
+    text = (SCENARIOS / "paper_step_200kg.toml").read_text().replace("[output]\n", '[output]\nformat = "xlsx"\n')
+    with pytest.raises(ScenarioFormatError, match=r'output\.format = "?xlsx"?: must be one of "csv", "npy"'):
+        parse_scenario(text, tmp_path / "x.toml")

@@ -28,7 +28,8 @@ from .execution import Execution, Outcome, simulate
 from .experiment import Algorithm, Experiment, LoopSolver, StepControl
 from .fmi import FmuDescription, FmuInstance, LogMessage, VariableInfo, describe_fmu, open_fmu
 from .pacing import PacingReport
-from .observers import Observer, ObserverBinding, ProgressReporter, Recorder, ResultNotInMemory, ResultTooLarge
+from .observers import (Observer, ObserverBinding, ProgressReporter, Recorder, ResultFormat, ResultNotInMemory,
+                        ResultTooLarge)
 from .system import Component, Connection, System, UnconnectedInput, ValidationReport, VariableRef
 
 __all__ = [
@@ -60,6 +61,7 @@ __all__ = [
     "Problem",
     "ProgressReporter",
     "Recorder",
+    "ResultFormat",
     "ResultNotInMemory",
     "ResultTooLarge",
     "StepControl",

@@ -8,6 +8,7 @@ consistent. Observers read values, never write them.
 
 from __future__ import annotations
 
+import enum
 import math
 import os
 import shutil
@@ -70,6 +71,20 @@ CSV_BYTES_PER_VALUE = 24
 """Upper estimate of the CSV text of one value (shortest float repr, separator)."""
 
 _OBJECT_BYTES = 64  # memory estimate of one str/bytes value
+
+
+class ResultFormat(enum.Enum):
+    """The file a :class:`Recorder` writes: CSV text (the default) or numpy's ``.npy`` (the
+    structured array of :attr:`Recorder.result`, read back by ``numpy.load``; numeric and
+    Boolean values only)."""
+
+    CSV = "csv"
+    NPY = "npy"
+
+    @property
+    def file_name(self) -> str:
+        """``results.csv`` / ``results.npy``."""
+        return f"results.{self.value}"
 
 
 class ResultTooLarge(DefinitionError):
@@ -158,12 +173,15 @@ class Recorder:
     ``stream_to`` a run whose result would exceed ``memory_limit`` is refused at
     :meth:`start` (:class:`ResultTooLarge`, with the estimate and a hint); so is a stream
     larger than the free space of the target's disk. The final point is always recorded.
+    With ``result_format=ResultFormat.NPY`` the stream holds the rows' bytes and
+    :meth:`write_result` writes a ``.npy`` file (the header, then those bytes).
     """
 
     def __init__(self, variables: Sequence[VariableRef | str], interval: float | None = None, *,
                  stream_to: str | Path | None = None, memory_limit: int | None = None,
-                 chunk_rows: int = DEFAULT_CHUNK_ROWS) -> None:
+                 chunk_rows: int = DEFAULT_CHUNK_ROWS, result_format: ResultFormat = ResultFormat.CSV) -> None:
         self._variables = tuple(VariableRef.parse(v) for v in variables)
+        self._format_kind = ResultFormat(result_format)
         if len(set(self._variables)) != len(self._variables):
             raise DefinitionError("recorder: a variable is listed twice")
         if interval is not None and not interval > 0:
@@ -204,6 +222,11 @@ class Recorder:
         self._types: list[FmiType | None] = [None] + [s.type for s in slots for _ in range(s.size)]
         self._csv_names = ["time"] + [n for v, s in zip(self._variables, slots) for n in element_names(str(v), s.shape)]
         values = len(self._csv_names)
+        if self._format_kind is ResultFormat.NPY:
+            for v, s in zip(self._variables, slots):
+                if not s.type.numeric:
+                    raise DefinitionError(f"recorder: {v} is {s.type.name}: a .npy result holds numbers and "
+                                          "booleans only (record it in the CSV format)")
         row_bytes = 8 + sum((_OBJECT_BYTES if not s.type.numeric else s.type.dtype.itemsize) * s.size for s in slots)
         self._check_size(exp, rows, row_bytes, values)
         chunk = max(1, min(self._chunk_rows, rows))
@@ -266,6 +289,9 @@ class Recorder:
         fd, tmp = tempfile.mkstemp(prefix=f".{self._stream_to.name}.", suffix=".partial", dir=self._stream_to.parent)
         os.fchmod(fd, file_mode())  # becomes results.csv: the umask's mode, not 0600
         self._stream_path = Path(tmp)
+        if self._format_kind is ResultFormat.NPY:
+            self._stream = os.fdopen(fd, "wb")  # the rows' bytes; the header comes in write_result
+            return
         self._stream = os.fdopen(fd, "w", encoding="utf-8", newline="\n")
         self._stream.write(self._header())
 
@@ -313,7 +339,10 @@ class Recorder:
     def _flush(self, rows: int) -> None:
         block = [c[:rows].copy() if isinstance(c, np.ndarray) else c[:rows] for c in self._columns]
         if self._stream is not None:
-            self._stream.write(self._format(block))
+            if self._format_kind is ResultFormat.NPY:
+                self._stream.write(self._structured([block]).tobytes())
+            else:
+                self._stream.write(self._format(block))
             self._streamed_rows += rows
         if self._keep:
             self._chunks.append(block)
@@ -359,7 +388,10 @@ class Recorder:
             raise ResultNotInMemory(
                 f"the result ({self.rows} rows) is larger than the recorder's memory limit "
                 f"({_size(self._memory_limit)}); it was streamed to {self._stream_to}")
-        blocks = self._blocks()
+        return self._structured(self._blocks())
+
+    def _structured(self, blocks: list[list[Any]]) -> np.ndarray:
+        """``blocks`` of columns as one structured array (the dtype of :attr:`result`)."""
         total = sum(len(b[0]) for b in blocks)
         out = np.zeros(total, dtype=np.dtype(self._fields))
         out["time"] = np.concatenate([b[0] for b in blocks]) if blocks else np.zeros(0)
@@ -385,7 +417,7 @@ class Recorder:
         ``time`` then one per value (array elements ``name[i]``); see :func:`_formatter`.
         """
         target = Path(path)
-        if self._stream_path is not None:
+        if self._stream_path is not None and self._format_kind is ResultFormat.CSV:
             self.finish(self._last, 0.0)
             target.parent.mkdir(parents=True, exist_ok=True)
             os.replace(self._stream_path, target)
@@ -395,6 +427,30 @@ class Recorder:
             handle.write(self._header())
             for block in self._blocks():
                 handle.write(self._format(block))
+        return target
+
+    def write_result(self, path: str | Path) -> Path:
+        """Write the result in the recorder's :class:`ResultFormat` (:meth:`write_csv` or
+        :meth:`write_npy`)."""
+        return self.write_npy(path) if self._format_kind is ResultFormat.NPY else self.write_csv(path)
+
+    def write_npy(self, path: str | Path) -> Path:
+        """Write the result as a ``.npy`` file atomically: ``numpy.load(path)`` is
+        :attr:`result`. A streamed recording is the header followed by its temporary file's
+        bytes (copied once into the new file, then renamed onto ``path``)."""
+        target = Path(path)
+        dtype = np.dtype(self._fields)
+        if self._stream_path is not None and self._format_kind is ResultFormat.NPY:
+            self.finish(self._last, 0.0)
+            header = {"descr": np.lib.format.dtype_to_descr(dtype), "fortran_order": False,
+                      "shape": (self._streamed_rows,)}
+            with atomic_path(target) as tmp, open(tmp, "wb") as handle, open(self._stream_path, "rb") as rows:
+                np.lib.format.write_array_header_1_0(handle, header)
+                shutil.copyfileobj(rows, handle, 1 << 20)
+            self.discard()
+            return target
+        with atomic_path(target) as tmp, open(tmp, "wb") as handle:
+            np.save(handle, self.result)
         return target
 
     def discard(self) -> None:
