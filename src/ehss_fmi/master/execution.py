@@ -19,6 +19,7 @@ from .dependencies import Dependencies, analyze
 from .errors import (
     AlgebraicLoopError,
     FmuCallError,
+    FmuCrashed,
     FmuLoadError,
     ParameterRejectedError,
     Problem,
@@ -28,6 +29,7 @@ from .errors import (
 )
 from .experiment import Algorithm, Experiment
 from .fmi import Channel, FmiType, FmuDescription, FmuInstance, Kind, VariableInfo, open_fmu
+from .isolation import IsolatedFmu
 from .observers import Observer, ObserverBinding
 from .pacing import Pacer, PacingReport
 from .schedule import Feed, Override, PlanBuilder, Plans, Slot, Unit
@@ -79,13 +81,16 @@ class Execution:
         self.pacer = Pacer(realtime, experiment) if realtime is not None else None
         self.observers = tuple(observers) + ((self.pacer,) if self.pacer is not None else ())
         self.action_plan: ActionPlan | None = None
-        self.instances: list[FmuInstance] = []
+        self.instances: list[FmuInstance | IsolatedFmu] = []
         self.units: list[Unit] = []
         self.values = np.zeros(0)
         self.index: dict[VariableRef, int] = {}
         self._plans: Plans | None = None
         self._initialized = False
         self._ran = False
+        self._outcome: Outcome | None = None
+        self.crash: FmuCrashed | None = None
+        """An isolated FMU's process that died in terminate or freeInstance (raised on leaving ``with``)."""
         self.native_loop = False
         """Whether the fixed-step loop ran in C (:class:`ehss_fmi.master.kernel.NativeLoop`)."""
 
@@ -108,6 +113,14 @@ class Execution:
             self.close()
         finally:
             self._deferral.__exit__(exc_type, exc, tb)
+        crash, self.crash = self.crash, None
+        if crash is not None:
+            if exc is not None:  # the error in flight says more; the crash is logged
+                _LOG.warning("%s", crash)
+                return
+            if self._outcome is not None:  # the run was over: every point is recorded
+                crash.reached, crash.steps = self._outcome.time, self._outcome.steps
+            raise crash
 
     # -- set-up
     def open(self) -> None:
@@ -134,9 +147,8 @@ class Execution:
         if errors:
             raise SystemConsistencyError(errors)
         actuated = {f"components.{z.target.component}.inputs.{z.target.name}" for z in self.actions + self.noise}
-        for warning in warnings:  # as System.validate() logs them; an input an action drives is no warning
-            if warning.path not in actuated:
-                logging.getLogger(System.__module__).warning("%s", warning)
+        # as System.validate() logs them; an input an action drives is no unconnected input
+        self.system.log_warnings(w for w in warnings if w.path not in actuated)
         return {c.name: self.system.description(c.name) for c in self.system.components}
 
     def _experiment_problems(self) -> list[Problem]:
@@ -276,11 +288,27 @@ class Execution:
 
     def _instantiate(self, descriptions: dict[str, FmuDescription]) -> None:
         self._converted = self.system.converted_connections()  # unit conversions, once
-        for i, comp in enumerate(self.system.components):
-            desc = descriptions[comp.name]
-            instance = open_fmu(desc, comp.name, event_mode=comp.event_mode, early_return=comp.early_return)
-            self.instances.append(instance)
-            self.units.append(self._unit(i, comp.name, comp.step_multiple, instance, desc))
+        isolated = self.system.isolated()
+        # the processes of isolated FMUs start (import FMPy) side by side, then instantiate in order
+        started: dict[str, IsolatedFmu] = {}
+        try:
+            for c in self.system.components:
+                if c.name in isolated:
+                    started[c.name] = IsolatedFmu(descriptions[c.name], c.name, event_mode=c.event_mode,
+                                                  early_return=c.early_return)
+            for i, comp in enumerate(self.system.components):
+                desc = descriptions[comp.name]
+                if comp.name in started:
+                    instance: FmuInstance | IsolatedFmu = started.pop(comp.name)
+                    self.instances.append(instance)
+                    instance.instantiate()
+                else:
+                    instance = open_fmu(desc, comp.name, event_mode=comp.event_mode, early_return=comp.early_return)
+                    self.instances.append(instance)
+                self.units.append(self._unit(i, comp.name, comp.step_multiple, instance, desc))
+        finally:
+            for waiting in started.values():
+                waiting.close()
 
     def _unit(self, i: int, name: str, k: int, instance: FmuInstance, desc: FmuDescription) -> Unit:
         incoming = [c for c in self._converted if c.target.component == name]
@@ -379,6 +407,7 @@ class Execution:
         outcome = Outcome(outcome.completed, outcome.time, outcome.steps, outcome.message,
                           _clock.perf_counter() - began, outcome.rejected_steps,
                           self.pacer.report() if self.pacer is not None else None, outcome.terminated_by)
+        self._outcome = outcome
         for obs in self.observers:
             obs.finish(outcome.steps, outcome.time)
         if outcome.terminated_by is not None:
@@ -441,6 +470,9 @@ class Execution:
                     raise interrupts.take(t)
         except StepDiscarded as stop:
             return Outcome(False, t0 + n * h, n, str(stop))
+        except FmuCrashed as crash:  # the observers hold the points up to t_n
+            crash.reached, crash.steps = t0 + n * h, n
+            raise
         except TerminationRequested as request:
             return self._terminated(request, n + 1 if request.time > t0 + n * h else n)
         return Outcome(True, exp.stop, total)
@@ -465,11 +497,15 @@ class Execution:
                     raise interrupts.take(exp.time(n + 1))
         except TerminationRequested as request:
             return self._terminated(request, n + 1 if request.time > exp.time(n) else n, stepper.rejected)
+        except FmuCrashed as crash:
+            crash.reached, crash.steps = exp.time(n), n
+            raise
         return Outcome(True, exp.stop, exp.steps, rejected_steps=stepper.rejected)
 
     # -- tear-down
     def close(self) -> None:
-        """Terminate (when initialized and healthy) and free every FMU; idempotent."""
+        """Terminate (when initialized and healthy) and free every FMU; idempotent. An
+        isolated FMU whose process dies meanwhile is kept in :attr:`crash`."""
         instances, self.instances = self.instances, []
         first_error: BaseException | None = None
         for instance in instances:
@@ -478,8 +514,13 @@ class Execution:
                     instance.terminate()
             except FmuCallError as exc:
                 first_error = first_error or exc
+            except FmuCrashed as crash:
+                self.crash = self.crash or crash
             finally:
-                instance.close()
+                try:
+                    instance.close()
+                except FmuCrashed as crash:
+                    self.crash = self.crash or crash
         self._closed_instances = tuple(instances)
         self._initialized = False
         if first_error is not None:

@@ -6,13 +6,13 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import tempfile
 import zipfile
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Optional
 
 from ..master import FmuLoadError, describe_fmu
+from ..supervision import temporary_directory
 from .archive import DEFAULT_MAX_BYTES, _extract, check_entries
 from .errors import SspFormatError
 from .flatten import flatten
@@ -51,7 +51,7 @@ def open_ssp(path: PathLike, *, max_bytes: int = DEFAULT_MAX_BYTES,
         zf = zipfile.ZipFile(archive)
     except zipfile.BadZipFile as exc:
         raise SspFormatError(archive, None, f"not an SSP archive (not a zip file: {exc})") from exc
-    with zf, tempfile.TemporaryDirectory(prefix="ehss_ssp_") as tmp:
+    with zf, temporary_directory(prefix="ehss_ssp_") as tmp:
         names = check_entries(archive, zf, max_bytes)
         small = {n: zf.read(n) for n in names if n.lower().endswith(XML_SUFFIXES)}
         files = {n: small.get(n, b"") for n in names if not n.endswith("/")}

@@ -221,13 +221,14 @@ def run_ssp(path: PathLike, out_dir: Optional[PathLike] = None, progress: Option
             stop: Optional[float] = None, algorithm: Optional[Algorithm] = None,
             figures: bool = True, max_bytes: int = DEFAULT_MAX_BYTES, start: Optional[float] = None,
             parameter_set: Optional[str] = None,
-            on_choice: Optional[Callable[[ExperimentChoice], None]] = None, force: bool = False) -> Any:
+            on_choice: Optional[Callable[[ExperimentChoice], None]] = None, force: bool = False,
+            isolate: bool = False) -> Any:
     """Run an SSP archive through the ehss-fmi master, like ``run_scenario`` for a TOML file.
 
     Returns a :class:`ehss_fmi.run.RunOutputs` whose ``scenario.source`` is the archive
     (its FMU paths pointed into a temporary folder that no longer exists). With
     ``out_dir``: results.csv, summary.json, figures. Overrides: ``variables`` (recorded
-    outputs), ``step``, ``stop``, ``algorithm``.
+    outputs), ``step``, ``stop``, ``algorithm``; ``isolate``: every FMU in a process of its own.
 
     Raises:
         UnsafeArchiveError, SspFormatError: see :func:`open_ssp`.
@@ -239,4 +240,5 @@ def run_ssp(path: PathLike, out_dir: Optional[PathLike] = None, progress: Option
         scenario = to_scenario(system, variables=variables, step=step, stop=stop, start=start, algorithm=algorithm)
         if on_choice is not None:
             on_choice(choose_experiment(system, step, algorithm))
-        return run_scenario(scenario, out_dir, progress, figures=figures, build=False, force=force)
+        return run_scenario(scenario, out_dir, progress, figures=figures, build=False, force=force,
+                            isolate=isolate)
