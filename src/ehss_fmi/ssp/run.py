@@ -227,8 +227,12 @@ def run_ssp(path: PathLike, out_dir: Optional[PathLike] = None, progress: Option
 
     Returns a :class:`ehss_fmi.run.RunOutputs` whose ``scenario.source`` is the archive
     (its FMU paths pointed into a temporary folder that no longer exists). With
-    ``out_dir``: results.csv, summary.json, figures. Overrides: ``variables`` (recorded
-    outputs), ``step``, ``stop``, ``algorithm``; ``isolate``: every FMU in a process of its own.
+    ``out_dir``: results.csv, summary.json, figures (``force``: as ``run_scenario``).
+    Overrides: ``variables`` (recorded outputs), ``start``, ``stop``, ``step``,
+    ``algorithm``; ``parameter_set`` applies only the parameter sets of that name (default:
+    every binding, in SSP's order of priority). ``on_choice`` is told the step and algorithm
+    chosen (:class:`ExperimentChoice`) before the run. ``isolate``: every FMU in a process
+    of its own.
 
     Raises:
         UnsafeArchiveError, SspFormatError: see :func:`open_ssp`.
