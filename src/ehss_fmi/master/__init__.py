@@ -30,7 +30,8 @@ from .experiment import Algorithm, Experiment, LoopSolver, StepControl
 from .fmi import FmuDescription, FmuInstance, LogMessage, VariableInfo, describe_fmu, open_fmu
 from .isolation import IsolatedFmu, open_isolated_fmu
 from .pacing import PacingReport
-from .observers import Observer, ObserverBinding, ProgressReporter, Recorder, ResultNotInMemory, ResultTooLarge
+from .observers import (Observer, ObserverBinding, ProgressReporter, Recorder, ResultFormat, ResultNotInMemory,
+                        ResultTooLarge)
 from .system import Component, Connection, System, UnconnectedInput, ValidationReport, VariableRef
 
 __all__ = [
@@ -64,6 +65,7 @@ __all__ = [
     "Problem",
     "ProgressReporter",
     "Recorder",
+    "ResultFormat",
     "ResultNotInMemory",
     "ResultTooLarge",
     "StepControl",
