@@ -93,7 +93,33 @@ def prepare_fmus(*scenarios: Scenario) -> list[Path]:
                  else ", ".join(str(p) for p in created))
         source = scenarios[0].source.name if len(scenarios) == 1 else "the scenarios"
         _LOG.info("%s: built the missing project FMU(s) %s", source, where, extra=NOTE)
+    _refuse_missing(scenarios)
     return built
+
+
+def _refuse_missing(scenarios: Sequence[Scenario]) -> None:
+    """A component FMU that still does not exist: one located error with a hint (only the
+    project's own FMUs are built, and only in an existing folder)."""
+    from .fmu.build import Model
+    from .scenario import FormatProblem, ScenarioFormatError
+
+    ours = sorted(f"{m.identifier}.fmu" for m in Model)
+    for scenario in scenarios:
+        for comp in scenario.components:
+            path = Path(comp.fmu_path)
+            if path.exists() or path.is_symlink():
+                continue  # a dangling or looping link: the master says what it is
+            folder = "" if path.parent.is_dir() else f"; its folder {path.parent} does not exist"
+            if path.name in ours:
+                if not folder:
+                    continue  # a project FMU that could not be built: the build said why
+                why = (f"no such FMU file ({path}){folder} (the project's FMUs are built when "
+                       "missing, but only in an existing folder: is the path right?)")
+            else:
+                why = (f"no such FMU file ({path}){folder}; it is not one of the project's FMUs "
+                       f"({', '.join(ours)}), which are built when missing: build or copy it "
+                       "there first (the scenario's comments may say how)")
+            raise ScenarioFormatError([FormatProblem.at(str(scenario.source), f"components.{comp.name}.fmu", why)])
 
 
 def summarize(scenario: Scenario, result: np.ndarray, outcome: Outcome,
@@ -199,8 +225,8 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
                          force=force) as output:
         with output.staging() as stage:  # hidden sibling of out, renamed onto it at the end
             # rows are streamed into the staging folder (memory stays bounded)
-            outputs, recorder = _simulate(scenario, progress, build, stage / "results.csv", realtime,
-                                          partial_dir(out))
+            outputs, recorder = _simulate(scenario, progress, build, stage / scenario.output.format.file_name,
+                                          realtime, partial_dir(out))
             files = write_outputs(outputs, recorder, stage, figures)
         files = [out / f.relative_to(stage) for f in files]
     return replace(outputs, files=tuple(files))
@@ -227,7 +253,7 @@ def write_partial(scenario: Scenario, recorder: Recorder, crash: FmuCrashed, bin
     info = {"source": str(scenario.source), "scenario": scenario.name, "partial": True}
     with OutputDirectory(target, info=info) as output:
         with output.staging() as stage:
-            recorder.write_csv(stage / "results.partial.csv")
+            recorder.write_result(stage / f"results.partial.{scenario.output.format.value}")
             write_text(stage / "summary.json", json.dumps(summary, indent=2) + "\n")
     crash.partial = str(target)
     return target
@@ -287,7 +313,7 @@ def _simulate(scenario: Scenario, progress: ProgressCallback | None, build: bool
         signals = RoleSignals(result, bindings)
         reason = None if recorder.in_memory else (
             f"the result ({recorder.rows} rows) is larger than the recorder's memory limit: "
-            "it is in results.csv only")
+            f"it is in {scenario.output.format.file_name} only")
         summary = summarize(scenario, result, outcome, bindings, reason)
     except BaseException:
         recorder.discard()
@@ -299,8 +325,8 @@ def write_outputs(outputs: RunOutputs, recorder: Recorder, out: Path, figures: b
     """results.csv, summary.json and (``figures``) the figures of a run, into ``out``."""
     files: list[Path] = []
     try:
-        recorder.write_csv(out / "results.csv")  # a streamed temporary file is renamed
-        files.append(out / "results.csv")
+        name = outputs.scenario.output.format.file_name  # results.csv unless [output] format = "npy"
+        files.append(recorder.write_result(out / name))  # a streamed temporary file is renamed
         files.append(write_text(out / "summary.json", json.dumps(outputs.summary, indent=2) + "\n"))
         if figures and recorder.in_memory:
             files.extend(draw_figures(outputs.scenario, outputs.result, out, outputs.signals))
