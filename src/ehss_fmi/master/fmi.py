@@ -870,7 +870,8 @@ def remove_stale_extractions(directory: str | Path | None = None) -> list[Path]:
         if not path.exists():
             removed.append(path)
     if removed:
-        logging.getLogger("ehss_fmi.master.extraction").info(
+        # expected after a kill: a note (its own logger: the CLI hides this module's INFO records)
+        logging.getLogger("ehss_fmi.master.cleanup").info(
             "removed %d FMU extraction folder(s) (%.1f MB) that killed runs left in %s",
             len(removed), size / 1e6, root, extra=NOTE)
     return removed

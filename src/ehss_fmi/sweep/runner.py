@@ -52,12 +52,17 @@ def apply_case(scenario: object, case: Case) -> object:
 
     names = [c.name for c in scenario.components]
     params: dict[str, dict[str, object]] = defaultdict(dict)
+    dotted = sorted((n for n in names if "." in n), key=len, reverse=True)  # nested SSP paths: longest first
     overrides = case.overrides()
     for name, value in overrides.items():
         if is_action_field(name):
             scenario = scenario.with_field(name, value)  # "actions[0].set", "noise[0].std"
             continue
-        component, _, parameter = name.partition(".")
+        component = next((n for n in dotted if name.startswith(n + ".")), None)
+        if component is not None:
+            parameter = name[len(component) + 1:]
+        else:
+            component, _, parameter = name.partition(".")
         params[component][parameter] = value
     unknown = sorted((set(params) | {c for c, _ in case.fmus}) - set(names))
     if unknown:
