@@ -4,6 +4,8 @@ that needs a capability an FMU lacks (issue 9 item 3) and unit dimensions that d
 
 from __future__ import annotations
 
+import pytest
+
 from cfmus.kit import Capabilities
 from run_helpers import run_cli
 
@@ -65,3 +67,40 @@ variables = ["vendor.y1"]
     _run_and_check(scenario, tmp_path / "out",
                    "components.vendor: the variable-step algorithm changes the step size, but KitFast2.fmu declares "
                    'canHandleVariableCommunicationStepSize="false"')
+
+
+def test_fmu_asking_to_terminate_ends_the_run_normally(cfmu_kit, tmp_path):
+    """``ehss-fmi run`` with an FMU that asks to terminate at 0.35 s (issue 19 item 7): exit
+    0, one line naming the component and the time, results up to and including that point
+    (the kit integrates Real_input = 2: Real_integral = 2 t)."""
+    import csv
+    import json
+
+    fmu = cfmu_kit.feedthrough(2, capabilities=Capabilities(terminate_at=0.35))
+    scenario = tmp_path / "vendor_stops.toml"
+    scenario.write_text(f'''
+[scenario]
+name = "vendor_stops"
+[components.vendor]
+fmu = "{fmu}"
+parameters = {{ Real_input = 2.0 }}
+[experiment]
+stop = 1.0
+communication_step = 0.1
+[output]
+variables = ["vendor.Real_integral"]
+''')
+    out = tmp_path / "out"
+    done = run_cli("run", str(scenario), "--out", str(out))  # not --quiet: it hides warnings
+    assert done.returncode == 0, done.stderr
+    lines = [line for line in done.stderr.splitlines() if "asked to terminate" in line]
+    assert len(lines) == 1 and lines[0].endswith(
+        "ehss-fmi: WARNING: run ended at t = 0.35 s: component 'vendor' asked to terminate the simulation"), done.stderr
+    assert "vendor_stops: 4 steps to t = 0.35 s" in done.stdout
+    with open(out / "results.csv") as f:
+        rows = list(csv.reader(f))[1:]
+    assert [float(r[0]) for r in rows] == pytest.approx([0.0, 0.1, 0.2, 0.3, 0.35], rel=1e-15)
+    assert float(rows[-1][1]) == pytest.approx(0.7, rel=1e-14)
+    outcome = json.loads((out / "summary.json").read_text())["outcome"]
+    assert outcome["completed"] is True and outcome["time"] == 0.35
+    assert outcome["message"] == "component 'vendor' requested termination at t=0.35 s"

@@ -689,6 +689,9 @@ class NativeCall:
     last_from: float = math.inf
     """From this communication point on (s) the step is :func:`final_step` to ``stop``."""
     stop: float = math.inf
+    origin: float = math.nan
+    """The start of the time grid (s): each step ends on the next grid point
+    (:func:`grid_step`); NaN: every step is ``step``."""
 
 
 def _c_function(call: Any) -> int | None:
@@ -1124,19 +1127,22 @@ class FmuInstance:
 
         return get
 
-    def stepper(self, step: float, stop: float | None = None) -> Callable[[float], None]:
+    def stepper(self, step: float, stop: float | None = None, start: float | None = None) -> Callable[[float], None]:
         """Closure ``f(t)`` doing ``doStep(t, step)`` with the status policy (s). With
-        ``stop``, the step from the last communication point before it is
-        :func:`final_step` (it ends exactly on ``stop``)."""
+        ``start`` (and ``stop``), the communication points are ``start + n*step`` and each
+        step ends on the next one (:func:`grid_step`), the last exactly on ``stop``
+        (:func:`final_step`)."""
         c, fail, warned, me = self._c, self._fail, self._warned, self
         do_step = self._caller(self._fn("DoStep"))
         last_from = math.inf if stop is None else stop - 1.5 * step
+        origin = math.nan if start is None else start
         if not self.fmi3:
             component, h, no_prior = c_void_p(c), c_double(step), c_int(1)
 
             def advance2(time: float) -> None:
                 me.time = time
-                status = do_step(component, time, h if time < last_from else final_step(time, stop), no_prior)
+                status = do_step(component, time, h if origin != origin else grid_step(time, origin, step)
+                                 if time < last_from else final_step(time, stop), no_prior)
                 if status:
                     if status > WARNING:
                         raise fail("fmi2DoStep", status, time)
@@ -1145,7 +1151,7 @@ class FmuInstance:
             address = _c_function(do_step)
             advance2.native = None if address is None else (NativeCall(  # type: ignore[attr-defined]
                 NativeKind.DO_STEP2, address, c or 0, self, "fmi2DoStep", step=step, last_from=last_from,
-                stop=math.inf if stop is None else stop),)
+                stop=math.inf if stop is None else stop, origin=origin),)
             return advance2
         e, term, early, last = self._step_refs
         flag, name = self._terminate_flag, self.name
@@ -1156,7 +1162,8 @@ class FmuInstance:
 
         def advance3(time: float) -> None:
             me.time = time
-            h = step if time < last_from else final_step(time, stop)
+            h = (step if origin != origin else grid_step(time, origin, step)) if time < last_from \
+                else final_step(time, stop)
             status = do_step(c, time, h, True, e, term, early, last)
             if status:
                 if status > WARNING:
@@ -1165,7 +1172,7 @@ class FmuInstance:
             if flag.value:  # the step is done (to lastSuccessfulTime if it returned early)
                 raise TerminationRequested(name, reached.value if early_flag.value else time + h)
             if slow is not None and (event_flag.value or early_flag.value):
-                slow(time, step)
+                slow(time, h)
 
         return advance3
 
@@ -1272,6 +1279,13 @@ class FmuInstance:
 
     def __exit__(self, *exc_info: object) -> None:
         self.close()
+
+
+def grid_step(time: float, start: float, step: float) -> float:
+    """The step from communication point ``time`` to the next, ``start + (n+1)*step`` (s):
+    as fmusim and FMPy step, so that the FMU's ``time + h`` is that point (exactly, when
+    the subtraction is exact: Sterbenz), not ``time + step`` an ulp off it."""
+    return (start + (round((time - start) / step) + 1) * step) - time
 
 
 def final_step(time: float, stop: float) -> float:

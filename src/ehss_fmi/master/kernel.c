@@ -196,7 +196,7 @@ typedef struct {
     size_t n_refs;
     void *values;
     size_t n_values;
-    double step, last_from, stop, scale, offset;
+    double step, last_from, stop, origin, scale, offset; /* origin: NaN, or the grid's start */
     char *target;
     const char *source;
 } EhssOp;
@@ -238,6 +238,8 @@ static int run_ops(const EhssOp *ops, int lo, int hi, double t, EhssResult *res)
             break;
         case EHSS_DO_STEP2: {
             double h = op->step;
+            if (t < op->last_from && op->origin == op->origin) /* to the next grid point (fmi.grid_step) */
+                h = (op->origin + (double)(llround((t - op->origin) / op->step) + 1) * op->step) - t;
             if (!(t < op->last_from)) { /* the last step ends exactly on stop (fmi.final_step) */
                 h = op->stop - t;
                 if (t + h > op->stop) h = nextafter(h, 0.0);

@@ -174,7 +174,7 @@ class _Op(ctypes.Structure):
     _fields_ = [("kind", ctypes.c_int), ("size", ctypes.c_int), ("function", ctypes.c_void_p),
                 ("component", ctypes.c_void_p), ("refs", ctypes.c_void_p), ("n_refs", ctypes.c_size_t),
                 ("values", ctypes.c_void_p), ("n_values", ctypes.c_size_t), ("step", ctypes.c_double),
-                ("last_from", ctypes.c_double), ("stop", ctypes.c_double), ("scale", ctypes.c_double), ("offset", ctypes.c_double), ("target", ctypes.c_void_p),
+                ("last_from", ctypes.c_double), ("stop", ctypes.c_double), ("origin", ctypes.c_double), ("scale", ctypes.c_double), ("offset", ctypes.c_double), ("target", ctypes.c_void_p),
                 ("source", ctypes.c_void_p)]
 
 
@@ -224,7 +224,7 @@ class NativeLoop:
             if hasattr(call, "instance"):  # an FMI call
                 op.kind, op.function, op.component = int(call.kind), call.function, call.component or None
                 op.refs, op.n_refs, op.values, op.n_values = call.refs or None, call.n_refs, call.values or None, call.n_values
-                op.step, op.last_from, op.stop = call.step, call.last_from, call.stop
+                op.step, op.last_from, op.stop, op.origin = call.step, call.last_from, call.stop, call.origin
             else:
                 op.kind, op.size = _KINDS["affine" if call.affine else "copy"], call.size
                 op.target, op.source, op.scale, op.offset = call.target, call.source, call.scale, call.offset

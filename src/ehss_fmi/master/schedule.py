@@ -253,15 +253,21 @@ class Unit:
 
     def stepper(self, h: float, start: float, steps: int, stop: float | None = None) -> Op:
         """Operation doing this unit's step of ``k * h`` (shortened at the end); with
-        ``stop``, the last step ends exactly on it (:func:`~ehss_fmi.master.fmi.final_step`)."""
+        ``stop``, each step ends on a grid point ``start + n*h``
+        (:func:`~ehss_fmi.master.fmi.grid_step`) and the last exactly on ``stop``
+        (:func:`~ehss_fmi.master.fmi.final_step`)."""
         k = self.step_multiple
         if k == 1:
-            return self.instance.stepper(h, stop)
+            return self.instance.stepper(h, stop, start if stop is not None else None)
         do_step = self.instance.do_step
 
         def step(t: float) -> None:
-            remaining = steps - round((t - start) / h)
-            do_step(t, min(k, remaining) * h if remaining > k or stop is None else final_step(t, stop))
+            n = round((t - start) / h)
+            remaining = steps - n
+            if stop is None:
+                do_step(t, min(k, remaining) * h)
+            else:  # to the grid point start + (n + k) h, the last exactly on stop
+                do_step(t, (start + (n + k) * h) - t if remaining > k else final_step(t, stop))
 
         return step
 

@@ -26,7 +26,7 @@ from distributed.diagnostics.plugin import WorkerPlugin
 
 from .cases import Case
 from .errors import SweepError
-from .store import ResultStore, RunResult, Status, one_line
+from .store import END_TIME, ResultStore, RunResult, Status, one_line
 
 Runner = Callable[[Case], Mapping[str, object]]
 """A run function: a case in, metric name -> value out (module-level, picklable)."""
@@ -128,7 +128,9 @@ def execute_case(runner: Runner, case: Case) -> RunResult:
            if isinstance(v, float) and not math.isfinite(v)]
     if bad:
         return failed("diverged: non-finite metric(s) " + ", ".join(bad))
-    return RunResult(case.run_id, Status.OK, None, wall, worker, metrics)
+    end = values.get(END_TIME)
+    return RunResult(case.run_id, Status.OK, None, wall, worker, metrics,
+                     end_time_s=float(end) if isinstance(end, (int, float)) and math.isfinite(end) else None)
 
 
 # --------------------------------------------------------------------------- the cluster

@@ -22,6 +22,7 @@ import numpy as np
 
 from .cases import Case
 from .errors import DivergenceError, RunFailed
+from .store import END_TIME
 
 
 def load_scenario(path: str | Path) -> object:
@@ -99,7 +100,8 @@ def metrics_missing_roles(cases: Sequence[Case]) -> dict[str, dict[str, list[str
 
 
 def run_case(case: Case) -> dict[str, float | int | None]:
-    """Run one case and return its response metrics (``RoleMetrics.to_dict()``).
+    """Run one case and return its response metrics (``RoleMetrics.to_dict()``) and, under
+    :data:`~ehss_fmi.sweep.store.END_TIME`, the time the run ended at (s).
 
     Raises:
         RunFailed: the scenario cannot be loaded or the run did not complete.
@@ -127,4 +129,5 @@ def run_case(case: Case) -> dict[str, float | int | None]:
         first = min(int(np.argmax(~np.isfinite(columns[name]))) for name in bad)
         raise DivergenceError(f"non-finite {', '.join(bad)} from t = "
                               f"{float(data['time'][first])} s")
-    return role_metrics(RoleSignals(data, bindings)).to_dict()
+    # an FMU that asked to terminate ended an ok run early: its end time goes to the store
+    return {**role_metrics(RoleSignals(data, bindings)).to_dict(), END_TIME: outcome.time}

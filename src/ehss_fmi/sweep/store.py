@@ -36,8 +36,13 @@ class Status(str, Enum):
 
 
 BOOK_COLUMNS: tuple[str, ...] = (
-    "run_id", "index", "variant", "draw", "seed", "status", "error", "wall_time_s", "worker")
-"""Bookkeeping columns; ``wall_time_s`` is the run's wall time in the worker, s."""
+    "run_id", "index", "variant", "draw", "seed", "status", "error", "wall_time_s", "worker", "end_time_s")
+"""Bookkeeping columns; ``wall_time_s`` is the run's wall time in the worker, s;
+``end_time_s`` the simulation time the run ended at, s (the stop time, or earlier when an
+FMU asked to terminate; empty for failed runs)."""
+
+END_TIME = "end_time_s"
+"""Key of the end time in what a runner returns (next to the metrics), and its column."""
 
 
 @dataclass(frozen=True)
@@ -63,6 +68,8 @@ class RunResult:
     worker: str | None
     metrics: Mapping[str, float | int | None]
     restart_worker: bool = False
+    end_time_s: float | None = None
+    """Simulation time the run ended at (s), when the runner says."""
 
 
 def one_line(text: str) -> str:
@@ -231,6 +238,9 @@ class ResultStore:
         wall = row["wall_time_s"]
         if wall is not None and (isinstance(wall, str) or not math.isfinite(wall) or wall < 0):
             raise bad("wall_time_s", "not empty or a duration >= 0")
+        end = row["end_time_s"]
+        if end is not None and (isinstance(end, str) or not math.isfinite(end) or not ok):
+            raise bad("end_time_s", "not empty or a finite time of an ok run")
         for metric in self.metrics:
             value = row[metric]
             if not ok and value is not None:
@@ -306,7 +316,7 @@ class ResultStore:
         params = dict(case.parameters)
         row = [case.run_id, case.index, case.variant, case.draw, case.seed,
                result.status.value, one_line(result.error) if result.error else None,
-               result.wall_time_s, result.worker]
+               result.wall_time_s, result.worker, result.end_time_s]
         row += [params.get(name) for name in self.parameters]
         row += [result.metrics.get(name) for name in self.metrics]
         self._writer.writerow([_encode(v) for v in row])
