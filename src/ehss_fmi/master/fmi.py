@@ -335,9 +335,11 @@ def describe_fmu(path: str | Path) -> FmuDescription:
     if md.fmiMajorVersion not in (2, 3):
         raise FmuLoadError(fmu_path, f"FMI {md.fmiVersion} is not supported (need 2.0 or 3.0)")
     if md.coSimulation is None:
+        has = [name for name, part in (("ModelExchange", md.modelExchange),
+                                        ("ScheduledExecution", getattr(md, "scheduledExecution", None))) if part]
         raise FmuLoadError(
-            fmu_path, "the FMU has no CoSimulation interface (model exchange only?)"
-        )
+            fmu_path, f"the FMU has no CoSimulation interface (it has {' and '.join(has) or 'none'}); "
+                      "the master runs co-simulation FMUs only")
     by_vr = {v.valueReference: v.name for v in md.modelVariables}
     table = fmi_types(md.fmiMajorVersion)
     variables = {v.name: _variable_info(v, table, by_vr) for v in md.modelVariables}
