@@ -8,6 +8,11 @@ The error boundary: every error reaches the user as one line
 the traceback. SIGINT and SIGTERM stop a simulation at its next communication point
 (:mod:`ehss_fmi.interrupts`): ``ehss-fmi <command>: interrupted at t = ... s``, exit
 status 130 or 143, nothing written. ``sweep`` keeps its own interrupt handling.
+
+``run``, ``reproduce``, ``validate`` and ``export-ssp`` run in a supervised child process
+(:mod:`ehss_fmi.supervision`): an FMU that kills the process (SIGSEGV, ``abort()``,
+``exit()``) gives one error line naming the component and FMI call (exit status 1), and
+one that does not return within 5 s of an interrupt is stopped (exit status 130 or 143).
 """
 
 from __future__ import annotations
@@ -102,11 +107,13 @@ class _ProgressBars:
                                  mininterval=0.5,
                                  bar_format="{desc} {percentage:3.0f}%|{bar:20}| [{elapsed}<{remaining}]"))
                 _OPEN_BARS.append(bars[0])
+                _progress_line(True)
             bar = bars[0]
             bar.update(round(fraction * 100) - bar.n)
             if fraction >= 1.0:
                 bar.close()
                 _OPEN_BARS.remove(bar)
+                _progress_line(False)
 
         return update
 
@@ -114,6 +121,15 @@ class _ProgressBars:
 def _close_bars() -> None:
     while _OPEN_BARS:
         _OPEN_BARS.pop().close()
+    _progress_line(False)
+
+
+def _progress_line(open_: bool) -> None:
+    """Tell a supervisor that a progress bar's line is unfinished (it ends the line
+    before its own message if the process dies)."""
+    from .supervision import progress_line
+
+    progress_line(open_)
 
 
 def _user_errors() -> tuple:
@@ -267,20 +283,32 @@ def _run(args: argparse.Namespace) -> int:
         print(f"ehss-fmi run: error: {args.scenario}: --realtime applies to scenario files (.toml), "
               "not to SSP archives", file=sys.stderr)
         return 2
+    if args.scenario.suffix.lower() != ".ssp" and args.parameter_set is not None:
+        print(f"ehss-fmi run: error: {args.scenario}: --parameter-set applies to SSP archives (.ssp)", file=sys.stderr)
+        return 2
     bars = _ProgressBars(not (args.quiet or args.json))
     out = args.out
+    experiment = {k: v for k, v in (("start", args.start), ("stop", args.stop), ("step", args.step),
+                                    ("algorithm", args.algorithm)) if v is not None}
     try:
         if args.scenario.suffix.lower() == ".ssp":
             from .ssp import run_ssp
 
+            def announce(choice) -> None:
+                if not (args.quiet or args.json):
+                    print(f"{args.scenario.name}: {choice}")
+
             out = args.out if args.out is not None else Path("out") / args.scenario.stem
-            outputs = run_ssp(args.scenario, out, bars(args.scenario.stem), force=args.force)
+            outputs = run_ssp(args.scenario, out, bars(args.scenario.stem), parameter_set=args.parameter_set,
+                              on_choice=announce, force=args.force, isolate=args.isolate, **experiment)
             scenario = outputs.scenario
         else:
             scenario = load_scenario(args.scenario)
+            if experiment:
+                scenario = scenario.with_experiment(**experiment)
             out = args.out if args.out is not None else Path("out") / scenario.name
             outputs = run_scenario(scenario, out, bars(scenario.name), realtime=args.realtime,
-                                   force=args.force)
+                                   force=args.force, isolate=args.isolate)
     except KeyboardInterrupt as stop:
         return _report_interrupt("run", stop, out if out is not None and out.exists() else None)
     except _user_errors() as error:
@@ -334,8 +362,43 @@ def _add_run_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--realtime", type=_realtime_factor, nargs="?", const=1.0, default=None, metavar="FACTOR",
                         help="pace communication points to the wall clock (FACTOR 1.0 = real time, "
                              "2 = twice as fast; default 1.0)")
+    parser.add_argument("--isolate", action="store_true",
+                        help="run every FMU in a process of its own: a crash of an FMU ends the run "
+                             "with one error line and keeps the partial results in OUT.partial/ "
+                             "(docs/master.md, \"Isolation\")")
     add_force_option(parser)
+    from .master import Algorithm
+
+    parser.add_argument("--start", type=_time_option("--start", positive=False), default=None, metavar="S",
+                        help="start time (s; default: the scenario's, or the archive's DefaultExperiment)")
+    parser.add_argument("--stop", type=_time_option("--stop", positive=False), default=None, metavar="S",
+                        help="stop time (s; default: the scenario's, or the archive's DefaultExperiment)")
+    parser.add_argument("--step", type=_time_option("--step", positive=True), default=None, metavar="S",
+                        help="communication step (s; default for an archive: its annotations, else the FMUs' "
+                             "DefaultExperiment step; the run prints which)")
+    parser.add_argument("--algorithm", type=Algorithm, choices=list(Algorithm), default=None, metavar="NAME",
+                        help="co-simulation algorithm: " + ", ".join(a.value for a in Algorithm)
+                             + " (default for an archive: its annotations, else gauss-seidel)")
+    parser.add_argument("--parameter-set", default=None, metavar="NAME",
+                        help="SSP archives: apply only the parameter sets named NAME (default: every "
+                             "parameter binding, later ones and higher levels taking priority, as SSP says)")
     parser.set_defaults(handler=_run)
+
+
+def _time_option(flag: str, positive: bool):
+    """``--start``/``--stop``/``--step S``: a finite number (> 0 for the step)."""
+    import math
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{flag} {text!r}: must be a number of seconds") from None
+        if not math.isfinite(value) or (positive and value <= 0) or (not positive and value < 0):
+            raise argparse.ArgumentTypeError(f"{flag} {text!r}: must be a finite number "
+                                             + ("> 0" if positive else ">= 0"))
+        return value
+    return parse
 
 
 def _realtime_factor(text: str) -> float:
@@ -441,6 +504,7 @@ def _validate(args: argparse.Namespace) -> int:
 
         bar = tqdm(total=validation.task_count(settings), file=sys.stderr, unit="run",
                    desc="validate", dynamic_ncols=True)
+        _progress_line(True)
 
     def progress(text: str) -> None:
         if bar is not None:
@@ -452,6 +516,7 @@ def _validate(args: argparse.Namespace) -> int:
     finally:
         if bar is not None:
             bar.close()
+            _progress_line(False)
     if not args.quiet:
         for check in report.checks:
             print(f"{'pass' if check.passed else 'FAIL'}  {check.title}", file=sys.stderr)
@@ -488,16 +553,18 @@ def _add_validate_parser(subparsers: argparse._SubParsersAction) -> None:
 def _info(args: argparse.Namespace) -> int:
     import json
 
-    from .info import FmuInfoError, fmu_info, format_info
+    from .info import FmuInfoError, fmu_info, format_info, format_ssp_info, ssp_info
+    from .ssp import SspError
 
+    archive = args.fmu.suffix.lower() == ".ssp"
     try:
-        info = fmu_info(args.fmu)
-    except FmuInfoError as error:
+        info = ssp_info(args.fmu) if archive else fmu_info(args.fmu)
+    except (FmuInfoError, SspError) as error:
         return _report_error("info", error)
     if args.json:
         print(json.dumps(info, indent=2, default=str))
     else:
-        print(format_info(info))
+        print(format_ssp_info(info) if archive else format_info(info))
     return 0
 
 
@@ -507,7 +574,8 @@ def _add_info_parser(subparsers: argparse._SubParsersAction) -> None:
         description="Print the interface of any FMU (FMI 1/2/3): inputs, outputs, parameters "
                     "with units and start values, capabilities; for ehss-fmi FMUs also the "
                     "build record and what the target machine needs.")
-    parser.add_argument("fmu", type=Path, help="the .fmu file")
+    parser.add_argument("fmu", type=Path, help="the .fmu file, or an SSP archive (.ssp: its flat system, "
+                                                 "components named by path)")
     parser.add_argument("--json", action="store_true", help="print JSON (for scripts)")
     parser.set_defaults(handler=_info)
 
@@ -611,7 +679,47 @@ def _source(args: argparse.Namespace) -> Optional[Path]:
     return None
 
 
+_SUPERVISED = ("run", "reproduce", "validate", "export-ssp")
+"""Commands run in a supervised child process (:mod:`ehss_fmi.supervision`)."""
+
+
 def _call(handler, args: argparse.Namespace) -> int:
+    """Run a subcommand: supervised (:data:`_SUPERVISED`) or in this process."""
+    if args.command not in _SUPERVISED:
+        return _call_here(handler, args)
+    from .supervision import Abort, supervise
+
+    outcome = supervise(lambda: _call_here(handler, args))
+    if isinstance(outcome, Abort):
+        return _report_abort(args.command, outcome, _source(args))
+    return outcome
+
+
+def _report_abort(command: str, abort, source: Optional[Path]) -> int:
+    """The one line for a supervised child that did not finish (:class:`~ehss_fmi.
+    supervision.Abort`); exit status 1, or 128 + the signal after an interrupt."""
+    from .interrupts import Interrupted
+    from .supervision import GRACE
+
+    if abort.progress_open:
+        print(file=sys.stderr)  # end the dead child's unfinished progress bar line
+    outputs = ", ".join(str(o) for o in abort.outputs)
+    left = f"; {outputs} {'was' if len(abort.outputs) == 1 else 'were'} left as it was" if outputs else ""
+    if abort.signum:
+        name = Interrupted(abort.signum).signal_name
+        if abort.forced:
+            again = Interrupted(abort.second or abort.signum).signal_name
+            name, how = f"{name}, then {again}" if again != name else f"{name} twice", "killed at once"
+        else:
+            how = f"killed {GRACE:g} s after the {name}"
+        print(f"ehss-fmi {command}: interrupted ({name}): {abort.stuck()}: {how}{left}", file=sys.stderr)
+        return abort.exit_code
+    prefix = f"{source}: " if source is not None else ""
+    print(f"ehss-fmi {command}: error: {prefix}{abort.cause()}{left}", file=sys.stderr)
+    return abort.exit_code
+
+
+def _call_here(handler, args: argparse.Namespace) -> int:
     """Run a subcommand inside the error boundary (and, but for sweeps, the signal handlers)."""
     from contextlib import nullcontext
 

@@ -15,6 +15,7 @@ from .errors import (
     AlgebraicLoopError,
     DefinitionError,
     FmuCallError,
+    FmuCrashed,
     FmuLoadError,
     MasterError,
     ParameterRejectedError,
@@ -27,8 +28,10 @@ from .errors import (
 from .execution import Execution, Outcome, simulate
 from .experiment import Algorithm, Experiment, LoopSolver, StepControl
 from .fmi import FmuDescription, FmuInstance, LogMessage, VariableInfo, describe_fmu, open_fmu
+from .isolation import IsolatedFmu, open_isolated_fmu
 from .pacing import PacingReport
-from .observers import Observer, ObserverBinding, ProgressReporter, Recorder, ResultNotInMemory, ResultTooLarge
+from .observers import (Observer, ObserverBinding, ProgressReporter, Recorder, ResultFormat, ResultNotInMemory,
+                        ResultTooLarge)
 from .system import Component, Connection, System, UnconnectedInput, ValidationReport, VariableRef
 
 __all__ = [
@@ -46,8 +49,10 @@ __all__ = [
     "Execution",
     "Experiment",
     "FmuCallError",
+    "FmuCrashed",
     "FmuDescription",
     "FmuInstance",
+    "IsolatedFmu",
     "FmuLoadError",
     "Group",
     "LogMessage",
@@ -60,6 +65,7 @@ __all__ = [
     "Problem",
     "ProgressReporter",
     "Recorder",
+    "ResultFormat",
     "ResultNotInMemory",
     "ResultTooLarge",
     "StepControl",
@@ -75,5 +81,6 @@ __all__ = [
     "analyze",
     "describe_fmu",
     "open_fmu",
+    "open_isolated_fmu",
     "simulate",
 ]

@@ -62,6 +62,7 @@ from ctypes import (
     c_uint64,
     c_void_p,
     cast,
+    create_string_buffer,
     string_at,
 )
 from dataclasses import dataclass, field
@@ -74,6 +75,8 @@ import numpy as np
 from fmpy.fmi1 import FMICallException
 from fmpy.model_description import ModelDescription, ValidationError
 
+from .. import supervision
+from ..notes import NOTE
 from ..archive_limits import ArchiveLimitError, check_archive, extract_zip
 from .errors import FmuCallError, FmuLoadError, StepDiscarded, TerminationRequested
 
@@ -753,8 +756,10 @@ def remove_stale_extractions(directory: str | Path | None = None) -> list[Path]:
         if not path.exists():
             removed.append(path)
     if removed:
-        _LOG.warning("removed %d FMU extraction folder(s) (%.1f MB) that killed runs left in %s",
-                     len(removed), size / 1e6, root)
+        # expected after a kill: a note (its own logger: the CLI hides this module's INFO records)
+        logging.getLogger("ehss_fmi.master.cleanup").info(
+            "removed %d FMU extraction folder(s) (%.1f MB) that killed runs left in %s",
+            len(removed), size / 1e6, root, extra=NOTE)
     return removed
 
 
@@ -778,6 +783,7 @@ class FmuInstance:
             _STALE_CHECKED.append(True)
             remove_stale_extractions()
         self.unzip_dir = Path(tempfile.mkdtemp(prefix=f"{EXTRACTION_PREFIX}p{os.getpid()}_{_safe(name)}_"))
+        supervision.created(self.unzip_dir, supervision.DIRECTORY)  # removed if the process dies
         self._fmu: Any = None
         self._instantiated = False
         self._closed = False
@@ -789,7 +795,9 @@ class FmuInstance:
         self.events = 0            # event iterations handled (event mode)
         try:
             extract_zip(description.path, self.unzip_dir)  # checked: names, sizes
+            supervision.enter(supervision.label(name, "loading its binary"), None)
             self._fmu = self._load()
+            supervision.left()
         except ArchiveLimitError as exc:
             self.close()
             raise FmuLoadError(description.path, f"cannot extract: {exc.reason}") from exc
@@ -817,6 +825,8 @@ class FmuInstance:
 
     def instantiate(self) -> None:
         """Create the FMI instance with a logger that fills :attr:`log`."""
+        function = self._fn("InstantiateCoSimulation" if self.fmi3 else "Instantiate")
+        supervision.enter(supervision.label(self.name, function), None)
         try:
             if self.fmi3:
                 log = self.log
@@ -830,8 +840,9 @@ class FmuInstance:
             else:
                 self._fmu.instantiate(callbacks=self._fmi2_callbacks(), loggingOn=True)
         except Exception as exc:  # FMPy raises bare Exception on a NULL instance
-            function = self._fn("InstantiateCoSimulation" if self.fmi3 else "Instantiate")
             raise FmuCallError(self.name, function, FATAL, None, self.log.last(), str(exc)) from exc
+        finally:
+            supervision.left()
         self._instantiated = True
         self._c = self._fmu.component
         if not self.fmi3:
@@ -936,10 +947,13 @@ class FmuInstance:
 
     def _call(self, function: str, *args: Any, time: float | None = None) -> Any:
         """Call FMPy's low-level ``function`` with the status policy applied."""
+        supervision.enter(supervision.label(self.name, function), time)
         try:
             result = getattr(self._fmu, function)(*args)
         except FMICallException as exc:
             raise self._fail(function, exc.status, time) from None
+        finally:
+            supervision.left()
         if result == WARNING and isinstance(result, int):
             self._warned(function, time)
         return result
@@ -994,6 +1008,7 @@ class FmuInstance:
             if reached >= end - 1e-12 * max(abs(end), step):
                 return
             self._early.value = self._event.value = False
+            supervision.enter(supervision.label(self.name, "fmi3DoStep"), reached)
             try:
                 status = self._step(self._c, reached, end - reached, True, *self._step_refs)
             except FMICallException as exc:
@@ -1059,6 +1074,7 @@ class FmuInstance:
         name = t.set if write else t.get
         c, fail, warned = self._c, self._fail, self._warned
         vr, nvr, n = channel.refs, channel.n_refs, channel.n_values
+        crumb, site = supervision.CALL, supervision.label(self.name, name)  # the breadcrumb
         if t.numeric:
             ptr = channel.values.ctypes.data_as(POINTER(t.ctype))
             call = self._caller(name)
@@ -1067,6 +1083,7 @@ class FmuInstance:
                     else (c_void_p(c), vr, c_size_t(nvr), ptr))
 
             def transfer(time: float) -> None:
+                crumb[0] = site
                 status = call(*args)
                 if status:
                     if status > WARNING:
@@ -1093,8 +1110,10 @@ class FmuInstance:
         else:
             args = (c, vr, nvr, raw, n) if self.fmi3 else (c, vr, nvr, raw)
         keep: list[Any] = [None] * n
+        crumb, site = supervision.CALL, supervision.label(self.name, name)
 
         def call(time: float) -> None:
+            crumb[0] = site
             try:
                 status = function(*args)
             except FMICallException as exc:
@@ -1136,13 +1155,15 @@ class FmuInstance:
         (:func:`final_step`)."""
         c, fail, warned, me = self._c, self._fail, self._warned, self
         do_step = self._caller(self._fn("DoStep"))
+        crumb, clock, site = supervision.CALL, supervision.TIME, supervision.label(self.name, self._fn("DoStep"))
         last_from = math.inf if stop is None else stop - 1.5 * step
         origin = math.nan if start is None else start
         if not self.fmi3:
             component, h, no_prior = c_void_p(c), c_double(step), c_int(1)
 
             def advance2(time: float) -> None:
-                me.time = time
+                me.time = clock[0] = time
+                crumb[0] = site
                 status = do_step(component, time, h if origin != origin else grid_step(time, origin, step)
                                  if time < last_from else final_step(time, stop), no_prior)
                 if status:
@@ -1163,7 +1184,8 @@ class FmuInstance:
         reached = self._last_time
 
         def advance3(time: float) -> None:
-            me.time = time
+            me.time = clock[0] = time
+            crumb[0] = site
             h = (step if origin != origin else grid_step(time, origin, step)) if time < last_from \
                 else final_step(time, stop)
             status = do_step(c, time, h, True, e, term, early, last)
@@ -1231,11 +1253,7 @@ class FmuInstance:
     # -- FMU state
     def get_state(self) -> Any:
         """Snapshot the FMU state (requires canGetAndSetFMUstate)."""
-        if self.fmi3:
-            from fmpy.fmi3 import fmi3FMUState as state_type
-        else:
-            from fmpy.fmi2 import fmi2FMUstate as state_type
-        state = state_type()
+        state = self._state_type()()
         self._call(self._fn("GetFMUState" if self.fmi3 else "GetFMUstate"), self._c, byref(state), time=self.time)
         return state
 
@@ -1246,6 +1264,38 @@ class FmuInstance:
     def free_state(self, state: Any) -> None:
         """Release a snapshot taken with :meth:`get_state`."""
         self._call(self._fn("FreeFMUState" if self.fmi3 else "FreeFMUstate"), self._c, byref(state), time=self.time)
+
+    def serialize_state(self, state: Any) -> bytes:
+        """The bytes of a snapshot taken with :meth:`get_state` (requires canSerializeFMUstate)."""
+        size = c_size_t()
+        if self.fmi3:
+            self._call("fmi3SerializedFMUStateSize", self._c, state, byref(size), time=self.time)
+            buffer = create_string_buffer(size.value)
+            self._call("fmi3SerializeFMUState", self._c, state, cast(buffer, POINTER(c_uint8)), size, time=self.time)
+        else:
+            self._call("fmi2SerializedFMUstateSize", self._c, state, byref(size), time=self.time)
+            buffer = create_string_buffer(size.value)
+            self._call("fmi2SerializeFMUstate", self._c, state, buffer, size, time=self.time)
+        return buffer.raw
+
+    def deserialize_state(self, data: bytes) -> Any:
+        """A snapshot made from the bytes of :meth:`serialize_state` (restore it with
+        :meth:`set_state`, release it with :meth:`free_state`)."""
+        state = self._state_type()()
+        buffer = create_string_buffer(bytes(data), size=len(data))
+        if self.fmi3:
+            self._call("fmi3DeserializeFMUState", self._c, cast(buffer, POINTER(c_uint8)), len(data), byref(state),
+                       time=self.time)
+        else:
+            self._call("fmi2DeSerializeFMUstate", self._c, buffer, len(data), byref(state), time=self.time)
+        return state
+
+    def _state_type(self) -> Any:
+        if self.fmi3:
+            from fmpy.fmi3 import fmi3FMUState
+            return fmi3FMUState
+        from fmpy.fmi2 import fmi2FMUstate
+        return fmi2FMUstate
 
     def terminate(self) -> None:
         """Terminate the simulation run of this instance."""
@@ -1271,10 +1321,13 @@ class FmuInstance:
             # freeInstance: the instance is abandoned (a leak, not a crash of the host).
             if self._fmu is not None and self._instantiated and not self._fatal:
                 self._instantiated = False
+                supervision.enter(supervision.label(self.name, self._fn("FreeInstance")), self.time)
                 self._fmu.freeInstance()
         finally:
+            supervision.left()
             _ROUTER.unregister(getattr(self, "_log_key", 0))
             shutil.rmtree(self.unzip_dir, ignore_errors=True)
+            supervision.removed(self.unzip_dir)
 
     def __enter__(self) -> FmuInstance:
         return self

@@ -24,7 +24,6 @@ The rules (SSP 1.0/2.0, section 5):
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Union
@@ -212,6 +211,9 @@ class Flattener:
         where = f"{conn.location} (connection {index})"
         a, ra = self._end(system, path, dictionaries, where, "start", conn.start_element, conn.start_connector)
         b, rb = self._end(system, path, dictionaries, where, "end", conn.end_element, conn.end_connector)
+        if "Clock" in (a.type, b.type):
+            raise self.error(where, f"connects {a.label} to {b.label}: clock connections are not supported "
+                             "(the master has no clocked partitions); clock connectors may be declared, not connected")
         if (ra, rb) in (("source", "destination"), ("source", None), (None, "destination"), (None, None)):
             src, dst = a, b
         elif (ra, rb) in (("destination", "source"), ("destination", None), (None, "source")):
@@ -313,7 +315,7 @@ class Flattener:
                                  f"(valid for {', '.join(sorted(allowed))})")
 
     # -- parameters
-    def _parameters(self, fed) -> dict[str, dict[str, Value]]:  # noqa: C901
+    def _parameters(self, fed) -> dict[str, dict[str, Value]]:
         bound = self._bound(self.doc.system, "")
         values: dict[str, dict[str, Value]] = {}
         for key, (param, chain) in bound.items():
@@ -352,7 +354,7 @@ class Flattener:
             v = value.factor * v + value.offset
             if not math.isfinite(v):
                 raise self.error(param.location, f"parameter {param.name!r}: the transformed value is not finite")
-        elif value.mapping is not None:
+        elif value.mapping is not None and not isinstance(v, list):
             v = value.mapping.get(v, v)
         return v
 
