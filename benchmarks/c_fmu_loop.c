@@ -7,12 +7,13 @@
  * dlopens <dir>/binaries/linux64/<modelIdentifier>.so, instantiates, initializes, then
  * for n = 0 .. steps: reads the two Real variables with one fmi2GetReal each, writes a
  * CSV row "t,a,b" ("%.17g": round trip) and, before the last row, calls
- * fmi2DoStep(t0 + n h, h). Nothing else: no logging of calls, no checks beyond the
- * status of each call. Written for this project (like tests/native/chost.c).
+ * fmi2DoStep(t0 + n h, h), the last step ending exactly on stop = t0 + steps h (as the
+ * master's). Nothing else: no logging of calls, no checks beyond the status of each call. Written for this project (like tests/native/chost.c).
  *
  * Exit codes: 0 success, 2 usage, 3 dlopen/dlsym failure, 4 an FMI call failed, 5 I/O.
  */
 #include <dlfcn.h>
+#include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -63,7 +64,7 @@ int main(int argc, char **argv)
     }
     const char *dir = argv[1], *id = argv[2], *guid = argv[3];
     long steps = atol(argv[4]);
-    double h = atof(argv[5]), t0 = 0.0;
+    double h = atof(argv[5]), t0 = 0.0, stop = t0 + steps * h;
     char *names[2];
     fmi2ValueReference vr[2];
     for (int i = 0; i < 2; i++) {
@@ -97,7 +98,7 @@ int main(int argc, char **argv)
         fprintf(stderr, "c_fmu_loop: fmi2Instantiate returned NULL\n");
         return 4;
     }
-    CHECK(setup(c, 0, 0.0, t0, 1, t0 + steps * h));
+    CHECK(setup(c, 0, 0.0, t0, 1, stop));
     CHECK(enter(c));
     CHECK(exit_init(c));
     FILE *out = fopen(argv[6], "w");
@@ -107,9 +108,14 @@ int main(int argc, char **argv)
         double t = t0 + n * h, a, b;
         CHECK(get_real(c, &vr[0], 1, &a));
         CHECK(get_real(c, &vr[1], 1, &b));
-        fprintf(out, "%.17g,%.17g,%.17g\n", t, a, b);
+        fprintf(out, "%.17g,%.17g,%.17g\n", n == steps ? stop : t, a, b);
         if (n == steps) break;
-        CHECK(do_step(c, t, h, 1));
+        double step = h;
+        if (n == steps - 1) { /* the last step ends exactly on stop, as the master's does */
+            step = stop - t;
+            if (t + step > stop) step = nextafter(step, 0.0);
+        }
+        CHECK(do_step(c, t, step, 1));
     }
     if (fclose(out) != 0) return 5;
     CHECK(terminate(c));

@@ -64,7 +64,8 @@ def _build(work: Path) -> tuple[Path, Path]:
     if cc is None:
         raise SystemExit("c_fmu_overhead: needs a C compiler (gcc)")
     exe = work / "c_fmu_loop"
-    subprocess.run([cc, "-O2", "-std=gnu11", "-o", str(exe), str(C_LOOP), "-ldl"], check=True)
+    subprocess.run([cc, "-O2", "-std=gnu11", "-ffp-contract=off", "-o", str(exe), str(C_LOOP), "-ldl", "-lm"],
+                   check=True)
     return fmu, exe
 
 

@@ -107,6 +107,33 @@ def test_native_loop_is_bit_identical_to_the_python_loop(cfmu_kit, monkeypatch, 
         assert np.array_equal(r["b.g1"], 2.0 * r["a.g1"])
 
 
+def test_native_loop_runs_fmi3_bit_identically(cfmu_kit, monkeypatch):
+    system = System(
+        [Component("vdp", cfmu_kit.van_der_pol(3)), Component("a", cfmu_kit.fast(3), {"k": 3.0}),
+         Component("ft", cfmu_kit.feedthrough(3))],
+        [Connection("vdp.x0", "a.u1", scale=-2.0), Connection("a.g1", "ft.Float64_input"),
+         Connection("ft.Int32_counter", "ft.Int32_input"), Connection("ft.UInt8_parameter_output", "ft.UInt8_input"),
+         Connection("ft.Boolean_parameter_output", "ft.Boolean_input")])
+    exp = Experiment(stop=1.0, step=1e-3)
+
+    def run() -> tuple[Recorder, bool]:
+        rec = Recorder(["vdp.x0", "vdp.x1", "a.y1", "ft.Float64_output", "ft.Float64_integral", "ft.Int32_output",
+                        "ft.UInt8_output", "ft.Boolean_output"])
+        with Execution(system, exp, [rec]) as execution:
+            assert execution.run().completed
+        return rec, execution.native_loop
+
+    native, used = run()
+    monkeypatch.setattr(kernel, "_loaded", [None])
+    python, python_used = run()
+    assert used and not python_used
+    assert native.result.dtype == python.result.dtype and native.result.tobytes() == python.result.tobytes()
+    r = native.result
+    assert r["ft.Int32_output"][-1] in (999, 1000) and r["ft.UInt8_output"][-1] == 6 and r["ft.Boolean_output"].all()
+    # ft copies a.g1 = k * u1 = 3 (-2 x0) of the same point (the feedthrough chain), a.y1 lags it
+    assert np.array_equal(r["ft.Float64_output"], 3.0 * (-2.0 * r["vdp.x0"])) and np.ptp(r["a.y1"]) > 1.0
+
+
 def test_what_the_kernel_does_not_run_keeps_the_python_loop(cfmu_kit):
     exp = Experiment(stop=0.1, step=1e-3)
     assert _run(_kit_system(cfmu_kit), exp)[1]

@@ -46,7 +46,9 @@ def test_results_are_the_python_loops_bytes(project_fmus, tmp_path, monkeypatch,
     fast = run(tmp_path / "fast")
     monkeypatch.setattr(kernel, "_loaded", [None])  # the Python loop and formatter: the reference
     python = run(tmp_path / "python")
-    assert fast[1] == ("fmi3" not in name) and not python[1]  # FMI 3.0 steps stay in Python
+    # the C loop ran, then the Python loop; the FMI 3.0 plant's a depends directly on u: the
+    # algebraic loop through the controller is iterated in Python
+    assert fast[1] == ("fmi3" not in name) and not python[1]
     assert len(fast[0]) == 501 and all(fast[0].dtype[n].kind == "f" for n in fast[0].dtype.names)
     assert fast[0].dtype == python[0].dtype and fast[0].tobytes() == python[0].tobytes()
     assert fast[2] == python[2] == reference_csv(python[0])

@@ -669,6 +669,7 @@ class NativeKind(enum.IntEnum):
     GET_SET2 = 0  # fmi2Get/SetX(c, vr, nvr, values)
     GET_SET3 = 1  # fmi3Get/SetX(c, vr, nvr, values, nValues)
     DO_STEP2 = 2  # fmi2DoStep(c, t, h, noSetFMUStatePriorToCurrentPoint = true)
+    DO_STEP3 = 5  # fmi3DoStep(c, t, h, true, &eventHandlingNeeded, &terminateSimulation, &earlyReturn, &lastSuccessfulTime)
 
 
 @dataclass(frozen=True)
@@ -691,6 +692,8 @@ class NativeCall:
     last_from: float = math.inf
     """From this communication point on (s) the step is :func:`final_step` to ``stop``."""
     stop: float = math.inf
+    flags: tuple[int, ...] = ()
+    """fmi3DoStep: the addresses of its four output arguments."""
 
 
 def _c_function(call: Any) -> int | None:
@@ -1186,7 +1189,21 @@ class FmuInstance:
             if slow is not None and (event_flag.value or early_flag.value):
                 slow(time, step)
 
+        address = _c_function(do_step)
+        advance3.native = None if address is None or slow is not None else (NativeCall(  # type: ignore[attr-defined]
+            NativeKind.DO_STEP3, address, c or 0, self, "fmi3DoStep", step=step, last_from=last_from,
+            stop=math.inf if stop is None else stop,
+            flags=tuple(addressof(x) for x in (event_flag, flag, early_flag, reached))),)
         return advance3
+
+    def step_end(self, time: float, step: float, stop: float | None) -> float:
+        """Where a step from ``time`` (s) after which the FMU asked to end the run got to:
+        lastSuccessfulTime after an early return, else the end of the step (as
+        :meth:`stepper`'s closure says in its :class:`TerminationRequested`)."""
+        last_from = math.inf if stop is None else stop - 1.5 * step
+        if self._early.value:
+            return self._last_time.value
+        return time + (step if time < last_from else final_step(time, stop))  # type: ignore[arg-type]
 
     def do_step(self, time: float, step: float) -> None:
         """Advance from communication point ``time`` by ``step`` (both in s)."""

@@ -19,6 +19,7 @@
  * position decpt (v = 0.d1d2... 10^decpt) is <= -4 or > 16, as "d.ddde-05".
  */
 #include <math.h>
+#include <stdbool.h>
 #include <stdint.h>
 #include <string.h>
 
@@ -187,7 +188,8 @@ long ehss_format_rows(const double *const *cols, long ncols, long rows, char *ou
  * policy. Built with -ffp-contract=off: t0 + m h and scale * x + offset round as in Python.
  */
 
-enum { EHSS_GET_SET2 = 0, EHSS_GET_SET3 = 1, EHSS_DO_STEP2 = 2, EHSS_COPY = 3, EHSS_AFFINE = 4 };
+enum { EHSS_GET_SET2 = 0, EHSS_GET_SET3 = 1, EHSS_DO_STEP2 = 2, EHSS_COPY = 3, EHSS_AFFINE = 4, EHSS_DO_STEP3 = 5 };
+#define EHSS_TERMINATE 100 /* res->status: fmi3DoStep set terminateSimulation */
 
 typedef struct {
     int kind, size;
@@ -200,6 +202,7 @@ typedef struct {
     char *target;
     const char *source;
     int site; /* the breadcrumb of an FMI call (ehss_fmi.supervision.label) */
+    void *flags[4]; /* fmi3DoStep: eventHandlingNeeded, terminateSimulation, earlyReturn, lastSuccessfulTime */
 } EhssOp;
 
 typedef struct {
@@ -223,6 +226,14 @@ typedef struct {
 typedef int (*get_set2_fn)(void *, const unsigned int *, size_t, void *);
 typedef int (*get_set3_fn)(void *, const unsigned int *, size_t, void *, size_t);
 typedef int (*do_step2_fn)(void *, double, double, int);
+typedef int (*do_step3_fn)(void *, double, double, bool, bool *, bool *, bool *, double *);
+
+static double step_size(const EhssOp *op, double t)
+{
+    if (t < op->last_from) return op->step;
+    double h = op->stop - t; /* the last step ends exactly on stop (fmi.final_step) */
+    return t + h > op->stop ? nextafter(h, 0.0) : h;
+}
 
 /* The breadcrumb (ehss_fmi.supervision): before each FMI call its site, before each
  * doStep its time, into memory a supervising process reads if the FMU kills this one. */
@@ -241,8 +252,8 @@ static int run_ops(const EhssOp *ops, int lo, int hi, double t, EhssResult *res)
     for (int i = lo; i < hi; i++) {
         const EhssOp *op = &ops[i];
         int status = 0;
-        if (op->kind <= EHSS_DO_STEP2 && ehss_crumb_call) {
-            if (op->kind == EHSS_DO_STEP2) *ehss_crumb_time = t;
+        if ((op->kind <= EHSS_DO_STEP2 || op->kind == EHSS_DO_STEP3) && ehss_crumb_call) {
+            if (op->kind == EHSS_DO_STEP2 || op->kind == EHSS_DO_STEP3) *ehss_crumb_time = t;
             *ehss_crumb_call = op->site;
         }
         switch (op->kind) {
@@ -252,15 +263,13 @@ static int run_ops(const EhssOp *ops, int lo, int hi, double t, EhssResult *res)
         case EHSS_GET_SET3:
             status = ((get_set3_fn)op->function)(op->component, op->refs, op->n_refs, op->values, op->n_values);
             break;
-        case EHSS_DO_STEP2: {
-            double h = op->step;
-            if (!(t < op->last_from)) { /* the last step ends exactly on stop (fmi.final_step) */
-                h = op->stop - t;
-                if (t + h > op->stop) h = nextafter(h, 0.0);
-            }
-            status = ((do_step2_fn)op->function)(op->component, t, h, 1);
+        case EHSS_DO_STEP2:
+            status = ((do_step2_fn)op->function)(op->component, t, step_size(op, t), 1);
             break;
-        }
+        case EHSS_DO_STEP3:
+            status = ((do_step3_fn)op->function)(op->component, t, step_size(op, t), true, op->flags[0],
+                                                 op->flags[1], op->flags[2], op->flags[3]);
+            break;
         case EHSS_COPY:
             memcpy(op->target, op->source, (size_t)op->size);
             break;
@@ -284,6 +293,12 @@ static int run_ops(const EhssOp *ops, int lo, int hi, double t, EhssResult *res)
             res->warning_op[res->n_warnings] = i;
             res->warning_time[res->n_warnings] = t;
             res->n_warnings++;
+        }
+        if (op->kind == EHSS_DO_STEP3 && *(bool *)op->flags[1]) { /* the FMU ends the run */
+            res->status = EHSS_TERMINATE;
+            res->op = i;
+            res->time = t;
+            return -1;
         }
     }
     return 0;

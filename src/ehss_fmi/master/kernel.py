@@ -19,6 +19,7 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import logging
+import math
 import os
 import platform
 import subprocess
@@ -32,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from .. import supervision
+from .errors import TerminationRequested
 
 _LOG = logging.getLogger(__name__)
 
@@ -170,6 +172,8 @@ SEGMENT_STEPS = 1024
 """Most steps the kernel runs before Python looks at interrupts, warnings and observers."""
 
 _KINDS = {"copy": 3, "affine": 4}  # EHSS_COPY, EHSS_AFFINE (the FMI calls: NativeKind)
+TERMINATE = 100
+"""``EHSS_TERMINATE``: the kernel stopped because fmi3DoStep set terminateSimulation."""
 
 
 class _Op(ctypes.Structure):
@@ -177,7 +181,7 @@ class _Op(ctypes.Structure):
                 ("component", ctypes.c_void_p), ("refs", ctypes.c_void_p), ("n_refs", ctypes.c_size_t),
                 ("values", ctypes.c_void_p), ("n_values", ctypes.c_size_t), ("step", ctypes.c_double),
                 ("last_from", ctypes.c_double), ("stop", ctypes.c_double), ("scale", ctypes.c_double), ("offset", ctypes.c_double), ("target", ctypes.c_void_p),
-                ("source", ctypes.c_void_p), ("site", ctypes.c_int)]
+                ("source", ctypes.c_void_p), ("site", ctypes.c_int), ("flags", ctypes.c_void_p * 4)]
 
 
 class _Record(ctypes.Structure):
@@ -207,8 +211,9 @@ def _loop_function() -> Any:
 class NativeLoop:
     """The fixed-step loop of :meth:`Execution._run_fixed` in C, for plans whose every
     operation is described as data (``op.native``: :class:`~ehss_fmi.master.fmi.NativeCall`
-    and :class:`~ehss_fmi.master.schedule.ElementCopy`; FMI 2.0 calls through FMPy's raw
-    functions, numeric feeds without type conversion), at most one recorder whose values
+    and :class:`~ehss_fmi.master.schedule.ElementCopy`; FMI calls through FMPy's raw
+    functions, FMI 3.0 steps without event mode or early return, numeric feeds without
+    type conversion), at most one recorder whose values
     copy byte for byte and other observers that act only at known points (``next_call``).
     The same calls in the same order on the same buffers as the Python loop: the results
     are bit-identical (tests/run/test_speed_paths.py). Statuses go through each instance's
@@ -227,6 +232,8 @@ class NativeLoop:
                 op.kind, op.function, op.component = int(call.kind), call.function, call.component or None
                 op.refs, op.n_refs, op.values, op.n_values = call.refs or None, call.n_refs, call.values or None, call.n_values
                 op.step, op.last_from, op.stop = call.step, call.last_from, call.stop
+                for k, address in enumerate(call.flags):
+                    op.flags[k] = address
                 op.site = supervision.label(call.instance.name, call.name)
             else:
                 op.kind, op.size = _KINDS["affine" if call.affine else "copy"], call.size
@@ -324,6 +331,10 @@ class NativeLoop:
             if n:
                 for instance in self._stepping:  # as the Python closures set it: the last step's start
                     instance.time = t0 + (n - 1 if res.status == 0 else n) * h
+            if res.status == TERMINATE:  # fmi3DoStep asked to end the run (as its closure raises it)
+                call = self._calls[res.op]
+                stop = None if call.stop == math.inf else call.stop
+                raise TerminationRequested(call.instance.name, call.instance.step_end(res.time, call.step, stop))
             if res.status:
                 call = self._calls[res.op]
                 raise call.instance._fail(call.name, res.status, res.time)
