@@ -262,3 +262,23 @@ def test_data_flow_errors_are_located(cfmu_kit, tmp_path, text, words):
         run_ssp(path, None, figures=False)
     assert words in str(caught.value)
     assert caught.value.entry.startswith("SystemStructure.ssd line ") and "(connection " in caught.value.entry
+
+
+def test_integer_and_enumeration_connect_as_ssp_says_and_model_exchange_runs_as_co_simulation(cfmu_kit, tmp_path):
+    """SSP: an Enumeration connector's underlying type is Integer (OMSimulator's archives
+    connect them, e.g. an Aircraft_State Integer to an Enumeration input); a component asking
+    for its FMU's model-exchange interface runs through the co-simulation one, with a note."""
+    a = component("a", FT, connectors(connector("Integer_parameter_output", "output", "Integer"),
+                                      connector("Enumeration_parameter_output", "output", "Enumeration")),
+                  bindings(inline_binding(parameter_set("a", {"Integer_parameter": ("Integer", 3)}))))
+    b = component("b", FT, connectors(connector("Enumeration_input", "input", "Enumeration"),
+                                      connector("Integer_input", "input", "Integer")))
+    b = b.replace('<ssd:Component name="b"', '<ssd:Component name="b" implementation="ModelExchange"')
+    text = ssd("ie", system("Root", a + b, "", connection("a.Integer_parameter_output", "b.Enumeration_input")
+                            + connection("a.Enumeration_parameter_output", "b.Integer_input")))
+    path = write_archive(tmp_path / "ie.ssp", text, {FT: cfmu_kit.feedthrough(2)})
+    with open_ssp(path) as sys_:
+        assert any("implementation='ModelExchange' asked; run through the FMU's co-simulation interface" in n
+                   for n in sys_.notes)
+    r = run_ssp(path, None, figures=False, variables=["b.Enumeration_output", "b.Integer_output"]).result
+    assert np.all(r["b.Enumeration_output"] == 3) and np.all(r["b.Integer_output"] == 2)  # Option2 is 2

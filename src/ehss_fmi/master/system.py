@@ -89,7 +89,11 @@ class Connection:
     Float32 -> Float64, ...). Lossy conversions are always refused. Scale and offset apply
     to floating-point targets only. ``mapping`` (Boolean, Integer, Enumeration values:
     ``(source, target)`` pairs, an SSP mapping transformation) replaces each listed source
-    value by its target; values not listed pass unchanged.
+    value by its target; values not listed pass unchanged. ``enumeration_as_integer`` (SSP: "the
+    underlying type of an Enumeration connector is the same as for Integer") lets an
+    integer and an enumeration stored alike (FMI 2.0 Integer and Enumeration, FMI 3.0 Int64
+    and Enumeration) connect either way; a value that is no item passes as it is, as in
+    OMSimulator.
     """
 
     source: VariableRef
@@ -98,6 +102,7 @@ class Connection:
     offset: float | None = None
     convert: bool = False
     mapping: tuple[tuple[int, int], ...] = ()
+    enumeration_as_integer: bool = False
 
     explicit: bool = field(init=False, default=False, compare=False)
 
@@ -549,7 +554,9 @@ class System:
         a, b = src.type, dst.type
         assert a is not None and b is not None
         path = f"connections[{i}]"
-        if a.value_type != b.value_type:
+        same_integers = (conn.enumeration_as_integer and "Enumeration" in (a.value_type, b.value_type)
+                         and a.kind is b.kind and a.store == b.store)
+        if a.value_type != b.value_type and not same_integers:
             if not conn.convert:
                 problems.append(Problem(path, f"type mismatch: {conn.source} is {src.variable.type}, {conn.target} is "
                                               f"{dst.variable.type}" + ("; set convert = true to convert (lossless)"

@@ -390,12 +390,18 @@ class Flattener:
             for name, p in by_name.items():
                 yield name, p, []
             return
+        unmatched = []
         for m in b.mapping:
             p = by_name.get(b.prefix + m.source)
-            if p is None:
-                raise self.error(m.location, f"mapping entry source {m.source!r}: no such parameter in the "
-                                 f"parameter set at {b.location}")
+            if p is None:  # e.g. OMSimulator's placeholder entries source=""
+                unmatched.append(m)
+                continue
             yield m.target, p, [(m.suppress_unit_conversion, m.transformation, str(m.location))]
+        if unmatched:
+            self.notes.append(f"{unmatched[0].location}: {len(unmatched)} mapping entr"
+                              f"{'y' if len(unmatched) == 1 else 'ies'} whose source names no parameter of the "
+                              f"set bound at {b.location} ignored (first: source {unmatched[0].source!r} -> "
+                              f"{unmatched[0].target!r})")
 
     def _names(self, system: System, path: str, name: str) -> list[PortKey]:
         """The ports a hierarchical name means inside ``system`` (all of them, SSP's punning)."""

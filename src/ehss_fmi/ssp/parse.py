@@ -228,8 +228,10 @@ class Reader:
             raise self.error(where, f"component {name!r} has type {mime!r}; FMUs ({FMU_MIME}) and SSDs "
                              f"({SSD_MIME}) are supported")
         if el.get("implementation", "any") == "ModelExchange":
-            raise self.error(where, f"component {name!r}: implementation='ModelExchange' is not supported "
-                             "(co-simulation only)")
+            # the master integrates no model-exchange FMU of an archive: its co-simulation
+            # interface is used (an FMU without one is refused when it is opened)
+            self.notes.append(f"{where}: component {name!r}: implementation='ModelExchange' asked; run through "
+                              "the FMU's co-simulation interface")
         source = resolve_source(self.archive, Location(label), el.get("source"), self.names, entry)
         for child in _children(el):
             if _local(child) not in ("Connectors", "ParameterBindings", "Annotations") and not self.descriptive(entry, child):
@@ -304,8 +306,8 @@ class Reader:
         for child in _children(c):
             if child not in transformations and _local(child) != "Annotations" and not self.descriptive(entry, child):
                 raise self.error(self.at(entry, child), f"unknown element {_local(child)} in ssd:Connection")
-        return Connection(c.get("startElement"), self.required(entry, c, "startConnector"),
-                          c.get("endElement"), self.required(entry, c, "endConnector"), where,
+        return Connection(c.get("startElement") or None, self.required(entry, c, "startConnector"),
+                          c.get("endElement") or None, self.required(entry, c, "endConnector"), where,
                           self.flag(entry, c, "suppressUnitConversion"),
                           self.transformation(entry, transformations[0]) if transformations else None)
 
@@ -447,7 +449,9 @@ class Reader:
             target = self.required(map_entry, e, "target")
             if any(x.target == target for x in entries):
                 raise self.error(self.at(map_entry, e), f"two mapping entries map to {target!r}")
-            entries.append(MappingEntry(self.required(map_entry, e, "source"), target, self.at(map_entry, e),
+            if e.get("source") is None:
+                raise self.error(self.at(map_entry, e), "MappingEntry without source")
+            entries.append(MappingEntry(e.get("source"), target, self.at(map_entry, e),
                                         self.flag(map_entry, e, "suppressUnitConversion"),
                                         self.transformation(map_entry, transformations[0]) if transformations else None))
         return tuple(entries)

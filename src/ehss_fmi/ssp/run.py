@@ -112,11 +112,12 @@ def _items(system: SspSystem, ref: VariableRef) -> dict[str, int]:
 
 def _connection(system: SspSystem, c: SspConnection) -> Connection:
     """The master's connection; enumeration item names of a mapping become values (from
-    each end's FMU type definition)."""
+    each end's FMU type definition). An SSP Enumeration is an integer (SSP 1.0, "Type
+    Choice"), so Integer <-> Enumeration connections are allowed, as OMSimulator allows them."""
     if not c.mapping:
-        return Connection(c.source, c.target, c.factor, c.offset)
+        return Connection(c.source, c.target, c.factor, c.offset, enumeration_as_integer=True)
     if not c.item_names:
-        return Connection(c.source, c.target, mapping=c.mapping)
+        return Connection(c.source, c.target, mapping=c.mapping, enumeration_as_integer=True)
     source, target = _items(system, c.source), _items(system, c.target)
     pairs = []
     for a, b in c.mapping:
@@ -126,7 +127,7 @@ def _connection(system: SspSystem, c: SspConnection) -> Connection:
                                      f"{c.target}: {name!r} is not an item of {ref}'s enumeration "
                                      f"({', '.join(items) or 'none declared'})")
         pairs.append((source[a], target[b]))
-    return Connection(c.source, c.target, mapping=tuple(pairs))
+    return Connection(c.source, c.target, mapping=tuple(pairs), enumeration_as_integer=True)
 
 
 def to_scenario(system: SspSystem, *, variables: Optional[Sequence[str]] = None,
