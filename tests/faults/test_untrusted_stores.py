@@ -244,7 +244,7 @@ def test_damage_before_the_tail_is_refused_not_repaired(tmp_path):
     lines = path.read_text().splitlines(keepends=True)
     path.write_text("".join(lines[:2] + [lines[2][:20] + "\n"] + lines[3:]))
     before = path.read_bytes()
-    with pytest.raises(StoreError, match="line 3: 3 fields, expected 11"):
+    with pytest.raises(StoreError, match=f"line 3: 3 fields, expected {len(store.columns)}"):
         store.rows()
     assert path.read_bytes() == before
 
