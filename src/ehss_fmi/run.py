@@ -227,10 +227,10 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
         return outputs
     check_output_names(scenario)
     out = Path(out_dir)
-    check_not_an_input(out, {"the scenario": scenario.source, **{
-        f"components.{c.name}.fmu": c.fmu_path for c in scenario.components}}, folder=True)
     with OutputDirectory(out, info={"source": str(scenario.source), "scenario": scenario.name},
                          force=force) as output:
+        check_not_an_input(out, {"the scenario": scenario.source, **{  # even with force
+            f"components.{c.name}.fmu": c.fmu_path for c in scenario.components}}, folder=True)
         with output.staging() as stage:  # hidden sibling of out, renamed onto it at the end
             # rows are streamed into the staging folder (memory stays bounded)
             with log_to_file(stage / FMU_LOG_NAME):  # every FMU message, each in full once

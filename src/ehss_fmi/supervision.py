@@ -120,7 +120,12 @@ def removed(path: str | os.PathLike | int) -> None:
 
 @contextmanager
 def temporary_directory(prefix: str) -> Iterator[str]:
-    """``tempfile.TemporaryDirectory(prefix=prefix)``, listed with :func:`created`."""
+    """``tempfile.TemporaryDirectory(prefix=prefix)``, listed with :func:`created`; an
+    ``ehss_`` prefix gets this process's pid (``ehss_p<pid>_...``), so that the folders a
+    killed process left are recognised and removed by the next run
+    (:func:`ehss_fmi.master.fmi.remove_stale_extractions`)."""
+    if prefix.startswith("ehss_"):
+        prefix = f"ehss_p{os.getpid()}_{prefix[len('ehss_'):]}"
     with tempfile.TemporaryDirectory(prefix=prefix) as path:
         created(path, DIRECTORY)
         try:

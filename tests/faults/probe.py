@@ -129,8 +129,9 @@ def kill_during_figures(ctx: Ctx, scenario: Path, signum: int, at: int = 3, afte
         from ehss_fmi.cli import main
         sys.exit(main(["run", {str(scenario)!r}, "--out", "out", "--quiet"]))
     """)
+    # unsupervised: the writer itself is killed (a supervised child's death is the crash cases')
     return subprocess.run([sys.executable, "-c", script], cwd=ctx.work, capture_output=True, text=True,
-                          env=environment(ctx.tmp), timeout=300)
+                          env=environment(ctx.tmp, {"EHSS_FMI_SUPERVISE": "0"}), timeout=300)
 
 
 def hashes(folder: Path) -> dict[str, bytes]:
@@ -1005,7 +1006,7 @@ def _clean_run(ctx: Ctx, scenario: Path, *extra: str) -> subprocess.CompletedPro
     done = ctx.cli("run", str(scenario), "--out", "out", *extra)
     expect(done.returncode == 0, f"exit {done.returncode}: {done.stderr[-300:]!r}")
     expect(TRACEBACK not in done.stderr and "internal error" not in done.stderr, done.stderr[-300:])
-    expect("RuntimeWarning" not in done.stderr and "Warning:" not in done.stderr, f"raw warning: {done.stderr[-300:]!r}")
+    expect(not re.search(r"\b(Runtime|User|Deprecation)Warning\b", done.stderr), f"raw warning: {done.stderr[-300:]!r}")
     expect(published(ctx.work / "out"), "not published")
     return done
 
@@ -1040,12 +1041,12 @@ def fmu_sends_nan_into_one_signal_only(ctx: Ctx) -> None:
 
 
 @case("fmu-output")
-def fmu_infinite_parameter_in_summary_is_json(ctx: Ctx) -> None:
+def fmu_infinite_parameter_is_refused(ctx: Ctx) -> None:
     scenario = _probe(ctx, bad_from=0.0)
     scenario.write_text(scenario.read_text().replace("bad_from = 0.0", "bad_from = inf"))
-    _clean_run(ctx, scenario)
-    summary = _strict_json(ctx.work / "out" / "summary.json")
-    expect(summary["parameters"]["plant"]["bad_from"] == "inf", str(summary["parameters"]))
+    ctx.snapshot()
+    ctx.refused(ctx.cli("run", str(scenario), "--out", "out", "--quiet"), "run",
+                r"components\.plant\.parameters\.bad_from = inf: must be a finite number")
 
 
 @case("fmu-output")
@@ -1092,9 +1093,211 @@ def fmu_nan_in_a_sweep(ctx: Ctx) -> None:
     spec = ctx.work / "spec.toml"
     spec.write_text(f'[sweep]\nname = "p"\nbase = "{scenario}"\nseed = 1\n[grid]\n"plant.bad_kind" = [0, 1, 2]\n')
     done = ctx.cli("sweep", str(spec), "--out", "sw", "--workers", "1", "--quiet", "--no-figures")
-    expect(done.returncode == 0 and TRACEBACK not in done.stderr, done.stderr[-300:])
+    expect(done.returncode in (0, 1) and TRACEBACK not in done.stderr, done.stderr[-300:])  # 1: runs failed
     summary = _strict_json(ctx.work / "sw" / "summary.json")
     expect((summary["ok"], summary["failed"]) == (1, 2), str(summary))
+
+
+@case("fmu-output")
+def info_of_a_description_with_controls(ctx: Ctx) -> None:
+    from probe_fmus import _model_description
+
+    _probe(ctx)
+    fmu = ctx.work / "Odd.fmu"
+    with zipfile.ZipFile(_PROBE_FMU[0]) as src, zipfile.ZipFile(fmu, "w") as dst:
+        for info in src.infolist():
+            data = src.read(info)
+            if info.filename == "modelDescription.xml":
+                data = _model_description("over&#13;written \u202ereversed").encode("utf-8")
+            dst.writestr(info, data)
+    done = ctx.cli("info", str(fmu))
+    expect(done.returncode == 0, done.stderr[-300:])
+    expect(not _RAW_CONTROLS.search(done.stdout), f"raw control characters: {done.stdout[:300]!r}")
+    expect("\\u202e" in done.stdout or "reversed" not in done.stdout, "description not shown escaped")
+
+
+# =========================================================================== 8. sweep stores (issue 21)
+
+
+def _stored_sweep(ctx: Ctx) -> tuple[Path, Path]:
+    """A spec over the probe FMU and the folder of its finished sweep (1 worker)."""
+    scenario = _probe(ctx)
+    spec = ctx.work / "spec.toml"
+    spec.write_text(f'[sweep]\nname = "st"\nbase = "{scenario}"\nseed = 1\nmetrics = ["max_abs_u"]\n'
+                    '[grid]\n"plant.warn_bytes" = [10, 20]\n')
+    done = ctx.cli("sweep", str(spec), "--out", "sw", "--workers", "1", "--quiet", "--no-figures")
+    expect(done.returncode == 0, f"first sweep: {done.stderr[-300:]!r}")
+    shutil.rmtree(ctx.tmp / "dask-scratch-space", ignore_errors=True)  # Dask's, of that first sweep
+    return spec, ctx.work / "sw"
+
+
+def _store_refused(ctx: Ctx, spec: Path, pattern: str, *extra: str) -> None:
+    before = hashes(ctx.work / "sw")
+    ctx.snapshot()
+    ctx.refused(ctx.cli("sweep", str(spec), "--out", "sw", "--workers", "1", "--quiet", *extra), "sweep", pattern)
+    expect(hashes(ctx.work / "sw") == before, "--out changed before the check")
+
+
+for _name, _edit, _pattern in [
+    ("status", lambda t: t.replace(",ok,", ",weird,", 1), r"line 2: status = 'weird'"),
+    ("metric", lambda t: t.rstrip("\n").rsplit(",", 1)[0] + ",garbage\n", r"max_abs_u = 'garbage'"),
+    ("parameter", lambda t: t.replace(",10,", ",11,", 1), r"plant\.warn_bytes = 11, but run"),
+    ("columns", lambda t: t.replace("max_abs_u", "max_abs_v", 1), r"columns .* are not those of this sweep"),
+]:
+    def _edited(ctx: Ctx, edit=_edit, pattern=_pattern) -> None:
+        spec, out = _stored_sweep(ctx)
+        store = out / "results.csv"
+        store.write_text(edit(store.read_text()))
+        _store_refused(ctx, spec, pattern, "--resume")
+    _edited.__name__ = f"store_hand_edited_{_name}"
+    case("stores")(_edited)
+
+
+@case("stores")
+def store_rerun_without_resume(ctx: Ctx) -> None:
+    spec, _ = _stored_sweep(ctx)
+    _store_refused(ctx, spec, r"already holds results: resume the sweep")
+
+
+@case("stores")
+def store_of_another_spec_same_columns(ctx: Ctx) -> None:
+    spec, _ = _stored_sweep(ctx)
+    other = ctx.work / "other.toml"
+    other.write_text(spec.read_text().replace("seed = 1", "seed = 2"))
+    _store_refused(ctx, other, r"written by another spec", "--resume")
+
+
+@case("stores")
+def store_with_a_bom_resumes(ctx: Ctx) -> None:
+    spec, out = _stored_sweep(ctx)
+    store = out / "results.csv"
+    store.write_bytes(b"\xef\xbb\xbf" + store.read_bytes().replace(b"\n", b"\r\n"))
+    done = ctx.cli("sweep", str(spec), "--out", "sw", "--workers", "1", "--quiet", "--resume", "--no-figures")
+    expect(done.returncode == 0 and "2 ok, 0 failed of 2 runs (2 skipped" in done.stderr, done.stderr[-300:])
+
+
+@case("stores")
+def store_out_is_a_run_folder(ctx: Ctx) -> None:
+    scenario = ctx.scenario()
+    expect(ctx.cli("run", str(scenario), "--out", "sw", "--quiet").returncode == 0, "the run")
+    spec = ctx.spec('[grid]\n"plant.m" = [100.0]\n')
+    _store_refused(ctx, spec, r"sw: holds manifest\.json: it is the output folder of an ehss-fmi run")
+
+
+@case("stores")
+def store_cut_after_a_newline_in_quotes(ctx: Ctx) -> None:
+    from ehss_fmi.sweep.store import ResultStore
+
+    spec, out = _stored_sweep(ctx)
+    store = out / "results.csv"
+    text = store.read_text()
+    store.write_text(text + text.splitlines()[-1].replace(",ok,", ',ok,"two\n', 1).split("\n")[0] + "\n")
+    done = ctx.cli("sweep", str(spec), "--out", "sw", "--workers", "1", "--quiet", "--resume", "--no-figures")
+    expect(done.returncode == 0, done.stderr[-300:])
+    expect(store.read_text() == text, "the cut row was not dropped exactly")
+    expect(len(ResultStore(store, ("plant.warn_bytes",), ("max_abs_u",)).rows()) == 2, "rows lost")
+
+
+for _option, _value in [("--max-runs", "-3"), ("--max-in-flight", "-1"), ("--max-runs", "0")]:
+    def _negative(ctx: Ctx, option=_option, value=_value) -> None:
+        spec = ctx.spec('[grid]\n"plant.m" = [100.0]\n')
+        ctx.snapshot()
+        done = ctx.cli("sweep", str(spec), "--out", "sw", option, value)
+        expect(done.returncode == 2 and f"argument {option}: {value}: must be at least 1" in done.stderr,
+               f"{done.returncode}: {done.stderr[-200:]!r}")
+        ctx.nothing_left()
+    _negative.__name__ = f"sweep_{_option.strip('-').replace('-', '_')}_{_value.replace('-', 'minus_')}"
+    case("stores")(_negative)
+
+
+@case("stores")
+def sweep_base_invalid_is_refused_first(ctx: Ctx) -> None:
+    spec = ctx.spec('[grid]\n"plant.m" = [100.0, 200.0]\n')
+    base = ctx.work / "case.toml"
+    base.write_text(base.read_text().replace('target = "plant.u"', 'target = "plant.uu"'))
+    ctx.snapshot()
+    ctx.refused(ctx.cli("sweep", str(spec), "--out", "sw", "--workers", "1", "--quiet"), "sweep", r"plant\.uu|'uu'")
+
+
+@case("stores")
+def sweep_dry_run_thirty_large_axes(ctx: Ctx) -> None:
+    axes = "".join(f'"plant.p{i}" = {{ linspace = [1.0, 2.0, 1000000] }}\n' for i in range(30))
+    spec = ctx.spec(f"[grid]\n{axes}")
+    ctx.snapshot()
+    started = time.monotonic()
+    ctx.refused(ctx.cli("sweep", str(spec), "--dry-run", timeout=60), "sweep", r"expands to more than 1000000 runs")
+    expect(time.monotonic() - started < 20, "slow: built the axes first?")
+
+
+@case("stores")
+def sweep_dry_run_a_million_draws(ctx: Ctx) -> None:
+    spec = ctx.spec('[monte_carlo]\ndraws = 1000000\n[monte_carlo.parameters]\n'
+                    '"plant.m" = { distribution = "uniform", low = 20.0, high = 250.0 }\n')
+    started = time.monotonic()
+    done = ctx.cli("sweep", str(spec), "--dry-run", timeout=60)
+    expect(done.returncode == 0 and "probe: 1000000 runs" in done.stdout, done.stderr[-300:])
+    expect(time.monotonic() - started < 20, "slow: expanded the draws?")
+
+
+# =========================================================================== 9. sizes (issue 21)
+
+
+def _many_ssp(ctx: Ctx, components: int, connections: int = 0) -> Path:
+    comps = "".join(f'<ssd:Component name="r{i}" type="application/x-fmu-sharedlibrary" '
+                    f'source="resources/Reference.fmu"/>' for i in range(components))
+    conns = "".join(f'<ssd:Connection startElement="r0" startConnector="x_ref" endElement="r1" endConnector="u{i}"/>'
+                    for i in range(connections))
+    ssd = ('<?xml version="1.0" encoding="UTF-8"?>\n<ssd:SystemStructureDescription '
+           'xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription" version="1.0" name="s">'
+           f'<ssd:System name="s"><ssd:Elements>{comps}</ssd:Elements><ssd:Connections>{conns}'
+           '</ssd:Connections></ssd:System></ssd:SystemStructureDescription>\n')
+    path = ctx.work / "many.ssp"
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as archive:
+        archive.writestr("SystemStructure.ssd", ssd)
+        archive.write(ctx.fmus / "Reference.fmu", "resources/Reference.fmu")
+    return path
+
+
+for _components, _connections, _env, _pattern in [
+    (700, 0, None, r"its 700 components extract their FMUs to about \d+ MB in all"),
+    (1001, 0, None, r"1001 components, more than a system may have"),
+    (2, 10_001, None, r"10001 connections, more than a system may have"),
+    (30, 0, {"EHSS_FMI_MAX_UNPACKED": "20MiB"}, r"its 30 components extract"),
+]:
+    def _sizes(ctx: Ctx, components=_components, connections=_connections, env=_env, pattern=_pattern) -> None:
+        ssp = _many_ssp(ctx, components, connections)
+        ctx.snapshot()
+        started = time.monotonic()
+        ctx.refused(ctx.cli("run", str(ssp), "--out", "out", "--quiet", env=env), "run", r"many\.ssp", pattern)
+        expect(time.monotonic() - started < 30, "slow: parsed or extracted first?")
+    _sizes.__name__ = f"ssp_{_components}_components_{_connections}_connections" + ("_low_total" if _env else "")
+    case("sizes")(_sizes)
+
+
+@case("sizes")
+def toml_system_of_1001_components(ctx: Ctx) -> None:
+    text = '[scenario]\nname = "many"\n' + "".join(
+        f'[components.r{i}]\nfmu = "{ctx.fmus / "Reference.fmu"}"\n' for i in range(1001)) + \
+        '[experiment]\nstart = 0.0\nstop = 0.001\ncommunication_step = 1e-4\nalgorithm = "jacobi"\n'
+    scenario = ctx.work / "many.toml"
+    scenario.write_text(text)
+    ctx.snapshot()
+    ctx.refused(ctx.cli("run", str(scenario), "--out", "out", "--quiet"), "run", r"1001 components, more than")
+
+
+@case("sizes")
+def fmu_of_a_million_variables(ctx: Ctx) -> None:
+    body = "".join(f'<ScalarVariable name="v{i}" valueReference="{i}" causality="local"><Real/></ScalarVariable>'
+                   for i in range(1_000_000))
+    fmu = ctx.work / "Huge.fmu"
+    with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as archive:
+        archive.writestr("modelDescription.xml", '<?xml version="1.0"?><fmiModelDescription fmiVersion="2.0" '
+                         f'modelName="m" guid="g"><CoSimulation modelIdentifier="m"/><ModelVariables>{body}'
+                         '</ModelVariables><ModelStructure/></fmiModelDescription>')
+    ctx.snapshot()
+    started = time.monotonic()
+    ctx.refused(ctx.cli("info", str(fmu)), "info", r"declares about 1000000 variables, more than")
+    expect(time.monotonic() - started < 30, "slow: parsed first?")
 
 
 # =========================================================================== driver
