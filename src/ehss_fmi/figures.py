@@ -182,14 +182,17 @@ def paper_figures(signals: RoleSignals, out_dir: Path, title: str) -> list[Path]
         for i, panel in enumerate(panels):
             last_alone = i == len(panels) - 1 and len(panels) % 2 == 1
             ax = fig.add_subplot(grid[i // 2, :] if last_alone else grid[i // 2, i % 2])
-            _draw(ax, signals, panel, detail=True)
+            _draw(ax, signals, panel, detail=True, inset=False)
             ax.set_title(panel.title, fontsize=9)
         fig.suptitle(plain_text(title))
         written.append(save_figure(fig, out_dir / "overview.png"))
     return written
 
 
-def _draw(ax: "Axes", signals: RoleSignals, panel: Panel, detail: bool = False) -> None:
+def _draw(ax: "Axes", signals: RoleSignals, panel: Panel, detail: bool = False,
+          inset: bool = True) -> None:
+    """One panel; ``detail``: the reference and settling time on x, the reaching phase of
+    s (in an inset, or with ``inset=False`` on a symmetric-log axis: small panels)."""
     x = signals.time if panel.x is None else signals[panel.x]
     y = signals[panel.y]
     ax.plot(x * panel.x_scale, y * panel.y_scale, label=panel.y_label.split(" [")[0])
@@ -213,7 +216,10 @@ def _draw(ax: "Axes", signals: RoleSignals, panel: Panel, detail: bool = False) 
         if Role.REFERENCE in signals:  # the reaching phase of the first step only
             later = np.flatnonzero(np.diff(signals[Role.REFERENCE])[1:] != 0.0)
             end = int(later[0]) + 2 if later.size else end
-        _reaching_inset(ax, signals.time[:end], y[:end])
+        if inset:
+            _reaching_inset(ax, signals.time[:end], y[:end])
+        else:
+            _reaching_symlog(ax, signals.time[:end], y[:end])
 
 
 def settled_at(time: np.ndarray, x: np.ndarray, reference: np.ndarray) -> tuple[float, float] | None:
@@ -222,6 +228,26 @@ def settled_at(time: np.ndarray, x: np.ndarray, reference: np.ndarray) -> tuple[
     t_change = last_change(time, reference)[0]
     settle = tracking_metrics(time, x, reference)["settling_time"]
     return (t_change, settle) if math.isfinite(settle) else None
+
+
+def _symlog(ax: "Axes", band: float, largest: float) -> None:
+    """A symmetric-log y axis, linear within ``band``, ticks at 0 and the decades beyond it."""
+    ax.set_yscale("symlog", linthresh=band)
+    decades = [10.0 ** k for k in range(math.ceil(math.log10(band)), math.ceil(math.log10(largest)) + 1)]
+    ax.set_yticks(sorted([0.0] + decades + [-d for d in decades]))
+
+
+def _reaching_symlog(ax: "Axes", time: np.ndarray, s: np.ndarray) -> None:
+    """s on a symmetric-log axis (linear within the reaching band), the reaching time of
+    the first step marked."""
+    t_reach = reaching_time(time, s)
+    if not math.isfinite(t_reach) or time.size < 3 or not np.any(s):
+        return
+    band = SETTLING_BAND * (abs(float(s[0])) or float(np.max(np.abs(s))))
+    _symlog(ax, band, float(np.max(np.abs(ax.lines[0].get_ydata()))))
+    ax.axhspan(-band, band, color="C2", alpha=0.15, lw=0)
+    ax.axvline(t_reach, color="C3", ls=":", lw=1, label=f"t_reach = {t_reach:.4f} s")
+    ax.legend(fontsize=7, loc="lower right")
 
 
 def _reaching_inset(ax: "Axes", time: np.ndarray, s: np.ndarray) -> None:
@@ -236,7 +262,7 @@ def _reaching_inset(ax: "Axes", time: np.ndarray, s: np.ndarray) -> None:
     inside = time <= until
     inset = ax.inset_axes([0.42, 0.12, 0.55, 0.6])
     inset.plot(time[inside], s[inside])
-    inset.set_yscale("symlog", linthresh=band)  # linear inside the band, log outside
+    _symlog(inset, band, float(np.max(np.abs(s[inside]))))  # linear inside the band
     inset.axhspan(-band, band, color="C2", alpha=0.15, lw=0)
     inset.axvline(t_reach, color="C3", ls=":", lw=1)
     inset.set_title(f"first {until:.3g} s, symmetric log: |s| within {SETTLING_BAND:.0%} of |s(0)| "

@@ -112,6 +112,8 @@ def test_paper_panels_overview_and_markers(drawn, tmp_path):
     assert len(panels) == 7 and all(ax.has_data() for ax in panels)
     assert panels[-1].get_subplotspec().colspan == range(0, 2)
     assert overview._suptitle.get_text() == "demo: 1 mm step"
+    assert panels[0].get_ylabel() == "s [m/s²]" and panels[0].get_yscale() == "symlog"  # reaching visible
+    assert f"t_reach = {t_reach:.4f} s" in _texts(panels[0])
     assert "x_ref" in _texts(next(ax for ax in panels if ax.get_ylabel() == "x [mm]"))
 
 
