@@ -47,11 +47,11 @@ def _settling(tau: float) -> float:
 
 @pytest.fixture
 def drawn(monkeypatch):
-    """The figures each call would write, rendered (text layout included) but not saved."""
+    """The figures each call would write, kept instead of saved (the scenario plot test
+    renders its own: a mathtext error would raise there)."""
     kept: dict[str, object] = {}
 
     def keep(fig, path, dpi=110):
-        fig.canvas.draw()  # renders every text: a mathtext error would raise here
         kept[path.name] = fig
         return path
 
@@ -154,6 +154,7 @@ def test_scenario_plot_uses_display_units_descriptions_and_literal_names(drawn, 
               figures.Curve("c.a$\\foo$", "current $i$", ampere, "A")]
     figures.scenario_plot(result, None, curves, tmp_path / "mixed.png", "mixed $x^{{{")
     fig = drawn["mixed.png"]
+    fig.canvas.draw()  # renders every text: a name parsed as mathtext would raise here
     left, right = fig.axes
     assert left.get_xlabel() == "time [s]"
     assert left.get_ylabel() == "x, x_ref [mm]" and right.get_ylabel() == r"a\$\foo\$ [mA]"
@@ -211,7 +212,9 @@ def test_sweep_figures_words_units_and_notes(drawn, tmp_path, write_spec):
     assert smc.get_ydata()[0] == pytest.approx((0.015 + 2e-4 + 0.5e-4) * 1e3)  # median of 2 draws, mA
     error = drawn["steady_state_error_vs_plant_m.png"].axes[0]
     assert error.get_ylabel() == "steady-state error [nm]"
+    error.figure.canvas.draw()  # the offset text is set when the ticks are drawn
     assert error.yaxis.get_offset_text().get_text() == ""  # no "1e-9" above the axis
+    assert all(t.get_text() and "e-" not in t.get_text() for t in error.get_yticklabels())
     reaching = drawn["reaching_time_vs_plant_m.png"].axes[0]
     assert "not shown: pid (its scenario maps no switching_function)" in _texts(reaching)
     histogram = drawn["hist_max_abs_u.png"].axes[0]
