@@ -103,8 +103,9 @@ def test_an_interrupt_after_the_runs_waits_for_the_figures_and_summary():
 
     from ehss_fmi.sweep.cli import _DeferredInterrupt
 
+    before = signal.getsignal(signal.SIGINT)
     with _DeferredInterrupt() as interrupt:
         os.kill(os.getpid(), signal.SIGINT)  # delivered to the main thread at once
         finished = True                      # the block goes on: figures, summary.json
     assert finished and interrupt.requested
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+    assert signal.getsignal(signal.SIGINT) is before  # restored
