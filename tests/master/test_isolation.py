@@ -15,13 +15,14 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from cfmus.kit import Capabilities
+from cfmus.kit import Capabilities, Fault, Phase
 from ehss_fmi.master import (
     Algorithm,
     Component,
@@ -40,7 +41,7 @@ from ehss_fmi.master import (
     open_isolated_fmu,
     simulate,
 )
-from ehss_fmi.master.isolation import live_children
+from ehss_fmi.master.isolation import kill_children, live_children, waiting_calls
 from ehss_fmi.master.observers import Observer
 
 H = 0.01
@@ -362,3 +363,47 @@ def test_no_orphan_process_when_the_master_ends_any_way(cfmu_kit):
     assert codes == {"kill": -signal.SIGKILL, "exit": 3, "raise": 1}
     for how, child in children.items():
         assert _gone(child), f"{how}: isolated FMU process {child} outlived its master"
+
+
+def test_a_hanging_isolated_fmu_is_named_and_killed_by_an_abort(cfmu_kit):
+    """The faulty plant sleeps forever in its doStep at t = 0.03 s: waiting_calls() names
+    that call (what an abort reports), kill_children() ends the child, and the master,
+    blocked on the reply, gets FmuCrashed (SIGKILL) and frees everything."""
+    path = cfmu_kit.faulty(2)
+    system = System([Component("plant", path, {"fault": int(Fault.HANG), "fault_phase": int(Phase.DO_STEP),
+                                               "fault_time": 0.03}, isolate=True)])
+    rec = Recorder(["plant.x"])
+    execution = Execution(system, Experiment(stop=0.1, step=H), [rec])
+    raised: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            with execution:
+                execution.run()
+        except BaseException as exc:  # noqa: BLE001 - handed to the test thread
+            raised.append(exc)
+
+    master = threading.Thread(target=run, daemon=True)
+    master.start()
+    try:
+        _wait_for_the_hang_then_abort(master)
+    finally:
+        kill_children()  # never leave the thread blocked (and the test session with it)
+        master.join(60)
+    assert not master.is_alive()
+    assert len(raised) == 1 and isinstance(raised[0], FmuCrashed), raised
+    assert str(raised[0]) == "component 'plant': the process of its isolated FMU was killed by SIGKILL in fmi2DoStep at t=0.03 s"
+    assert rec.result["time"][-1] == pytest.approx(0.03)
+    assert all(i.closed and not i.unzip_dir.exists() for i in execution.closed_instances)
+
+
+def _wait_for_the_hang_then_abort(master: threading.Thread) -> None:
+    def hung() -> bool:  # the steps before 0.03 s return: wait for the one that does not
+        return [(c, f, t if t is None else round(t, 12)) for c, f, t, _pid in waiting_calls()] == [
+            ("plant", "fmi2DoStep", 0.03)]
+
+    end = time.monotonic() + 60
+    while not hung() and master.is_alive() and time.monotonic() < end:
+        time.sleep(0.02)
+    assert hung(), waiting_calls()
+    assert kill_children() == 1

@@ -46,6 +46,7 @@ import subprocess
 import sys
 import tempfile
 import threading
+import weakref
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -161,7 +162,8 @@ def channel_specs(channels: Sequence[Channel]) -> list[tuple[str, list[int], int
 
 
 _CHILDREN: dict[int, subprocess.Popen] = {}
-_CHILDREN_LOCK = threading.Lock()
+_CHILDREN_LOCK = threading.RLock()  # re-entrant: kill_children() may run in a signal handler
+_LIVE: weakref.WeakSet[IsolatedFmu] = weakref.WeakSet()
 
 
 def kill_children() -> int:
@@ -181,6 +183,17 @@ def kill_children() -> int:
         except (OSError, subprocess.TimeoutExpired):
             pass
     return len(children)
+
+
+def waiting_calls() -> list[tuple[str, str, float | None, int]]:
+    """``(component, FMI function, time in s, pid)`` of every isolated FMU whose reply the
+    master is waiting for right now: what did not return when a run hangs."""
+    calls = []
+    for fmu in list(_LIVE):
+        waiting = fmu.waiting  # read once: the master's thread may clear it meanwhile
+        if waiting is not None:
+            calls.append((fmu.name, waiting[0], waiting[1], fmu.pid))
+    return calls
 
 
 def live_children() -> tuple[int, ...]:
@@ -265,6 +278,9 @@ class IsolatedFmu:
             shutil.rmtree(self.unzip_dir, ignore_errors=True)
             raise FmuLoadError(description.path, f"cannot start the process of an isolated FMU: {exc}") from exc
         self.pid = self._proc.pid
+        self.waiting: tuple[str, float | None] | None = None
+        """``(FMI function, time)`` of the request whose reply is awaited (None: none)."""
+        _LIVE.add(self)
 
     # -- transport
     def _send(self, data: bytes | bytearray | memoryview, function: str, time: float | None) -> None:
@@ -288,6 +304,7 @@ class IsolatedFmu:
         """Send one request, read its reply (``(kind, end)`` as :meth:`_recv`)."""
         if self._dead:
             raise FmuCrashed(self.name, function, time, *self._death())
+        self.waiting = (function, time)
         try:
             self._send(data, function, time)
             return self._recv(function, time)
@@ -295,6 +312,8 @@ class IsolatedFmu:
             if not isinstance(exc, FmuCrashed):
                 self._abandon()  # interrupted half way: the pipe is out of step
             raise
+        finally:
+            self.waiting = None
 
     def _payload(self, end: int) -> bytes:
         data = bytes(self._view[8:end])
@@ -622,4 +641,5 @@ def open_isolated_fmu(description: FmuDescription, name: str, log_capacity: int 
     return instance
 
 
-__all__ = ["IsolatedFmu", "IsolatedState", "Layout", "kill_children", "live_children", "open_isolated_fmu"]
+__all__ = ["IsolatedFmu", "IsolatedState", "Layout", "kill_children", "live_children", "open_isolated_fmu",
+           "waiting_calls"]
