@@ -254,7 +254,7 @@ class IsolatedFmu:
         self._failed = self._fatal = False
         self._closed = False
         self._dead = False
-        self._steppers: dict[tuple[float, float | None], Callable[[float], None]] = {}
+        self._steppers: dict[tuple[float, float | None, float | None], Callable[[float], None]] = {}
         # named as FmuInstance's folders (remove_stale_extractions cleans up after a killed master)
         self.unzip_dir = Path(tempfile.mkdtemp(prefix=f"{EXTRACTION_PREFIX}p{os.getpid()}_iso_{_safe(name)}_"))
         supervision.created(self.unzip_dir, supervision.DIRECTORY)  # removed if this process dies
@@ -539,13 +539,14 @@ class IsolatedFmu:
 
         return read
 
-    def stepper(self, step: float, stop: float | None = None) -> Callable[[float], None]:
-        """Closure ``f(t)`` doing ``doStep(t, step)`` in the child (s); with ``stop``, the
-        last step ends exactly on it (as :meth:`FmuInstance.stepper`)."""
-        found = self._steppers.get((step, stop))
+    def stepper(self, step: float, stop: float | None = None, start: float | None = None) -> Callable[[float], None]:
+        """Closure ``f(t)`` doing ``doStep(t, step)`` in the child (s); with ``start`` and
+        ``stop``, each step ends on the grid and the last exactly on ``stop`` (as
+        :meth:`FmuInstance.stepper`)."""
+        found = self._steppers.get((step, stop, start))
         if found is not None:
             return found
-        index = self._call("stepper", step, stop, function="stepper")
+        index = self._call("stepper", step, stop, start, function="stepper")
         function = self._fn("DoStep")
         request = bytearray(8 + STEP.size)
         HEADER.pack_into(request, 0, OP_STEP, STEP.size)
@@ -559,7 +560,7 @@ class IsolatedFmu:
             if kind != R_OK or end != 8:
                 settle(kind, me._payload(end), function, time)
 
-        self._steppers[(step, stop)] = advance
+        self._steppers[(step, stop, start)] = advance
         return advance
 
     def do_step(self, time: float, step: float) -> None:

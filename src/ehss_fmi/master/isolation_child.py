@@ -282,8 +282,8 @@ class _Server:
                 channels.append(Channel(t, refs, [empty] * n, n))
         return channels
 
-    def _stepper(self, step: float, stop: float | None) -> int:
-        self.steppers.append(self.fmu.stepper(step, stop))
+    def _stepper(self, step: float, stop: float | None, start: float | None = None) -> int:
+        self.steppers.append(self.fmu.stepper(step, stop, start))
         return len(self.steppers) - 1
 
     def _get_state(self) -> int:
