@@ -64,7 +64,8 @@ def _build(work: Path) -> tuple[Path, Path]:
     if cc is None:
         raise SystemExit("c_fmu_overhead: needs a C compiler (gcc)")
     exe = work / "c_fmu_loop"
-    subprocess.run([cc, "-O2", "-std=gnu11", "-o", str(exe), str(C_LOOP), "-ldl"], check=True)
+    subprocess.run([cc, "-O2", "-std=gnu11", "-ffp-contract=off", "-o", str(exe), str(C_LOOP), "-ldl", "-lm"],
+                   check=True)
     return fmu, exe
 
 
@@ -103,7 +104,7 @@ def master_command(scenario: Path, out: Path) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])  # the first paragraph, whole
     parser.add_argument("--steps", type=int, default=2_000_000)
     parser.add_argument("--repeat", type=int, default=3, help="pairs of processes")
     args = parser.parse_args(argv)

@@ -53,6 +53,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import supervision
 from .errors import FmuCallError, FmuCrashed, FmuLoadError, TerminationRequested
 from .fmi import (
     DEFAULT_LOG_CAPACITY,
@@ -266,9 +267,10 @@ class IsolatedFmu:
         self._failed = self._fatal = False
         self._closed = False
         self._dead = False
-        self._steppers: dict[tuple[float, float | None], Callable[[float], None]] = {}
+        self._steppers: dict[tuple[float, float | None, float | None], Callable[[float], None]] = {}
         # named as FmuInstance's folders (remove_stale_extractions cleans up after a killed master)
         self.unzip_dir = Path(tempfile.mkdtemp(prefix=f"{EXTRACTION_PREFIX}p{os.getpid()}_iso_{_safe(name)}_"))
+        supervision.created(self.unzip_dir, supervision.DIRECTORY)  # removed if this process dies
         self._buffer = bytearray(BUFFER_SIZE)
         self._view = memoryview(self._buffer)
         self._big: bytes = b""
@@ -281,6 +283,7 @@ class IsolatedFmu:
         self.waiting: tuple[str, float | None] | None = None
         """``(FMI function, time)`` of the request whose reply is awaited (None: none)."""
         _LIVE.add(self)
+        supervision.created(self.pid, supervision.PROCESS)  # killed with this process by a supervisor
 
     # -- transport
     def _send(self, data: bytes | bytearray | memoryview, function: str, time: float | None) -> None:
@@ -305,6 +308,7 @@ class IsolatedFmu:
         if self._dead:
             raise FmuCrashed(self.name, function, time, *self._death())
         self.waiting = (function, time)
+        supervision.enter(supervision.label(self.name, function), time)  # the call under way
         try:
             self._send(data, function, time)
             return self._recv(function, time)
@@ -464,6 +468,9 @@ class IsolatedFmu:
                 except OSError:
                     pass
             shutil.rmtree(self.unzip_dir, ignore_errors=True)
+            supervision.removed(self.unzip_dir)
+            if self._proc.poll() is not None:
+                supervision.removed(self.pid)
 
     def __enter__(self) -> IsolatedFmu:
         return self
@@ -551,13 +558,14 @@ class IsolatedFmu:
 
         return read
 
-    def stepper(self, step: float, stop: float | None = None) -> Callable[[float], None]:
-        """Closure ``f(t)`` doing ``doStep(t, step)`` in the child (s); with ``stop``, the
-        last step ends exactly on it (as :meth:`FmuInstance.stepper`)."""
-        found = self._steppers.get((step, stop))
+    def stepper(self, step: float, stop: float | None = None, start: float | None = None) -> Callable[[float], None]:
+        """Closure ``f(t)`` doing ``doStep(t, step)`` in the child (s); with ``start`` and
+        ``stop``, each step ends on the grid and the last exactly on ``stop`` (as
+        :meth:`FmuInstance.stepper`)."""
+        found = self._steppers.get((step, stop, start))
         if found is not None:
             return found
-        index = self._call("stepper", step, stop, function="stepper")
+        index = self._call("stepper", step, stop, start, function="stepper")
         function = self._fn("DoStep")
         request = bytearray(8 + STEP.size)
         HEADER.pack_into(request, 0, OP_STEP, STEP.size)
@@ -571,7 +579,7 @@ class IsolatedFmu:
             if kind != R_OK or end != 8:
                 settle(kind, me._payload(end), function, time)
 
-        self._steppers[(step, stop)] = advance
+        self._steppers[(step, stop, start)] = advance
         return advance
 
     def do_step(self, time: float, step: float) -> None:

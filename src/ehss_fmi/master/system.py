@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from ..archive_limits import Limits
 from ..notes import NOTE
 from . import capabilities, units
 from .errors import DefinitionError, FmuLoadError, Problem, SystemConsistencyError
@@ -89,7 +90,11 @@ class Connection:
     Float32 -> Float64, ...). Lossy conversions are always refused. Scale and offset apply
     to floating-point targets only. ``mapping`` (Boolean, Integer, Enumeration values:
     ``(source, target)`` pairs, an SSP mapping transformation) replaces each listed source
-    value by its target; values not listed pass unchanged.
+    value by its target; values not listed pass unchanged. ``enumeration_as_integer`` (SSP: "the
+    underlying type of an Enumeration connector is the same as for Integer") lets an
+    integer and an enumeration stored alike (FMI 2.0 Integer and Enumeration, FMI 3.0 Int64
+    and Enumeration) connect either way; a value that is no item passes as it is, as in
+    OMSimulator.
     """
 
     source: VariableRef
@@ -98,6 +103,7 @@ class Connection:
     offset: float | None = None
     convert: bool = False
     mapping: tuple[tuple[int, int], ...] = ()
+    enumeration_as_integer: bool = False
 
     explicit: bool = field(init=False, default=False, compare=False)
 
@@ -307,8 +313,39 @@ class System:
                     result.append(UnconnectedInput(ref, value))
         return result
 
+    def size_problems(self) -> list[Problem]:
+        """What is too large to start with (:mod:`ehss_fmi.archive_limits`): more components
+        or connections than a system may have (checked before any FMU is read), or FMU
+        extractions (one per component) that add up to more than the total; the message
+        gives the count or the estimate."""
+        limits = Limits.from_env()
+        components, connections = len(self._components), len(self._connections)
+        if components > limits.components:
+            return [Problem("components", f"{components} components, more than a system may have "
+                                          f"({limits.count_hint()})")]
+        if connections > limits.connections:
+            return [Problem("connections", f"{connections} connections, more than a system may have "
+                                           f"({limits.count_hint()})")]
+        sizes = {}
+        for comp in self._components.values():
+            desc = self._describe(comp)
+            if not isinstance(desc, FmuLoadError):
+                sizes[comp.name] = (desc.unpacked_bytes, desc.path)
+        total = sum(size for size, _ in sizes.values())
+        if total <= limits.total:
+            return []
+        largest = max(sizes, key=lambda name: sizes[name][0])
+        return [Problem("components", f"the {len(sizes)} components extract their FMUs to about "
+                                      f"{total / 1e6:.0f} MB in all (each component its own copy; "
+                                      f"the largest, {largest}, {sizes[largest][0] / 1e6:.1f} MB of "
+                                      f"{sizes[largest][1].name}), more than the total an "
+                                      f"extraction may write ({limits.hint()})")]
+
     def problems(self) -> tuple[list[Problem], list[Problem]]:
         """All ``(errors, warnings)`` of the definition, without raising."""
+        too_large = self.size_problems()
+        if too_large:  # nothing else is looked at: that would be the work the limit avoids
+            return too_large, []
         errors: list[Problem] = [Problem(f"components.{n}", "component defined twice") for n in self._duplicate_components]
         for comp in self._components.values():
             errors.extend(self._component_problems(comp))
@@ -363,13 +400,18 @@ class System:
         errors, warnings = self.problems()
         if errors:
             raise SystemConsistencyError(errors)
+        self.log_warnings(warnings)
+        return ValidationReport(tuple(warnings))
+
+    @staticmethod
+    def log_warnings(warnings: Iterable[Problem]) -> None:
+        """Log warnings as :meth:`validate` does (an unconnected input as a note)."""
         for w in warnings:
             if w.message.startswith(UNCONNECTED):
                 _LOG.info("%s (set it in the component's parameters to silence this note)", w,
                           extra=NOTE)
             else:
                 _LOG.warning("%s", w)
-        return ValidationReport(tuple(warnings))
 
     def _component_problems(self, comp: Component) -> list[Problem]:
         desc = self._describe(comp)
@@ -544,7 +586,9 @@ class System:
         a, b = src.type, dst.type
         assert a is not None and b is not None
         path = f"connections[{i}]"
-        if a.value_type != b.value_type:
+        same_integers = (conn.enumeration_as_integer and "Enumeration" in (a.value_type, b.value_type)
+                         and a.kind is b.kind and a.store == b.store)
+        if a.value_type != b.value_type and not same_integers:
             if not conn.convert:
                 problems.append(Problem(path, f"type mismatch: {conn.source} is {src.variable.type}, {conn.target} is "
                                               f"{dst.variable.type}" + ("; set convert = true to convert (lossless)"

@@ -228,8 +228,10 @@ class Reader:
             raise self.error(where, f"component {name!r} has type {mime!r}; FMUs ({FMU_MIME}) and SSDs "
                              f"({SSD_MIME}) are supported")
         if el.get("implementation", "any") == "ModelExchange":
-            raise self.error(where, f"component {name!r}: implementation='ModelExchange' is not supported "
-                             "(co-simulation only)")
+            # the master integrates no model-exchange FMU of an archive: its co-simulation
+            # interface is used (an FMU without one is refused when it is opened)
+            self.notes.append(f"{where}: component {name!r}: implementation='ModelExchange' asked; run through "
+                              "the FMU's co-simulation interface")
         source = resolve_source(self.archive, Location(label), el.get("source"), self.names, entry)
         for child in _children(el):
             if _local(child) not in ("Connectors", "ParameterBindings", "Annotations") and not self.descriptive(entry, child):
@@ -304,8 +306,8 @@ class Reader:
         for child in _children(c):
             if child not in transformations and _local(child) != "Annotations" and not self.descriptive(entry, child):
                 raise self.error(self.at(entry, child), f"unknown element {_local(child)} in ssd:Connection")
-        return Connection(c.get("startElement"), self.required(entry, c, "startConnector"),
-                          c.get("endElement"), self.required(entry, c, "endConnector"), where,
+        return Connection(c.get("startElement") or None, self.required(entry, c, "startConnector"),
+                          c.get("endElement") or None, self.required(entry, c, "endConnector"), where,
                           self.flag(entry, c, "suppressUnitConversion"),
                           self.transformation(entry, transformations[0]) if transformations else None)
 
@@ -381,6 +383,10 @@ class Reader:
             text = typed.get("value")
             where = self.at(entry, typed)
             value: Value
+            dims = p.findall(f"{{{NS_SSC}}}Dimension")
+            if dims:
+                params.append(Parameter(name, kind, self.array_value(entry, p, name, kind, dims), where, typed.get("unit")))
+                continue
             if kind in ("Real", "Float64", "Float32"):
                 value = self.number(entry, typed, "value")
             elif kind == "Boolean":
@@ -399,6 +405,27 @@ class Reader:
                 raise self.error(where, f"parameter {name!r}: {kind} values are not supported")
             params.append(Parameter(name, kind, value, where, typed.get("unit")))
         return tuple(params)
+
+    def array_value(self, entry: str, p: etree._Element, name: str, kind: str, dims: list) -> list:
+        """An SSP 2.0 array parameter: space-separated values in row-major order, as many as
+        the product of its ``ssc:Dimension`` sizes (returned flat)."""
+        typed = next(c for c in _children(p) if _local(c) in TYPE_TAGS)
+        where = self.at(entry, typed)
+        sizes = []
+        for d in dims:
+            size = d.get("size", "")
+            if not size.isdigit():
+                raise self.error(self.at(entry, d), f"parameter {name!r}: Dimension size = {size!r} is not a "
+                                 "non-negative integer (array parameters have fixed sizes)")
+            sizes.append(int(size))
+        words = (typed.get("value") or "").split()
+        if len(words) != math.prod(sizes):
+            raise self.error(where, f"parameter {name!r}: {len(words)} values for dimensions {sizes}")
+        convert = float if kind in ("Real", "Float64", "Float32") else self._boolean_text if kind == "Boolean" else int
+        try:
+            return [convert(w) for w in words]
+        except ValueError:
+            raise self.error(where, f"parameter {name!r}: a value of {typed.get('value')!r} is not {kind}") from None
 
     def mapping(self, entry: str, m: etree._Element) -> tuple[MappingEntry, ...]:
         where = self.at(entry, m)
@@ -422,7 +449,9 @@ class Reader:
             target = self.required(map_entry, e, "target")
             if any(x.target == target for x in entries):
                 raise self.error(self.at(map_entry, e), f"two mapping entries map to {target!r}")
-            entries.append(MappingEntry(self.required(map_entry, e, "source"), target, self.at(map_entry, e),
+            if e.get("source") is None:
+                raise self.error(self.at(map_entry, e), "MappingEntry without source")
+            entries.append(MappingEntry(e.get("source"), target, self.at(map_entry, e),
                                         self.flag(map_entry, e, "suppressUnitConversion"),
                                         self.transformation(map_entry, transformations[0]) if transformations else None))
         return tuple(entries)

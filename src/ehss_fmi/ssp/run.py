@@ -112,11 +112,12 @@ def _items(system: SspSystem, ref: VariableRef) -> dict[str, int]:
 
 def _connection(system: SspSystem, c: SspConnection) -> Connection:
     """The master's connection; enumeration item names of a mapping become values (from
-    each end's FMU type definition)."""
+    each end's FMU type definition). An SSP Enumeration is an integer (SSP 1.0, "Type
+    Choice"), so Integer <-> Enumeration connections are allowed, as OMSimulator allows them."""
     if not c.mapping:
-        return Connection(c.source, c.target, c.factor, c.offset)
+        return Connection(c.source, c.target, c.factor, c.offset, enumeration_as_integer=True)
     if not c.item_names:
-        return Connection(c.source, c.target, mapping=c.mapping)
+        return Connection(c.source, c.target, mapping=c.mapping, enumeration_as_integer=True)
     source, target = _items(system, c.source), _items(system, c.target)
     pairs = []
     for a, b in c.mapping:
@@ -126,7 +127,7 @@ def _connection(system: SspSystem, c: SspConnection) -> Connection:
                                      f"{c.target}: {name!r} is not an item of {ref}'s enumeration "
                                      f"({', '.join(items) or 'none declared'})")
         pairs.append((source[a], target[b]))
-    return Connection(c.source, c.target, mapping=tuple(pairs))
+    return Connection(c.source, c.target, mapping=tuple(pairs), enumeration_as_integer=True)
 
 
 def to_scenario(system: SspSystem, *, variables: Optional[Sequence[str]] = None,
@@ -227,8 +228,12 @@ def run_ssp(path: PathLike, out_dir: Optional[PathLike] = None, progress: Option
 
     Returns a :class:`ehss_fmi.run.RunOutputs` whose ``scenario.source`` is the archive
     (its FMU paths pointed into a temporary folder that no longer exists). With
-    ``out_dir``: results.csv, summary.json, figures. Overrides: ``variables`` (recorded
-    outputs), ``step``, ``stop``, ``algorithm``; ``isolate``: every FMU in a process of its own.
+    ``out_dir``: results.csv, summary.json, figures (``force``: as ``run_scenario``).
+    Overrides: ``variables`` (recorded outputs), ``start``, ``stop``, ``step``,
+    ``algorithm``; ``parameter_set`` applies only the parameter sets of that name (default:
+    every binding, in SSP's order of priority). ``on_choice`` is told the step and algorithm
+    chosen (:class:`ExperimentChoice`) before the run. ``isolate``: every FMU in a process
+    of its own.
 
     Raises:
         UnsafeArchiveError, SspFormatError: see :func:`open_ssp`.
