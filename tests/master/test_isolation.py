@@ -313,16 +313,22 @@ def test_crash_of_an_isolated_fmu_is_one_line_naming_component_function_time_and
 
 
 ORPHAN = textwrap.dedent(r"""
-    import os, sys
+    import os, sys, threading
     from ehss_fmi.master import describe_fmu, open_isolated_fmu
-    fmu = open_isolated_fmu(describe_fmu(sys.argv[1]), "vendor")
-    print(fmu.pid, flush=True)
     how = sys.argv[2]
-    if how == "exit":
-        os._exit(3)                    # no atexit handler, no close
+    opened = []
+    def open_it():
+        opened.append(open_isolated_fmu(describe_fmu(sys.argv[1]), "vendor"))
+    if how == "thread":                # as in a Dask worker: no PDEATHSIG, the child watches its parent
+        worker = threading.Thread(target=open_it)
+        worker.start()
+        worker.join()
+    else:
+        open_it()
+    print(opened[0].pid, flush=True)
     if how == "raise":
         raise RuntimeError("the master fails")   # atexit kills the child
-    sys.stdin.read()                   # "kill": wait for SIGKILL
+    sys.stdin.read()                   # "kill", "thread": wait for SIGKILL
 """)
 
 
@@ -341,26 +347,27 @@ def _gone(pid: int, deadline: float = 20.0) -> bool:
 
 
 def test_no_orphan_process_when_the_master_ends_any_way(cfmu_kit):
-    """The master is SIGKILLed, calls os._exit, or dies of an exception: its isolated
-    FMU's process ends too (PDEATHSIG, the watch on the parent, atexit). The three
-    masters run side by side."""
+    """The master is SIGKILLed (the FMU opened in its main thread: PDEATHSIG; or in
+    another thread: the child's watch on its parent) or dies of an exception (atexit):
+    its isolated FMU's process ends too. The three masters run side by side."""
     path = cfmu_kit.fast(2)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(SRC), os.environ.get("PYTHONPATH", "")])}
     masters = {how: subprocess.Popen([sys.executable, "-c", ORPHAN, str(path), how], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, text=True)
-               for how in ("kill", "exit", "raise")}
+               for how in ("kill", "thread", "raise")}
     children = {}
     try:
         for how, master in masters.items():
             children[how] = int(master.stdout.readline())
             assert not _gone(children[how], 0.0)
         masters["kill"].kill()
+        masters["thread"].kill()
         codes = {how: master.wait(timeout=60) for how, master in masters.items()}
     finally:
         for master in masters.values():
             master.kill()
             master.communicate()
-    assert codes == {"kill": -signal.SIGKILL, "exit": 3, "raise": 1}
+    assert codes == {"kill": -signal.SIGKILL, "thread": -signal.SIGKILL, "raise": 1}
     for how, child in children.items():
         assert _gone(child), f"{how}: isolated FMU process {child} outlived its master"
 
