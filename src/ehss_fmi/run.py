@@ -11,7 +11,8 @@ This is what ``ehss-fmi run SCENARIO`` does, as a Python function::
     outputs.summary["metrics"]         # what summary.json holds
     outputs.signals[Role.POSITION]     # the [roles] signals, in SI units
 
-Files in the output directory: ``results.csv``, ``summary.json``, PNG figures and
+Files in the output directory: ``results.csv`` (``results.npy`` with ``[output] format =
+"npy"``), ``summary.json``, PNG figures and
 ``manifest.json`` (written last: every file with its size and SHA-256). The directory is
 published as a whole (:class:`ehss_fmi.atomic.OutputDirectory`): the files are written
 into a hidden sibling that replaces the directory by a rename, so it holds a complete
@@ -322,7 +323,7 @@ def _simulate(scenario: Scenario, progress: ProgressCallback | None, build: bool
 
 
 def write_outputs(outputs: RunOutputs, recorder: Recorder, out: Path, figures: bool = True) -> list[Path]:
-    """results.csv, summary.json and (``figures``) the figures of a run, into ``out``."""
+    """results.csv (or results.npy), summary.json and (``figures``) the figures of a run, into ``out``."""
     files: list[Path] = []
     try:
         name = outputs.scenario.output.format.file_name  # results.csv unless [output] format = "npy"
