@@ -338,9 +338,11 @@ def describe_fmu(path: str | Path) -> FmuDescription:
     if md.fmiMajorVersion not in (2, 3):
         raise FmuLoadError(fmu_path, f"FMI {md.fmiVersion} is not supported (need 2.0 or 3.0)")
     if md.coSimulation is None:
+        has = [name for name, part in (("ModelExchange", md.modelExchange),
+                                        ("ScheduledExecution", getattr(md, "scheduledExecution", None))) if part]
         raise FmuLoadError(
-            fmu_path, "the FMU has no CoSimulation interface (model exchange only?)"
-        )
+            fmu_path, f"the FMU has no CoSimulation interface (it has {' and '.join(has) or 'none'}); "
+                      "the master runs co-simulation FMUs only")
     by_vr = {v.valueReference: v.name for v in md.modelVariables}
     table = fmi_types(md.fmiMajorVersion)
     variables = {v.name: _variable_info(v, table, by_vr) for v in md.modelVariables}
@@ -693,6 +695,9 @@ class NativeCall:
     last_from: float = math.inf
     """From this communication point on (s) the step is :func:`final_step` to ``stop``."""
     stop: float = math.inf
+    origin: float = math.nan
+    """The start of the time grid (s): each step ends on the next grid point
+    (:func:`grid_step`); NaN: every step is ``step``."""
     flags: tuple[int, ...] = ()
     """fmi3DoStep: the addresses of its four output arguments."""
 
@@ -1146,21 +1151,24 @@ class FmuInstance:
 
         return get
 
-    def stepper(self, step: float, stop: float | None = None) -> Callable[[float], None]:
+    def stepper(self, step: float, stop: float | None = None, start: float | None = None) -> Callable[[float], None]:
         """Closure ``f(t)`` doing ``doStep(t, step)`` with the status policy (s). With
-        ``stop``, the step from the last communication point before it is
-        :func:`final_step` (it ends exactly on ``stop``)."""
+        ``start`` (and ``stop``), the communication points are ``start + n*step`` and each
+        step ends on the next one (:func:`grid_step`), the last exactly on ``stop``
+        (:func:`final_step`)."""
         c, fail, warned, me = self._c, self._fail, self._warned, self
         do_step = self._caller(self._fn("DoStep"))
         crumb, clock, site = supervision.CALL, supervision.TIME, supervision.label(self.name, self._fn("DoStep"))
         last_from = math.inf if stop is None else stop - 1.5 * step
+        origin = math.nan if start is None else start
         if not self.fmi3:
             component, h, no_prior = c_void_p(c), c_double(step), c_int(1)
 
             def advance2(time: float) -> None:
                 me.time = clock[0] = time
                 crumb[0] = site
-                status = do_step(component, time, h if time < last_from else final_step(time, stop), no_prior)
+                status = do_step(component, time, h if origin != origin else grid_step(time, origin, step)
+                                 if time < last_from else final_step(time, stop), no_prior)
                 if status:
                     if status > WARNING:
                         raise fail("fmi2DoStep", status, time)
@@ -1169,7 +1177,7 @@ class FmuInstance:
             address = _c_function(do_step)
             advance2.native = None if address is None else (NativeCall(  # type: ignore[attr-defined]
                 NativeKind.DO_STEP2, address, c or 0, self, "fmi2DoStep", step=step, last_from=last_from,
-                stop=math.inf if stop is None else stop),)
+                stop=math.inf if stop is None else stop, origin=origin),)
             return advance2
         e, term, early, last = self._step_refs
         flag, name = self._terminate_flag, self.name
@@ -1181,7 +1189,8 @@ class FmuInstance:
         def advance3(time: float) -> None:
             me.time = clock[0] = time
             crumb[0] = site
-            h = step if time < last_from else final_step(time, stop)
+            h = (step if origin != origin else grid_step(time, origin, step)) if time < last_from \
+                else final_step(time, stop)
             status = do_step(c, time, h, True, e, term, early, last)
             if status:
                 if status > WARNING:
@@ -1190,23 +1199,25 @@ class FmuInstance:
             if flag.value:  # the step is done (to lastSuccessfulTime if it returned early)
                 raise TerminationRequested(name, reached.value if early_flag.value else time + h)
             if slow is not None and (event_flag.value or early_flag.value):
-                slow(time, step)
+                slow(time, h)
 
         address = _c_function(do_step)
         advance3.native = None if address is None or slow is not None else (NativeCall(  # type: ignore[attr-defined]
             NativeKind.DO_STEP3, address, c or 0, self, "fmi3DoStep", step=step, last_from=last_from,
-            stop=math.inf if stop is None else stop,
+            stop=math.inf if stop is None else stop, origin=origin,
             flags=tuple(addressof(x) for x in (event_flag, flag, early_flag, reached))),)
         return advance3
 
-    def step_end(self, time: float, step: float, stop: float | None) -> float:
+    def step_end(self, time: float, step: float, stop: float | None, origin: float = math.nan) -> float:
         """Where a step from ``time`` (s) after which the FMU asked to end the run got to:
         lastSuccessfulTime after an early return, else the end of the step (as
         :meth:`stepper`'s closure says in its :class:`TerminationRequested`)."""
         last_from = math.inf if stop is None else stop - 1.5 * step
         if self._early.value:
             return self._last_time.value
-        return time + (step if time < last_from else final_step(time, stop))  # type: ignore[arg-type]
+        if time >= last_from:
+            return time + final_step(time, stop)  # type: ignore[arg-type]
+        return time + (step if origin != origin else grid_step(time, origin, step))
 
     def do_step(self, time: float, step: float) -> None:
         """Advance from communication point ``time`` by ``step`` (both in s)."""
@@ -1342,6 +1353,13 @@ class FmuInstance:
 
     def __exit__(self, *exc_info: object) -> None:
         self.close()
+
+
+def grid_step(time: float, start: float, step: float) -> float:
+    """The step from communication point ``time`` to the next, ``start + (n+1)*step`` (s):
+    as fmusim and FMPy step, so that the FMU's ``time + h`` is that point (exactly, when
+    the subtraction is exact: Sterbenz), not ``time + step`` an ulp off it."""
+    return (start + (round((time - start) / step) + 1) * step) - time
 
 
 def final_step(time: float, stop: float) -> float:

@@ -198,7 +198,7 @@ typedef struct {
     size_t n_refs;
     void *values;
     size_t n_values;
-    double step, last_from, stop, scale, offset;
+    double step, last_from, stop, origin, scale, offset; /* origin: NaN, or the grid's start */
     char *target;
     const char *source;
     int site; /* the breadcrumb of an FMI call (ehss_fmi.supervision.label) */
@@ -230,7 +230,9 @@ typedef int (*do_step3_fn)(void *, double, double, bool, bool *, bool *, bool *,
 
 static double step_size(const EhssOp *op, double t)
 {
-    if (t < op->last_from) return op->step;
+    if (t < op->last_from) /* to the next grid point (fmi.grid_step), or a constant step */
+        return op->origin == op->origin
+            ? (op->origin + (double)(llround((t - op->origin) / op->step) + 1) * op->step) - t : op->step;
     double h = op->stop - t; /* the last step ends exactly on stop (fmi.final_step) */
     return t + h > op->stop ? nextafter(h, 0.0) : h;
 }
