@@ -7,8 +7,8 @@
  * dlopens <dir>/binaries/linux64/<modelIdentifier>.so, instantiates, initializes, then
  * for n = 0 .. steps: reads the two Real variables with one fmi2GetReal each, writes a
  * CSV row "t,a,b" ("%.17g": round trip) and, before the last row, calls
- * fmi2DoStep(t0 + n h, h), the last step ending exactly on stop = t0 + steps h (as the
- * master's). Nothing else: no logging of calls, no checks beyond the status of each call. Written for this project (like tests/native/chost.c).
+ * fmi2DoStep(t0 + n h, t0 + (n + 1) h - (t0 + n h)): each step ends on the next grid
+ * point, the last exactly on stop = t0 + steps h (as the master's, and fmusim's). Nothing else: no logging of calls, no checks beyond the status of each call. Written for this project (like tests/native/chost.c).
  *
  * Exit codes: 0 success, 2 usage, 3 dlopen/dlsym failure, 4 an FMI call failed, 5 I/O.
  */
@@ -110,8 +110,8 @@ int main(int argc, char **argv)
         CHECK(get_real(c, &vr[1], 1, &b));
         fprintf(out, "%.17g,%.17g,%.17g\n", n == steps ? stop : t, a, b);
         if (n == steps) break;
-        double step = h;
-        if (n == steps - 1) { /* the last step ends exactly on stop, as the master's does */
+        double step = (t0 + (n + 1) * h) - t; /* to the next grid point, as the master steps */
+        if (n == steps - 1) { /* the last step ends exactly on stop */
             step = stop - t;
             if (t + step > stop) step = nextafter(step, 0.0);
         }
