@@ -160,6 +160,22 @@ def missing_panels(signals: RoleSignals) -> dict[str, list[str]]:
             for p in PAPER_PANELS if signals.missing(*p.roles)}
 
 
+DRAWABLE = 1e300
+"""Largest magnitude drawn: beyond it (and nan, +-inf, which an FMU may send) a value
+is left out of its line, as matplotlib's axis ranges would overflow."""
+
+
+def drawable(values: object) -> np.ndarray:
+    """Numbers as floats, those that cannot be drawn (see :data:`DRAWABLE`) as nan (a gap);
+    other values (strings) as they are."""
+    array = np.asarray(values)
+    if array.dtype.kind not in "biuf":
+        return array
+    array = array.astype(float)
+    with np.errstate(invalid="ignore", over="ignore"):
+        return np.where(np.abs(array) <= DRAWABLE, array, np.nan)
+
+
 def paper_figures(signals: RoleSignals, out_dir: Path, title: str) -> list[Path]:
     """The paper's figures for one run, one PNG per panel plus an overview; returns paths.
 
@@ -195,15 +211,15 @@ def _draw(ax: "Axes", signals: RoleSignals, panel: Panel, detail: bool = False,
     s (in an inset, or with ``inset=False`` on a symmetric-log axis: small panels)."""
     x = signals.time if panel.x is None else signals[panel.x]
     y = signals[panel.y]
-    ax.plot(x * panel.x_scale, y * panel.y_scale, label=panel.y_label.split(" [")[0])
+    ax.plot(drawable(x * panel.x_scale), drawable(y * panel.y_scale), label=panel.y_label.split(" [")[0])
     ax.set_xlabel(panel.x_label)
     ax.set_ylabel(panel.y_label)
     ax.grid(True, alpha=0.3)
-    if not detail:
+    if not detail or not np.all(np.isfinite(y)):  # no settling or reaching marks from nan, inf
         return
-    if panel.y is Role.POSITION and Role.REFERENCE in signals:
+    if panel.y is Role.POSITION and Role.REFERENCE in signals and np.all(np.isfinite(signals[Role.REFERENCE])):
         reference = signals[Role.REFERENCE]
-        ax.plot(signals.time, reference * panel.y_scale, "--", color="0.4", lw=1, label="x_ref")
+        ax.plot(signals.time, drawable(reference * panel.y_scale), "--", color="0.4", lw=1, label="x_ref")
         settled = settled_at(signals.time, y, reference)
         if settled is not None:
             t_change, settle = settled
@@ -334,7 +350,7 @@ def overlay(runs: Mapping[str, RoleSignals], role: Role, path: Path, title: str,
     fig = new_figure()
     ax = fig.add_subplot()
     for i, (label, signals) in enumerate(runs.items()):
-        ax.plot(signals.time, signals[role] * y_scale, ls=_STYLES[i % len(_STYLES)],
+        ax.plot(signals.time, drawable(signals[role] * y_scale), ls=_STYLES[i % len(_STYLES)],
                 label=plain_text(label))
     for j, (label, value) in enumerate((levels or {}).items()):
         ax.axhline(value * y_scale, color="0.3", ls=(0, (1, 2 + j)), lw=1, label=plain_text(label))
@@ -389,7 +405,7 @@ def scenario_plot(result: np.ndarray, x: Curve | None, ys: Sequence[Curve], path
         target = axes[min(i, len(axes) - 1)]
         for curve, shown in members:
             values = np.asarray(result[curve.column], dtype=float) * shown.factor + shown.offset
-            (line,) = target.plot(xs, values, color=f"C{len(lines)}", label=shown.label,
+            (line,) = target.plot(drawable(xs), drawable(values), color=f"C{len(lines)}", label=shown.label,
                                   ls=_STYLES[len(lines) % len(_STYLES)])
             lines.append(line)
     names = [", ".join(plain_text(c.column.split(".")[-1]) for c, _ in members) + f" [{unit_text(unit) or '-'}]"
