@@ -129,7 +129,10 @@ def test_size_limits_cover_nested_files(cfmu_kit, tmp_path, private_tmp):
 
 # -- SSP 2.0
 
-def _ssp2(f3) -> str:
+def _ssp2(f3, n=None) -> str:
+    """Two KitFeedthrough3; with ``n``, the structural parameter sizing the vectors is bound to n on both."""
+    size = '<ssc:Dimension size="3"/>' if n is None else '<ssc:Dimension sizeConnector="n"/>'
+    extra_a = {} if n is None else {"n": ("UInt64", n)}
     outs = connectors(connector("Float64_parameter_output", "output", "Float64"),
                       connector("Int8_parameter_output", "output", "Int8"),
                       connector("n", "structuralParameter", "UInt64"),
@@ -137,12 +140,13 @@ def _ssp2(f3) -> str:
                                 extra='<ssc:Dimension sizeConnector="n"/>'))
     ins = connectors(connector("Float64_input", "input", "Float64"), connector("Float64_output", "output", "Float64"),
                      connector("Int8_input", "input", "Int8"), connector("Int8_output", "output", "Int8"),
-                     connector("Float64_vector_input", "input", "Float64", extra='<ssc:Dimension size="3"/>'),
-                     connector("Float64_vector_output", "output", "Float64", extra='<ssc:Dimension size="3"/>'),
-                     connector("clock", "input", "Clock"))
+                     connector("Float64_vector_input", "input", "Float64", extra=size),
+                     connector("Float64_vector_output", "output", "Float64", extra=size),
+                     connector("clock", "input", "Clock"), connector("n", "structuralParameter", "UInt64"))
     a = component("a", FT3, outs, bindings(inline_binding(parameter_set("a", {"Float64_parameter": ("Float64", 0.125),
-                                                                                "Int8_parameter": ("Int8", -3)}))))
-    b = component("b", FT3, ins)
+                                                                                "Int8_parameter": ("Int8", -3),
+                                                                                **extra_a}))))
+    b = component("b", FT3, ins, bindings(inline_binding(parameter_set("b", extra_a))) if n is not None else "")
     return ssd("v2", system("Root", a + b, "", connection("a.Float64_parameter_output", "b.Float64_input")
                             + connection("a.Int8_parameter_output", "b.Int8_input",
                                          mapping_transformation("Integer", [(-3, 100)]))
@@ -162,6 +166,10 @@ def test_ssp_2_archive_with_fmi3_types_arrays_and_a_structural_parameter(cfmu_ki
     # a's vector output = its input (0) + its parameter (10, 20, 30); b adds its own parameter
     assert r["b.Float64_vector_output"].shape == (len(r), 3)
     assert np.all(r["b.Float64_vector_output"] == [20.0, 40.0, 60.0])
+    # the structural parameter n = 2, bound in SSP on both, set in configuration mode: 2 elements
+    path = write_archive(tmp_path / "v2n.ssp", _ssp2(f3, n=2), {FT3: f3})
+    r = run_ssp(path, None, figures=False, variables=["b.Float64_vector_output"]).result
+    assert np.all(r["b.Float64_vector_output"] == [20.0, 40.0])
 
 
 @pytest.mark.parametrize("edit, words", [

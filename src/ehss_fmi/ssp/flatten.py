@@ -153,8 +153,9 @@ class Flattener:
             if isinstance(el, Component):
                 for segment in child.split("."):
                     if not segment.isidentifier():
-                        raise self.error(el.location, f"component name {el.name!r} must be an identifier "
-                                         "(letters, digits, _) for ehss-fmi")
+                        raise self.error(el.location, f"component {child!r}: {segment!r} must be an identifier "
+                                         "(letters, digits, _) for ehss-fmi, which names results "
+                                         "'path.variable'")
                 if child in self.components:
                     raise self.error(el.location, f"component {child!r} defined twice (hierarchical names collide)")
                 self.components[child] = (el, system)
