@@ -347,22 +347,30 @@ class Reader:
         return tuple(self.binding(entry, b) for b in (_children(block) if block is not None else [])
                      if _local(b) == "ParameterBinding")
 
+    def referenced(self, entry: str, el: etree._Element, what: str, mime: Optional[str], kind: str,
+                   inline: str) -> tuple[etree._Element, str]:
+        """The document an element refers to, and the entry it is in: its ``source`` (an
+        entry of the archive, checked; validated for SSP 1.0), else its inline content at
+        the path ``inline``. ``what`` names the element in errors."""
+        where = self.at(entry, el)
+        if mime is not None and el.get("type", mime) != mime:
+            raise self.error(where, f"{what} of type {el.get('type')!r} is not supported ({mime} only)")
+        if el.get("sourceBase", "SSD") != "SSD":
+            raise self.error(where, f"sourceBase='component' is not supported ({what}s inside an FMU)")
+        source = el.get("source")
+        if source:
+            target = resolve_source(self.archive, where, source, self.names, entry)
+            return self.xml(target, kind)[0], target
+        found = el.find(inline)
+        if found is None:
+            local = inline.rsplit("}", 1)[-1]
+            raise self.error(where, f"{what} without source and without inline {kind}:{local}")
+        return found, entry
+
     def binding(self, entry: str, b: etree._Element) -> Binding:
         where = self.at(entry, b)
-        if b.get("type", SSV_MIME) != SSV_MIME:
-            raise self.error(where, f"parameter binding of type {b.get('type')!r} is not supported ({SSV_MIME} only)")
-        if b.get("sourceBase", "SSD") != "SSD":
-            raise self.error(where, "sourceBase='component' is not supported (parameter sets inside an FMU)")
-        source = b.get("source")
-        if source:
-            ssv = resolve_source(self.archive, where, source, self.names, entry)
-            root, _ = self.xml(ssv, "ssv")
-            set_el, set_entry = root, ssv
-        else:
-            set_el = b.find(f"{{{NS_SSD}}}ParameterValues/{{{NS_SSV}}}ParameterSet")
-            if set_el is None:
-                raise self.error(where, "parameter binding without source and without inline ssv:ParameterSet")
-            set_entry = entry
+        set_el, set_entry = self.referenced(entry, b, "parameter binding", SSV_MIME, "ssv",
+                                            f"{{{NS_SSD}}}ParameterValues/{{{NS_SSV}}}ParameterSet")
         mapping: tuple[MappingEntry, ...] = ()
         m = b.find(f"{{{NS_SSD}}}ParameterMapping")
         if m is not None:
@@ -428,21 +436,8 @@ class Reader:
             raise self.error(where, f"parameter {name!r}: a value of {typed.get('value')!r} is not {kind}") from None
 
     def mapping(self, entry: str, m: etree._Element) -> tuple[MappingEntry, ...]:
-        where = self.at(entry, m)
-        if m.get("type", SSM_MIME) != SSM_MIME:
-            raise self.error(where, f"parameter mapping of type {m.get('type')!r} is not supported ({SSM_MIME} only)")
-        if m.get("sourceBase", "SSD") != "SSD":
-            raise self.error(where, "sourceBase='component' is not supported (parameter mappings inside an FMU)")
-        source = m.get("source")
-        if source:
-            ssm = resolve_source(self.archive, where, source, self.names, entry)
-            root, _ = self.xml(ssm, "ssm")
-            map_el, map_entry = root, ssm
-        else:
-            map_el = m.find(f"{{{NS_SSM}}}ParameterMapping")
-            if map_el is None:
-                raise self.error(where, "ssd:ParameterMapping without source and without inline ssm:ParameterMapping")
-            map_entry = entry
+        map_el, map_entry = self.referenced(entry, m, "parameter mapping", SSM_MIME, "ssm",
+                                            f"{{{NS_SSM}}}ParameterMapping")
         entries = []
         for e in map_el.iter(f"{{{NS_SSM}}}MappingEntry"):
             transformations = [t for t in _children(e) if _local(t) in {k.value for k in TransformationKind}]
@@ -460,16 +455,8 @@ class Reader:
     def dictionary(self, entry: str, d: etree._Element) -> SignalDictionary:
         where = self.at(entry, d)
         name = self.required(entry, d, "name")
-        source = d.get("source")
-        if source:
-            ssb = resolve_source(self.archive, where, source, self.names, entry)
-            root, _ = self.xml(ssb, "ssb")
-            dict_el, dict_entry = root, ssb
-        else:
-            dict_el = d.find(f"{{{NS_SSB}}}SignalDictionary")
-            if dict_el is None:
-                raise self.error(where, f"signal dictionary {name!r} without source and without inline ssb:SignalDictionary")
-            dict_entry = entry
+        dict_el, dict_entry = self.referenced(entry, d, f"signal dictionary {name!r}", None, "ssb",
+                                              f"{{{NS_SSB}}}SignalDictionary")
         entries = []
         for e in dict_el.iter(f"{{{NS_SSB}}}DictionaryEntry"):
             typed = next((c for c in _children(e) if _local(c) in TYPE_TAGS), None)
