@@ -24,7 +24,6 @@ A new vendor annotation is one function::
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Optional
@@ -33,7 +32,7 @@ from lxml import etree
 
 from ..master import Algorithm
 from .model import ScenarioSettings
-from .schema import ANNOTATION_TYPE, NS_EHSS, NS_OMS, OMS_ANNOTATION_TYPE
+from .schema import ANNOTATION_TYPE, NS_EHSS, NS_OMS, OMS_ANNOTATION_TYPE, finite_attribute
 from .tree import Annotation, Location
 
 OSP_ANNOTATION_TYPE = "com.opensimulationplatform"
@@ -85,16 +84,10 @@ def read_annotation(annotation: Annotation, context: AnnotationContext, out: Ann
 
 
 def _number(context: AnnotationContext, where: Location, el: etree._Element, attr: str) -> Optional[float]:
-    text = el.get(attr)
-    if text is None:
-        return None
     try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not math.isfinite(value):
-        raise context.error(where, f"{attr} = {text!r} is not a finite number")
-    return value
+        return finite_attribute(el, attr)
+    except ValueError as exc:
+        raise context.error(where, str(exc)) from None
 
 
 def _positive(context: AnnotationContext, where: Location, el: etree._Element, attr: str) -> Optional[float]:

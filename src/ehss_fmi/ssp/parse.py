@@ -22,7 +22,7 @@ from lxml import etree
 
 from .errors import SspFormatError, UnsafeArchiveError
 from .schema import (FMU_MIME, NS_SSB, NS_SSC, NS_SSD, NS_SSM, NS_SSV, SSD_MIME, SSD_NAME, SSV_MIME, SSM_MIME,
-                     _BASE_UNITS, TYPE_TAGS, parse_untrusted, schema_errors)
+                     _BASE_UNITS, TYPE_TAGS, finite_attribute, parse_untrusted, schema_errors)
 from .tree import (Annotation, Binding, Component, Connection, Connector, DictionaryEntry, DictionaryReference,
                    Document, Kind, Location, MappingEntry, Parameter, SignalDictionary, System, Transformation,
                    TransformationKind, Value)
@@ -81,16 +81,11 @@ class Reader:
         return Location(entry, el.sourceline)
 
     def number(self, entry: str, el: etree._Element, attr: str, default: Optional[float] = None) -> Optional[float]:
-        text = el.get(attr)
-        if text is None:
-            return default
         try:
-            value = float(text)
-        except ValueError:
-            raise self.error(self.at(entry, el), f"{attr} = {text!r} is not a number") from None
-        if not math.isfinite(value):
-            raise self.error(self.at(entry, el), f"{attr} = {text!r} is not finite")
-        return value
+            value = finite_attribute(el, attr)
+        except ValueError as exc:
+            raise self.error(self.at(entry, el), str(exc)) from None
+        return default if value is None else value
 
     def required(self, entry: str, el: etree._Element, attr: str) -> str:
         value = el.get(attr)

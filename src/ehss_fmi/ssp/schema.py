@@ -4,8 +4,9 @@ parser and :func:`schema_errors` against the SSP 1.0 XSDs that FMPy ships."""
 from __future__ import annotations
 
 import functools
+import math
 from pathlib import Path
-from typing import Union
+from typing import Optional, Union
 
 from lxml import etree
 
@@ -60,6 +61,21 @@ def _parser() -> etree.XMLParser:
     # untrusted input: no entities, no DTD, no network, no huge trees
     return etree.XMLParser(resolve_entities=False, no_network=True, load_dtd=False,
                            huge_tree=False, remove_comments=True)
+
+
+def finite_attribute(el: etree._Element, attr: str) -> Optional[float]:
+    """The number in attribute ``attr`` of ``el`` (None when absent); :class:`ValueError`
+    with a one-line reason when it is not a finite number."""
+    text = el.get(attr)
+    if text is None:
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise ValueError(f"{attr} = {text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise ValueError(f"{attr} = {text!r} is not finite")
+    return value
 
 
 def parse_untrusted(xml: bytes) -> etree._Element:
