@@ -160,6 +160,22 @@ def missing_panels(signals: RoleSignals) -> dict[str, list[str]]:
             for p in PAPER_PANELS if signals.missing(*p.roles)}
 
 
+DRAWABLE = 1e300
+"""Largest magnitude drawn: beyond it (and nan, +-inf, which an FMU may send) a value
+is left out of its line, as matplotlib's axis ranges would overflow."""
+
+
+def drawable(values: object) -> np.ndarray:
+    """Numbers as floats, those that cannot be drawn (see :data:`DRAWABLE`) as nan (a gap);
+    other values (strings) as they are."""
+    array = np.asarray(values)
+    if array.dtype.kind not in "biuf":
+        return array
+    array = array.astype(float)
+    with np.errstate(invalid="ignore", over="ignore"):
+        return np.where(np.abs(array) <= DRAWABLE, array, np.nan)
+
+
 def paper_figures(signals: RoleSignals, out_dir: Path, title: str) -> list[Path]:
     """The paper's figures for one run, one PNG per panel plus an overview; returns paths.
 
@@ -182,25 +198,28 @@ def paper_figures(signals: RoleSignals, out_dir: Path, title: str) -> list[Path]
         for i, panel in enumerate(panels):
             last_alone = i == len(panels) - 1 and len(panels) % 2 == 1
             ax = fig.add_subplot(grid[i // 2, :] if last_alone else grid[i // 2, i % 2])
-            _draw(ax, signals, panel, detail=True)
+            _draw(ax, signals, panel, detail=True, inset=False)
             ax.set_title(panel.title, fontsize=9)
         fig.suptitle(plain_text(title))
         written.append(save_figure(fig, out_dir / "overview.png"))
     return written
 
 
-def _draw(ax: "Axes", signals: RoleSignals, panel: Panel, detail: bool = False) -> None:
+def _draw(ax: "Axes", signals: RoleSignals, panel: Panel, detail: bool = False,
+          inset: bool = True) -> None:
+    """One panel; ``detail``: the reference and settling time on x, the reaching phase of
+    s (in an inset, or with ``inset=False`` on a symmetric-log axis: small panels)."""
     x = signals.time if panel.x is None else signals[panel.x]
     y = signals[panel.y]
-    ax.plot(x * panel.x_scale, y * panel.y_scale, label=panel.y_label.split(" [")[0])
+    ax.plot(drawable(x * panel.x_scale), drawable(y * panel.y_scale), label=panel.y_label.split(" [")[0])
     ax.set_xlabel(panel.x_label)
     ax.set_ylabel(panel.y_label)
     ax.grid(True, alpha=0.3)
-    if not detail:
+    if not detail or not np.all(np.isfinite(y)):  # no settling or reaching marks from nan, inf
         return
-    if panel.y is Role.POSITION and Role.REFERENCE in signals:
+    if panel.y is Role.POSITION and Role.REFERENCE in signals and np.all(np.isfinite(signals[Role.REFERENCE])):
         reference = signals[Role.REFERENCE]
-        ax.plot(signals.time, reference * panel.y_scale, "--", color="0.4", lw=1, label="x_ref")
+        ax.plot(signals.time, drawable(reference * panel.y_scale), "--", color="0.4", lw=1, label="x_ref")
         settled = settled_at(signals.time, y, reference)
         if settled is not None:
             t_change, settle = settled
@@ -213,7 +232,10 @@ def _draw(ax: "Axes", signals: RoleSignals, panel: Panel, detail: bool = False) 
         if Role.REFERENCE in signals:  # the reaching phase of the first step only
             later = np.flatnonzero(np.diff(signals[Role.REFERENCE])[1:] != 0.0)
             end = int(later[0]) + 2 if later.size else end
-        _reaching_inset(ax, signals.time[:end], y[:end])
+        if inset:
+            _reaching_inset(ax, signals.time[:end], y[:end])
+        else:
+            _reaching_symlog(ax, signals.time[:end], y[:end])
 
 
 def settled_at(time: np.ndarray, x: np.ndarray, reference: np.ndarray) -> tuple[float, float] | None:
@@ -222,6 +244,26 @@ def settled_at(time: np.ndarray, x: np.ndarray, reference: np.ndarray) -> tuple[
     t_change = last_change(time, reference)[0]
     settle = tracking_metrics(time, x, reference)["settling_time"]
     return (t_change, settle) if math.isfinite(settle) else None
+
+
+def _symlog(ax: "Axes", band: float, largest: float) -> None:
+    """A symmetric-log y axis, linear within ``band``, ticks at 0 and the decades beyond it."""
+    ax.set_yscale("symlog", linthresh=band)
+    decades = [10.0 ** k for k in range(math.ceil(math.log10(band)), math.ceil(math.log10(largest)) + 1)]
+    ax.set_yticks(sorted([0.0] + decades + [-d for d in decades]))
+
+
+def _reaching_symlog(ax: "Axes", time: np.ndarray, s: np.ndarray) -> None:
+    """s on a symmetric-log axis (linear within the reaching band), the reaching time of
+    the first step marked."""
+    t_reach = reaching_time(time, s)
+    if not math.isfinite(t_reach) or time.size < 3 or not np.any(s):
+        return
+    band = SETTLING_BAND * (abs(float(s[0])) or float(np.max(np.abs(s))))
+    _symlog(ax, band, float(np.max(np.abs(ax.lines[0].get_ydata()))))
+    ax.axhspan(-band, band, color="C2", alpha=0.15, lw=0)
+    ax.axvline(t_reach, color="C3", ls=":", lw=1, label=f"t_reach = {t_reach:.4f} s")
+    ax.legend(fontsize=7, loc="lower right")
 
 
 def _reaching_inset(ax: "Axes", time: np.ndarray, s: np.ndarray) -> None:
@@ -236,7 +278,7 @@ def _reaching_inset(ax: "Axes", time: np.ndarray, s: np.ndarray) -> None:
     inside = time <= until
     inset = ax.inset_axes([0.42, 0.12, 0.55, 0.6])
     inset.plot(time[inside], s[inside])
-    inset.set_yscale("symlog", linthresh=band)  # linear inside the band, log outside
+    _symlog(inset, band, float(np.max(np.abs(s[inside]))))  # linear inside the band
     inset.axhspan(-band, band, color="C2", alpha=0.15, lw=0)
     inset.axvline(t_reach, color="C3", ls=":", lw=1)
     inset.set_title(f"first {until:.3g} s, symmetric log: |s| within {SETTLING_BAND:.0%} of |s(0)| "
@@ -308,7 +350,7 @@ def overlay(runs: Mapping[str, RoleSignals], role: Role, path: Path, title: str,
     fig = new_figure()
     ax = fig.add_subplot()
     for i, (label, signals) in enumerate(runs.items()):
-        ax.plot(signals.time, signals[role] * y_scale, ls=_STYLES[i % len(_STYLES)],
+        ax.plot(signals.time, drawable(signals[role] * y_scale), ls=_STYLES[i % len(_STYLES)],
                 label=plain_text(label))
     for j, (label, value) in enumerate((levels or {}).items()):
         ax.axhline(value * y_scale, color="0.3", ls=(0, (1, 2 + j)), lw=1, label=plain_text(label))
@@ -363,7 +405,7 @@ def scenario_plot(result: np.ndarray, x: Curve | None, ys: Sequence[Curve], path
         target = axes[min(i, len(axes) - 1)]
         for curve, shown in members:
             values = np.asarray(result[curve.column], dtype=float) * shown.factor + shown.offset
-            (line,) = target.plot(xs, values, color=f"C{len(lines)}", label=shown.label,
+            (line,) = target.plot(drawable(xs), drawable(values), color=f"C{len(lines)}", label=shown.label,
                                   ls=_STYLES[len(lines) % len(_STYLES)])
             lines.append(line)
     names = [", ".join(plain_text(c.column.split(".")[-1]) for c, _ in members) + f" [{unit_text(unit) or '-'}]"

@@ -15,13 +15,14 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from cfmus.kit import Capabilities
+from cfmus.kit import Capabilities, Fault, Phase
 from ehss_fmi.master import (
     Algorithm,
     Component,
@@ -40,7 +41,7 @@ from ehss_fmi.master import (
     open_isolated_fmu,
     simulate,
 )
-from ehss_fmi.master.isolation import live_children
+from ehss_fmi.master.isolation import kill_children, live_children, waiting_calls
 from ehss_fmi.master.observers import Observer
 
 H = 0.01
@@ -312,16 +313,22 @@ def test_crash_of_an_isolated_fmu_is_one_line_naming_component_function_time_and
 
 
 ORPHAN = textwrap.dedent(r"""
-    import os, sys
+    import os, sys, threading
     from ehss_fmi.master import describe_fmu, open_isolated_fmu
-    fmu = open_isolated_fmu(describe_fmu(sys.argv[1]), "vendor")
-    print(fmu.pid, flush=True)
     how = sys.argv[2]
-    if how == "exit":
-        os._exit(3)                    # no atexit handler, no close
+    opened = []
+    def open_it():
+        opened.append(open_isolated_fmu(describe_fmu(sys.argv[1]), "vendor"))
+    if how == "thread":                # as in a Dask worker: no PDEATHSIG, the child watches its parent
+        worker = threading.Thread(target=open_it)
+        worker.start()
+        worker.join()
+    else:
+        open_it()
+    print(opened[0].pid, flush=True)
     if how == "raise":
         raise RuntimeError("the master fails")   # atexit kills the child
-    sys.stdin.read()                   # "kill": wait for SIGKILL
+    sys.stdin.read()                   # "kill", "thread": wait for SIGKILL
 """)
 
 
@@ -340,25 +347,70 @@ def _gone(pid: int, deadline: float = 20.0) -> bool:
 
 
 def test_no_orphan_process_when_the_master_ends_any_way(cfmu_kit):
-    """The master is SIGKILLed, calls os._exit, or dies of an exception: its isolated
-    FMU's process ends too (PDEATHSIG, the watch on the parent, atexit). The three
-    masters run side by side."""
+    """The master is SIGKILLed (the FMU opened in its main thread: PDEATHSIG; or in
+    another thread: the child's watch on its parent) or dies of an exception (atexit):
+    its isolated FMU's process ends too. The three masters run side by side."""
     path = cfmu_kit.fast(2)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(SRC), os.environ.get("PYTHONPATH", "")])}
     masters = {how: subprocess.Popen([sys.executable, "-c", ORPHAN, str(path), how], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, text=True)
-               for how in ("kill", "exit", "raise")}
+               for how in ("kill", "thread", "raise")}
     children = {}
     try:
         for how, master in masters.items():
             children[how] = int(master.stdout.readline())
             assert not _gone(children[how], 0.0)
         masters["kill"].kill()
+        masters["thread"].kill()
         codes = {how: master.wait(timeout=60) for how, master in masters.items()}
     finally:
         for master in masters.values():
             master.kill()
             master.communicate()
-    assert codes == {"kill": -signal.SIGKILL, "exit": 3, "raise": 1}
+    assert codes == {"kill": -signal.SIGKILL, "thread": -signal.SIGKILL, "raise": 1}
     for how, child in children.items():
         assert _gone(child), f"{how}: isolated FMU process {child} outlived its master"
+
+
+def test_a_hanging_isolated_fmu_is_named_and_killed_by_an_abort(cfmu_kit):
+    """The faulty plant sleeps forever in its doStep at t = 0.03 s: waiting_calls() names
+    that call (what an abort reports), kill_children() ends the child, and the master,
+    blocked on the reply, gets FmuCrashed (SIGKILL) and frees everything."""
+    path = cfmu_kit.faulty(2)
+    system = System([Component("plant", path, {"fault": int(Fault.HANG), "fault_phase": int(Phase.DO_STEP),
+                                               "fault_time": 0.03}, isolate=True)])
+    rec = Recorder(["plant.x"])
+    execution = Execution(system, Experiment(stop=0.1, step=H), [rec])
+    raised: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            with execution:
+                execution.run()
+        except BaseException as exc:  # noqa: BLE001 - handed to the test thread
+            raised.append(exc)
+
+    master = threading.Thread(target=run, daemon=True)
+    master.start()
+    try:
+        _wait_for_the_hang_then_abort(master)
+    finally:
+        kill_children()  # never leave the thread blocked (and the test session with it)
+        master.join(60)
+    assert not master.is_alive()
+    assert len(raised) == 1 and isinstance(raised[0], FmuCrashed), raised
+    assert str(raised[0]) == "component 'plant': the process of its isolated FMU was killed by SIGKILL in fmi2DoStep at t=0.03 s"
+    assert rec.result["time"][-1] == pytest.approx(0.03)
+    assert all(i.closed and not i.unzip_dir.exists() for i in execution.closed_instances)
+
+
+def _wait_for_the_hang_then_abort(master: threading.Thread) -> None:
+    def hung() -> bool:  # the steps before 0.03 s return: wait for the one that does not
+        return [(c, f, t if t is None else round(t, 12)) for c, f, t, _pid in waiting_calls()] == [
+            ("plant", "fmi2DoStep", 0.03)]
+
+    end = time.monotonic() + 60
+    while not hung() and master.is_alive() and time.monotonic() < end:
+        time.sleep(0.02)
+    assert hung(), waiting_calls()
+    assert kill_children() == 1
