@@ -339,3 +339,20 @@ def test_osp_archive_agrees_with_ecos(ft2, tmp_path):
     for name in ("a.Integer_counter", "b.Integer_output", "c.Integer_output"):
         assert theirs[name] == list(ours[name]), name
     assert theirs["slow.Integer_counter"][:-1] == list(ours["slow.Integer_counter"][1:])
+
+
+def test_sweep_overrides_name_nested_components_by_path(ft2, tmp_path):
+    """A sweep's ``component.parameter`` names a nested component by its path
+    (``SuT.Inner.Core.ft.Real_parameter``), split after the longest component name."""
+    from ehss_fmi.ssp import to_scenario
+    from ehss_fmi.sweep.cases import Case
+    from ehss_fmi.sweep.runner import apply_case
+
+    path = write_archive(tmp_path / "nested.ssp", _nested_ssd(), {FT: ft2},
+                         {"resources/src.ssv": parameter_set("src", {"Real_parameter": ("Real", 2.5)})})
+    with open_ssp(path) as sys_:
+        scenario = to_scenario(sys_)
+    case = Case(0, "0" * 16, "base", str(path), (("SuT.Inner.Core.ft.Real_parameter", 9.0),), (), (), 1, None, ())
+    swept = apply_case(scenario, case)
+    (ft,) = [c for c in swept.components if c.name == "SuT.Inner.Core.ft"]
+    assert dict(ft.parameters) == {"Real_parameter": 9.0}
