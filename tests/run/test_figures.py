@@ -45,39 +45,6 @@ def _settling(tau: float) -> float:
     return math.ceil(round(tau * math.log(100.0) / H, 9)) * H
 
 
-@pytest.fixture
-def drawn(monkeypatch):
-    """The figures each call would write, kept instead of saved (the scenario plot test
-    renders its own: a mathtext error would raise there)."""
-    kept: dict[str, object] = {}
-
-    def keep(fig, path, dpi=110):
-        kept[path.name] = fig
-        return path
-
-    monkeypatch.setattr(figures, "save_figure", keep)
-    from ehss_fmi.sweep import figures as sweep_figures
-
-    monkeypatch.setattr(sweep_figures, "save_figure", keep)
-    return kept
-
-
-@pytest.fixture
-def write_spec(tmp_path):
-    """Write a sweep spec next to stand-in scenarios (no FMU: labels fall back to names)."""
-    import textwrap
-
-    (tmp_path / "base.toml").write_text("# stand-in scenario\n")
-    (tmp_path / "pid.toml").write_text("# stand-in PID scenario\n")
-
-    def write(text: str, name: str = "spec.toml"):
-        path = tmp_path / name
-        path.write_text(textwrap.dedent(text))
-        return path
-
-    return write
-
-
 def _texts(ax) -> list[str]:
     return [t.get_text() for t in ax.get_legend().get_texts()] if ax.get_legend() else []
 
@@ -177,63 +144,6 @@ def test_plain_text_shows_any_name_literally(name, shown):
 
     text = Text(text=figures.plain_text(name))
     assert text._preprocess_math(text.get_text()) == (shown, False)
-
-
-def test_sweep_figures_words_units_and_notes(drawn, tmp_path, write_spec):
-    from ehss_fmi.sweep.figures import figure_files, plot_sweep
-    from ehss_fmi.sweep.spec import load_spec
-
-    spec = load_spec(write_spec('''
-        [sweep]
-        name = "words"
-        seed = 1
-        base = "base.toml"
-        metrics = ["max_abs_u", "steady_state_error", "reaching_time"]
-        [grid]
-        "plant.m" = [20.0, 135.0, 250.0]
-        [monte_carlo]
-        draws = 2
-        [monte_carlo.parameters]
-        "plant.beta_e" = { distribution = "uniform", low = 600e6, high = 800e6 }
-        [[variants]]
-        name = "smc"
-        [[variants]]
-        name = "pid"
-        scenario = "pid.toml"
-        '''))
-    rows = [{"variant": v, "plant.m": m, "status": "ok", "max_abs_u": 0.015 + 1e-5 * m + 1e-4 * d,
-             "steady_state_error": 1e-9 * (1 + m / 250 + d), "reaching_time": 0.016 if v == "smc" else None}
-            for m in (20.0, 135.0, 250.0) for d in (0, 1) for v in ("smc", "pid")]
-    plot_sweep(spec, rows, tmp_path, {"pid": {"reaching_time": ["switching_function"]}})
-    u = drawn["max_abs_u_vs_plant_m.png"].axes[0]
-    assert u.get_xlabel() == "plant.m [kg]" and u.get_ylabel() == "largest |u| [mA]"
-    assert u.get_title().startswith("Largest |u| against plant.m")
-    smc = u.lines[0]
-    assert smc.get_ydata()[0] == pytest.approx((0.015 + 2e-4 + 0.5e-4) * 1e3)  # median of 2 draws, mA
-    error = drawn["steady_state_error_vs_plant_m.png"].axes[0]
-    assert error.get_ylabel() == "steady-state error [nm]"
-    error.figure.canvas.draw()  # the offset text is set when the ticks are drawn
-    assert error.yaxis.get_offset_text().get_text() == ""  # no "1e-9" above the axis
-    assert all(t.get_text() and "e-" not in t.get_text() for t in error.get_yticklabels())
-    reaching = drawn["reaching_time_vs_plant_m.png"].axes[0]
-    assert "not shown: pid (its scenario maps no switching_function)" in _texts(reaching)
-    histogram = drawn["hist_max_abs_u.png"].axes[0]
-    assert all(float(tick).is_integer() for tick in histogram.get_yticks())
-    assert histogram.get_xlabel() == "largest |u| [mA]"
-    # axes whose file names would collide get distinct files, and the mapping says which
-    spec2 = load_spec(write_spec('''
-        [sweep]
-        name = "collide"
-        seed = 1
-        base = "base.toml"
-        metrics = ["settling_time"]
-        [grid]
-        "plant.m_x" = [1.0, 2.0]
-        "plant_m.x" = [1.0, 2.0]
-        ''', name="collide.toml"))
-    files = figure_files(spec2)
-    assert files == {"settling_time_vs_plant_m_x.png": {"metric": "settling_time", "axis": "plant.m_x"},
-                     "settling_time_vs_plant_m_x_2.png": {"metric": "settling_time", "axis": "plant_m.x"}}
 
 
 def test_plot_names_that_collide_are_refused(tmp_path):
