@@ -109,3 +109,31 @@ def test_an_interrupt_after_the_runs_waits_for_the_figures_and_summary():
         finished = True                      # the block goes on: figures, summary.json
     assert finished and interrupt.requested
     assert signal.getsignal(signal.SIGINT) is before  # restored
+
+
+def test_an_interrupt_once_every_run_is_stored_still_writes_figures_and_summary(
+        write_spec, tmp_path, monkeypatch, capsys):
+    """Ctrl-C while the cluster shuts down after the last run (a stand-in run_sweep stores
+    every run, then is interrupted): the figures and summary.json are still written."""
+    from ehss_fmi.sweep import execute
+    from ehss_fmi.sweep.store import RunResult, Status
+
+    def stored_then_interrupted(cases, store, runner, **options):
+        store.open()
+        for i, case in enumerate(cases):
+            store.append(case, RunResult(case.run_id, Status.OK, None, 0.1, None,
+                                         {"reaching_time": 0.01, "settling_time": 0.2 + 1e-3 * i,
+                                          "overshoot_percent": 0.0}))
+        store.close()
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(execute, "run_sweep", stored_then_interrupted)
+    out = tmp_path / "out"
+    code = main(["sweep", str(write_spec(SPEC)), "--out", str(out), "--quiet",
+                 "--runner", "runners:analytic", "--worker-path", str(HERE)])
+    assert code == 130
+    assert "interrupted after the runs finished" in capsys.readouterr().err
+    summary = json.loads((out / "summary.json").read_text())
+    assert (summary["runs"], summary["ok"], summary["this_invocation"]["ok"]) == (24, 24, 24)
+    assert sorted(summary["figures"]) == sorted(p.name for p in (out / "figures").iterdir())
+    assert len(summary["figures"]) == 6

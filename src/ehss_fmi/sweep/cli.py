@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import time
 from pathlib import Path
 
 from .errors import SweepError
@@ -247,15 +248,24 @@ def run_sweep_command(args: argparse.Namespace) -> int:
         write_text(out / "spec.toml", Path(args.spec).read_text(encoding="utf-8"))
         write_text(out / IDENTITY_NAME, identity_record(spec.name, definition, store.columns))
         say(f"{spec.name}: {len(cases)} runs -> {store.path}")
-        outcome = run_sweep(cases, store, runner, workers=args.workers,
-                            scheduler=args.scheduler, resume=args.resume,
-                            retry_failed=args.retry_failed, max_runs=args.max_runs,
-                            max_in_flight=args.max_in_flight, progress=not args.quiet,
-                            worker_paths=[str(Path(p).resolve()) for p in args.worker_path or ()],
-                            run_timeout=run_timeout)
+        started = time.perf_counter()
+        stored_before = set(store.latest()) if store.exists() else set()
+        try:
+            outcome = run_sweep(cases, store, runner, workers=args.workers,
+                                scheduler=args.scheduler, resume=args.resume,
+                                retry_failed=args.retry_failed, max_runs=args.max_runs,
+                                max_in_flight=args.max_in_flight, progress=not args.quiet,
+                                worker_paths=[str(Path(p).resolve()) for p in args.worker_path or ()],
+                                run_timeout=run_timeout)
+            interrupted = False
+        except KeyboardInterrupt:  # e.g. while the cluster shuts down after the last run
+            outcome = _outcome_if_complete(cases, store, stored_before, started, args)
+            if outcome is None:
+                raise
+            interrupted = True
         with _DeferredInterrupt() as interrupt:  # the runs are done: write the rest first
             code = _finish(args, spec, cases, store, outcome, out, say, missing_roles)
-        if interrupt.requested:
+        if interrupted or interrupt.requested:
             print("ehss-fmi sweep: interrupted after the runs finished; figures and "
                   "summary.json were written first", file=sys.stderr)
             return EXIT_INTERRUPTED
@@ -270,6 +280,22 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     finally:
         if lock is not None:
             lock.release()
+
+
+def _outcome_if_complete(cases, store, stored_before: set, started: float, args: argparse.Namespace):
+    """After an interrupt: the invocation's outcome when every run it was to make is
+    stored (so only figures and summary.json are missing), else None."""
+    from .execute import SweepOutcome
+
+    if args.max_runs is not None or args.retry_failed:
+        return None  # which runs were asked for is not known from the store alone
+    latest = store.latest()
+    if not all(case.run_id in latest for case in cases):
+        return None
+    new = [latest[c.run_id] for c in cases if c.run_id not in stored_before]
+    ok = sum(1 for row in new if row["status"] == "ok")
+    return SweepOutcome(len(cases), len(cases) - len(new), ok, len(new) - ok,
+                        time.perf_counter() - started)
 
 
 class _DeferredInterrupt:
