@@ -251,8 +251,9 @@ def partial_dir(out: str | Path) -> Path:
 def write_partial(scenario: Scenario, recorder: Recorder, crash: FmuCrashed, bindings: dict,
                   target: Path) -> Path:
     """Publish the rows of a run that an isolated FMU's crash ended into ``target``
-    (whole, as a run's folder): ``results.partial.csv`` and ``summary.json`` with
-    ``"partial": true``, the failure, and no metrics (``metrics_not_computed``)."""
+    (whole, as a run's folder): ``results.partial.csv`` (``.npy`` with ``[output] format =
+    "npy"``) and ``summary.json`` with ``"partial": true``, the failure, and no metrics
+    (``metrics_not_computed``)."""
     reached = crash.reached if crash.reached is not None else scenario.experiment.start
     outcome = Outcome(False, reached, crash.steps or 0, str(crash))
     result = recorder.result if recorder.in_memory else recorder.empty_result()
