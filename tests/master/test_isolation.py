@@ -414,3 +414,17 @@ def _wait_for_the_hang_then_abort(master: threading.Thread) -> None:
         time.sleep(0.02)
     assert hung(), waiting_calls()
     assert kill_children() == 1
+
+
+def test_isolate_flag_is_checked_with_its_key():
+    """``isolate`` must be a boolean: located in the scenario file, and in the API."""
+    from ehss_fmi.master import DefinitionError
+    from ehss_fmi.scenario import ScenarioFormatError, parse_scenario
+
+    text = ('[scenario]\nname = "s"\n[components.plant]\nfmu = "p.fmu"\nisolate = "yes"\n'
+            '[experiment]\nstop = 1.0\ncommunication_step = 0.1\n')
+    with pytest.raises(ScenarioFormatError) as info:
+        parse_scenario(text, Path("s.toml"))
+    assert str(info.value) == 's.toml: components.plant.isolate = "yes": must be true or false'
+    with pytest.raises(DefinitionError, match=r"component plant: isolate = 1 must be true or false"):
+        Component("plant", "p.fmu", isolate=1)

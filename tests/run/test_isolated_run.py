@@ -61,12 +61,12 @@ def _faulty(tmp_path, cfmu_kit, fault: Fault, isolate: str = "true"):
 
 
 def test_crash_of_an_isolated_fmu_in_the_cli(cfmu_kit, tmp_path):
-    """The faulty plant stores through NULL in its first doStep at t >= 0.03 s: one line,
-    exit 1, nothing in --out, no stage or lock left, and out.partial/ with the rows of
-    t = 0 .. 0.03 s marked partial."""
-    path = _faulty(tmp_path, cfmu_kit, Fault.SEGV)
+    """``run --isolate``; the faulty plant stores through NULL in its first doStep at
+    t >= 0.03 s: one line, exit 1, nothing in --out, no stage or lock left, and
+    out.partial/ with the rows of t = 0 .. 0.03 s marked partial."""
+    path = _faulty(tmp_path, cfmu_kit, Fault.SEGV, isolate="false")
     out = tmp_path / "out"
-    done = run_cli("run", str(path), "--out", str(out), "--quiet")
+    done = run_cli("run", str(path), "--out", str(out), "--quiet", "--isolate")
     assert done.returncode == 1
     partial = tmp_path / "out.partial"
     assert done.stderr.splitlines() == [
@@ -90,11 +90,12 @@ def test_crash_of_an_isolated_fmu_in_the_cli(cfmu_kit, tmp_path):
 
 
 def test_exit_of_an_isolated_fmu_through_the_python_api(cfmu_kit, tmp_path):
-    """exit(3) in doStep, run --isolate's Python form: FmuCrashed with the exit status,
-    the partial results beside the output folder."""
-    scenario = load_scenario(_faulty(tmp_path, cfmu_kit, Fault.EXIT, isolate="false"))
+    """exit(3) in doStep, ``isolate = true`` in the scenario, through the Python API:
+    FmuCrashed with the exit status, the partial results beside the output folder."""
+    scenario = load_scenario(_faulty(tmp_path, cfmu_kit, Fault.EXIT))
+    assert scenario.system().isolated() == {"plant"}
     with pytest.raises(FmuCrashed) as info:
-        run_scenario(scenario, tmp_path / "out", build=False, isolate=True)
+        run_scenario(scenario, tmp_path / "out", build=False)
     crash = info.value
     assert (crash.component, crash.function, crash.time, crash.signal, crash.exit_code) == (
         "plant", "fmi2DoStep", 0.03, None, 3)
