@@ -213,8 +213,8 @@ class NativeLoop:
     operation is described as data (``op.native``: :class:`~ehss_fmi.master.fmi.NativeCall`
     and :class:`~ehss_fmi.master.schedule.ElementCopy`; FMI calls through FMPy's raw
     functions, FMI 3.0 steps without event mode or early return, numeric feeds without
-    type conversion), at most one recorder whose values
-    copy byte for byte and other observers that act only at known points (``next_call``).
+    type conversion), at most one recorder whose values copy byte for byte and other
+    observers that act only at known points (``next_call``).
     The same calls in the same order on the same buffers as the Python loop: the results
     are bit-identical (tests/run/test_speed_paths.py). Statuses go through each instance's
     policy: warnings are logged after the segment, a failure raises the instance's
