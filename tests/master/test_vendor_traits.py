@@ -215,3 +215,25 @@ def test_identical_duplicate_entries_load_and_differing_ones_are_refused(cfmu_ki
     with pytest.raises(FmuLoadError, match=r"Differ\.fmu: modelDescription\.xml: entry appears twice, "
                                            r"with different contents"):
         describe_fmu(differ)
+
+
+@pytest.mark.parametrize("problem, severity", [
+    ('The variable "mode" (line 42) is of type Enumeration and must have variability != "continuous".', "warning"),
+    ('Variable "u" (line 7) has no start value.', "warning"),
+    ('The combination causality="parameter" and variability="continuous" in variable "k" (line 9) is not allowed.',
+     "warning"),
+    ('The variable "y" (line 3) has initial="calculated" but provides a start value.', "warning"),
+    ('The variable "time" (line 2) has causality="independent" but provides a start value.', "warning"),
+    ('The unit "bar" of variable "p" (line 5) is not defined.', "warning"),
+    ('The display unit "mm" of variable "x" (line 6) is not defined.', "warning"),
+    ("Exactly one independent variable must be defined.", "warning"),
+    ('The variable name "x" (line 8) is not unique.', "refused"),
+    ('Variable "b" (line 11) has the same value reference as variable "a" (line 10).', "refused"),
+    ("Something FMPy may add one day.", "warning"),
+])
+def test_fmpy_validator_messages_are_classified(problem, severity):
+    """The messages as fmpy.validation.validate_model_description formats them (FMPy 0.3)."""
+    from ehss_fmi.master.fmi import classify_problem
+
+    judged, reason = classify_problem(problem)
+    assert judged.value == severity and reason
