@@ -658,8 +658,7 @@ def _report_abort(command: str, abort, source: Optional[Path]) -> int:
 
     if abort.progress_open:
         print(file=sys.stderr)  # end the dead child's unfinished progress bar line
-    outputs = ", ".join(str(o) for o in abort.outputs)
-    left = f"; {outputs} {'was' if len(abort.outputs) == 1 else 'were'} left as it was" if outputs else ""
+    left = "".join(_earlier_run(o) or f"; {o} was left as it was" for o in abort.outputs)
     if abort.signum:
         name = Interrupted(abort.signum).signal_name
         if abort.forced:

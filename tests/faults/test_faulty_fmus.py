@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 
+from ehss_fmi.atomic import describe_run
 from cfmus.kit import Fault, Phase
 from faults_helpers import TRACEBACK, cli, error_lines, published, start_cli, wait_for
 
@@ -94,8 +95,9 @@ def test_a_crash_in_any_phase_gives_one_line_and_leaves_nothing(cfmu_kit, earlie
     done = cli("run", str(scenario), "--out", "out", "--quiet", cwd=tmp_path)
     assert done.returncode == 1
     assert TRACEBACK not in done.stderr
+    earlier = describe_run(tmp_path / "out")
     assert error_lines(done.stderr, "run") == [
-        f"ehss-fmi run: error: {scenario}: {reason}; out was left as it was"]
+        f"ehss-fmi run: error: {scenario}: {reason}; out still holds an earlier run ({earlier}), left unchanged"]
     assert digest(tmp_path / "out") == before
     assert left_behind(tmp_path) == []
 
