@@ -214,8 +214,11 @@ def failed_run_mid_simulation_keeps_earlier_run(ctx: Ctx) -> None:
 def sigkill_during_figures_first_run(ctx: Ctx) -> None:
     scenario = ctx.scenario()
     done = kill_during_figures(ctx, scenario, signal.SIGKILL)
-    expect(done.returncode == -9, f"status {done.returncode}")
+    # the supervised child died: one line from the supervisor, which removed the stage
+    expect(done.returncode == 1 and "the process died outside any FMI call: SIGKILL" in done.stderr,
+           f"status {done.returncode}: {done.stderr[-300:]}")
     expect(not (ctx.work / "out").exists(), "out exists after SIGKILL")
+    expect(not list(ctx.work.glob(".out.*")), "leftovers not cleaned")
     expect(ctx.cli("run", str(scenario), "--out", "out", "--quiet").returncode == 0, "next run")
     expect(published(ctx.work / "out") and not list(ctx.work.glob(".out.*")), "leftovers not cleaned")
 
@@ -226,7 +229,7 @@ def sigkill_during_figures_over_earlier_run(ctx: Ctx) -> None:
     expect(ctx.cli("run", str(scenario), "--out", "out", "--quiet").returncode == 0, "first run")
     before = hashes(ctx.work / "out")
     done = kill_during_figures(ctx, scenario, signal.SIGKILL, at=5)
-    expect(done.returncode == -9, f"status {done.returncode}")
+    expect(done.returncode == 1, f"status {done.returncode}")  # the supervisor's line
     expect(hashes(ctx.work / "out") == before, "earlier run changed")
 
 
