@@ -40,7 +40,8 @@ import stat
 import tempfile
 import zipfile
 from collections import deque
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from ctypes import (
     POINTER,
     addressof,
@@ -76,7 +77,9 @@ from fmpy.fmi1 import FMICallException
 from fmpy.model_description import ModelDescription, ValidationError
 
 from .. import supervision
-from ..archive_limits import ArchiveLimitError, check_archive, extract_zip
+from ..archive_limits import ArchiveLimitError, Limits, check_zip, count_variables, extract_zip
+from ..notes import NOTE
+from ..terminal import escape_controls
 from .errors import FmuCallError, FmuLoadError, StepDiscarded, TerminationRequested
 
 _LOG = logging.getLogger(__name__)
@@ -272,7 +275,8 @@ class FmuDescription:
 
     ``output_dependencies`` maps each output name to the names of the inputs it
     depends on directly (ModelStructure), or to ``None`` when the FMU does not say;
-    ``None`` is treated conservatively as "depends on every input".
+    ``None`` is treated conservatively as "depends on every input". ``unpacked_bytes``:
+    what one extraction of the FMU writes (its entries' uncompressed sizes).
     """
 
     path: Path
@@ -285,6 +289,7 @@ class FmuDescription:
     can_get_set_state: bool
     can_handle_variable_step: bool
     model_description: ModelDescription = field(repr=False, compare=False)
+    unpacked_bytes: int = 0
 
     def inputs(self) -> tuple[VariableInfo, ...]:
         """Variables with causality ``input``, in model-description order."""
@@ -321,15 +326,43 @@ class FmuDescription:
         return math.prod(self.shape(name, parameters))
 
 
+_DESCRIPTIONS: dict[tuple, FmuDescription] = {}
+_DESCRIPTIONS_KEPT = 64
+
+
 def describe_fmu(path: str | Path) -> FmuDescription:
-    """Read an FMU's model description; every unusable file raises :class:`FmuLoadError`."""
+    """Read an FMU's model description; every unusable file raises :class:`FmuLoadError`.
+
+    Descriptions are immutable and kept per file (path, inode, size, modification time:
+    a changed file is read again), so that a system of many components of one FMU, or
+    the layers that each ask, read its model description once, not once per component.
+    """
     fmu_path = Path(path)
+    try:
+        info = fmu_path.stat()
+        key = (str(fmu_path.resolve()), info.st_dev, info.st_ino, info.st_size, info.st_mtime_ns,
+               Limits.from_env())  # another limit: checked again
+    except (OSError, RuntimeError, ArchiveLimitError):
+        key = None
+    if key is not None and key in _DESCRIPTIONS:
+        return _DESCRIPTIONS[key]
+    description = _describe_fmu(fmu_path)
+    if key is not None:
+        if len(_DESCRIPTIONS) >= _DESCRIPTIONS_KEPT:
+            _DESCRIPTIONS.pop(next(iter(_DESCRIPTIONS)))
+        _DESCRIPTIONS[key] = description
+    return description
+
+
+def _describe_fmu(fmu_path: Path) -> FmuDescription:
     if not fmu_path.is_file():
         raise FmuLoadError(fmu_path, "no such FMU file")
     if not zipfile.is_zipfile(fmu_path):
         raise FmuLoadError(fmu_path, "not an FMU (not a zip archive)")
-    try:  # sizes and names, before anything is read from it
-        check_archive(fmu_path)
+    try:  # sizes, names and the number of variables, before anything is read from it
+        with zipfile.ZipFile(fmu_path) as zf:
+            unpacked = check_zip(fmu_path, zf)
+            count_variables(fmu_path, zf)
     except (ArchiveLimitError, zipfile.BadZipFile, OSError) as exc:
         where = f"{exc.entry}: " if getattr(exc, "entry", None) else ""
         raise FmuLoadError(fmu_path, where + (getattr(exc, "reason", None) or str(exc))) from exc
@@ -337,9 +370,11 @@ def describe_fmu(path: str | Path) -> FmuDescription:
     if md.fmiMajorVersion not in (2, 3):
         raise FmuLoadError(fmu_path, f"FMI {md.fmiVersion} is not supported (need 2.0 or 3.0)")
     if md.coSimulation is None:
+        has = [name for name, part in (("ModelExchange", md.modelExchange),
+                                        ("ScheduledExecution", getattr(md, "scheduledExecution", None))) if part]
         raise FmuLoadError(
-            fmu_path, "the FMU has no CoSimulation interface (model exchange only?)"
-        )
+            fmu_path, f"the FMU has no CoSimulation interface (it has {' and '.join(has) or 'none'}); "
+                      "the master runs co-simulation FMUs only")
     by_vr = {v.valueReference: v.name for v in md.modelVariables}
     table = fmi_types(md.fmiMajorVersion)
     variables = {v.name: _variable_info(v, table, by_vr) for v in md.modelVariables}
@@ -354,6 +389,7 @@ def describe_fmu(path: str | Path) -> FmuDescription:
         can_get_set_state=bool(md.coSimulation.canGetAndSetFMUstate),
         can_handle_variable_step=bool(md.coSimulation.canHandleVariableCommunicationStepSize),
         model_description=md,
+        unpacked_bytes=unpacked,
     )
 
 
@@ -509,25 +545,38 @@ class LogMessage:
 
 _ARRIVALS = itertools.count()
 
+FMU_RECORD = "fmu_message"
+"""Attribute of the log records that carry an FMU's message: ``(component, status,
+category, message)``, the text with its control characters escaped (what the CLI
+counts, shows once and writes to ``fmu.log``)."""
+
 
 class LogBuffer:
     """Bounded per-component buffer of FMU log messages (oldest dropped first).
 
     Every message is also forwarded to the Python logger ``ehss_fmi.master.fmi``
-    (debug for ok, warning for warning/discard, error above), so nothing is lost
-    even when the buffer wraps.
+    (debug for ok, warning for warning/discard, error above) with the attribute
+    :data:`FMU_RECORD`, so nothing is lost even when the buffer wraps. The text is the
+    FMU's with control characters escaped (:func:`ehss_fmi.terminal.escape_controls`):
+    an FMU's bytes never reach a terminal raw.
     """
 
     def __init__(self, component: str, capacity: int = DEFAULT_LOG_CAPACITY) -> None:
         self.component = component
         self._messages: deque[LogMessage] = deque(maxlen=capacity)
+        self.received = 0
+        """Messages received so far."""
+        self.warnings = 0
+        """Messages of status warning received so far."""
 
     def append(self, status: int, category: bytes | None, message: bytes | None, echo: bool = True) -> None:
         """Store one message (called from the C logger callback); ``echo``: also log it."""
         entry = LogMessage(status, _decode(category), _decode(message))
         self._messages.append(entry)
+        self.received += 1
+        self.warnings += status == WARNING
         if echo:
-            _LOG.log(_PY_LEVEL.get(status, logging.ERROR), "%s: %s", self.component, entry)
+            _log_fmu_message(self.component, entry)
 
     def adopt(self, entries: Sequence[LogMessage]) -> None:
         """Take over messages that reached no buffer, in their order of arrival."""
@@ -595,8 +644,7 @@ class _LogRouter:
                  message: bytes) -> None:
         sink = self._sink(env, name)
         if sink is None:  # no instance of that environment or name: the failing call takes it
-            _LOG.log(_PY_LEVEL.get(status, logging.ERROR), "%s: [%s] %s: %s", _decode(name),
-                     status, _decode(category), _decode(message))
+            _log_fmu_message(_decode(name), LogMessage(status, _decode(category), _decode(message)))
             sent = _decode(name)
             self.orphans.append(LogMessage(status, _decode(category), _decode(message)
                                            + f" (logged as {sent!r}, with an unknown componentEnvironment)"))
@@ -623,9 +671,83 @@ def _router_logger(logger_type: Any) -> Any:
 
 
 def _decode(raw: bytes | None) -> str:
+    """An FMU's bytes as text, control characters escaped."""
     if raw is None:
         return ""
-    return raw.decode("utf-8", errors="replace")
+    return escape_controls(raw.decode("utf-8", errors="replace"))
+
+
+def _log_fmu_message(component: str, entry: LogMessage) -> None:
+    level = _PY_LEVEL.get(entry.status, logging.ERROR)
+    if _LOG.isEnabledFor(level):
+        _LOG.log(level, "%s: %s", component, entry, extra={
+            FMU_RECORD: (component, entry.status, entry.category, entry.message)})
+
+
+FMU_LOG_LIMIT = 64 * 1024**2
+"""Largest ``fmu.log`` (bytes): what comes after is counted, not written."""
+
+
+class FmuLogFile(logging.Handler):
+    """Writes the FMUs' messages (records with :data:`FMU_RECORD`) and the master's
+    warnings to a file: each distinct message in full, once, numbered; at the end how
+    often each repeated one came. At most ``limit`` bytes (then one line says how many
+    messages were left out). The file is created with the first message."""
+
+    def __init__(self, path: str | Path, limit: int = FMU_LOG_LIMIT) -> None:
+        super().__init__(logging.DEBUG)
+        self.path = Path(path)
+        self.limit = limit
+        self.written = 0
+        self.dropped = 0
+        self._counts: dict[tuple, list[int]] = {}  # key -> [number, count]
+        self._stream: Any = None
+
+    def emit(self, record: logging.LogRecord) -> None:
+        fields = getattr(record, FMU_RECORD, None)
+        key = fields if fields is not None else (record.getMessage(),)
+        seen = self._counts.get(key)
+        if seen is not None:
+            seen[1] += 1
+            return
+        self._counts[key] = [len(self._counts) + 1, 1]
+        text = f"#{len(self._counts)} {record.levelname.lower()}: {record.getMessage()}\n"
+        if self.written + len(text) > self.limit:
+            self.dropped += 1
+            return
+        self._write(text)
+
+    def _write(self, text: str) -> None:
+        if self._stream is None:
+            self._stream = open(self.path, "a", encoding="utf-8")
+        self._stream.write(text)
+        self.written += len(text)
+
+    def close(self) -> None:
+        repeated = [(n, c) for n, c in self._counts.values() if c > 1]
+        if repeated:
+            self._write("".join(f"#{n} came {c} times\n" for n, c in repeated))
+        if self.dropped:
+            self._write(f"... {self.dropped} more distinct message(s) not written (the limit of "
+                        f"{self.limit} bytes of this file)\n")
+        if self._stream is not None:
+            self._stream.close()
+            self._stream = None
+        super().close()
+
+
+@contextmanager
+def log_to_file(path: str | Path) -> Iterator[FmuLogFile]:
+    """While in the block, the FMU messages and warnings that the master logs (logger
+    ``ehss_fmi.master``, at its level) also go to ``path`` (:class:`FmuLogFile`)."""
+    logger = logging.getLogger("ehss_fmi.master")
+    handler = FmuLogFile(path)
+    logger.addHandler(handler)
+    try:
+        yield handler
+    finally:
+        logger.removeHandler(handler)
+        handler.close()
 
 
 # --------------------------------------------------------------------------- instances
@@ -669,6 +791,7 @@ class NativeKind(enum.IntEnum):
     GET_SET2 = 0  # fmi2Get/SetX(c, vr, nvr, values)
     GET_SET3 = 1  # fmi3Get/SetX(c, vr, nvr, values, nValues)
     DO_STEP2 = 2  # fmi2DoStep(c, t, h, noSetFMUStatePriorToCurrentPoint = true)
+    DO_STEP3 = 5  # fmi3DoStep(c, t, h, true, &eventHandlingNeeded, &terminateSimulation, &earlyReturn, &lastSuccessfulTime)
 
 
 @dataclass(frozen=True)
@@ -691,6 +814,11 @@ class NativeCall:
     last_from: float = math.inf
     """From this communication point on (s) the step is :func:`final_step` to ``stop``."""
     stop: float = math.inf
+    origin: float = math.nan
+    """The start of the time grid (s): each step ends on the next grid point
+    (:func:`grid_step`); NaN: every step is ``step``."""
+    flags: tuple[int, ...] = ()
+    """fmi3DoStep: the addresses of its four output arguments."""
 
 
 def _c_function(call: Any) -> int | None:
@@ -750,8 +878,10 @@ def remove_stale_extractions(directory: str | Path | None = None) -> list[Path]:
         if not path.exists():
             removed.append(path)
     if removed:
-        _LOG.warning("removed %d FMU extraction folder(s) (%.1f MB) that killed runs left in %s",
-                     len(removed), size / 1e6, root)
+        # expected after a kill: a note (its own logger: the CLI hides this module's INFO records)
+        logging.getLogger("ehss_fmi.master.cleanup").info(
+            "removed %d FMU extraction folder(s) (%.1f MB) that killed runs left in %s",
+            len(removed), size / 1e6, root, extra=NOTE)
     return removed
 
 
@@ -770,6 +900,7 @@ class FmuInstance:
         self.fmi3 = description.fmi_version == 3
         self.types = fmi_types(description.fmi_version)
         self.log = LogBuffer(name, log_capacity)
+        self._warned_at = 0  # warning messages of the FMU that explained a warning status
         self.time: float | None = None  # last communication point seen
         if not _STALE_CHECKED:
             _STALE_CHECKED.append(True)
@@ -905,14 +1036,18 @@ class FmuInstance:
         return reached.value
 
     def _warned(self, function: str, time: float | None) -> None:
+        """A call returned warning: said unless the FMU said it itself (a warning message of
+        its own for this status, counted: the C kernel reports a segment's warnings after
+        the segment, its messages came during it)."""
+        used = getattr(self, "_warned_at", 0)  # also for classes that share this method
+        explained = self.log.warnings > used
+        self._warned_at = used + 1 if explained else self.log.warnings
         last = self.log.last(1)
-        _LOG.warning(
-            "%s: %s returned warning at t=%s%s",
-            self.name,
-            function,
-            time,
-            f": {last[0]}" if last else "",
-        )
+        _LOG.log(logging.DEBUG if explained else logging.WARNING,
+                 "%s: %s returned warning at t=%s%s", self.name, function, time,
+                 f": {last[0]}" if last else "",
+                 extra={FMU_RECORD: (self.name, WARNING, function, "returned warning"
+                                     + (f": {last[0]}" if last else ""))})
 
     def _caller(self, function: str) -> Callable[..., int]:
         """What the hot path calls for ``function``: a callable returning its FMI status,
@@ -1140,21 +1275,24 @@ class FmuInstance:
 
         return get
 
-    def stepper(self, step: float, stop: float | None = None) -> Callable[[float], None]:
+    def stepper(self, step: float, stop: float | None = None, start: float | None = None) -> Callable[[float], None]:
         """Closure ``f(t)`` doing ``doStep(t, step)`` with the status policy (s). With
-        ``stop``, the step from the last communication point before it is
-        :func:`final_step` (it ends exactly on ``stop``)."""
+        ``start`` (and ``stop``), the communication points are ``start + n*step`` and each
+        step ends on the next one (:func:`grid_step`), the last exactly on ``stop``
+        (:func:`final_step`)."""
         c, fail, warned, me = self._c, self._fail, self._warned, self
         do_step = self._caller(self._fn("DoStep"))
         crumb, clock, site = supervision.CALL, supervision.TIME, supervision.label(self.name, self._fn("DoStep"))
         last_from = math.inf if stop is None else stop - 1.5 * step
+        origin = math.nan if start is None else start
         if not self.fmi3:
             component, h, no_prior = c_void_p(c), c_double(step), c_int(1)
 
             def advance2(time: float) -> None:
                 me.time = clock[0] = time
                 crumb[0] = site
-                status = do_step(component, time, h if time < last_from else final_step(time, stop), no_prior)
+                status = do_step(component, time, h if origin != origin else grid_step(time, origin, step)
+                                 if time < last_from else final_step(time, stop), no_prior)
                 if status:
                     if status > WARNING:
                         raise fail("fmi2DoStep", status, time)
@@ -1163,7 +1301,7 @@ class FmuInstance:
             address = _c_function(do_step)
             advance2.native = None if address is None else (NativeCall(  # type: ignore[attr-defined]
                 NativeKind.DO_STEP2, address, c or 0, self, "fmi2DoStep", step=step, last_from=last_from,
-                stop=math.inf if stop is None else stop),)
+                stop=math.inf if stop is None else stop, origin=origin),)
             return advance2
         e, term, early, last = self._step_refs
         flag, name = self._terminate_flag, self.name
@@ -1175,7 +1313,8 @@ class FmuInstance:
         def advance3(time: float) -> None:
             me.time = clock[0] = time
             crumb[0] = site
-            h = step if time < last_from else final_step(time, stop)
+            h = (step if origin != origin else grid_step(time, origin, step)) if time < last_from \
+                else final_step(time, stop)
             status = do_step(c, time, h, True, e, term, early, last)
             if status:
                 if status > WARNING:
@@ -1184,9 +1323,25 @@ class FmuInstance:
             if flag.value:  # the step is done (to lastSuccessfulTime if it returned early)
                 raise TerminationRequested(name, reached.value if early_flag.value else time + h)
             if slow is not None and (event_flag.value or early_flag.value):
-                slow(time, step)
+                slow(time, h)
 
+        address = _c_function(do_step)
+        advance3.native = None if address is None or slow is not None else (NativeCall(  # type: ignore[attr-defined]
+            NativeKind.DO_STEP3, address, c or 0, self, "fmi3DoStep", step=step, last_from=last_from,
+            stop=math.inf if stop is None else stop, origin=origin,
+            flags=tuple(addressof(x) for x in (event_flag, flag, early_flag, reached))),)
         return advance3
+
+    def step_end(self, time: float, step: float, stop: float | None, origin: float = math.nan) -> float:
+        """Where a step from ``time`` (s) after which the FMU asked to end the run got to:
+        lastSuccessfulTime after an early return, else the end of the step (as
+        :meth:`stepper`'s closure says in its :class:`TerminationRequested`)."""
+        last_from = math.inf if stop is None else stop - 1.5 * step
+        if self._early.value:
+            return self._last_time.value
+        if time >= last_from:
+            return time + final_step(time, stop)  # type: ignore[arg-type]
+        return time + (step if origin != origin else grid_step(time, origin, step))
 
     def do_step(self, time: float, step: float) -> None:
         """Advance from communication point ``time`` by ``step`` (both in s)."""
@@ -1322,6 +1477,13 @@ class FmuInstance:
 
     def __exit__(self, *exc_info: object) -> None:
         self.close()
+
+
+def grid_step(time: float, start: float, step: float) -> float:
+    """The step from communication point ``time`` to the next, ``start + (n+1)*step`` (s):
+    as fmusim and FMPy step, so that the FMU's ``time + h`` is that point (exactly, when
+    the subtraction is exact: Sterbenz), not ``time + step`` an ulp off it."""
+    return (start + (round((time - start) / step) + 1) * step) - time
 
 
 def final_step(time: float, stop: float) -> float:

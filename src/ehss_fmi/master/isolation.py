@@ -46,6 +46,7 @@ import subprocess
 import sys
 import tempfile
 import threading
+import weakref
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -162,7 +163,8 @@ def channel_specs(channels: Sequence[Channel]) -> list[tuple[str, list[int], int
 
 
 _CHILDREN: dict[int, subprocess.Popen] = {}
-_CHILDREN_LOCK = threading.Lock()
+_CHILDREN_LOCK = threading.RLock()  # re-entrant: kill_children() may run in a signal handler
+_LIVE: weakref.WeakSet[IsolatedFmu] = weakref.WeakSet()
 
 
 def kill_children() -> int:
@@ -182,6 +184,17 @@ def kill_children() -> int:
         except (OSError, subprocess.TimeoutExpired):
             pass
     return len(children)
+
+
+def waiting_calls() -> list[tuple[str, str, float | None, int]]:
+    """``(component, FMI function, time in s, pid)`` of every isolated FMU whose reply the
+    master is waiting for right now: what did not return when a run hangs."""
+    calls = []
+    for fmu in list(_LIVE):
+        waiting = fmu.waiting  # read once: the master's thread may clear it meanwhile
+        if waiting is not None:
+            calls.append((fmu.name, waiting[0], waiting[1], fmu.pid))
+    return calls
 
 
 def live_children() -> tuple[int, ...]:
@@ -254,7 +267,7 @@ class IsolatedFmu:
         self._failed = self._fatal = False
         self._closed = False
         self._dead = False
-        self._steppers: dict[tuple[float, float | None], Callable[[float], None]] = {}
+        self._steppers: dict[tuple[float, float | None, float | None], Callable[[float], None]] = {}
         # named as FmuInstance's folders (remove_stale_extractions cleans up after a killed master)
         self.unzip_dir = Path(tempfile.mkdtemp(prefix=f"{EXTRACTION_PREFIX}p{os.getpid()}_iso_{_safe(name)}_"))
         supervision.created(self.unzip_dir, supervision.DIRECTORY)  # removed if this process dies
@@ -267,6 +280,9 @@ class IsolatedFmu:
             shutil.rmtree(self.unzip_dir, ignore_errors=True)
             raise FmuLoadError(description.path, f"cannot start the process of an isolated FMU: {exc}") from exc
         self.pid = self._proc.pid
+        self.waiting: tuple[str, float | None] | None = None
+        """``(FMI function, time)`` of the request whose reply is awaited (None: none)."""
+        _LIVE.add(self)
         supervision.created(self.pid, supervision.PROCESS)  # killed with this process by a supervisor
 
     # -- transport
@@ -291,6 +307,7 @@ class IsolatedFmu:
         """Send one request, read its reply (``(kind, end)`` as :meth:`_recv`)."""
         if self._dead:
             raise FmuCrashed(self.name, function, time, *self._death())
+        self.waiting = (function, time)
         supervision.enter(supervision.label(self.name, function), time)  # the call under way
         try:
             self._send(data, function, time)
@@ -299,6 +316,8 @@ class IsolatedFmu:
             if not isinstance(exc, FmuCrashed):
                 self._abandon()  # interrupted half way: the pipe is out of step
             raise
+        finally:
+            self.waiting = None
 
     def _payload(self, end: int) -> bytes:
         data = bytes(self._view[8:end])
@@ -539,13 +558,14 @@ class IsolatedFmu:
 
         return read
 
-    def stepper(self, step: float, stop: float | None = None) -> Callable[[float], None]:
-        """Closure ``f(t)`` doing ``doStep(t, step)`` in the child (s); with ``stop``, the
-        last step ends exactly on it (as :meth:`FmuInstance.stepper`)."""
-        found = self._steppers.get((step, stop))
+    def stepper(self, step: float, stop: float | None = None, start: float | None = None) -> Callable[[float], None]:
+        """Closure ``f(t)`` doing ``doStep(t, step)`` in the child (s); with ``start`` and
+        ``stop``, each step ends on the grid and the last exactly on ``stop`` (as
+        :meth:`FmuInstance.stepper`)."""
+        found = self._steppers.get((step, stop, start))
         if found is not None:
             return found
-        index = self._call("stepper", step, stop, function="stepper")
+        index = self._call("stepper", step, stop, start, function="stepper")
         function = self._fn("DoStep")
         request = bytearray(8 + STEP.size)
         HEADER.pack_into(request, 0, OP_STEP, STEP.size)
@@ -559,7 +579,7 @@ class IsolatedFmu:
             if kind != R_OK or end != 8:
                 settle(kind, me._payload(end), function, time)
 
-        self._steppers[(step, stop)] = advance
+        self._steppers[(step, stop, start)] = advance
         return advance
 
     def do_step(self, time: float, step: float) -> None:
@@ -629,4 +649,5 @@ def open_isolated_fmu(description: FmuDescription, name: str, log_capacity: int 
     return instance
 
 
-__all__ = ["IsolatedFmu", "IsolatedState", "Layout", "kill_children", "live_children", "open_isolated_fmu"]
+__all__ = ["IsolatedFmu", "IsolatedState", "Layout", "kill_children", "live_children", "open_isolated_fmu",
+           "waiting_calls"]

@@ -6,7 +6,10 @@ give one note each. Registered here:
 
 - ``org.ehss-fmi.scenario`` (ours, on the DefaultExperiment): the scenario settings SSP
   has no element for (:class:`~ehss_fmi.ssp.model.ScenarioSettings`);
-- ``org.openmodelica`` (OMSimulator, on the root system): ``oms:FixedStepMaster stepSize``;
+- ``org.openmodelica`` (OMSimulator, on the root system): ``oms:FixedStepMaster stepSize``
+  (the step) and its algorithm: OMSimulator's fixed-step master steps every FMU, then
+  updates the inputs along its sorted dependency graph (``SystemWC::doStep``,
+  ``updateInputs``), so feedthrough is resolved in the exchange: the master's Jacobi;
 - ``com.opensimulationplatform`` (OSP: libcosim, ecos): on the DefaultExperiment
   ``osp:Algorithm/osp:FixedStepAlgorithm baseStepSize`` (the step; OSP tools step every
   FMU, then exchange: delayed Jacobi), on a component ``osp:StepSizeHint value`` (its
@@ -21,7 +24,6 @@ A new vendor annotation is one function::
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Optional
@@ -30,7 +32,7 @@ from lxml import etree
 
 from ..master import Algorithm
 from .model import ScenarioSettings
-from .schema import ANNOTATION_TYPE, NS_EHSS, NS_OMS, OMS_ANNOTATION_TYPE
+from .schema import ANNOTATION_TYPE, NS_EHSS, NS_OMS, OMS_ANNOTATION_TYPE, finite_attribute
 from .tree import Annotation, Location
 
 OSP_ANNOTATION_TYPE = "com.opensimulationplatform"
@@ -82,16 +84,10 @@ def read_annotation(annotation: Annotation, context: AnnotationContext, out: Ann
 
 
 def _number(context: AnnotationContext, where: Location, el: etree._Element, attr: str) -> Optional[float]:
-    text = el.get(attr)
-    if text is None:
-        return None
     try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not math.isfinite(value):
-        raise context.error(where, f"{attr} = {text!r} is not a finite number")
-    return value
+        return finite_attribute(el, attr)
+    except ValueError as exc:
+        raise context.error(where, str(exc)) from None
 
 
 def _positive(context: AnnotationContext, where: Location, el: etree._Element, attr: str) -> Optional[float]:
@@ -201,6 +197,7 @@ def _omsimulator(annotation: Annotation, context: AnnotationContext, out: Annota
             continue
         if local == "FixedStepMaster" and child.get("stepSize") is not None:
             out.vendor_step = _positive(context, where, child, "stepSize")
+            out.vendor_algorithm = Algorithm.JACOBI  # see the module docstring
             out.vendor = out.vendor or "OMSimulator"
             continue
         notes.append(f"{where}: OMSimulator annotation oms:{local} ignored")

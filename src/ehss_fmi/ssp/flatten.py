@@ -24,7 +24,6 @@ The rules (SSP 1.0/2.0, section 5):
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Union
@@ -154,8 +153,9 @@ class Flattener:
             if isinstance(el, Component):
                 for segment in child.split("."):
                     if not segment.isidentifier():
-                        raise self.error(el.location, f"component name {el.name!r} must be an identifier "
-                                         "(letters, digits, _) for ehss-fmi")
+                        raise self.error(el.location, f"component {child!r}: {segment!r} must be an identifier "
+                                         "(letters, digits, _) for ehss-fmi, which names results "
+                                         "'path.variable'")
                 if child in self.components:
                     raise self.error(el.location, f"component {child!r} defined twice (hierarchical names collide)")
                 self.components[child] = (el, system)
@@ -212,6 +212,9 @@ class Flattener:
         where = f"{conn.location} (connection {index})"
         a, ra = self._end(system, path, dictionaries, where, "start", conn.start_element, conn.start_connector)
         b, rb = self._end(system, path, dictionaries, where, "end", conn.end_element, conn.end_connector)
+        if "Clock" in (a.type, b.type):
+            raise self.error(where, f"connects {a.label} to {b.label}: clock connections are not supported "
+                             "(the master has no clocked partitions); clock connectors may be declared, not connected")
         if (ra, rb) in (("source", "destination"), ("source", None), (None, "destination"), (None, None)):
             src, dst = a, b
         elif (ra, rb) in (("destination", "source"), ("destination", None), (None, "source")):
@@ -313,7 +316,7 @@ class Flattener:
                                  f"(valid for {', '.join(sorted(allowed))})")
 
     # -- parameters
-    def _parameters(self, fed) -> dict[str, dict[str, Value]]:  # noqa: C901
+    def _parameters(self, fed) -> dict[str, dict[str, Value]]:
         bound = self._bound(self.doc.system, "")
         values: dict[str, dict[str, Value]] = {}
         for key, (param, chain) in bound.items():
@@ -352,7 +355,7 @@ class Flattener:
             v = value.factor * v + value.offset
             if not math.isfinite(v):
                 raise self.error(param.location, f"parameter {param.name!r}: the transformed value is not finite")
-        elif value.mapping is not None:
+        elif value.mapping is not None and not isinstance(v, list):
             v = value.mapping.get(v, v)
         return v
 
@@ -388,12 +391,18 @@ class Flattener:
             for name, p in by_name.items():
                 yield name, p, []
             return
+        unmatched = []
         for m in b.mapping:
             p = by_name.get(b.prefix + m.source)
-            if p is None:
-                raise self.error(m.location, f"mapping entry source {m.source!r}: no such parameter in the "
-                                 f"parameter set at {b.location}")
+            if p is None:  # e.g. OMSimulator's placeholder entries source=""
+                unmatched.append(m)
+                continue
             yield m.target, p, [(m.suppress_unit_conversion, m.transformation, str(m.location))]
+        if unmatched:
+            self.notes.append(f"{unmatched[0].location}: {len(unmatched)} mapping entr"
+                              f"{'y' if len(unmatched) == 1 else 'ies'} whose source names no parameter of the "
+                              f"set bound at {b.location} ignored (first: source {unmatched[0].source!r} -> "
+                              f"{unmatched[0].target!r})")
 
     def _names(self, system: System, path: str, name: str) -> list[PortKey]:
         """The ports a hierarchical name means inside ``system`` (all of them, SSP's punning)."""

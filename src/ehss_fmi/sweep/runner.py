@@ -22,6 +22,7 @@ import numpy as np
 
 from .cases import Case
 from .errors import DivergenceError, RunFailed
+from .store import END_TIME
 
 
 def load_scenario(path: str | Path) -> object:
@@ -52,12 +53,17 @@ def apply_case(scenario: object, case: Case) -> object:
 
     names = [c.name for c in scenario.components]
     params: dict[str, dict[str, object]] = defaultdict(dict)
+    dotted = sorted((n for n in names if "." in n), key=len, reverse=True)  # nested SSP paths: longest first
     overrides = case.overrides()
     for name, value in overrides.items():
         if is_action_field(name):
             scenario = scenario.with_field(name, value)  # "actions[0].set", "noise[0].std"
             continue
-        component, _, parameter = name.partition(".")
+        component = next((n for n in dotted if name.startswith(n + ".")), None)
+        if component is not None:
+            parameter = name[len(component) + 1:]
+        else:
+            component, _, parameter = name.partition(".")
         params[component][parameter] = value
     unknown = sorted((set(params) | {c for c, _ in case.fmus}) - set(names))
     if unknown:
@@ -99,7 +105,8 @@ def metrics_missing_roles(cases: Sequence[Case]) -> dict[str, dict[str, list[str
 
 
 def run_case(case: Case) -> dict[str, float | int | None]:
-    """Run one case and return its response metrics (``RoleMetrics.to_dict()``).
+    """Run one case and return its response metrics (``RoleMetrics.to_dict()``) and, under
+    :data:`~ehss_fmi.sweep.store.END_TIME`, the time the run ended at (s).
 
     Raises:
         RunFailed: the scenario cannot be loaded or the run did not complete.
@@ -127,7 +134,8 @@ def run_case(case: Case) -> dict[str, float | int | None]:
         first = min(int(np.argmax(~np.isfinite(columns[name]))) for name in bad)
         raise DivergenceError(f"non-finite {', '.join(bad)} from t = "
                               f"{float(data['time'][first])} s")
-    return role_metrics(RoleSignals(data, bindings)).to_dict()
+    # an FMU that asked to terminate ended an ok run early: its end time goes to the store
+    return {**role_metrics(RoleSignals(data, bindings)).to_dict(), END_TIME: outcome.time}
 
 
 def check_parameter_names(spec: object, source: str | Path | None = None) -> None:
