@@ -234,13 +234,18 @@ class Scenario:
         """``[roles]`` resolved against the FMUs: each role's variable, unit and conversion.
 
         Raises:
-            ScenarioFormatError: a role or a ``[[plots]]`` entry names a variable the FMU
-                lacks (or one that is not Real), or a role's variable has a unit that does
-                not convert to the role's; one line per problem (file, key, value, why).
+            ScenarioFormatError: a role, a ``[[plots]]`` entry or an ``[output]`` variable
+                names a variable the FMU lacks (a role or plot also one that is not Real
+                or numeric), or a role's variable has a unit that does not convert to the
+                role's; one line per problem (file, key, value, why).
         """
         system = self.system()
         bindings, found = resolve_roles(self.roles, system)
         problems = [FormatProblem(self.source.name, p.key, p.value, p.message) for p in found]
+        for i, ref in enumerate(self.output.variables):  # located as written, not as the recorder's
+            why = variable_problem(system, ref, plotted=True)
+            if why is not None and ("has no variable" in why or why.startswith("unknown component")):
+                problems.append(FormatProblem(self.source.name, f"output.variables[{i}]", str(ref), why))
         for i, plot in enumerate(self.plots):
             named = [(f"plots[{i}].x", plot.x)] if plot.x != "time" else []
             named += [(f"plots[{i}].y[{j}]", y) for j, y in enumerate(plot.y)]

@@ -135,3 +135,14 @@ def test_variable_step_mode_with_the_project_fmus_approaches_the_continuous_loop
     error_variable = np.max(np.abs(variable.result["plant.x"] - continuous["x"][:n]))
     assert error_variable < 0.5 * error_fixed, (error_variable, error_fixed)
     assert variable.outcome.rejected_steps > 0  # the error control did act
+
+
+def test_an_output_variable_the_fmu_lacks_is_located_in_the_scenario(project_fmus, tmp_path):
+    from ehss_fmi.scenario import ScenarioFormatError
+
+    path = scenario_copy(tmp_path, "paper_step_200kg", project_fmus,
+                         edit=lambda t: t.replace('"controller.u_o", ', '"controller.u_oo", '))
+    with pytest.raises(ScenarioFormatError) as info:
+        load_scenario(path).role_bindings()
+    assert str(info.value) == ('paper_step_200kg.toml: output.variables[7] = "controller.u_oo": '
+                               "component 'controller' has no variable 'u_oo'")
