@@ -11,8 +11,9 @@ This is what ``ehss-fmi run SCENARIO`` does, as a Python function::
     outputs.summary["metrics"]         # what summary.json holds
     outputs.signals[Role.POSITION]     # the [roles] signals, in SI units
 
-Files in the output directory: ``results.csv``, ``summary.json``, PNG figures,
-``fmu.log`` (when the FMUs sent messages: each distinct one in full, with counts) and
+Files in the output directory: ``results.csv`` (``results.npy`` with ``[output] format =
+"npy"``), ``summary.json``, PNG figures, ``fmu.log`` (when the FMUs sent messages: each
+distinct one in full, with counts) and
 ``manifest.json`` (written last: every file with its size and SHA-256). The directory is
 published as a whole (:class:`ehss_fmi.atomic.OutputDirectory`): the files are written
 into a hidden sibling that replaces the directory by a rename, so it holds a complete
@@ -250,8 +251,9 @@ def partial_dir(out: str | Path) -> Path:
 def write_partial(scenario: Scenario, recorder: Recorder, crash: FmuCrashed, bindings: dict,
                   target: Path) -> Path:
     """Publish the rows of a run that an isolated FMU's crash ended into ``target``
-    (whole, as a run's folder): ``results.partial.csv`` and ``summary.json`` with
-    ``"partial": true``, the failure, and no metrics (``metrics_not_computed``)."""
+    (whole, as a run's folder): ``results.partial.csv`` (``.npy`` with ``[output] format =
+    "npy"``) and ``summary.json`` with ``"partial": true``, the failure, and no metrics
+    (``metrics_not_computed``)."""
     reached = crash.reached if crash.reached is not None else scenario.experiment.start
     outcome = Outcome(False, reached, crash.steps or 0, str(crash))
     result = recorder.result if recorder.in_memory else recorder.empty_result()
@@ -335,7 +337,7 @@ def _simulate(scenario: Scenario, progress: ProgressCallback | None, build: bool
 
 
 def write_outputs(outputs: RunOutputs, recorder: Recorder, out: Path, figures: bool = True) -> list[Path]:
-    """results.csv, summary.json and (``figures``) the figures of a run, into ``out``."""
+    """results.csv (or results.npy), summary.json and (``figures``) the figures of a run, into ``out``."""
     files: list[Path] = []
     try:
         name = outputs.scenario.output.format.file_name  # results.csv unless [output] format = "npy"
