@@ -26,6 +26,12 @@ def _escape(match: re.Match) -> str:
     return f"\\x{code:02x}" if code < 0x100 else f"\\u{code:04x}"
 
 
+def has_controls(text: str) -> bool:
+    """True when ``text`` holds a control or bidirectional formatting character (what
+    :func:`escape_controls` escapes)."""
+    return _CONTROLS.search(text) is not None
+
+
 def escape_controls(text: str, keep: str = "") -> str:
     """``text`` with every control and bidirectional formatting character escaped,
     except the characters in ``keep`` (e.g. ``"\\n"`` for text of several lines)."""

@@ -31,9 +31,18 @@ def test_definition_objects_are_frozen_and_checked(tmp_path):
         comp.parameters["m"] = 1.0  # read-only mapping, no shared mutable state
     with pytest.raises(DefinitionError, match="step_multiple"):
         Component("plant", tmp_path / "p.fmu", step_multiple=0)
-    for bad in ("pla..nt", "pla.nt-1", ".plant", "plant."):
-        with pytest.raises(DefinitionError, match="identifier"):
+    for bad, why in (("pla..nt", "empty segment"), (".plant", "empty segment"), ("plant.", "empty segment"),
+                     ("", "non-empty"), ("Drive Train. DC-Motor", "' DC-Motor' begins or ends with whitespace"),
+                     ("DC\tMotor", "control"), ("DC\u202eMotor", "formatting")):
+        with pytest.raises(DefinitionError, match=why):
             Component(bad, tmp_path / "p.fmu")
+    # names that other tools write (OMSimulator and ecos accept them): dashes, spaces inside
+    assert Component("Drive Train.DC-Motor", tmp_path / "p.fmu").name == "Drive Train.DC-Motor"
+    assert (VariableRef.parse("Drive Train.DC-Motor.omega out", ["Drive Train.DC-Motor"])
+            == VariableRef("Drive Train.DC-Motor", "omega out"))
+    assert VariableRef.parse("DC-Motor.v.x", ["DC-Motor"]) == VariableRef("DC-Motor", "v.x")
+    with pytest.raises(DefinitionError, match=r"invalid component name 'a\\nb' in variable reference: .*control"):
+        VariableRef("a\nb", "x")
     # a component of a nested SSP system is named by its path; references find it by name
     assert Component("SuT.mass", tmp_path / "p.fmu").name == "SuT.mass"
     assert VariableRef.parse("SuT.mass.x.y", ["SuT", "SuT.mass"]) == VariableRef("SuT.mass", "x.y")

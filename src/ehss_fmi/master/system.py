@@ -16,6 +16,7 @@ import numpy as np
 
 from ..archive_limits import Limits
 from ..notes import NOTE
+from ..terminal import has_controls
 from . import capabilities, units
 from .errors import DefinitionError, FmuLoadError, Problem, SystemConsistencyError
 from .fmi import FmiType, FmuDescription, Kind, VariableInfo, describe_fmu, lossless
@@ -29,10 +30,33 @@ _SETTABLE_CAUSALITIES = frozenset({"parameter", "input", "structuralParameter"})
 _SOURCE_CAUSALITIES = frozenset({"output"})
 
 
-def component_name_ok(name: str) -> bool:
-    """A component name: an identifier, or a path of identifiers joined by dots (the
-    components of nested SSP systems, ``SuT.edrive_mass``)."""
-    return bool(name) and all(part.isidentifier() for part in name.split("."))
+def component_name_problem(name: object) -> str | None:
+    """Why ``name`` cannot name a component, or None when it can.
+
+    A component name is a path of segments joined by dots (the components of nested SSP
+    systems, ``SuT.edrive_mass``); a segment is any text other tools accept
+    (``DC-Motor``, ``Motor 1``) that is not empty and has no dot, no control or
+    bidirectional formatting character and no leading or trailing whitespace. Results
+    are named ``component.variable``; :meth:`VariableRef.parse` with the system's
+    component names splits such a text after the longest component name it starts with.
+    A component name never becomes a path by itself (FMU extraction folders sanitise it).
+    TOML scenarios keep the stricter rule of identifiers (``scenario.py``).
+    """
+    if not isinstance(name, str) or not name:
+        return "must be a non-empty string"
+    if has_controls(name):
+        return "contains a control or formatting character"
+    for segment in name.split("."):
+        if not segment:
+            return "has an empty segment ('.' separates the path of a nested component)"
+        if segment != segment.strip():
+            return f"segment {segment!r} begins or ends with whitespace"
+    return None
+
+
+def component_name_ok(name: object) -> bool:
+    """True when ``name`` can name a component (:func:`component_name_problem`)."""
+    return component_name_problem(name) is None
 
 
 @dataclass(frozen=True, order=True)
@@ -41,7 +65,7 @@ class VariableRef:
 
     Only the first dot separates the component; the variable name may itself
     contain dots (structured names such as ``"plant.valve.x"``). A component of a nested
-    SSP system is named by its path (``"SuT.edrive_mass"``, see :func:`component_name_ok`);
+    SSP system is named by its path (``"SuT.edrive_mass"``, see :func:`component_name_problem`);
     :meth:`parse` with ``components`` finds the longest component name a text starts with.
     """
 
@@ -49,8 +73,9 @@ class VariableRef:
     name: str
 
     def __post_init__(self) -> None:
-        if not isinstance(self.component, str) or not component_name_ok(self.component):
-            raise DefinitionError(f"invalid component name {self.component!r} in variable reference")
+        problem = component_name_problem(self.component)
+        if problem is not None:
+            raise DefinitionError(f"invalid component name {self.component!r} in variable reference: {problem}")
         if not self.name:
             raise DefinitionError(f"empty variable name in reference to component {self.component!r}")
 
@@ -163,9 +188,9 @@ class Component:
     isolate: bool = False
 
     def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not component_name_ok(self.name):
-            raise DefinitionError(f"component name {self.name!r} must be an identifier (or a path of identifiers "
-                                  "joined by dots, for nested SSP systems)")
+        problem = component_name_problem(self.name)
+        if problem is not None:
+            raise DefinitionError(f"component name {self.name!r}: {problem}")
         object.__setattr__(self, "fmu_path", Path(self.fmu_path))
         params = dict(self.parameters or {})
         for key, value in params.items():

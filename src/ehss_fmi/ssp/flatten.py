@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Optional, Union
 
 from ..master import VariableRef
+from ..master.system import component_name_problem
 from ..master.units import conversion
 from .annotations import AnnotationContext, AnnotationSettings, read_annotation
 from .errors import SspFormatError
@@ -79,6 +80,15 @@ class _Chain:
 
 def _join(path: str, name: str) -> str:
     return f"{path}.{name}" if path else name
+
+
+def _segment_problem(name: str) -> Optional[str]:
+    """Why an element or system name cannot be one segment of a component path, or None:
+    the master's rule (:func:`~ehss_fmi.master.system.component_name_problem`), and no
+    dot, since dots join the path (``Drive Train.DC-Motor``)."""
+    if "." in name:
+        return "contains '.', which ehss-fmi uses to join the path of a nested component ('system.component.variable')"
+    return component_name_problem(name)
 
 
 class Flattener:
@@ -150,12 +160,11 @@ class Flattener:
             self.notes += read_annotation(a, AnnotationContext("System", path, self.error), self.settings)
         for el in system.elements:
             child = _join(path, el.name)
+            problem = _segment_problem(el.name)
+            if problem is not None:
+                kind = "system" if isinstance(el, System) else "component"
+                raise self.error(el.location, f"{kind} name {el.name!r} (in {path or 'the root system'}): {problem}")
             if isinstance(el, Component):
-                for segment in child.split("."):
-                    if not segment.isidentifier():
-                        raise self.error(el.location, f"component {child!r}: {segment!r} must be an identifier "
-                                         "(letters, digits, _) for ehss-fmi, which names results "
-                                         "'path.variable'")
                 if child in self.components:
                     raise self.error(el.location, f"component {child!r} defined twice (hierarchical names collide)")
                 self.components[child] = (el, system)
