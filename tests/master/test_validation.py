@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+
 import pytest
 
 from ehss_fmi.master import (
@@ -124,7 +126,9 @@ def test_unconnected_inputs_are_listed_with_their_start_values(fmus, caplog):
         report = system.validate()
     # expected (a start value): a note saying how to silence it, not a warning
     unconnected = [r for r in caplog.records if "unconnected input" in r.getMessage()]
-    assert [(r.levelname, getattr(r, "note", False)) for r in unconnected] == [("INFO", True)]
+    # (levelno, not levelname: a CLI run earlier in the session leaves its NoteFilter on the
+    # root handler, which renames a note's levelname to "note")
+    assert [(r.levelno, getattr(r, "note", False)) for r in unconnected] == [(logging.INFO, True)]
     assert unconnected[0].getMessage() == ("components.integ.inputs.u: unconnected input keeps the value 0 "
                                            "(set it in the component's parameters to silence this note)")
     # (integ.x has no unit, gain.u is in m: also a one-sided unit warning, test_units.py)
