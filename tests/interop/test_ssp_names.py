@@ -4,7 +4,7 @@ through the CLI and the Python API and give exactly the results of the same arch
 with identifier names (same FMUs, same arithmetic, so ``np.array_equal``); results are named
 by the path (``Drive Train.DC-Motor.Real_output``), quoted in results.csv's header. A name the
 master cannot use (a control character, a dot inside one name) is refused with a located
-one-line error. Everything is written here around the C kit's feedthrough FMU
+one-line error. ecos runs a flat archive with such names and agrees. Everything is written here around the C kit's feedthrough FMU
 (``T_output = T_input``, ``Real_integral += h * Real_input``).
 """
 from __future__ import annotations
@@ -104,3 +104,40 @@ def test_a_name_the_master_cannot_use_is_refused_with_its_location(ft2, tmp_path
     assert main(["run", str(path), "--out", str(tmp_path / "o")]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "[SystemStructure.ssd line 2]: component name" in err[0] and not (tmp_path / "o").exists()
+
+
+def test_ecos_runs_the_same_vendor_names_and_agrees(ft2, tmp_path):
+    """ecos (an OSP host; flat systems only) takes "DC-Motor" and "Motor 1" too, and gives
+    the same integer counters as our run of the same archive (delayed Jacobi, from its OSP
+    annotation): Motor 1 copies DC-Motor's counter, 0, 1, ..., 10, exactly."""
+    import subprocess
+
+    from interop_helpers import find_ecos
+
+    ecos = find_ecos()
+    if ecos is None:
+        pytest.skip("ecos not on PATH and EHSS_FMI_ECOS not set (tests/native/setup_ecos.sh)")
+    osp = ('<ssc:Annotation type="com.opensimulationplatform"><osp:Algorithm '
+           'xmlns:osp="http://opensimulationplatform.com/SSP/OSPAnnotations">'
+           '<osp:FixedStepAlgorithm baseStepSize="0.02"/></osp:Algorithm></ssc:Annotation>')
+    motor = component("DC-Motor", FT, connectors(connector("Integer_counter", "output", "Integer")))
+    follower = component("Motor 1", FT, connectors(connector("Integer_input", "input", "Integer"),
+                                                   connector("Integer_output", "output", "Integer")))
+    text = ssd("names", system("Root", motor + follower, "", connection("DC-Motor.Integer_counter",
+                                                                         "Motor 1.Integer_input")),
+               stop=0.2, experiment_annotation=osp)
+    path = write_archive(tmp_path / "names.ssp", text, {FT: ft2})
+    cwd = tmp_path / "ecos"
+    cwd.mkdir()
+    proc = subprocess.run([ecos, "simulate", "--path", str(path), "--stepSize", "0.02", "--stopTime", "0.2"],
+                          cwd=cwd, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    (result,) = cwd.glob("*.csv")
+    lines = [ln.split(",") for ln in result.read_text().splitlines() if ln.strip()]
+    header = [h.strip().split("[")[0].replace("::", ".") for h in lines[0]]
+    theirs = {h: [int(float(row[i])) for row in lines[1:]] for i, h in enumerate(header)
+              if h in ("DC-Motor.Integer_counter", "Motor 1.Integer_output")}
+    ours = run_ssp(path, None, figures=False).result
+    assert list(ours["Motor 1.Integer_output"]) == list(range(11))
+    for name in ("DC-Motor.Integer_counter", "Motor 1.Integer_output"):
+        assert theirs[name] == list(ours[name]), name
