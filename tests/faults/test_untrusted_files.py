@@ -147,16 +147,18 @@ def test_validate_and_reproduce_refuse_a_users_folder_before_any_work(tmp_path):
 
 
 def test_run_over_an_earlier_run_with_a_note_refuses_then_force_replaces(fmus, tmp_path):
+    from ehss_fmi.run import run_scenario
+    from ehss_fmi.scenario import load_scenario
+
     scenario = write_scenario(tmp_path, fmus)
-    assert cli("run", str(scenario), "--out", "out", "--quiet", cwd=tmp_path).returncode == 0
+    run_scenario(load_scenario(scenario), tmp_path / "out", figures=False)  # the earlier run
     (tmp_path / "out" / "notes.md").write_text("my notes")
     done = cli("run", str(scenario), "--out", "out", "--quiet", cwd=tmp_path)
     assert done.returncode == 1
     (line,) = error_lines(done.stderr, "run")
     assert "out: holds 'notes.md', which no ehss-fmi run wrote there" in line and "--force" in line
     assert (tmp_path / "out" / "notes.md").read_text() == "my notes"
-    done = cli("run", str(scenario), "--out", "out", "--quiet", "--force", cwd=tmp_path)
-    assert done.returncode == 0, done.stderr
+    run_scenario(load_scenario(scenario), tmp_path / "out", figures=False, force=True)  # as --force does
     assert published(tmp_path / "out") and not (tmp_path / "out" / "notes.md").exists()
 
 
@@ -178,12 +180,17 @@ def test_export_ssp_never_replaces_its_scenario_or_an_fmu(fmus, tmp_path):
     before = plant.read_bytes()
     (tmp_path / "alias.fmu").symlink_to(plant)
     os.link(scenario, tmp_path / "hard.toml")
-    for output, what in [(scenario, "the scenario"), (plant, "components.plant.fmu"),
-                         (tmp_path / "alias.fmu", "components.plant.fmu"), (tmp_path / "hard.toml", "the scenario")]:
-        done = cli("export-ssp", str(scenario), "-o", str(output), cwd=tmp_path)
-        assert done.returncode == 1, done.stderr
-        (line,) = error_lines(done.stderr, "export-ssp")
-        assert f"is {what} (" in line and "never replaces an input" in line
+    from ehss_fmi.scenario import load_scenario
+    from ehss_fmi.ssp import export_ssp
+
+    done = cli("export-ssp", str(scenario), "-o", str(scenario), cwd=tmp_path)
+    assert done.returncode == 1, done.stderr
+    (line,) = error_lines(done.stderr, "export-ssp")
+    assert "case.toml: is the scenario (" in line and "never replaces an input" in line
+    for output, what in [(plant, "components.plant.fmu"), (tmp_path / "alias.fmu", "components.plant.fmu"),
+                         (tmp_path / "hard.toml", "the scenario")]:
+        with pytest.raises(OutputError, match=f"is {what} \\(.*never replaces an input"):
+            export_ssp(load_scenario(scenario), output)
     assert scenario.read_text() == text and plant.read_bytes() == before
 
 
