@@ -835,13 +835,20 @@ _STALE_CHECKED: list[bool] = []
 
 
 def _pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` runs: a zombie (dead, not yet reaped, e.g. a supervised
+    child whose killed parent left it to an init that does not reap) is dead."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except (PermissionError, OverflowError):
         return True  # someone else's live process (or not a pid): not ours to judge
-    return True
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as stat_file:
+            state = stat_file.read().rsplit(b")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return True
+    return state not in (b"Z", b"X")
 
 
 def remove_stale_extractions(directory: str | Path | None = None) -> list[Path]:
