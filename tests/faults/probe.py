@@ -214,8 +214,11 @@ def failed_run_mid_simulation_keeps_earlier_run(ctx: Ctx) -> None:
 def sigkill_during_figures_first_run(ctx: Ctx) -> None:
     scenario = ctx.scenario()
     done = kill_during_figures(ctx, scenario, signal.SIGKILL)
-    expect(done.returncode == -9, f"status {done.returncode}")
+    # the supervised child died: one line from the supervisor, which removed the stage
+    expect(done.returncode == 1 and "the process died outside any FMI call: SIGKILL" in done.stderr,
+           f"status {done.returncode}: {done.stderr[-300:]}")
     expect(not (ctx.work / "out").exists(), "out exists after SIGKILL")
+    expect(not list(ctx.work.glob(".out.*")), "leftovers not cleaned")
     expect(ctx.cli("run", str(scenario), "--out", "out", "--quiet").returncode == 0, "next run")
     expect(published(ctx.work / "out") and not list(ctx.work.glob(".out.*")), "leftovers not cleaned")
 
@@ -226,7 +229,7 @@ def sigkill_during_figures_over_earlier_run(ctx: Ctx) -> None:
     expect(ctx.cli("run", str(scenario), "--out", "out", "--quiet").returncode == 0, "first run")
     before = hashes(ctx.work / "out")
     done = kill_during_figures(ctx, scenario, signal.SIGKILL, at=5)
-    expect(done.returncode == -9, f"status {done.returncode}")
+    expect(done.returncode == 1, f"status {done.returncode}")  # the supervisor's line
     expect(hashes(ctx.work / "out") == before, "earlier run changed")
 
 
@@ -978,6 +981,325 @@ def stale_extractions_removed_at_next_start(ctx: Ctx) -> None:
     expect(done.returncode == 0, done.stderr[-300:])
     expect("removed 3 FMU extraction folder(s)" in done.stderr, f"no note: {done.stderr[-300:]!r}")
     expect(not extraction_dirs(ctx.tmp), f"left: {extraction_dirs(ctx.tmp)}")
+
+
+# =========================================================================== 7. what an FMU sends back (issue 21)
+
+_PROBE_FMU: list[Path] = []
+_RAW_CONTROLS = re.compile("[\x00-\x09\x0b-\x1f\x7f-\x9f\u202a-\u202e\u2066-\u2069]")
+
+
+def _probe(ctx: Ctx, **kwargs) -> Path:
+    """A scenario around the probe FMU (tests/faults/probe_fmu.c), built once per probe run."""
+    from probe_fmus import build_probe_fmu, probe_scenario
+
+    if not _PROBE_FMU:
+        _PROBE_FMU.append(build_probe_fmu(ctx.fmus.parent / "probe_fmu"))
+    return probe_scenario(ctx.work, _PROBE_FMU[0], **kwargs)
+
+
+def _strict_json(path: Path) -> dict:
+    def refuse(token: str) -> None:
+        raise Problem(f"{path.name}: {token} is not JSON")
+    return json.loads(path.read_text(), parse_constant=refuse)
+
+
+def _clean_run(ctx: Ctx, scenario: Path, *extra: str) -> subprocess.CompletedProcess:
+    done = ctx.cli("run", str(scenario), "--out", "out", *extra)
+    expect(done.returncode == 0, f"exit {done.returncode}: {done.stderr[-300:]!r}")
+    expect(TRACEBACK not in done.stderr and "internal error" not in done.stderr, done.stderr[-300:])
+    expect(not re.search(r"\b(Runtime|User|Deprecation)Warning\b", done.stderr), f"raw warning: {done.stderr[-300:]!r}")
+    expect(published(ctx.work / "out"), "not published")
+    return done
+
+
+for _kind, _name, _token in [(1, "nan", "nan"), (2, "inf", "+inf"), (3, "minus_inf", "-inf")]:
+    def _non_finite(ctx: Ctx, kind=_kind, token=_token) -> None:
+        _clean_run(ctx, _probe(ctx, bad_kind=kind, bad_from=0.005))
+        summary = _strict_json(ctx.work / "out" / "summary.json")
+        expect(all(v is None for v in summary["metrics"].values()), f"metrics {summary['metrics']}")
+        expect(summary["metrics_invalid"].get("settling_time") ==
+               f"plant.x (position) is not finite ({token}) from t = 0.005 s", str(summary["metrics_invalid"]))
+        rows = (ctx.work / "out" / "results.csv").read_text().splitlines()
+        expect(len(rows) == 202, f"{len(rows)} rows: results not kept")
+    _non_finite.__name__ = f"fmu_sends_{_name}"
+    case("fmu-output")(_non_finite)
+
+
+@case("fmu-output")
+def fmu_sends_values_near_overflow(ctx: Ctx) -> None:
+    _clean_run(ctx, _probe(ctx, bad_kind=4, bad_from=0.005))
+    summary = _strict_json(ctx.work / "out" / "summary.json")
+    expect(summary["metrics"]["max_abs_u"] == 1e308, str(summary["metrics"]))
+    expect(summary["metrics"]["chattering_index"] is not None, "chattering index overflowed")
+
+
+@case("fmu-output")
+def fmu_sends_nan_into_one_signal_only(ctx: Ctx) -> None:
+    _clean_run(ctx, _probe(ctx, bad_kind=1, bad_from=0.01, bad_outputs=8))  # P_L only
+    summary = _strict_json(ctx.work / "out" / "summary.json")
+    expect(list(summary["metrics_invalid"]) == ["max_abs_P_L"], str(summary["metrics_invalid"]))
+    expect(summary["metrics"]["max_abs_u"] is not None, "a finite signal lost its metric")
+
+
+@case("fmu-output")
+def fmu_infinite_parameter_is_refused(ctx: Ctx) -> None:
+    scenario = _probe(ctx, bad_from=0.0)
+    scenario.write_text(scenario.read_text().replace("bad_from = 0.0", "bad_from = inf"))
+    ctx.snapshot()
+    ctx.refused(ctx.cli("run", str(scenario), "--out", "out", "--quiet"), "run",
+                r"components\.plant\.parameters\.bad_from = inf: must be a finite number")
+
+
+@case("fmu-output")
+def fmu_warns_every_step(ctx: Ctx) -> None:
+    done = _clean_run(ctx, _probe(ctx, stop=0.1, warn_every=1, figures=False))
+    expect(done.stderr.count("probe warning") == 1, f"{done.stderr.count('probe warning')} copies")
+    expect("1000 message(s), 1 distinct" in done.stderr, "no summary")
+    expect("#1 came 1000 times" in (ctx.work / "out" / "fmu.log").read_text(), "no count in fmu.log")
+
+
+@case("fmu-output")
+def fmu_warns_a_long_message_every_step(ctx: Ctx) -> None:
+    done = _clean_run(ctx, _probe(ctx, stop=0.1, warn_every=1, warn_bytes=1_000_000, figures=False))
+    expect(len(done.stderr) < 8000, f"{len(done.stderr)} bytes on the terminal")
+
+
+@case("fmu-output")
+def fmu_warns_distinct_messages(ctx: Ctx) -> None:
+    done = _clean_run(ctx, _probe(ctx, stop=0.1, warn_every=1, warn_distinct=1, figures=False))
+    expect(done.stderr.count("probe warning at step") == 10, f"{done.stderr.count('probe warning at step')} shown")
+    expect("(990 not shown)" in done.stderr, done.stderr[-300:])
+    expect((ctx.work / "out" / "fmu.log").read_text().count("probe warning at step") == 1000, "fmu.log incomplete")
+
+
+@case("fmu-output")
+def fmu_log_with_escape_sequences(ctx: Ctx) -> None:
+    done = _clean_run(ctx, _probe(ctx, stop=0.002, warn_every=1, escapes=1, warn_distinct=1, figures=False))
+    shown = re.sub(r"\r?probe +\d+%\|[^\r\n]*", "", done.stderr)  # tqdm redraws its own line
+    expect(not _RAW_CONTROLS.search(shown), f"raw control characters: {shown[-200:]!r}")
+    expect("\\x1b]0;pwned\\x07" in done.stderr, "not shown escaped")
+
+
+@case("fmu-output")
+def fmu_error_with_escape_sequences(ctx: Ctx) -> None:
+    scenario = _probe(ctx, escapes=1, fail_step=3, figures=False)
+    ctx.snapshot()
+    ctx.refused(ctx.cli("run", str(scenario), "--out", "out", "--quiet"), "run", r"probe failure \\x1b\[31m")
+    expect(not _RAW_CONTROLS.search(ctx.cli("run", str(scenario), "--out", "out", "--quiet").stderr), "raw")
+
+
+@case("fmu-output")
+def fmu_nan_in_a_sweep(ctx: Ctx) -> None:
+    scenario = _probe(ctx, bad_from=0.005)
+    spec = ctx.work / "spec.toml"
+    spec.write_text(f'[sweep]\nname = "p"\nbase = "{scenario}"\nseed = 1\n[grid]\n"plant.bad_kind" = [0, 1, 2]\n')
+    done = ctx.cli("sweep", str(spec), "--out", "sw", "--workers", "1", "--quiet", "--no-figures")
+    expect(done.returncode in (0, 1) and TRACEBACK not in done.stderr, done.stderr[-300:])  # 1: runs failed
+    summary = _strict_json(ctx.work / "sw" / "summary.json")
+    expect((summary["ok"], summary["failed"]) == (1, 2), str(summary))
+
+
+@case("fmu-output")
+def info_of_a_description_with_controls(ctx: Ctx) -> None:
+    from probe_fmus import _model_description
+
+    _probe(ctx)
+    fmu = ctx.work / "Odd.fmu"
+    with zipfile.ZipFile(_PROBE_FMU[0]) as src, zipfile.ZipFile(fmu, "w") as dst:
+        for info in src.infolist():
+            data = src.read(info)
+            if info.filename == "modelDescription.xml":
+                data = _model_description("over&#13;written \u202ereversed").encode("utf-8")
+            dst.writestr(info, data)
+    done = ctx.cli("info", str(fmu))
+    expect(done.returncode == 0, done.stderr[-300:])
+    expect(not _RAW_CONTROLS.search(done.stdout), f"raw control characters: {done.stdout[:300]!r}")
+    expect("\\u202e" in done.stdout or "reversed" not in done.stdout, "description not shown escaped")
+
+
+# =========================================================================== 8. sweep stores (issue 21)
+
+
+def _stored_sweep(ctx: Ctx) -> tuple[Path, Path]:
+    """A spec over the probe FMU and the folder of its finished sweep (1 worker)."""
+    scenario = _probe(ctx)
+    spec = ctx.work / "spec.toml"
+    spec.write_text(f'[sweep]\nname = "st"\nbase = "{scenario}"\nseed = 1\nmetrics = ["max_abs_u"]\n'
+                    '[grid]\n"plant.warn_bytes" = [10, 20]\n')
+    done = ctx.cli("sweep", str(spec), "--out", "sw", "--workers", "1", "--quiet", "--no-figures")
+    expect(done.returncode == 0, f"first sweep: {done.stderr[-300:]!r}")
+    shutil.rmtree(ctx.tmp / "dask-scratch-space", ignore_errors=True)  # Dask's, of that first sweep
+    return spec, ctx.work / "sw"
+
+
+def _store_refused(ctx: Ctx, spec: Path, pattern: str, *extra: str) -> None:
+    before = hashes(ctx.work / "sw")
+    ctx.snapshot()
+    ctx.refused(ctx.cli("sweep", str(spec), "--out", "sw", "--workers", "1", "--quiet", *extra), "sweep", pattern)
+    expect(hashes(ctx.work / "sw") == before, "--out changed before the check")
+
+
+for _name, _edit, _pattern in [
+    ("status", lambda t: t.replace(",ok,", ",weird,", 1), r"line 2: status = 'weird'"),
+    ("metric", lambda t: t.rstrip("\n").rsplit(",", 1)[0] + ",garbage\n", r"max_abs_u = 'garbage'"),
+    ("parameter", lambda t: t.replace(",10,", ",11,", 1), r"plant\.warn_bytes = 11, but run"),
+    ("columns", lambda t: t.replace("max_abs_u", "max_abs_v", 1), r"columns .* are not those of this sweep"),
+]:
+    def _edited(ctx: Ctx, edit=_edit, pattern=_pattern) -> None:
+        spec, out = _stored_sweep(ctx)
+        store = out / "results.csv"
+        store.write_text(edit(store.read_text()))
+        _store_refused(ctx, spec, pattern, "--resume")
+    _edited.__name__ = f"store_hand_edited_{_name}"
+    case("stores")(_edited)
+
+
+@case("stores")
+def store_rerun_without_resume(ctx: Ctx) -> None:
+    spec, _ = _stored_sweep(ctx)
+    _store_refused(ctx, spec, r"already holds results: resume the sweep")
+
+
+@case("stores")
+def store_of_another_spec_same_columns(ctx: Ctx) -> None:
+    spec, _ = _stored_sweep(ctx)
+    other = ctx.work / "other.toml"
+    other.write_text(spec.read_text().replace("seed = 1", "seed = 2"))
+    _store_refused(ctx, other, r"written by another spec", "--resume")
+
+
+@case("stores")
+def store_with_a_bom_resumes(ctx: Ctx) -> None:
+    spec, out = _stored_sweep(ctx)
+    store = out / "results.csv"
+    store.write_bytes(b"\xef\xbb\xbf" + store.read_bytes().replace(b"\n", b"\r\n"))
+    done = ctx.cli("sweep", str(spec), "--out", "sw", "--workers", "1", "--quiet", "--resume", "--no-figures")
+    expect(done.returncode == 0 and "2 ok, 0 failed of 2 runs (2 skipped" in done.stderr, done.stderr[-300:])
+
+
+@case("stores")
+def store_out_is_a_run_folder(ctx: Ctx) -> None:
+    scenario = ctx.scenario()
+    expect(ctx.cli("run", str(scenario), "--out", "sw", "--quiet").returncode == 0, "the run")
+    spec = ctx.spec('[grid]\n"plant.m" = [100.0]\n')
+    _store_refused(ctx, spec, r"sw: holds manifest\.json: it is the output folder of an ehss-fmi run")
+
+
+@case("stores")
+def store_cut_after_a_newline_in_quotes(ctx: Ctx) -> None:
+    from ehss_fmi.sweep.store import ResultStore
+
+    spec, out = _stored_sweep(ctx)
+    store = out / "results.csv"
+    text = store.read_text()
+    store.write_text(text + text.splitlines()[-1].replace(",ok,", ',ok,"two\n', 1).split("\n")[0] + "\n")
+    done = ctx.cli("sweep", str(spec), "--out", "sw", "--workers", "1", "--quiet", "--resume", "--no-figures")
+    expect(done.returncode == 0, done.stderr[-300:])
+    expect(store.read_text() == text, "the cut row was not dropped exactly")
+    expect(len(ResultStore(store, ("plant.warn_bytes",), ("max_abs_u",)).rows()) == 2, "rows lost")
+
+
+for _option, _value in [("--max-runs", "-3"), ("--max-in-flight", "-1"), ("--max-runs", "0")]:
+    def _negative(ctx: Ctx, option=_option, value=_value) -> None:
+        spec = ctx.spec('[grid]\n"plant.m" = [100.0]\n')
+        ctx.snapshot()
+        done = ctx.cli("sweep", str(spec), "--out", "sw", option, value)
+        expect(done.returncode == 2 and f"argument {option}: {value}: must be at least 1" in done.stderr,
+               f"{done.returncode}: {done.stderr[-200:]!r}")
+        ctx.nothing_left()
+    _negative.__name__ = f"sweep_{_option.strip('-').replace('-', '_')}_{_value.replace('-', 'minus_')}"
+    case("stores")(_negative)
+
+
+@case("stores")
+def sweep_base_invalid_is_refused_first(ctx: Ctx) -> None:
+    spec = ctx.spec('[grid]\n"plant.m" = [100.0, 200.0]\n')
+    base = ctx.work / "case.toml"
+    base.write_text(base.read_text().replace('target = "plant.u"', 'target = "plant.uu"'))
+    ctx.snapshot()
+    ctx.refused(ctx.cli("sweep", str(spec), "--out", "sw", "--workers", "1", "--quiet"), "sweep", r"plant\.uu|'uu'")
+
+
+@case("stores")
+def sweep_dry_run_thirty_large_axes(ctx: Ctx) -> None:
+    axes = "".join(f'"plant.p{i}" = {{ linspace = [1.0, 2.0, 1000000] }}\n' for i in range(30))
+    spec = ctx.spec(f"[grid]\n{axes}")
+    ctx.snapshot()
+    started = time.monotonic()
+    ctx.refused(ctx.cli("sweep", str(spec), "--dry-run", timeout=60), "sweep", r"expands to more than 1000000 runs")
+    expect(time.monotonic() - started < 20, "slow: built the axes first?")
+
+
+@case("stores")
+def sweep_dry_run_a_million_draws(ctx: Ctx) -> None:
+    spec = ctx.spec('[monte_carlo]\ndraws = 1000000\n[monte_carlo.parameters]\n'
+                    '"plant.m" = { distribution = "uniform", low = 20.0, high = 250.0 }\n')
+    started = time.monotonic()
+    done = ctx.cli("sweep", str(spec), "--dry-run", timeout=60)
+    expect(done.returncode == 0 and "probe: 1000000 runs" in done.stdout, done.stderr[-300:])
+    expect(time.monotonic() - started < 20, "slow: expanded the draws?")
+
+
+# =========================================================================== 9. sizes (issue 21)
+
+
+def _many_ssp(ctx: Ctx, components: int, connections: int = 0) -> Path:
+    comps = "".join(f'<ssd:Component name="r{i}" type="application/x-fmu-sharedlibrary" '
+                    f'source="resources/Reference.fmu"/>' for i in range(components))
+    conns = "".join(f'<ssd:Connection startElement="r0" startConnector="x_ref" endElement="r1" endConnector="u{i}"/>'
+                    for i in range(connections))
+    ssd = ('<?xml version="1.0" encoding="UTF-8"?>\n<ssd:SystemStructureDescription '
+           'xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription" version="1.0" name="s">'
+           f'<ssd:System name="s"><ssd:Elements>{comps}</ssd:Elements><ssd:Connections>{conns}'
+           '</ssd:Connections></ssd:System></ssd:SystemStructureDescription>\n')
+    path = ctx.work / "many.ssp"
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as archive:
+        archive.writestr("SystemStructure.ssd", ssd)
+        archive.write(ctx.fmus / "Reference.fmu", "resources/Reference.fmu")
+    return path
+
+
+for _components, _connections, _env, _pattern in [
+    (700, 0, None, r"its 700 components extract their FMUs to about \d+ MB in all"),
+    (1001, 0, None, r"1001 components, more than a system may have"),
+    (2, 10_001, None, r"10001 connections, more than a system may have"),
+    (30, 0, {"EHSS_FMI_MAX_UNPACKED": "20MiB"}, r"its 30 components extract"),
+]:
+    def _sizes(ctx: Ctx, components=_components, connections=_connections, env=_env, pattern=_pattern) -> None:
+        ssp = _many_ssp(ctx, components, connections)
+        ctx.snapshot()
+        started = time.monotonic()
+        ctx.refused(ctx.cli("run", str(ssp), "--out", "out", "--quiet", env=env), "run", r"many\.ssp", pattern)
+        expect(time.monotonic() - started < 30, "slow: parsed or extracted first?")
+    _sizes.__name__ = f"ssp_{_components}_components_{_connections}_connections" + ("_low_total" if _env else "")
+    case("sizes")(_sizes)
+
+
+@case("sizes")
+def toml_system_of_1001_components(ctx: Ctx) -> None:
+    text = '[scenario]\nname = "many"\n' + "".join(
+        f'[components.r{i}]\nfmu = "{ctx.fmus / "Reference.fmu"}"\n' for i in range(1001)) + \
+        '[experiment]\nstart = 0.0\nstop = 0.001\ncommunication_step = 1e-4\nalgorithm = "jacobi"\n'
+    scenario = ctx.work / "many.toml"
+    scenario.write_text(text)
+    ctx.snapshot()
+    ctx.refused(ctx.cli("run", str(scenario), "--out", "out", "--quiet"), "run", r"1001 components, more than")
+
+
+@case("sizes")
+def fmu_of_a_million_variables(ctx: Ctx) -> None:
+    body = "".join(f'<ScalarVariable name="v{i}" valueReference="{i}" causality="local"><Real/></ScalarVariable>'
+                   for i in range(1_000_000))
+    fmu = ctx.work / "Huge.fmu"
+    with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as archive:
+        archive.writestr("modelDescription.xml", '<?xml version="1.0"?><fmiModelDescription fmiVersion="2.0" '
+                         f'modelName="m" guid="g"><CoSimulation modelIdentifier="m"/><ModelVariables>{body}'
+                         '</ModelVariables><ModelStructure/></fmiModelDescription>')
+    ctx.snapshot()
+    started = time.monotonic()
+    ctx.refused(ctx.cli("info", str(fmu)), "info", r"declares about 1000000 variables, more than")
+    expect(time.monotonic() - started < 30, "slow: parsed first?")
 
 
 # =========================================================================== driver

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+
 import pytest
 
 from ehss_fmi.master import (
@@ -31,9 +33,18 @@ def test_definition_objects_are_frozen_and_checked(tmp_path):
         comp.parameters["m"] = 1.0  # read-only mapping, no shared mutable state
     with pytest.raises(DefinitionError, match="step_multiple"):
         Component("plant", tmp_path / "p.fmu", step_multiple=0)
-    for bad in ("pla..nt", "pla.nt-1", ".plant", "plant."):
-        with pytest.raises(DefinitionError, match="identifier"):
+    for bad, why in (("pla..nt", "empty segment"), (".plant", "empty segment"), ("plant.", "empty segment"),
+                     ("", "non-empty"), ("Drive Train. DC-Motor", "' DC-Motor' begins or ends with whitespace"),
+                     ("DC\tMotor", "control"), ("DC\u202eMotor", "formatting")):
+        with pytest.raises(DefinitionError, match=why):
             Component(bad, tmp_path / "p.fmu")
+    # names that other tools write (OMSimulator and ecos accept them): dashes, spaces inside
+    assert Component("Drive Train.DC-Motor", tmp_path / "p.fmu").name == "Drive Train.DC-Motor"
+    assert (VariableRef.parse("Drive Train.DC-Motor.omega out", ["Drive Train.DC-Motor"])
+            == VariableRef("Drive Train.DC-Motor", "omega out"))
+    assert VariableRef.parse("DC-Motor.v.x", ["DC-Motor"]) == VariableRef("DC-Motor", "v.x")
+    with pytest.raises(DefinitionError, match=r"invalid component name 'a\\nb' in variable reference: .*control"):
+        VariableRef("a\nb", "x")
     # a component of a nested SSP system is named by its path; references find it by name
     assert Component("SuT.mass", tmp_path / "p.fmu").name == "SuT.mass"
     assert VariableRef.parse("SuT.mass.x.y", ["SuT", "SuT.mass"]) == VariableRef("SuT.mass", "x.y")
@@ -107,11 +118,19 @@ def test_unit_conversion_makes_a_unit_mismatch_acceptable(fmus):
     assert report.warnings == ()
 
 
-def test_unconnected_inputs_are_listed_with_their_start_values(fmus):
+def test_unconnected_inputs_are_listed_with_their_start_values(fmus, caplog):
     system = System([Component("integ", fmus["MockIntegrator"]), Component("gain", fmus["MockGain"])],
                     [Connection("integ.x", "gain.u")])
     assert [str(u) for u in system.unconnected_inputs()] == ["integ.u (keeps value 0)"]
-    report = system.validate()
+    with caplog.at_level("INFO", logger="ehss_fmi.master.system"):
+        report = system.validate()
+    # expected (a start value): a note saying how to silence it, not a warning
+    unconnected = [r for r in caplog.records if "unconnected input" in r.getMessage()]
+    # (levelno, not levelname: a CLI run earlier in the session leaves its NoteFilter on the
+    # root handler, which renames a note's levelname to "note")
+    assert [(r.levelno, getattr(r, "note", False)) for r in unconnected] == [(logging.INFO, True)]
+    assert unconnected[0].getMessage() == ("components.integ.inputs.u: unconnected input keeps the value 0 "
+                                           "(set it in the component's parameters to silence this note)")
     # (integ.x has no unit, gain.u is in m: also a one-sided unit warning, test_units.py)
     assert [w.path for w in report.warnings] == ["components.integ.inputs.u", "connections[0]"]
     # an input the scenario sets as a constant keeps that value, and the warning says so

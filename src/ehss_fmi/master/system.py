@@ -14,7 +14,9 @@ from typing import Any
 
 import numpy as np
 
+from ..archive_limits import Limits
 from ..notes import NOTE
+from ..terminal import has_controls
 from . import capabilities, units
 from .errors import DefinitionError, FmuLoadError, Problem, SystemConsistencyError
 from .fmi import FmiType, FmuDescription, Kind, VariableInfo, describe_fmu, lossless
@@ -28,10 +30,33 @@ _SETTABLE_CAUSALITIES = frozenset({"parameter", "input", "structuralParameter"})
 _SOURCE_CAUSALITIES = frozenset({"output"})
 
 
-def component_name_ok(name: str) -> bool:
-    """A component name: an identifier, or a path of identifiers joined by dots (the
-    components of nested SSP systems, ``SuT.edrive_mass``)."""
-    return bool(name) and all(part.isidentifier() for part in name.split("."))
+def component_name_problem(name: object) -> str | None:
+    """Why ``name`` cannot name a component, or None when it can.
+
+    A component name is a path of segments joined by dots (the components of nested SSP
+    systems, ``SuT.edrive_mass``); a segment is any text other tools accept
+    (``DC-Motor``, ``Motor 1``) that is not empty and has no dot, no control or
+    bidirectional formatting character and no leading or trailing whitespace. Results
+    are named ``component.variable``; :meth:`VariableRef.parse` with the system's
+    component names splits such a text after the longest component name it starts with.
+    A component name never becomes a path by itself (FMU extraction folders sanitise it).
+    TOML scenarios keep the stricter rule of identifiers (``scenario.py``).
+    """
+    if not isinstance(name, str) or not name:
+        return "must be a non-empty string"
+    if has_controls(name):
+        return "contains a control or formatting character"
+    for segment in name.split("."):
+        if not segment:
+            return "has an empty segment ('.' separates the path of a nested component)"
+        if segment != segment.strip():
+            return f"segment {segment!r} begins or ends with whitespace"
+    return None
+
+
+def component_name_ok(name: object) -> bool:
+    """True when ``name`` can name a component (:func:`component_name_problem`)."""
+    return component_name_problem(name) is None
 
 
 @dataclass(frozen=True, order=True)
@@ -40,7 +65,7 @@ class VariableRef:
 
     Only the first dot separates the component; the variable name may itself
     contain dots (structured names such as ``"plant.valve.x"``). A component of a nested
-    SSP system is named by its path (``"SuT.edrive_mass"``, see :func:`component_name_ok`);
+    SSP system is named by its path (``"SuT.edrive_mass"``, see :func:`component_name_problem`);
     :meth:`parse` with ``components`` finds the longest component name a text starts with.
     """
 
@@ -48,8 +73,9 @@ class VariableRef:
     name: str
 
     def __post_init__(self) -> None:
-        if not isinstance(self.component, str) or not component_name_ok(self.component):
-            raise DefinitionError(f"invalid component name {self.component!r} in variable reference")
+        problem = component_name_problem(self.component)
+        if problem is not None:
+            raise DefinitionError(f"invalid component name {self.component!r} in variable reference: {problem}")
         if not self.name:
             raise DefinitionError(f"empty variable name in reference to component {self.component!r}")
 
@@ -89,7 +115,11 @@ class Connection:
     Float32 -> Float64, ...). Lossy conversions are always refused. Scale and offset apply
     to floating-point targets only. ``mapping`` (Boolean, Integer, Enumeration values:
     ``(source, target)`` pairs, an SSP mapping transformation) replaces each listed source
-    value by its target; values not listed pass unchanged.
+    value by its target; values not listed pass unchanged. ``enumeration_as_integer`` (SSP: "the
+    underlying type of an Enumeration connector is the same as for Integer") lets an
+    integer and an enumeration stored alike (FMI 2.0 Integer and Enumeration, FMI 3.0 Int64
+    and Enumeration) connect either way; a value that is no item passes as it is, as in
+    OMSimulator.
     """
 
     source: VariableRef
@@ -98,6 +128,7 @@ class Connection:
     offset: float | None = None
     convert: bool = False
     mapping: tuple[tuple[int, int], ...] = ()
+    enumeration_as_integer: bool = False
 
     explicit: bool = field(init=False, default=False, compare=False)
 
@@ -157,9 +188,9 @@ class Component:
     isolate: bool = False
 
     def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not component_name_ok(self.name):
-            raise DefinitionError(f"component name {self.name!r} must be an identifier (or a path of identifiers "
-                                  "joined by dots, for nested SSP systems)")
+        problem = component_name_problem(self.name)
+        if problem is not None:
+            raise DefinitionError(f"component name {self.name!r}: {problem}")
         object.__setattr__(self, "fmu_path", Path(self.fmu_path))
         params = dict(self.parameters or {})
         for key, value in params.items():
@@ -307,8 +338,39 @@ class System:
                     result.append(UnconnectedInput(ref, value))
         return result
 
+    def size_problems(self) -> list[Problem]:
+        """What is too large to start with (:mod:`ehss_fmi.archive_limits`): more components
+        or connections than a system may have (checked before any FMU is read), or FMU
+        extractions (one per component) that add up to more than the total; the message
+        gives the count or the estimate."""
+        limits = Limits.from_env()
+        components, connections = len(self._components), len(self._connections)
+        if components > limits.components:
+            return [Problem("components", f"{components} components, more than a system may have "
+                                          f"({limits.count_hint()})")]
+        if connections > limits.connections:
+            return [Problem("connections", f"{connections} connections, more than a system may have "
+                                           f"({limits.count_hint()})")]
+        sizes = {}
+        for comp in self._components.values():
+            desc = self._describe(comp)
+            if not isinstance(desc, FmuLoadError):
+                sizes[comp.name] = (desc.unpacked_bytes, desc.path)
+        total = sum(size for size, _ in sizes.values())
+        if total <= limits.total:
+            return []
+        largest = max(sizes, key=lambda name: sizes[name][0])
+        return [Problem("components", f"the {len(sizes)} components extract their FMUs to about "
+                                      f"{total / 1e6:.0f} MB in all (each component its own copy; "
+                                      f"the largest, {largest}, {sizes[largest][0] / 1e6:.1f} MB of "
+                                      f"{sizes[largest][1].name}), more than the total an "
+                                      f"extraction may write ({limits.hint()})")]
+
     def problems(self) -> tuple[list[Problem], list[Problem]]:
         """All ``(errors, warnings)`` of the definition, without raising."""
+        too_large = self.size_problems()
+        if too_large:  # nothing else is looked at: that would be the work the limit avoids
+            return too_large, []
         errors: list[Problem] = [Problem(f"components.{n}", "component defined twice") for n in self._duplicate_components]
         for comp in self._components.values():
             errors.extend(self._component_problems(comp))
@@ -549,7 +611,9 @@ class System:
         a, b = src.type, dst.type
         assert a is not None and b is not None
         path = f"connections[{i}]"
-        if a.value_type != b.value_type:
+        same_integers = (conn.enumeration_as_integer and "Enumeration" in (a.value_type, b.value_type)
+                         and a.kind is b.kind and a.store == b.store)
+        if a.value_type != b.value_type and not same_integers:
             if not conn.convert:
                 problems.append(Problem(path, f"type mismatch: {conn.source} is {src.variable.type}, {conn.target} is "
                                               f"{dst.variable.type}" + ("; set convert = true to convert (lossless)"

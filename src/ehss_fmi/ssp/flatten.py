@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Optional, Union
 
 from ..master import VariableRef
+from ..master.system import component_name_problem
 from ..master.units import conversion
 from .annotations import AnnotationContext, AnnotationSettings, read_annotation
 from .errors import SspFormatError
@@ -79,6 +80,15 @@ class _Chain:
 
 def _join(path: str, name: str) -> str:
     return f"{path}.{name}" if path else name
+
+
+def _segment_problem(name: str) -> Optional[str]:
+    """Why an element or system name cannot be one segment of a component path, or None:
+    the master's rule (:func:`~ehss_fmi.master.system.component_name_problem`), and no
+    dot, since dots join the path (``Drive Train.DC-Motor``)."""
+    if "." in name:
+        return "contains '.', which ehss-fmi uses to join the path of a nested component ('system.component.variable')"
+    return component_name_problem(name)
 
 
 class Flattener:
@@ -150,11 +160,11 @@ class Flattener:
             self.notes += read_annotation(a, AnnotationContext("System", path, self.error), self.settings)
         for el in system.elements:
             child = _join(path, el.name)
+            problem = _segment_problem(el.name)
+            if problem is not None:
+                kind = "system" if isinstance(el, System) else "component"
+                raise self.error(el.location, f"{kind} name {el.name!r} (in {path or 'the root system'}): {problem}")
             if isinstance(el, Component):
-                for segment in child.split("."):
-                    if not segment.isidentifier():
-                        raise self.error(el.location, f"component name {el.name!r} must be an identifier "
-                                         "(letters, digits, _) for ehss-fmi")
                 if child in self.components:
                     raise self.error(el.location, f"component {child!r} defined twice (hierarchical names collide)")
                 self.components[child] = (el, system)
@@ -390,12 +400,18 @@ class Flattener:
             for name, p in by_name.items():
                 yield name, p, []
             return
+        unmatched = []
         for m in b.mapping:
             p = by_name.get(b.prefix + m.source)
-            if p is None:
-                raise self.error(m.location, f"mapping entry source {m.source!r}: no such parameter in the "
-                                 f"parameter set at {b.location}")
+            if p is None:  # e.g. OMSimulator's placeholder entries source=""
+                unmatched.append(m)
+                continue
             yield m.target, p, [(m.suppress_unit_conversion, m.transformation, str(m.location))]
+        if unmatched:
+            self.notes.append(f"{unmatched[0].location}: {len(unmatched)} mapping entr"
+                              f"{'y' if len(unmatched) == 1 else 'ies'} whose source names no parameter of the "
+                              f"set bound at {b.location} ignored (first: source {unmatched[0].source!r} -> "
+                              f"{unmatched[0].target!r})")
 
     def _names(self, system: System, path: str, name: str) -> list[PortKey]:
         """The ports a hierarchical name means inside ``system`` (all of them, SSP's punning)."""
