@@ -18,6 +18,7 @@ one that does not return within 5 s of an interrupt is stopped (exit status 130 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from pathlib import Path
 from typing import List, Optional
@@ -704,26 +705,53 @@ def main(argv: Optional[List[str]] = None) -> int:
 
 
 def _main(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    with _command_logging(getattr(args, "quiet", False) or getattr(args, "json", False)):
+        return _configured_main(parser, args)
+
+
+@contextlib.contextmanager
+def _command_logging(quiet: bool):
+    """The command's logging: levels, the note, one-line, FMU-message filters and the
+    escaping formatter on the root handlers, all taken off again when the command returns
+    (``main()`` called in process, e.g. from a script or a test, leaves no filter behind
+    on handlers that outlive it)."""
     import logging
 
-    quiet = getattr(args, "quiet", False) or getattr(args, "json", False)
     logging.basicConfig(level=logging.ERROR if quiet else logging.WARNING,
                         format="ehss-fmi: %(levelname)s: %(message)s", stream=sys.stderr)
-    logging.getLogger("ehss_fmi.master.fmi").addFilter(_DropFmuErrors())
+    fmi_log, package_log = logging.getLogger("ehss_fmi.master.fmi"), logging.getLogger("ehss_fmi")
+    levels = [(fmi_log, fmi_log.level), (package_log, package_log.level)]
+    drop = _DropFmuErrors()
+    fmi_log.addFilter(drop)
+    handlers = list(logging.getLogger().handlers)
+    added: list = [(fmi_log, drop)]
+    formatters = [(handler, handler.formatter) for handler in handlers]
     if not quiet:  # notes (ehss_fmi.notes): INFO records marked as notes, each once
         from .notes import NoteFilter
 
-        logging.getLogger("ehss_fmi").setLevel(logging.INFO)
-        logging.getLogger("ehss_fmi.master.fmi").setLevel(logging.WARNING)  # FMU log texts
-        for handler in logging.getLogger().handlers:
-            handler.addFilter(NoteFilter())
+        package_log.setLevel(logging.INFO)
+        fmi_log.setLevel(logging.WARNING)  # FMU log texts
+        added += [(handler, NoteFilter()) for handler in handlers]
     _FMU_MESSAGES.reset()
     _FMU_LOG.clear()
-    for handler in logging.getLogger().handlers:
-        handler.addFilter(_OneLineRecords())
-        handler.addFilter(_FMU_MESSAGES)
+    for handler in handlers:
+        added += [(handler, _OneLineRecords()), (handler, _FMU_MESSAGES)]
         if not isinstance(handler.formatter, _EscapingFormatter):
             handler.setFormatter(_EscapingFormatter(handler.formatter or logging.Formatter()))
+    for owner, record_filter in added[1:]:
+        owner.addFilter(record_filter)
+    try:
+        yield
+    finally:
+        for owner, record_filter in added:
+            owner.removeFilter(record_filter)
+        for handler, formatter in formatters:
+            handler.setFormatter(formatter)
+        for logger, level in levels:
+            logger.setLevel(level)
+
+
+def _configured_main(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     # Dask's cluster chatter: distributed sets its loggers' levels from its config when it
     # is imported (here and in worker processes, which inherit the environment).
     import os

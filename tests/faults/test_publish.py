@@ -120,9 +120,11 @@ def test_sigkill_while_figures_are_written_leaves_nothing_that_looks_complete(fm
     done = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True,
                           env=environment(tmp_path / ".tmp"), timeout=300)
     assert done.returncode == 1, done.stderr
-    assert error_lines(done.stderr, "run") == [
-        f"ehss-fmi run: error: {scenario}: the process died outside any FMI call: SIGKILL (killed); "
-        "out was left as it was"]
+    lines = error_lines(done.stderr, "run")  # the earlier run of `out` is named, and kept
+    assert len(lines) == 1, done.stderr
+    assert lines[0].startswith(f"ehss-fmi run: error: {scenario}: the process died outside any FMI call: "
+                               f"SIGKILL (killed); out still holds an earlier run ({scenario}, finished "), lines
+    assert lines[0].endswith("), left unchanged"), lines
     assert _hashes(tmp_path / "out") == before and published(tmp_path / "out")
     assert not list(tmp_path.glob(".out.*")) and not extraction_dirs(tmp_path / ".tmp")
 

@@ -167,6 +167,29 @@ def _check_store(store, cases, definition: str, resume: bool) -> None:
     store.check_against(cases)
 
 
+def _prepare_project_fmus(spec) -> None:
+    """Build the project FMUs that the variants' scenarios name and that are missing or
+    stale, once, before any check or run (as ``run`` and ``reproduce`` do, with one note:
+    :func:`ehss_fmi.run.prepare_fmus`). A scenario that does not load is left to
+    :func:`_check_scenarios`, which reports it located."""
+    from ..run import prepare_fmus
+    from .cases import sample_cases
+    from .runner import load_scenario
+
+    scenarios = []
+    for case in sample_cases(spec):
+        try:
+            scenarios.append(load_scenario(case.scenario))
+        except (SweepError, ValueError, OSError):
+            continue
+    if not scenarios:
+        return
+    try:
+        prepare_fmus(*scenarios)
+    except (ValueError, OSError) as exc:
+        raise SweepError(f"{spec.file or '<string>'}: {exc}") from exc
+
+
 def _check_scenarios(spec, say) -> dict:
     """Load each variant's scenario once, with the sweep's changes of its first run, and
     build its system (FMUs, connections, parameters): a bad base is refused before any
@@ -218,6 +241,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
         if args.runner is None:  # the real runner: every varied name must exist in the FMUs
             from .runner import check_parameter_names
 
+            _prepare_project_fmus(spec)
             check_parameter_names(spec, args.spec)
         if args.dry_run:  # counted from the spec: no run is expanded
             print(f"{spec.name}: {spec.run_count} runs ({len(spec.variants)} variant(s) x "
