@@ -27,6 +27,22 @@ def find_ecos() -> Optional[str]:
     return None
 
 
+def ecos_integer_columns(ecos: str, archive: Path, folder: Path, step: float, stop: float,
+                         names) -> dict:
+    """Run ``ecos simulate`` on an SSP archive in ``folder`` (created) and return the
+    named columns of its CSV (header ``component::variable [unit]`` read as
+    ``component.variable``) as lists of ints."""
+    folder.mkdir()
+    proc = subprocess.run([ecos, "simulate", "--path", str(archive), "--stepSize", str(step),
+                           "--stopTime", str(stop)], cwd=folder, capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    (csv,) = folder.glob("*.csv")
+    lines = [ln.split(",") for ln in csv.read_text().splitlines() if ln.strip()]
+    header = [h.strip().split("[")[0].strip().replace("::", ".") for h in lines[0]]
+    return {h: [int(float(row[i])) for row in lines[1:]] for i, h in enumerate(header) if h in names}
+
+
 def scenario_copy(name: str, fmu_dir: Path, dest: Path) -> Path:
     """``scenarios/<name>.toml`` rewritten to use the FMUs in ``fmu_dir``."""
     text = (SCENARIOS / f"{name}.toml").read_text(encoding="utf-8")

@@ -317,26 +317,16 @@ def test_osp_archive_agrees_with_ecos(ft2, tmp_path):
     b and c. The step-hinted component differs by one base step, as documented: ecos shows
     a slow FMU's output after its doStep from t_n to t_n + 2h already at t_n + h; we show it
     at t_n + 2h, the time it belongs to."""
-    import subprocess
-
-    from interop_helpers import find_ecos
+    from interop_helpers import ecos_integer_columns, find_ecos
 
     ecos = find_ecos()
     if ecos is None:
         pytest.skip("ecos not on PATH and EHSS_FMI_ECOS not set (tests/native/setup_ecos.sh)")
     path = _osp_archive(ft2, tmp_path)
-    cwd = tmp_path / "ecos"
-    cwd.mkdir()
-    proc = subprocess.run([ecos, "simulate", "--path", str(path), "--stepSize", "0.02", "--stopTime", "0.2"],
-                          cwd=cwd, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    (csv,) = cwd.glob("*.csv")
-    lines = [ln.split(",") for ln in csv.read_text().splitlines() if ln.strip()]
-    header = [h.strip().split("[")[0].replace("::", ".") for h in lines[0]]
-    theirs = {h: [int(float(row[i])) for row in lines[1:]] for i, h in enumerate(header) if h.endswith(
-        ("Integer_counter", "Integer_output"))}
+    names = ("a.Integer_counter", "b.Integer_output", "c.Integer_output")
+    theirs = ecos_integer_columns(ecos, path, tmp_path / "ecos", 0.02, 0.2, (*names, "slow.Integer_counter"))
     ours = run_ssp(path, None, figures=False).result
-    for name in ("a.Integer_counter", "b.Integer_output", "c.Integer_output"):
+    for name in names:
         assert theirs[name] == list(ours[name]), name
     assert theirs["slow.Integer_counter"][:-1] == list(ours["slow.Integer_counter"][1:])
 

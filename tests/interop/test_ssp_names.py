@@ -110,9 +110,7 @@ def test_ecos_runs_the_same_vendor_names_and_agrees(ft2, tmp_path):
     """ecos (an OSP host; flat systems only) takes "DC-Motor" and "Motor 1" too, and gives
     the same integer counters as our run of the same archive (delayed Jacobi, from its OSP
     annotation): Motor 1 copies DC-Motor's counter, 0, 1, ..., 10, exactly."""
-    import subprocess
-
-    from interop_helpers import find_ecos
+    from interop_helpers import ecos_integer_columns, find_ecos
 
     ecos = find_ecos()
     if ecos is None:
@@ -127,16 +125,8 @@ def test_ecos_runs_the_same_vendor_names_and_agrees(ft2, tmp_path):
                                                                          "Motor 1.Integer_input")),
                stop=0.2, experiment_annotation=osp)
     path = write_archive(tmp_path / "names.ssp", text, {FT: ft2})
-    cwd = tmp_path / "ecos"
-    cwd.mkdir()
-    proc = subprocess.run([ecos, "simulate", "--path", str(path), "--stepSize", "0.02", "--stopTime", "0.2"],
-                          cwd=cwd, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    (result,) = cwd.glob("*.csv")
-    lines = [ln.split(",") for ln in result.read_text().splitlines() if ln.strip()]
-    header = [h.strip().split("[")[0].replace("::", ".") for h in lines[0]]
-    theirs = {h: [int(float(row[i])) for row in lines[1:]] for i, h in enumerate(header)
-              if h in ("DC-Motor.Integer_counter", "Motor 1.Integer_output")}
+    theirs = ecos_integer_columns(ecos, path, tmp_path / "ecos", 0.02, 0.2,
+                                  ("DC-Motor.Integer_counter", "Motor 1.Integer_output"))
     ours = run_ssp(path, None, figures=False).result
     assert list(ours["Motor 1.Integer_output"]) == list(range(11))
     for name in ("DC-Motor.Integer_counter", "Motor 1.Integer_output"):
