@@ -51,8 +51,9 @@ def plain_text(text: object) -> str:
     return " " + shown if shown.startswith("_") else shown
 
 
-def new_figure(width: float = 6.4, height: float = 4.0, layout: str = "constrained") -> "Figure":
-    """An empty figure on an Agg canvas (matplotlib imported here, not at module import)."""
+def new_figure(width: float = 6.4, height: float = 4.0, layout: str | None = "constrained") -> "Figure":
+    """An empty figure on an Agg canvas (matplotlib imported here, not at module import);
+    ``layout=None``: no layout engine (the caller places the axes, :class:`Margins`)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -61,11 +62,56 @@ def new_figure(width: float = 6.4, height: float = 4.0, layout: str = "constrain
     return figure
 
 
+PNG_COMPRESSION = 1
+"""zlib level of the PNGs (1: fastest; line plots compress about as well as at 6)."""
+
+
 def save_figure(fig: "Figure", path: Path, dpi: int = 110) -> Path:
     """Write a figure atomically (temporary name, then rename)."""
+    kind = path.suffix.lstrip(".") or "png"
+    options = {"pil_kwargs": {"compress_level": PNG_COMPRESSION}} if kind == "png" else {}
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
+        fig.savefig(tmp, dpi=dpi, format=kind, **options)
     return path
+
+
+@dataclass(frozen=True)
+class Margins:
+    """Fixed figure margins in inches, in place of matplotlib's constrained layout (which
+    measures every text twice and costs more than drawing the figure: a run's nine
+    figures took 3.1 s CPU with it, 1.4 s without). The defaults fit y tick labels of up
+    to seven characters (ScalarFormatter's longest: ``-0.0025``, ``-250000``) beside
+    the y label, x tick labels with the x label below, and a title of ``title_lines``
+    lines of 10 pt above; ``right`` fits half of the last x tick label (or, with
+    ``twin``, a second y axis with its labels)."""
+
+    left: float = 0.8
+    right: float = 0.15
+    bottom: float = 0.5
+    title_lines: int = 1
+    twin: bool = False
+
+    @property
+    def top(self) -> float:
+        """Above the axes (in): the title's lines (10 pt, line spacing 1.2) and its pad."""
+        return 0.12 + 0.17 * self.title_lines
+
+    def apply(self, fig: "Figure") -> None:
+        """Place ``fig``'s subplot grid (one axes, or a twin pair) within the margins."""
+        fig.subplots_adjust(**self.grid(fig))
+
+    def grid(self, fig: "Figure", *, rows: int = 1, columns: int = 1, gap_x: float = 0.0,
+             gap_y: float = 0.0) -> dict[str, float]:
+        """``left, right, bottom, top, wspace, hspace`` (figure fractions) of a grid of
+        ``rows`` x ``columns`` axes with ``gap_x``/``gap_y`` inches between them (room
+        for the tick labels and labels of the axes beside and the title of the one below)."""
+        width, height = fig.get_size_inches()
+        right = self.right + (0.65 if self.twin else 0.0)
+        cell_w = (width - self.left - right - gap_x * (columns - 1)) / columns
+        cell_h = (height - self.bottom - self.top - gap_y * (rows - 1)) / rows
+        return {"left": self.left / width, "right": 1.0 - right / width,
+                "bottom": self.bottom / height, "top": 1.0 - self.top / height,
+                "wspace": gap_x / cell_w, "hspace": gap_y / cell_h}
 
 
 # --------------------------------------------------------------------------- units
@@ -186,21 +232,25 @@ def paper_figures(signals: RoleSignals, out_dir: Path, title: str) -> list[Path]
     panels = [p for p in PAPER_PANELS if not signals.missing(*p.roles)]
     written = []
     for panel in panels:
-        fig = new_figure()
+        fig = new_figure(layout=None)
+        heading = f"{panel.title}\n{plain_text(title)}"
+        Margins(title_lines=heading.count("\n") + 1).apply(fig)
         ax = fig.add_subplot()
         _draw(ax, signals, panel, detail=True)
-        ax.set_title(f"{panel.title}\n{plain_text(title)}", fontsize=10)
+        ax.set_title(heading, fontsize=10)
         written.append(save_figure(fig, out_dir / f"{panel.file_stem}.png"))
     if panels:
         rows = (len(panels) + 1) // 2
-        fig = new_figure(11, 2.9 * rows + 0.6)
-        grid = fig.add_gridspec(rows, 2)
+        fig = new_figure(11, 2.9 * rows + 0.6, layout=None)
+        # the suptitle (12 pt) and the first panel's title (9 pt) above the grid
+        margins = Margins(left=0.85, title_lines=plain_text(title).count("\n") + 2)
+        grid = fig.add_gridspec(rows, 2, **margins.grid(fig, rows=rows, columns=2, gap_x=0.8, gap_y=0.75))
         for i, panel in enumerate(panels):
             last_alone = i == len(panels) - 1 and len(panels) % 2 == 1
             ax = fig.add_subplot(grid[i // 2, :] if last_alone else grid[i // 2, i % 2])
             _draw(ax, signals, panel, detail=True, inset=False)
             ax.set_title(panel.title, fontsize=9)
-        fig.suptitle(plain_text(title))
+        fig.suptitle(plain_text(title), y=1.0 - 0.06 / fig.get_size_inches()[1], va="top")
         written.append(save_figure(fig, out_dir / "overview.png"))
     return written
 
@@ -387,7 +437,7 @@ def scenario_plot(result: np.ndarray, x: Curve | None, ys: Sequence[Curve], path
     time (``x`` None) or one variable, each in the display unit of its quantity
     (:data:`DISPLAY_UNITS`); a second unit gets the right-hand axis, more are named in
     the axis labels."""
-    fig = new_figure()
+    fig = new_figure(layout=None)
     ax = fig.add_subplot()
     if x is None:
         xs, x_label = result["time"], TIME_LABEL
@@ -400,6 +450,7 @@ def scenario_plot(result: np.ndarray, x: Curve | None, ys: Sequence[Curve], path
         shown = curve.shown()
         groups.setdefault(shown.unit, []).append((curve, shown))
     axes = [ax] if len(groups) < 2 else [ax, ax.twinx()]
+    Margins(title_lines=plain_text(title).count("\n") + 1, twin=len(axes) == 2).apply(fig)
     lines = []
     for i, (unit, members) in enumerate(groups.items()):
         target = axes[min(i, len(axes) - 1)]
