@@ -14,15 +14,19 @@ imports, loading and instantiating the FMUs, the run, exit):
 
 - ``run``: the scenario as a user runs it, ``ehss-fmi run SCENARIO --quiet --out DIR`` on a
   copy of the scenario file pointing at the same FMUs (results.csv, summary.json, the
-  figures, manifest.json).
+  figures, manifest.json);
+- ``run --no-figures``: the same without the figures (a scripted run).
 
 Both print the final plant position; the parent checks that they agree to 1e-14 m (the
 same floating-point operations in the same order) and that results.csv of ``run`` ends on
-the same position, and prints each process's wall and CPU time (``--repeat`` triples, each
-run back to back), ``run_cpu_ratio=`` and ``run_ratio=<run wall / loop wall>`` (target
-<= 2.5), ``cpu_ratio=`` and, as its last line, ``ratio=<master wall / loop wall>``, medians
-over the repeats. On a loaded machine the walls stretch unevenly; the CPU ratios are the
-steadier numbers.
+the same position, and prints each process's wall and CPU time (``--repeat`` rounds of the
+four, each round back to back), ``run_cpu_ratio=`` and ``run_ratio=<run wall / loop wall>``
+(target <= 2.5), ``nofig_cpu_ratio=`` and ``nofig_ratio=<run --no-figures wall / loop
+wall>``, ``cpu_ratio=`` and, as its last line, ``ratio=<master wall / loop wall>``, medians
+over the repeats. ``ehss-fmi run`` draws its figures in two processes beside its own
+(ehss_fmi.figure_workers), so its wall time counts on a second free core, its CPU time
+(all its processes) does not. On a loaded machine the walls stretch unevenly; the CPU
+ratios are the steadier numbers.
 
     python benchmarks/fmu_overhead.py [--repeat 3] [--fmus DIR]
 """
@@ -160,15 +164,22 @@ def main(argv: list[str] | None = None) -> None:
         work = Path(tmp) / "run"
         work.mkdir()
         command = run_command(Path(fmus), work)
+        no_figures = [*command[:-1], str(work / "nofig"), "--no-figures"]
         walls, cpus = [], []
-        for _ in range(args.repeat):  # each triple back to back, under the same load
+        for _ in range(args.repeat):  # each round back to back, under the same load
             shutil.rmtree(work / "out", ignore_errors=True)
+            shutil.rmtree(work / "nofig", ignore_errors=True)
             master_wall, master_cpu, master = _timed(["--child", "master", "--fmus", fmus], env)
             loop_wall, loop_cpu, loop = _timed(["--child", "loop"], env)
             run_wall, run_cpu, _ = _timed([], env, command)
-            walls.append((master_wall, loop_wall, run_wall))
-            cpus.append((master_cpu, loop_cpu, run_cpu))
+            nofig_wall, nofig_cpu, _ = _timed([], env, no_figures)
+            walls.append((master_wall, loop_wall, run_wall, nofig_wall))
+            cpus.append((master_cpu, loop_cpu, run_cpu, nofig_cpu))
         run_x = _last_position(work / "out" / "results.csv")
+        if (work / "out" / "results.csv").read_bytes() != (work / "nofig" / "results.csv").read_bytes():
+            raise SystemExit("results.csv of run and run --no-figures differ")
+        if len(list((work / "out" / "figures").glob("*.png"))) != 9 or (work / "nofig" / "figures").exists():
+            raise SystemExit("run did not draw the nine figures, or run --no-figures drew some")
     if master["rows"] != loop["rows"] or abs(master["x_end"] - loop["x_end"]) > 1e-14 or run_x != master["x_end"]:
         raise SystemExit(f"the runs disagree: master {master}, loop {loop}, ehss-fmi run x_end {run_x!r}")
     print(f"x(1.5 s): master {master['x_end']!r} m, loop {loop['x_end']!r} m "
@@ -176,10 +187,13 @@ def main(argv: list[str] | None = None) -> None:
     print("master process walls:        " + ", ".join(f"{w[0]:.3f}" for w in walls) + " s")
     print("loop process walls:          " + ", ".join(f"{w[1]:.3f}" for w in walls) + " s")
     print("ehss-fmi run --quiet walls:  " + ", ".join(f"{w[2]:.3f}" for w in walls) + " s")
-    print("CPU (user + system) master / loop / run: "
-          + ", ".join(f"{c[0]:.2f}/{c[1]:.2f}/{c[2]:.2f}" for c in cpus) + " s")
+    print("  ... --no-figures walls:    " + ", ".join(f"{w[3]:.3f}" for w in walls) + " s")
+    print("CPU (user + system) master / loop / run / run --no-figures: "
+          + ", ".join(f"{c[0]:.2f}/{c[1]:.2f}/{c[2]:.2f}/{c[3]:.2f}" for c in cpus) + " s")
     print(f"run_cpu_ratio={statistics.median(c[2] / c[1] for c in cpus):.2f}")
     print(f"run_ratio={statistics.median(w[2] / w[1] for w in walls):.2f}")
+    print(f"nofig_cpu_ratio={statistics.median(c[3] / c[1] for c in cpus):.2f}")
+    print(f"nofig_ratio={statistics.median(w[3] / w[1] for w in walls):.2f}")
     print(f"cpu_ratio={statistics.median(c[0] / c[1] for c in cpus):.2f}")
     print(f"ratio={statistics.median(w[0] / w[1] for w in walls):.2f}")
 

@@ -347,6 +347,7 @@ class _DropFmuErrors:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from . import figure_workers
     from .atomic import json_text
 
     from .run import FMU_LOG_NAME, run_scenario
@@ -373,15 +374,17 @@ def _run(args: argparse.Namespace) -> int:
 
             out = args.out if args.out is not None else Path("out") / args.scenario.stem
             outputs = run_ssp(args.scenario, out, bars(args.scenario.stem), parameter_set=args.parameter_set,
-                              on_choice=announce, force=args.force, isolate=args.isolate, **experiment)
+                              on_choice=announce, force=args.force, isolate=args.isolate, figures=args.figures,
+                              figure_workers=figure_workers.default_count(), **experiment)
             scenario = outputs.scenario
         else:
             scenario = load_scenario(args.scenario)
             if experiment:
                 scenario = scenario.with_experiment(**experiment)
             out = args.out if args.out is not None else Path("out") / scenario.name
-            outputs = run_scenario(scenario, out, bars(scenario.name), realtime=args.realtime,
-                                   force=args.force, isolate=args.isolate)
+            outputs = run_scenario(scenario, out, bars(scenario.name), figures=args.figures,
+                                   realtime=args.realtime, force=args.force, isolate=args.isolate,
+                                   figure_workers=figure_workers.default_count())
     except KeyboardInterrupt as stop:
         return _report_interrupt("run", stop, out if out is not None and out.exists() else None)
     except _user_errors() as error:
@@ -436,6 +439,9 @@ def _add_run_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--quiet", action="store_true",
                         help="no progress bar, notes or summary (errors and warnings stay)")
     parser.add_argument("--json", action="store_true", help="print summary.json to stdout")
+    parser.add_argument("--no-figures", dest="figures", action="store_false",
+                        help="draw no figures (results, summary.json and fmu.log only; also "
+                             "[output] figures = false in the scenario)")
     parser.add_argument("--realtime", type=_realtime_factor, nargs="?", const=1.0, default=None, metavar="FACTOR",
                         help="pace communication points to the wall clock (FACTOR 1.0 = real time, "
                              "2 = twice as fast; default 1.0)")

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Mapping, Sequence
+from typing import TYPE_CHECKING, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -222,6 +222,31 @@ def drawable(values: object) -> np.ndarray:
         return np.where(np.abs(array) <= DRAWABLE, array, np.nan)
 
 
+@dataclass(frozen=True)
+class FigureJob:
+    """One figure to draw: ``draw(*args)`` writes it and returns its path (a module-level
+    function and picklable arguments, so that another process can draw it:
+    :mod:`ehss_fmi.figure_workers`); ``weight``: its rough cost, a single panel = 1."""
+
+    draw: Callable[..., Path]
+    args: tuple
+    weight: float = 1.0
+
+    def __call__(self) -> Path:
+        with np.errstate(all="ignore"):  # values an FMU sent (nan, inf) are gaps in the lines
+            return self.draw(*self.args)
+
+
+def paper_figure_jobs(signals: RoleSignals, out_dir: Path, title: str) -> list[FigureJob]:
+    """The figures of :func:`paper_figures` as jobs, in the order it writes them."""
+    panels = tuple(p for p in PAPER_PANELS if not signals.missing(*p.roles))
+    jobs = [FigureJob(paper_panel, (signals, panel, out_dir, title),
+                      2.5 if panel.y is Role.SWITCHING_FUNCTION else 1.0) for panel in panels]
+    if panels:
+        jobs.append(FigureJob(overview, (signals, panels, out_dir, title), 0.8 * len(panels)))
+    return jobs
+
+
 def paper_figures(signals: RoleSignals, out_dir: Path, title: str) -> list[Path]:
     """The paper's figures for one run, one PNG per panel plus an overview; returns paths.
 
@@ -229,30 +254,54 @@ def paper_figures(signals: RoleSignals, out_dir: Path, title: str) -> list[Path]
     (:func:`missing_panels` names them). ``title``: the run's (e.g. the scenario's
     description), on every figure.
     """
-    panels = [p for p in PAPER_PANELS if not signals.missing(*p.roles)]
-    written = []
-    for panel in panels:
-        fig = new_figure(layout=None)
-        heading = f"{panel.title}\n{plain_text(title)}"
-        Margins(title_lines=heading.count("\n") + 1).apply(fig)
-        ax = fig.add_subplot()
-        _draw(ax, signals, panel, detail=True)
-        ax.set_title(heading, fontsize=10)
-        written.append(save_figure(fig, out_dir / f"{panel.file_stem}.png"))
-    if panels:
-        rows = (len(panels) + 1) // 2
-        fig = new_figure(11, 2.9 * rows + 0.6, layout=None)
-        # the suptitle (12 pt) and the first panel's title (9 pt) above the grid
-        margins = Margins(left=0.85, title_lines=plain_text(title).count("\n") + 2)
-        grid = fig.add_gridspec(rows, 2, **margins.grid(fig, rows=rows, columns=2, gap_x=0.8, gap_y=0.75))
-        for i, panel in enumerate(panels):
-            last_alone = i == len(panels) - 1 and len(panels) % 2 == 1
-            ax = fig.add_subplot(grid[i // 2, :] if last_alone else grid[i // 2, i % 2])
-            _draw(ax, signals, panel, detail=True, inset=False)
-            ax.set_title(panel.title, fontsize=9)
-        fig.suptitle(plain_text(title), y=1.0 - 0.06 / fig.get_size_inches()[1], va="top")
-        written.append(save_figure(fig, out_dir / "overview.png"))
-    return written
+    return [job() for job in paper_figure_jobs(signals, out_dir, title)]
+
+
+def paper_panel(signals: RoleSignals, panel: Panel, out_dir: Path, title: str) -> Path:
+    """``<out_dir>/<panel.file_stem>.png``: one paper panel with the run's ``title``."""
+    fig = new_figure(layout=None)
+    heading = f"{panel.title}\n{plain_text(title)}"
+    Margins(title_lines=heading.count("\n") + 1).apply(fig)
+    ax = fig.add_subplot()
+    _draw(ax, signals, panel, detail=True)
+    ax.set_title(heading, fontsize=10)
+    return save_figure(fig, out_dir / f"{panel.file_stem}.png")
+
+
+def overview(signals: RoleSignals, panels: Sequence[Panel], out_dir: Path, title: str) -> Path:
+    """``<out_dir>/overview.png``: ``panels`` two a row (an odd last one spans the row)."""
+    rows = (len(panels) + 1) // 2
+    fig = new_figure(11, 2.9 * rows + 0.6, layout=None)
+    # the suptitle (12 pt) and the first panel's title (9 pt) above the grid
+    margins = Margins(left=0.85, title_lines=plain_text(title).count("\n") + 2)
+    grid = fig.add_gridspec(rows, 2, **margins.grid(fig, rows=rows, columns=2, gap_x=0.8, gap_y=0.75))
+    for i, panel in enumerate(panels):
+        last_alone = i == len(panels) - 1 and len(panels) % 2 == 1
+        ax = fig.add_subplot(grid[i // 2, :] if last_alone else grid[i // 2, i % 2])
+        _draw(ax, signals, panel, detail=True, inset=False)
+        ax.set_title(panel.title, fontsize=9)
+    fig.suptitle(plain_text(title), y=1.0 - 0.06 / fig.get_size_inches()[1], va="top")
+    return save_figure(fig, out_dir / "overview.png")
+
+
+def warm_up() -> None:
+    """Draw a small figure with every kind of text the run's figures have (tick labels,
+    titles, a legend, the symmetric-log axis's mathtext) into memory: matplotlib's fonts,
+    glyph caches and mathtext parser are then ready (a figure process does this while the
+    FMUs run)."""
+    import io
+
+    fig = new_figure(2.0, 1.5, layout=None)
+    ax = fig.add_subplot()
+    ax.plot([0.0, 1.0], [-1.0, 1.0], label="x")
+    ax.set_title("warm-up [s]\n0123456789", fontsize=10)
+    ax.legend(fontsize=8)
+    inset = ax.inset_axes([0.5, 0.5, 0.4, 0.4])
+    inset.plot([0.0, 1.0], [-0.1, 0.01])
+    _symlog(inset, 1e-3, 0.1)
+    inset.set_title("µ", fontsize=6)
+    fig.suptitle("w")
+    fig.savefig(io.BytesIO(), dpi=110, format="png", pil_kwargs={"compress_level": PNG_COMPRESSION})
 
 
 def _draw(ax: "Axes", signals: RoleSignals, panel: Panel, detail: bool = False,

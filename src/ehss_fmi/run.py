@@ -31,6 +31,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .atomic import OutputDirectory, check_not_an_input, write_json
+from .figure_workers import FigureProcessDied, FigureWorkers
 from .figures import missing_panels
 from .interrupts import Interrupted
 from .master import FmuCrashed, Outcome, ProgressReporter, Recorder
@@ -198,8 +199,9 @@ def warn_unitless_roles(scenario: Scenario, bindings: dict) -> list[str]:
 def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
                  progress: ProgressCallback | None = None, figures: bool = True,
                  build: bool = True, realtime: float | None = None, force: bool = False,
-                 isolate: bool = False) -> RunOutputs:
-    """Run ``scenario``; with ``out_dir`` write results.csv, summary.json and figures there.
+                 isolate: bool = False, figure_workers: int = 0) -> RunOutputs:
+    """Run ``scenario``; with ``out_dir`` write results.csv, summary.json and figures there
+    (``figures`` False, or the scenario's ``[output] figures = false``: no figures).
 
     ``realtime``: pace the communication points to the wall clock by this factor (1.0 =
     wall clock); the outcome's ``pacing`` and summary.json's ``realtime`` say how it kept
@@ -213,8 +215,15 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
     point are written to :func:`partial_dir` (``<out>.partial/``: ``results.partial.csv``
     and a ``summary.json`` with ``"partial": true``); ``out_dir`` is left as it was.
 
+    ``figure_workers``: draw the figures in this many processes, forked before the
+    simulation so that matplotlib's import and warm-up run beside it
+    (:mod:`ehss_fmi.figure_workers`; ``ehss-fmi run`` uses
+    :func:`~ehss_fmi.figure_workers.default_count`, 2 on a machine of 2 or more CPUs);
+    0: in this process.
+
     Raises:
-        RunFailed: the run ended before the stop time (the outcome's message says why).
+        RunFailed: the run ended before the stop time (the outcome's message says why), or
+            a figure process died.
         ehss_fmi.master.FmuCrashed: an isolated FMU's process died (its ``partial`` names
             the folder of the partial results).
         ehss_fmi.master.MasterError subclasses: invalid system, FMU errors (with the FMU's
@@ -222,6 +231,7 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
     """
     if isolate:
         scenario = scenario.isolated()
+    figures = figures and scenario.output.figures  # [output] figures = false: none
     if out_dir is None:
         outputs, recorder = _simulate(scenario, progress, build, None, realtime)
         recorder.discard()
@@ -233,11 +243,17 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
         check_not_an_input(out, {"the scenario": scenario.source, **{  # even with force
             f"components.{c.name}.fmu": c.fmu_path for c in scenario.components}}, folder=True)
         with output.staging() as stage:  # hidden sibling of out, renamed onto it at the end
-            # rows are streamed into the staging folder (memory stays bounded)
-            with log_to_file(stage / FMU_LOG_NAME):  # every FMU message, each in full once
-                outputs, recorder = _simulate(scenario, progress, build, stage / scenario.output.format.file_name,
-                                              realtime, partial_dir(out))
-            files = write_outputs(outputs, recorder, stage, figures)
+            # forked first: they import matplotlib while the FMUs run, and are ended
+            # (killed if need be) before the stage is published or removed
+            with FigureWorkers(figure_workers if figures else 0) as workers:
+                # rows are streamed into the staging folder (memory stays bounded)
+                with log_to_file(stage / FMU_LOG_NAME):  # every FMU message, each in full once
+                    outputs, recorder = _simulate(scenario, progress, build, stage / scenario.output.format.file_name,
+                                                  realtime, partial_dir(out))
+                try:
+                    files = write_outputs(outputs, recorder, stage, figures, workers)
+                except FigureProcessDied as died:
+                    raise RunFailed(f"{scenario.source}: figures not drawn: {died}") from None
         files = [out / f.relative_to(stage) for f in files]
     return replace(outputs, files=tuple(files))
 
@@ -336,15 +352,17 @@ def _simulate(scenario: Scenario, progress: ProgressCallback | None, build: bool
     return RunOutputs(scenario, result, outcome, summary, (), signals), recorder
 
 
-def write_outputs(outputs: RunOutputs, recorder: Recorder, out: Path, figures: bool = True) -> list[Path]:
-    """results.csv (or results.npy), summary.json and (``figures``) the figures of a run, into ``out``."""
+def write_outputs(outputs: RunOutputs, recorder: Recorder, out: Path, figures: bool = True,
+                  workers: FigureWorkers | None = None) -> list[Path]:
+    """results.csv (or results.npy), summary.json and (``figures``) the figures of a run,
+    into ``out`` (the figures by ``workers`` when given)."""
     files: list[Path] = []
     try:
         name = outputs.scenario.output.format.file_name  # results.csv unless [output] format = "npy"
         files.append(recorder.write_result(out / name))  # a streamed temporary file is renamed
         files.append(write_json(out / "summary.json", outputs.summary))  # standard JSON: no NaN
         if figures and recorder.in_memory:
-            files.extend(draw_figures(outputs.scenario, outputs.result, out, outputs.signals))
+            files.extend(draw_figures(outputs.scenario, outputs.result, out, outputs.signals, workers))
     except Interrupted as stop:
         if stop.time is None:
             stop.time = outputs.outcome.time
@@ -355,24 +373,25 @@ def write_outputs(outputs: RunOutputs, recorder: Recorder, out: Path, figures: b
 
 
 def draw_figures(scenario: Scenario, result: np.ndarray, out_dir: Path,
-                 signals: RoleSignals | None = None) -> Sequence[Path]:
+                 signals: RoleSignals | None = None, workers: FigureWorkers | None = None) -> Sequence[Path]:
     """The paper's panels (those whose roles the scenario maps) and the scenario's own plots
     (their variables are recorded and checked by :meth:`Scenario.role_bindings`), in
-    display units, labelled with the variables' descriptions."""
-    from .figures import paper_figures, scenario_plot
+    display units, labelled with the variables' descriptions; drawn by ``workers`` when
+    given (the same files)."""
+    from .figures import FigureJob, paper_figure_jobs, scenario_plot
 
     if signals is None:
         signals = RoleSignals(result, scenario.role_bindings())
     title = f"{scenario.name}: {scenario.description}" if scenario.description else scenario.name
     system = scenario.system()
-    with np.errstate(all="ignore"):  # values an FMU sent (nan, inf) are gaps in the lines
-        files = list(paper_figures(signals, out_dir / "figures", title))
-        for plot in scenario.plots:
-            x = None if plot.x == "time" else _curve(system, plot.x)
-            files.append(scenario_plot(result, x, [_curve(system, y) for y in plot.y],
-                                       out_dir / "figures" / f"{plot.name}.png",
-                                       f"{plot.name} - {scenario.name}"))
-    return files
+    jobs = paper_figure_jobs(signals, out_dir / "figures", title)
+    for plot in scenario.plots:
+        x = None if plot.x == "time" else _curve(system, plot.x)
+        jobs.append(FigureJob(scenario_plot, (result, x,
+                                              [_curve(system, y) for y in plot.y],
+                                              out_dir / "figures" / f"{plot.name}.png",
+                                              f"{plot.name} - {scenario.name}"), 1.1))
+    return (workers or FigureWorkers(0)).draw(jobs)
 
 
 def _curve(system, name: str):

@@ -54,7 +54,7 @@ _EXPERIMENT_KEYS = {
     "tolerance", "abs_tolerance", "min_step", "error_outputs",
     "loop_tolerance", "loop_max_iterations",
 }
-_OUTPUT_KEYS = {"format", "interval", "variables"}
+_OUTPUT_KEYS = {"figures", "format", "interval", "variables"}
 _PLOT_KEYS = {"name", "x", "y"}
 _ACTION_KEYS = {"at", "target", "set", "add", "ramp", "until"}
 _RAMP_KEYS = {"to", "duration", "from"}
@@ -142,6 +142,8 @@ class OutputSpec:
     interval: float | None = None
     format: ResultFormat = ResultFormat.CSV
     """The result file: ``results.csv`` (default) or, with ``format = "npy"``, ``results.npy``."""
+    figures: bool = True
+    """``figures = false``: ``ehss-fmi run`` draws no figures (scripted runs; ``run --no-figures``)."""
 
 
 @dataclass(frozen=True)
@@ -202,8 +204,8 @@ class Scenario:
     def with_outputs(self, variables: Sequence[VariableRef | str], interval: float | None = None) -> Scenario:
         """A new scenario recording ``variables`` (``interval``: None keeps the current one)."""
         refs = tuple(v if isinstance(v, VariableRef) else VariableRef.parse(v) for v in variables)
-        return replace(self, output=OutputSpec(refs, interval if interval is not None else self.output.interval,
-                                                self.output.format))
+        return replace(self, output=replace(self.output, variables=refs,
+                                            interval=interval if interval is not None else self.output.interval))
 
     def with_experiment(self, **changes: Any) -> Scenario:
         """A new scenario with experiment fields replaced (e.g. ``stop=0.5``)."""
@@ -636,7 +638,11 @@ class _Parser:
             self.problem("output.format", raw_format,
                          "must be one of " + ", ".join(f'"{f.value}"' for f in ResultFormat))
             result_format = ResultFormat.CSV
-        return OutputSpec(tuple(variables), interval, result_format)
+        figures = table.get("figures", True)
+        if not isinstance(figures, bool):
+            self.problem("output.figures", figures, "must be true or false")
+            figures = True
+        return OutputSpec(tuple(variables), interval, result_format, figures)
 
     def plots(self, raw: Any, names: set[str]) -> list[PlotSpec]:
         if not isinstance(raw, list):

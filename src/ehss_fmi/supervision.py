@@ -464,6 +464,19 @@ def _set_parent_death_signal() -> None:
         prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
 
 
+def prepare_helpers() -> None:
+    """Before forking helper processes (:func:`bind_to_parent`): look up what they need."""
+    _prctl()
+
+
+def bind_to_parent(parent: int) -> None:
+    """In a helper process just forked by ``parent``: be killed when the thread that
+    forked it ends (Linux), and end now if ``parent`` is gone already."""
+    _set_parent_death_signal()
+    if os.getppid() != parent:
+        os._exit(1)
+
+
 def _finish_child(code: int) -> None:
     """Flush, tell the supervisor the exit status, and end the child (never returns)."""
     import logging

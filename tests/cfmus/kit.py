@@ -104,6 +104,10 @@ class Capabilities:
     strict_stop_time: bool = False      # doStep with t + h > the stopTime set up is an error (as 20-sim's FMUs)
     foreign_log_env: str = ""           # "null" / "component": the logger gets NULL / the instance pointer as
                                         # componentEnvironment, and FMI 2.0 another instance name (as 20-sim's)
+    warn_at: tuple[float, ...] = ()     # the doSteps whose [t, t + h) holds one of these times (s) complete and
+                                        # return fmi2Warning/fmi3Warning, logging "warning <i> at t=<t>"
+    discard_at: float = 0.0             # > 0: the doStep whose [t, t + h) holds this time (s) returns
+                                        # fmi2Discard/fmi3Discard without stepping (the state stays at t)
 
 
 @dataclass(frozen=True)
@@ -559,6 +563,10 @@ def _header(lay: _Layout, guid: str, caps: Capabilities) -> str:
         f"#define KIT_TERMINATE_AT {float(caps.terminate_at)!r}",
         f"#define KIT_STRICT_STOP {int(caps.strict_stop_time)}",
         f"#define KIT_FOREIGN_LOG_ENV {({'': 0, 'null': 1, 'component': 2})[caps.foreign_log_env]}",
+        f"#define KIT_NWARN {len(caps.warn_at)}",
+        "static const double KIT_WARN_AT[KIT_NWARN > 0 ? KIT_NWARN : 1] = {"
+        + (", ".join(repr(float(w)) for w in caps.warn_at) or "0.0") + "};",
+        f"#define KIT_DISCARD_AT {float(caps.discard_at)!r}",
         *_fault_defines(lay),
         "static const KitVar KIT_VARS[KIT_NVARS] = {",
     ]

@@ -129,8 +129,9 @@ def kill_during_figures(ctx: Ctx, scenario: Path, signum: int, at: int = 3, afte
         from ehss_fmi.cli import main
         sys.exit(main(["run", {str(scenario)!r}, "--out", "out", "--quiet"]))
     """)
+    # the figures drawn in the run's process, which the hook signals
     return subprocess.run([sys.executable, "-c", script], cwd=ctx.work, capture_output=True, text=True,
-                          env=environment(ctx.tmp), timeout=300)
+                          env=environment(ctx.tmp, {"EHSS_FMI_FIGURE_WORKERS": "0"}), timeout=300)
 
 
 def hashes(folder: Path) -> dict[str, bytes]:

@@ -39,7 +39,9 @@ def test_signal_while_simulating_stops_at_a_communication_point(fmus, tmp_path, 
 
 
 def test_interrupt_while_figures_are_drawn_gives_no_traceback(fmus, tmp_path):
-    """SIGINT arrives while the second figure is drawn (sent by a wrapped save_figure)."""
+    """SIGINT arrives while the second figure is drawn (sent by a wrapped save_figure), the
+    figures drawn in the run's process (``EHSS_FMI_FIGURE_WORKERS=0``; the figure process:
+    tests/run/test_figure_workers.py)."""
     scenario = write_scenario(tmp_path, fmus)
     script = textwrap.dedent(f"""
         import os, signal, sys
@@ -54,8 +56,8 @@ def test_interrupt_while_figures_are_drawn_gives_no_traceback(fmus, tmp_path):
         from ehss_fmi.cli import main
         sys.exit(main(["run", {str(scenario)!r}, "--out", "out", "--quiet"]))
     """)
-    done = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True,
-                          text=True, env=environment(tmp_path / ".tmp"), timeout=300)
+    done = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True,
+                          env=environment(tmp_path / ".tmp", {"EHSS_FMI_FIGURE_WORKERS": "0"}), timeout=300)
     assert done.returncode == 130, done.stderr
     assert TRACEBACK not in done.stderr
     assert done.stderr.strip() == "ehss-fmi run: interrupted at t = 0.02 s (SIGINT)"

@@ -106,9 +106,11 @@ def test_sigkill_while_figures_are_written_leaves_nothing_that_looks_complete(fm
         from ehss_fmi.cli import main
         sys.exit(main(["run", {str(scenario)!r}, "--out", "out", "--quiet"]))
     """)
+    # the figures drawn in the run's process (EHSS_FMI_FIGURE_WORKERS=0), which the hook kills
+    in_process = {"EHSS_FMI_FIGURE_WORKERS": "0"}
     # unsupervised (EHSS_FMI_SUPERVISE=0): the process dies, its stage stays until the next run
     done = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True,
-                          env=environment(tmp_path / ".tmp", {"EHSS_FMI_SUPERVISE": "0"}), timeout=300)
+                          env=environment(tmp_path / ".tmp", {"EHSS_FMI_SUPERVISE": "0", **in_process}), timeout=300)
     assert done.returncode == -9, done.stderr
     assert not (tmp_path / "out").exists()
     assert list(tmp_path.glob(".out.stage-*"))  # the killed run's hidden staging folder
@@ -118,7 +120,7 @@ def test_sigkill_while_figures_are_written_leaves_nothing_that_looks_complete(fm
     # supervised (the default): the supervisor says so in one line and removes the stage
     before = _hashes(tmp_path / "out")
     done = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True,
-                          env=environment(tmp_path / ".tmp"), timeout=300)
+                          env=environment(tmp_path / ".tmp", in_process), timeout=300)
     assert done.returncode == 1, done.stderr
     lines = error_lines(done.stderr, "run")  # the earlier run of `out` is named, and kept
     assert len(lines) == 1, done.stderr

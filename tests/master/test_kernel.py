@@ -21,6 +21,7 @@ from ehss_fmi.master import (
     kernel,
 )
 
+from cfmus.kit import Capabilities
 from test_results import drive  # feeds a recorder as the master does
 
 pytestmark = pytest.mark.skipif(kernel.library() is None, reason="no C compiler: the kernel is not built")
@@ -186,6 +187,70 @@ def test_discarded_step_ends_the_run_at_the_same_point_in_both_loops(fmus, monke
         (python[0].completed, python[0].steps, python[0].time, python[0].message)
     assert native[0].steps == 50 and "discarded fmi2DoStep at t=0.5" in native[0].message
     assert native[1].tobytes() == python[1].tobytes() and len(native[1]) == 51
+
+
+def _status_run(fmu, tmp_path, caplog) -> tuple[object, bytes, bool, list]:
+    """Van der Pol (a C kit FMU returning a status of ``Capabilities``) 0.05 s in 1 ms steps:
+    its outcome, results.csv (streamed), which loop ran, and the log records."""
+    caplog.clear()
+    rec = Recorder(["vdp.x0", "vdp.x1"], stream_to=tmp_path / "r.csv", chunk_rows=16)
+    with caplog.at_level("DEBUG"):
+        with Execution(System([Component("vdp", fmu)]), Experiment(stop=0.05, step=1e-3), [rec]) as execution:
+            outcome = execution.run()
+        text = rec.write_csv(tmp_path / "r.csv").read_bytes()
+    records = [(r.name, r.levelname, r.getMessage()) for r in caplog.records]
+    return outcome, text, execution.native_loop, records
+
+
+def _same_outcome(a, b) -> None:
+    assert (a.completed, a.steps, a.time, a.message, a.rejected_steps) == \
+        (b.completed, b.steps, b.time, b.message, b.rejected_steps)
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_warnings_of_a_c_fmu_are_the_same_in_both_loops(cfmu_kit, tmp_path, monkeypatch, caplog, version):
+    """fmi2Warning/fmi3Warning from doStep (the kit's ``warn_at``): three warnings, two of
+    them in one kernel segment and one chunk, the run goes on; the same records in the
+    same order, the same outcome and CSV bytes as the Python loop."""
+    fmu = cfmu_kit.van_der_pol(version, capabilities=Capabilities(warn_at=(0.0105, 0.0305, 0.0315)))
+    native = _status_run(fmu, tmp_path / "n", caplog)
+    monkeypatch.setattr(kernel, "_loaded", [None])  # the Python loop, the reference
+    python = _status_run(fmu, tmp_path / "p", caplog)
+    assert native[2] and not python[2]
+    _same_outcome(native[0], python[0])
+    assert native[0].completed and native[0].steps == 50
+    assert native[1] == python[1] and len(native[1].splitlines()) == 52
+    assert native[3] == python[3]
+    # the FMU's message (a warning), then the master's line for the status (debug: the
+    # message says it all), for the steps from t_n = n h, n = 10, 30, 31 (the FMU prints %.17g)
+    expected = []
+    for i, (n, at) in enumerate([(10, 0.0105), (30, 0.0305), (31, 0.0315)]):
+        t = 0.0 + n * 1e-3
+        text = f"[warning] logStatusWarning: warning {i} at t={at:.17g} (step from t={t:.17g})"
+        expected += [("ehss_fmi.master.fmi", "WARNING", f"vdp: {text}"),
+                     ("ehss_fmi.master.fmi", "DEBUG", f"vdp: fmi{version}DoStep returned warning at t={t:g}: {text}")]
+    assert [r for r in native[3] if "warning" in r[2]] == expected
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_a_c_fmus_discard_ends_the_run_at_the_same_point_in_both_loops(cfmu_kit, tmp_path, monkeypatch, caplog,
+                                                                     version):
+    fmu = cfmu_kit.van_der_pol(version, capabilities=Capabilities(discard_at=0.0205))
+    native = _status_run(fmu, tmp_path / "n", caplog)
+    monkeypatch.setattr(kernel, "_loaded", [None])
+    python = _status_run(fmu, tmp_path / "p", caplog)
+    assert native[2] and not python[2]
+    _same_outcome(native[0], python[0])
+    # the step from t = 0.020 s is refused: 20 steps done, the rows of t = 0 ... 0.020 s kept
+    assert not native[0].completed and native[0].steps == 20 and native[0].time == pytest.approx(0.02, abs=1e-15)
+    assert native[1] == python[1] and len(native[1].splitlines()) == 22
+    assert native[3] == python[3]
+    h = 21 * 1e-3 - 20 * 1e-3  # to the next grid point: 0.0010000000000000009
+    text = f"[discard] logStatusDiscard: doStep from t={0.02:.17g} over h={h:.17g} discarded: the state stays at t"
+    assert native[0].message == f"component 'vdp' discarded fmi{version}DoStep at t=0.02 s: {text}"
+    assert [r for r in native[3] if "discard" in r[2]] == [
+        ("ehss_fmi.master.fmi", "WARNING", f"vdp: {text}"),  # the FMU's message, then the master's
+        ("ehss_fmi.master.execution", "WARNING", f"simulation stopped early: {native[0].message}")]
 
 
 def test_native_loop_streams_a_long_run_in_bounded_memory(cfmu_kit, tmp_path):

@@ -223,7 +223,7 @@ def run_ssp(path: PathLike, out_dir: Optional[PathLike] = None, progress: Option
             figures: bool = True, max_bytes: int = DEFAULT_MAX_BYTES, start: Optional[float] = None,
             parameter_set: Optional[str] = None,
             on_choice: Optional[Callable[[ExperimentChoice], None]] = None, force: bool = False,
-            isolate: bool = False) -> Any:
+            isolate: bool = False, figure_workers: int = 0) -> Any:
     """Run an SSP archive through the ehss-fmi master, like ``run_scenario`` for a TOML file.
 
     Returns a :class:`ehss_fmi.run.RunOutputs` whose ``scenario.source`` is the archive
@@ -233,7 +233,7 @@ def run_ssp(path: PathLike, out_dir: Optional[PathLike] = None, progress: Option
     ``algorithm``; ``parameter_set`` applies only the parameter sets of that name (default:
     every binding, in SSP's order of priority). ``on_choice`` is told the step and algorithm
     chosen (:class:`ExperimentChoice`) before the run. ``isolate``: every FMU in a process
-    of its own.
+    of its own. ``figure_workers``: as ``run_scenario``.
 
     Raises:
         UnsafeArchiveError, SspFormatError: see :func:`open_ssp`.
@@ -246,4 +246,4 @@ def run_ssp(path: PathLike, out_dir: Optional[PathLike] = None, progress: Option
         if on_choice is not None:
             on_choice(choose_experiment(system, step, algorithm))
         return run_scenario(scenario, out_dir, progress, figures=figures, build=False, force=force,
-                            isolate=isolate)
+                            isolate=isolate, figure_workers=figure_workers)

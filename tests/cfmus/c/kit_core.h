@@ -307,6 +307,10 @@ static int kit_do_step(KitInstance *c, double t, double h, int partial) {
     if (c->steps == 0) c->first_h = h;
     else if (!KIT_VARIABLE_STEP && fabs(h - c->first_h) > 1e-12 * c->first_h)
         return KIT_FAIL(c, "doStep: communication step size %.17g differs from the first %.17g; this FMU cannot handle a variable communication step size", h, c->first_h);
+    if (KIT_DISCARD_AT > 0 && t <= KIT_DISCARD_AT && KIT_DISCARD_AT < t + h) { /* Capabilities.discard_at */
+        kit_log(c, KIT_DISCARD, "logStatusDiscard", "doStep from t=%.17g over h=%.17g discarded: the state stays at t", t, h);
+        return KIT_DISCARD;
+    }
     if (KIT_TERMINATE_AT > 0 && t + h >= KIT_TERMINATE_AT) {
         c->terminated = 1;
         if (partial) {
@@ -324,6 +328,12 @@ static int kit_do_step(KitInstance *c, double t, double h, int partial) {
     c->time = t + h;
     kit_set_time(c, c->time);
     kit_compute(c);
+    for (int w = 0; w < KIT_NWARN; w++) { /* Capabilities.warn_at: the step is done, with a warning */
+        if (t <= KIT_WARN_AT[w] && KIT_WARN_AT[w] < t + h) {
+            kit_log(c, KIT_WARNING, "logStatusWarning", "warning %d at t=%.17g (step from t=%.17g)", w, KIT_WARN_AT[w], t);
+            return KIT_WARNING;
+        }
+    }
     return KIT_OK;
 }
 

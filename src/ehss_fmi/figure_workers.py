@@ -1,0 +1,292 @@
+"""A run's figures drawn in forked processes, in parallel with each other.
+
+Drawing and saving the figures of a run costs more than its simulation on our FMUs, and
+a third of that is matplotlib's import and first-use costs (fonts, glyph caches, the
+mathtext parser). :class:`FigureWorkers` forks its processes *before* the simulation:
+each imports matplotlib and draws a small figure into memory
+(:func:`ehss_fmi.figures.warm_up`) on the other core while the FMUs run, then waits. When
+the run is over, :meth:`FigureWorkers.draw` shares the figures
+(:class:`~ehss_fmi.figures.FigureJob`, pickled with the run's signals) between them, the
+largest first, and each writes its figures (atomically, into the run's staging folder)
+and sends back their paths or the exception it raised, which is raised here.
+
+Nothing outlives the run: the workers ignore SIGINT (the run's own process decides, as
+before), die with the process that forked them (Linux: ``PR_SET_PDEATHSIG``; they are
+also listed with the supervisor, :mod:`ehss_fmi.supervision`), and leaving the ``with``
+block kills and reaps any still running, so a failed or interrupted run publishes
+nothing and a staging folder is never written to after it is removed. A worker that
+dies raises :class:`FigureProcessDied` (one line: its pid and signal or exit status).
+
+``EHSS_FMI_FIGURE_WORKERS=N`` sets the number of processes (``0``: draw in the run's own
+process, as :func:`ehss_fmi.run.run_scenario` does unless asked). Standard library only
+here; matplotlib is imported by the workers.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import signal
+import struct
+from typing import Sequence
+
+from . import supervision
+
+WORKERS_ENV = "EHSS_FMI_FIGURE_WORKERS"
+"""Environment variable: the number of figure processes of ``ehss-fmi run`` (0: none)."""
+
+_HEADER = struct.Struct("<Q")  # a message: its length (bytes), then its pickle
+
+
+class FigureProcessDied(RuntimeError):
+    """A figure process ended without sending its figures (killed, crashed, exited)."""
+
+
+def default_count() -> int:
+    """The number of figure processes for a run: :data:`WORKERS_ENV` when set (a
+    non-negative integer), else 2 where ``fork`` exists and this process may use at
+    least 2 CPUs, else 0. Raises ValueError (naming the variable and value) when the
+    variable is not a non-negative integer."""
+    raw = os.environ.get(WORKERS_ENV)
+    if raw is not None and raw.strip():
+        try:
+            count = int(raw)
+        except ValueError:
+            count = -1
+        if count < 0:
+            raise ValueError(f"{WORKERS_ENV}={raw!r}: must be a non-negative integer (0: draw in process)")
+        return count if hasattr(os, "fork") else 0
+    if not hasattr(os, "fork"):
+        return 0
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return 2 if cpus >= 2 else 0
+
+
+def _share(jobs: Sequence[object], count: int) -> list[list[tuple[int, object]]]:
+    """``jobs`` (with their indexes) in ``count`` shares of about equal ``weight``: the
+    largest first, each to the least loaded share."""
+    shares: list[list[tuple[int, object]]] = [[] for _ in range(count)]
+    loads = [0.0] * count
+    for index in sorted(range(len(jobs)), key=lambda i: -getattr(jobs[i], "weight", 1.0)):
+        least = loads.index(min(loads))
+        shares[least].append((index, jobs[index]))
+        loads[least] += getattr(jobs[index], "weight", 1.0)
+    return [share for share in shares if share]
+
+
+def _send_message(fd: int, value: object) -> None:
+    """``value`` pickled, after its length, written whole to ``fd`` (blocking)."""
+    try:
+        payload = pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
+    except Exception as error:  # noqa: BLE001 - e.g. an exception that does not pickle
+        payload = pickle.dumps((False, RuntimeError(f"{value!r:.300} ({error})")))
+    message = memoryview(_HEADER.pack(len(payload)) + payload)
+    while message:
+        message = message[os.write(fd, message):]
+
+
+def _receive_message(fd: int) -> object | None:
+    """The message read from ``fd`` up to its end of file (blocking); ``None`` when it is
+    not whole (the writer died, or sent nothing)."""
+    data = bytearray()
+    while chunk := os.read(fd, 1 << 20):
+        data += chunk
+    if len(data) < _HEADER.size or len(data) != _HEADER.size + _HEADER.unpack_from(data)[0]:
+        return None
+    return pickle.loads(memoryview(data)[_HEADER.size:])
+
+
+def _death(pid: int, status: int) -> FigureProcessDied:
+    how = (f"was ended by {supervision.describe_signal(os.WTERMSIG(status))}" if os.WIFSIGNALED(status)
+           else f"exited with status {os.WEXITSTATUS(status)}")
+    return FigureProcessDied(f"the figure process (pid {pid}) {how} before it sent its figures")
+
+
+class FigureWorkers:
+    """Figures drawn by ``count`` processes: one forked by :meth:`start` (or on entering
+    the ``with`` block), which warms matplotlib up and, when :meth:`draw` hands it the
+    figures, forks the others from itself (warm too: one process warming up beside the
+    simulation takes no core from it on 2 CPUs, two would). With ``count`` 0 (or where
+    ``fork`` fails), :meth:`draw` draws in this process."""
+
+    def __init__(self, count: int) -> None:
+        if count < 0:
+            raise ValueError(f"count={count!r}: must be >= 0")
+        self.count = count
+        self._pid: int | None = None
+        self._to_child = self._from_child = -1
+
+    def __enter__(self) -> "FigureWorkers":
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def running(self) -> bool:
+        """Whether the figure process is there, waiting for :meth:`draw`."""
+        return self._pid is not None
+
+    def start(self) -> None:
+        """Fork the figure process (it imports matplotlib and warms it up, then waits)."""
+        if self.count == 0 or self._pid is not None:
+            return
+        supervision.prepare_helpers()
+        job_r, job_w = os.pipe()
+        reply_r, reply_w = os.pipe()
+        parent = os.getpid()
+        try:
+            pid = os.fork()
+        except OSError:
+            for fd in (job_r, job_w, reply_r, reply_w):
+                os.close(fd)
+            return
+        if pid == 0:  # the figure process: never returns
+            os.close(job_w)
+            os.close(reply_r)
+            _serve(job_r, reply_w, parent)
+        os.close(job_r)
+        os.close(reply_w)
+        supervision.created(pid, supervision.PROCESS)  # killed if this process dies
+        self._pid, self._to_child, self._from_child = pid, job_w, reply_r
+
+    def draw(self, jobs: Sequence[object]) -> list:
+        """Run ``jobs`` (callables without arguments returning a path, picklable:
+        :class:`~ehss_fmi.figures.FigureJob`) and return their results in the order of
+        ``jobs``, shared between the processes by ``weight``; without the figure process,
+        here one after the other. Raises the first exception a job raised, or
+        :class:`FigureProcessDied`."""
+        if self._pid is None or not jobs:
+            self.close()  # nothing to draw there: it need not wait any longer
+            return [job() for job in jobs]  # type: ignore[operator]
+        try:
+            to_child, self._to_child = self._to_child, -1
+            try:
+                _send_message(to_child, (list(jobs), self.count))
+            except BrokenPipeError:
+                pass  # it died: the reply pipe says so
+            finally:
+                os.close(to_child)
+            reply = _receive_message(self._from_child)
+            pid, status = self._reap(block=True)
+            if reply is None:
+                raise _death(pid, status)
+            ok, value = reply  # type: ignore[misc]
+            if not ok:
+                raise value
+            return value
+        finally:
+            self.close()
+
+    def _reap(self, block: bool) -> tuple[int, int]:
+        pid = self._pid
+        assert pid is not None
+        try:
+            done, status = os.waitpid(pid, 0 if block else os.WNOHANG)
+        except ChildProcessError:  # reaped elsewhere: the status is unknown
+            done, status = pid, 0
+        if done == pid:
+            self._pid = None
+            supervision.removed(pid)
+        return pid, status
+
+    def close(self) -> None:
+        """Kill and reap the figure process if it is still there (not after :meth:`draw`);
+        the processes it forked die with it."""
+        for fd in (self._to_child, self._from_child):
+            if fd >= 0:
+                os.close(fd)
+        self._to_child = self._from_child = -1
+        if self._pid is None:
+            return
+        self._reap(block=False)
+        if self._pid is not None:
+            try:
+                os.kill(self._pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            self._reap(block=True)
+
+
+def _serve(job_fd: int, reply_fd: int, parent: int) -> None:
+    """The figure process: warm up, read the jobs, draw them with its helpers, reply, exit."""
+    code = 0
+    try:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # the run's process decides
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        supervision.bind_to_parent(parent)
+        from . import figures
+
+        figures.warm_up()
+        request = _receive_message(job_fd)
+        os.close(job_fd)
+        if request is None:
+            os._exit(0)  # the run ended without figures
+        jobs, count = request  # type: ignore[misc]
+        _send_message(reply_fd, _draw_shared(jobs, count))
+    except BaseException:  # noqa: BLE001 - the run's process reports the death
+        code = 1
+    finally:
+        os._exit(code)
+
+
+def _draw_shared(jobs: list, count: int) -> tuple[bool, object]:
+    """(True, the jobs' results in order) or (False, the first exception): the first
+    share drawn here, each other one in a process forked for it."""
+    shares = _share(jobs, max(count, 1)) or [[]]
+    helpers: list[tuple[int, int]] = []  # (pid, reply pipe)
+    me = os.getpid()
+    try:
+        for share in shares[1:]:
+            read_fd, write_fd = os.pipe()
+            pid = os.fork()
+            if pid == 0:
+                code = 0
+                try:
+                    os.close(read_fd)
+                    supervision.bind_to_parent(me)
+                    _send_message(write_fd, _drawn(share))
+                except BaseException:  # noqa: BLE001 - its parent reports the death
+                    code = 1
+                finally:
+                    os._exit(code)
+            os.close(write_fd)
+            helpers.append((pid, read_fd))
+        results: list = [None] * len(jobs)
+        failure: BaseException | None = None
+        for outcome in [_drawn(shares[0])] + [_helper_result(pid, fd) for pid, fd in helpers]:
+            ok, value = outcome
+            if not ok:
+                failure = failure or value  # type: ignore[assignment]
+                continue
+            for index, result in value:  # type: ignore[union-attr]
+                results[index] = result
+        helpers.clear()
+        return (True, results) if failure is None else (False, failure)
+    except BaseException as error:  # noqa: BLE001 - handed to the run's process to raise
+        return (False, error)
+    finally:
+        for pid, fd in helpers:  # not collected (an error here): end them
+            os.close(fd)
+            try:
+                os.kill(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)
+            except (ProcessLookupError, ChildProcessError):
+                pass
+
+
+def _drawn(share: list) -> tuple[bool, object]:
+    try:
+        return True, [(index, job()) for index, job in share]
+    except BaseException as error:  # noqa: BLE001 - handed to the run's process to raise
+        return False, error
+
+
+def _helper_result(pid: int, fd: int) -> tuple[bool, object]:
+    try:
+        reply = _receive_message(fd)
+    finally:
+        os.close(fd)
+    _, status = os.waitpid(pid, 0)
+    return reply if reply is not None else (False, _death(pid, status))  # type: ignore[return-value]

@@ -1,0 +1,192 @@
+"""The figure process (``ehss_fmi.figure_workers``): the same figure files as drawing in the
+run's process, results in the jobs' order from several processes, a job's exception raised
+in the run's process, a killed process reported in one line, nothing left running after an
+interrupt or an early end; and runs without figures (``--no-figures``, ``[output] figures
+= false``).
+
+The unit tests use small jobs of this module (picklable: module-level classes); this
+process warms matplotlib up once, so that each forked figure process starts warm.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from ehss_fmi import figures, interrupts
+from ehss_fmi.cli import main
+from ehss_fmi.figure_workers import WORKERS_ENV, FigureProcessDied, FigureWorkers, default_count
+from ehss_fmi.run import run_scenario
+from ehss_fmi.scenario import ScenarioFormatError, load_scenario, parse_scenario
+
+from run_helpers import SCENARIOS, scenario_copy
+from test_speed_paths import short
+
+
+@pytest.fixture(scope="module", autouse=True)
+def warm() -> None:
+    figures.warm_up()  # here once: every figure process forked later is warm at once
+
+
+@dataclass(frozen=True)
+class Write:
+    """Writes the pid of the process that ran it into ``path``."""
+
+    path: Path
+    weight: float = 1.0
+
+    def __call__(self) -> Path:
+        self.path.write_text(str(os.getpid()))
+        return self.path
+
+
+@dataclass(frozen=True)
+class Fail:
+    weight: float = 1.0
+
+    def __call__(self) -> Path:
+        raise ValueError("figure 3: no data")
+
+
+@dataclass(frozen=True)
+class Die:
+    weight: float = 1.0
+
+    def __call__(self) -> Path:
+        os.kill(os.getpid(), signal.SIGKILL)
+        time.sleep(60)
+        raise AssertionError("not killed")
+
+
+@dataclass(frozen=True)
+class InterruptRun:
+    """SIGINT to the run's process (``run_pid``), then a figure that comes too late."""
+
+    run_pid: int
+    late: Path
+    weight: float = 1.0
+
+    def __call__(self) -> Path:
+        os.kill(self.run_pid, signal.SIGINT)
+        time.sleep(20)
+        self.late.write_text("drawn after the interrupt")
+        return self.late
+
+
+def _gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    return False
+
+
+def test_jobs_are_shared_between_processes_and_returned_in_order(tmp_path):
+    jobs = [Write(tmp_path / f"{i}.txt", weight) for i, weight in enumerate((1.0, 5.0, 1.0, 2.5, 1.0))]
+    with FigureWorkers(3) as workers:
+        assert workers.running
+        assert workers.draw(jobs) == [job.path for job in jobs]
+        assert not workers.running  # ended and reaped by draw
+    pids = {int(job.path.read_text()) for job in jobs}
+    # three processes, none of them this one: the figure process and the two it forked
+    # (largest first to the least loaded: {5}, {2.5}, {1, 1, 1})
+    assert len(pids) == 3 and os.getpid() not in pids
+    assert all(_gone(pid) for pid in pids)
+
+
+def test_without_processes_the_jobs_run_here(tmp_path):
+    jobs = [Write(tmp_path / f"{i}.txt") for i in range(2)]
+    with FigureWorkers(0) as workers:
+        assert not workers.running and workers.draw(jobs) == [job.path for job in jobs]
+    assert {int(job.path.read_text()) for job in jobs} == {os.getpid()}
+
+
+@pytest.mark.parametrize("heavy_fails", [True, False], ids=["figure-process", "helper"])
+def test_a_jobs_exception_is_raised_here(tmp_path, heavy_fails):
+    jobs = [Fail(5.0), Write(tmp_path / "a.txt")] if heavy_fails else [Write(tmp_path / "a.txt", 5.0), Fail()]
+    with FigureWorkers(2) as workers, pytest.raises(ValueError, match="^figure 3: no data$"):
+        workers.draw(jobs)
+
+
+@pytest.mark.parametrize("heavy_dies", [True, False], ids=["figure-process", "helper"])
+def test_a_killed_process_is_one_line_naming_it(tmp_path, heavy_dies):
+    """The heaviest job is drawn by the figure process itself, the other by a helper it forks."""
+    jobs = [Die(5.0), Write(tmp_path / "a.txt")] if heavy_dies else [Write(tmp_path / "a.txt", 5.0), Die()]
+    with FigureWorkers(2) as workers:
+        with pytest.raises(FigureProcessDied) as died:
+            workers.draw(jobs)
+    message = str(died.value)
+    assert "\n" not in message
+    assert message.startswith("the figure process (pid ") and message.endswith(
+        ") was ended by SIGKILL (killed) before it sent its figures")
+
+
+def test_leaving_early_kills_the_waiting_process():
+    with FigureWorkers(2) as workers:
+        pid = workers._pid
+        assert pid is not None and not _gone(pid)
+    assert _gone(pid)  # killed and reaped: no zombie either
+    with FigureWorkers(2) as workers:  # a run with no figure to draw (no roles, no plots)
+        pid = workers._pid
+        assert workers.draw([]) == [] and not workers.running
+    assert pid is not None and _gone(pid)
+
+
+def test_an_interrupt_while_drawing_ends_the_figure_processes(tmp_path):
+    late = tmp_path / "late.txt"
+    with interrupts.handle_signals():
+        with FigureWorkers(2) as workers:
+            pid = workers._pid
+            with pytest.raises(interrupts.Interrupted):
+                workers.draw([InterruptRun(os.getpid(), late)])
+    assert pid is not None and _gone(pid) and not late.exists()
+
+
+def test_the_figure_count_comes_from_the_environment(monkeypatch):
+    monkeypatch.setenv(WORKERS_ENV, "3")
+    assert default_count() == 3
+    monkeypatch.setenv(WORKERS_ENV, "two")
+    with pytest.raises(ValueError, match=r"^EHSS_FMI_FIGURE_WORKERS='two': must be a non-negative integer"):
+        default_count()
+
+
+def test_figure_processes_write_the_files_the_run_process_writes(project_fmus, tmp_path):
+    scenario = load_scenario(scenario_copy(tmp_path, "paper_step_200kg", project_fmus, short))
+    here = run_scenario(scenario, tmp_path / "here", build=False)
+    forked = run_scenario(scenario, tmp_path / "forked", build=False, figure_workers=2)
+    assert [f.relative_to(tmp_path / "forked") for f in forked.files] == [
+        f.relative_to(tmp_path / "here") for f in here.files]
+    names = {f.relative_to(tmp_path / "here").as_posix() for f in here.files}
+    assert {"figures/overview.png", "figures/s.png", "figures/position.png"} <= names and len(names) == 11
+    for name in names - {"summary.json"}:  # the summary holds the run's wall time
+        assert (tmp_path / "here" / name).read_bytes() == (tmp_path / "forked" / name).read_bytes(), name
+    summaries = [json.loads((tmp_path / d / "summary.json").read_text()) for d in ("here", "forked")]
+    for summary in summaries:
+        summary["outcome"].pop("wall_time_s")
+    assert summaries[0] == summaries[1]
+
+
+def test_no_figures_from_the_command_line_or_the_scenario(project_fmus, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    scenario = scenario_copy(tmp_path, "paper_step_200kg", project_fmus, short)
+    assert main(["run", str(scenario), "--out", "cli", "--quiet", "--no-figures"]) == 0
+    assert sorted(p.name for p in (tmp_path / "cli").iterdir()) == ["manifest.json", "results.csv", "summary.json"]
+    edit = lambda text: short(text).replace("[output]\n", "[output]\nfigures = false\n")  # noqa: E731
+    loaded = load_scenario(scenario_copy(tmp_path, "paper_step_200kg", project_fmus, edit))
+    assert loaded.output.figures is False and loaded.with_outputs(["plant.x"]).output.figures is False
+    outputs = run_scenario(loaded, tmp_path / "toml", build=False, figure_workers=2)
+    assert sorted(p.name for p in (tmp_path / "toml").iterdir()) == ["manifest.json", "results.csv", "summary.json"]
+    assert (tmp_path / "toml" / "results.csv").read_bytes() == (tmp_path / "cli" / "results.csv").read_bytes()
+    assert outputs.summary["metrics"]["max_abs_u"] > 0
+
+
+def test_output_figures_must_be_a_boolean(tmp_path):
+    text = (SCENARIOS / "paper_step_200kg.toml").read_text().replace("[output]\n", '[output]\nfigures = "no"\n')
+    with pytest.raises(ScenarioFormatError, match=r"output\.figures = \"?no\"?: must be true or false"):
+        parse_scenario(text, tmp_path / "x.toml")
