@@ -28,7 +28,7 @@ import os
 import pickle
 import signal
 import struct
-from typing import Sequence
+from typing import Callable, Sequence
 
 from . import supervision
 
@@ -107,12 +107,16 @@ class FigureWorkers:
     the ``with`` block), which warms matplotlib up and, when :meth:`draw` hands it the
     figures, forks the others from itself (warm too: one process warming up beside the
     simulation takes no core from it on 2 CPUs, two would). With ``count`` 0 (or where
-    ``fork`` fails), :meth:`draw` draws in this process."""
+    ``fork`` fails), :meth:`draw` draws in this process. ``prepare``: called in the figure
+    process after the warm-up, while it waits (e.g. :func:`ehss_fmi.figures.prepare_shells`:
+    the figures made ahead up to their data); an exception it raises is ignored (the jobs
+    make what it did not)."""
 
-    def __init__(self, count: int) -> None:
+    def __init__(self, count: int, prepare: Callable[[], object] | None = None) -> None:
         if count < 0:
             raise ValueError(f"count={count!r}: must be >= 0")
         self.count = count
+        self.prepare = prepare
         self._pid: int | None = None
         self._to_child = self._from_child = -1
 
@@ -136,16 +140,21 @@ class FigureWorkers:
         job_r, job_w = os.pipe()
         reply_r, reply_w = os.pipe()
         parent = os.getpid()
+        # no SIGINT/SIGTERM between the fork and the child's own handlers (it would run
+        # the run's handlers there); pending ones reach this process once unblocked
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
         try:
             pid = os.fork()
         except OSError:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
             for fd in (job_r, job_w, reply_r, reply_w):
                 os.close(fd)
             return
         if pid == 0:  # the figure process: never returns
             os.close(job_w)
             os.close(reply_r)
-            _serve(job_r, reply_w, parent)
+            _serve(job_r, reply_w, parent, self.prepare, mask)
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         os.close(job_r)
         os.close(reply_w)
         supervision.created(pid, supervision.PROCESS)  # killed if this process dies
@@ -209,16 +218,24 @@ class FigureWorkers:
             self._reap(block=True)
 
 
-def _serve(job_fd: int, reply_fd: int, parent: int) -> None:
-    """The figure process: warm up, read the jobs, draw them with its helpers, reply, exit."""
+def _serve(job_fd: int, reply_fd: int, parent: int, prepare: Callable[[], object] | None,
+           mask: set) -> None:
+    """The figure process: warm up, prepare, read the jobs, draw them with its helpers,
+    reply, exit."""
     code = 0
     try:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # the run's process decides
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         supervision.bind_to_parent(parent)
         from . import figures
 
         figures.warm_up()
+        if prepare is not None:
+            try:
+                prepare()
+            except Exception:  # noqa: BLE001 - only time is lost: each job makes its own figure
+                pass
         request = _receive_message(job_fd)
         os.close(job_fd)
         if request is None:

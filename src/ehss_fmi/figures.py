@@ -259,29 +259,92 @@ def paper_figures(signals: RoleSignals, out_dir: Path, title: str) -> list[Path]
 
 def paper_panel(signals: RoleSignals, panel: Panel, out_dir: Path, title: str) -> Path:
     """``<out_dir>/<panel.file_stem>.png``: one paper panel with the run's ``title``."""
-    fig = new_figure(layout=None)
-    heading = f"{panel.title}\n{plain_text(title)}"
-    Margins(title_lines=heading.count("\n") + 1).apply(fig)
-    ax = fig.add_subplot()
+    fig, ax = _panel_shell(panel, title)
     _draw(ax, signals, panel, detail=True)
-    ax.set_title(heading, fontsize=10)
+    _pin_title(ax, 10)
     return save_figure(fig, out_dir / f"{panel.file_stem}.png")
 
 
 def overview(signals: RoleSignals, panels: Sequence[Panel], out_dir: Path, title: str) -> Path:
     """``<out_dir>/overview.png``: ``panels`` two a row (an odd last one spans the row)."""
+    fig, axes = _overview_shell(tuple(panels), title)
+    for ax, panel in zip(axes, panels):
+        _draw(ax, signals, panel, detail=True, inset=False)
+        _pin_title(ax, 9)
+    return save_figure(fig, out_dir / "overview.png")
+
+
+_SHELLS: dict[tuple, tuple] = {}
+"""Figures made ahead by :func:`prepare_shells` (their axes, titles and tick objects, all
+that does not depend on the data), each taken by the call that draws that figure."""
+
+_TICKS = 12
+"""Tick objects made per axis in a shell (an axis shows up to about 11; more are made when
+drawn, as matplotlib does anyway)."""
+
+
+def prepare_shells(panels: Sequence[Panel], title: str) -> None:
+    """Make the figures of :func:`paper_panel` and :func:`overview` for ``panels`` and
+    ``title`` ahead, up to their data (the figure process does this while the FMUs run:
+    creating an axes and its ticks is a third of drawing a panel). A call that finds no
+    shell makes its own, the same way: the files are the same."""
+    panels = tuple(panels)
+    for panel in panels:
+        _SHELLS[("panel", panel, title)] = _panel_shell(panel, title)
+    if panels:
+        _SHELLS[("overview", panels, title)] = _overview_shell(panels, title)
+
+
+def _panel_shell(panel: Panel, title: str) -> tuple["Figure", "Axes"]:
+    made = _SHELLS.pop(("panel", panel, title), None)
+    if made is not None:
+        return made
+    fig = new_figure(layout=None)
+    heading = f"{panel.title}\n{plain_text(title)}"
+    Margins(title_lines=heading.count("\n") + 1).apply(fig)
+    ax = fig.add_subplot()
+    ax.set_title(heading, fontsize=10)
+    _make_ticks(ax)
+    return fig, ax
+
+
+def _overview_shell(panels: tuple[Panel, ...], title: str) -> tuple["Figure", list["Axes"]]:
+    made = _SHELLS.pop(("overview", panels, title), None)
+    if made is not None:
+        return made
     rows = (len(panels) + 1) // 2
     fig = new_figure(11, 2.9 * rows + 0.6, layout=None)
     # the suptitle (12 pt) and the first panel's title (9 pt) above the grid
     margins = Margins(left=0.85, title_lines=plain_text(title).count("\n") + 2)
     grid = fig.add_gridspec(rows, 2, **margins.grid(fig, rows=rows, columns=2, gap_x=0.8, gap_y=0.75))
+    axes = []
     for i, panel in enumerate(panels):
         last_alone = i == len(panels) - 1 and len(panels) % 2 == 1
         ax = fig.add_subplot(grid[i // 2, :] if last_alone else grid[i // 2, i % 2])
-        _draw(ax, signals, panel, detail=True, inset=False)
         ax.set_title(panel.title, fontsize=9)
+        _make_ticks(ax)
+        axes.append(ax)
     fig.suptitle(plain_text(title), y=1.0 - 0.06 / fig.get_size_inches()[1], va="top")
-    return save_figure(fig, out_dir / "overview.png")
+    return fig, axes
+
+
+def _make_ticks(ax: "Axes") -> None:
+    ax.xaxis.get_major_ticks(_TICKS)
+    ax.yaxis.get_major_ticks(_TICKS)
+
+
+def _pin_title(ax: "Axes", fontsize: float) -> None:
+    """The title at the top of the axes (y = 1), as matplotlib places it there, without its
+    automatic placement, which measures the y tick labels again at each draw (a seventh
+    of a panel's time); left automatic when the y axis shows an offset or a scale
+    (``1e-9``, ``+1e3``), above which matplotlib lifts the title. Call it once the data
+    are drawn (it fixes the axis limits)."""
+    formatter = ax.yaxis.get_major_formatter()
+    if hasattr(formatter, "set_locs") and hasattr(formatter, "get_offset"):
+        formatter.set_locs(ax.yaxis.get_majorticklocs())
+        if formatter.get_offset():
+            return
+    ax.set_title(ax.get_title(), fontsize=fontsize, y=1.0)
 
 
 def warm_up() -> None:

@@ -245,7 +245,7 @@ def run_scenario(scenario: Scenario, out_dir: str | Path | None = None,
         with output.staging() as stage:  # hidden sibling of out, renamed onto it at the end
             # forked first: they import matplotlib while the FMUs run, and are ended
             # (killed if need be) before the stage is published or removed
-            with FigureWorkers(figure_workers if figures else 0) as workers:
+            with FigureWorkers(figure_workers if figures else 0, _shells(scenario)) as workers:
                 # rows are streamed into the staging folder (memory stays bounded)
                 with log_to_file(stage / FMU_LOG_NAME):  # every FMU message, each in full once
                     outputs, recorder = _simulate(scenario, progress, build, stage / scenario.output.format.file_name,
@@ -382,7 +382,7 @@ def draw_figures(scenario: Scenario, result: np.ndarray, out_dir: Path,
 
     if signals is None:
         signals = RoleSignals(result, scenario.role_bindings())
-    title = f"{scenario.name}: {scenario.description}" if scenario.description else scenario.name
+    title = figure_title(scenario)
     system = scenario.system()
     jobs = paper_figure_jobs(signals, out_dir / "figures", title)
     for plot in scenario.plots:
@@ -392,6 +392,22 @@ def draw_figures(scenario: Scenario, result: np.ndarray, out_dir: Path,
                                               out_dir / "figures" / f"{plot.name}.png",
                                               f"{plot.name} - {scenario.name}"), 1.1))
     return (workers or FigureWorkers(0)).draw(jobs)
+
+
+def figure_title(scenario: Scenario) -> str:
+    """The title of a run's paper figures: the scenario's name and description."""
+    return f"{scenario.name}: {scenario.description}" if scenario.description else scenario.name
+
+
+def _shells(scenario: Scenario) -> Callable[[], None]:
+    """What a figure process makes ahead for ``scenario``: the paper figures of the roles
+    its ``[roles]`` declare (:func:`ehss_fmi.figures.prepare_shells`)."""
+    from functools import partial
+
+    from .figures import PAPER_PANELS, prepare_shells
+
+    panels = [p for p in PAPER_PANELS if all(role in scenario.roles for role in p.roles)]
+    return partial(prepare_shells, panels, figure_title(scenario))
 
 
 def _curve(system, name: str):
