@@ -717,7 +717,8 @@ def _command_logging(quiet: bool):
     on handlers that outlive it)."""
     import logging
 
-    logging.basicConfig(level=logging.ERROR if quiet else logging.WARNING,
+    # --quiet and --json drop progress and notes, never warnings: they say what may be wrong
+    logging.basicConfig(level=logging.WARNING,
                         format="ehss-fmi: %(levelname)s: %(message)s", stream=sys.stderr)
     fmi_log, package_log = logging.getLogger("ehss_fmi.master.fmi"), logging.getLogger("ehss_fmi")
     levels = [(fmi_log, fmi_log.level), (package_log, package_log.level)]

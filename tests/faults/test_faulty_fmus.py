@@ -235,8 +235,8 @@ def test_an_all_failed_sweep_says_so_and_a_misspelt_parameter_is_refused(cfmu_ki
     spec_path.write_text(SWEEP.replace("plant.m", "plant.mm").format(extra=""))
     assert main(["sweep", str(spec_path), "--dry-run"]) == EXIT_ERROR
     assert capsys.readouterr().err.splitlines() == [
-        f"ehss-fmi sweep: error: {spec_path}: grid.\"plant.mm\" = 'plant.mm': component plant "
-        "(KitFaultyPlant.fmu, variant segv) has no variable 'mm' (did you mean m?)"]
+        f"ehss-fmi sweep: error: {spec_path}: grid.\"plant.mm\": component plant "
+        "(KitFaultyPlant.fmu, variant segv) has no variable 'mm' (did you mean 'm'?)"]
     spec_path.write_text(SWEEP.format(extra=', "plant.fault_time" = 0.0').replace(
         "values = [200.0, 300.0]", "values = [300.0]").split("[[variants]]\nname = \"hang\"")[0])
     assert main(["sweep", str(spec_path), "--scheduler", workers[0], "--out", str(tmp_path / "sw"), "--quiet",

@@ -18,8 +18,11 @@ regenerate = importlib.util.module_from_spec(_SPEC)
 sys.modules.setdefault("regenerate", regenerate)  # dataclasses look their module up
 _SPEC.loader.exec_module(regenerate)
 
-RERUN = ("help", "error-step", "error-key", "error-missing", "error-fmu")
-"""Re-run here (about 10 s on 2 busy cores); ``regenerate.py --check`` compares every example."""
+RERUN = ("help", "error-step", "error-key", "error-missing", "error-fmu", "faults-lock-link", "faults-names",
+         "faults-quiet-warning")
+"""Re-run here (about 12 s on 2 busy cores); ``regenerate.py --check`` compares every example.
+``faults-quiet-warning`` checks that ``run --quiet`` keeps a warning (issue 17: quiet means
+no progress, not no result)."""
 
 
 def test_every_marked_block_is_its_stored_transcript():
@@ -37,12 +40,40 @@ def test_every_marked_block_is_its_stored_transcript():
             "(run python docs/examples/regenerate.py)")
 
 
+def test_every_shown_command_is_regenerated_or_says_why_not():
+    """A block of README.md or docs/*.md that shows a command (``$ ...``) is either made by
+    regenerate.py (``<!-- example: NAME -->``) or marked ``<!-- not regenerated: REASON
+    -->`` on the line before it: a hand-written transcript cannot drift unnoticed."""
+    unaccounted = [f"{doc.relative_to(ROOT)}:{block.line}: $ {block.commands[0]}"
+                   for doc in regenerate.DOCS for block in regenerate.unaccounted_blocks(doc.read_text(encoding="utf-8"))]
+    assert not unaccounted, (
+        "blocks of shown commands that regenerate.py does not make and no "
+        "'<!-- not regenerated: REASON -->' line explains (add an Example to docs/examples/"
+        "regenerate.py, or mark the block):\n" + "\n".join(unaccounted))
+
+
+def test_the_block_scan_sees_indented_blocks_and_both_markers():
+    text = ("Text\n```\n$ ehss-fmi run a.toml\nout\n```\n"
+            "- item\n\n  <!-- not regenerated: a benchmark's numbers -->\n  ```\n  $ python b.py\n  ```\n"
+            "  <!-- example: help -->\n  ```\n  $ ehss-fmi --help\n  ```\n"
+            "<!-- not regenerated:  -->\n```sh\n$ ehss-fmi info x.fmu\n```\n"
+            "```toml\nname = \"$ not a command\"\n```\n")
+    blocks = regenerate.command_blocks(text)
+    assert [(b.line, b.commands) for b in blocks] == [
+        (2, ("ehss-fmi run a.toml",)), (9, ("python b.py",)), (13, ("ehss-fmi --help",)),
+        (17, ("ehss-fmi info x.fmu",))]
+    # the first has no marker and the last an empty reason
+    assert [b.line for b in regenerate.unaccounted_blocks(text)] == [2, 17]
+    assert regenerate.marked_blocks(text) == [(("help",), "$ ehss-fmi --help\n")]
+
+
 def test_transcripts_are_commands_with_their_output():
     for example in regenerate.EXAMPLES:
         text = regenerate.stored(example.name)
         commands = [line[2:] for line in text.splitlines() if line.startswith("$ ")]
         assert commands == list(example.commands), example.name
-        assert "Traceback" not in text and "WARNING" not in text, example.name
+        assert "Traceback" not in text, example.name
+        assert ("WARNING" in text) == example.warns, example.name  # only where a warning is the point
 
 
 def test_masks_cover_only_what_changes_between_runs():

@@ -37,6 +37,7 @@ name = "faulty"
 [components.source]
 fmu = "{fast}"
 parameters = {{ u1 = 1.0 }}
+units = {{ y1 = "A" }}
 [components.plant]
 fmu = "{faulty}"
 isolate = {isolate}

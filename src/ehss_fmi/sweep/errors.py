@@ -24,7 +24,9 @@ class SweepSpecError(SweepError, ValueError):
         self.key = key
         self.value = value
         self.reason = reason
-        super().__init__(f"{self.file}: {key} = {value!r}: {reason}")
+        # a key that is the value (a parameter name of grid."plant.mm") is not shown twice
+        shown = key if isinstance(value, str) and key.endswith(f'"{value}"') else f"{key} = {value!r}"
+        super().__init__(f"{self.file}: {shown}: {reason}")
 
 
 class StoreError(SweepError):

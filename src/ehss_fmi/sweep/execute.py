@@ -399,8 +399,9 @@ def _drive(client: object, pending: Sequence[Case], store: ResultStore, runner: 
 
     for _ in range(window):
         submit_next()
-    bar = tqdm(total=len(pending), unit="run", disable=not progress, dynamic_ncols=True,
-               desc="sweep")
+    # disable only when asked: left unset, tqdm honours $TQDM_DISABLE as the run's bars do
+    bar = tqdm(total=len(pending), unit="run", dynamic_ncols=True, desc="sweep",
+               **({} if progress else {"disable": True}))
     try:
         for future in _completed(futures, client):
             case, _ = by_key.pop(future.key)

@@ -194,7 +194,7 @@ def check_parameter_names(spec: object, source: str | Path | None = None) -> Non
             if description is None or parameter in description.variables:
                 continue
             close = difflib.get_close_matches(parameter, list(description.variables), n=3)
-            hint = f" (did you mean {', '.join(close)}?)" if close else ""
+            hint = f" (did you mean {' or '.join(repr(c) for c in close)}?)" if close else ""
             raise SweepSpecError(source, _key_path(key), name,
                                  f"component {component} ({path.name}, {where}) has no variable "
                                  f"{parameter!r}{hint}")
