@@ -42,8 +42,12 @@ NOT_REGENERATED = re.compile(r"^[ \t]*<!-- not regenerated: (\S[^>]*\S) -->$")
 """The line before a block of shown commands that no example produces, with the reason
 (e.g. a benchmark's numbers, a fault of the C kit's FMUs, a Ctrl-C at a terminal)."""
 FENCE = re.compile(r"^([ \t]*)```")
+CLI_OUTPUT = re.compile(r"^[ \t]*ehss-fmi( [\w-]+)?: ")
+"""A line the CLI prints (``ehss-fmi run: error: ...``, ``ehss-fmi: WARNING: ...``): a
+block of such lines is a transcript too, even without its command."""
 STEP = "scenarios/paper_step_200kg.toml"
 PID = "scenarios/paper_step_200kg_pid.toml"
+VENDOR = "examples/vendor_controller/vendor_step_200kg.toml"
 
 
 def _edited(replacements: Sequence[tuple[str, str]], source: str = STEP,
@@ -223,10 +227,18 @@ EXAMPLES = (
     # docs/interop.md
     Example("interop-export", (f"ehss-fmi export-ssp {STEP} -o paper_step_200kg.ssp --stop 0.05",
                                "unzip -l paper_step_200kg.ssp"), quick=False),
+    Example("interop-no-units", ("ehss-fmi run examples/vendor_controller/no_mA.toml 2>&1 | grep -E 'WARNING|max_abs_(u|P_L)'",),
+            _steps(_hidden("python -c \"import sys, pathlib; sys.path.insert(0, 'examples/vendor_controller'); "
+                           "import run_example; run_example.build_vendor_fmu(pathlib.Path('examples/vendor_controller/build'))\""),
+                   _edited([('units = { pos_fb = "mm", pos_sp = "mm", i_cmd = "mA" }', 'units = { pos_fb = "mm", pos_sp = "mm" }')],
+                           source=VENDOR, name="examples/vendor_controller/no_mA.toml")),
+            quick=False, warns=True),
     # docs/fmus.md
     Example("fmus-enum", ("ehss-fmi info fmus/Reference.fmu | grep -A1 '^  profile'",)),
     # docs/sweeps.md
     Example("sweeps-first", ("ehss-fmi sweep scenarios/sweeps/mass_grid_smc_pid.toml --max-runs 2 --workers 1",),
+            quick=False),
+    Example("sweeps-quiet", ("ehss-fmi sweep scenarios/sweeps/mass_smoke.toml --quiet --no-figures --max-runs 1 --workers 1",),
             quick=False),
     Example("sweeps-store", ("ehss-fmi sweep spec.toml --out sw --resume --quiet    # a row's status edited by hand",
                              "ehss-fmi sweep other.toml --out sw --resume --quiet   # same columns, another seed",
@@ -324,7 +336,8 @@ def marked_blocks(text: str) -> list[tuple[tuple[str, ...], str]]:
 
 @dataclass(frozen=True)
 class CommandBlock:
-    """A fenced block of a doc with at least one shown command (a line ``$ ...``)."""
+    """A fenced block of a doc that shows a command (a line ``$ ...``) or what the CLI
+    printed."""
 
     line: int
     """Its opening fence's line number (1-based)."""
@@ -334,7 +347,8 @@ class CommandBlock:
 
 
 def command_blocks(text: str) -> list[CommandBlock]:
-    """Every fenced block of ``text`` that shows a command (``$ ...``, at any indentation)."""
+    """Every fenced block of ``text`` that shows a command (``$ ...``, at any indentation)
+    or lines the CLI prints."""
     lines, found, i = text.splitlines(), [], 0
     while i < len(lines):
         opening = FENCE.match(lines[i])
@@ -344,7 +358,7 @@ def command_blocks(text: str) -> list[CommandBlock]:
         end = next((j for j in range(i + 1, len(lines))
                     if lines[j].startswith(opening.group(1) + "```")), len(lines))
         commands = tuple(line.strip()[2:] for line in lines[i + 1:end] if line.lstrip().startswith("$ "))
-        if commands:
+        if commands or any(CLI_OUTPUT.match(line) for line in lines[i + 1:end]):
             found.append(CommandBlock(i + 1, lines[i - 1] if i else "", commands))
         i = end + 1
     return found

@@ -41,7 +41,8 @@ def test_every_marked_block_is_its_stored_transcript():
 
 
 def test_every_shown_command_is_regenerated_or_says_why_not():
-    """A block of README.md or docs/*.md that shows a command (``$ ...``) is either made by
+    """A block of README.md or docs/*.md that shows a command (``$ ...``) or the CLI's
+    output (``ehss-fmi run: error: ...``) is either made by
     regenerate.py (``<!-- example: NAME -->``) or marked ``<!-- not regenerated: REASON
     -->`` on the line before it: a hand-written transcript cannot drift unnoticed."""
     unaccounted = [f"{doc.relative_to(ROOT)}:{block.line}: $ {block.commands[0]}"
@@ -57,13 +58,14 @@ def test_the_block_scan_sees_indented_blocks_and_both_markers():
             "- item\n\n  <!-- not regenerated: a benchmark's numbers -->\n  ```\n  $ python b.py\n  ```\n"
             "  <!-- example: help -->\n  ```\n  $ ehss-fmi --help\n  ```\n"
             "<!-- not regenerated:  -->\n```sh\n$ ehss-fmi info x.fmu\n```\n"
-            "```toml\nname = \"$ not a command\"\n```\n")
+            "```toml\nname = \"$ not a command\"\n```\n"
+            "```\nehss-fmi run: error: x.toml: an output without its command\n```\n")
     blocks = regenerate.command_blocks(text)
     assert [(b.line, b.commands) for b in blocks] == [
         (2, ("ehss-fmi run a.toml",)), (9, ("python b.py",)), (13, ("ehss-fmi --help",)),
-        (17, ("ehss-fmi info x.fmu",))]
-    # the first has no marker and the last an empty reason
-    assert [b.line for b in regenerate.unaccounted_blocks(text)] == [2, 17]
+        (17, ("ehss-fmi info x.fmu",)), (23, ())]
+    # the first has no marker, the fourth an empty reason, the last (output only) none
+    assert [b.line for b in regenerate.unaccounted_blocks(text)] == [2, 17, 23]
     assert regenerate.marked_blocks(text) == [(("help",), "$ ehss-fmi --help\n")]
 
 

@@ -375,7 +375,8 @@ def _finish(args: argparse.Namespace, spec, cases, store, outcome, out: Path, sa
     write_json(out / "summary.json", summary)  # last: complete (standard JSON)
     print(f"{spec.name}: {counts['ok']} ok, {counts['failed']} failed of {len(cases)} runs "
           f"({outcome.skipped} skipped, {outcome.runs} run in {outcome.wall_time_s:.1f} s); "
-          f"{len(figures)} figure(s) in {out / 'figures'}", file=sys.stderr)  # also --quiet
+          + ("no figures (--no-figures)" if args.no_figures else f"{len(figures)} figure(s) in {out / 'figures'}"),
+          file=sys.stderr)  # also --quiet
     return _failure_line(spec, cases, store.latest(), out)
 
 
