@@ -139,6 +139,91 @@ def _foreign_annotation(archive: str) -> Callable[[Path], None]:
     return edit
 
 
+def _kit(fmu_name: str, make: Callable) -> Callable[[Path], None]:
+    """Setup: ``fmu_name``.fmu built by the project's C kit (tests/cfmus/kit.py, gcc
+    against FMPy's FMI headers); ``make(kit)`` gives the model and ``build_fmu``'s options."""
+    def build(work: Path) -> None:
+        sys.path.insert(0, str(ROOT / "tests"))
+        try:
+            from cfmus import kit
+        finally:
+            sys.path.remove(str(ROOT / "tests"))
+        model, options = make(kit)
+        kit.build_fmu(model, work, fmu_name=fmu_name, **options)
+    return build
+
+
+_SI = {"a_in": "m", "b_in": "A", "c_in": "Pa", "d_in": "K", "a_out": "m", "b_out": "A", "c_out": "Pa", "d_out": "K"}
+_UNITS_TOML = """[scenario]
+name = "units"
+[components.vendor]
+fmu = "Vendor.fmu"
+parameters = {{ a_in = 2.5, b_in = 40.0, c_in = 3.0, d_in = 20.0 }}
+units = {{ {units} }}
+[components.si]
+fmu = "SI.fmu"
+[[connections]]
+source = "vendor.a_out"
+target = "si.a_in"
+[[connections]]
+source = "vendor.b_out"
+target = "si.b_in"
+[[connections]]
+source = "vendor.c_out"
+target = "si.c_in"
+[[connections]]
+source = "vendor.d_out"
+target = "si.d_in"
+[experiment]
+stop = 0.01
+communication_step = 0.01
+[output]
+variables = ["si.a_out", "si.b_out", "si.c_out", "si.d_out"]
+"""
+_CRASH_TOML = """[scenario]
+name = "crash"
+[components.plant]
+fmu = "Faulty.fmu"
+isolate = true
+# the kit's faulty plant: a store through NULL in its first doStep at t >= 0.03 s
+parameters = { u = 1.0, fault = 1, fault_phase = 3, fault_time = 0.03 }
+[experiment]
+stop = 0.1
+communication_step = 0.01
+[output]
+variables = ["plant.x", "plant.v"]
+"""
+_TWICE_TOML = """[scenario]
+name = "twice"
+[components.source]
+fmu = "Once.fmu"
+parameters = { u1 = 1.0, u2 = 0.0, u3 = 0.0, u4 = 0.0 }
+[components.plant]
+fmu = "Once.fmu"
+parameters = { u2 = 0.0, u3 = 0.0, u4 = 0.0 }
+[[connections]]
+source = "source.y1"
+target = "plant.u1"
+[experiment]
+stop = 0.1
+communication_step = 0.01
+"""
+_FIXED_TOML = """[scenario]
+name = "fixed"
+[components.win]
+fmu = "WinMac.fmu"
+[components.vendor]
+fmu = "FixedStep.fmu"
+[[connections]]
+source = "vendor.y1"
+target = "win.u1"
+[experiment]
+stop = 0.1
+communication_step = 0.01
+algorithm = "variable-step"
+"""
+
+
 SWEEP = "scenarios/sweeps/mass_smoke.toml"
 _SWEEP_BASE = ('base = "../paper_step_200kg.toml"', 'base = "scenarios/paper_step_200kg.toml"')
 
@@ -224,6 +309,26 @@ EXAMPLES = (
                    _edited([("communication_step = 1e-4", "communication_step = 5e-324")], source=PID,
                            name="tiny_step.toml")), quick=False),
     Example("master-pid", (f"ehss-fmi run {PID}",), quick=False),
+    Example("master-units", ("ehss-fmi run units.toml --out out --quiet; cat out/results.csv",
+                             "ehss-fmi run bad_units.toml --out out2 --quiet     # b_out declared in mm instead",
+                             "ehss-fmi run half.toml --out out3                  # d_out left without a unit"),
+            _steps(_kit("Vendor", lambda kit: (kit.units_model(2), {})),
+                   _kit("SI", lambda kit: (kit.units_model(2), {"units": _SI})),
+                   _write("units.toml", _UNITS_TOML.format(units='a_out = "mm", b_out = "mA", c_out = "bar", d_out = "degC"')),
+                   _write("bad_units.toml", _UNITS_TOML.format(units='a_out = "mm", b_out = "mm", c_out = "bar", d_out = "degC"')),
+                   _write("half.toml", _UNITS_TOML.format(units='a_out = "mm", b_out = "mA", c_out = "bar"'))),
+            quick=False, warns=True),
+    Example("master-fixed", ("ehss-fmi run fixed.toml --out out4 --quiet",),
+            _steps(_kit("WinMac", lambda kit: (kit.fast(2), {"platforms": ("win64", "darwin64")})),
+                   _kit("FixedStep", lambda kit: (kit.fast(2), {"capabilities": kit.Capabilities(variable_step=False)})),
+                   _write("fixed.toml", _FIXED_TOML)), quick=False),
+    Example("master-twice", ("ehss-fmi run twice.toml --out out/twice",),
+            _steps(_kit("Once", lambda kit: (kit.fast(2), {"capabilities": kit.Capabilities(once_per_process=True)})),
+                   _write("twice.toml", _TWICE_TOML)), quick=False, warns=True),
+    Example("master-crash", ("ehss-fmi run crash.toml --out out/crash --quiet",
+                             "ls out; cat out/crash.partial/results.partial.csv"),
+            _steps(_kit("Faulty", lambda kit: (kit.faulty_plant(2), {})), _write("crash.toml", _CRASH_TOML)),
+            quick=False),
     # docs/interop.md
     Example("interop-export", (f"ehss-fmi export-ssp {STEP} -o paper_step_200kg.ssp --stop 0.05",
                                "unzip -l paper_step_200kg.ssp"), quick=False),

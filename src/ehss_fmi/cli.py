@@ -390,7 +390,8 @@ def _run(args: argparse.Namespace) -> int:
     if args.json:
         print(json_text({**outputs.summary, "files": [str(f) for f in outputs.files]}), end="")
     elif not args.quiet:
-        print(f"{scenario.name}: {outputs.outcome.steps} steps to t = {outputs.outcome.time:g} s "
+        steps = outputs.outcome.steps
+        print(f"{scenario.name}: {steps} step{'' if steps == 1 else 's'} to t = {outputs.outcome.time:g} s "
               f"in {outputs.outcome.wall_time:.2f} s")
         pacing = outputs.outcome.pacing
         if pacing is not None:
@@ -411,6 +412,10 @@ def _metrics_text(summary: dict) -> str:
         return f"  metrics not computed: {summary['metrics_not_computed']}"
     lines = []
     missing = summary.get("metrics_missing_roles", {})
+    if summary["metrics"] and set(missing) == set(summary["metrics"]) and not summary.get("roles"):
+        # a system of other FMUs, no [roles]: one line, not one per metric
+        return ("  metrics not computed: the scenario maps no signal roles ([roles]: position, "
+                "reference, current, ...; docs/master.md, \"Signal roles\")")
     invalid = summary.get("metrics_invalid", {})
     for key, value in summary["metrics"].items():
         if key in missing:

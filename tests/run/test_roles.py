@@ -102,3 +102,20 @@ def test_a_result_only_on_disk_says_why_it_has_no_metrics(project_fmus, tmp_path
     assert len(rows) == 502  # header + t = 0, 1e-4, ..., 0.05 s
     from ehss_fmi.cli import _metrics_text
     assert _metrics_text(summary) == "  metrics not computed: " + summary["metrics_not_computed"]
+
+
+def test_a_system_without_roles_gets_one_metrics_line_not_one_per_metric():
+    """A scenario of other FMUs with no [roles] (docs/master.md, the units example): the
+    CLI says once that no metric can be computed; with some roles mapped, each metric
+    still names the roles it lacks."""
+    from ehss_fmi.cli import _metrics_text
+
+    missing = {"reaching_time": ["switching_function"], "settling_time": ["position", "reference"]}
+    bare = {"metrics": dict.fromkeys(missing), "metrics_missing_roles": missing, "roles": {}}
+    assert _metrics_text(bare).splitlines() == [
+        '  metrics not computed: the scenario maps no signal roles ([roles]: position, reference, '
+        'current, ...; docs/master.md, "Signal roles")']
+    partly = {**bare, "roles": {"position": {"variable": "plant.x", "unit": "m", "si_unit": "m"}}}
+    assert _metrics_text(partly).splitlines() == [
+        "  reaching_time        not computed: no role switching_function in [roles]",
+        "  settling_time        not computed: no role position, reference in [roles]"]
