@@ -153,6 +153,24 @@ def _kit(fmu_name: str, make: Callable) -> Callable[[Path], None]:
     return build
 
 
+def _ssp_archives(work: Path) -> None:
+    """Setup: ``osp.ssp`` and ``nested.ssp``, the archives tests/interop/test_ssp_import.py
+    writes around the C kit's feedthrough FMU (an OSP step and hint; three nested levels)."""
+    folders = [str(ROOT / "tests"), str(ROOT / "tests" / "interop")]
+    sys.path[:0] = folders
+    try:
+        import test_ssp_import as written  # its archive builders, not its tests
+        from cfmus import kit
+        from ssp_builder import parameter_set, write_archive
+    finally:
+        del sys.path[:len(folders)]
+    ft2 = kit.build_fmu(kit.feedthrough(2), work)
+    written._osp_archive(ft2, work)
+    write_archive(work / "nested.ssp", written._nested_ssd(), {written.FT: ft2},
+                  {"resources/src.ssv": parameter_set("src", {"Real_parameter": ("Real", 2.5)})})
+    ft2.unlink()
+
+
 _SI = {"a_in": "m", "b_in": "A", "c_in": "Pa", "d_in": "K", "a_out": "m", "b_out": "A", "c_out": "Pa", "d_out": "K"}
 _UNITS_TOML = """[scenario]
 name = "units"
@@ -338,6 +356,12 @@ EXAMPLES = (
                    _edited([('units = { pos_fb = "mm", pos_sp = "mm", i_cmd = "mA" }', 'units = { pos_fb = "mm", pos_sp = "mm" }')],
                            source=VENDOR, name="examples/vendor_controller/no_mA.toml")),
             quick=False, warns=True),
+    Example("interop-ssp-choice", ("ehss-fmi run osp.ssp --out out_osp        # the OSP archive of tests/interop/test_ssp_import.py",
+                                   "ehss-fmi run nested.ssp --out out_nested  # no settings in the archive",
+                                   "ehss-fmi run osp.ssp --stop 0.1 --step 0.01 --algorithm gauss-seidel"),
+            _ssp_archives, quick=False, lines=3),
+    Example("interop-ssp-info", ("ehss-fmi info nested.ssp        # the three-level archive of tests/interop/test_ssp_import.py",),
+            _ssp_archives, quick=False),
     # docs/fmus.md
     Example("fmus-enum", ("ehss-fmi info fmus/Reference.fmu | grep -A1 '^  profile'",)),
     # docs/sweeps.md

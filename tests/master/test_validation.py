@@ -162,3 +162,16 @@ def test_experiment_and_observer_problems_join_the_report(fmus):
         "experiment.order[1]", "experiment.order[2]", "experiment.order", "observers[0].variables[0]",
     ]
     assert execution.instances == []
+
+
+def test_several_unconnected_inputs_are_one_note(fmus, caplog):
+    """Two FMUs, nothing connected: one note for both inputs (a system of vendor FMUs may
+    leave dozens open), each with its start value."""
+    system = System([Component("integ", fmus["MockIntegrator"]), Component("gain", fmus["MockGain"])], [])
+    with caplog.at_level("INFO", logger="ehss_fmi.master.system"):
+        report = system.validate()
+    notes = [r.getMessage() for r in caplog.records if getattr(r, "note", False)]
+    starts = {str(u.variable): u.start for u in system.unconnected_inputs()}
+    assert notes == ["2 unconnected inputs keep their start values (set them in the components' parameters to "
+                     f"silence this note): integ.u = {starts['integ.u']}, gain.u = {starts['gain.u']}"]
+    assert [w.path for w in report.warnings] == ["components.integ.inputs.u", "components.gain.inputs.u"]

@@ -25,6 +25,8 @@ _LOG = logging.getLogger(__name__)
 
 UNCONNECTED = "unconnected input keeps the value"
 """How the note on an unconnected input (that the scenario does not set) begins."""
+_NOTE_INPUTS = 8
+"""Unconnected inputs the note names (the others are counted)."""
 
 _SETTABLE_CAUSALITIES = frozenset({"parameter", "input", "structuralParameter"})
 _SOURCE_CAUSALITIES = frozenset({"output"})
@@ -430,13 +432,24 @@ class System:
 
     @staticmethod
     def log_warnings(warnings: Iterable[Problem]) -> None:
-        """Log warnings as :meth:`validate` does (an unconnected input as a note)."""
+        """Log warnings as :meth:`validate` does; the unconnected inputs as one note (an
+        expected situation: a system of vendor FMUs may leave dozens at their start values)."""
+        unconnected = []
         for w in warnings:
             if w.message.startswith(UNCONNECTED):
-                _LOG.info("%s (set it in the component's parameters to silence this note)", w,
-                          extra=NOTE)
+                unconnected.append(w)
             else:
                 _LOG.warning("%s", w)
+        if len(unconnected) == 1:
+            _LOG.info("%s (set it in the component's parameters to silence this note)", unconnected[0],
+                      extra=NOTE)
+        elif unconnected:
+            shown = [f"{w.path.removeprefix('components.').replace('.inputs.', '.')} = "
+                     f"{w.message[len(UNCONNECTED):].strip() or repr('')}" for w in unconnected[:_NOTE_INPUTS]]
+            more = len(unconnected) - len(shown)
+            _LOG.info("%d unconnected inputs keep their start values (set them in the components' "
+                      "parameters to silence this note): %s%s", len(unconnected), ", ".join(shown),
+                      f" and {more} more" if more else "", extra=NOTE)
 
     def _component_problems(self, comp: Component) -> list[Problem]:
         desc = self._describe(comp)
