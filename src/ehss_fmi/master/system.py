@@ -397,7 +397,7 @@ class System:
         # An input the scenario sets to a value is a deliberate constant: listed by
         # unconnected_inputs(), but no warning.
         warnings = [Problem(f"components.{u.variable.component}.inputs.{u.variable.name}",
-                            f"{UNCONNECTED} {u.start}")
+                            f"{UNCONNECTED} {u.start if u.start != '' else repr('')}")  # an empty String
                     for u in self.unconnected_inputs()
                     if u.variable.name not in (self._components[u.variable.component].parameters or {})]
         more_errors, more_warnings = capabilities.system_problems(self._components.values(), self._describe)
@@ -445,7 +445,7 @@ class System:
                       extra=NOTE)
         elif unconnected:
             shown = [f"{w.path.removeprefix('components.').replace('.inputs.', '.')} = "
-                     f"{w.message[len(UNCONNECTED):].strip() or repr('')}" for w in unconnected[:_NOTE_INPUTS]]
+                     f"{w.message[len(UNCONNECTED) + 1:]}" for w in unconnected[:_NOTE_INPUTS]]
             more = len(unconnected) - len(shown)
             _LOG.info("%d unconnected inputs keep their start values (set them in the components' "
                       "parameters to silence this note): %s%s", len(unconnected), ", ".join(shown),
