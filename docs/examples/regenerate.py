@@ -171,6 +171,22 @@ def _ssp_archives(work: Path) -> None:
     ft2.unlink()
 
 
+def _probe(file: str, **settings) -> Callable[[Path], None]:
+    """Setup: the scenario ``file`` around the fault probes' own FMU (tests/faults/probe_fmu.c,
+    compiled against FMPy's FMI 2.0 headers): what an untrusted FMU may send back."""
+    def write(work: Path) -> None:
+        sys.path.insert(0, str(ROOT / "tests" / "faults"))
+        try:
+            from probe_fmus import build_probe_fmu, probe_scenario
+        finally:
+            sys.path.remove(str(ROOT / "tests" / "faults"))
+        fmu = work / "probe" / "Probe.fmu"
+        if not fmu.exists():
+            build_probe_fmu(fmu.parent)
+        probe_scenario(work, fmu, file=file, **settings)
+    return write
+
+
 _SI = {"a_in": "m", "b_in": "A", "c_in": "Pa", "d_in": "K", "a_out": "m", "b_out": "A", "c_out": "Pa", "d_out": "K"}
 _UNITS_TOML = """[scenario]
 name = "units"
@@ -307,6 +323,14 @@ EXAMPLES = (
                             "ehss-fmi run step.toml --out mine --quiet"),
             _steps(_edited([], name="step.toml"), _write("mine/data.txt", "mine\n")), quick=False),
     Example("faults-lock-link", ("ln -s victim .out.lock", f"ehss-fmi run {STEP} --out out --quiet")),
+    Example("faults-nan", ("ehss-fmi run nan.toml --out nan --quiet            # nan in every output from t = 5 ms",
+                           "python -c \"import json; print(json.load(open('nan/summary.json'))['metrics_invalid']['settling_time'])\""),
+            _probe("nan.toml", bad_kind=1, bad_from=0.005), quick=False, warns=True),
+    Example("faults-fmu-messages", ("ehss-fmi run warn.toml --out warn                  # a warning on each of 1000 steps",
+                                    "cat warn/fmu.log"),
+            _probe("warn.toml", stop=0.1, warn_every=1, figures=False), quick=False, warns=True),
+    Example("faults-escapes", ("ehss-fmi run esc.toml --out esc --quiet            # ESC, OSC, CR, C1 CSI, U+202E, then an error",),
+            _probe("esc.toml", escapes=1, fail_step=3, figures=False), quick=False),
     Example("faults-sweep-typo", ("ehss-fmi sweep typo.toml --dry-run",),
             _edited([_SWEEP_BASE, ('"plant.m" = {', '"plant.mm" = {')], source=SWEEP, name="typo.toml")),
     Example("faults-archive-limit", ("ehss-fmi info Vendor.fmu          # 1 GiB of zeros in a 1.3 MB FMU",),
