@@ -187,6 +187,26 @@ def _probe(file: str, **settings) -> Callable[[Path], None]:
     return write
 
 
+def _continuous_enumeration(kit) -> tuple:
+    """The kit's feedthrough with its Enumeration output declared variability="continuous"
+    (as Simulink FMI Kit FMUs do): what FMPy's validator flags."""
+    import dataclasses
+
+    model = kit.feedthrough(2)
+    variables = tuple(dataclasses.replace(v, variability="continuous") if v.name == "Enumeration_output" else v
+                      for v in model.variables)
+    return dataclasses.replace(model, variables=variables), {}
+
+
+_ENUM_TOML = """[scenario]
+name = "enum"
+[components.ft]
+fmu = "SimulinkLike.fmu"
+parameters = { Real_input = 1.0, Integer_input = 0, Boolean_input = false, String_input = "", Enumeration_input = 3 }
+[experiment]
+stop = 0.5
+communication_step = 0.1
+"""
 _SI = {"a_in": "m", "b_in": "A", "c_in": "Pa", "d_in": "K", "a_out": "m", "b_out": "A", "c_out": "Pa", "d_out": "K"}
 _UNITS_TOML = """[scenario]
 name = "units"
@@ -386,6 +406,9 @@ EXAMPLES = (
             _ssp_archives, quick=False, lines=3),
     Example("interop-ssp-info", ("ehss-fmi info nested.ssp        # the three-level archive of tests/interop/test_ssp_import.py",),
             _ssp_archives, quick=False),
+    Example("interop-validator", ("ehss-fmi run enum.toml          # a kit FMU with an Enumeration output of variability=\"continuous\"",),
+            _steps(_kit("SimulinkLike", _continuous_enumeration), _write("enum.toml", _ENUM_TOML)),
+            quick=False, warns=True),
     # docs/fmus.md
     Example("fmus-enum", ("ehss-fmi info fmus/Reference.fmu | grep -A1 '^  profile'",)),
     # docs/sweeps.md
