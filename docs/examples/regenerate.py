@@ -207,6 +207,28 @@ parameters = { Real_input = 1.0, Integer_input = 0, Boolean_input = false, Strin
 stop = 0.5
 communication_step = 0.1
 """
+_FAULTY_TOML = """[scenario]
+name = "{name}"
+[components.plant]
+fmu = "Faulty.fmu"
+# the kit's faulty plant (tests/cfmus): fault 0 none, 1 SIGSEGV, 2 abort(), 3 exit(), 4 hang;
+# phase 2 fmi2ExitInitializationMode, 3 fmi2DoStep (the first at t >= fault_time)
+parameters = {{ u = 1.0, F_ext = 0.0, fault = {fault}, fault_phase = {phase}, fault_time = 0.01, fault_exit_status = 0 }}
+[experiment]
+stop = 0.1
+communication_step = 0.01
+"""
+
+
+def _faulty(name: str, fault: int, phase: int = 3) -> Callable[[Path], None]:
+    """Setup: ``name``.toml running the kit's faulty plant (``Faulty.fmu``, built first)."""
+    def write(work: Path) -> None:
+        if not (work / "Faulty.fmu").exists():
+            _kit("Faulty", lambda kit: (kit.faulty_plant(2), {}))(work)
+        _write(f"{name}.toml", _FAULTY_TOML.format(name=name, fault=fault, phase=phase))(work)
+    return write
+
+
 _SI = {"a_in": "m", "b_in": "A", "c_in": "Pa", "d_in": "K", "a_out": "m", "b_out": "A", "c_out": "Pa", "d_out": "K"}
 _UNITS_TOML = """[scenario]
 name = "units"
@@ -351,6 +373,18 @@ EXAMPLES = (
             _probe("warn.toml", stop=0.1, warn_every=1, figures=False), quick=False, warns=True),
     Example("faults-escapes", ("ehss-fmi run esc.toml --out esc --quiet            # ESC, OSC, CR, C1 CSI, U+202E, then an error",),
             _probe("esc.toml", escapes=1, fail_step=3, figures=False), quick=False),
+    Example("faults-crash", ("ehss-fmi run segv.toml --out o2 --quiet        # the kit's faulty plant (tests/cfmus)",
+                             "ehss-fmi run segv.toml --out o1 --quiet        # o1: an earlier run",
+                             "ehss-fmi run abort.toml --out o3 --quiet       # abort() in fmi2ExitInitializationMode",
+                             "ehss-fmi run exit.toml --out o3 --quiet        # exit(0) in fmi2DoStep",
+                             "ehss-fmi export-ssp abort.toml -o x.ssp        # the check instantiates and initializes"),
+            _steps(_faulty("segv", 1), _faulty("abort", 2, 2), _faulty("exit", 3), _faulty("ok", 0),
+                   _hidden("ehss-fmi run ok.toml --out o1 --quiet")), quick=False),
+    Example("faults-interrupt", (f"ehss-fmi run {STEP} --out out/doc/b & sleep 2; kill -INT $!; wait",),
+            quick=False),
+    Example("faults-hang", ("ehss-fmi run hang.toml --out o4 --quiet & sleep 2; kill -INT $!; wait      # hangs in fmi2DoStep at t = 0.01 s",
+                            "ehss-fmi run hang.toml --out o4 --quiet & sleep 2; kill -TERM $!; sleep 1; kill -INT $!; wait"),
+            _faulty("hang", 4), quick=False),
     Example("faults-sweep-typo", ("ehss-fmi sweep typo.toml --dry-run",),
             _edited([_SWEEP_BASE, ('"plant.m" = {', '"plant.mm" = {')], source=SWEEP, name="typo.toml")),
     Example("faults-archive-limit", ("ehss-fmi info Vendor.fmu          # 1 GiB of zeros in a 1.3 MB FMU",),
