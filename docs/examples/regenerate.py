@@ -213,19 +213,23 @@ name = "{name}"
 fmu = "Faulty.fmu"
 # the kit's faulty plant (tests/cfmus): fault 0 none, 1 SIGSEGV, 2 abort(), 3 exit(), 4 hang;
 # phase 2 fmi2ExitInitializationMode, 3 fmi2DoStep (the first at t >= fault_time)
-parameters = {{ u = 1.0, F_ext = 0.0, fault = {fault}, fault_phase = {phase}, fault_time = 0.01, fault_exit_status = 0 }}
-[experiment]
+parameters = {{ u = 1.0, F_ext = 0.0, fault = {fault}, fault_phase = {phase}, fault_time = 0.01, fault_exit_status = 0{extra} }}
+{roles}[experiment]
 stop = 0.1
 communication_step = 0.01
 """
 
 
-def _faulty(name: str, fault: int, phase: int = 3) -> Callable[[Path], None]:
-    """Setup: ``name``.toml running the kit's faulty plant (``Faulty.fmu``, built first)."""
+def _faulty(name: str, fault: int, phase: int = 3, when_m: float | None = None) -> Callable[[Path], None]:
+    """Setup: ``name``.toml running the kit's faulty plant (``Faulty.fmu``, built first);
+    ``when_m``: it faults only at that mass (kg), and the scenario maps roles for a sweep."""
     def write(work: Path) -> None:
         if not (work / "Faulty.fmu").exists():
             _kit("Faulty", lambda kit: (kit.faulty_plant(2), {}))(work)
-        _write(f"{name}.toml", _FAULTY_TOML.format(name=name, fault=fault, phase=phase))(work)
+        extra, roles = "", ""
+        if when_m is not None:
+            extra, roles = f", fault_value = {when_m!r}", '[roles]\nposition = "plant.x"\nload_pressure = "plant.P_L"\n'
+        _write(f"{name}.toml", _FAULTY_TOML.format(name=name, fault=fault, phase=phase, extra=extra, roles=roles))(work)
     return write
 
 
@@ -385,6 +389,10 @@ EXAMPLES = (
     Example("faults-hang", ("ehss-fmi run hang.toml --out o4 --quiet & sleep 2; kill -INT $!; wait      # hangs in fmi2DoStep at t = 0.01 s",
                             "ehss-fmi run hang.toml --out o4 --quiet & sleep 2; kill -TERM $!; sleep 1; kill -INT $!; wait"),
             _faulty("hang", 4), quick=False),
+    Example("faults-sweep-crash", ("ehss-fmi sweep sw.toml --out swo --quiet --no-figures",),
+            _steps(_faulty("crashy", 1, when_m=300.0),
+                   _write("sw.toml", '[sweep]\nname = "sw"\nbase = "crashy.toml"\nseed = 1\nmetrics = ["max_abs_P_L"]\n'
+                                     '[grid]\n"plant.m" = { values = [100.0, 200.0, 300.0, 400.0] }\n')), quick=False),
     Example("faults-sweep-typo", ("ehss-fmi sweep typo.toml --dry-run",),
             _edited([_SWEEP_BASE, ('"plant.m" = {', '"plant.mm" = {')], source=SWEEP, name="typo.toml")),
     Example("faults-archive-limit", ("ehss-fmi info Vendor.fmu          # 1 GiB of zeros in a 1.3 MB FMU",),
