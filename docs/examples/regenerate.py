@@ -233,6 +233,23 @@ def _faulty(name: str, fault: int, phase: int = 3, when_m: float | None = None) 
     return write
 
 
+def _tool_archives(work: Path) -> None:
+    """Setup: ``pidloop.ssp`` and ``fmpy_style.ssp``, the PID scenario (0.02 s, Gauss-Seidel)
+    written as OMSimulator and FMPy's examples write archives (tests/interop/test_ssp_tools.py)."""
+    folders = [str(ROOT / "tests" / "interop")]
+    sys.path[:0] = folders
+    try:
+        import test_ssp_tools as written  # its archive writers, not its tests
+    finally:
+        del sys.path[:len(folders)]
+    from ehss_fmi.master import Algorithm
+    from ehss_fmi.scenario import load_scenario
+
+    scenario = load_scenario(work / PID).with_experiment(stop=0.02, algorithm=Algorithm.GAUSS_SEIDEL, order=None)
+    written.omsimulator_style_archive(scenario, work / "pidloop.ssp")
+    written.fmpy_style_archive(scenario, work / "fmpy_style.ssp")
+
+
 _SI = {"a_in": "m", "b_in": "A", "c_in": "Pa", "d_in": "K", "a_out": "m", "b_out": "A", "c_out": "Pa", "d_out": "K"}
 _UNITS_TOML = """[scenario]
 name = "units"
@@ -451,6 +468,9 @@ EXAMPLES = (
     Example("interop-validator", ("ehss-fmi run enum.toml          # a kit FMU with an Enumeration output of variability=\"continuous\"",),
             _steps(_kit("SimulinkLike", _continuous_enumeration), _write("enum.toml", _ENUM_TOML)),
             quick=False, warns=True),
+    Example("interop-annotations", ("ehss-fmi run pidloop.ssp --quiet        # OMSimulator-style fixture of tests/interop/test_ssp_tools.py",
+                                    "ehss-fmi run fmpy_style.ssp --quiet     # FMPy-style fixture"),
+            _tool_archives, quick=False, warns=True),
     # docs/fmus.md
     Example("fmus-enum", ("ehss-fmi info fmus/Reference.fmu | grep -A1 '^  profile'",)),
     # docs/sweeps.md

@@ -295,19 +295,39 @@ def pid_scenario(scenario_dir):
     return scen.with_experiment(stop=0.02, algorithm=Algorithm.GAUSS_SEIDEL, order=None)
 
 
-def test_omsimulator_style_archive_runs_like_the_scenario(pid_scenario, tmp_path, caplog):
-    """System-level .ssv with names component.variable, geometry everywhere, the step in
-    oms:FixedStepMaster, OMSimulator's DefaultExperiment annotation (ignored, noted)."""
+def omsimulator_style_archive(scenario, path: Path) -> tuple[Path, str]:
+    """``scenario`` written as OMSimulator exports it (also docs/examples/regenerate.py): a
+    system-level .ssv with names component.variable, geometry everywhere, the step in
+    oms:FixedStepMaster, OMSimulator's DefaultExperiment annotation; (the archive, its SSD)."""
     params = "".join(
         f'<ssv:Parameter name="{c.name}.{k}"><ssv:{"Real" if isinstance(v, float) else "Integer"} '
-        f'value="{v!r}" /></ssv:Parameter>' for c in pid_scenario.components for k, v in c.parameters.items())
+        f'value="{v!r}" /></ssv:Parameter>' for c in scenario.components for k, v in c.parameters.items())
     ssv = ('<?xml version="1.0" encoding="UTF-8"?><ssv:ParameterSet '
            'xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon" '
            'xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues" version="1.0" '
            f'name="parameters"><ssv:Parameters>{params}</ssv:Parameters></ssv:ParameterSet>')
-    ssd = OMS_STYLE.format(components=_components_xml(pid_scenario, "oms"),
-                           connections=_connections_xml(pid_scenario), units=UNITS_XML)
-    ssp = _archive(tmp_path / "pidloop.ssp", ssd, pid_scenario, {"resources/pidloop.ssv": ssv})
+    ssd = OMS_STYLE.format(components=_components_xml(scenario, "oms"),
+                           connections=_connections_xml(scenario), units=UNITS_XML)
+    return _archive(path, ssd, scenario, {"resources/pidloop.ssv": ssv}), ssd
+
+
+def fmpy_style_archive(scenario, path: Path) -> Path:
+    """``scenario`` written as FMPy's examples write archives (also docs/examples/regenerate.py):
+    inline parameter values per component, implementation="CoSimulation", geometry, a layout
+    annotation of another vendor on each component, no step."""
+    ssd = (OMS_STYLE.replace('<ssd:ParameterBindings>\n      <ssd:ParameterBinding source="resources/pidloop.ssv" />\n'
+                             "    </ssd:ParameterBindings>\n", "")
+           .format(components=_components_xml(scenario, "fmpy"),
+                   connections=_connections_xml(scenario), units=UNITS_XML))
+    ssd = re.sub(r"<ssd:Annotations>\s*<ssc:Annotation type=\"org.openmodelica\">.*?</ssd:Annotations>", "",
+                 ssd, flags=re.S)
+    return _archive(path, ssd, scenario)
+
+
+def test_omsimulator_style_archive_runs_like_the_scenario(pid_scenario, tmp_path, caplog):
+    """System-level .ssv with names component.variable, geometry everywhere, the step in
+    oms:FixedStepMaster, OMSimulator's DefaultExperiment annotation (ignored, noted)."""
+    ssp, ssd = omsimulator_style_archive(pid_scenario, tmp_path / "pidloop.ssp")
     assert check_archive(ssp).problems == []  # also what OMSimulator would accept
     with caplog.at_level("WARNING", logger="ehss_fmi.ssp.read"):
         with open_ssp(ssp) as system:
@@ -329,13 +349,7 @@ def test_fmpy_style_archive_inline_parameters_and_foreign_annotation(pid_scenari
     layout annotation of another vendor (ignored, noted), no step: the FMUs' default."""
     from fmpy.ssp.ssd import read_ssd as fmpy_read_ssd
 
-    ssd = (OMS_STYLE.replace('<ssd:ParameterBindings>\n      <ssd:ParameterBinding source="resources/pidloop.ssv" />\n'
-                             "    </ssd:ParameterBindings>\n", "")
-           .format(components=_components_xml(pid_scenario, "fmpy"),
-                   connections=_connections_xml(pid_scenario), units=UNITS_XML))
-    ssd = re.sub(r"<ssd:Annotations>\s*<ssc:Annotation type=\"org.openmodelica\">.*?</ssd:Annotations>", "",
-                 ssd, flags=re.S)
-    ssp = _archive(tmp_path / "fmpy_style.ssp", ssd, pid_scenario)
+    ssp = fmpy_style_archive(pid_scenario, tmp_path / "fmpy_style.ssp")
     assert len(fmpy_read_ssd(str(ssp)).system.elements) == 3  # FMPy reads it too
     with open_ssp(ssp) as system:
         assert system.vendor_step is None
