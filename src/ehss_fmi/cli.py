@@ -393,7 +393,8 @@ def _run(args: argparse.Namespace) -> int:
     if args.json:
         print(json_text({**outputs.summary, "files": [str(f) for f in outputs.files]}), end="")
     elif not args.quiet:
-        print(f"{scenario.name}: {outputs.outcome.steps} steps to t = {outputs.outcome.time:g} s "
+        steps = outputs.outcome.steps
+        print(f"{scenario.name}: {steps} step{'' if steps == 1 else 's'} to t = {outputs.outcome.time:g} s "
               f"in {outputs.outcome.wall_time:.2f} s")
         pacing = outputs.outcome.pacing
         if pacing is not None:
@@ -414,6 +415,10 @@ def _metrics_text(summary: dict) -> str:
         return f"  metrics not computed: {summary['metrics_not_computed']}"
     lines = []
     missing = summary.get("metrics_missing_roles", {})
+    if summary["metrics"] and set(missing) == set(summary["metrics"]) and not summary.get("roles"):
+        # a system of other FMUs, no [roles]: one line, not one per metric
+        return ("  metrics not computed: the scenario maps no signal roles ([roles]: position, "
+                "reference, current, ...; docs/master.md, \"Signal roles\")")
     invalid = summary.get("metrics_invalid", {})
     for key, value in summary["metrics"].items():
         if key in missing:
@@ -723,7 +728,8 @@ def _command_logging(quiet: bool):
     on handlers that outlive it)."""
     import logging
 
-    logging.basicConfig(level=logging.ERROR if quiet else logging.WARNING,
+    # --quiet and --json drop progress and notes, never warnings: they say what may be wrong
+    logging.basicConfig(level=logging.WARNING,
                         format="ehss-fmi: %(levelname)s: %(message)s", stream=sys.stderr)
     fmi_log, package_log = logging.getLogger("ehss_fmi.master.fmi"), logging.getLogger("ehss_fmi")
     levels = [(fmi_log, fmi_log.level), (package_log, package_log.level)]
