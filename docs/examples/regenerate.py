@@ -250,6 +250,20 @@ def _tool_archives(work: Path) -> None:
     written.fmpy_style_archive(scenario, work / "fmpy_style.ssp")
 
 
+def _many_components(work: Path) -> None:
+    """Setup: ``many700.ssp`` and ``many10000.ssp``, systems of 700 and 10000 instances of
+    the project's Reference FMU, as tests/faults/probe.py writes them."""
+    import types
+
+    sys.path.insert(0, str(ROOT / "tests" / "faults"))
+    try:
+        import probe
+    finally:
+        sys.path.remove(str(ROOT / "tests" / "faults"))
+    for count in (700, 10000):
+        probe._many_ssp(types.SimpleNamespace(work=work, fmus=work / "fmus"), count).rename(work / f"many{count}.ssp")
+
+
 _SI = {"a_in": "m", "b_in": "A", "c_in": "Pa", "d_in": "K", "a_out": "m", "b_out": "A", "c_out": "Pa", "d_out": "K"}
 _UNITS_TOML = """[scenario]
 name = "units"
@@ -414,6 +428,8 @@ EXAMPLES = (
             _edited([_SWEEP_BASE, ('"plant.m" = {', '"plant.mm" = {')], source=SWEEP, name="typo.toml")),
     Example("faults-archive-limit", ("ehss-fmi info Vendor.fmu          # 1 GiB of zeros in a 1.3 MB FMU",),
             _zero_bomb, quick=False),
+    Example("faults-system-limits", ("ehss-fmi run many700.ssp --out out --quiet        # 700 components of one 0.9 MB FMU",
+                                     "ehss-fmi run many10000.ssp --out out --quiet"), _many_components, quick=False),
     Example("faults-sweep-big", ("ehss-fmi sweep big.toml --dry-run",),
             _edited([_SWEEP_BASE, ('"plant.m" = { values = [20.0, 135.0, 250.0] }',
                                    '"plant.m" = { linspace = [20.0, 250.0, 100000000000] }')],
