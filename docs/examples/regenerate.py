@@ -119,26 +119,6 @@ def _edit_row_status(store: str, status: str) -> Callable[[Path], None]:
     return edit
 
 
-def _foreign_annotation(archive: str) -> Callable[[Path], None]:
-    """Setup: the first component of the SSP ``archive`` given an annotation of a tool
-    that ehss-fmi does not know (a layout), as other tools' archives carry."""
-    def edit(work: Path) -> None:
-        import zipfile
-
-        path = work / archive
-        with zipfile.ZipFile(path) as old:
-            entries = {info.filename: old.read(info) for info in old.infolist()}
-        ssd = entries["SystemStructure.ssd"].decode("utf-8")
-        annotation = ('  <ssd:Annotations><ssc:Annotation type="com.example.layout"><ex:Layout '
-                      'xmlns:ex="urn:example:layout" color="blue"/></ssc:Annotation></ssd:Annotations>\n'
-                      "      </ssd:Component>")
-        entries["SystemStructure.ssd"] = ssd.replace("</ssd:Component>", annotation, 1).encode("utf-8")
-        with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as new:
-            for name, data in entries.items():
-                new.writestr(name, data)
-    return edit
-
-
 def _kit(fmu_name: str, make: Callable) -> Callable[[Path], None]:
     """Setup: ``fmu_name``.fmu built by the project's C kit (tests/cfmus/kit.py, gcc
     against FMPy's FMI headers); ``make(kit)`` gives the model and ``build_fmu``'s options."""
@@ -436,9 +416,8 @@ EXAMPLES = (
                     source=SWEEP, name="big.toml")),
     Example("faults-names", ("ehss-fmi run plot.toml",),
             _edited([('name = "position"', 'name = "../../x"')], name="plot.toml")),
-    Example("faults-quiet-warning", ("ehss-fmi run layout.ssp --quiet        # another tool's annotation in the archive",),
-            _steps(_hidden(f"ehss-fmi export-ssp {STEP} -o layout.ssp --stop 0.01"),
-                   _foreign_annotation("layout.ssp")), warns=True),
+    Example("faults-quiet-warning", ("ehss-fmi run enum.toml --quiet        # a vendor FMU that FMPy's validator flags",),
+            _steps(_kit("SimulinkLike", _continuous_enumeration), _write("enum.toml", _ENUM_TOML)), warns=True),
     # docs/master.md
     Example("master-limits", ("ehss-fmi run long_pid.toml --out out/long --quiet",
                               "ehss-fmi run tiny_step.toml --quiet"),
@@ -509,6 +488,7 @@ _VOLATILE = (
     (re.compile(r"in \d+\.\d+ s"), "in <seconds> s"),
     (re.compile(r"\d{4}-\d\d-\d\d \d\d:\d\d(:\d\d)? UTC"), "<date>"),
     (re.compile(r"\bpid \d+"), "pid <pid>"),
+    (re.compile(r"interrupted at t = [\d.e+-]+ s"), "interrupted at t = <t> s"),  # where a kill met the run
     (re.compile(r"\d+(\.\d+)? [KMGT]iB free"), "<size> free"),  # the disk's free space
     (re.compile(r"\{?[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}\}?"), "<guid>"),
     (re.compile(r"\b[0-9a-f]{12,64}\b"), "<hash>"),
