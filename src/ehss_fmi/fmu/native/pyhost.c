@@ -439,9 +439,28 @@ static int ehss_sibling_path(const char *suffix, char *out, size_t size)
     return 1;
 }
 
-static void ehss_at_exit(void)
+static pid_t ehss_loading_pid; /* the process that loaded the real library */
+
+static void ehss_finalize_real(void)
 {
     if (ehss_real_handle != NULL && ehss_real_finalize != NULL) ehss_real_finalize();
+}
+
+/* An exit handler (on_exit: it gets exit()'s status). In a process forked after the
+   real library was loaded (a supervised child, a sweep run's child), ended by exit()
+   (an FMU's own exit(), or the interpreter's normal end): the real library's PyState
+   owns a worker thread that only the parent has, and its destructor, among the exit
+   handlers that follow, joins that thread: SIGSEGV (or a hang) in place of the status
+   exit() was given. So a forked process ends here with that status, its C streams
+   flushed, without the exit handlers it inherited from the parent (docs/fmus.md, "Exit"). */
+static void ehss_at_exit(int status, void *unused)
+{
+    (void)unused;
+    if (getpid() != ehss_loading_pid) {
+        fflush(NULL);
+        _exit(status);
+    }
+    ehss_finalize_real();
 }
 
 static int ehss_load_locked(void)
@@ -516,15 +535,22 @@ static int ehss_load_locked(void)
        own, resets pyState before its destructor runs; both later steps are then no-ops.
        (On dlclose of this loader glibc runs the handler too, which is as harmless.) */
     *(void **)(&ehss_real_finalize) = dlsym(ehss_real_handle, "finalizePythonInterpreter");
-    if (ehss_real_finalize != NULL) atexit(ehss_at_exit);
+    ehss_loading_pid = getpid();
     /* Once loaded, stay loaded (and so does the real library): a host that unloads
        and reloads the FMU per instance (FMPy's freeInstance does) would otherwise pay
        about 10 kB of RSS per cycle, and a native host's interpreter would be finalized
-       and initialized again each time. */
+       and initialized again each time. Staying loaded also keeps the on_exit handler
+       (not tied to this library, unlike atexit's) valid; if this library cannot be
+       pinned, the handler is an atexit one (run at dlclose too) without the fork case. */
     {
         Dl_info self;
+        void *pinned = NULL;
         if (dladdr((void *)&ehss_at_exit, &self) != 0 && self.dli_fname != NULL)
-            (void)dlopen(self.dli_fname, RTLD_NOW | RTLD_NOLOAD | RTLD_NODELETE);
+            pinned = dlopen(self.dli_fname, RTLD_NOW | RTLD_NOLOAD | RTLD_NODELETE);
+        if (pinned != NULL)
+            on_exit(ehss_at_exit, NULL);
+        else if (ehss_real_finalize != NULL)
+            atexit(ehss_finalize_real);
     }
     /* the Python runtime's pieces the loader uses itself (libpython is global by now) */
     *(void **)(&ehss_py_set_interrupt) = dlsym(RTLD_DEFAULT, "PyErr_SetInterrupt");
