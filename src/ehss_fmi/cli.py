@@ -778,6 +778,14 @@ def _configured_main(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     except ArchiveLimitError as error:  # a bad $EHSS_FMI_MAX_UNPACKED*: once, up front
         print(f"ehss-fmi {args.command}: error: {error.reason}", file=sys.stderr)
         return 1
+    if args.command in _SUPERVISED:
+        from .supervision import GraceSettingError, grace_period
+
+        try:
+            grace_period()
+        except GraceSettingError as error:  # a bad $EHSS_FMI_ABORT_GRACE: once, up front
+            print(f"ehss-fmi {args.command}: error: {error}", file=sys.stderr)
+            return 1
     return _call(handler, args)
 
 
@@ -810,7 +818,6 @@ def _report_abort(command: str, abort, source: Optional[Path]) -> int:
     """The one line for a supervised child that did not finish (:class:`~ehss_fmi.
     supervision.Abort`); exit status 1, or 128 + the signal after an interrupt."""
     from .interrupts import Interrupted
-    from .supervision import GRACE
 
     if abort.progress_open:
         print(file=sys.stderr)  # end the dead child's unfinished progress bar line
@@ -821,7 +828,7 @@ def _report_abort(command: str, abort, source: Optional[Path]) -> int:
             again = Interrupted(abort.second or abort.signum).signal_name
             name, how = f"{name}, then {again}" if again != name else f"{name} twice", "killed at once"
         else:
-            how = f"killed {GRACE:g} s after the {name}"
+            how = f"killed {abort.grace:g} s after the {name}"
         print(f"ehss-fmi {command}: interrupted ({name}): {abort.stuck()}: {how}{left}", file=sys.stderr)
         return abort.exit_code
     prefix = f"{source}: " if source is not None else ""

@@ -14,8 +14,8 @@ still listed, releases the output directories (their stages and locks) and retur
 :class:`Abort` naming the signal or exit status and the FMI call under way.
 
 Interrupts: the first SIGINT or SIGTERM reaches the child (which stops at its next
-communication point, as before); if it has not ended 5 s later (:data:`GRACE`), or at a
-second signal, the parent kills it (and the helper processes it listed) and returns an
+communication point, as before); if it has not ended 5 s later (:data:`GRACE`;
+``$EHSS_FMI_ABORT_GRACE``: :func:`grace_period`), or at a second signal, the parent kills it (and the helper processes it listed) and returns an
 :class:`Abort` with ``signum`` set. Without a supervisor (scripts, tests, sweep workers)
 every function here is a cheap no-op. Standard library only (layer 0).
 """
@@ -38,7 +38,11 @@ from pathlib import Path
 from typing import Callable, Iterator
 
 GRACE = 5.0
-"""Seconds between the first interrupt and killing a child that did not stop (s)."""
+"""Seconds between the first interrupt and killing a child that did not stop (s): the
+default of :func:`grace_period`."""
+
+GRACE_ENV = "EHSS_FMI_ABORT_GRACE"
+"""``EHSS_FMI_ABORT_GRACE=0.3`` shortens (or lengthens) :data:`GRACE` (seconds, > 0)."""
 
 DISABLE_ENV = "EHSS_FMI_SUPERVISE"
 """``EHSS_FMI_SUPERVISE=0`` runs commands in process (no crash line, no 5 s limit)."""
@@ -57,6 +61,28 @@ TIME = memoryview(bytearray(8)).cast("d")
 
 _channel: int | None = None  # the child's end of the pipe to the supervisor
 _labels: dict[tuple[str, str], int] = {}
+
+
+class GraceSettingError(ValueError):
+    """``$EHSS_FMI_ABORT_GRACE`` is not a number of seconds > 0."""
+
+
+def grace_period() -> float:
+    """The seconds a supervisor waits after the first interrupt before it kills a child
+    that did not stop: ``$EHSS_FMI_ABORT_GRACE`` if set (finite, > 0), else :data:`GRACE`.
+    Raises :class:`GraceSettingError` for any other value."""
+    raw = os.environ.get(GRACE_ENV, "").strip()
+    if not raw:
+        return GRACE
+    try:
+        value = float(raw)
+    except ValueError:
+        value = float("nan")
+    if not 0.0 < value < float("inf"):
+        raise GraceSettingError(f"${GRACE_ENV} = {raw!r}: not a number of seconds > 0 "
+                                f"(the wait after an interrupt before a child that did not stop is killed; "
+                                f"default {GRACE:g})")
+    return value
 
 
 def supervised() -> bool:
@@ -154,7 +180,8 @@ class Abort:
     child_signal: int | None = None
     exit_status: int | None = None
     signum: int | None = None
-    forced: bool = False            # stopped at a second interrupt (``second``), not after GRACE
+    forced: bool = False            # stopped at a second interrupt (``second``), not after the grace
+    grace: float = GRACE            # the wait after the first interrupt (s; :func:`grace_period`)
     second: int | None = None
     timed_out: float | None = None  # killed after this wall-time limit (s; call_in_child)
     outputs: tuple[Path, ...] = ()  # output directories the child was writing
@@ -320,6 +347,7 @@ def supervise(body: Callable[[], int]) -> int | Abort:
     """
     if not enabled():
         return body()
+    grace = grace_period()
     shared = mmap.mmap(-1, mmap.PAGESIZE)
     _prctl()
     read_fd, write_fd = os.pipe()
@@ -355,7 +383,7 @@ def supervise(body: Callable[[], int]) -> int | Abort:
     os.close(write_fd)
     os.set_blocking(read_fd, False)
     try:
-        return _watch(_Child(pid, read_fd, shared), watched)
+        return _watch(_Child(pid, read_fd, shared), watched, grace)
     finally:
         os.close(read_fd)
         _discard_pending(watched)
@@ -483,11 +511,11 @@ def _finish_child(code: int) -> None:
     os._exit(code if isinstance(code, int) else 1)
 
 
-def _watch(child: _Child, watched: set) -> int | Abort:
+def _watch(child: _Child, watched: set, grace: float) -> int | Abort:
     first: int | None = None      # the first interrupt
     second: int | None = None
     deadline: float | None = None
-    stopped: str | None = None    # "grace": not ended GRACE s after it, "forced": 2nd interrupt
+    stopped: str | None = None    # "grace": not ended `grace` s after it, "forced": 2nd interrupt
     while True:
         timeout = 0.2 if deadline is None else max(0.0, min(0.2, deadline - _clock.monotonic()))
         info = signal.sigtimedwait(watched, timeout)
@@ -498,7 +526,7 @@ def _watch(child: _Child, watched: set) -> int | Abort:
         if info is not None and info.si_signo in _SIGNALS:
             if first is None:
                 first = info.si_signo
-                deadline = _clock.monotonic() + GRACE
+                deadline = _clock.monotonic() + grace
                 if info.si_code != _SI_KERNEL:  # a terminal's Ctrl-C reached the child too
                     _forward(child.pid, first)
             else:
@@ -516,7 +544,7 @@ def _watch(child: _Child, watched: set) -> int | Abort:
     component, function, t = child.breadcrumb()
     abort = Abort(component, function, t, outputs=child.outputs(), progress_open=child.progress)
     if stopped is not None:
-        abort.signum, abort.forced, abort.second = first, stopped == "forced", second
+        abort.signum, abort.forced, abort.second, abort.grace = first, stopped == "forced", second, grace
     elif os.WIFSIGNALED(status):
         abort.child_signal = os.WTERMSIG(status)
     else:

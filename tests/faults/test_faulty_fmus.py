@@ -6,10 +6,14 @@ a second one (docs/faults.md, "Crashes" and "Interrupts")."""
 
 from __future__ import annotations
 
+import faulthandler
 import hashlib
 import json
 import shutil
 import signal
+import sys
+import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -65,65 +69,207 @@ def earlier_run(cfmu_kit, tmp_path_factory) -> Path:
     return folder / "out"
 
 
-CRASHES = [  # (fault, phase, parameters, the reason in the error line)
-    (Fault.SEGV, Phase.DO_STEP, {"fault_time": 0.005},
-     "component plant crashed the process in fmi2DoStep at t = 0.005 s: SIGSEGV (segmentation fault)"),
-    (Fault.ABORT, Phase.INITIALIZE, {},
-     "component plant crashed the process in fmi2ExitInitializationMode at t = 0 s: SIGABRT (aborted)"),
-    (Fault.EXIT, Phase.TERMINATE, {},  # exit(0): a status that looks like success
-     "component plant ended the process in fmi2Terminate at t = 0.009 s: exit status 0 "
-     "(exit() called before the work was done)"),
-    (Fault.SEGV, Phase.FREE_INSTANCE, {},
-     "component plant crashed the process in fmi2FreeInstance at t = 0.009 s: SIGSEGV (segmentation fault)"),
-    (Fault.ABORT, Phase.INSTANTIATE, {},  # a build's start value: nothing is set before it
-     "component plant crashed the process in fmi2Instantiate: SIGABRT (aborted)"),
-]
+# Every fault in every phase (and the busy hang in doStep), through `run`, `run --isolate`
+# and `sweep`. doStep faults at t = 0.005 s; terminate and free come after the last step
+# (t = 0.009 s); an instantiation fault is a build's start value (a build per fault).
+MATRIX = [(f, p) for f in (Fault.SEGV, Fault.ABORT, Fault.EXIT, Fault.HANG) for p in Phase]
+MATRIX += [(Fault.SPIN, Phase.DO_STEP)]
+MATRIX_IDS = [f"{f.name}-{p.name}" for f, p in MATRIX]
+HANGS = (Fault.HANG, Fault.SPIN)
+CALLS = {Phase.INSTANTIATE: ("fmi2Instantiate", None), Phase.INITIALIZE: ("fmi2ExitInitializationMode", 0.0),
+         Phase.DO_STEP: ("fmi2DoStep", 0.005), Phase.TERMINATE: ("fmi2Terminate", 0.009),
+         Phase.FREE_INSTANCE: ("fmi2FreeInstance", 0.009)}
+SIGNAL_NAMES = {Fault.SEGV: "SIGSEGV (segmentation fault)", Fault.ABORT: "SIGABRT (aborted)"}
+GRACE = "0.3"  # $EHSS_FMI_ABORT_GRACE of these tests (s); the 5 s default: test_the_default_grace_is_5_s
 
 
-@pytest.mark.parametrize(("fault", "phase", "parameters", "reason"), CRASHES,
-                         ids=[f"{c[0].name}-{c[1].name}" for c in CRASHES])
-def test_a_crash_in_any_phase_gives_one_line_and_leaves_nothing(cfmu_kit, earlier_run, tmp_path,
-                                                                fault, phase, parameters, reason):
-    if phase is Phase.INSTANTIATE:
-        fmu = cfmu_kit.faulty(2, fault, phase)
-    else:
-        fmu = cfmu_kit.faulty(2)
-        parameters = {"fault": int(fault), "fault_phase": int(phase), **parameters}
+def faulty_plant(cfmu_kit, fault: Fault, phase: Phase) -> tuple[Path, dict]:
+    """The faulty plant's FMU and the parameters that make it fault so."""
+    if phase is Phase.INSTANTIATE:  # nothing can be set before it: the build's start values
+        return cfmu_kit.faulty(2, fault, phase), {}
+    return cfmu_kit.faulty(2), {"fault": int(fault), "fault_phase": int(phase), "fault_time": 0.005}
+
+
+def crash_reason(fault: Fault, phase: Phase) -> str:
+    """What the supervisor says of this crash (in `run`'s line and a sweep's store)."""
+    function, t = CALLS[phase]
+    at = "" if t is None else f" at t = {t:g} s"
+    if fault is Fault.EXIT:
+        return (f"component plant ended the process in {function}{at}: exit status 0 "
+                "(exit() called before the work was done)")
+    return f"component plant crashed the process in {function}{at}: {SIGNAL_NAMES[fault]}"
+
+
+def isolated_reason(fault: Fault, phase: Phase) -> str:
+    """What an isolated run says of the crash of its FMU's process."""
+    function, t = CALLS[phase]
+    at = "" if t is None else f" at t={t:g} s"
+    how = "exited with status 0" if fault is Fault.EXIT else f"was killed by {SIGNAL_NAMES[fault].split()[0]}"
+    return f"component 'plant': the process of its isolated FMU {how} in {function}{at}"
+
+
+def stuck_reason(phase: Phase) -> str:
+    function, t = CALLS[phase]
+    return f"component plant did not return from {function}" + ("" if t is None else f" at t = {t:g} s")
+
+
+def _interrupt_when_hung(marker: Path, signum: int) -> threading.Thread:
+    """Send ``signum`` to pytest's main thread (the supervisor, which waits with it blocked:
+    a terminal's Ctrl-C or a `kill`) once the FMU has begun to hang."""
+    def send() -> None:
+        if wait_for(marker.exists, timeout=120):
+            signal.pthread_kill(threading.main_thread().ident, signum)
+
+    thread = threading.Thread(target=send, daemon=True)
+    thread.start()
+    return thread
+
+
+@pytest.fixture
+def no_faulthandler():
+    """pytest's faulthandler off while the supervised child (a fork of pytest) crashes on
+    purpose: no traceback dump of the expected crashes on the terminal."""
+    was = faulthandler.is_enabled()
+    faulthandler.disable()
+    yield
+    if was:
+        faulthandler.enable(file=sys.__stderr__)
+
+
+@pytest.mark.usefixtures("no_faulthandler")
+@pytest.mark.parametrize("isolate", [False, True], ids=["run", "isolated"])
+@pytest.mark.parametrize(("fault", "phase"), MATRIX, ids=MATRIX_IDS)
+def test_each_fault_in_each_phase_gives_one_line_and_leaves_nothing(cfmu_kit, earlier_run, tmp_path, monkeypatch,
+                                                                    capfd, fault, phase, isolate):
+    """``ehss-fmi run`` (in process: the supervisor forks pytest) and ``run --isolate`` with
+    --out holding an earlier run: the exit status, the one line (component, FMI function,
+    time, signal or exit status), --out unchanged, no stage, lock or extraction folder, and
+    for an isolated crash after a step the partial results (marked) beside --out. A hang
+    is ended by SIGINT or SIGTERM and killed 0.3 s later ($EHSS_FMI_ABORT_GRACE)."""
+    from ehss_fmi.cli import main
+
+    fmu, parameters = faulty_plant(cfmu_kit, fault, phase)
     scenario = mini(tmp_path, fmu, **parameters)
     shutil.copytree(earlier_run, tmp_path / "out")
-    before = digest(tmp_path / "out")
-    done = cli("run", str(scenario), "--out", "out", "--quiet", cwd=tmp_path)
-    assert done.returncode == 1
-    assert TRACEBACK not in done.stderr
-    earlier = describe_run(tmp_path / "out")
-    assert error_lines(done.stderr, "run") == [
-        f"ehss-fmi run: error: {scenario}: {reason}; out still holds an earlier run ({earlier}), left unchanged"]
+    before, earlier = digest(tmp_path / "out"), describe_run(tmp_path / "out")
+    tmp = tmp_path / ".tmp"
+    tmp.mkdir()
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("TMPDIR", str(tmp))  # the isolated FMU's process
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp))  # this process and its forked child
+    monkeypatch.setenv("EHSS_FMI_ABORT_GRACE", GRACE)
+    kept = f"; out still holds an earlier run ({earlier}), left unchanged"
+    argv = ["run", str(scenario), "--out", "out", "--quiet", *(["--isolate"] if isolate else [])]
+    if fault in HANGS:
+        signum = signal.SIGTERM if int(phase) % 2 else signal.SIGINT
+        monkeypatch.setenv("KIT_FAULT_MARKER", str(tmp_path / "hanging"))
+        sender = _interrupt_when_hung(tmp_path / "hanging", signum)
+        assert main(argv) == 128 + signum
+        sender.join(timeout=10)
+        name = signal.Signals(signum).name
+        expected = [f"ehss-fmi run: interrupted ({name}): {stuck_reason(phase)}: killed {GRACE} s after the {name}{kept}"]
+    else:
+        assert main(argv) == 1
+        if not isolate:
+            expected = [f"ehss-fmi run: error: {scenario}: {crash_reason(fault, phase)}{kept}"]
+        else:
+            partial = "" if phase in (Phase.INSTANTIATE, Phase.INITIALIZE) else (
+                f"; partial results up to t={0.005 if phase is Phase.DO_STEP else 0.01:g} s in out.partial")
+            expected = [f"ehss-fmi run: error: {scenario}: {isolated_reason(fault, phase)}{partial}{kept}"]
+    err = capfd.readouterr().err
+    assert [line for line in err.splitlines() if line.startswith("ehss-fmi")] == expected, err
+    assert TRACEBACK not in err
     assert digest(tmp_path / "out") == before
     assert left_behind(tmp_path) == []
+    assert not (tmp_path / "out.partial").exists() or (isolate and "partial results" in expected[0])
+    if (tmp_path / "out.partial").exists():
+        _check_partial(tmp_path / "out.partial", expected[0], steps=5 if phase is Phase.DO_STEP else 10)
+
+
+def test_the_default_grace_is_5_s_and_a_bad_one_is_refused(monkeypatch, tmp_path, capfd):
+    """The one test of the real default: without $EHSS_FMI_ABORT_GRACE the supervisor
+    waits 5 s (read from the Abort it returns; a second interrupt ends the wait at once);
+    a value that is not a number of seconds > 0 is one line and exit status 1."""
+    from ehss_fmi import supervision
+    from ehss_fmi.cli import main
+
+    monkeypatch.delenv("EHSS_FMI_ABORT_GRACE", raising=False)
+    assert supervision.grace_period() == supervision.GRACE == 5.0
+    marker = tmp_path / "stuck"
+
+    def stuck() -> int:  # in the child: deaf to interrupts, as a hung FMU call
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+        marker.touch()
+        time.sleep(120)
+        return 0
+
+    def interrupt_twice() -> None:
+        if wait_for(marker.exists, timeout=120):
+            signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
+            signal.pthread_kill(threading.main_thread().ident, signal.SIGTERM)  # SIGINT (2) is taken first
+
+    sender = threading.Thread(target=interrupt_twice, daemon=True)
+    sender.start()
+    abort = supervision.supervise(stuck)
+    sender.join(timeout=10)
+    assert isinstance(abort, supervision.Abort)
+    assert (abort.grace, abort.signum, abort.forced, abort.second) == (5.0, signal.SIGINT, True, signal.SIGTERM)
+    assert abort.exit_code == 130
+
+    for bad in ("0", "-1", "abc", "inf", "nan"):
+        monkeypatch.setenv("EHSS_FMI_ABORT_GRACE", bad)
+        assert main(["run", str(tmp_path / "none.toml"), "--quiet"]) == 1
+        assert capfd.readouterr().err.splitlines() == [
+            f"ehss-fmi run: error: $EHSS_FMI_ABORT_GRACE = {bad!r}: not a number of seconds > 0 (the wait after an "
+            "interrupt before a child that did not stop is killed; default 5)"]
+    monkeypatch.setenv("EHSS_FMI_ABORT_GRACE", " 0.25 ")
+    assert supervision.grace_period() == 0.25
+
+
+def _check_partial(partial: Path, line: str, steps: int) -> None:
+    """Partial results of an isolated crash: marked in summary.json and the file name, the
+    rows up to the last completed communication point, as the kit's plant computes them
+    (u = 1 A, h = 1 ms = tau / 10: v_n = 1 - 0.9**n m/s, x_{n+1} = x_n + h v_n)."""
+    assert sorted(p.name for p in partial.iterdir()) == ["manifest.json", "results.partial.csv", "summary.json"]
+    summary = json.loads((partial / "summary.json").read_text())
+    assert summary["partial"] is True and summary["outcome"]["completed"] is False
+    assert summary["outcome"]["steps"] == steps and f": {summary['failure']}; partial results" in line
+    rows = (partial / "results.partial.csv").read_text().splitlines()
+    assert rows[0] == '"time","plant.x","plant.v","plant.u"' and len(rows) == steps + 2
+    x = 0.0
+    for n, row in enumerate(rows[1:]):
+        t, xn, vn, un = map(float, row.split(","))
+        assert t == pytest.approx(n * 1e-3, abs=1e-15) and un == 1.0
+        assert vn == pytest.approx(1.0 - 0.9 ** n, rel=1e-13, abs=1e-15)  # rounding of n additions
+        assert xn == pytest.approx(x, rel=1e-13, abs=1e-15)
+        x += 1e-3 * (1.0 - 0.9 ** n)
 
 
 def _hung_run(cfmu_kit, tmp_path: Path, phase: Phase, **parameters):
-    """Start ``run`` of the plant that hangs in ``phase``; return it once it hangs."""
+    """Start ``run`` of the plant that hangs in ``phase`` (with a grace of 0.3 s); return it
+    once it hangs."""
     scenario = mini(tmp_path, cfmu_kit.faulty(2), fault=int(Fault.HANG), fault_phase=int(phase), **parameters)
     marker = tmp_path / "hanging"
     proc = start_cli("run", str(scenario), "--out", "out", "--quiet", cwd=tmp_path, tmpdir=tmp_path / ".tmp",
-                     env={"KIT_FAULT_MARKER": str(marker)})
+                     env={"KIT_FAULT_MARKER": str(marker), "EHSS_FMI_ABORT_GRACE": GRACE})
     assert wait_for(lambda: marker.exists() or proc.poll() is not None, timeout=120), "never hung"
     assert proc.poll() is None, proc.communicate()
     return proc, scenario
 
 
-def test_an_fmu_that_does_not_return_is_killed_5_s_after_sigint(cfmu_kit, tmp_path):
+def test_an_fmu_that_does_not_return_is_killed_after_the_grace(cfmu_kit, tmp_path):
+    """The CLI from outside (a fresh interpreter, SIGINT sent to it): killed 0.3 s
+    ($EHSS_FMI_ABORT_GRACE) after the SIGINT, whose exit status it keeps."""
     proc, _ = _hung_run(cfmu_kit, tmp_path, Phase.DO_STEP, fault_time=0.005)
     sent = time.monotonic()
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     waited = time.monotonic() - sent
     assert proc.returncode == 130
-    assert waited >= 5.0  # the grace period (a lower bound: never flaky)
+    assert waited >= float(GRACE)  # the grace period (a lower bound: never flaky)
     lines = [line for line in err.splitlines() if line.startswith("ehss-fmi run:")]
     assert lines == ["ehss-fmi run: interrupted (SIGINT): component plant did not return from fmi2DoStep "
-                     "at t = 0.005 s: killed 5 s after the SIGINT; out was left as it was"]
+                     f"at t = 0.005 s: killed {GRACE} s after the SIGINT; out was left as it was"]
     assert not (tmp_path / "out").exists() and left_behind(tmp_path) == []
 
 
@@ -244,3 +390,47 @@ def test_an_all_failed_sweep_says_so_and_a_misspelt_parameter_is_refused(cfmu_ki
     err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("ehss-fmi sweep:")]
     assert len(err) == 1 and err[0].startswith("ehss-fmi sweep: the only run failed")
     assert err[0].endswith("fmi2DoStep at t = 0 s: SIGSEGV (segmentation fault)")
+
+
+def test_a_sweep_stores_each_fault_in_each_phase_and_ends(cfmu_kit, workers, tmp_path, capsys):
+    """One sweep whose variants span the matrix (every fault in every phase, the busy hang
+    in doStep): each run stored failed with its own reason (a crash: the supervisor's
+    line; a hang: killed by run_timeout, the call that did not return), the sweep ends,
+    exit status 1 and the all-failed line; no extraction folder, stage or lock left."""
+    from ehss_fmi.sweep.cli import EXIT_ERROR, main
+    from ehss_fmi.sweep.spec import load_spec
+    from ehss_fmi.sweep.store import ResultStore
+
+    scheduler, worker_tmp = workers
+    mini(tmp_path, cfmu_kit.faulty(2))
+    lines = ['[sweep]', 'name = "matrix"', 'base = "mini.toml"', 'seed = 1', 'run_timeout = 1',
+             'metrics = ["max_abs_u"]', '[grid]', '"plant.m" = { values = [200.0] }']
+    for fault, phase in MATRIX:
+        fmu, parameters = faulty_plant(cfmu_kit, fault, phase)
+        lines += ['[[variants]]', f'name = "{fault.name}-{phase.name}"']
+        if parameters:
+            lines.append("parameters = { " + ", ".join(f'"plant.{k}" = {v!r}' for k, v in parameters.items()) + " }")
+        else:
+            lines.append(f'fmus = {{ plant = "{fmu}" }}')
+    spec_path = tmp_path / "sweep.toml"
+    spec_path.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "sw"
+    assert main(["sweep", str(spec_path), "--scheduler", scheduler, "--out", str(out), "--quiet",
+                 "--no-figures"]) == EXIT_ERROR
+    spec = load_spec(spec_path)
+    rows = {r["variant"]: r for r in ResultStore(out / "results.csv", spec.varied, spec.metrics).latest().values()}
+    expected = {}
+    for fault, phase in MATRIX:
+        if fault in HANGS:
+            function, t = CALLS[phase]
+            reached = "none (not started)" if t is None else f"t = {t:g} s"
+            expected[f"{fault.name}-{phase.name}"] = (
+                f"run_timeout: still running after 1 s (wall time), killed; simulated time reached: {reached}; "
+                f"{stuck_reason(phase)}")
+        else:
+            expected[f"{fault.name}-{phase.name}"] = crash_reason(fault, phase)
+    assert {v: (r["status"], r["error"]) for v, r in rows.items()} == {v: ("failed", e) for v, e in expected.items()}
+    assert all(rows[f"{f.name}-{p.name}"]["wall_time_s"] >= 1.0 for f, p in MATRIX if f in HANGS)
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("ehss-fmi sweep:")]
+    assert len(err) == 1 and err[0].startswith(f"ehss-fmi sweep: all {len(MATRIX)} runs failed (stored in ")
+    assert not list(worker_tmp.glob("ehss_*")) and not list(tmp_path.glob(".sw.*"))
