@@ -810,7 +810,10 @@ def _call(handler, args: argparse.Namespace) -> int:
 
     outcome = supervise(lambda: _call_here(handler, args))
     if isinstance(outcome, Abort):
-        return _report_abort(args.command, outcome, _source(args))
+        source = _source(args)
+        if outcome.component == "plant" and getattr(args, "plant", None) is not None:
+            source = args.plant  # validate --plant: the FMU under test crashed the process
+        return _report_abort(args.command, outcome, source)
     return outcome
 
 

@@ -434,3 +434,66 @@ def test_a_sweep_stores_each_fault_in_each_phase_and_ends(cfmu_kit, workers, tmp
     err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("ehss-fmi sweep:")]
     assert len(err) == 1 and err[0].startswith(f"ehss-fmi sweep: all {len(MATRIX)} runs failed (stored in ")
     assert not list(worker_tmp.glob("ehss_*")) and not list(tmp_path.glob(".sw.*"))
+
+
+VALIDATE_CRASHES = [(Fault.SEGV, Phase.DO_STEP), (Fault.EXIT, Phase.INITIALIZE)]
+
+
+@pytest.mark.usefixtures("no_faulthandler")
+@pytest.mark.parametrize(("fault", "phase"), VALIDATE_CRASHES, ids=[f"{f.name}-{p.name}" for f, p in VALIDATE_CRASHES])
+def test_a_crash_in_validate_gives_one_line_and_leaves_nothing(cfmu_kit, tmp_path, monkeypatch, capfd, fault, phase):
+    """``validate --plant`` with the faulty plant (the FMU under test, stepped by the plant
+    check before its CVode reference, so the fault comes within a second; an empty --fmus:
+    check 1 validates the plant alone): one line naming the plant's file, the component and
+    the FMI call, exit status 1, --out unchanged (absent), no stage, lock or extraction
+    folder (FMPy's included: the FMUs of validate are extracted into folders of ours)."""
+    from ehss_fmi.cli import main
+
+    plant = cfmu_kit.faulty(2, fault, phase, at_time=0.005)  # doStep: the first at t >= 5 ms
+    (tmp_path / "fmus").mkdir()
+    tmp = tmp_path / ".tmp"
+    tmp.mkdir()
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp))
+    argv = ["validate", "--quick", "--quiet", "--no-build", "--fmus", "fmus", "--plant", str(plant), "--out", "out"]
+    assert main(argv) == 1
+    err = capfd.readouterr().err
+    assert err.splitlines() == [f"ehss-fmi validate: error: {plant}: {crash_reason(fault, phase)}; out was left as it was"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".tmp", "fmus"] and not list(tmp.iterdir())
+
+
+@pytest.mark.usefixtures("no_faulthandler")
+def test_a_crash_inside_fmpys_simulate_fmu_is_named_and_leaves_nothing(cfmu_kit, tmp_path, monkeypatch):
+    """validate's CVode references go through FMPy's simulate_fmu, which makes the FMI
+    calls itself: the breadcrumb names the FMU and FMPy's function with the last output
+    time reached, and the extraction folder (ours, handed to FMPy) is removed by the
+    supervisor. The crash is a real SIGSEGV, made by a stand-in for simulate_fmu after the
+    output point t = 0.02 s (the kit has no model-exchange FMU that crashes)."""
+    import ctypes
+
+    import fmpy
+
+    from ehss_fmi import supervision
+    from ehss_fmi.validation import run_me
+
+    fmu = tmp_path / "EhssPlant.fmu"
+    shutil.copy(cfmu_kit.faulty(2), fmu)  # any FMU archive: the stand-in only checks its folder
+    tmp = tmp_path / ".tmp"
+    tmp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp))
+    given = tmp_path / "given"
+
+    def crashing_simulate_fmu(filename, step_finished=None, **options):  # in the supervised child
+        given.write_text(filename)
+        assert (Path(filename) / "modelDescription.xml").is_file() and options["fmi_type"] == "ModelExchange"
+        assert step_finished(0.01, None) and step_finished(0.02, None)
+        ctypes.string_at(0)  # SIGSEGV
+
+    monkeypatch.setattr(fmpy, "simulate_fmu", crashing_simulate_fmu)
+    abort = supervision.supervise(lambda: run_me(fmu, 0.05, 0.01, 1e-8) is None)
+    assert isinstance(abort, supervision.Abort)
+    assert abort.cause() == ("component EhssPlant (model exchange) crashed the process in FMPy's simulate_fmu "
+                             "at t = 0.02 s: SIGSEGV (segmentation fault)")
+    folder = Path(given.read_text())
+    assert folder.parent == tmp and folder.name.startswith("ehss_p") and "_validate_EhssPlant_" in folder.name
+    assert not list(tmp.iterdir())  # removed by the supervisor
