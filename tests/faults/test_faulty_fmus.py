@@ -245,13 +245,13 @@ def _check_partial(partial: Path, line: str, steps: int) -> None:
         x += 1e-3 * (1.0 - 0.9 ** n)
 
 
-def _hung_run(cfmu_kit, tmp_path: Path, phase: Phase, **parameters):
-    """Start ``run`` of the plant that hangs in ``phase`` (with a grace of 0.3 s); return it
-    once it hangs."""
+def _hung_run(cfmu_kit, tmp_path: Path, phase: Phase, grace: str = GRACE, **parameters):
+    """Start ``run`` of the plant that hangs in ``phase`` (with a grace of ``grace`` s);
+    return it once it hangs."""
     scenario = mini(tmp_path, cfmu_kit.faulty(2), fault=int(Fault.HANG), fault_phase=int(phase), **parameters)
     marker = tmp_path / "hanging"
     proc = start_cli("run", str(scenario), "--out", "out", "--quiet", cwd=tmp_path, tmpdir=tmp_path / ".tmp",
-                     env={"KIT_FAULT_MARKER": str(marker), "EHSS_FMI_ABORT_GRACE": GRACE})
+                     env={"KIT_FAULT_MARKER": str(marker), "EHSS_FMI_ABORT_GRACE": grace})
     assert wait_for(lambda: marker.exists() or proc.poll() is not None, timeout=120), "never hung"
     assert proc.poll() is None, proc.communicate()
     return proc, scenario
@@ -274,7 +274,7 @@ def test_an_fmu_that_does_not_return_is_killed_after_the_grace(cfmu_kit, tmp_pat
 
 
 def test_a_second_interrupt_kills_a_hung_fmu_at_once(cfmu_kit, tmp_path):
-    proc, _ = _hung_run(cfmu_kit, tmp_path, Phase.TERMINATE)
+    proc, _ = _hung_run(cfmu_kit, tmp_path, Phase.TERMINATE, grace="120")  # the second signal decides
     proc.send_signal(signal.SIGTERM)
     time.sleep(0.3)  # the supervisor takes the first one first
     proc.send_signal(signal.SIGINT)
