@@ -19,6 +19,7 @@ from pathlib import Path
 
 import pytest
 
+import ehss_fmi.run  # noqa: F401  (imported here once, not again in each forked child of main())
 from ehss_fmi.atomic import describe_run
 from cfmus.kit import Fault, Phase
 from faults_helpers import TRACEBACK, cli, error_lines, published, start_cli, wait_for
