@@ -42,8 +42,12 @@ NOT_REGENERATED = re.compile(r"^[ \t]*<!-- not regenerated: (\S[^>]*\S) -->$")
 """The line before a block of shown commands that no example produces, with the reason
 (e.g. a benchmark's numbers, a fault of the C kit's FMUs, a Ctrl-C at a terminal)."""
 FENCE = re.compile(r"^([ \t]*)```")
+CLI_OUTPUT = re.compile(r"^[ \t]*ehss-fmi( [\w-]+)?: ")
+"""A line the CLI prints (``ehss-fmi run: error: ...``, ``ehss-fmi: WARNING: ...``): a
+block of such lines is a transcript too, even without its command."""
 STEP = "scenarios/paper_step_200kg.toml"
 PID = "scenarios/paper_step_200kg_pid.toml"
+VENDOR = "examples/vendor_controller/vendor_step_200kg.toml"
 
 
 def _edited(replacements: Sequence[tuple[str, str]], source: str = STEP,
@@ -135,6 +139,188 @@ def _foreign_annotation(archive: str) -> Callable[[Path], None]:
     return edit
 
 
+def _kit(fmu_name: str, make: Callable) -> Callable[[Path], None]:
+    """Setup: ``fmu_name``.fmu built by the project's C kit (tests/cfmus/kit.py, gcc
+    against FMPy's FMI headers); ``make(kit)`` gives the model and ``build_fmu``'s options."""
+    def build(work: Path) -> None:
+        sys.path.insert(0, str(ROOT / "tests"))
+        try:
+            from cfmus import kit
+        finally:
+            sys.path.remove(str(ROOT / "tests"))
+        model, options = make(kit)
+        kit.build_fmu(model, work, fmu_name=fmu_name, **options)
+    return build
+
+
+def _ssp_archives(work: Path) -> None:
+    """Setup: ``osp.ssp`` and ``nested.ssp``, the archives tests/interop/test_ssp_import.py
+    writes around the C kit's feedthrough FMU (an OSP step and hint; three nested levels)."""
+    folders = [str(ROOT / "tests"), str(ROOT / "tests" / "interop")]
+    sys.path[:0] = folders
+    try:
+        import test_ssp_import as written  # its archive builders, not its tests
+        from cfmus import kit
+        from ssp_builder import parameter_set, write_archive
+    finally:
+        del sys.path[:len(folders)]
+    ft2 = kit.build_fmu(kit.feedthrough(2), work)
+    written._osp_archive(ft2, work)
+    write_archive(work / "nested.ssp", written._nested_ssd(), {written.FT: ft2},
+                  {"resources/src.ssv": parameter_set("src", {"Real_parameter": ("Real", 2.5)})})
+    ft2.unlink()
+
+
+def _probe(file: str, **settings) -> Callable[[Path], None]:
+    """Setup: the scenario ``file`` around the fault probes' own FMU (tests/faults/probe_fmu.c,
+    compiled against FMPy's FMI 2.0 headers): what an untrusted FMU may send back."""
+    def write(work: Path) -> None:
+        sys.path.insert(0, str(ROOT / "tests" / "faults"))
+        try:
+            from probe_fmus import build_probe_fmu, probe_scenario
+        finally:
+            sys.path.remove(str(ROOT / "tests" / "faults"))
+        fmu = work / "probe" / "Probe.fmu"
+        if not fmu.exists():
+            build_probe_fmu(fmu.parent)
+        probe_scenario(work, fmu, file=file, **settings)
+    return write
+
+
+def _continuous_enumeration(kit) -> tuple:
+    """The kit's feedthrough with its Enumeration output declared variability="continuous"
+    (as Simulink FMI Kit FMUs do): what FMPy's validator flags."""
+    import dataclasses
+
+    model = kit.feedthrough(2)
+    variables = tuple(dataclasses.replace(v, variability="continuous") if v.name == "Enumeration_output" else v
+                      for v in model.variables)
+    return dataclasses.replace(model, variables=variables), {}
+
+
+_ENUM_TOML = """[scenario]
+name = "enum"
+[components.ft]
+fmu = "SimulinkLike.fmu"
+parameters = { Real_input = 1.0, Integer_input = 0, Boolean_input = false, String_input = "", Enumeration_input = 3 }
+[experiment]
+stop = 0.5
+communication_step = 0.1
+"""
+_FAULTY_TOML = """[scenario]
+name = "{name}"
+[components.plant]
+fmu = "Faulty.fmu"
+# the kit's faulty plant (tests/cfmus): fault 0 none, 1 SIGSEGV, 2 abort(), 3 exit(), 4 hang;
+# phase 2 fmi2ExitInitializationMode, 3 fmi2DoStep (the first at t >= fault_time)
+parameters = {{ u = 1.0, F_ext = 0.0, fault = {fault}, fault_phase = {phase}, fault_time = 0.01, fault_exit_status = 0{extra} }}
+{roles}[experiment]
+stop = 0.1
+communication_step = 0.01
+"""
+
+
+def _faulty(name: str, fault: int, phase: int = 3, when_m: float | None = None) -> Callable[[Path], None]:
+    """Setup: ``name``.toml running the kit's faulty plant (``Faulty.fmu``, built first);
+    ``when_m``: it faults only at that mass (kg), and the scenario maps roles for a sweep."""
+    def write(work: Path) -> None:
+        if not (work / "Faulty.fmu").exists():
+            _kit("Faulty", lambda kit: (kit.faulty_plant(2), {}))(work)
+        extra, roles = "", ""
+        if when_m is not None:
+            extra, roles = f", fault_value = {when_m!r}", '[roles]\nposition = "plant.x"\nload_pressure = "plant.P_L"\n'
+        _write(f"{name}.toml", _FAULTY_TOML.format(name=name, fault=fault, phase=phase, extra=extra, roles=roles))(work)
+    return write
+
+
+def _tool_archives(work: Path) -> None:
+    """Setup: ``pidloop.ssp`` and ``fmpy_style.ssp``, the PID scenario (0.02 s, Gauss-Seidel)
+    written as OMSimulator and FMPy's examples write archives (tests/interop/test_ssp_tools.py)."""
+    folders = [str(ROOT / "tests" / "interop")]
+    sys.path[:0] = folders
+    try:
+        import test_ssp_tools as written  # its archive writers, not its tests
+    finally:
+        del sys.path[:len(folders)]
+    from ehss_fmi.master import Algorithm
+    from ehss_fmi.scenario import load_scenario
+
+    scenario = load_scenario(work / PID).with_experiment(stop=0.02, algorithm=Algorithm.GAUSS_SEIDEL, order=None)
+    written.omsimulator_style_archive(scenario, work / "pidloop.ssp")
+    written.fmpy_style_archive(scenario, work / "fmpy_style.ssp")
+
+
+_SI = {"a_in": "m", "b_in": "A", "c_in": "Pa", "d_in": "K", "a_out": "m", "b_out": "A", "c_out": "Pa", "d_out": "K"}
+_UNITS_TOML = """[scenario]
+name = "units"
+[components.vendor]
+fmu = "Vendor.fmu"
+parameters = {{ a_in = 2.5, b_in = 40.0, c_in = 3.0, d_in = 20.0 }}
+units = {{ {units} }}
+[components.si]
+fmu = "SI.fmu"
+[[connections]]
+source = "vendor.a_out"
+target = "si.a_in"
+[[connections]]
+source = "vendor.b_out"
+target = "si.b_in"
+[[connections]]
+source = "vendor.c_out"
+target = "si.c_in"
+[[connections]]
+source = "vendor.d_out"
+target = "si.d_in"
+[experiment]
+stop = 0.01
+communication_step = 0.01
+[output]
+variables = ["si.a_out", "si.b_out", "si.c_out", "si.d_out"]
+"""
+_CRASH_TOML = """[scenario]
+name = "crash"
+[components.plant]
+fmu = "Faulty.fmu"
+isolate = true
+# the kit's faulty plant: a store through NULL in its first doStep at t >= 0.03 s
+parameters = { u = 1.0, fault = 1, fault_phase = 3, fault_time = 0.03 }
+[experiment]
+stop = 0.1
+communication_step = 0.01
+[output]
+variables = ["plant.x", "plant.v"]
+"""
+_TWICE_TOML = """[scenario]
+name = "twice"
+[components.source]
+fmu = "Once.fmu"
+parameters = { u1 = 1.0, u2 = 0.0, u3 = 0.0, u4 = 0.0 }
+[components.plant]
+fmu = "Once.fmu"
+parameters = { u2 = 0.0, u3 = 0.0, u4 = 0.0 }
+[[connections]]
+source = "source.y1"
+target = "plant.u1"
+[experiment]
+stop = 0.1
+communication_step = 0.01
+"""
+_FIXED_TOML = """[scenario]
+name = "fixed"
+[components.win]
+fmu = "WinMac.fmu"
+[components.vendor]
+fmu = "FixedStep.fmu"
+[[connections]]
+source = "vendor.y1"
+target = "win.u1"
+[experiment]
+stop = 0.1
+communication_step = 0.01
+algorithm = "variable-step"
+"""
+
+
 SWEEP = "scenarios/sweeps/mass_smoke.toml"
 _SWEEP_BASE = ('base = "../paper_step_200kg.toml"', 'base = "scenarios/paper_step_200kg.toml"')
 
@@ -200,6 +386,30 @@ EXAMPLES = (
                             "ehss-fmi run step.toml --out mine --quiet"),
             _steps(_edited([], name="step.toml"), _write("mine/data.txt", "mine\n")), quick=False),
     Example("faults-lock-link", ("ln -s victim .out.lock", f"ehss-fmi run {STEP} --out out --quiet")),
+    Example("faults-nan", ("ehss-fmi run nan.toml --out nan --quiet            # nan in every output from t = 5 ms",
+                           "python -c \"import json; print(json.load(open('nan/summary.json'))['metrics_invalid']['settling_time'])\""),
+            _probe("nan.toml", bad_kind=1, bad_from=0.005), quick=False, warns=True),
+    Example("faults-fmu-messages", ("ehss-fmi run warn.toml --out warn                  # a warning on each of 1000 steps",
+                                    "cat warn/fmu.log"),
+            _probe("warn.toml", stop=0.1, warn_every=1, figures=False), quick=False, warns=True),
+    Example("faults-escapes", ("ehss-fmi run esc.toml --out esc --quiet            # ESC, OSC, CR, C1 CSI, U+202E, then an error",),
+            _probe("esc.toml", escapes=1, fail_step=3, figures=False), quick=False),
+    Example("faults-crash", ("ehss-fmi run segv.toml --out o2 --quiet        # the kit's faulty plant (tests/cfmus)",
+                             "ehss-fmi run segv.toml --out o1 --quiet        # o1: an earlier run",
+                             "ehss-fmi run abort.toml --out o3 --quiet       # abort() in fmi2ExitInitializationMode",
+                             "ehss-fmi run exit.toml --out o3 --quiet        # exit(0) in fmi2DoStep",
+                             "ehss-fmi export-ssp abort.toml -o x.ssp        # the check instantiates and initializes"),
+            _steps(_faulty("segv", 1), _faulty("abort", 2, 2), _faulty("exit", 3), _faulty("ok", 0),
+                   _hidden("ehss-fmi run ok.toml --out o1 --quiet")), quick=False),
+    Example("faults-interrupt", (f"ehss-fmi run {STEP} --out out/doc/b & sleep 2; kill -INT $!; wait",),
+            quick=False),
+    Example("faults-hang", ("ehss-fmi run hang.toml --out o4 --quiet & sleep 2; kill -INT $!; wait      # hangs in fmi2DoStep at t = 0.01 s",
+                            "ehss-fmi run hang.toml --out o4 --quiet & sleep 2; kill -TERM $!; sleep 1; kill -INT $!; wait"),
+            _faulty("hang", 4), quick=False),
+    Example("faults-sweep-crash", ("ehss-fmi sweep sw.toml --out swo --quiet --no-figures",),
+            _steps(_faulty("crashy", 1, when_m=300.0),
+                   _write("sw.toml", '[sweep]\nname = "sw"\nbase = "crashy.toml"\nseed = 1\nmetrics = ["max_abs_P_L"]\n'
+                                     '[grid]\n"plant.m" = { values = [100.0, 200.0, 300.0, 400.0] }\n')), quick=False),
     Example("faults-sweep-typo", ("ehss-fmi sweep typo.toml --dry-run",),
             _edited([_SWEEP_BASE, ('"plant.m" = {', '"plant.mm" = {')], source=SWEEP, name="typo.toml")),
     Example("faults-archive-limit", ("ehss-fmi info Vendor.fmu          # 1 GiB of zeros in a 1.3 MB FMU",),
@@ -220,13 +430,53 @@ EXAMPLES = (
                    _edited([("communication_step = 1e-4", "communication_step = 5e-324")], source=PID,
                            name="tiny_step.toml")), quick=False),
     Example("master-pid", (f"ehss-fmi run {PID}",), quick=False),
+    Example("master-units", ("ehss-fmi run units.toml --out out --quiet; cat out/results.csv",
+                             "ehss-fmi run bad_units.toml --out out2 --quiet     # b_out declared in mm instead",
+                             "ehss-fmi run half.toml --out out3                  # d_out left without a unit"),
+            _steps(_kit("Vendor", lambda kit: (kit.units_model(2), {})),
+                   _kit("SI", lambda kit: (kit.units_model(2), {"units": _SI})),
+                   _write("units.toml", _UNITS_TOML.format(units='a_out = "mm", b_out = "mA", c_out = "bar", d_out = "degC"')),
+                   _write("bad_units.toml", _UNITS_TOML.format(units='a_out = "mm", b_out = "mm", c_out = "bar", d_out = "degC"')),
+                   _write("half.toml", _UNITS_TOML.format(units='a_out = "mm", b_out = "mA", c_out = "bar"'))),
+            quick=False, warns=True),
+    Example("master-fixed", ("ehss-fmi run fixed.toml --out out4 --quiet",),
+            _steps(_kit("WinMac", lambda kit: (kit.fast(2), {"platforms": ("win64", "darwin64")})),
+                   _kit("FixedStep", lambda kit: (kit.fast(2), {"capabilities": kit.Capabilities(variable_step=False)})),
+                   _write("fixed.toml", _FIXED_TOML)), quick=False),
+    Example("master-twice", ("ehss-fmi run twice.toml --out out/twice",),
+            _steps(_kit("Once", lambda kit: (kit.fast(2), {"capabilities": kit.Capabilities(once_per_process=True)})),
+                   _write("twice.toml", _TWICE_TOML)), quick=False, warns=True),
+    Example("master-crash", ("ehss-fmi run crash.toml --out out/crash --quiet",
+                             "ls out; cat out/crash.partial/results.partial.csv"),
+            _steps(_kit("Faulty", lambda kit: (kit.faulty_plant(2), {})), _write("crash.toml", _CRASH_TOML)),
+            quick=False),
     # docs/interop.md
     Example("interop-export", (f"ehss-fmi export-ssp {STEP} -o paper_step_200kg.ssp --stop 0.05",
                                "unzip -l paper_step_200kg.ssp"), quick=False),
+    Example("interop-no-units", ("ehss-fmi run examples/vendor_controller/no_mA.toml 2>&1 | grep -E 'WARNING|max_abs_(u|P_L)'",),
+            _steps(_hidden("python -c \"import sys, pathlib; sys.path.insert(0, 'examples/vendor_controller'); "
+                           "import run_example; run_example.build_vendor_fmu(pathlib.Path('examples/vendor_controller/build'))\""),
+                   _edited([('units = { pos_fb = "mm", pos_sp = "mm", i_cmd = "mA" }', 'units = { pos_fb = "mm", pos_sp = "mm" }')],
+                           source=VENDOR, name="examples/vendor_controller/no_mA.toml")),
+            quick=False, warns=True),
+    Example("interop-ssp-choice", ("ehss-fmi run osp.ssp --out out_osp        # the OSP archive of tests/interop/test_ssp_import.py",
+                                   "ehss-fmi run nested.ssp --out out_nested  # no settings in the archive",
+                                   "ehss-fmi run osp.ssp --stop 0.1 --step 0.01 --algorithm gauss-seidel"),
+            _ssp_archives, quick=False, lines=3),
+    Example("interop-ssp-info", ("ehss-fmi info nested.ssp        # the three-level archive of tests/interop/test_ssp_import.py",),
+            _ssp_archives, quick=False),
+    Example("interop-validator", ("ehss-fmi run enum.toml          # a kit FMU with an Enumeration output of variability=\"continuous\"",),
+            _steps(_kit("SimulinkLike", _continuous_enumeration), _write("enum.toml", _ENUM_TOML)),
+            quick=False, warns=True),
+    Example("interop-annotations", ("ehss-fmi run pidloop.ssp --quiet        # OMSimulator-style fixture of tests/interop/test_ssp_tools.py",
+                                    "ehss-fmi run fmpy_style.ssp --quiet     # FMPy-style fixture"),
+            _tool_archives, quick=False, warns=True),
     # docs/fmus.md
     Example("fmus-enum", ("ehss-fmi info fmus/Reference.fmu | grep -A1 '^  profile'",)),
     # docs/sweeps.md
     Example("sweeps-first", ("ehss-fmi sweep scenarios/sweeps/mass_grid_smc_pid.toml --max-runs 2 --workers 1",),
+            quick=False),
+    Example("sweeps-quiet", ("ehss-fmi sweep scenarios/sweeps/mass_smoke.toml --quiet --no-figures --max-runs 1 --workers 1",),
             quick=False),
     Example("sweeps-store", ("ehss-fmi sweep spec.toml --out sw --resume --quiet    # a row's status edited by hand",
                              "ehss-fmi sweep other.toml --out sw --resume --quiet   # same columns, another seed",
@@ -324,7 +574,8 @@ def marked_blocks(text: str) -> list[tuple[tuple[str, ...], str]]:
 
 @dataclass(frozen=True)
 class CommandBlock:
-    """A fenced block of a doc with at least one shown command (a line ``$ ...``)."""
+    """A fenced block of a doc that shows a command (a line ``$ ...``) or what the CLI
+    printed."""
 
     line: int
     """Its opening fence's line number (1-based)."""
@@ -334,7 +585,8 @@ class CommandBlock:
 
 
 def command_blocks(text: str) -> list[CommandBlock]:
-    """Every fenced block of ``text`` that shows a command (``$ ...``, at any indentation)."""
+    """Every fenced block of ``text`` that shows a command (``$ ...``, at any indentation)
+    or lines the CLI prints."""
     lines, found, i = text.splitlines(), [], 0
     while i < len(lines):
         opening = FENCE.match(lines[i])
@@ -344,7 +596,7 @@ def command_blocks(text: str) -> list[CommandBlock]:
         end = next((j for j in range(i + 1, len(lines))
                     if lines[j].startswith(opening.group(1) + "```")), len(lines))
         commands = tuple(line.strip()[2:] for line in lines[i + 1:end] if line.lstrip().startswith("$ "))
-        if commands:
+        if commands or any(CLI_OUTPUT.match(line) for line in lines[i + 1:end]):
             found.append(CommandBlock(i + 1, lines[i - 1] if i else "", commands))
         i = end + 1
     return found
