@@ -272,6 +272,23 @@ def foreign_file(directory: str | os.PathLike, manifest: Mapping[str, Any]) -> s
     return None
 
 
+_HELD_LOCKS: set[int] = set()
+"""The descriptors of the output-directory locks this process holds (:class:`OutputDirectory`)."""
+
+
+def drop_inherited_locks() -> None:
+    """In a process just forked from one that holds output directories: close its copies
+    of their locks. A lock (``flock``) belongs to the open file, which a fork shares: a
+    helper process that lived on would keep the folder locked after its parent died, and
+    the supervisor could not release it (nor remove its stage)."""
+    for fd in list(_HELD_LOCKS):
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+    _HELD_LOCKS.clear()
+
+
 class OutputDirectory:
     """Exclusive, all-or-nothing writing of one output directory.
 
@@ -337,6 +354,7 @@ class OutputDirectory:
                 pass
             os.close(fd)
         self._fd = fd
+        _HELD_LOCKS.add(fd)
         supervision.created(self.target, supervision.OUTPUT)  # released if the process dies
         record = json_text({"pid": os.getpid(), "command": _command(), "since": self.started}, None)
         os.ftruncate(fd, 0)
@@ -420,6 +438,7 @@ class OutputDirectory:
                 os.unlink(self.lock_path)
         except OSError:
             pass
+        _HELD_LOCKS.discard(fd)
         os.close(fd)
         supervision.removed(self.target)
 

@@ -30,7 +30,7 @@ import signal
 import struct
 from typing import Callable, Sequence
 
-from . import supervision
+from . import atomic, supervision
 
 WORKERS_ENV = "EHSS_FMI_FIGURE_WORKERS"
 """Environment variable: the number of figure processes of ``ehss-fmi run`` (0: none)."""
@@ -151,6 +151,7 @@ class FigureWorkers:
                 os.close(fd)
             return
         if pid == 0:  # the figure process: never returns
+            atomic.drop_inherited_locks()  # first: it must never hold the run's folder
             os.close(job_w)
             os.close(reply_r)
             _serve(job_r, reply_w, parent, self.prepare, mask)

@@ -19,7 +19,8 @@ from pathlib import Path
 
 import pytest
 
-from ehss_fmi import figures, interrupts
+from ehss_fmi import atomic, figures, interrupts
+from ehss_fmi.atomic import OutputDirectory
 from ehss_fmi.cli import main
 from ehss_fmi.figure_workers import WORKERS_ENV, FigureProcessDied, FigureWorkers, default_count
 from ehss_fmi.run import run_scenario
@@ -136,6 +137,21 @@ def test_leaving_early_kills_the_waiting_process():
         pid = workers._pid
         assert workers.draw([]) == [] and not workers.running
     assert pid is not None and _gone(pid)
+
+
+def test_the_figure_process_does_not_hold_the_runs_output_lock(tmp_path):
+    """A run's process that dies (an FMU crashes it) leaves the figure process alive for a
+    moment: it must not keep the output folder locked (flock is shared across fork), or
+    the supervisor could not release the folder and remove its stage."""
+    held = OutputDirectory(tmp_path / "out")
+    held.acquire()
+    with FigureWorkers(2) as workers:
+        assert workers.running
+        os.close(held._fd)  # this process "dies" holding the lock: only the figure process has a copy
+        held._fd = None
+        atomic._HELD_LOCKS.clear()
+        with OutputDirectory(tmp_path / "out"):  # free: the figure process dropped its copy at once
+            pass
 
 
 def test_an_interrupt_while_drawing_ends_the_figure_processes(tmp_path):
