@@ -395,7 +395,7 @@ EXAMPLES = (
                              "ehss-fmi export-ssp abort.toml -o x.ssp        # the check instantiates and initializes"),
             _steps(_faulty("segv", 1), _faulty("abort", 2, 2), _faulty("exit", 3), _faulty("ok", 0),
                    _hidden("ehss-fmi run ok.toml --out o1 --quiet")), quick=False),
-    Example("faults-interrupt", (f"ehss-fmi run {STEP} --out out/doc/b & sleep 2; kill -INT $!; wait",),
+    Example("faults-interrupt", (f"ehss-fmi run {STEP} --out out/doc/b --stop 15 & sleep 4; kill -INT $!; wait",),
             quick=False),
     Example("faults-hang", ("ehss-fmi run hang.toml --out o4 --quiet & sleep 2; kill -INT $!; wait      # hangs in fmi2DoStep at t = 0.01 s",
                             "ehss-fmi run hang.toml --out o4 --quiet & sleep 2; kill -TERM $!; sleep 1; kill -INT $!; wait"),
