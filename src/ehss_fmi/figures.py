@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Mapping, Sequence
+from typing import TYPE_CHECKING, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -51,8 +51,9 @@ def plain_text(text: object) -> str:
     return " " + shown if shown.startswith("_") else shown
 
 
-def new_figure(width: float = 6.4, height: float = 4.0, layout: str = "constrained") -> "Figure":
-    """An empty figure on an Agg canvas (matplotlib imported here, not at module import)."""
+def new_figure(width: float = 6.4, height: float = 4.0, layout: str | None = "constrained") -> "Figure":
+    """An empty figure on an Agg canvas (matplotlib imported here, not at module import);
+    ``layout=None``: no layout engine (the caller places the axes, :class:`Margins`)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -61,11 +62,56 @@ def new_figure(width: float = 6.4, height: float = 4.0, layout: str = "constrain
     return figure
 
 
+PNG_COMPRESSION = 1
+"""zlib level of the PNGs (1: fastest; line plots compress about as well as at 6)."""
+
+
 def save_figure(fig: "Figure", path: Path, dpi: int = 110) -> Path:
     """Write a figure atomically (temporary name, then rename)."""
+    kind = path.suffix.lstrip(".") or "png"
+    options = {"pil_kwargs": {"compress_level": PNG_COMPRESSION}} if kind == "png" else {}
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=dpi, format=path.suffix.lstrip(".") or "png")
+        fig.savefig(tmp, dpi=dpi, format=kind, **options)
     return path
+
+
+@dataclass(frozen=True)
+class Margins:
+    """Fixed figure margins in inches, in place of matplotlib's constrained layout (which
+    measures every text twice and costs more than drawing the figure: a run's nine
+    figures took 3.1 s CPU with it, 1.4 s without). The defaults fit y tick labels of up
+    to seven characters (ScalarFormatter's longest: ``-0.0025``, ``-250000``) beside
+    the y label, x tick labels with the x label below, and a title of ``title_lines``
+    lines of 10 pt above; ``right`` fits half of the last x tick label (or, with
+    ``twin``, a second y axis with its labels)."""
+
+    left: float = 0.8
+    right: float = 0.15
+    bottom: float = 0.5
+    title_lines: int = 1
+    twin: bool = False
+
+    @property
+    def top(self) -> float:
+        """Above the axes (in): the title's lines (10 pt, line spacing 1.2) and its pad."""
+        return 0.12 + 0.17 * self.title_lines
+
+    def apply(self, fig: "Figure") -> None:
+        """Place ``fig``'s subplot grid (one axes, or a twin pair) within the margins."""
+        fig.subplots_adjust(**self.grid(fig))
+
+    def grid(self, fig: "Figure", *, rows: int = 1, columns: int = 1, gap_x: float = 0.0,
+             gap_y: float = 0.0) -> dict[str, float]:
+        """``left, right, bottom, top, wspace, hspace`` (figure fractions) of a grid of
+        ``rows`` x ``columns`` axes with ``gap_x``/``gap_y`` inches between them (room
+        for the tick labels and labels of the axes beside and the title of the one below)."""
+        width, height = fig.get_size_inches()
+        right = self.right + (0.65 if self.twin else 0.0)
+        cell_w = (width - self.left - right - gap_x * (columns - 1)) / columns
+        cell_h = (height - self.bottom - self.top - gap_y * (rows - 1)) / rows
+        return {"left": self.left / width, "right": 1.0 - right / width,
+                "bottom": self.bottom / height, "top": 1.0 - self.top / height,
+                "wspace": gap_x / cell_w, "hspace": gap_y / cell_h}
 
 
 # --------------------------------------------------------------------------- units
@@ -176,6 +222,31 @@ def drawable(values: object) -> np.ndarray:
         return np.where(np.abs(array) <= DRAWABLE, array, np.nan)
 
 
+@dataclass(frozen=True)
+class FigureJob:
+    """One figure to draw: ``draw(*args)`` writes it and returns its path (a module-level
+    function and picklable arguments, so that another process can draw it:
+    :mod:`ehss_fmi.figure_workers`); ``weight``: its rough cost, a single panel = 1."""
+
+    draw: Callable[..., Path]
+    args: tuple
+    weight: float = 1.0
+
+    def __call__(self) -> Path:
+        with np.errstate(all="ignore"):  # values an FMU sent (nan, inf) are gaps in the lines
+            return self.draw(*self.args)
+
+
+def paper_figure_jobs(signals: RoleSignals, out_dir: Path, title: str) -> list[FigureJob]:
+    """The figures of :func:`paper_figures` as jobs, in the order it writes them."""
+    panels = tuple(p for p in PAPER_PANELS if not signals.missing(*p.roles))
+    jobs = [FigureJob(paper_panel, (signals, panel, out_dir, title),
+                      2.5 if panel.y is Role.SWITCHING_FUNCTION else 1.0) for panel in panels]
+    if panels:
+        jobs.append(FigureJob(overview, (signals, panels, out_dir, title), 0.8 * len(panels)))
+    return jobs
+
+
 def paper_figures(signals: RoleSignals, out_dir: Path, title: str) -> list[Path]:
     """The paper's figures for one run, one PNG per panel plus an overview; returns paths.
 
@@ -183,26 +254,117 @@ def paper_figures(signals: RoleSignals, out_dir: Path, title: str) -> list[Path]
     (:func:`missing_panels` names them). ``title``: the run's (e.g. the scenario's
     description), on every figure.
     """
-    panels = [p for p in PAPER_PANELS if not signals.missing(*p.roles)]
-    written = []
+    return [job() for job in paper_figure_jobs(signals, out_dir, title)]
+
+
+def paper_panel(signals: RoleSignals, panel: Panel, out_dir: Path, title: str) -> Path:
+    """``<out_dir>/<panel.file_stem>.png``: one paper panel with the run's ``title``."""
+    fig, ax = _panel_shell(panel, title)
+    _draw(ax, signals, panel, detail=True)
+    _pin_title(ax, 10)
+    return save_figure(fig, out_dir / f"{panel.file_stem}.png")
+
+
+def overview(signals: RoleSignals, panels: Sequence[Panel], out_dir: Path, title: str) -> Path:
+    """``<out_dir>/overview.png``: ``panels`` two a row (an odd last one spans the row)."""
+    fig, axes = _overview_shell(tuple(panels), title)
+    for ax, panel in zip(axes, panels):
+        _draw(ax, signals, panel, detail=True, inset=False)
+        _pin_title(ax, 9)
+    return save_figure(fig, out_dir / "overview.png")
+
+
+_SHELLS: dict[tuple, tuple] = {}
+"""Figures made ahead by :func:`prepare_shells` (their axes, titles and tick objects, all
+that does not depend on the data), each taken by the call that draws that figure."""
+
+_TICKS = 12
+"""Tick objects made per axis in a shell (an axis shows up to about 11; more are made when
+drawn, as matplotlib does anyway)."""
+
+
+def prepare_shells(panels: Sequence[Panel], title: str) -> None:
+    """Make the figures of :func:`paper_panel` and :func:`overview` for ``panels`` and
+    ``title`` ahead, up to their data (the figure process does this while the FMUs run:
+    creating an axes and its ticks is a third of drawing a panel). A call that finds no
+    shell makes its own, the same way: the files are the same."""
+    panels = tuple(panels)
     for panel in panels:
-        fig = new_figure()
-        ax = fig.add_subplot()
-        _draw(ax, signals, panel, detail=True)
-        ax.set_title(f"{panel.title}\n{plain_text(title)}", fontsize=10)
-        written.append(save_figure(fig, out_dir / f"{panel.file_stem}.png"))
+        _SHELLS[("panel", panel, title)] = _panel_shell(panel, title)
     if panels:
-        rows = (len(panels) + 1) // 2
-        fig = new_figure(11, 2.9 * rows + 0.6)
-        grid = fig.add_gridspec(rows, 2)
-        for i, panel in enumerate(panels):
-            last_alone = i == len(panels) - 1 and len(panels) % 2 == 1
-            ax = fig.add_subplot(grid[i // 2, :] if last_alone else grid[i // 2, i % 2])
-            _draw(ax, signals, panel, detail=True, inset=False)
-            ax.set_title(panel.title, fontsize=9)
-        fig.suptitle(plain_text(title))
-        written.append(save_figure(fig, out_dir / "overview.png"))
-    return written
+        _SHELLS[("overview", panels, title)] = _overview_shell(panels, title)
+
+
+def _panel_shell(panel: Panel, title: str) -> tuple["Figure", "Axes"]:
+    made = _SHELLS.pop(("panel", panel, title), None)
+    if made is not None:
+        return made
+    fig = new_figure(layout=None)
+    heading = f"{panel.title}\n{plain_text(title)}"
+    Margins(title_lines=heading.count("\n") + 1).apply(fig)
+    ax = fig.add_subplot()
+    ax.set_title(heading, fontsize=10)
+    _make_ticks(ax)
+    return fig, ax
+
+
+def _overview_shell(panels: tuple[Panel, ...], title: str) -> tuple["Figure", list["Axes"]]:
+    made = _SHELLS.pop(("overview", panels, title), None)
+    if made is not None:
+        return made
+    rows = (len(panels) + 1) // 2
+    fig = new_figure(11, 2.9 * rows + 0.6, layout=None)
+    # the suptitle (12 pt) and the first panel's title (9 pt) above the grid
+    margins = Margins(left=0.85, title_lines=plain_text(title).count("\n") + 2)
+    grid = fig.add_gridspec(rows, 2, **margins.grid(fig, rows=rows, columns=2, gap_x=0.8, gap_y=0.75))
+    axes = []
+    for i, panel in enumerate(panels):
+        last_alone = i == len(panels) - 1 and len(panels) % 2 == 1
+        ax = fig.add_subplot(grid[i // 2, :] if last_alone else grid[i // 2, i % 2])
+        ax.set_title(panel.title, fontsize=9)
+        _make_ticks(ax)
+        axes.append(ax)
+    fig.suptitle(plain_text(title), y=1.0 - 0.06 / fig.get_size_inches()[1], va="top")
+    return fig, axes
+
+
+def _make_ticks(ax: "Axes") -> None:
+    ax.xaxis.get_major_ticks(_TICKS)
+    ax.yaxis.get_major_ticks(_TICKS)
+
+
+def _pin_title(ax: "Axes", fontsize: float) -> None:
+    """The title at the top of the axes (y = 1), as matplotlib places it there, without its
+    automatic placement, which measures the y tick labels again at each draw (a seventh
+    of a panel's time); left automatic when the y axis shows an offset or a scale
+    (``1e-9``, ``+1e3``), above which matplotlib lifts the title. Call it once the data
+    are drawn (it fixes the axis limits)."""
+    formatter = ax.yaxis.get_major_formatter()
+    if hasattr(formatter, "set_locs") and hasattr(formatter, "get_offset"):
+        formatter.set_locs(ax.yaxis.get_majorticklocs())
+        if formatter.get_offset():
+            return
+    ax.set_title(ax.get_title(), fontsize=fontsize, y=1.0)
+
+
+def warm_up() -> None:
+    """Draw a small figure with every kind of text the run's figures have (tick labels,
+    titles, a legend, the symmetric-log axis's mathtext) into memory: matplotlib's fonts,
+    glyph caches and mathtext parser are then ready (a figure process does this while the
+    FMUs run)."""
+    import io
+
+    fig = new_figure(2.0, 1.5, layout=None)
+    ax = fig.add_subplot()
+    ax.plot([0.0, 1.0], [-1.0, 1.0], label="x")
+    ax.set_title("warm-up [s]\n0123456789", fontsize=10)
+    ax.legend(fontsize=8)
+    inset = ax.inset_axes([0.5, 0.5, 0.4, 0.4])
+    inset.plot([0.0, 1.0], [-0.1, 0.01])
+    _symlog(inset, 1e-3, 0.1)
+    inset.set_title("µ", fontsize=6)
+    fig.suptitle("w")
+    fig.savefig(io.BytesIO(), dpi=110, format="png", pil_kwargs={"compress_level": PNG_COMPRESSION})
 
 
 def _draw(ax: "Axes", signals: RoleSignals, panel: Panel, detail: bool = False,
@@ -387,7 +549,7 @@ def scenario_plot(result: np.ndarray, x: Curve | None, ys: Sequence[Curve], path
     time (``x`` None) or one variable, each in the display unit of its quantity
     (:data:`DISPLAY_UNITS`); a second unit gets the right-hand axis, more are named in
     the axis labels."""
-    fig = new_figure()
+    fig = new_figure(layout=None)
     ax = fig.add_subplot()
     if x is None:
         xs, x_label = result["time"], TIME_LABEL
@@ -400,6 +562,7 @@ def scenario_plot(result: np.ndarray, x: Curve | None, ys: Sequence[Curve], path
         shown = curve.shown()
         groups.setdefault(shown.unit, []).append((curve, shown))
     axes = [ax] if len(groups) < 2 else [ax, ax.twinx()]
+    Margins(title_lines=plain_text(title).count("\n") + 1, twin=len(axes) == 2).apply(fig)
     lines = []
     for i, (unit, members) in enumerate(groups.items()):
         target = axes[min(i, len(axes) - 1)]
