@@ -190,26 +190,34 @@ communication_step = 0.1
 _FAULTY_TOML = """[scenario]
 name = "{name}"
 [components.plant]
-fmu = "Faulty.fmu"
-# the kit's faulty plant (tests/cfmus): fault 0 none, 1 SIGSEGV, 2 abort(), 3 exit(), 4 hang;
-# phase 2 fmi2ExitInitializationMode, 3 fmi2DoStep (the first at t >= fault_time)
-parameters = {{ u = 1.0, F_ext = 0.0, fault = {fault}, fault_phase = {phase}, fault_time = 0.01, fault_exit_status = 0{extra} }}
+fmu = "{fmu}.fmu"
+# the kit's faulty plant (tests/cfmus): fault 0 none, 1 SIGSEGV, 2 abort(), 3 exit(), 4 hang, 5 spin;
+# phase 1 fmi2Instantiate (start values only), 2 fmi2ExitInitializationMode, 3 fmi2DoStep (the
+# first at t >= fault_time), 4 fmi2Terminate, 5 fmi2FreeInstance
+parameters = {{ u = 1.0, F_ext = 0.0, fault = {fault}, fault_phase = {phase}, fault_time = {at!r}, fault_exit_status = {exit_status}{extra} }}
 {roles}[experiment]
-stop = 0.1
-communication_step = 0.01
+stop = {stop!r}
+communication_step = {step!r}
 """
 
 
-def _faulty(name: str, fault: int, phase: int = 3, when_m: float | None = None) -> Callable[[Path], None]:
-    """Setup: ``name``.toml running the kit's faulty plant (``Faulty.fmu``, built first);
-    ``when_m``: it faults only at that mass (kg), and the scenario maps roles for a sweep."""
+def _faulty(name: str, fault: int, phase: int = 3, when_m: float | None = None, *, at: float = 0.01,
+            step: float = 0.01, exit_status: int = 0) -> Callable[[Path], None]:
+    """Setup: ``name``.toml running the kit's faulty plant for 10 steps of ``step`` (s),
+    faulting in ``phase`` (``Faulty.fmu``, built first; a fault in instantiation needs an
+    FMU of its own, built with it as start values); ``when_m``: it faults only at that
+    mass (kg), and the scenario maps roles for a sweep."""
     def write(work: Path) -> None:
-        if not (work / "Faulty.fmu").exists():
-            _kit("Faulty", lambda kit: (kit.faulty_plant(2), {}))(work)
+        fmu = "Faulty" if phase != 1 else f"Faulty{fault}Instantiate"
+        if not (work / f"{fmu}.fmu").exists():
+            _kit(fmu, lambda kit: (kit.faulty_plant(2, kit.Fault(fault), kit.Phase(phase)) if phase == 1
+                                   else kit.faulty_plant(2), {}))(work)
         extra, roles = "", ""
         if when_m is not None:
             extra, roles = f", fault_value = {when_m!r}", '[roles]\nposition = "plant.x"\nload_pressure = "plant.P_L"\n'
-        _write(f"{name}.toml", _FAULTY_TOML.format(name=name, fault=fault, phase=phase, extra=extra, roles=roles))(work)
+        _write(f"{name}.toml", _FAULTY_TOML.format(name=name, fmu=fmu, fault=fault, phase=phase, at=at, step=step,
+                                                   stop=round(10 * step, 12), exit_status=exit_status,
+                                                   extra=extra, roles=roles))(work)
     return write
 
 
@@ -395,6 +403,26 @@ EXAMPLES = (
                              "ehss-fmi export-ssp abort.toml -o x.ssp        # the check instantiates and initializes"),
             _steps(_faulty("segv", 1), _faulty("abort", 2, 2), _faulty("exit", 3), _faulty("ok", 0),
                    _hidden("ehss-fmi run ok.toml --out o1 --quiet")), quick=False),
+    Example("faults-phases", ("ehss-fmi run instantiate.toml --out out1 --quiet     # abort() in fmi2Instantiate",
+                              "ehss-fmi run terminate.toml --out out1 --quiet       # exit(3) in fmi2Terminate",
+                              "ehss-fmi run free.toml --out out2 --quiet            # a store through NULL in fmi2FreeInstance"),
+            _steps(_faulty("ok", 0, step=0.001), _faulty("instantiate", 2, 1, step=0.001),
+                   _faulty("terminate", 3, 4, step=0.001, exit_status=3), _faulty("free", 1, 5, step=0.001),
+                   _hidden("ehss-fmi run ok.toml --out out1 --quiet")), quick=False),
+    Example("faults-isolated", ("ehss-fmi run segv.toml --out out1 --quiet --isolate  # SIGSEGV in the doStep at t = 5 ms",
+                                "ls out1.partial",
+                                "python -c \"import json; s = json.load(open('out1.partial/summary.json')); "
+                                "print(s['partial'], s['outcome']['completed'], s['outcome']['time'])\"",
+                                "ehss-fmi run instantiate.toml --out out3 --quiet --isolate"),
+            _steps(_faulty("ok", 0, step=0.001), _faulty("segv", 1, at=0.005, step=0.001),
+                   _faulty("instantiate", 2, 1, step=0.001), _hidden("ehss-fmi run ok.toml --out out1 --quiet")),
+            quick=False),
+    Example("faults-grace", ("EHSS_FMI_ABORT_GRACE=0.5 ehss-fmi run hang.toml --out out1 --quiet & sleep 2; kill -INT $!; wait $!",
+                             "EHSS_FMI_ABORT_GRACE=0.5 ehss-fmi run spin_init.toml --out out4 --quiet --isolate & sleep 2; kill -TERM $!; wait $!",
+                             "EHSS_FMI_ABORT_GRACE=0 ehss-fmi run hang.toml --out out1 --quiet"),
+            _steps(_faulty("ok", 0, step=0.001), _faulty("hang", 4, at=0.005, step=0.001),
+                   _faulty("spin_init", 5, 2, step=0.001), _hidden("ehss-fmi run ok.toml --out out1 --quiet")),
+            quick=False),
     Example("faults-interrupt", (f"ehss-fmi run {STEP} --out out/doc/b --stop 15 & sleep 4; kill -INT $!; wait",),
             quick=False),
     Example("faults-hang", ("ehss-fmi run hang.toml --out o4 --quiet & sleep 2; kill -INT $!; wait      # hangs in fmi2DoStep at t = 0.01 s",
