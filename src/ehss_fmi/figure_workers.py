@@ -36,6 +36,7 @@ WORKERS_ENV = "EHSS_FMI_FIGURE_WORKERS"
 """Environment variable: the number of figure processes of ``ehss-fmi run`` (0: none)."""
 
 _HEADER = struct.Struct("<Q")  # a message: its length (bytes), then its pickle
+_READY = b"R"  # the figure process's first byte: it has dropped what it must not hold
 
 
 class FigureProcessDied(RuntimeError):
@@ -160,6 +161,15 @@ class FigureWorkers:
         os.close(reply_w)
         supervision.created(pid, supervision.PROCESS)  # killed if this process dies
         self._pid, self._to_child, self._from_child = pid, job_w, reply_r
+        # it says when it holds nothing of this process (the output locks): from here on
+        # a crash of this process leaves no folder locked by it (a millisecond or less)
+        try:
+            ready = os.read(reply_r, 1) == _READY
+        except BaseException:  # an interrupt: no figure process left behind
+            self.close()
+            raise
+        if not ready:
+            self.close()  # it died at once: the figures are drawn here
 
     def draw(self, jobs: Sequence[object]) -> list:
         """Run ``jobs`` (callables without arguments returning a path, picklable:
@@ -229,6 +239,7 @@ def _serve(job_fd: int, reply_fd: int, parent: int, prepare: Callable[[], object
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         supervision.bind_to_parent(parent)
+        os.write(reply_fd, _READY)
         from . import figures
 
         figures.warm_up()
