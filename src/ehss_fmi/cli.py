@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import sys
 from pathlib import Path
 from typing import List, Optional
@@ -818,8 +819,9 @@ def _call(handler, args: argparse.Namespace) -> int:
     """Run a subcommand: supervised (:data:`_SUPERVISED`) or in this process."""
     if args.command not in _SUPERVISED:
         return _call_here(handler, args)
-    from .supervision import Abort, supervise
+    from .supervision import Abort, enabled, supervise
 
+    _ONLY_WAITED[0] = enabled()  # the command runs in a forked child; here we only wait
     outcome = supervise(lambda: _call_here(handler, args))
     if isinstance(outcome, Abort):
         source = _source(args)
@@ -881,14 +883,32 @@ def _call_here(handler, args: argparse.Namespace) -> int:
         return _report_error(command, error, _source(args))
 
 
+_ONLY_WAITED = [False]
+"""Whether this process only supervised the command (:func:`ehss_fmi.supervision.supervise`
+forked; the child loaded the FMUs and has exited)."""
+
+
 def entry() -> None:
-    """The ``ehss-fmi`` console script: :func:`main`, and its status as the exit status
-    (a normal interpreter exit; see docs/fmus.md, "Exit")."""
+    """The ``ehss-fmi`` console script: :func:`main`, and its status as the exit status:
+    a normal interpreter exit where this process ran the command (docs/fmus.md, "Exit");
+    where it only supervised it (no FMU was ever loaded here), its output and logs
+    flushed, then ``os._exit``: the interpreter's shutdown of the modules it imported is
+    skipped (30 to 100 ms of each ``ehss-fmi run``)."""
     try:
         code = main()
     except KeyboardInterrupt:  # before the handlers were installed (interpreter start-up)
         print("ehss-fmi: interrupted", file=sys.stderr)
         code = 130
+    if _ONLY_WAITED[0]:
+        import logging
+
+        logging.shutdown()
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):
+                pass
+        os._exit(code)
     sys.exit(code)
 
 
