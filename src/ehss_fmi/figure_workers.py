@@ -63,6 +63,17 @@ def default_count() -> int:
     return 2 if cpus >= 2 else 0
 
 
+def _widen(fd: int) -> None:
+    """Linux: a pipe buffer of 1 MiB (the figures' message, about 1.5 MB for the paper
+    scenario, then passes in two writes instead of two dozen)."""
+    try:
+        import fcntl
+
+        fcntl.fcntl(fd, 1031, 1 << 20)  # F_SETPIPE_SZ
+    except (ImportError, OSError):
+        pass
+
+
 def _share(jobs: Sequence[object], count: int) -> list[list[tuple[int, object]]]:
     """``jobs`` (with their indexes) in ``count`` shares of about equal ``weight``: the
     largest first, each to the least loaded share."""
@@ -140,6 +151,7 @@ class FigureWorkers:
         supervision.prepare_helpers()
         job_r, job_w = os.pipe()
         reply_r, reply_w = os.pipe()
+        _widen(job_w)
         parent = os.getpid()
         # no SIGINT/SIGTERM between the fork and the child's own handlers (it would run
         # the run's handlers there); pending ones reach this process once unblocked
