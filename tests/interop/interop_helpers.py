@@ -27,6 +27,14 @@ def find_ecos() -> Optional[str]:
     return None
 
 
+def ecos_environment(folder: Path) -> dict:
+    """The environment for an ecos run in ``folder``: ecos extracts an SSP archive into
+    ``$TMPDIR/ecos_ssp_<uuid>`` and leaves it there, so its TMPDIR is a folder of the test."""
+    tmp = Path(folder) / "ecos-tmp"
+    tmp.mkdir(exist_ok=True)
+    return dict(os.environ, TMPDIR=str(tmp))
+
+
 def ecos_integer_columns(ecos: str, archive: Path, folder: Path, step: float, stop: float,
                          names) -> dict:
     """Run ``ecos simulate`` on an SSP archive in ``folder`` (created) and return the
@@ -35,7 +43,7 @@ def ecos_integer_columns(ecos: str, archive: Path, folder: Path, step: float, st
     folder.mkdir()
     proc = subprocess.run([ecos, "simulate", "--path", str(archive), "--stepSize", str(step),
                            "--stopTime", str(stop)], cwd=folder, capture_output=True, text=True,
-                          timeout=120)
+                          timeout=120, env=ecos_environment(folder))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     (csv,) = folder.glob("*.csv")
     lines = [ln.split(",") for ln in csv.read_text().splitlines() if ln.strip()]
@@ -57,7 +65,7 @@ def run_ecos(ecos: str, path: Path, step: float, stop: float, cwd: Path, *extra:
     cwd.mkdir(parents=True, exist_ok=True)
     proc = subprocess.run([ecos, "simulate", "--path", str(path), "--stepSize", repr(step),
                            "--stopTime", repr(stop), *extra], cwd=cwd, capture_output=True,
-                          text=True, timeout=120)
+                          text=True, timeout=120, env=ecos_environment(cwd))
     assert proc.returncode == 0, f"ecos exit {proc.returncode}: {proc.stdout}\n{proc.stderr}"
     (cwd / "ecos-output.txt").write_text(proc.stdout + proc.stderr)  # its warnings
     (csv,) = cwd.glob("*.csv")
