@@ -97,7 +97,7 @@ def test_a_killed_worker_is_recorded_and_the_sweep_goes_on(client, write_spec, t
             assert row["status"] == "ok" and row["error"] is None
             assert all(row[k] == expected[k] for k in spec.metrics)
     # the cluster recovered: both worker processes are back
-    client.wait_for_workers(2, timeout=30)
+    client.wait_for_workers(2, timeout=90)  # the nanny restarts the exited worker
 
 
 def test_os_exit_in_a_run_is_recorded(client, write_spec, tmp_path):
@@ -110,7 +110,7 @@ def test_os_exit_in_a_run_is_recorded(client, write_spec, tmp_path):
     assert list(failed) == [runners.CRASH_MASS]
     assert "KilledWorker" in failed[runners.CRASH_MASS]
     assert len(store.rows()) == 5
-    client.wait_for_workers(2, timeout=30)
+    client.wait_for_workers(2, timeout=90)  # the nanny restarts the exited worker
 
 
 def test_resume_after_an_interruption_gives_the_same_store(client, write_spec, tmp_path):
@@ -188,7 +188,7 @@ def test_a_worker_is_restarted_after_an_fmu_error(client, write_spec, tmp_path):
     assert failed["error"].startswith("FmuCallError: component 'plant': fmi2DoStep returned "
                                       "error at t=0.25 s")
     assert sum(r["status"] == "ok" for r in rows.values()) == 4
-    client.wait_for_workers(2, timeout=30)
+    client.wait_for_workers(2, timeout=90)  # the nanny restarts the exited worker
     assert failed["worker"].startswith("tcp://")
     assert failed["worker"] not in client.scheduler_info()["workers"]  # a new process
 
