@@ -397,14 +397,15 @@ def test_a_sweep_stores_each_fault_in_each_phase_and_ends(cfmu_kit, workers, tmp
     """One sweep whose variants span the matrix (every fault in every phase, the busy hang
     in doStep): each run stored failed with its own reason (a crash: the supervisor's
     line; a hang: killed by run_timeout, the call that did not return), the sweep ends,
-    exit status 1 and the all-failed line; no extraction folder, stage or lock left."""
+    exit status 1 and the all-failed line; no extraction folder, stage or lock left. The
+    limit, 1.5 s, is 5 times what a crashing run takes on 2 busy cores (0.1-0.3 s)."""
     from ehss_fmi.sweep.cli import EXIT_ERROR, main
     from ehss_fmi.sweep.spec import load_spec
     from ehss_fmi.sweep.store import ResultStore
 
     scheduler, worker_tmp = workers
     mini(tmp_path, cfmu_kit.faulty(2))
-    lines = ['[sweep]', 'name = "matrix"', 'base = "mini.toml"', 'seed = 1', 'run_timeout = 1',
+    lines = ['[sweep]', 'name = "matrix"', 'base = "mini.toml"', 'seed = 1', 'run_timeout = 1.5',
              'metrics = ["max_abs_u"]', '[grid]', '"plant.m" = { values = [200.0] }']
     for fault, phase in MATRIX:
         fmu, parameters = faulty_plant(cfmu_kit, fault, phase)
@@ -426,12 +427,12 @@ def test_a_sweep_stores_each_fault_in_each_phase_and_ends(cfmu_kit, workers, tmp
             function, t = CALLS[phase]
             reached = "none (not started)" if t is None else f"t = {t:g} s"
             expected[f"{fault.name}-{phase.name}"] = (
-                f"run_timeout: still running after 1 s (wall time), killed; simulated time reached: {reached}; "
+                f"run_timeout: still running after 1.5 s (wall time), killed; simulated time reached: {reached}; "
                 f"{stuck_reason(phase)}")
         else:
             expected[f"{fault.name}-{phase.name}"] = crash_reason(fault, phase)
     assert {v: (r["status"], r["error"]) for v, r in rows.items()} == {v: ("failed", e) for v, e in expected.items()}
-    assert all(rows[f"{f.name}-{p.name}"]["wall_time_s"] >= 1.0 for f, p in MATRIX if f in HANGS)
+    assert all(rows[f"{f.name}-{p.name}"]["wall_time_s"] >= 1.5 for f, p in MATRIX if f in HANGS)
     err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("ehss-fmi sweep:")]
     assert len(err) == 1 and err[0].startswith(f"ehss-fmi sweep: all {len(MATRIX)} runs failed (stored in ")
     assert not list(worker_tmp.glob("ehss_*")) and not list(tmp_path.glob(".sw.*"))
