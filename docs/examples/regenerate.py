@@ -119,26 +119,6 @@ def _edit_row_status(store: str, status: str) -> Callable[[Path], None]:
     return edit
 
 
-def _foreign_annotation(archive: str) -> Callable[[Path], None]:
-    """Setup: the first component of the SSP ``archive`` given an annotation of a tool
-    that ehss-fmi does not know (a layout), as other tools' archives carry."""
-    def edit(work: Path) -> None:
-        import zipfile
-
-        path = work / archive
-        with zipfile.ZipFile(path) as old:
-            entries = {info.filename: old.read(info) for info in old.infolist()}
-        ssd = entries["SystemStructure.ssd"].decode("utf-8")
-        annotation = ('  <ssd:Annotations><ssc:Annotation type="com.example.layout"><ex:Layout '
-                      'xmlns:ex="urn:example:layout" color="blue"/></ssc:Annotation></ssd:Annotations>\n'
-                      "      </ssd:Component>")
-        entries["SystemStructure.ssd"] = ssd.replace("</ssd:Component>", annotation, 1).encode("utf-8")
-        with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as new:
-            for name, data in entries.items():
-                new.writestr(name, data)
-    return edit
-
-
 def _kit(fmu_name: str, make: Callable) -> Callable[[Path], None]:
     """Setup: ``fmu_name``.fmu built by the project's C kit (tests/cfmus/kit.py, gcc
     against FMPy's FMI headers); ``make(kit)`` gives the model and ``build_fmu``'s options."""
@@ -248,6 +228,20 @@ def _tool_archives(work: Path) -> None:
     scenario = load_scenario(work / PID).with_experiment(stop=0.02, algorithm=Algorithm.GAUSS_SEIDEL, order=None)
     written.omsimulator_style_archive(scenario, work / "pidloop.ssp")
     written.fmpy_style_archive(scenario, work / "fmpy_style.ssp")
+
+
+def _many_components(work: Path) -> None:
+    """Setup: ``many700.ssp`` and ``many10000.ssp``, systems of 700 and 10000 instances of
+    the project's Reference FMU, as tests/faults/probe.py writes them."""
+    import types
+
+    sys.path.insert(0, str(ROOT / "tests" / "faults"))
+    try:
+        import probe
+    finally:
+        sys.path.remove(str(ROOT / "tests" / "faults"))
+    for count in (700, 10000):
+        probe._many_ssp(types.SimpleNamespace(work=work, fmus=work / "fmus"), count).rename(work / f"many{count}.ssp")
 
 
 _SI = {"a_in": "m", "b_in": "A", "c_in": "Pa", "d_in": "K", "a_out": "m", "b_out": "A", "c_out": "Pa", "d_out": "K"}
@@ -401,7 +395,7 @@ EXAMPLES = (
                              "ehss-fmi export-ssp abort.toml -o x.ssp        # the check instantiates and initializes"),
             _steps(_faulty("segv", 1), _faulty("abort", 2, 2), _faulty("exit", 3), _faulty("ok", 0),
                    _hidden("ehss-fmi run ok.toml --out o1 --quiet")), quick=False),
-    Example("faults-interrupt", (f"ehss-fmi run {STEP} --out out/doc/b & sleep 2; kill -INT $!; wait",),
+    Example("faults-interrupt", (f"ehss-fmi run {STEP} --out out/doc/b --stop 15 & sleep 4; kill -INT $!; wait",),
             quick=False),
     Example("faults-hang", ("ehss-fmi run hang.toml --out o4 --quiet & sleep 2; kill -INT $!; wait      # hangs in fmi2DoStep at t = 0.01 s",
                             "ehss-fmi run hang.toml --out o4 --quiet & sleep 2; kill -TERM $!; sleep 1; kill -INT $!; wait"),
@@ -414,15 +408,16 @@ EXAMPLES = (
             _edited([_SWEEP_BASE, ('"plant.m" = {', '"plant.mm" = {')], source=SWEEP, name="typo.toml")),
     Example("faults-archive-limit", ("ehss-fmi info Vendor.fmu          # 1 GiB of zeros in a 1.3 MB FMU",),
             _zero_bomb, quick=False),
+    Example("faults-system-limits", ("ehss-fmi run many700.ssp --out out --quiet        # 700 components of one 0.9 MB FMU",
+                                     "ehss-fmi run many10000.ssp --out out --quiet"), _many_components, quick=False),
     Example("faults-sweep-big", ("ehss-fmi sweep big.toml --dry-run",),
             _edited([_SWEEP_BASE, ('"plant.m" = { values = [20.0, 135.0, 250.0] }',
                                    '"plant.m" = { linspace = [20.0, 250.0, 100000000000] }')],
                     source=SWEEP, name="big.toml")),
     Example("faults-names", ("ehss-fmi run plot.toml",),
             _edited([('name = "position"', 'name = "../../x"')], name="plot.toml")),
-    Example("faults-quiet-warning", ("ehss-fmi run layout.ssp --quiet        # another tool's annotation in the archive",),
-            _steps(_hidden(f"ehss-fmi export-ssp {STEP} -o layout.ssp --stop 0.01"),
-                   _foreign_annotation("layout.ssp")), warns=True),
+    Example("faults-quiet-warning", ("ehss-fmi run enum.toml --quiet        # a vendor FMU that FMPy's validator flags",),
+            _steps(_kit("SimulinkLike", _continuous_enumeration), _write("enum.toml", _ENUM_TOML)), warns=True),
     # docs/master.md
     Example("master-limits", ("ehss-fmi run long_pid.toml --out out/long --quiet",
                               "ehss-fmi run tiny_step.toml --quiet"),
@@ -493,6 +488,7 @@ _VOLATILE = (
     (re.compile(r"in \d+\.\d+ s"), "in <seconds> s"),
     (re.compile(r"\d{4}-\d\d-\d\d \d\d:\d\d(:\d\d)? UTC"), "<date>"),
     (re.compile(r"\bpid \d+"), "pid <pid>"),
+    (re.compile(r"interrupted at t = [\d.e+-]+ s"), "interrupted at t = <t> s"),  # where a kill met the run
     (re.compile(r"\d+(\.\d+)? [KMGT]iB free"), "<size> free"),  # the disk's free space
     (re.compile(r"\{?[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}\}?"), "<guid>"),
     (re.compile(r"\b[0-9a-f]{12,64}\b"), "<hash>"),
