@@ -279,14 +279,22 @@ class _Child:
         return component, function, (None if t != t else t)
 
     def kill(self) -> None:
-        """SIGKILL the (live, not yet reaped) child and the helper processes it listed."""
-        self.kill_helpers()
+        """SIGKILL the (live, not yet reaped) child and the helper processes it listed: the
+        child first, so that it does not see its helpers die (and clean up half way)."""
         _kill(self.pid)
+        self.kill_helpers()
 
     def kill_helpers(self) -> None:
-        for path, kind in list(self.listed.items()):
-            if kind == PROCESS:
-                _kill(int(path))
+        """SIGKILL the helper processes the child listed, and wait (at most
+        :data:`HELPER_WAIT` s) until they are gone: a helper forked by the child (a figure
+        process, an isolated FMU's process) holds the child's open files, among them the
+        lock of its output directory, until it has died."""
+        pids = [int(path) for path, kind in self.listed.items() if kind == PROCESS]
+        for pid in pids:
+            _kill(pid)
+        deadline = _clock.monotonic() + HELPER_WAIT
+        while any(process_alive(pid) for pid in pids) and _clock.monotonic() < deadline:
+            _clock.sleep(0.005)
 
     def clean_up(self) -> None:
         """Remove what the dead child listed; release its output directories."""
@@ -303,6 +311,28 @@ class _Child:
 
     def outputs(self) -> tuple[Path, ...]:
         return tuple(Path(p) for p, kind in self.listed.items() if kind == OUTPUT)
+
+
+HELPER_WAIT = 5.0
+"""Seconds the supervisor waits for killed helper processes to be gone (s)."""
+
+
+def process_alive(pid: int) -> bool:
+    """Whether process ``pid`` runs: a zombie (dead, not yet reaped, e.g. a supervised
+    child whose killed parent left it to an init that does not reap, or a killed helper of
+    a dead child) is dead: it holds no files any more."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError):
+        return True  # someone else's live process (or not a pid): not ours to judge
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as stat_file:
+            state = stat_file.read().rsplit(b")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return True
+    return state not in (b"Z", b"X")
 
 
 def _kill(pid: int) -> None:

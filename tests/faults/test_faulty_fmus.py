@@ -177,9 +177,7 @@ def test_each_fault_in_each_phase_gives_one_line_and_leaves_nothing(cfmu_kit, ea
             partial = "" if phase in (Phase.INSTANTIATE, Phase.INITIALIZE) else (
                 f"; partial results up to t={0.005 if phase is Phase.DO_STEP else 0.01:g} s in out.partial")
             expected = [f"ehss-fmi run: error: {scenario}: {isolated_reason(fault, phase)}{partial}{kept}"]
-    err = capfd.readouterr().err
-    assert [line for line in err.splitlines() if line.startswith("ehss-fmi")] == expected, err
-    assert TRACEBACK not in err
+    assert capfd.readouterr().err.splitlines() == expected  # that line alone (--quiet)
     assert digest(tmp_path / "out") == before
     assert left_behind(tmp_path) == []
     assert not (tmp_path / "out.partial").exists() or (isolate and "partial results" in expected[0])

@@ -834,23 +834,6 @@ _EXTRACTION_NAME = re.compile(rf"{EXTRACTION_PREFIX}p([0-9]+)_[A-Za-z0-9_.-]+")
 _STALE_CHECKED: list[bool] = []
 
 
-def _pid_alive(pid: int) -> bool:
-    """Whether process ``pid`` runs: a zombie (dead, not yet reaped, e.g. a supervised
-    child whose killed parent left it to an init that does not reap) is dead."""
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except (PermissionError, OverflowError):
-        return True  # someone else's live process (or not a pid): not ours to judge
-    try:
-        with open(f"/proc/{pid}/stat", "rb") as stat_file:
-            state = stat_file.read().rsplit(b")", 1)[1].split()[0]
-    except (OSError, IndexError):
-        return True
-    return state not in (b"Z", b"X")
-
-
 def remove_stale_extractions(directory: str | Path | None = None) -> list[Path]:
     """Remove the FMU extraction folders of ours that a killed process left behind.
 
@@ -877,7 +860,7 @@ def remove_stale_extractions(directory: str | Path | None = None) -> list[Path]:
             continue
         if not stat.S_ISDIR(info.st_mode) or (uid is not None and info.st_uid != uid):
             continue
-        if _pid_alive(int(match.group(1))):
+        if supervision.process_alive(int(match.group(1))):
             continue
         path = Path(entry.path)
         size += sum(f.stat().st_size for f in path.rglob("*") if f.is_file() and not f.is_symlink())
