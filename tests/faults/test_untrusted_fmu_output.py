@@ -147,6 +147,45 @@ def test_control_characters_from_an_fmu_never_reach_the_terminal_raw(probe, tmp_
     assert not (tmp_path / "out").exists()
 
 
+def test_an_isolated_fmu_warns_and_fails_through_the_same_status_policy(probe, caplog):
+    """fmi2Warning with a message of its own from the probe's doSteps 1 and 2, fmi2Error
+    from the 3rd: in process and isolated (``isolate = true``: the child reports the
+    statuses, the parent applies FmuInstance._warned/_fail) the same FmuCallError (text,
+    function, status, time, the FMU's log) and the same records on the master's logger
+    (the FMU's messages as warnings and the error; each warning status explained by the
+    FMU's own message, so only at DEBUG: not said twice)."""
+    import logging
+
+    from ehss_fmi.master import Component, Execution, Experiment, FmuCallError, System
+
+    seen = []
+    for isolate in (False, True):
+        system = System([Component("plant", probe, {"warn_every": 1, "fail_step": 3}, isolate=isolate)])
+        caplog.clear()
+        with caplog.at_level(logging.DEBUG, logger="ehss_fmi.master.fmi"):
+            with pytest.raises(FmuCallError) as info:
+                with Execution(system, Experiment(stop=0.01, step=1e-3)) as run:
+                    run.run()
+        records = [(r.levelno, r.getMessage()) for r in caplog.records if r.name == "ehss_fmi.master.fmi"]
+        err = info.value
+        # the C kernel runs the in-process steps and reports a segment's warning statuses
+        # after it (FmuInstance._warned): the same records, the DEBUG ones later, naming a later message
+        said = sorted(m for level, m in records if level >= logging.WARNING)
+        quiet = [(level, m.split(": [")[0]) for level, m in records if "returned warning" in m]
+        seen.append((str(err), err.function, err.status, err.time, err.log, said, quiet))
+    assert seen[0] == seen[1]
+    text, function, status, time, log, said, quiet = seen[1]
+    warning = "[warning] logStatusWarning: probe warning" + "." * 27  # 40 characters, as the probe pads
+    failure = "[error] logStatusError: probe failure at step 3"
+    assert (function, status, time) == ("fmi2DoStep", 3, 0.002)
+    assert log == (warning, warning, failure)
+    assert text == f"component 'plant': fmi2DoStep returned error at t=0.002 s; last FMU log messages:\n    " + \
+        "\n    ".join(log)
+    assert said == sorted([f"plant: {warning}", f"plant: {warning}", f"plant: {failure}"])
+    assert quiet == [(logging.DEBUG, "plant: fmi2DoStep returned warning at t=0.0"),
+                     (logging.DEBUG, "plant: fmi2DoStep returned warning at t=0.001")]
+
+
 @pytest.mark.parametrize("raw, shown", [
     ("\x1b[2J", "\\x1b[2J"), ("a\rb", "a\\rb"), ("a\nb", "a\\nb"), ("\x00\x07\x08\x7f", "\\x00\\x07\\x08\\x7f"),
     ("\u009b1m", "\\x9b1m"), ("\u202e\u2066\u200f\u2028", "\\u202e\\u2066\\u200f\\u2028"), ("tab\t", "tab\\t"),

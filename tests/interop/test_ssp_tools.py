@@ -128,6 +128,78 @@ def test_step_multiple_travels_in_the_scenario_annotation(scenario_dir, tmp_path
     assert not np.array_equal(single.result["controller.u"], direct.result["controller.u"])
 
 
+ISOLATED = """
+[scenario]
+name = "isolated"
+[components.a]
+fmu = "{vdp}"
+[components.b]
+fmu = "{lag}"
+isolate = true
+[[connections]]
+source = "a.x0"
+target = "b.u1"
+[experiment]
+stop = 0.05
+communication_step = 0.005
+algorithm = "jacobi-delayed"
+[output]
+variables = ["a.x0", "b.y1"]
+"""
+
+
+def test_isolate_travels_in_the_scenario_annotation_and_other_tools_ignore_it(cfmu_kit, tmp_path):
+    """``isolate = true`` on b (the kit's C lag FMU, fed by a, its Van der Pol FMU, which
+    needs no parameter: ecos ignores the bindings of inputs): written as
+    ``ehss:Component isolate="true"`` in our DefaultExperiment annotation (SSP 1.0 stays
+    valid, OMSimulator's import rules pass), read back, and the archive's run isolates b
+    as the scenario's does, bit for bit. ecos runs the archive as it is (the annotation
+    is ours alone) and gives the same values."""
+    from ehss_fmi.scenario import load_scenario
+    from ehss_fmi.ssp import NS_EHSS, SspFormatError
+    from interop_helpers import ECOS_PRINT_TOL, find_ecos, run_ecos
+
+    path = tmp_path / "isolated.toml"
+    path.write_text(ISOLATED.format(vdp=cfmu_kit.van_der_pol(2), lag=cfmu_kit.fast(2)))
+    scen = load_scenario(path)
+    ssp = export_ssp(scen, tmp_path / "isolated.ssp", build=False)
+    ssd = _ssd_text(ssp)
+    assert schema_errors(ssd.encode(), "ssd") == []
+    assert check_archive(ssp).problems == []
+    marks = etree.fromstring(ssd.encode()).findall(f".//{{{NS_EHSS}}}Component")
+    assert [dict(m.attrib) for m in marks] == [{"name": "b", "stepMultiple": "1", "isolate": "true"}]
+    with open_ssp(ssp) as system:
+        assert [(c.name, c.isolate) for c in system.components] == [("a", False), ("b", True)]
+        assert system.notes == ()
+    direct = run_scenario(scen, None, figures=False, build=False)
+    via = run_ssp(ssp, None, figures=False)
+    assert via.scenario.system().isolated() == scen.system().isolated() == {"b"}
+    _identical(direct.result, via.result, direct.result.dtype.names)
+    x0, x1, expected = 2.0, 0.0, [2.0]  # a by hand: explicit Euler from (2, 0), mu = 1
+    for _ in range(10):
+        x0, x1 = x0 + 0.005 * x1, x1 + 0.005 * ((1 - x0 * x0) * x1 - x0)
+        expected.append(x0)
+    np.testing.assert_allclose(via.result["a.x0"], expected, rtol=1e-15, atol=0)
+    assert 0.5 < via.result["b.y1"][-1] < 2.0  # b lags behind a (tau = 2 h): it moved
+    ecos = find_ecos()
+    if ecos is not None:
+        theirs = run_ecos(ecos, ssp, 0.005, 0.05, tmp_path / "ecos")
+        for name in ("a.x0", "b.y1"):
+            np.testing.assert_allclose(theirs[name], via.result[name], rtol=0, atol=ECOS_PRINT_TOL, err_msg=name)
+    bad = _rewrite(ssp, tmp_path / "bad.ssp", lambda text: text.replace('isolate="true"', 'isolate="yes"'))
+    line = next(i for i, t in enumerate(_ssd_text(bad).splitlines(), 1) if 'isolate="yes"' in t)
+    with pytest.raises(SspFormatError) as info:
+        with open_ssp(bad):
+            pass
+    assert str(info.value) == (f"{bad} [{SSD_NAME} line {line}]: component 'b': isolate = 'yes' is not a boolean "
+                               "(true, false, 1 or 0)")
+
+
+def _ssd_text(ssp: Path) -> str:
+    with zipfile.ZipFile(ssp) as zf:
+        return zf.read(SSD_NAME).decode()
+
+
 # ------------------------------------------------------------------ FMPy's SSP runner
 
 

@@ -43,6 +43,7 @@ from ehss_fmi.master import (
 )
 from ehss_fmi.master.isolation import kill_children, live_children, waiting_calls
 from ehss_fmi.master.observers import Observer
+from proc_helpers import gone, running
 
 H = 0.01
 SRC = Path(__file__).resolve().parents[2] / "src"
@@ -216,6 +217,27 @@ def test_discard_and_log_messages_are_forwarded(fmus, caplog):
     assert any(level == logging.WARNING and "dut: [warning]" in text and "rejected" in text for level, text in records)
 
 
+def test_an_isolated_fmu_asking_to_terminate_ends_the_run_where_it_stopped(cfmu_kit):
+    """FMI 2.0: the doStep from 0.3 s stops at 0.35 s and returns fmi2Discard with
+    fmi2Terminated true. The child reports the discard; the parent's status policy
+    (FmuInstance._fail) asks the FMU in the child for fmi2LastSuccessfulTime and makes
+    it TerminationRequested, as in process: a completed run ending at 0.35 s."""
+    path = cfmu_kit.feedthrough(2, capabilities=Capabilities(terminate_at=0.35))
+    seen = []
+    for isolate in (False, True):
+        rec = Recorder(["ft.Real_integral", "ft.Integer_counter"])
+        outcome = simulate(System([Component("ft", path, {"Real_input": 2.0}, isolate=isolate)]),
+                           Experiment(stop=1.0, step=0.1), [rec])
+        seen.append(((outcome.completed, outcome.terminated_by, outcome.time, outcome.steps, outcome.message),
+                     rec.result))
+    (plain, a), (isolated, b) = seen
+    assert isolated == plain and isolated[:4] == (True, "ft", 0.35, 4)
+    _assert_identical(a, b)
+    # by hand: t = 0, .1, .2, .3, .35; integral = 2 t; the counter counts the partial step too
+    np.testing.assert_allclose(b["ft.Real_integral"], 2.0 * np.array([0.0, 0.1, 0.2, 0.3, 0.35]), rtol=1e-14, atol=0)
+    assert b["ft.Integer_counter"].tolist() == [0, 1, 2, 3, 4]
+
+
 def test_event_mode_log_and_an_fmi3_failure_of_an_isolated_fmu(cfmu_kit):
     """FMI 3.0 event mode in the child: the FMU's own log (one message per
     fmi3UpdateDiscreteStates) reaches the parent's buffer in order, the event count too;
@@ -332,20 +354,6 @@ ORPHAN = textwrap.dedent(r"""
 """)
 
 
-def _gone(pid: int, deadline: float = 20.0) -> bool:
-    """True once ``pid`` no longer runs (absent or a zombie), polling up to ``deadline`` s."""
-    end = time.monotonic() + deadline
-    while time.monotonic() < end:
-        try:
-            with open(f"/proc/{pid}/stat") as handle:
-                if handle.read().rsplit(")", 1)[1].split()[0] in ("Z", "X"):
-                    return True
-        except FileNotFoundError:
-            return True
-        time.sleep(0.05)
-    return False
-
-
 def test_no_orphan_process_when_the_master_ends_any_way(cfmu_kit):
     """The master is SIGKILLed (the FMU opened in its main thread: PDEATHSIG; or in
     another thread: the child's watch on its parent) or dies of an exception (atexit):
@@ -359,7 +367,7 @@ def test_no_orphan_process_when_the_master_ends_any_way(cfmu_kit):
     try:
         for how, master in masters.items():
             children[how] = int(master.stdout.readline())
-            assert not _gone(children[how], 0.0)
+            assert running(children[how]) or how == "raise"  # that master's atexit may have ended it
         masters["kill"].kill()
         masters["thread"].kill()
         codes = {how: master.wait(timeout=60) for how, master in masters.items()}
@@ -369,7 +377,7 @@ def test_no_orphan_process_when_the_master_ends_any_way(cfmu_kit):
             master.communicate()
     assert codes == {"kill": -signal.SIGKILL, "thread": -signal.SIGKILL, "raise": 1}
     for how, child in children.items():
-        assert _gone(child), f"{how}: isolated FMU process {child} outlived its master"
+        assert gone(child), f"{how}: isolated FMU process {child} outlived its master"
 
 
 def test_a_hanging_isolated_fmu_is_named_and_killed_by_an_abort(cfmu_kit):

@@ -102,3 +102,84 @@ def test_exit_of_an_isolated_fmu_through_the_python_api(cfmu_kit, tmp_path):
     assert str(crash) == ("component 'plant': the process of its isolated FMU exited with status 3 in fmi2DoStep "
                           f"at t=0.03 s; partial results up to t=0.03 s in {tmp_path / 'out.partial'}")
     assert not (tmp_path / "out").exists()
+
+
+LONG = """
+[scenario]
+name = "long"
+[components.plant]
+fmu = "{fmu}"
+isolate = true
+parameters = {{ u = 1.0 }}
+[experiment]
+stop = 1000.0
+communication_step = 0.001
+[output]
+variables = ["plant.x"]
+"""
+
+
+def test_a_signal_to_the_whole_process_group_interrupts_an_isolated_run_as_in_process(cfmu_kit, tmp_path):
+    """``kill -TERM -PGID`` (a CI runner, systemd) and ``kill -INT -PGID`` (a terminal's
+    Ctrl-C) reach every process of the group: the isolated FMU's process is not in it and
+    ignores both, so the master stops at its next communication point as in process:
+    exit status 143 or 130, one line, nothing published (no partial results either), the
+    FMU's process gone (no orphan) and nothing left in TMPDIR. Both runs side by side."""
+    import os
+    import re
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from proc_helpers import ISOLATION_CHILD, descendants, gone
+    from run_helpers import ROOT
+
+    scenario = tmp_path / "long.toml"
+    scenario.write_text(LONG.format(fmu=cfmu_kit.faulty(2)))
+    runs = {}
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        folder = tmp_path / signum.name
+        (folder / "tmp").mkdir(parents=True)
+        env = {**os.environ, "TMPDIR": str(folder / "tmp"),
+               "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), os.environ.get("PYTHONPATH", "")])}
+        runs[signum] = subprocess.Popen([sys.executable, "-m", "ehss_fmi.cli", "run", str(scenario), "--out", "out",
+                                         "--quiet"], cwd=folder, env=env, stdout=subprocess.PIPE,
+                                        stderr=subprocess.PIPE, text=True, start_new_session=True)
+
+    def isolated(pid: int) -> list[int]:
+        found = []
+        for child in descendants(pid):
+            try:
+                if ISOLATION_CHILD.encode() in open(f"/proc/{child}/cmdline", "rb").read().split(b"\0"):
+                    found.append(child)
+            except OSError:
+                pass
+        return found
+
+    children, done = {}, {}
+    try:
+        for signum, proc in runs.items():
+            end = time.monotonic() + 60
+            while not isolated(proc.pid) and proc.poll() is None and time.monotonic() < end:
+                time.sleep(0.02)
+            (children[signum],) = isolated(proc.pid)
+            assert os.getpgid(children[signum]) != proc.pid  # not in the group the signal goes to
+        time.sleep(1.0)  # stepping by now (1e6 steps: not done for minutes)
+        for signum, proc in runs.items():
+            os.killpg(proc.pid, signum)  # the CLI and its supervised child
+        for signum, proc in runs.items():
+            done[signum] = proc.communicate(timeout=60)
+    finally:
+        for proc in runs.values():
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.communicate()
+    for signum, proc in runs.items():
+        folder = tmp_path / signum.name
+        assert proc.returncode == 128 + signum, done[signum][1]
+        assert re.fullmatch(rf"ehss-fmi run: interrupted at t = [0-9.e+-]+ s \({signum.name}\)\n", done[signum][1]), \
+            done[signum][1]
+        assert gone(children[signum]), f"{signum.name}: the isolated FMU's process {children[signum]} is left"
+        assert sorted(p.name for p in folder.iterdir()) == ["tmp"]  # no out, out.partial, stage or lock
+        assert list((folder / "tmp").iterdir()) == []

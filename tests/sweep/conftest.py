@@ -32,3 +32,35 @@ def client():
 
     with open_client(workers=2, worker_paths=[str(HERE)], quiet=True) as c:
         yield c
+
+
+@pytest.fixture(scope="module")
+def worker_tmp(tmp_path_factory) -> Path:
+    """The TMPDIR of the workers of :func:`private_client`."""
+    return tmp_path_factory.mktemp("worker_tmp")
+
+
+@pytest.fixture(scope="module")
+def private_client(worker_tmp):
+    """As ``client``, with the workers' TMPDIR ``worker_tmp``, so that a test can check
+    that the runs left nothing there (FMU extraction folders, isolated FMUs' processes).
+    Only for runs that do not kill their worker: with the TMPDIR changed, the workers
+    that test_execute.py kills did not all come back (seen, not explained)."""
+    import os
+
+    from ehss_fmi.sweep.execute import open_client
+
+    saved = os.environ.get("TMPDIR")
+    os.environ["TMPDIR"] = str(worker_tmp)  # inherited by the worker processes
+    try:
+        clients = open_client(workers=2, worker_paths=[str(HERE)], quiet=True)
+        c = clients.__enter__()
+    finally:
+        if saved is None:
+            os.environ.pop("TMPDIR")
+        else:
+            os.environ["TMPDIR"] = saved
+    try:
+        yield c
+    finally:
+        clients.__exit__(None, None, None)

@@ -20,7 +20,11 @@ When the child dies (a signal such as SIGSEGV, or ``exit()`` in the FMU) the cal
 time and the signal. The child never outlives the master: it asks the kernel for SIGKILL
 when its parent dies (``PR_SET_PDEATHSIG``, Linux), watches its parent's pid, ends at
 the end of its request pipe, and the master kills every live child at exit
-(:func:`kill_children`, also called by an abort).
+(:func:`kill_children`, also called by an abort). Interrupts are the master's alone: the
+child runs in a session of its own (no terminal's Ctrl-C reaches it) and ignores SIGINT
+and SIGTERM (a SIGTERM to the whole process or control group does not end it), so an
+interrupted run stops as in process (exit status 130 or 143, the FMU freed), never
+as a crash of the component.
 
 Protocol (two pipes, strictly one reply per request): every message is an 8-byte header
 ``<II`` (opcode or reply kind, payload length) and a payload. The hot path is binary
@@ -216,7 +220,9 @@ def _spawn(name: str, tmp: Path) -> tuple[subprocess.Popen, int, int]:
     main = threading.current_thread() is threading.main_thread()
     args = [sys.executable, "-m", _CHILD_MODULE, str(req_r), str(rep_w), str(os.getpid()), "1" if main else "0"]
     try:
-        proc = subprocess.Popen(args, pass_fds=(req_r, rep_w), stdin=subprocess.DEVNULL, env=env, close_fds=True)
+        # a session of its own: a terminal's Ctrl-C or a group's SIGTERM reaches the master only
+        proc = subprocess.Popen(args, pass_fds=(req_r, rep_w), stdin=subprocess.DEVNULL, env=env, close_fds=True,
+                                start_new_session=True)
     except BaseException:
         os.close(req_w)
         os.close(rep_r)

@@ -4,9 +4,13 @@
 serves the requests of one :class:`~ehss_fmi.master.isolation.IsolatedFmu` with a real
 :class:`~ehss_fmi.master.fmi.FmuInstance` (FMPy). It applies no status policy: a non-ok
 status, a warning and every FMU log message go back to the parent, which applies it.
-SIGINT is ignored (the master decides when to stop); the process ends at the end of the
-request pipe, when its parent dies (SIGKILL from the kernel with ``PDEATHSIG`` = 1, and a
-watch on the parent's pid), or after ``CLOSE``.
+SIGINT and SIGTERM are ignored, and the process is started in a session of its own
+(:func:`~ehss_fmi.master.isolation._spawn`): a Ctrl-C, or a SIGTERM sent to the whole
+process group or control group (``kill -TERM -PGID``, a CI runner, systemd), is the
+master's to handle (it stops at its next communication point and frees this FMU; after
+an abort it kills this process). The process ends at the end of the request pipe, when
+its parent dies (SIGKILL from the kernel with ``PDEATHSIG`` = 1, and a watch on the
+parent's pid), or after ``CLOSE``.
 """
 
 from __future__ import annotations
@@ -324,7 +328,8 @@ def _watch_parent(parent: int) -> None:
 def main(argv: list[str]) -> int:
     """Serve one isolated FMU; the exit status is 0 after ``CLOSE`` or the end of the pipe."""
     rfd, wfd, parent, pdeathsig = int(argv[0]), int(argv[1]), int(argv[2]), argv[3] == "1"
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the master handles Ctrl-C and ends this process
+    for signum in (signal.SIGINT, signal.SIGTERM):  # the master's to handle: it ends this process
+        signal.signal(signum, signal.SIG_IGN)
     if pdeathsig:
         _die_with_parent(parent)
     _watch_parent(parent)

@@ -5,7 +5,8 @@ the parts it ignores. Annotations without a handler, and handlers' refusals of a
 give one note each. Registered here:
 
 - ``org.ehss-fmi.scenario`` (ours, on the DefaultExperiment): the scenario settings SSP
-  has no element for (:class:`~ehss_fmi.ssp.model.ScenarioSettings`);
+  has no element for (:class:`~ehss_fmi.ssp.model.ScenarioSettings`), among them each
+  component's ``ehss:Component stepMultiple`` and ``isolate``;
 - ``org.openmodelica`` (OMSimulator, on the root system): ``oms:FixedStepMaster stepSize``
   (the step) and its algorithm: OMSimulator's fixed-step master steps every FMU, then
   updates the inputs along its sorted dependency graph (``SystemWC::doStep``,
@@ -102,6 +103,8 @@ def _wrong_owner(annotation: Annotation) -> list[str]:
 
 
 _E = f"{{{NS_EHSS}}}"
+_XS_BOOLEAN = {"true": True, "1": True, "false": False, "0": False}
+"""The lexical forms of ``xs:boolean``."""
 
 
 @register(ANNOTATION_TYPE)
@@ -125,13 +128,19 @@ def _ehss_scenario(annotation: Annotation, context: AnnotationContext, out: Anno
     output = el.find(f"{_E}Output")
     variables = None if output is None else tuple(v.get("name", "") for v in output.findall(f"{_E}Variable"))
     iters = el.get("loopMaxIterations")
-    multiples = []
+    multiples, isolated = [], []
     for c in el.findall(f"{_E}Component"):
-        text = c.get("stepMultiple") or ""
+        here = Location(where.entry, c.sourceline)
+        text = c.get("stepMultiple", "1")
         if not text.isdigit() or int(text) < 1:
-            raise context.error(Location(where.entry, c.sourceline), f"component {c.get('name')!r}: "
-                                f"stepMultiple = {text!r} is not a positive integer")
+            raise context.error(here, f"component {c.get('name')!r}: stepMultiple = {text!r} is not a positive integer")
         multiples.append((c.get("name", ""), int(text)))
+        flag = c.get("isolate", "false").strip()
+        if flag not in _XS_BOOLEAN:
+            raise context.error(here, f"component {c.get('name')!r}: isolate = {flag!r} is not a boolean "
+                                "(true, false, 1 or 0)")
+        if _XS_BOOLEAN[flag]:
+            isolated.append(c.get("name", ""))
     out.scenario = ScenarioSettings(
         step=num("communicationStep"), algorithm=algorithm,
         order=tuple(el.get("order").split()) if el.get("order") else None,
@@ -145,6 +154,7 @@ def _ehss_scenario(annotation: Annotation, context: AnnotationContext, out: Anno
                     for p in el.findall(f"{_E}Plot")),
         description=el.get("description", ""),
         step_multiples=tuple(multiples),
+        isolated=tuple(isolated),
         roles=tuple((r.get("name", ""), r.get("variable", "")) for r in el.findall(f"{_E}Role")),
         actions=tuple(_action(context, annotation, a) for a in el.findall(f"{_E}Action")),
         noise=tuple(_noise(context, annotation, z) for z in el.findall(f"{_E}Noise")),

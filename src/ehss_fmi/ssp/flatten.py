@@ -126,15 +126,16 @@ class Flattener:
         parameters = self._parameters(fed)
         scenario = self.settings.scenario or ScenarioSettings()
         multiples = dict(scenario.step_multiples)
-        for name in multiples:
+        for name in multiples:  # every ehss:Component (its stepMultiple and isolate)
             if name not in self.components:
-                raise self.error(self.doc.location, f"org.ehss-fmi.scenario annotation: stepMultiple of {name!r}, "
-                                 "which is no component")
+                raise self.error(self.doc.location, f"org.ehss-fmi.scenario annotation: ehss:Component {name!r} "
+                                 "names no component")
         components = []
         for path, (node, _) in self.components.items():
             connectors = tuple(SspConnector(c.name, c.kind.value, c.type, c.unit, c.dimensions) for c in node.connectors)
             components.append(SspComponent(path, node.source, (self.extracted / node.source) if self.extracted else None,
-                                           connectors, parameters.get(path, {}), multiples.get(path, 1)))
+                                           connectors, parameters.get(path, {}), multiples.get(path, 1),
+                                           path in scenario.isolated))
         root_outputs = {}
         for c in self.doc.system.connectors:
             if c.kind in (Kind.OUTPUT, Kind.CALCULATED_PARAMETER):

@@ -37,6 +37,8 @@ class SspComponent:
     parameters: Mapping[str, Union[float, int, str]] = field(default_factory=dict)
     """Values by variable name; a ``str`` is a String value or an Enumeration item name."""
     step_multiple: int = 1
+    isolate: bool = False
+    """Run the FMU in a process of its own (the ehss-fmi annotation's ``isolate``)."""
 
     def connector(self, name: str) -> Optional[SspConnector]:
         for c in self.connectors:
@@ -84,6 +86,8 @@ class ScenarioSettings:
     description: str = ""
     step_multiples: tuple[tuple[str, int], ...] = ()
     """``(component, multiple)`` for components stepped every ``multiple`` communication steps."""
+    isolated: tuple[str, ...] = ()
+    """Components whose FMU runs in a process of its own (``isolate = true``)."""
     roles: tuple[tuple[str, str], ...] = ()
     """``[roles]`` as (role key, ``component.variable``) pairs."""
     actions: tuple[dict, ...] = ()

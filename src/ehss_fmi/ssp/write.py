@@ -177,10 +177,12 @@ def _scenario_annotation(parent: etree._Element, scenario: Any) -> None:
         p.set("y", " ".join(plot.y))
     for comp in scenario.components:
         # here, not on the ssd:Component: OMSimulator refuses annotations on components
-        if comp.step_multiple != 1:
+        if comp.step_multiple != 1 or comp.isolate:
             c = etree.SubElement(el, _Q["ehss"]("Component"))
             c.set("name", comp.name)
-            c.set("stepMultiple", str(comp.step_multiple))
+            c.set("stepMultiple", str(comp.step_multiple))  # always: readers before isolate need it
+            if comp.isolate:  # a process of its own (docs/master.md, "Isolation")
+                c.set("isolate", "true")
     for role, ref in scenario.roles.items():  # [roles]: what metrics and figures read
         r = etree.SubElement(el, _Q["ehss"]("Role"))
         r.set("name", role.key)

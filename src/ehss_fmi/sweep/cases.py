@@ -44,6 +44,10 @@ class Case:
         draw: the Monte Carlo draw index, or ``None`` without Monte Carlo.
         metrics: the metrics to collect.
         base_dir: directory against which relative FMU paths of ``fmus`` are resolved.
+        isolate: run every component's FMU in a process of its own (``sweep
+            --isolate``; docs/master.md, "Isolation"). How the run is made, not what it
+            computes (an isolated run gives the in-process result bit for bit), so not
+            part of the run id: a store resumes with or without it.
     """
 
     index: int
@@ -57,6 +61,7 @@ class Case:
     draw: int | None
     metrics: tuple[str, ...]
     base_dir: str | None = None
+    isolate: bool = False
 
     def overrides(self) -> dict[str, ParamValue]:
         """All parameter overrides of the run, ``component.parameter -> value``."""

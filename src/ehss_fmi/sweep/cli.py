@@ -5,7 +5,7 @@ Usage::
     ehss-fmi sweep SPEC [--workers N] [--scheduler ADDRESS] [--resume] [--out DIR]
                         [--retry-failed] [--max-runs K] [--max-in-flight M]
                         [--quiet] [--no-figures] [--dry-run] [--runner MODULE:FUNC]
-                        [--run-timeout SECONDS]
+                        [--run-timeout SECONDS] [--isolate]
 
 Exit status: 0 when every run of the spec stored so far is ok; 1 when a run failed
 (stderr gets one line: how many failed, and the first failure's reason; the store keeps
@@ -65,6 +65,9 @@ def add_sweep_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
     parser.add_argument("--run-timeout", type=float, default=None, metavar="SECONDS",
                         help="wall-time limit of one run (default: the spec's sweep.run_timeout, "
                              "else none); a run that exceeds it is killed and stored failed")
+    parser.add_argument("--isolate", action="store_true",
+                        help="run every component's FMU in a process of its own, as run --isolate "
+                             "(a --runner of one's own gets it as case.isolate)")
     parser.add_argument("--runner", default=None, metavar="MODULE:FUNC",
                         help="run function (default: ehss_fmi.sweep.runner:run_case)")
     parser.add_argument("--worker-path", action="append", default=None, metavar="DIR",
@@ -280,7 +283,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
                                 retry_failed=args.retry_failed, max_runs=args.max_runs,
                                 max_in_flight=args.max_in_flight, progress=not args.quiet,
                                 worker_paths=[str(Path(p).resolve()) for p in args.worker_path or ()],
-                                run_timeout=run_timeout)
+                                run_timeout=run_timeout, isolate=args.isolate)
             interrupted = False
         except KeyboardInterrupt:  # e.g. while the cluster shuts down after the last run
             outcome = _outcome_if_complete(cases, store, stored_before, started, args)

@@ -265,7 +265,7 @@ def run_sweep(cases: Sequence[Case], store: ResultStore, runner: Runner | None =
               max_runs: int | None = None, progress: bool = True,
               on_result: Callback | None = None,
               worker_paths: Sequence[str] | None = None,
-              run_timeout: float | None = None) -> SweepOutcome:
+              run_timeout: float | None = None, isolate: bool = False) -> SweepOutcome:
     """Run ``cases`` on Dask and append each result to ``store`` as it arrives.
 
     Args:
@@ -285,6 +285,8 @@ def run_sweep(cases: Sequence[Case], store: ResultStore, runner: Runner | None =
         run_timeout: wall-time limit of one run, s (None: none); a run that exceeds it
             is killed and stored failed. Runs of the default runner, and every run with
             a limit, go in a child process of their worker (:func:`execute_case`).
+        isolate: run every component's FMU in a process of its own (``Case.isolate``;
+            the run ids and the results are those of in-process runs).
 
     Raises:
         StoreError: a non-empty store without ``resume``, or one of another spec.
@@ -304,7 +306,7 @@ def run_sweep(cases: Sequence[Case], store: ResultStore, runner: Runner | None =
             raise StoreError(f"{store.path} already holds results: resume the sweep "
                              f"(--resume) or choose another output directory")
         done = store.completed_ids(include_failed=not retry_failed)
-    pending = [c for c in cases if c.run_id not in done]
+    pending = [replace(c, isolate=True) if isolate else c for c in cases if c.run_id not in done]
     skipped = len(cases) - len(pending)
     if max_runs is not None:
         pending = pending[:max_runs]

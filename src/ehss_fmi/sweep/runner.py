@@ -106,18 +106,22 @@ def metrics_missing_roles(cases: Sequence[Case]) -> dict[str, dict[str, list[str
 
 def run_case(case: Case) -> dict[str, float | int | None]:
     """Run one case and return its response metrics (``RoleMetrics.to_dict()``) and, under
-    :data:`~ehss_fmi.sweep.store.END_TIME`, the time the run ended at (s).
+    :data:`~ehss_fmi.sweep.store.END_TIME`, the time the run ended at (s). With
+    ``case.isolate`` every component's FMU runs in a process of its own.
 
     Raises:
         RunFailed: the scenario cannot be loaded or the run did not complete.
         DivergenceError: a recorded signal is not finite.
-        ehss_fmi.master.MasterError: FMU errors (recorded as the run's failure).
+        ehss_fmi.master.MasterError: FMU errors (recorded as the run's failure), also
+            ``FmuCrashed`` when the process of an isolated FMU died.
     """
     from ..master import Recorder, simulate
     from ..metrics import METRIC_ROLES, role_metrics
     from ..roles import RoleSignals
 
     scenario = apply_case(load_scenario(case.scenario), case)
+    if case.isolate:
+        scenario = scenario.isolated()
     needed = {role for roles in METRIC_ROLES.values() for role in roles}
     bindings = {r: b for r, b in scenario.role_bindings().items() if r in needed}
     names = list(dict.fromkeys(str(b.variable) for b in bindings.values()))
