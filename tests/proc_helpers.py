@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 ISOLATION_CHILD = "ehss_fmi.master.isolation_child"
-"""The module an isolated FMU's process runs (``python -m ...``)."""
+"""The module an isolated FMU's process runs (named in its command line)."""
 
 
 def _state_and_parent(pid: int) -> tuple[str, int] | None:
@@ -52,6 +52,14 @@ def descendants(pid: int) -> list[int]:
     return below
 
 
+def is_isolation_child(pid: int) -> bool:
+    """True when ``pid`` is the process of an isolated FMU."""
+    try:
+        return ISOLATION_CHILD.encode() in Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return False
+
+
 def isolation_children(tmpdir: Path) -> list[int]:
     """Live processes of isolated FMUs whose ``TMPDIR`` lies in ``tmpdir`` (an isolated
     FMU's process gets its extraction folder, made in its master's ``TMPDIR``, as its own)."""
@@ -65,7 +73,7 @@ def isolation_children(tmpdir: Path) -> list[int]:
             environ = Path(f"/proc/{entry}/environ").read_bytes().split(b"\0")
         except OSError:  # ended meanwhile, or another user's
             continue
-        if ISOLATION_CHILD.encode() not in cmdline:
+        if not any(ISOLATION_CHILD.encode() in arg for arg in cmdline):
             continue
         tmp = next((v[7:].decode(errors="replace") for v in environ if v.startswith(b"TMPDIR=")), "")
         if (tmp + os.sep).startswith(inside):

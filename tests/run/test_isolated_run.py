@@ -132,7 +132,7 @@ def test_a_signal_to_the_whole_process_group_interrupts_an_isolated_run_as_in_pr
     import sys
     import time
 
-    from proc_helpers import ISOLATION_CHILD, descendants, gone
+    from proc_helpers import descendants, gone, is_isolation_child
     from run_helpers import ROOT
 
     scenario = tmp_path / "long.toml"
@@ -148,14 +148,7 @@ def test_a_signal_to_the_whole_process_group_interrupts_an_isolated_run_as_in_pr
                                         stderr=subprocess.PIPE, text=True, start_new_session=True)
 
     def isolated(pid: int) -> list[int]:
-        found = []
-        for child in descendants(pid):
-            try:
-                if ISOLATION_CHILD.encode() in open(f"/proc/{child}/cmdline", "rb").read().split(b"\0"):
-                    found.append(child)
-            except OSError:
-                pass
-        return found
+        return [child for child in descendants(pid) if is_isolation_child(child)]
 
     children, done = {}, {}
     try:

@@ -4,7 +4,7 @@
 :class:`~ehss_fmi.master.fmi.FmuInstance` that the master uses (life cycle, the hot-path
 closures of :meth:`~IsolatedFmu.configure_io` and :meth:`~IsolatedFmu.stepper`, access by
 name, FMU state get/set/free/serialize); each call is one request to a child process,
-``python -m ehss_fmi.master.isolation_child``, that holds a real
+:mod:`ehss_fmi.master.isolation_child` (run by :data:`_BOOTSTRAP`), that holds a real
 :class:`~ehss_fmi.master.fmi.FmuInstance` and makes the FMI calls with FMPy.
 
 Status policy: the child applies none. It reports each non-ok status (function, status,
@@ -87,6 +87,10 @@ CLOSE_TIMEOUT = 10.0
 """Seconds a child may take to exit after it replied to the last request (then killed)."""
 
 _CHILD_MODULE = "ehss_fmi.master.isolation_child"
+_BOOTSTRAP = ("import runpy, signal; [signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)]; "
+              f"runpy.run_module({_CHILD_MODULE!r}, run_name='__main__', alter_sys=True)")
+"""``python -c`` of the child: SIGINT and SIGTERM ignored before the imports of the master and
+FMPy (half a second), then the module as ``python -m`` would run it."""
 _PACKAGE_ROOT = str(Path(__file__).resolve().parents[2])
 
 
@@ -218,7 +222,7 @@ def _spawn(name: str, tmp: Path) -> tuple[subprocess.Popen, int, int]:
     env["PYTHONPATH"] = os.pathsep.join(p for p in (_PACKAGE_ROOT, env.get("PYTHONPATH")) if p)
     env["TMPDIR"] = str(tmp)  # the FmuInstance's extraction folder goes inside: removed with it
     main = threading.current_thread() is threading.main_thread()
-    args = [sys.executable, "-m", _CHILD_MODULE, str(req_r), str(rep_w), str(os.getpid()), "1" if main else "0"]
+    args = [sys.executable, "-c", _BOOTSTRAP, str(req_r), str(rep_w), str(os.getpid()), "1" if main else "0"]
     try:
         # a session of its own: a terminal's Ctrl-C or a group's SIGTERM reaches the master only
         proc = subprocess.Popen(args, pass_fds=(req_r, rep_w), stdin=subprocess.DEVNULL, env=env, close_fds=True,

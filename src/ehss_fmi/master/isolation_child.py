@@ -1,7 +1,8 @@
 """Layer 3: the process of an isolated FMU (started by :mod:`ehss_fmi.master.isolation`).
 
 ``python -m ehss_fmi.master.isolation_child REQUEST_FD REPLY_FD PARENT_PID PDEATHSIG``
-serves the requests of one :class:`~ehss_fmi.master.isolation.IsolatedFmu` with a real
+(started through :data:`~ehss_fmi.master.isolation._BOOTSTRAP`, which ignores the signals
+first) serves the requests of one :class:`~ehss_fmi.master.isolation.IsolatedFmu` with a real
 :class:`~ehss_fmi.master.fmi.FmuInstance` (FMPy). It applies no status policy: a non-ok
 status, a warning and every FMU log message go back to the parent, which applies it.
 SIGINT and SIGTERM are ignored, and the process is started in a session of its own
