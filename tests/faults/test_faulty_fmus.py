@@ -144,25 +144,11 @@ def test_a_second_interrupt_kills_a_hung_fmu_at_once(cfmu_kit, tmp_path):
 def workers(tmp_path_factory):
     """A Dask cluster of 2 workers for ``sweep --scheduler`` (no cluster start per sweep),
     with their TMPDIR private: (scheduler address, that TMPDIR)."""
-    import os
-
-    from ehss_fmi.sweep.execute import open_client
+    from cluster_helpers import cluster_with_tmpdir
 
     tmp = tmp_path_factory.mktemp("worker_tmp")
-    saved = os.environ.get("TMPDIR")
-    os.environ["TMPDIR"] = str(tmp)  # inherited by the worker processes
-    try:
-        clients = open_client(workers=2, quiet=True)
-        client = clients.__enter__()
-    finally:
-        if saved is None:
-            os.environ.pop("TMPDIR")
-        else:
-            os.environ["TMPDIR"] = saved
-    try:
+    with cluster_with_tmpdir(tmp) as client:
         yield client.scheduler.address, tmp
-    finally:
-        clients.__exit__(None, None, None)
 
 
 SWEEP = """

@@ -46,21 +46,7 @@ def private_client(worker_tmp):
     that the runs left nothing there (FMU extraction folders, isolated FMUs' processes).
     Only for runs that do not kill their worker: with the TMPDIR changed, the workers
     that test_execute.py kills did not all come back (seen, not explained)."""
-    import os
+    from cluster_helpers import cluster_with_tmpdir
 
-    from ehss_fmi.sweep.execute import open_client
-
-    saved = os.environ.get("TMPDIR")
-    os.environ["TMPDIR"] = str(worker_tmp)  # inherited by the worker processes
-    try:
-        clients = open_client(workers=2, worker_paths=[str(HERE)], quiet=True)
-        c = clients.__enter__()
-    finally:
-        if saved is None:
-            os.environ.pop("TMPDIR")
-        else:
-            os.environ["TMPDIR"] = saved
-    try:
+    with cluster_with_tmpdir(worker_tmp, worker_paths=[str(HERE)]) as c:
         yield c
-    finally:
-        clients.__exit__(None, None, None)

@@ -20,6 +20,16 @@ from proc_helpers import isolation_children
 STEP, STOP = 1e-3, 0.01  # 10 steps
 
 
+RUN = f"""
+[experiment]
+stop = {STOP!r}
+communication_step = {STEP!r}
+[roles]
+position = "plant.x"
+current = "plant.u"
+"""
+
+
 def _plant_scenario(folder, fmu, isolate: bool) -> None:
     """mini.toml: the faulty plant alone, u held at 1 A."""
     (folder / "mini.toml").write_text(f"""
@@ -29,13 +39,7 @@ name = "mini"
 fmu = "{fmu}"
 isolate = {str(isolate).lower()}
 parameters = {{ m = 200.0, u = 1.0 }}
-[experiment]
-stop = {STOP!r}
-communication_step = {STEP!r}
-[roles]
-position = "plant.x"
-current = "plant.u"
-""")
+""" + RUN)
 
 
 def _twice_scenario(folder, fmu) -> None:
@@ -52,13 +56,7 @@ fmu = "{fmu}"
 source = "a.v"
 target = "plant.u"
 scale = 1.0
-[experiment]
-stop = {STOP!r}
-communication_step = {STEP!r}
-[roles]
-position = "plant.x"
-current = "plant.u"
-""")
+""" + RUN)
 
 
 def _sweep(client, spec, out, *options: str) -> tuple[int, dict]:
