@@ -347,6 +347,7 @@ class _DropFmuErrors:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from . import figure_workers
     from .atomic import json_text
 
     from .run import FMU_LOG_NAME, run_scenario
@@ -373,15 +374,17 @@ def _run(args: argparse.Namespace) -> int:
 
             out = args.out if args.out is not None else Path("out") / args.scenario.stem
             outputs = run_ssp(args.scenario, out, bars(args.scenario.stem), parameter_set=args.parameter_set,
-                              on_choice=announce, force=args.force, isolate=args.isolate, **experiment)
+                              on_choice=announce, force=args.force, isolate=args.isolate, figures=args.figures,
+                              figure_workers=figure_workers.default_count(), **experiment)
             scenario = outputs.scenario
         else:
             scenario = load_scenario(args.scenario)
             if experiment:
                 scenario = scenario.with_experiment(**experiment)
             out = args.out if args.out is not None else Path("out") / scenario.name
-            outputs = run_scenario(scenario, out, bars(scenario.name), realtime=args.realtime,
-                                   force=args.force, isolate=args.isolate)
+            outputs = run_scenario(scenario, out, bars(scenario.name), figures=args.figures,
+                                   realtime=args.realtime, force=args.force, isolate=args.isolate,
+                                   figure_workers=figure_workers.default_count())
     except KeyboardInterrupt as stop:
         return _report_interrupt("run", stop, out if out is not None and out.exists() else None)
     except _user_errors() as error:
@@ -390,7 +393,8 @@ def _run(args: argparse.Namespace) -> int:
     if args.json:
         print(json_text({**outputs.summary, "files": [str(f) for f in outputs.files]}), end="")
     elif not args.quiet:
-        print(f"{scenario.name}: {outputs.outcome.steps} steps to t = {outputs.outcome.time:g} s "
+        steps = outputs.outcome.steps
+        print(f"{scenario.name}: {steps} step{'' if steps == 1 else 's'} to t = {outputs.outcome.time:g} s "
               f"in {outputs.outcome.wall_time:.2f} s")
         pacing = outputs.outcome.pacing
         if pacing is not None:
@@ -411,6 +415,10 @@ def _metrics_text(summary: dict) -> str:
         return f"  metrics not computed: {summary['metrics_not_computed']}"
     lines = []
     missing = summary.get("metrics_missing_roles", {})
+    if summary["metrics"] and set(missing) == set(summary["metrics"]) and not summary.get("roles"):
+        # a system of other FMUs, no [roles]: one line, not one per metric
+        return ("  metrics not computed: the scenario maps no signal roles ([roles]: position, "
+                "reference, current, ...; docs/master.md, \"Signal roles\")")
     invalid = summary.get("metrics_invalid", {})
     for key, value in summary["metrics"].items():
         if key in missing:
@@ -436,6 +444,9 @@ def _add_run_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--quiet", action="store_true",
                         help="no progress bar, notes or summary (errors and warnings stay)")
     parser.add_argument("--json", action="store_true", help="print summary.json to stdout")
+    parser.add_argument("--no-figures", dest="figures", action="store_false",
+                        help="draw no figures (results, summary.json and fmu.log only; also "
+                             "[output] figures = false in the scenario)")
     parser.add_argument("--realtime", type=_realtime_factor, nargs="?", const=1.0, default=None, metavar="FACTOR",
                         help="pace communication points to the wall clock (FACTOR 1.0 = real time, "
                              "2 = twice as fast; default 1.0)")
@@ -717,7 +728,8 @@ def _command_logging(quiet: bool):
     on handlers that outlive it)."""
     import logging
 
-    logging.basicConfig(level=logging.ERROR if quiet else logging.WARNING,
+    # --quiet and --json drop progress and notes, never warnings: they say what may be wrong
+    logging.basicConfig(level=logging.WARNING,
                         format="ehss-fmi: %(levelname)s: %(message)s", stream=sys.stderr)
     fmi_log, package_log = logging.getLogger("ehss_fmi.master.fmi"), logging.getLogger("ehss_fmi")
     levels = [(fmi_log, fmi_log.level), (package_log, package_log.level)]
@@ -778,6 +790,14 @@ def _configured_main(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     except ArchiveLimitError as error:  # a bad $EHSS_FMI_MAX_UNPACKED*: once, up front
         print(f"ehss-fmi {args.command}: error: {error.reason}", file=sys.stderr)
         return 1
+    if args.command in _SUPERVISED:
+        from .supervision import GraceSettingError, grace_period
+
+        try:
+            grace_period()
+        except GraceSettingError as error:  # a bad $EHSS_FMI_ABORT_GRACE: once, up front
+            print(f"ehss-fmi {args.command}: error: {error}", file=sys.stderr)
+            return 1
     return _call(handler, args)
 
 
@@ -802,7 +822,10 @@ def _call(handler, args: argparse.Namespace) -> int:
 
     outcome = supervise(lambda: _call_here(handler, args))
     if isinstance(outcome, Abort):
-        return _report_abort(args.command, outcome, _source(args))
+        source = _source(args)
+        if outcome.component == "plant" and getattr(args, "plant", None) is not None:
+            source = args.plant  # validate --plant: the FMU under test crashed the process
+        return _report_abort(args.command, outcome, source)
     return outcome
 
 
@@ -810,7 +833,6 @@ def _report_abort(command: str, abort, source: Optional[Path]) -> int:
     """The one line for a supervised child that did not finish (:class:`~ehss_fmi.
     supervision.Abort`); exit status 1, or 128 + the signal after an interrupt."""
     from .interrupts import Interrupted
-    from .supervision import GRACE
 
     if abort.progress_open:
         print(file=sys.stderr)  # end the dead child's unfinished progress bar line
@@ -821,7 +843,7 @@ def _report_abort(command: str, abort, source: Optional[Path]) -> int:
             again = Interrupted(abort.second or abort.signum).signal_name
             name, how = f"{name}, then {again}" if again != name else f"{name} twice", "killed at once"
         else:
-            how = f"killed {GRACE:g} s after the {name}"
+            how = f"killed {abort.grace:g} s after the {name}"
         print(f"ehss-fmi {command}: interrupted ({name}): {abort.stuck()}: {how}{left}", file=sys.stderr)
         return abort.exit_code
     prefix = f"{source}: " if source is not None else ""
