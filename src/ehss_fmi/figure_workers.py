@@ -30,12 +30,13 @@ import signal
 import struct
 from typing import Callable, Sequence
 
-from . import supervision
+from . import atomic, supervision
 
 WORKERS_ENV = "EHSS_FMI_FIGURE_WORKERS"
 """Environment variable: the number of figure processes of ``ehss-fmi run`` (0: none)."""
 
 _HEADER = struct.Struct("<Q")  # a message: its length (bytes), then its pickle
+_READY = b"R"  # the figure process's first byte: it has dropped what it must not hold
 
 
 class FigureProcessDied(RuntimeError):
@@ -151,6 +152,7 @@ class FigureWorkers:
                 os.close(fd)
             return
         if pid == 0:  # the figure process: never returns
+            atomic.drop_inherited_locks()  # first: it must never hold the run's folder
             os.close(job_w)
             os.close(reply_r)
             _serve(job_r, reply_w, parent, self.prepare, mask)
@@ -159,6 +161,15 @@ class FigureWorkers:
         os.close(reply_w)
         supervision.created(pid, supervision.PROCESS)  # killed if this process dies
         self._pid, self._to_child, self._from_child = pid, job_w, reply_r
+        # it says when it holds nothing of this process (the output locks): from here on
+        # a crash of this process leaves no folder locked by it (a millisecond or less)
+        try:
+            ready = os.read(reply_r, 1) == _READY
+        except BaseException:  # an interrupt: no figure process left behind
+            self.close()
+            raise
+        if not ready:
+            self.close()  # it died at once: the figures are drawn here
 
     def draw(self, jobs: Sequence[object]) -> list:
         """Run ``jobs`` (callables without arguments returning a path, picklable:
@@ -228,6 +239,7 @@ def _serve(job_fd: int, reply_fd: int, parent: int, prepare: Callable[[], object
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         supervision.bind_to_parent(parent)
+        os.write(reply_fd, _READY)
         from . import figures
 
         figures.warm_up()
