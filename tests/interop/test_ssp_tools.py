@@ -195,6 +195,59 @@ def test_isolate_travels_in_the_scenario_annotation_and_other_tools_ignore_it(cf
                                "(true, false, 1 or 0)")
 
 
+EVENTS = """
+[scenario]
+name = "events"
+[components.ft]
+fmu = "{fmu}"
+event_mode = {flag}
+early_return = {flag}
+parameters = {{ Float64_input = 2.0 }}
+[experiment]
+stop = 0.1
+communication_step = 0.01
+[output]
+variables = ["ft.Float64_integral", "ft.Int32_counter"]
+"""
+
+
+def test_event_mode_and_early_return_travel_in_the_scenario_annotation(cfmu_kit, tmp_path):
+    """FMI 3.0 ``event_mode`` and ``early_return`` on a component (the kit's feedthrough:
+    an event after every 3rd doStep, every 2nd doStep returns half way): written as
+    ``ehss:Component eventMode="true" earlyReturn="true"``, read back, and the archive's
+    run is the scenario's, bit for bit, and not the run without them (the counter counts
+    every doStep, the master's resumption of a step returned early too)."""
+    from cfmus.kit import Capabilities
+    from ehss_fmi.scenario import load_scenario
+    from ehss_fmi.ssp import NS_EHSS
+
+    fmu = cfmu_kit.feedthrough(3, capabilities=Capabilities(event_mode=True, early_return=True, event_every=3,
+                                                            early_return_every=2))
+    runs = {}
+    for flag in ("true", "false"):
+        path = tmp_path / f"events_{flag}.toml"
+        path.write_text(EVENTS.format(fmu=fmu, flag=flag))
+        runs[flag] = load_scenario(path)
+    ssp = export_ssp(runs["true"], tmp_path / "events.ssp", build=False)
+    ssd = _ssd_text(ssp)
+    assert schema_errors(ssd.encode(), "ssd") == []
+    marks = etree.fromstring(ssd.encode()).findall(f".//{{{NS_EHSS}}}Component")
+    assert [dict(m.attrib) for m in marks] == [{"name": "ft", "stepMultiple": "1", "eventMode": "true",
+                                                "earlyReturn": "true"}]
+    with open_ssp(ssp) as system:
+        (component,) = system.components
+        assert (component.event_mode, component.early_return, component.isolate) == (True, True, False)
+    direct = run_scenario(runs["true"], None, figures=False, build=False)
+    via = run_ssp(ssp, None, figures=False)
+    _identical(direct.result, via.result, direct.result.dtype.names)
+    plain = run_scenario(runs["false"], None, figures=False, build=False)
+    # 10 intervals, one doStep each without the flags; with them every even-numbered doStep
+    # returns at its half and the master resumes with the next (odd) one: after the first
+    # interval (call 1) each takes calls 2k and 2k + 1, so 1 + 9 * 2 = 19 doSteps
+    assert plain.result["ft.Int32_counter"][-1] == 10 and via.result["ft.Int32_counter"][-1] == 19
+    np.testing.assert_allclose(via.result["ft.Float64_integral"][-1], 2.0 * 0.1, rtol=1e-14)
+
+
 def _ssd_text(ssp: Path) -> str:
     with zipfile.ZipFile(ssp) as zf:
         return zf.read(SSD_NAME).decode()

@@ -6,7 +6,8 @@ give one note each. Registered here:
 
 - ``org.ehss-fmi.scenario`` (ours, on the DefaultExperiment): the scenario settings SSP
   has no element for (:class:`~ehss_fmi.ssp.model.ScenarioSettings`), among them each
-  component's ``ehss:Component stepMultiple`` and ``isolate``;
+  component's ``ehss:Component stepMultiple``, ``isolate``, ``eventMode`` and
+  ``earlyReturn``;
 - ``org.openmodelica`` (OMSimulator, on the root system): ``oms:FixedStepMaster stepSize``
   (the step) and its algorithm: OMSimulator's fixed-step master steps every FMU, then
   updates the inputs along its sorted dependency graph (``SystemWC::doStep``,
@@ -33,7 +34,7 @@ from lxml import etree
 
 from ..master import Algorithm
 from .model import ScenarioSettings
-from .schema import ANNOTATION_TYPE, NS_EHSS, NS_OMS, OMS_ANNOTATION_TYPE, finite_attribute
+from .schema import ANNOTATION_TYPE, COMPONENT_FLAGS, NS_EHSS, NS_OMS, OMS_ANNOTATION_TYPE, finite_attribute
 from .tree import Annotation, Location
 
 OSP_ANNOTATION_TYPE = "com.opensimulationplatform"
@@ -128,19 +129,20 @@ def _ehss_scenario(annotation: Annotation, context: AnnotationContext, out: Anno
     output = el.find(f"{_E}Output")
     variables = None if output is None else tuple(v.get("name", "") for v in output.findall(f"{_E}Variable"))
     iters = el.get("loopMaxIterations")
-    multiples, isolated = [], []
+    multiples, flagged = [], {attribute: [] for attribute, _ in COMPONENT_FLAGS}
     for c in el.findall(f"{_E}Component"):
         here = Location(where.entry, c.sourceline)
         text = c.get("stepMultiple", "1")
         if not text.isdigit() or int(text) < 1:
             raise context.error(here, f"component {c.get('name')!r}: stepMultiple = {text!r} is not a positive integer")
         multiples.append((c.get("name", ""), int(text)))
-        flag = c.get("isolate", "false").strip()
-        if flag not in _XS_BOOLEAN:
-            raise context.error(here, f"component {c.get('name')!r}: isolate = {flag!r} is not a boolean "
-                                "(true, false, 1 or 0)")
-        if _XS_BOOLEAN[flag]:
-            isolated.append(c.get("name", ""))
+        for attribute, names in flagged.items():
+            flag = c.get(attribute, "false").strip()
+            if flag not in _XS_BOOLEAN:
+                raise context.error(here, f"component {c.get('name')!r}: {attribute} = {flag!r} is not a boolean "
+                                    "(true, false, 1 or 0)")
+            if _XS_BOOLEAN[flag]:
+                names.append(c.get("name", ""))
     out.scenario = ScenarioSettings(
         step=num("communicationStep"), algorithm=algorithm,
         order=tuple(el.get("order").split()) if el.get("order") else None,
@@ -154,7 +156,9 @@ def _ehss_scenario(annotation: Annotation, context: AnnotationContext, out: Anno
                     for p in el.findall(f"{_E}Plot")),
         description=el.get("description", ""),
         step_multiples=tuple(multiples),
-        isolated=tuple(isolated),
+        isolated=tuple(flagged["isolate"]),
+        event_mode=tuple(flagged["eventMode"]),
+        early_return=tuple(flagged["earlyReturn"]),
         roles=tuple((r.get("name", ""), r.get("variable", "")) for r in el.findall(f"{_E}Role")),
         actions=tuple(_action(context, annotation, a) for a in el.findall(f"{_E}Action")),
         noise=tuple(_noise(context, annotation, z) for z in el.findall(f"{_E}Noise")),

@@ -135,7 +135,8 @@ class Flattener:
             connectors = tuple(SspConnector(c.name, c.kind.value, c.type, c.unit, c.dimensions) for c in node.connectors)
             components.append(SspComponent(path, node.source, (self.extracted / node.source) if self.extracted else None,
                                            connectors, parameters.get(path, {}), multiples.get(path, 1),
-                                           path in scenario.isolated))
+                                           path in scenario.isolated, path in scenario.event_mode,
+                                           path in scenario.early_return))
         root_outputs = {}
         for c in self.doc.system.connectors:
             if c.kind in (Kind.OUTPUT, Kind.CALCULATED_PARAMETER):

@@ -39,6 +39,10 @@ class SspComponent:
     step_multiple: int = 1
     isolate: bool = False
     """Run the FMU in a process of its own (the ehss-fmi annotation's ``isolate``)."""
+    event_mode: bool = False
+    """FMI 3.0: use the FMU's event mode (the annotation's ``eventMode``)."""
+    early_return: bool = False
+    """FMI 3.0: allow early return from doStep (the annotation's ``earlyReturn``)."""
 
     def connector(self, name: str) -> Optional[SspConnector]:
         for c in self.connectors:
@@ -88,6 +92,10 @@ class ScenarioSettings:
     """``(component, multiple)`` for components stepped every ``multiple`` communication steps."""
     isolated: tuple[str, ...] = ()
     """Components whose FMU runs in a process of its own (``isolate = true``)."""
+    event_mode: tuple[str, ...] = ()
+    """Components run with FMI 3.0 event mode (``event_mode = true``)."""
+    early_return: tuple[str, ...] = ()
+    """Components allowed to return early from doStep (``early_return = true``)."""
     roles: tuple[tuple[str, str], ...] = ()
     """``[roles]`` as (role key, ``component.variable``) pairs."""
     actions: tuple[dict, ...] = ()

@@ -150,7 +150,8 @@ def to_scenario(system: SspSystem, *, variables: Optional[Sequence[str]] = None,
     choice = choose_experiment(system, step, algorithm)
     names = [c.name for c in system.components]
     components = tuple(Component(c.name, c.fmu, _typed_parameters(system, c), _step_multiple(system, c, choice.step),
-                                 units=_declared_units(c), isolate=c.isolate) for c in system.components)
+                                 units=_declared_units(c), event_mode=c.event_mode, early_return=c.early_return,
+                                 isolate=c.isolate) for c in system.components)
     connections = tuple(_connection(system, c) for c in system.connections)
     control = StepControl(
         rel_tolerance=s.tolerance or StepControl.rel_tolerance,

@@ -23,6 +23,9 @@ NS_SSB = "http://ssp-standard.org/SSP1/SystemStructureSignalDictionary"
 NS_EHSS = "urn:ehss-fmi:ssp-annotation:1"
 ANNOTATION_TYPE = "org.ehss-fmi.scenario"
 """``ssc:Annotation/@type`` of the scenario settings SSP 1.0 has no element for."""
+COMPONENT_FLAGS = (("isolate", "isolate"), ("eventMode", "event_mode"), ("earlyReturn", "early_return"))
+"""The ``xs:boolean`` attributes of our annotation's ``ehss:Component`` and the fields of
+:class:`~ehss_fmi.master.Component` they carry (``stepMultiple`` besides)."""
 NS_OMS = "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd"
 """The namespace OMSimulator declares for its ``oms:`` elements (its Snapshot.cpp)."""
 OMS_ANNOTATION_TYPE = "org.openmodelica"

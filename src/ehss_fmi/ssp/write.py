@@ -24,7 +24,7 @@ from ..master.fmi import FmuDescription
 from .errors import SspExportError, SspFormatError
 from ..master.units import conversion, fmu_unit_definitions
 from .model import SspUnit
-from .schema import (ANNOTATION_TYPE, FMU_MIME, NS_EHSS, NS_SSC, NS_SSV, OMS_ANNOTATION_TYPE, SSD_NAME,
+from .schema import (ANNOTATION_TYPE, COMPONENT_FLAGS, FMU_MIME, NS_EHSS, NS_SSC, NS_SSV, OMS_ANNOTATION_TYPE, SSD_NAME,
                      SSV_MIME, _BASE_UNITS,
                      _NSMAP_SSD, _Q, PathLike, schema_errors)
 
@@ -177,12 +177,13 @@ def _scenario_annotation(parent: etree._Element, scenario: Any) -> None:
         p.set("y", " ".join(plot.y))
     for comp in scenario.components:
         # here, not on the ssd:Component: OMSimulator refuses annotations on components
-        if comp.step_multiple != 1 or comp.isolate:
+        flags = {attribute: "true" for attribute, key in COMPONENT_FLAGS if getattr(comp, key)}
+        if comp.step_multiple != 1 or flags:
             c = etree.SubElement(el, _Q["ehss"]("Component"))
             c.set("name", comp.name)
-            c.set("stepMultiple", str(comp.step_multiple))  # always: readers before isolate need it
-            if comp.isolate:  # a process of its own (docs/master.md, "Isolation")
-                c.set("isolate", "true")
+            c.set("stepMultiple", str(comp.step_multiple))  # always: readers before the flags need it
+            for attribute, value in flags.items():  # isolate: a process of its own (docs/master.md)
+                c.set(attribute, value)
     for role, ref in scenario.roles.items():  # [roles]: what metrics and figures read
         r = etree.SubElement(el, _Q["ehss"]("Role"))
         r.set("name", role.key)
