@@ -4,7 +4,7 @@
 :class:`~ehss_fmi.master.fmi.FmuInstance` that the master uses (life cycle, the hot-path
 closures of :meth:`~IsolatedFmu.configure_io` and :meth:`~IsolatedFmu.stepper`, access by
 name, FMU state get/set/free/serialize); each call is one request to a child process,
-``python -m ehss_fmi.master.isolation_child``, that holds a real
+:mod:`ehss_fmi.master.isolation_child` (run by :data:`_BOOTSTRAP`), that holds a real
 :class:`~ehss_fmi.master.fmi.FmuInstance` and makes the FMI calls with FMPy.
 
 Status policy: the child applies none. It reports each non-ok status (function, status,
@@ -20,7 +20,11 @@ When the child dies (a signal such as SIGSEGV, or ``exit()`` in the FMU) the cal
 time and the signal. The child never outlives the master: it asks the kernel for SIGKILL
 when its parent dies (``PR_SET_PDEATHSIG``, Linux), watches its parent's pid, ends at
 the end of its request pipe, and the master kills every live child at exit
-(:func:`kill_children`, also called by an abort).
+(:func:`kill_children`, also called by an abort). Interrupts are the master's alone: the
+child runs in a session of its own (no terminal's Ctrl-C reaches it) and ignores SIGINT
+and SIGTERM (a SIGTERM to the whole process or control group does not end it), so an
+interrupted run stops as in process (exit status 130 or 143, the FMU freed), never
+as a crash of the component.
 
 Protocol (two pipes, strictly one reply per request): every message is an 8-byte header
 ``<II`` (opcode or reply kind, payload length) and a payload. The hot path is binary
@@ -83,6 +87,10 @@ CLOSE_TIMEOUT = 10.0
 """Seconds a child may take to exit after it replied to the last request (then killed)."""
 
 _CHILD_MODULE = "ehss_fmi.master.isolation_child"
+_BOOTSTRAP = ("import runpy, signal; [signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)]; "
+              f"runpy.run_module({_CHILD_MODULE!r}, run_name='__main__', alter_sys=True)")
+"""``python -c`` of the child: SIGINT and SIGTERM ignored before the imports of the master and
+FMPy (half a second), then the module as ``python -m`` would run it."""
 _PACKAGE_ROOT = str(Path(__file__).resolve().parents[2])
 
 
@@ -214,9 +222,11 @@ def _spawn(name: str, tmp: Path) -> tuple[subprocess.Popen, int, int]:
     env["PYTHONPATH"] = os.pathsep.join(p for p in (_PACKAGE_ROOT, env.get("PYTHONPATH")) if p)
     env["TMPDIR"] = str(tmp)  # the FmuInstance's extraction folder goes inside: removed with it
     main = threading.current_thread() is threading.main_thread()
-    args = [sys.executable, "-m", _CHILD_MODULE, str(req_r), str(rep_w), str(os.getpid()), "1" if main else "0"]
+    args = [sys.executable, "-c", _BOOTSTRAP, str(req_r), str(rep_w), str(os.getpid()), "1" if main else "0"]
     try:
-        proc = subprocess.Popen(args, pass_fds=(req_r, rep_w), stdin=subprocess.DEVNULL, env=env, close_fds=True)
+        # a session of its own: a terminal's Ctrl-C or a group's SIGTERM reaches the master only
+        proc = subprocess.Popen(args, pass_fds=(req_r, rep_w), stdin=subprocess.DEVNULL, env=env, close_fds=True,
+                                start_new_session=True)
     except BaseException:
         os.close(req_w)
         os.close(rep_r)
