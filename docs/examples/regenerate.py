@@ -119,26 +119,6 @@ def _edit_row_status(store: str, status: str) -> Callable[[Path], None]:
     return edit
 
 
-def _foreign_annotation(archive: str) -> Callable[[Path], None]:
-    """Setup: the first component of the SSP ``archive`` given an annotation of a tool
-    that ehss-fmi does not know (a layout), as other tools' archives carry."""
-    def edit(work: Path) -> None:
-        import zipfile
-
-        path = work / archive
-        with zipfile.ZipFile(path) as old:
-            entries = {info.filename: old.read(info) for info in old.infolist()}
-        ssd = entries["SystemStructure.ssd"].decode("utf-8")
-        annotation = ('  <ssd:Annotations><ssc:Annotation type="com.example.layout"><ex:Layout '
-                      'xmlns:ex="urn:example:layout" color="blue"/></ssc:Annotation></ssd:Annotations>\n'
-                      "      </ssd:Component>")
-        entries["SystemStructure.ssd"] = ssd.replace("</ssd:Component>", annotation, 1).encode("utf-8")
-        with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as new:
-            for name, data in entries.items():
-                new.writestr(name, data)
-    return edit
-
-
 def _kit(fmu_name: str, make: Callable) -> Callable[[Path], None]:
     """Setup: ``fmu_name``.fmu built by the project's C kit (tests/cfmus/kit.py, gcc
     against FMPy's FMI headers); ``make(kit)`` gives the model and ``build_fmu``'s options."""
@@ -210,26 +190,34 @@ communication_step = 0.1
 _FAULTY_TOML = """[scenario]
 name = "{name}"
 [components.plant]
-fmu = "Faulty.fmu"
-# the kit's faulty plant (tests/cfmus): fault 0 none, 1 SIGSEGV, 2 abort(), 3 exit(), 4 hang;
-# phase 2 fmi2ExitInitializationMode, 3 fmi2DoStep (the first at t >= fault_time)
-parameters = {{ u = 1.0, F_ext = 0.0, fault = {fault}, fault_phase = {phase}, fault_time = 0.01, fault_exit_status = 0{extra} }}
+fmu = "{fmu}.fmu"
+# the kit's faulty plant (tests/cfmus): fault 0 none, 1 SIGSEGV, 2 abort(), 3 exit(), 4 hang, 5 spin;
+# phase 1 fmi2Instantiate (start values only), 2 fmi2ExitInitializationMode, 3 fmi2DoStep (the
+# first at t >= fault_time), 4 fmi2Terminate, 5 fmi2FreeInstance
+parameters = {{ u = 1.0, F_ext = 0.0, fault = {fault}, fault_phase = {phase}, fault_time = {at!r}, fault_exit_status = {exit_status}{extra} }}
 {roles}[experiment]
-stop = 0.1
-communication_step = 0.01
+stop = {stop!r}
+communication_step = {step!r}
 """
 
 
-def _faulty(name: str, fault: int, phase: int = 3, when_m: float | None = None) -> Callable[[Path], None]:
-    """Setup: ``name``.toml running the kit's faulty plant (``Faulty.fmu``, built first);
-    ``when_m``: it faults only at that mass (kg), and the scenario maps roles for a sweep."""
+def _faulty(name: str, fault: int, phase: int = 3, when_m: float | None = None, *, at: float = 0.01,
+            step: float = 0.01, exit_status: int = 0) -> Callable[[Path], None]:
+    """Setup: ``name``.toml running the kit's faulty plant for 10 steps of ``step`` (s),
+    faulting in ``phase`` (``Faulty.fmu``, built first; a fault in instantiation needs an
+    FMU of its own, built with it as start values); ``when_m``: it faults only at that
+    mass (kg), and the scenario maps roles for a sweep."""
     def write(work: Path) -> None:
-        if not (work / "Faulty.fmu").exists():
-            _kit("Faulty", lambda kit: (kit.faulty_plant(2), {}))(work)
+        fmu = "Faulty" if phase != 1 else f"Faulty{fault}Instantiate"
+        if not (work / f"{fmu}.fmu").exists():
+            _kit(fmu, lambda kit: (kit.faulty_plant(2, kit.Fault(fault), kit.Phase(phase)) if phase == 1
+                                   else kit.faulty_plant(2), {}))(work)
         extra, roles = "", ""
         if when_m is not None:
             extra, roles = f", fault_value = {when_m!r}", '[roles]\nposition = "plant.x"\nload_pressure = "plant.P_L"\n'
-        _write(f"{name}.toml", _FAULTY_TOML.format(name=name, fault=fault, phase=phase, extra=extra, roles=roles))(work)
+        _write(f"{name}.toml", _FAULTY_TOML.format(name=name, fmu=fmu, fault=fault, phase=phase, at=at, step=step,
+                                                   stop=round(10 * step, 12), exit_status=exit_status,
+                                                   extra=extra, roles=roles))(work)
     return write
 
 
@@ -248,6 +236,20 @@ def _tool_archives(work: Path) -> None:
     scenario = load_scenario(work / PID).with_experiment(stop=0.02, algorithm=Algorithm.GAUSS_SEIDEL, order=None)
     written.omsimulator_style_archive(scenario, work / "pidloop.ssp")
     written.fmpy_style_archive(scenario, work / "fmpy_style.ssp")
+
+
+def _many_components(work: Path) -> None:
+    """Setup: ``many700.ssp`` and ``many10000.ssp``, systems of 700 and 10000 instances of
+    the project's Reference FMU, as tests/faults/probe.py writes them."""
+    import types
+
+    sys.path.insert(0, str(ROOT / "tests" / "faults"))
+    try:
+        import probe
+    finally:
+        sys.path.remove(str(ROOT / "tests" / "faults"))
+    for count in (700, 10000):
+        probe._many_ssp(types.SimpleNamespace(work=work, fmus=work / "fmus"), count).rename(work / f"many{count}.ssp")
 
 
 _SI = {"a_in": "m", "b_in": "A", "c_in": "Pa", "d_in": "K", "a_out": "m", "b_out": "A", "c_out": "Pa", "d_out": "K"}
@@ -401,7 +403,30 @@ EXAMPLES = (
                              "ehss-fmi export-ssp abort.toml -o x.ssp        # the check instantiates and initializes"),
             _steps(_faulty("segv", 1), _faulty("abort", 2, 2), _faulty("exit", 3), _faulty("ok", 0),
                    _hidden("ehss-fmi run ok.toml --out o1 --quiet")), quick=False),
-    Example("faults-interrupt", (f"ehss-fmi run {STEP} --out out/doc/b & sleep 2; kill -INT $!; wait",),
+    Example("faults-phases", ("ehss-fmi run instantiate.toml --out out1 --quiet     # abort() in fmi2Instantiate",
+                              "ehss-fmi run terminate.toml --out out1 --quiet       # exit(3) in fmi2Terminate",
+                              "ehss-fmi run free.toml --out out2 --quiet            # a store through NULL in fmi2FreeInstance"),
+            _steps(_faulty("ok", 0, step=0.001), _faulty("instantiate", 2, 1, step=0.001),
+                   _faulty("terminate", 3, 4, step=0.001, exit_status=3), _faulty("free", 1, 5, step=0.001),
+                   _hidden("ehss-fmi run ok.toml --out out1 --quiet")), quick=False),
+    Example("faults-isolated", ("ehss-fmi run segv.toml --out out1 --quiet --isolate  # SIGSEGV in the doStep at t = 5 ms",
+                                "ls out1.partial",
+                                "python -c \"import json; s = json.load(open('out1.partial/summary.json')); "
+                                "print(s['partial'], s['outcome']['completed'], s['outcome']['time'])\"",
+                                "ehss-fmi run instantiate.toml --out out3 --quiet --isolate"),
+            _steps(_faulty("ok", 0, step=0.001), _faulty("segv", 1, at=0.005, step=0.001),
+                   _faulty("instantiate", 2, 1, step=0.001), _hidden("ehss-fmi run ok.toml --out out1 --quiet")),
+            quick=False),
+    Example("faults-grace", ("EHSS_FMI_ABORT_GRACE=0.5 ehss-fmi run hang.toml --out out1 --quiet & sleep 2; kill -INT $!; wait $!",
+                             "EHSS_FMI_ABORT_GRACE=0.5 ehss-fmi run spin_init.toml --out out4 --quiet --isolate & sleep 2; kill -TERM $!; wait $!",
+                             "EHSS_FMI_ABORT_GRACE=0 ehss-fmi run hang.toml --out out1 --quiet"),
+            _steps(_faulty("ok", 0, step=0.001), _faulty("hang", 4, at=0.005, step=0.001),
+                   _faulty("spin_init", 5, 2, step=0.001), _hidden("ehss-fmi run ok.toml --out out1 --quiet")),
+            quick=False),
+    Example("faults-validate-crash", ("ehss-fmi validate --quick --no-build --fmus fmus_empty --plant segv_at_5ms.fmu --out val --quiet",),
+            _steps(_kit("segv_at_5ms", lambda kit: (kit.faulty_plant(2, kit.Fault.SEGV, kit.Phase.DO_STEP, 0.005), {})),
+                   lambda work: (work / "fmus_empty").mkdir()), quick=False),
+    Example("faults-interrupt", (f"ehss-fmi run {STEP} --out out/doc/b --stop 15 & sleep 4; kill -INT $!; wait",),
             quick=False),
     Example("faults-hang", ("ehss-fmi run hang.toml --out o4 --quiet & sleep 2; kill -INT $!; wait      # hangs in fmi2DoStep at t = 0.01 s",
                             "ehss-fmi run hang.toml --out o4 --quiet & sleep 2; kill -TERM $!; sleep 1; kill -INT $!; wait"),
@@ -414,15 +439,16 @@ EXAMPLES = (
             _edited([_SWEEP_BASE, ('"plant.m" = {', '"plant.mm" = {')], source=SWEEP, name="typo.toml")),
     Example("faults-archive-limit", ("ehss-fmi info Vendor.fmu          # 1 GiB of zeros in a 1.3 MB FMU",),
             _zero_bomb, quick=False),
+    Example("faults-system-limits", ("ehss-fmi run many700.ssp --out out --quiet        # 700 components of one 0.9 MB FMU",
+                                     "ehss-fmi run many10000.ssp --out out --quiet"), _many_components, quick=False),
     Example("faults-sweep-big", ("ehss-fmi sweep big.toml --dry-run",),
             _edited([_SWEEP_BASE, ('"plant.m" = { values = [20.0, 135.0, 250.0] }',
                                    '"plant.m" = { linspace = [20.0, 250.0, 100000000000] }')],
                     source=SWEEP, name="big.toml")),
     Example("faults-names", ("ehss-fmi run plot.toml",),
             _edited([('name = "position"', 'name = "../../x"')], name="plot.toml")),
-    Example("faults-quiet-warning", ("ehss-fmi run layout.ssp --quiet        # another tool's annotation in the archive",),
-            _steps(_hidden(f"ehss-fmi export-ssp {STEP} -o layout.ssp --stop 0.01"),
-                   _foreign_annotation("layout.ssp")), warns=True),
+    Example("faults-quiet-warning", ("ehss-fmi run enum.toml --quiet        # a vendor FMU that FMPy's validator flags",),
+            _steps(_kit("SimulinkLike", _continuous_enumeration), _write("enum.toml", _ENUM_TOML)), warns=True),
     # docs/master.md
     Example("master-limits", ("ehss-fmi run long_pid.toml --out out/long --quiet",
                               "ehss-fmi run tiny_step.toml --quiet"),
@@ -493,6 +519,7 @@ _VOLATILE = (
     (re.compile(r"in \d+\.\d+ s"), "in <seconds> s"),
     (re.compile(r"\d{4}-\d\d-\d\d \d\d:\d\d(:\d\d)? UTC"), "<date>"),
     (re.compile(r"\bpid \d+"), "pid <pid>"),
+    (re.compile(r"interrupted at t = [\d.e+-]+ s"), "interrupted at t = <t> s"),  # where a kill met the run
     (re.compile(r"\d+(\.\d+)? [KMGT]iB free"), "<size> free"),  # the disk's free space
     (re.compile(r"\{?[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}\}?"), "<guid>"),
     (re.compile(r"\b[0-9a-f]{12,64}\b"), "<hash>"),

@@ -150,7 +150,8 @@ def to_scenario(system: SspSystem, *, variables: Optional[Sequence[str]] = None,
     choice = choose_experiment(system, step, algorithm)
     names = [c.name for c in system.components]
     components = tuple(Component(c.name, c.fmu, _typed_parameters(system, c), _step_multiple(system, c, choice.step),
-                                 units=_declared_units(c)) for c in system.components)
+                                 units=_declared_units(c), event_mode=c.event_mode, early_return=c.early_return,
+                                 isolate=c.isolate) for c in system.components)
     connections = tuple(_connection(system, c) for c in system.connections)
     control = StepControl(
         rel_tolerance=s.tolerance or StepControl.rel_tolerance,
@@ -223,7 +224,7 @@ def run_ssp(path: PathLike, out_dir: Optional[PathLike] = None, progress: Option
             figures: bool = True, max_bytes: int = DEFAULT_MAX_BYTES, start: Optional[float] = None,
             parameter_set: Optional[str] = None,
             on_choice: Optional[Callable[[ExperimentChoice], None]] = None, force: bool = False,
-            isolate: bool = False) -> Any:
+            isolate: bool = False, figure_workers: int = 0) -> Any:
     """Run an SSP archive through the ehss-fmi master, like ``run_scenario`` for a TOML file.
 
     Returns a :class:`ehss_fmi.run.RunOutputs` whose ``scenario.source`` is the archive
@@ -233,7 +234,7 @@ def run_ssp(path: PathLike, out_dir: Optional[PathLike] = None, progress: Option
     ``algorithm``; ``parameter_set`` applies only the parameter sets of that name (default:
     every binding, in SSP's order of priority). ``on_choice`` is told the step and algorithm
     chosen (:class:`ExperimentChoice`) before the run. ``isolate``: every FMU in a process
-    of its own.
+    of its own. ``figure_workers``: as ``run_scenario``.
 
     Raises:
         UnsafeArchiveError, SspFormatError: see :func:`open_ssp`.
@@ -246,4 +247,4 @@ def run_ssp(path: PathLike, out_dir: Optional[PathLike] = None, progress: Option
         if on_choice is not None:
             on_choice(choose_experiment(system, step, algorithm))
         return run_scenario(scenario, out_dir, progress, figures=figures, build=False, force=force,
-                            isolate=isolate)
+                            isolate=isolate, figure_workers=figure_workers)
