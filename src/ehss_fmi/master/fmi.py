@@ -588,6 +588,16 @@ class LogBuffer:
         items = list(self._messages)[-count:] if count > 0 else []
         return tuple(str(m) for m in items)
 
+    def for_error(self, count: int = 5) -> tuple[str, ...]:
+        """What an error line shows: the ``count`` most recent messages, oldest first,
+        without the ok-status ones when a message of another status is there (an ok
+        message such as the native loader's "the host process already provides Python"
+        says nothing about the failure; ``fmu.log`` and ``--debug`` keep every message)."""
+        items = list(self._messages)
+        failing = [m for m in items if m.status != OK]
+        chosen = (failing or items)[-count:] if count > 0 else []
+        return tuple(str(m) for m in chosen)
+
     def __len__(self) -> int:
         return len(self._messages)
 
@@ -953,7 +963,7 @@ class FmuInstance:
             else:
                 self._fmu.instantiate(callbacks=self._fmi2_callbacks(), loggingOn=True)
         except Exception as exc:  # FMPy raises bare Exception on a NULL instance
-            raise FmuCallError(self.name, function, FATAL, None, self.log.last(), str(exc)) from exc
+            raise FmuCallError(self.name, function, FATAL, None, self.log.for_error(), str(exc)) from exc
         finally:
             supervision.left()
         self._instantiated = True
@@ -996,7 +1006,7 @@ class FmuInstance:
         refused step)."""
         if _ROUTER.orphans:
             _ROUTER.take_orphans(self.log)
-        log = self.log.last()
+        log = self.log.for_error()
         if status == DISCARD:
             if function == "fmi2DoStep" and time is not None:
                 reached = self._terminated_at()
@@ -1107,7 +1117,7 @@ class FmuInstance:
             if not flags[0].value:
                 break
         else:
-            raise FmuCallError(self.name, "fmi3UpdateDiscreteStates", ERROR, time, self.log.last(),
+            raise FmuCallError(self.name, "fmi3UpdateDiscreteStates", ERROR, time, self.log.for_error(),
                                f"discrete states still need an update after {MAX_EVENT_ITERATIONS} iterations")
         self.events += 1
         self._call("fmi3EnterStepMode", self._c, time=time)

@@ -367,7 +367,7 @@ class IsolatedFmu:
         if what == "status":  # the status policy, here
             return self._fail(failure[1], failure[2], failure[3])
         if what == "error":  # raised by the master's own checks in the child (with a detail)
-            return FmuCallError(self.name, failure[1], failure[2], failure[3], self.log.last(), failure[4])
+            return FmuCallError(self.name, failure[1], failure[2], failure[3], self.log.for_error(), failure[4])
         if what == "terminate":
             return TerminationRequested(self.name, failure[1])
         if what == "load":
