@@ -234,10 +234,9 @@ def _report_interrupt(command: str, stop: BaseException, out: Optional[Path] = N
         import signal
 
         stop = Interrupted(signal.SIGINT)
-    at = f" at t = {stop.time:.6g} s" if stop.time is not None else ""
     left = f"; {out} was left as it was" if out is not None else ""
     prefix = f"ehss-fmi {command}" if command else "ehss-fmi"
-    print(f"{prefix}: interrupted{at} ({stop.signal_name}){left}", file=sys.stderr)
+    print(f"{prefix}: {stop}{left}", file=sys.stderr)
     return stop.exit_code
 
 

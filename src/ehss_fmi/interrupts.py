@@ -32,6 +32,9 @@ class Interrupted(KeyboardInterrupt):
         super().__init__(signum)
         self.signum = signum
         self.time = time
+        self.during: Optional[str] = None
+        """What the command did when the signal came, if not the co-simulation (e.g.
+        ``"writing the outputs"``: ``time`` is then where the run had ended)."""
 
     @property
     def signal_name(self) -> str:
@@ -45,9 +48,14 @@ class Interrupted(KeyboardInterrupt):
         """The shell's convention: 128 + signal number (130 for SIGINT, 143 for SIGTERM)."""
         return 128 + self.signum
 
-    def __str__(self) -> str:
+    @property
+    def where(self) -> str:
+        """`` at t = 0.02 s`` / `` at t = 1.5 s, while writing the outputs`` / ``""``."""
         at = f" at t = {self.time:.6g} s" if self.time is not None else ""
-        return f"interrupted{at} ({self.signal_name})"
+        return f"{at}, while {self.during}" if self.during else at
+
+    def __str__(self) -> str:
+        return f"interrupted{self.where} ({self.signal_name})"
 
 
 def requested() -> int:

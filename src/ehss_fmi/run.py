@@ -363,9 +363,10 @@ def write_outputs(outputs: RunOutputs, recorder: Recorder, out: Path, figures: b
         files.append(write_json(out / "summary.json", outputs.summary))  # standard JSON: no NaN
         if figures and recorder.in_memory:
             files.extend(draw_figures(outputs.scenario, outputs.result, out, outputs.signals, workers))
-    except Interrupted as stop:
+    except Interrupted as stop:  # the co-simulation had ended: say so, not just its time
         if stop.time is None:
             stop.time = outputs.outcome.time
+        stop.during = stop.during or "writing the outputs"
         raise
     finally:
         recorder.discard()

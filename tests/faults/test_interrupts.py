@@ -60,7 +60,8 @@ def test_interrupt_while_figures_are_drawn_gives_no_traceback(fmus, tmp_path):
                           env=environment(tmp_path / ".tmp", {"EHSS_FMI_FIGURE_WORKERS": "0"}), timeout=300)
     assert done.returncode == 130, done.stderr
     assert TRACEBACK not in done.stderr
-    assert done.stderr.strip() == "ehss-fmi run: interrupted at t = 0.02 s (SIGINT)"
+    # the run had ended (stop = 0.02 s): the line says what was going on
+    assert done.stderr.strip() == "ehss-fmi run: interrupted at t = 0.02 s, while writing the outputs (SIGINT)"
     assert not (tmp_path / "out").exists() and not list(tmp_path.glob(".out*"))
 
 
