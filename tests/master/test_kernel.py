@@ -268,3 +268,55 @@ def test_native_loop_streams_a_long_run_in_bounded_memory(cfmu_kit, tmp_path):
     assert peak < 1_000_000, peak  # a chunk of 1000 rows and its text (~70 kB), not the run
     with rec.write_csv(tmp_path / "r.csv").open() as handle:
         assert sum(1 for _ in handle) == steps + 2
+
+
+def _cached_kernel(tmp_path, monkeypatch):
+    """A private cache holding a copy of the built kernel; ``kernel.library`` will load
+    from it anew."""
+    import shutil
+
+    built = kernel._cache_dir() / f"kernel-{kernel._digest()}.so"
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    folder = tmp_path / "ehss-fmi"
+    folder.mkdir(mode=0o700)
+    copy = folder / built.name
+    shutil.copy(built, copy)
+    copy.chmod(0o644)
+    monkeypatch.setattr(kernel, "_loaded", [])
+    return copy
+
+
+def test_a_cached_kernel_of_this_user_is_loaded(tmp_path, monkeypatch):
+    _cached_kernel(tmp_path, monkeypatch)
+    assert kernel.library() is not None
+
+
+@pytest.mark.parametrize("tamper", ["folder_writable", "file_writable", "symlink", "other_owner"])
+def test_a_cached_kernel_others_could_have_written_is_not_loaded(tmp_path, monkeypatch, caplog, tamper):
+    """The library's name is predictable (a hash of the published source): a file planted in a
+    cache that others can write must not run. One warning; the Python loop runs instead."""
+    import os
+
+    path = _cached_kernel(tmp_path, monkeypatch)
+    if tamper == "folder_writable":
+        path.parent.chmod(0o777)
+        expected = f"its folder {path.parent} is writable by others (mode 777)"
+    elif tamper == "file_writable":
+        path.chmod(0o666)
+        expected = f"its file {path} is writable by others (mode 666)"
+    elif tamper == "symlink":
+        target = tmp_path / "elsewhere.so"
+        path.rename(target)
+        path.symlink_to(target)
+        expected = f"{path} is not a regular file"
+    else:
+        if os.geteuid() != 0:
+            pytest.skip("changing a file's owner needs root")
+        os.chown(path, 4242, -1)
+        expected = f"its file {path} belongs to uid 4242, not to this user (0)"
+    with caplog.at_level("WARNING", logger="ehss_fmi.master.kernel"):
+        assert kernel.library() is None
+    (record,) = [r for r in caplog.records if r.name == "ehss_fmi.master.kernel"]
+    assert record.getMessage() == (f"master kernel {path} not loaded (the Python loop runs instead, with the "
+                                   f"same results): {expected}; remove it or set EHSS_FMI_KERNEL=0")
+    assert kernel.library() is None  # decided once per process

@@ -111,16 +111,46 @@ def build(dest: Path) -> Path:
     return dest
 
 
+def untrusted_reason(path: Path) -> str | None:
+    """Why the cached library ``path`` must not be loaded, or None: loading a shared
+    library runs its code, and its name is predictable from the published source, so the
+    file and its folder must be this user's and writable by nobody else, and the file a
+    regular file (not a symbolic link someone could point elsewhere)."""
+    import stat
+
+    uid = os.geteuid()
+    for item, what in ((path.parent, "folder"), (path, "file")):
+        try:
+            info = os.lstat(item)
+        except FileNotFoundError:
+            return None if item == path else f"its {what} {item} does not exist"
+        if item == path and not stat.S_ISREG(info.st_mode):
+            return f"{item} is not a regular file"
+        if info.st_uid != uid:
+            return f"its {what} {item} belongs to uid {info.st_uid}, not to this user ({uid})"
+        if info.st_mode & 0o022:
+            return f"its {what} {item} is writable by others (mode {stat.S_IMODE(info.st_mode):o})"
+    return None
+
+
 def library() -> Any:
-    """The loaded kernel, or None (Python fallback): see the module docstring."""
+    """The loaded kernel, or None (Python fallback): see the module docstring. A cached
+    library that someone else could have written (:func:`untrusted_reason`) is not loaded:
+    one warning, and the Python loop, whose results are the same."""
     if _loaded:
         return _loaded[0]
     lib = None
     if os.environ.get("EHSS_FMI_KERNEL", "1") != "0" and sys.platform == "linux":
         path = _cache_dir() / f"kernel-{_digest()}.so"
         try:
-            if not path.is_file():
+            if not path.is_file() and not path.is_symlink():
                 build(path)
+            reason = untrusted_reason(path)
+            if reason is not None:
+                _LOG.warning("master kernel %s not loaded (the Python loop runs instead, with the "
+                             "same results): %s; remove it or set EHSS_FMI_KERNEL=0", path, reason)
+                _loaded.append(None)
+                return None
             lib = ctypes.PyDLL(str(path))
             lib.ehss_format_rows.restype = ctypes.c_long
             lib.ehss_format_rows.argtypes = (ctypes.c_void_p, ctypes.c_long, ctypes.c_long, ctypes.c_void_p)
