@@ -61,7 +61,10 @@ def test_sweep_command_stores_summarises_and_draws(write_spec, tmp_path, capsys)
     summary = json.loads((out / "summary.json").read_text())
     assert (summary["runs"], summary["ok"], summary["failed"]) == (24, 24, 0)
     assert summary["this_invocation"]["skipped"] == 10
-    assert (out / "spec.toml").read_text() == spec_path.read_text()
+    # the spec as it was, saying where it came from (its relative base path is relative to there)
+    assert (out / "spec.toml").read_text() == (
+        f"# copy of {spec_path.resolve()}, written by ehss-fmi sweep; its relative paths are relative "
+        f"to {spec_path.resolve().parent}\n" + spec_path.read_text())
     figures = sorted(p.name for p in (out / "figures").iterdir())
     assert figures == sorted(
         [f"{m}_vs_plant_m.png" for m in ("settling_time", "overshoot_percent", "reaching_time")]

@@ -111,6 +111,15 @@ OWN_FILES = ("results.csv", "spec.toml", "summary.json", "store.json")
 """What a sweep writes into its ``--out`` (and ``figures/*.png``)."""
 
 
+def spec_copy(spec: Path) -> str:
+    """The text of ``OUT/spec.toml``: the spec as it was, under a comment that says where it
+    came from, since its relative paths (``base``, ``variants``) are relative to that folder
+    and not to OUT."""
+    source = spec.resolve()
+    return (f"# copy of {source}, written by ehss-fmi sweep; its relative paths are relative "
+            f"to {source.parent}\n" + spec.read_text(encoding="utf-8"))
+
+
 def _foreign_entry(out: Path) -> str | None:
     """The first file in ``out`` that a sweep did not write, as a phrase, or None."""
     from ..atomic import MANIFEST_NAME
@@ -272,7 +281,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
         # checked: now write
         out.mkdir(parents=True, exist_ok=True)
         (out / "summary.json").unlink(missing_ok=True)
-        write_text(out / "spec.toml", Path(args.spec).read_text(encoding="utf-8"))
+        write_text(out / "spec.toml", spec_copy(Path(args.spec)))
         write_text(out / IDENTITY_NAME, identity_record(spec.name, definition, store.columns))
         say(f"{spec.name}: {len(cases)} runs -> {store.path}")
         started = time.perf_counter()
