@@ -177,9 +177,7 @@ def test_each_fault_in_each_phase_gives_one_line_and_leaves_nothing(cfmu_kit, ea
             partial = "" if phase in (Phase.INSTANTIATE, Phase.INITIALIZE) else (
                 f"; partial results up to t={0.005 if phase is Phase.DO_STEP else 0.01:g} s in out.partial")
             expected = [f"ehss-fmi run: error: {scenario}: {isolated_reason(fault, phase)}{partial}{kept}"]
-    err = capfd.readouterr().err
-    assert [line for line in err.splitlines() if line.startswith("ehss-fmi")] == expected, err
-    assert TRACEBACK not in err
+    assert capfd.readouterr().err.splitlines() == expected  # that line alone (--quiet)
     assert digest(tmp_path / "out") == before
     assert left_behind(tmp_path) == []
     assert not (tmp_path / "out.partial").exists() or (isolate and "partial results" in expected[0])
@@ -291,25 +289,11 @@ def test_a_second_interrupt_kills_a_hung_fmu_at_once(cfmu_kit, tmp_path):
 def workers(tmp_path_factory):
     """A Dask cluster of 2 workers for ``sweep --scheduler`` (no cluster start per sweep),
     with their TMPDIR private: (scheduler address, that TMPDIR)."""
-    import os
-
-    from ehss_fmi.sweep.execute import open_client
+    from cluster_helpers import cluster_with_tmpdir
 
     tmp = tmp_path_factory.mktemp("worker_tmp")
-    saved = os.environ.get("TMPDIR")
-    os.environ["TMPDIR"] = str(tmp)  # inherited by the worker processes
-    try:
-        clients = open_client(workers=2, quiet=True)
-        client = clients.__enter__()
-    finally:
-        if saved is None:
-            os.environ.pop("TMPDIR")
-        else:
-            os.environ["TMPDIR"] = saved
-    try:
+    with cluster_with_tmpdir(tmp) as client:
         yield client.scheduler.address, tmp
-    finally:
-        clients.__exit__(None, None, None)
 
 
 SWEEP = """
@@ -397,14 +381,15 @@ def test_a_sweep_stores_each_fault_in_each_phase_and_ends(cfmu_kit, workers, tmp
     """One sweep whose variants span the matrix (every fault in every phase, the busy hang
     in doStep): each run stored failed with its own reason (a crash: the supervisor's
     line; a hang: killed by run_timeout, the call that did not return), the sweep ends,
-    exit status 1 and the all-failed line; no extraction folder, stage or lock left."""
+    exit status 1 and the all-failed line; no extraction folder, stage or lock left. The
+    limit, 1.5 s, is 5 times what a crashing run takes on 2 busy cores (0.1-0.3 s)."""
     from ehss_fmi.sweep.cli import EXIT_ERROR, main
     from ehss_fmi.sweep.spec import load_spec
     from ehss_fmi.sweep.store import ResultStore
 
     scheduler, worker_tmp = workers
     mini(tmp_path, cfmu_kit.faulty(2))
-    lines = ['[sweep]', 'name = "matrix"', 'base = "mini.toml"', 'seed = 1', 'run_timeout = 1',
+    lines = ['[sweep]', 'name = "matrix"', 'base = "mini.toml"', 'seed = 1', 'run_timeout = 1.5',
              'metrics = ["max_abs_u"]', '[grid]', '"plant.m" = { values = [200.0] }']
     for fault, phase in MATRIX:
         fmu, parameters = faulty_plant(cfmu_kit, fault, phase)
@@ -426,12 +411,12 @@ def test_a_sweep_stores_each_fault_in_each_phase_and_ends(cfmu_kit, workers, tmp
             function, t = CALLS[phase]
             reached = "none (not started)" if t is None else f"t = {t:g} s"
             expected[f"{fault.name}-{phase.name}"] = (
-                f"run_timeout: still running after 1 s (wall time), killed; simulated time reached: {reached}; "
+                f"run_timeout: still running after 1.5 s (wall time), killed; simulated time reached: {reached}; "
                 f"{stuck_reason(phase)}")
         else:
             expected[f"{fault.name}-{phase.name}"] = crash_reason(fault, phase)
     assert {v: (r["status"], r["error"]) for v, r in rows.items()} == {v: ("failed", e) for v, e in expected.items()}
-    assert all(rows[f"{f.name}-{p.name}"]["wall_time_s"] >= 1.0 for f, p in MATRIX if f in HANGS)
+    assert all(rows[f"{f.name}-{p.name}"]["wall_time_s"] >= 1.5 for f, p in MATRIX if f in HANGS)
     err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("ehss-fmi sweep:")]
     assert len(err) == 1 and err[0].startswith(f"ehss-fmi sweep: all {len(MATRIX)} runs failed (stored in ")
     assert not list(worker_tmp.glob("ehss_*")) and not list(tmp_path.glob(".sw.*"))

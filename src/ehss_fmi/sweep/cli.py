@@ -5,7 +5,7 @@ Usage::
     ehss-fmi sweep SPEC [--workers N] [--scheduler ADDRESS] [--resume] [--out DIR]
                         [--retry-failed] [--max-runs K] [--max-in-flight M]
                         [--quiet] [--no-figures] [--dry-run] [--runner MODULE:FUNC]
-                        [--run-timeout SECONDS]
+                        [--run-timeout SECONDS] [--isolate]
 
 Exit status: 0 when every run of the spec stored so far is ok; 1 when a run failed
 (stderr gets one line: how many failed, and the first failure's reason; the store keeps
@@ -65,6 +65,9 @@ def add_sweep_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
     parser.add_argument("--run-timeout", type=float, default=None, metavar="SECONDS",
                         help="wall-time limit of one run (default: the spec's sweep.run_timeout, "
                              "else none); a run that exceeds it is killed and stored failed")
+    parser.add_argument("--isolate", action="store_true",
+                        help="run every component's FMU in a process of its own, as run --isolate "
+                             "(a --runner of one's own gets it as case.isolate)")
     parser.add_argument("--runner", default=None, metavar="MODULE:FUNC",
                         help="run function (default: ehss_fmi.sweep.runner:run_case)")
     parser.add_argument("--worker-path", action="append", default=None, metavar="DIR",
@@ -106,6 +109,15 @@ def _at_least_one(option: str):
 
 OWN_FILES = ("results.csv", "spec.toml", "summary.json", "store.json")
 """What a sweep writes into its ``--out`` (and ``figures/*.png``)."""
+
+
+def spec_copy(spec: Path) -> str:
+    """The text of ``OUT/spec.toml``: the spec as it was, under a comment that says where it
+    came from, since its relative paths (``base``, ``variants``) are relative to that folder
+    and not to OUT."""
+    source = spec.resolve()
+    return (f"# copy of {source}, written by ehss-fmi sweep; its relative paths are relative "
+            f"to {source.parent}\n" + spec.read_text(encoding="utf-8"))
 
 
 def _foreign_entry(out: Path) -> str | None:
@@ -269,7 +281,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
         # checked: now write
         out.mkdir(parents=True, exist_ok=True)
         (out / "summary.json").unlink(missing_ok=True)
-        write_text(out / "spec.toml", Path(args.spec).read_text(encoding="utf-8"))
+        write_text(out / "spec.toml", spec_copy(Path(args.spec)))
         write_text(out / IDENTITY_NAME, identity_record(spec.name, definition, store.columns))
         say(f"{spec.name}: {len(cases)} runs -> {store.path}")
         started = time.perf_counter()
@@ -280,7 +292,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
                                 retry_failed=args.retry_failed, max_runs=args.max_runs,
                                 max_in_flight=args.max_in_flight, progress=not args.quiet,
                                 worker_paths=[str(Path(p).resolve()) for p in args.worker_path or ()],
-                                run_timeout=run_timeout)
+                                run_timeout=run_timeout, isolate=args.isolate)
             interrupted = False
         except KeyboardInterrupt:  # e.g. while the cluster shuts down after the last run
             outcome = _outcome_if_complete(cases, store, stored_before, started, args)
