@@ -1,25 +1,30 @@
-"""A run's figures drawn in forked processes, in parallel with each other.
+"""A run's figures drawn in forked processes, beside the simulation and each other.
 
 Drawing and saving the figures of a run costs more than its simulation on our FMUs, and
 a third of that is matplotlib's import and first-use costs (fonts, glyph caches, the
-mathtext parser). :class:`FigureWorkers` forks its processes *before* the simulation:
-each imports matplotlib and draws a small figure into memory
-(:func:`ehss_fmi.figures.warm_up`) on the other core while the FMUs run, then waits. When
-the run is over, :meth:`FigureWorkers.draw` shares the figures
-(:class:`~ehss_fmi.figures.FigureJob`, pickled with the run's signals) between them, the
-largest first, and each writes its figures (atomically, into the run's staging folder)
-and sends back their paths or the exception it raised, which is raised here.
+mathtext parser) and making the figures' axes and ticks. :class:`FigureWorkers` forks
+one *figure process* before the simulation: on the other core, while the FMUs run, it
+imports matplotlib, draws a small figure into memory (:func:`ehss_fmi.figures.warm_up`)
+and makes the run's figures up to their data (its ``prepare``:
+:func:`ehss_fmi.figures.prepare_shells`), then waits. When the run is over,
+:meth:`FigureWorkers.draw` hands it the figures (:class:`~ehss_fmi.figures.FigureJob`,
+pickled with the run's signals); it forks the other processes from itself (warm at once)
+and shares the figures with them by weight, the largest first. Each writes its figures
+(atomically, into the run's staging folder); the paths, or the first exception a job
+raised, come back and are returned, or raised, here.
 
-Nothing outlives the run: the workers ignore SIGINT (the run's own process decides, as
-before), die with the process that forked them (Linux: ``PR_SET_PDEATHSIG``; they are
-also listed with the supervisor, :mod:`ehss_fmi.supervision`), and leaving the ``with``
-block kills and reaps any still running, so a failed or interrupted run publishes
-nothing and a staging folder is never written to after it is removed. A worker that
-dies raises :class:`FigureProcessDied` (one line: its pid and signal or exit status).
+Nothing outlives the run: the figure process ignores SIGINT (the run's own process
+decides, as before), closes its copy of the run's output locks before anything else,
+dies with the process that forked it (Linux: ``PR_SET_PDEATHSIG``; it is also listed
+with the supervisor, :mod:`ehss_fmi.supervision`), as its helpers die with it, and
+leaving the ``with`` block kills and reaps it if it is still there, so a failed or
+interrupted run publishes nothing and a staging folder is never written to after it is
+removed. A process that dies raises :class:`FigureProcessDied` (one line: its pid and
+signal or exit status).
 
-``EHSS_FMI_FIGURE_WORKERS=N`` sets the number of processes (``0``: draw in the run's own
-process, as :func:`ehss_fmi.run.run_scenario` does unless asked). Standard library only
-here; matplotlib is imported by the workers.
+``EHSS_FMI_FIGURE_WORKERS=N`` sets the number of drawing processes of ``ehss-fmi run``
+(``0``: in the run's own process, as :func:`ehss_fmi.run.run_scenario` does unless
+asked). Standard library only here; matplotlib is imported by the figure process.
 """
 
 from __future__ import annotations
@@ -265,18 +270,19 @@ def _serve(job_fd: int, reply_fd: int, parent: int, prepare: Callable[[], object
         if request is None:
             os._exit(0)  # the run ended without figures
         jobs, count = request  # type: ignore[misc]
-        _send_message(reply_fd, _draw_shared(jobs, count))
+        _send_message(reply_fd, _draw_shared(jobs, count, reply_fd))
     except BaseException:  # noqa: BLE001 - the run's process reports the death
         code = 1
     finally:
         os._exit(code)
 
 
-def _draw_shared(jobs: list, count: int) -> tuple[bool, object]:
+def _draw_shared(jobs: list, count: int, reply_fd: int) -> tuple[bool, object]:
     """(True, the jobs' results in order) or (False, the first exception): the first
-    share drawn here, each other one in a process forked for it."""
+    share drawn here, each other one in a process forked for it (which does not keep
+    ``reply_fd``, this process's reply to the run: its end of file is this one's end)."""
     shares = _share(jobs, max(count, 1)) or [[]]
-    helpers: list[tuple[int, int]] = []  # (pid, reply pipe)
+    helpers: list[tuple[int, int]] = []  # (pid, reply pipe) of those not yet collected
     me = os.getpid()
     try:
         for share in shares[1:]:
@@ -286,6 +292,7 @@ def _draw_shared(jobs: list, count: int) -> tuple[bool, object]:
                 code = 0
                 try:
                     os.close(read_fd)
+                    os.close(reply_fd)
                     supervision.bind_to_parent(me)
                     _send_message(write_fd, _drawn(share))
                 except BaseException:  # noqa: BLE001 - its parent reports the death
@@ -294,19 +301,19 @@ def _draw_shared(jobs: list, count: int) -> tuple[bool, object]:
                     os._exit(code)
             os.close(write_fd)
             helpers.append((pid, read_fd))
+        outcomes = [_drawn(shares[0])]
+        while helpers:
+            outcomes.append(_helper_result(*helpers[0]))
+            helpers.pop(0)
         results: list = [None] * len(jobs)
-        failure: BaseException | None = None
-        for outcome in [_drawn(shares[0])] + [_helper_result(pid, fd) for pid, fd in helpers]:
-            ok, value = outcome
+        for ok, value in outcomes:
             if not ok:
-                failure = failure or value  # type: ignore[assignment]
-                continue
+                return False, value
             for index, result in value:  # type: ignore[union-attr]
                 results[index] = result
-        helpers.clear()
-        return (True, results) if failure is None else (False, failure)
+        return True, results
     except BaseException as error:  # noqa: BLE001 - handed to the run's process to raise
-        return (False, error)
+        return False, error
     finally:
         for pid, fd in helpers:  # not collected (an error here): end them
             os.close(fd)
@@ -318,6 +325,7 @@ def _draw_shared(jobs: list, count: int) -> tuple[bool, object]:
 
 
 def _drawn(share: list) -> tuple[bool, object]:
+    """(True, [(index, result), ...]) of ``share``, or (False, the exception of a job)."""
     try:
         return True, [(index, job()) for index, job in share]
     except BaseException as error:  # noqa: BLE001 - handed to the run's process to raise
@@ -325,9 +333,8 @@ def _drawn(share: list) -> tuple[bool, object]:
 
 
 def _helper_result(pid: int, fd: int) -> tuple[bool, object]:
-    try:
-        reply = _receive_message(fd)
-    finally:
-        os.close(fd)
+    """A helper's reply (read to its end, the pipe then closed) once it has been reaped."""
+    reply = _receive_message(fd)
+    os.close(fd)
     _, status = os.waitpid(pid, 0)
     return reply if reply is not None else (False, _death(pid, status))  # type: ignore[return-value]
