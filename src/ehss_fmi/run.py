@@ -392,7 +392,14 @@ def draw_figures(scenario: Scenario, result: np.ndarray, out_dir: Path,
                                               [_curve(system, y) for y in plot.y],
                                               out_dir / "figures" / f"{plot.name}.png",
                                               f"{plot.name} - {scenario.name}"), 1.1))
+    if workers is not None and result.nbytes > FIGURE_PROCESS_BYTES:
+        workers.close()  # a copy of a result this large would double the run's memory
     return (workers or FigureWorkers(0)).draw(jobs)
+
+
+FIGURE_PROCESS_BYTES = 64 * 2**20
+"""Largest result (bytes in memory) whose figures the figure process draws: it gets a
+pickled copy; a larger one is drawn in the run's process (the recorder keeps up to 1 GiB)."""
 
 
 def figure_title(scenario: Scenario) -> str:

@@ -23,6 +23,7 @@ from ehss_fmi import atomic, figures, interrupts
 from ehss_fmi.atomic import OutputDirectory
 from ehss_fmi.cli import main
 from ehss_fmi.figure_workers import WORKERS_ENV, FigureProcessDied, FigureWorkers, default_count
+from ehss_fmi import run as run_module
 from ehss_fmi.run import run_scenario
 from ehss_fmi.scenario import ScenarioFormatError, load_scenario, parse_scenario
 
@@ -172,10 +173,25 @@ def test_the_figure_count_comes_from_the_environment(monkeypatch):
         default_count()
 
 
-def test_figure_processes_write_the_files_the_run_process_writes(project_fmus, tmp_path):
+def test_figure_processes_write_the_files_the_run_process_writes(project_fmus, tmp_path, monkeypatch):
     scenario = load_scenario(scenario_copy(tmp_path, "paper_step_200kg", project_fmus, short))
-    here = run_scenario(scenario, tmp_path / "here", build=False)
-    forked = run_scenario(scenario, tmp_path / "forked", build=False, figure_workers=2)
+    writers = tmp_path / "writers.txt"  # the pid of the process that saved each figure
+    save = figures.save_figure
+
+    def save_and_note(fig, path, dpi=110):
+        with writers.open("a") as note:
+            note.write(f"{os.getpid()}\n")
+        return save(fig, path, dpi)
+
+    def run(folder: str, **options):
+        writers.write_text("")
+        outputs = run_scenario(scenario, tmp_path / folder, build=False, **options)
+        return outputs, {int(pid) for pid in writers.read_text().split()}
+
+    monkeypatch.setattr(figures, "save_figure", save_and_note)
+    here, here_pids = run("here")
+    forked, forked_pids = run("forked", figure_workers=2)
+    assert here_pids == {os.getpid()} and len(forked_pids) == 2 and os.getpid() not in forked_pids
     assert [f.relative_to(tmp_path / "forked") for f in forked.files] == [
         f.relative_to(tmp_path / "here") for f in here.files]
     names = {f.relative_to(tmp_path / "here").as_posix() for f in here.files}
@@ -186,6 +202,11 @@ def test_figure_processes_write_the_files_the_run_process_writes(project_fmus, t
     for summary in summaries:
         summary["outcome"].pop("wall_time_s")
     assert summaries[0] == summaries[1]
+    # a result larger than the limit is not copied to a figure process: drawn here
+    monkeypatch.setattr(run_module, "FIGURE_PROCESS_BYTES", here.result.nbytes - 1)
+    large, large_pids = run("large", figure_workers=2)
+    assert large_pids == {os.getpid()} and len(large.files) == 11
+    assert (tmp_path / "large" / "figures" / "s.png").read_bytes() == (tmp_path / "here" / "figures" / "s.png").read_bytes()
 
 
 def test_no_figures_from_the_command_line_or_the_scenario(project_fmus, tmp_path, monkeypatch):
