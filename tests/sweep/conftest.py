@@ -43,9 +43,7 @@ def worker_tmp(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def private_client(worker_tmp):
     """As ``client``, with the workers' TMPDIR ``worker_tmp``, so that a test can check
-    that the runs left nothing there (FMU extraction folders, isolated FMUs' processes).
-    Only for runs that do not kill their worker: with the TMPDIR changed, the workers
-    that test_execute.py kills did not all come back (seen, not explained)."""
+    that the runs left nothing there (FMU extraction folders, isolated FMUs' processes)."""
     from cluster_helpers import cluster_with_tmpdir
 
     with cluster_with_tmpdir(worker_tmp, worker_paths=[str(HERE)]) as c:

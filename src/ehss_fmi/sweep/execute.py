@@ -186,12 +186,14 @@ class SysPathPlugin(WorkerPlugin):
 
 @contextlib.contextmanager
 def open_client(workers: int | None = None, scheduler: str | None = None,
-                worker_paths: Sequence[str] | None = None, quiet: bool = False
-                ) -> Iterator[object]:
+                worker_paths: Sequence[str] | None = None, quiet: bool = False,
+                worker_env: Mapping[str, str] | None = None) -> Iterator[object]:
     """A ``distributed.Client``: to ``scheduler`` if given, else to an embedded
     ``LocalCluster`` of ``workers`` single-threaded worker processes (default: the
     number of CPUs). Python FMUs share their interpreter, so threads would not run
-    cases in parallel; processes do.
+    cases in parallel; processes do. ``worker_env``: environment variables of the
+    embedded cluster's worker processes (each nanny sets them, also in a worker it
+    restarts), e.g. a ``TMPDIR`` of their own.
     """
     import dask
     from distributed import Client, LocalCluster
@@ -214,7 +216,8 @@ def open_client(workers: int | None = None, scheduler: str | None = None,
         warnings.filterwarnings("ignore", message=r"Port \d+ is already in use", category=UserWarning)
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                dashboard_address=None,
-                               silence_logs=logging.CRITICAL if quiet else logging.ERROR)
+                               silence_logs=logging.CRITICAL if quiet else logging.ERROR,
+                               **({"env": dict(worker_env)} if worker_env else {}))
         try:
             with Client(cluster) as client:
                 if paths:
