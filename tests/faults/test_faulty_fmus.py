@@ -301,7 +301,7 @@ SWEEP = """
 name = "faulty"
 base = "mini.toml"
 seed = 3
-run_timeout = 3
+run_timeout = 1.5
 metrics = ["max_abs_u"]
 [grid]
 "plant.m" = {{ values = [200.0, 300.0] }}
@@ -335,9 +335,9 @@ def test_a_sweep_stores_crashed_and_timed_out_runs_and_exits_1(cfmu_kit, workers
     segv = "component plant crashed the process in fmi2DoStep at t = 0 s: SIGSEGV (segmentation fault)"
     assert rows["segv", 300.0]["error"] == segv
     assert rows["hang", 300.0]["error"] == (
-        "run_timeout: still running after 3 s (wall time), killed; simulated time reached: t = 0 s; "
+        "run_timeout: still running after 1.5 s (wall time), killed; simulated time reached: t = 0 s; "
         "component plant did not return from fmi2DoStep at t = 0 s")
-    assert rows["hang", 300.0]["wall_time_s"] >= 3.0
+    assert rows["hang", 300.0]["wall_time_s"] >= 1.5
     # u is held at 1 A: max |u| = 1 in the runs that finished
     assert rows["segv", 200.0]["max_abs_u"] == 1.0 and rows["hang", 200.0]["max_abs_u"] == 1.0
     first = next(c for c in expand(spec) if c.variant == "segv" and dict(c.parameters)["plant.m"] == 300.0)

@@ -221,3 +221,31 @@ def test_stale_extraction_folders_of_dead_processes_are_removed_with_a_note(tmp_
     assert live.exists() and mine.exists() and other.exists()
     assert (tmp_path / f"ehss_p{dead}_file_x").exists()
     assert f"removed 1 FMU extraction folder(s) (0.3 MB) that killed runs left in {tmp_path}" in caplog.text
+
+
+def test_a_stale_folder_removed_meanwhile_by_another_process_is_no_error(tmp_path, monkeypatch):
+    """The supervisor of a crashed run, or another run, may remove a stale folder while
+    this process measures it (a sweep: two workers' runs): what vanished counts 0 bytes.
+    It was a FileNotFoundError naming the other run's folder (`.../binaries`), raised out
+    of the FMU's instantiation: the run failed (once in about 20 sweeps of crashing runs)."""
+    import shutil
+    from pathlib import Path
+
+    from ehss_fmi.master import fmi
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True).stdout.strip()
+    stale = tmp_path / f"ehss_p{dead}_plant_ab12cd"
+    (stale / "binaries" / "linux64").mkdir(parents=True)
+    (stale / "binaries" / "linux64" / "lib.so").write_bytes(bytes(1000))
+    (stale / "modelDescription.xml").write_text("<fmiModelDescription/>")
+    scandir = os.scandir
+
+    def removed_just_before(path="."):  # the other remover wins the race into the folder
+        if isinstance(path, (str, os.PathLike)) and Path(path) == stale / "binaries":
+            shutil.rmtree(stale, ignore_errors=True)
+        return scandir(path)
+
+    monkeypatch.setattr(fmi.os, "scandir", removed_just_before)
+    assert fmi.remove_stale_extractions(tmp_path) == [stale]  # no error; gone (counted: it was stale)
+    assert not stale.exists()

@@ -834,6 +834,21 @@ _EXTRACTION_NAME = re.compile(rf"{EXTRACTION_PREFIX}p([0-9]+)_[A-Za-z0-9_.-]+")
 _STALE_CHECKED: list[bool] = []
 
 
+def _folder_size(path: Path) -> int:
+    """Bytes of the regular files under ``path``; what vanishes meanwhile counts 0 (the
+    supervisor of the dead process, or another run, may be removing the folder too)."""
+    total = 0
+    for folder, _dirs, files in os.walk(path):  # os.walk skips folders it cannot list
+        for name in files:
+            try:
+                info = os.lstat(os.path.join(folder, name))
+            except OSError:
+                continue
+            if stat.S_ISREG(info.st_mode):
+                total += info.st_size
+    return total
+
+
 def remove_stale_extractions(directory: str | Path | None = None) -> list[Path]:
     """Remove the FMU extraction folders of ours that a killed process left behind.
 
@@ -863,7 +878,7 @@ def remove_stale_extractions(directory: str | Path | None = None) -> list[Path]:
         if supervision.process_alive(int(match.group(1))):
             continue
         path = Path(entry.path)
-        size += sum(f.stat().st_size for f in path.rglob("*") if f.is_file() and not f.is_symlink())
+        size += _folder_size(path)
         shutil.rmtree(path, ignore_errors=True)
         if not path.exists():
             removed.append(path)
