@@ -588,6 +588,16 @@ class LogBuffer:
         items = list(self._messages)[-count:] if count > 0 else []
         return tuple(str(m) for m in items)
 
+    def for_error(self, count: int = 5) -> tuple[str, ...]:
+        """What an error line shows: the ``count`` most recent messages, oldest first,
+        without the ok-status ones when a message of another status is there (an ok
+        message such as the native loader's "the host process already provides Python"
+        says nothing about the failure; ``fmu.log`` and ``--debug`` keep every message)."""
+        items = list(self._messages)
+        failing = [m for m in items if m.status != OK]
+        chosen = (failing or items)[-count:] if count > 0 else []
+        return tuple(str(m) for m in chosen)
+
     def __len__(self) -> int:
         return len(self._messages)
 
@@ -834,21 +844,19 @@ _EXTRACTION_NAME = re.compile(rf"{EXTRACTION_PREFIX}p([0-9]+)_[A-Za-z0-9_.-]+")
 _STALE_CHECKED: list[bool] = []
 
 
-def _pid_alive(pid: int) -> bool:
-    """Whether process ``pid`` runs: a zombie (dead, not yet reaped, e.g. a supervised
-    child whose killed parent left it to an init that does not reap) is dead."""
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except (PermissionError, OverflowError):
-        return True  # someone else's live process (or not a pid): not ours to judge
-    try:
-        with open(f"/proc/{pid}/stat", "rb") as stat_file:
-            state = stat_file.read().rsplit(b")", 1)[1].split()[0]
-    except (OSError, IndexError):
-        return True
-    return state not in (b"Z", b"X")
+def _folder_size(path: Path) -> int:
+    """Bytes of the regular files under ``path``; what vanishes meanwhile counts 0 (the
+    supervisor of the dead process, or another run, may be removing the folder too)."""
+    total = 0
+    for folder, _dirs, files in os.walk(path):  # os.walk skips folders it cannot list
+        for name in files:
+            try:
+                info = os.lstat(os.path.join(folder, name))
+            except OSError:
+                continue
+            if stat.S_ISREG(info.st_mode):
+                total += info.st_size
+    return total
 
 
 def remove_stale_extractions(directory: str | Path | None = None) -> list[Path]:
@@ -877,10 +885,10 @@ def remove_stale_extractions(directory: str | Path | None = None) -> list[Path]:
             continue
         if not stat.S_ISDIR(info.st_mode) or (uid is not None and info.st_uid != uid):
             continue
-        if _pid_alive(int(match.group(1))):
+        if supervision.process_alive(int(match.group(1))):
             continue
         path = Path(entry.path)
-        size += sum(f.stat().st_size for f in path.rglob("*") if f.is_file() and not f.is_symlink())
+        size += _folder_size(path)
         shutil.rmtree(path, ignore_errors=True)
         if not path.exists():
             removed.append(path)
@@ -970,7 +978,7 @@ class FmuInstance:
             else:
                 self._fmu.instantiate(callbacks=self._fmi2_callbacks(), loggingOn=True)
         except Exception as exc:  # FMPy raises bare Exception on a NULL instance
-            raise FmuCallError(self.name, function, FATAL, None, self.log.last(), str(exc)) from exc
+            raise FmuCallError(self.name, function, FATAL, None, self.log.for_error(), str(exc)) from exc
         finally:
             supervision.left()
         self._instantiated = True
@@ -1013,7 +1021,7 @@ class FmuInstance:
         refused step)."""
         if _ROUTER.orphans:
             _ROUTER.take_orphans(self.log)
-        log = self.log.last()
+        log = self.log.for_error()
         if status == DISCARD:
             if function == "fmi2DoStep" and time is not None:
                 reached = self._terminated_at()
@@ -1124,7 +1132,7 @@ class FmuInstance:
             if not flags[0].value:
                 break
         else:
-            raise FmuCallError(self.name, "fmi3UpdateDiscreteStates", ERROR, time, self.log.last(),
+            raise FmuCallError(self.name, "fmi3UpdateDiscreteStates", ERROR, time, self.log.for_error(),
                                f"discrete states still need an update after {MAX_EVENT_ITERATIONS} iterations")
         self.events += 1
         self._call("fmi3EnterStepMode", self._c, time=time)
