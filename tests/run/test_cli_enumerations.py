@@ -24,7 +24,7 @@ def _run(tmp_path, tag, project_fmus, edit):
     scenario = scenario_copy(folder, "paper_step_200kg", project_fmus,
                              lambda t: edit(t.replace(*SHORT)))
     out = folder / "out"
-    done = run_cli("run", str(scenario), "--out", str(out), "--quiet")
+    done = run_cli("run", str(scenario), "--out", str(out), "--quiet", "--no-figures")  # results only
     return done, out
 
 
