@@ -471,7 +471,7 @@ EXAMPLES = (
                    _write("fixed.toml", _FIXED_TOML)), quick=False),
     Example("master-twice", ("ehss-fmi run twice.toml --out out/twice",),
             _steps(_kit("Once", lambda kit: (kit.fast(2), {"capabilities": kit.Capabilities(once_per_process=True)})),
-                   _write("twice.toml", _TWICE_TOML)), quick=False, warns=True),
+                   _write("twice.toml", _TWICE_TOML)), quick=False),
     Example("master-crash", ("ehss-fmi run crash.toml --out out/crash --quiet",
                              "ls out; cat out/crash.partial/results.partial.csv"),
             _steps(_kit("Faulty", lambda kit: (kit.faulty_plant(2), {})), _write("crash.toml", _CRASH_TOML)),

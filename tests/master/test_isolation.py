@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 
 from cfmus.kit import Capabilities, Fault, Phase
+from ehss_fmi.notes import is_note
 from ehss_fmi.master import (
     Algorithm,
     Component,
@@ -266,12 +267,14 @@ def test_two_instances_of_a_once_per_process_fmu_run_isolated_automatically(cfmu
     y_b += h (y_a - y_b) / tau with y_a += h (1 - y_a) / tau (tau = 0.01 = h)."""
     path = cfmu_kit.fast(2, capabilities=Capabilities(once_per_process=True))
     system = System([Component("a", path, {"u1": 1.0}), Component("b", path)], [Connection("a.y1", "b.u1")])
-    with caplog.at_level(logging.WARNING):
+    with caplog.at_level(logging.INFO):
         report = system.validate()
     note = ('components a, b are instances of one FMU (KitFast2), which declares '
             'canBeInstantiatedOnlyOncePerProcess="true": b runs in a process of its own (isolated automatically)')
     assert [(w.path, w.message) for w in report.warnings if "OncePerProcess" in w.message] == [("components.b", note)]
-    assert note in caplog.text
+    # a note (done for the user, nothing may be wrong), not a warning
+    (record,) = [r for r in caplog.records if note in r.getMessage()]
+    assert record.levelno == logging.INFO and is_note(record)
     rec = Recorder(["a.y1", "b.y1"])
     with Execution(system, Experiment(stop=5 * H, step=H, algorithm=Algorithm.JACOBI), [rec]) as run:
         assert run.run().completed

@@ -117,6 +117,11 @@ def system_problems(components: Iterable[Any], describe: Callable[[Any], FmuDesc
     return errors, warnings
 
 
+AUTO_ISOLATED = "(isolated automatically)"
+"""The end of the problem text of a component isolated automatically: logged as a note
+(an expected situation that needs nothing of the user), not as a warning."""
+
+
 def auto_isolated(components: Iterable[Any], describe: Callable[[Any], FmuDescription | Exception]
                   ) -> dict[str, str]:
     """Components that must run isolated because they share an FMU that declares
@@ -134,7 +139,7 @@ def auto_isolated(components: Iterable[Any], describe: Callable[[Any], FmuDescri
         for comp in in_process[1:]:
             notes[comp.name] = (f"components {names} are instances of one FMU ({ident}), which declares "
                                 f"canBeInstantiatedOnlyOncePerProcess=\"true\": {comp.name} runs in a process "
-                                "of its own (isolated automatically)")
+                                f"of its own {AUTO_ISOLATED}")
     return notes
 
 

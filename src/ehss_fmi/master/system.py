@@ -433,11 +433,14 @@ class System:
     @staticmethod
     def log_warnings(warnings: Iterable[Problem]) -> None:
         """Log warnings as :meth:`validate` does; the unconnected inputs as one note (an
-        expected situation: a system of vendor FMUs may leave dozens at their start values)."""
+        expected situation: a system of vendor FMUs may leave dozens at their start values)
+        and the components isolated automatically as notes."""
         unconnected = []
         for w in warnings:
             if w.message.startswith(UNCONNECTED):
                 unconnected.append(w)
+            elif w.message.endswith(capabilities.AUTO_ISOLATED):  # done for the user: a note
+                _LOG.info("%s", w, extra=NOTE)
             else:
                 _LOG.warning("%s", w)
         if len(unconnected) == 1:
