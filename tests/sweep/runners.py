@@ -111,3 +111,20 @@ def fmu_error(case: Case) -> dict[str, float | int | None]:
     if float(case.overrides().get("plant.m", 200.0)) == FAIL_MASS:
         raise FmuCallError("plant", "fmi2DoStep", 3, 0.25, ["EhssPlant: step failed"])
     return analytic(case)
+
+
+def warning(case: Case) -> dict[str, float | int | None]:
+    """:func:`analytic`, logging on the package's logger what real runs log: the same
+    warning in every run, an FMU's warning (the mass in it) 15 times, and at m = FAIL_MASS
+    a second one of its own."""
+    import logging
+
+    log = logging.getLogger("ehss_fmi.master.system")
+    m = float(case.overrides().get("plant.m", 200.0))
+    for _ in range(3):
+        log.warning("components.plant.inputs.u: unit mA, source unit A: converted")
+    for i in range(15):
+        logging.getLogger("ehss_fmi.master.fmi").warning("plant: [warning] step %d near the limit at m = %g", i, m)
+    if m == FAIL_MASS:
+        log.warning("m = %g kg is the nominal mass", m)
+    return analytic(case)

@@ -220,3 +220,33 @@ def test_a_cluster_without_workers_stops_the_sweep_instead_of_hanging(write_spec
         # three checks at most: the first sees no worker, a later one passes the bound
         assert time.monotonic() - started < 5.0
     assert store.rows() == []
+
+
+def test_the_runs_warnings_come_back_and_each_is_shown_once(client, write_spec, tmp_path, caplog):
+    """Every run logs the same unit warning 3 times and 15 FMU warnings of its own
+    (runners.warning): each run brings back its first RUN_WARNINGS_KEPT distinct ones and a
+    count of the rest; the sweep shows each distinct one once, SWEEP_WARNINGS_SHOWN at most,
+    then one line that counts them (the workers printed them all, once per run)."""
+    from ehss_fmi.sweep import execute
+
+    spec = load_spec(write_spec(GRID, "grid.toml"))
+    cases = [c for c in expand(spec) if c.variant == "smc"]
+    store = store_for(spec, tmp_path / "w.csv")
+    unit = "components.plant.inputs.u: unit mA, source unit A: converted"
+    with caplog.at_level("WARNING", logger="ehss_fmi.sweep.execute"):
+        run_sweep(cases, store, runners.warning, client=client, progress=False)
+    shown = [r.getMessage() for r in caplog.records if r.name == "ehss_fmi.sweep.execute"]
+    # per run: the unit warning, steps 0-8 of the FMU's, "... and 6 more" (7 at FAIL_MASS)
+    per_run = {c.run_id: [unit] + [f"plant: [warning] step {i} near the limit at m = "
+                                   f"{dict(c.parameters)['plant.m']:g}" for i in range(9)]
+               for c in cases}
+    distinct = 1 + 9 * len(cases) + 2
+    assert execute.RUN_WARNINGS_KEPT == 10 and execute.SWEEP_WARNINGS_SHOWN == 20
+    assert len(shown) == 21 and all(line.startswith("run ") for line in shown[:20])
+    assert sum(unit in line for line in shown) == 1  # 5 runs x 3 times: shown once
+    first = next(run for run in per_run if shown[0].startswith(f"run {run}: "))
+    assert [line.split(": ", 1)[1] for line in shown[:10]] == per_run[first]
+    assert shown[10].endswith(": ... and 6 more distinct warning(s) of this run") or \
+        shown[10].endswith(": ... and 7 more distinct warning(s) of this run")
+    assert shown[-1] == f"5 run(s) gave warnings, {distinct} distinct: each shown once, {distinct - 20} not shown"
+    assert all(r["status"] == "ok" for r in store.latest().values())

@@ -62,6 +62,12 @@ WINDOW_PER_THREAD = 4
 the tasks as root tasks and queue them on the scheduler (``worker-saturation`` 1.0 in
 the embedded cluster), so a worker holds one task at a time."""
 
+RUN_WARNINGS_KEPT = 10
+"""Distinct warnings a run brings back from its worker (:class:`_RunWarnings`)."""
+
+SWEEP_WARNINGS_SHOWN = 20
+"""Distinct warnings of the runs that a sweep shows (:class:`_WarningDigest`)."""
+
 log = logging.getLogger(__name__)
 
 
@@ -130,7 +136,54 @@ def execute_case(runner: Runner, case: Case, run_timeout: float | None = None,
                      _worker_address(), {})
 
 
+class _RunWarnings(logging.Handler):
+    """Collects the warnings of the package's loggers during one run in a worker, where
+    they would otherwise reach the worker's stderr once per run (a sweep of 1000 runs
+    printed the same unit warning 1000 times, ``--quiet`` or not). The run's result
+    carries them back; the sweep shows each distinct one once (:class:`_WarningDigest`)."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.messages: dict[str, None] = {}
+        self.dropped = 0
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            text = one_line(record.getMessage())
+        except (TypeError, ValueError):  # a record whose arguments do not format
+            text = one_line(str(record.msg))
+        if text in self.messages:
+            return
+        if len(self.messages) < RUN_WARNINGS_KEPT:
+            self.messages[text] = None
+        else:
+            self.dropped += 1
+
+    def collected(self) -> tuple[str, ...]:
+        more = (f"... and {self.dropped} more distinct warning(s) of this run",) if self.dropped else ()
+        return (*self.messages, *more)
+
+
+@contextlib.contextmanager
+def _collecting_warnings() -> Iterator[_RunWarnings]:
+    package = logging.getLogger("ehss_fmi")
+    handler, propagate = _RunWarnings(), package.propagate
+    package.addHandler(handler)
+    package.propagate = False  # to the result, not to the worker's stderr
+    try:
+        yield handler
+    finally:
+        package.removeHandler(handler)
+        package.propagate = propagate
+
+
 def _judged_run(runner: Runner, case: Case) -> RunResult:
+    with _collecting_warnings() as said:
+        result = _judged_run_of(runner, case)
+    return replace(result, warnings=said.collected())
+
+
+def _judged_run_of(runner: Runner, case: Case) -> RunResult:
     start = time.perf_counter()
     worker = _worker_address()
 
@@ -373,6 +426,33 @@ def _completed(futures: object, client: object) -> Iterator[object]:
                              "(continue with --resume once the cluster has workers)")
 
 
+class _WarningDigest:
+    """Shows the warnings that runs bring back (:class:`_RunWarnings`): each distinct one
+    once, naming the first run that gave it, at most :data:`SWEEP_WARNINGS_SHOWN` in all;
+    at the end one line counts them when any came twice or was left out."""
+
+    def __init__(self) -> None:
+        self.seen: dict[str, int] = {}
+        self.runs = 0
+
+    def add(self, result: RunResult) -> None:
+        if not result.warnings:
+            return
+        self.runs += 1
+        for text in result.warnings:
+            if text not in self.seen:
+                if len(self.seen) < SWEEP_WARNINGS_SHOWN:
+                    log.warning("run %s: %s", result.run_id, text)
+                self.seen[text] = 0
+            self.seen[text] += 1
+
+    def close(self) -> None:
+        hidden = len(self.seen) - SWEEP_WARNINGS_SHOWN
+        if hidden > 0 or any(n > 1 for n in self.seen.values()):
+            log.warning("%d run(s) gave warnings, %d distinct: each shown once%s", self.runs,
+                        len(self.seen), f", {hidden} not shown" if hidden > 0 else "")
+
+
 def _drive(client: object, pending: Sequence[Case], store: ResultStore, runner: Runner,
            counts: dict[Status, int], max_in_flight: int | None, progress: bool,
            on_result: Callback | None, how: tuple[float | None, bool] = (None, False)) -> None:
@@ -407,6 +487,7 @@ def _drive(client: object, pending: Sequence[Case], store: ResultStore, runner: 
     # disable only when asked: left unset, tqdm honours $TQDM_DISABLE as the run's bars do
     bar = tqdm(total=len(pending), unit="run", dynamic_ncols=True, desc="sweep",
                **({} if progress else {"disable": True}))
+    said = _WarningDigest()
     try:
         for future in _completed(futures, client):
             case, _ = by_key.pop(future.key)
@@ -432,6 +513,7 @@ def _drive(client: object, pending: Sequence[Case], store: ResultStore, runner: 
                                    one_line(f"{type(exc).__name__}: {exc}"), None, None, {})
             future.release()
             store.append(case, result)
+            said.add(result)
             if result.restart_worker and result.worker is not None:
                 _restart(client, result.worker)
             counts[result.status] += 1
@@ -450,3 +532,4 @@ def _drive(client: object, pending: Sequence[Case], store: ResultStore, runner: 
         raise
     finally:
         bar.close()
+        said.close()

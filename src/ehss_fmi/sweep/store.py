@@ -70,6 +70,10 @@ class RunResult:
     restart_worker: bool = False
     end_time_s: float | None = None
     """Simulation time the run ended at (s), when the runner says."""
+    warnings: tuple[str, ...] = ()
+    """The distinct warnings the run logged in its worker (at most
+    ``execute.RUN_WARNINGS_KEPT``, then one line counting the rest), which the sweep
+    shows once each instead of every worker printing them for every run. Not stored."""
 
 
 def one_line(text: str) -> str:
