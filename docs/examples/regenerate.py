@@ -555,14 +555,18 @@ _SEPARATOR = "@@ehss-fmi-doc-command@@"
 
 def transcript(example: Example, fmus: Path) -> str:
     """Run ``example`` in a fresh work folder; its transcript as the docs show it."""
-    with tempfile.TemporaryDirectory(prefix="ehss-doc-") as tmp:
+    # a TMPDIR of its own: what other processes leave in /tmp (a killed run's extraction
+    # folder, which the first FMU of a command removes with a note) is not in the transcript
+    with tempfile.TemporaryDirectory(prefix="ehss-doc-") as tmp, \
+            tempfile.TemporaryDirectory(prefix="ehss-doc-tmp-") as private_tmp:
         work = Path(tmp)
         prepare(work, fmus)
         if example.setup is not None:
             example.setup(work)
         # one shell for all commands, each announced by a separator line on stdout
         script = "".join(f"echo {_SEPARATOR}\n{command}\n" for command in example.commands) + "wait\n"
-        done = subprocess.run(["bash", "-c", script], cwd=work, env=_environment(example.env), text=True,
+        env = _environment({"TMPDIR": private_tmp, **example.env})
+        done = subprocess.run(["bash", "-c", script], cwd=work, env=env, text=True,
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, timeout=600)
         output = done.stdout.replace(str(work.resolve()) + "/", "").replace(str(work) + "/", "")
         output = output.replace(str(work.resolve()), ".").replace(str(work), ".")

@@ -241,6 +241,22 @@ def _report_interrupt(command: str, stop: BaseException, out: Optional[Path] = N
     return stop.exit_code
 
 
+def _earlier_partial(out: Optional[Path], error: Optional[BaseException] = None) -> str:
+    """``; OUT.partial holds the partial results of an earlier failed run (...), left as it
+    was`` when that folder is there and ``error`` (this run's failure) did not write it, so
+    that nobody takes an earlier run's rows for this run's; else empty."""
+    from .atomic import describe_run
+    from .run import partial_dir
+
+    if out is None:
+        return ""
+    partial = partial_dir(out)
+    if getattr(error, "partial", None) == str(partial) or not partial.is_dir():
+        return ""
+    earlier = describe_run(partial) or "an earlier run"
+    return f"; {partial} holds the partial results of an earlier failed run ({earlier}), left as it was"
+
+
 def _earlier_run(out: Optional[Path]) -> str:
     """After a failed run: ``; OUT still holds an earlier run (...), left unchanged``, the end
     of the error line (empty when ``out`` holds no earlier run)."""
@@ -388,8 +404,15 @@ def _run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt as stop:
         return _report_interrupt("run", stop, out if out is not None and out.exists() else None)
     except _user_errors() as error:
-        return _report_error("run", error, args.scenario, _earlier_run(out))
+        return _report_error("run", error, args.scenario, _earlier_run(out) + _earlier_partial(out, error))
     _FMU_LOG[:] = [out / FMU_LOG_NAME]
+    stale = _earlier_partial(out)
+    if stale:  # this run is complete; the rows beside it are an earlier one's
+        import logging
+
+        from .notes import NOTE
+
+        logging.getLogger("ehss_fmi.run").info("%s", stale[2:], extra=NOTE)
     if args.json:
         print(json_text({**outputs.summary, "files": [str(f) for f in outputs.files]}), end="")
     elif not args.quiet:

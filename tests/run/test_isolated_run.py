@@ -53,10 +53,11 @@ variables = ["plant.x", "plant.v", "source.y1"]
 """
 
 
-def _faulty(tmp_path, cfmu_kit, fault: Fault, isolate: str = "true"):
+def _faulty(tmp_path, cfmu_kit, fault: Fault, isolate: str = "true", phase: Phase = Phase.DO_STEP,
+            file: str = "faulty.toml"):
     text = FAULTY.format(fast=cfmu_kit.fast(2), faulty=cfmu_kit.faulty(2), isolate=isolate,
-                         fault=int(fault), phase=int(Phase.DO_STEP))
-    path = tmp_path / "faulty.toml"
+                         fault=int(fault), phase=int(phase))
+    path = tmp_path / file
     path.write_text(text)
     return path
 
@@ -177,3 +178,26 @@ def test_a_signal_to_the_whole_process_group_interrupts_an_isolated_run_as_in_pr
         assert gone(children[signum]), f"{signum.name}: the isolated FMU's process {children[signum]} is left"
         assert sorted(p.name for p in folder.iterdir()) == ["tmp"]  # no out, out.partial, stage or lock
         assert list((folder / "tmp").iterdir()) == []
+
+
+def test_partial_results_of_an_earlier_run_are_named_never_taken_for_this_one(cfmu_kit, tmp_path):
+    """out.partial of a crash in doStep stays as it was; a later crash that writes no
+    partial results (in initialization) says that the folder is an earlier run's, and so does
+    a later complete run, in a note."""
+    out, partial = tmp_path / "out", tmp_path / "out.partial"
+    first = _faulty(tmp_path, cfmu_kit, Fault.SEGV)
+    assert run_cli("run", str(first), "--out", str(out), "--quiet").returncode == 1
+    before = {p.name: p.read_bytes() for p in partial.iterdir()}
+    finished = json.loads((partial / "manifest.json").read_text())["finished"]
+    earlier = f"{partial} holds the partial results of an earlier failed run ({first}, finished {finished}), left as it was"
+    early = _faulty(tmp_path, cfmu_kit, Fault.SEGV, phase=Phase.INITIALIZE, file="early.toml")
+    done = run_cli("run", str(early), "--out", str(out), "--quiet")
+    assert done.returncode == 1
+    (line,) = done.stderr.splitlines()
+    assert line.startswith(f"ehss-fmi run: error: {early}: component 'plant': the process of its isolated FMU "
+                           "was killed by SIGSEGV in fmi2ExitInitializationMode") and line.endswith("; " + earlier), line
+    ok = _faulty(tmp_path, cfmu_kit, Fault.NONE, file="ok.toml")
+    done = run_cli("run", str(ok), "--out", str(out))
+    assert done.returncode == 0, done.stderr
+    assert f"ehss-fmi: note: {earlier}" in done.stderr.splitlines()
+    assert {p.name: p.read_bytes() for p in partial.iterdir()} == before
