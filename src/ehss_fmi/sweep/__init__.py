@@ -11,23 +11,39 @@ appends each result to a :class:`ResultStore` as it arrives. See ``docs/sweeps.m
 Heavy imports (dask, matplotlib, the master) happen in the functions that need them.
 """
 
-from .cases import Case, expand, run_id, run_seed
-from .errors import DivergenceError, RunFailed, StoreError, SweepError, SweepSpecError
-from .spec import (
-    METRIC_NAMES,
-    AxisKind,
-    Distribution,
-    DistributionKind,
-    GridAxis,
-    MonteCarlo,
-    RandomParameter,
-    SweepSpec,
-    Variant,
-    load_spec,
-    loads_spec,
-    parse_spec,
-)
-from .store import ResultStore, RunResult, Status
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # the names as static checkers and readers see them
+    from .cases import Case, expand, run_id, run_seed
+    from .errors import DivergenceError, RunFailed, StoreError, SweepError, SweepSpecError
+    from .spec import (METRIC_NAMES, AxisKind, Distribution, DistributionKind, GridAxis, MonteCarlo,
+                       RandomParameter, SweepSpec, Variant, load_spec, loads_spec, parse_spec)
+    from .store import ResultStore, RunResult, Status
+
+_LAZY = {
+    **dict.fromkeys(("Case", "expand", "run_id", "run_seed"), ".cases"),
+    **dict.fromkeys(("DivergenceError", "RunFailed", "StoreError", "SweepError", "SweepSpecError"), ".errors"),
+    **dict.fromkeys(("METRIC_NAMES", "AxisKind", "Distribution", "DistributionKind", "GridAxis", "MonteCarlo",
+                     "RandomParameter", "SweepSpec", "Variant", "load_spec", "loads_spec", "parse_spec"), ".spec"),
+    **dict.fromkeys(("ResultStore", "RunResult", "Status"), ".store"),
+}
+"""Where each public name lives: imported on first use (``from ehss_fmi.sweep import
+load_spec`` as before), so that ``ehss-fmi run``, whose parser adds the sweep's
+arguments (:mod:`.cli`), does not import the spec, cases and store modules (25 ms)."""
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(module, __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
 
 
 def run_sweep(*args, **kwargs):  # noqa: D103 - documented in .execute
