@@ -67,6 +67,43 @@ def test_bundle_layout_and_build_record(fmus, model):
 
 
 @pytest.mark.parametrize("model", list(Model))
+def test_every_bundled_module_has_its_checked_bytecode_for_this_python(fmus, model, tmp_path):
+    """An FMU is extracted anew at every run: each bundled .py carries its pyc for this
+    Python (PEP 552, hash-based and checked: the hash of the source beside it, so an edited
+    source is compiled, not shadowed), which the interpreter then loads, not compiles."""
+    import importlib.util
+    import marshal
+
+    with zipfile.ZipFile(fmus[model]) as zf:
+        names = set(zf.namelist())
+        sources = {n: zf.read(n) for n in names if n.endswith(".py")}
+        assert len(sources) > 10
+        for name, source in sources.items():
+            pyc = zf.read(importlib.util.cache_from_source(name))
+            assert pyc[:4] == importlib.util.MAGIC_NUMBER, name
+            assert int.from_bytes(pyc[4:8], "little") == 0b11, name  # hash-based, checked
+            assert pyc[8:16] == importlib.util.source_hash(source), name
+            code = marshal.loads(pyc[16:])
+            assert code.co_code == compile(source, name, "exec", dont_inherit=True).co_code, name
+    assert {n for n in names if n.endswith(".pyc")} == {importlib.util.cache_from_source(n) for n in sources}
+
+
+def test_the_interpreter_loads_the_bundled_bytecode_and_compiles_nothing(fmus, tmp_path):
+    with zipfile.ZipFile(fmus[Model.PLANT]) as zf:
+        zf.extractall(tmp_path)
+    info = build.read_build_info(fmus[Model.PLANT])
+    probe = (f"import sys, builtins\nsys.path.insert(0, {str(tmp_path / 'resources')!r})\n"
+             "compiled, real = [], builtins.compile\n"  # source files; not the dataclasses' '<string>'
+             "builtins.compile = lambda *a, **k: compiled.append(str(a[1])) or real(*a, **k)\n"
+             f"import {info.package}.fmu.facades\n"
+             f"assert {info.package}.fmu.facades.__file__.startswith({str(tmp_path)!r})\n"
+             "print([f for f in compiled if f.endswith('.py')])\n")
+    done = run_python(probe)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]", done.stdout
+
+
+@pytest.mark.parametrize("model", list(Model))
 def test_every_bundled_import_is_stdlib_relative_pythonfmu_or_the_bundle(fmus, model):
     info = build.read_build_info(fmus[model])
     allowed = set(sys.stdlib_module_names) | {"pythonfmu", info.package}

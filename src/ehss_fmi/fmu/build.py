@@ -155,7 +155,7 @@ def _bundle_files(model: Model, hash_: str, source_root: Optional[PathLike],
     files["slavemodule.txt"] = slave.encode()
     files.update(_bundle.tool_files(_PYTHONFMU_DIR))
     files[BUILD_INFO] = _bundle.record_bytes(info.__dict__)
-    return {f"resources/{k}": v for k, v in files.items()}
+    return {f"resources/{k}": v for k, v in _bundle.with_bytecode(files).items()}
 
 
 def _model_description(model: Model, bundle: Dict[str, bytes], info: BuildInfo,

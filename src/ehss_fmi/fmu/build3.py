@@ -95,7 +95,7 @@ def _bundle_files(identifier: str, short: str, hash_: str,
     files["slavemodule.txt"] = script.encode()
     files.update(_bundle.tool_files(_PYTHONFMU3_DIR))
     files[BUILD_INFO] = _bundle.record_bytes(info)
-    return {f"resources/{k}": v for k, v in files.items()}
+    return {f"resources/{k}": v for k, v in _bundle.with_bytecode(files).items()}
 
 
 def _model_description(identifier: str, bundle: Dict[str, bytes], pkg: str,

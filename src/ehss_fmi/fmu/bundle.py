@@ -94,6 +94,29 @@ def core_files(pkg: str, hash_: str, sources: List[Tuple[str, Path]], header: st
     return files
 
 
+def with_bytecode(files: Dict[str, bytes]) -> Dict[str, bytes]:
+    """``files`` and, for each ``.py`` among them, its bytecode for this Python in
+    ``__pycache__/`` as a checked-hash pyc (PEP 552).
+
+    An FMU is extracted to a new folder at every run, so without these the interpreter
+    compiles every bundled module again each time (about 0.1 s of a run of three FMUs).
+    A checked-hash pyc is used only when the source beside it hashes the same (an edited
+    source is compiled as before) and only by the Python it was made for (another version
+    ignores it); it holds no time stamp, so a rebuild gives the same bytes."""
+    import importlib.util
+    import marshal
+
+    out = dict(files)
+    for name, source in files.items():
+        if not name.endswith(".py"):
+            continue
+        code = compile(source, name, "exec", dont_inherit=True)
+        header = importlib.util.MAGIC_NUMBER + (0b11).to_bytes(4, "little")  # hash-based, checked
+        out[importlib.util.cache_from_source(name)] = (header + importlib.util.source_hash(source)
+                                                       + marshal.dumps(code))
+    return out
+
+
 def tool_files(tool_dir: Path) -> Dict[str, bytes]:
     """The export tool's Python files, as its own builder bundles them."""
     return {f"{tool_dir.name}/{p.name}": p.read_bytes() for p in sorted(tool_dir.glob("*.py"))}
