@@ -22,25 +22,8 @@ import pytest
 import ehss_fmi.run  # noqa: F401  (imported here once, not again in each forked child of main())
 from ehss_fmi.atomic import describe_run
 from cfmus.kit import Fault, Phase
-from faults_helpers import TRACEBACK, cli, error_lines, published, start_cli, wait_for
+from faults_helpers import TRACEBACK, cli, error_lines, mini, published, start_cli, wait_for
 
-STOP, STEP = 0.01, 1e-3  # 10 steps: doStep at t = 0, 0.001, ..., 0.009 s
-
-
-def mini(folder: Path, fmu: Path, name: str = "mini.toml", **parameters) -> Path:
-    """A scenario of the faulty plant alone (u held at 1 A), with these parameters."""
-    values = {"m": 200.0, "u": 1.0, **parameters}
-    text = "\n".join([
-        '[scenario]', 'name = "mini"',
-        '[components.plant]', f'fmu = "{fmu}"',
-        "parameters = { " + ", ".join(f"{k} = {v!r}" for k, v in values.items()) + " }",
-        '[experiment]', 'start = 0.0', f'stop = {STOP!r}', f'communication_step = {STEP!r}',
-        '[roles]', 'position = "plant.x"', 'velocity = "plant.v"', 'current = "plant.u"',
-        '[output]', 'variables = ["plant.x", "plant.v"]', ''])
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / name
-    path.write_text(text)
-    return path
 
 
 def digest(folder: Path) -> dict:
