@@ -89,7 +89,8 @@ def test_components_and_connections_of_an_ssp_are_counted_before_it_is_parsed(fm
     with pytest.raises(ArchiveLimitError) as caught:
         check_archive(ssp, nested=True)
     assert reason in caught.value.reason and "--max-unpacked" in caught.value.reason
-    check_archive(ssp, Limits(total=2 * DEFAULT_TOTAL), nested=True)  # raised: accepted
+    # raised: accepted (4 x: the 1001 copies of a 1.1 MB FMU are more than twice the default total)
+    check_archive(ssp, Limits(total=4 * DEFAULT_TOTAL), nested=True)
 
 
 def _scenario(folder: Path, fmu: Path, components: int) -> Path:
