@@ -11,7 +11,9 @@ and makes the run's figures up to their data (its ``prepare``:
 pickled with the run's signals); it forks the other processes from itself (warm at once)
 and shares the figures with them by weight, the largest first. Each writes its figures
 (atomically, into the run's staging folder); the paths, or the first exception a job
-raised, come back and are returned, or raised, here.
+raised, come back and are returned, or raised, here. A job may use what others drew (its
+``uses``: their indexes; e.g. the overview, tiled from the panels' pixels): it runs in the
+figure process once they are done, and gets their :class:`Drawn` data, which stays there.
 
 Nothing outlives the run: the figure process ignores SIGINT (the run's own process
 decides, as before), closes its copy of the run's output locks before anything else,
@@ -33,7 +35,7 @@ import os
 import pickle
 import signal
 import struct
-from typing import Callable, Sequence
+from typing import Callable, NamedTuple, Sequence
 
 from . import atomic, supervision
 
@@ -46,6 +48,46 @@ _READY = b"R"  # the figure process's first byte: it has dropped what it must no
 
 class FigureProcessDied(RuntimeError):
     """A figure process ended without sending its figures (killed, crashed, exited)."""
+
+
+class Drawn(NamedTuple):
+    """The result of a job that other jobs use: its ``path`` (what :meth:`FigureWorkers.draw`
+    returns for it) and ``data`` (what the jobs that use it get: e.g. its pixels)."""
+
+    path: object
+    data: object
+
+
+def _uses(job: object) -> tuple[int, ...]:
+    """The indexes of the jobs whose :class:`Drawn` data ``job`` takes (after its own
+    arguments): its ``uses``, none for a plain callable."""
+    return tuple(getattr(job, "uses", ()))
+
+
+def _path(result: object) -> object:
+    return result.path if isinstance(result, Drawn) else result
+
+
+def _data(result: object) -> object:
+    return result.data if isinstance(result, Drawn) else result
+
+
+def _run_dependent(jobs: Sequence[object], results: list) -> None:
+    """The jobs that use others' results, in order, into ``results`` (which holds the others')."""
+    for index, job in enumerate(jobs):
+        uses = _uses(job)
+        if uses:
+            if any(used >= index for used in uses):
+                raise ValueError(f"figure job {index} uses {uses}: only jobs before it")
+            results[index] = job(*[_data(results[used]) for used in uses])  # type: ignore[operator]
+
+
+def run_in_order(jobs: Sequence[object]) -> list:
+    """``jobs`` run here, one after the other (those with ``uses`` after the others); their
+    paths in the order of ``jobs``."""
+    results: list = [None if _uses(job) else job() for job in jobs]  # type: ignore[operator]
+    _run_dependent(jobs, results)
+    return [_path(result) for result in results]
 
 
 def default_count() -> int:
@@ -81,10 +123,12 @@ def _widen(fd: int) -> None:
 
 def _share(jobs: Sequence[object], count: int) -> list[list[tuple[int, object]]]:
     """``jobs`` (with their indexes) in ``count`` shares of about equal ``weight``: the
-    largest first, each to the least loaded share."""
+    largest first, each to the least loaded share; those with ``uses`` in none (they run
+    after the others)."""
     shares: list[list[tuple[int, object]]] = [[] for _ in range(count)]
     loads = [0.0] * count
-    for index in sorted(range(len(jobs)), key=lambda i: -getattr(jobs[i], "weight", 1.0)):
+    independent = [i for i in range(len(jobs)) if not _uses(jobs[i])]
+    for index in sorted(independent, key=lambda i: -getattr(jobs[i], "weight", 1.0)):
         least = loads.index(min(loads))
         shares[least].append((index, jobs[index]))
         loads[least] += getattr(jobs[index], "weight", 1.0)
@@ -189,14 +233,15 @@ class FigureWorkers:
             self.close()  # it died at once: the figures are drawn here
 
     def draw(self, jobs: Sequence[object]) -> list:
-        """Run ``jobs`` (callables without arguments returning a path, picklable:
-        :class:`~ehss_fmi.figures.FigureJob`) and return their results in the order of
-        ``jobs``, shared between the processes by ``weight``; without the figure process,
-        here one after the other. Raises the first exception a job raised, or
-        :class:`FigureProcessDied`."""
+        """Run ``jobs`` (callables returning a path or a :class:`Drawn`, picklable:
+        :class:`~ehss_fmi.figures.FigureJob`) and return their paths in the order of
+        ``jobs``, shared between the processes by ``weight`` (a job with ``uses``: in the
+        figure process, with the data of those jobs, once they are done); without the
+        figure process, here one after the other (:func:`run_in_order`). Raises the first
+        exception a job raised, or :class:`FigureProcessDied`."""
         if self._pid is None or not jobs:
             self.close()  # nothing to draw there: it need not wait any longer
-            return [job() for job in jobs]  # type: ignore[operator]
+            return run_in_order(jobs)
         try:
             to_child, self._to_child = self._to_child, -1
             try:
@@ -278,9 +323,10 @@ def _serve(job_fd: int, reply_fd: int, parent: int, prepare: Callable[[], object
 
 
 def _draw_shared(jobs: list, count: int, reply_fd: int) -> tuple[bool, object]:
-    """(True, the jobs' results in order) or (False, the first exception): the first
+    """(True, the jobs' paths in order) or (False, the first exception): the first
     share drawn here, each other one in a process forked for it (which does not keep
-    ``reply_fd``, this process's reply to the run: its end of file is this one's end)."""
+    ``reply_fd``, this process's reply to the run: its end of file is this one's end),
+    then the jobs that use others' results, here."""
     shares = _share(jobs, max(count, 1)) or [[]]
     helpers: list[tuple[int, int]] = []  # (pid, reply pipe) of those not yet collected
     me = os.getpid()
@@ -311,7 +357,8 @@ def _draw_shared(jobs: list, count: int, reply_fd: int) -> tuple[bool, object]:
                 return False, value
             for index, result in value:  # type: ignore[union-attr]
                 results[index] = result
-        return True, results
+        _run_dependent(jobs, results)
+        return True, [_path(result) for result in results]
     except BaseException as error:  # noqa: BLE001 - handed to the run's process to raise
         return False, error
     finally:

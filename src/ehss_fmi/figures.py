@@ -1,9 +1,9 @@
 """Figures of recorded results (matplotlib's Agg canvas: no display, no pyplot state).
 
 ``paper_figures`` draws the paper's set (s(t), x1(t), x(t), the (x1, x2) phase plot,
-P_L(t), F_L(t), u(t)) and an overview from one run's role signals
-(:class:`~ehss_fmi.roles.RoleSignals`, SI units, so a vendor FMU's mm or mA show as the
-same panels); ``position_comparison`` shows several runs' positions with a zoom and
+P_L(t), F_L(t), u(t)) and an overview tiled from their pixels, from one run's role
+signals (:class:`~ehss_fmi.roles.RoleSignals`, SI units, so a vendor FMU's mm or mA show
+as the same panels); ``position_comparison`` shows several runs' positions with a zoom and
 their differences in um (the 200 kg against 75 kg claim); ``overlay`` draws one role of
 several runs on one axis, with marked levels; ``scenario_plot`` draws a scenario's
 ``[[plots]]`` entry in display units (mm, kPa, mA, ...) with the variables' descriptions.
@@ -17,13 +17,17 @@ stays fast).
 from __future__ import annotations
 
 import math
+import struct
+import zlib
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Mapping, Sequence
 
 import numpy as np
 
 from .atomic import atomic_path
+from .figure_workers import Drawn, run_in_order
 from .master import units
 from .metrics import SETTLING_BAND, last_change, reaching_time, tracking_metrics
 from .roles import Role, RoleSignals
@@ -51,27 +55,98 @@ def plain_text(text: object) -> str:
     return " " + shown if shown.startswith("_") else shown
 
 
-def new_figure(width: float = 6.4, height: float = 4.0, layout: str | None = "constrained") -> "Figure":
-    """An empty figure on an Agg canvas (matplotlib imported here, not at module import);
-    ``layout=None``: no layout engine (the caller places the axes, :class:`Margins`)."""
+def new_figure(width: float = 6.4, height: float = 4.0, layout: str | None = "constrained",
+               dpi: float | None = None) -> "Figure":
+    """An empty figure (``width`` x ``height`` inches) on an Agg canvas (matplotlib imported
+    here, not at module import); ``layout=None``: no layout engine (the caller places the
+    axes, :class:`Margins`); ``dpi``: its resolution when drawn (matplotlib's default
+    otherwise; :func:`save_figure` draws at its own)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    figure = Figure(figsize=(width, height), layout=layout)
+    figure = Figure(figsize=(width, height), layout=layout, dpi=dpi)
     FigureCanvasAgg(figure)
     return figure
 
+
+DPI = 110
+"""Resolution of the run's figures (pixels per inch): a 6.4 x 4 in panel is 704 x 440 pixels."""
 
 PNG_COMPRESSION = 1
 """zlib level of the PNGs (1: fastest; line plots compress about as well as at 6)."""
 
 
-def save_figure(fig: "Figure", path: Path, dpi: int = 110) -> Path:
-    """Write a figure atomically (temporary name, then rename)."""
+def save_figure(fig: "Figure", path: Path, dpi: int = DPI) -> Path:
+    """Write a figure atomically (temporary name, then rename): a PNG from its pixels at
+    ``dpi`` (:func:`rendered`, :func:`save_png`), another format (``path``'s suffix:
+    ``.svg``, ``.pdf``) by matplotlib."""
     kind = path.suffix.lstrip(".") or "png"
-    options = {"pil_kwargs": {"compress_level": PNG_COMPRESSION}} if kind == "png" else {}
+    if kind == "png":
+        return save_png(rendered(fig, dpi), path, dpi)
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=dpi, format=kind, **options)
+        fig.savefig(tmp, dpi=dpi, format=kind)
+    return path
+
+
+def rendered(fig: "Figure", dpi: float = DPI) -> np.ndarray:
+    """``fig``'s pixels at ``dpi``: its canvas's buffer (RGBA, rows from the top), drawn
+    now unless the canvas holds them already (drawn at ``dpi``, nothing changed since:
+    a panel is drawn once, its title band added, then saved)."""
+    canvas = fig.canvas
+    renderer = getattr(canvas, "renderer", None)
+    width, height = (round(v) for v in fig.get_size_inches() * dpi)
+    if fig.stale or renderer is None or (renderer.width, renderer.height, renderer.dpi) != (width, height, dpi):
+        before = fig.dpi
+        fig.dpi = dpi
+        try:
+            canvas.draw()
+        finally:
+            if before != dpi:  # as savefig leaves it (the buffer keeps the pixels)
+                fig.dpi = before
+    return np.asarray(canvas.buffer_rgba())
+
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _png_chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(data, zlib.crc32(kind)))
+
+
+def png_bytes(pixels: np.ndarray, dpi: float = DPI) -> bytes:
+    """``pixels`` (uint8, rows from the top, RGB or RGBA) as a PNG file: RGB when every
+    pixel is opaque; each row with PNG's *up* filter (the difference to the row above),
+    compressed at zlib level :data:`PNG_COMPRESSION`, and the resolution ``dpi``. About
+    2.5 times as fast as Pillow's (which tries every filter on every row) for a 5 % larger
+    file: a panel in 4 ms instead of 9."""
+    if pixels.ndim != 3 or pixels.shape[2] not in (3, 4) or pixels.dtype != np.uint8:
+        raise ValueError(f"pixels of shape {pixels.shape} ({pixels.dtype}): want (rows, columns, 3 or 4) uint8")
+    if pixels.shape[2] == 4 and pixels[..., 3].min() == 255:
+        pixels = pixels[..., :3]  # opaque: the alpha channel says nothing
+    rows, columns, channels = pixels.shape
+    lines = np.ascontiguousarray(pixels).reshape(rows, columns * channels)  # a copy: 2x faster after
+    filtered = np.empty((rows, 1 + columns * channels), np.uint8)
+    filtered[:, 0] = 2  # filter type "up"
+    filtered[0, 1:] = lines[0]
+    np.subtract(lines[1:], lines[:-1], out=filtered[1:, 1:])  # modulo 256, as PNG's filters are
+    per_metre = round(dpi / 0.0254)
+    from matplotlib import __version__ as version
+
+    return b"".join((
+        _PNG_SIGNATURE,
+        _png_chunk(b"IHDR", struct.pack(">IIBBBBB", columns, rows, 8, 2 if channels == 3 else 6, 0, 0, 0)),
+        _png_chunk(b"pHYs", struct.pack(">IIB", per_metre, per_metre, 1)),
+        _png_chunk(b"tEXt", b"Software\0ehss-fmi (matplotlib " + version.encode("ascii", "replace") + b")"),
+        _png_chunk(b"IDAT", zlib.compress(filtered, PNG_COMPRESSION)),
+        _png_chunk(b"IEND", b""),
+    ))
+
+
+def save_png(pixels: np.ndarray, path: Path, dpi: float = DPI) -> Path:
+    """Write ``pixels`` as a PNG (:func:`png_bytes`) atomically (temporary name, then rename)."""
+    data = png_bytes(pixels, dpi)
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
     return path
 
 
@@ -224,54 +299,126 @@ def drawable(values: object) -> np.ndarray:
 
 @dataclass(frozen=True)
 class FigureJob:
-    """One figure to draw: ``draw(*args)`` writes it and returns its path (a module-level
-    function and picklable arguments, so that another process can draw it:
-    :mod:`ehss_fmi.figure_workers`); ``weight``: its rough cost, a single panel = 1."""
+    """One figure to draw: ``draw(*args)`` writes it and returns its path, or a
+    :class:`~ehss_fmi.figure_workers.Drawn` (its path and data for other jobs) (a
+    module-level function and picklable arguments, so that another process can draw it:
+    :mod:`ehss_fmi.figure_workers`); ``weight``: its rough cost, a single panel = 1;
+    ``uses``: the indexes of the jobs (of the same list, before it) whose data are passed
+    to ``draw`` after ``args`` (it runs once they are done)."""
 
-    draw: Callable[..., Path]
+    draw: Callable[..., Path | Drawn]
     args: tuple
     weight: float = 1.0
+    uses: tuple[int, ...] = ()
 
-    def __call__(self) -> Path:
+    def __call__(self, *used: object) -> Path | Drawn:
         with np.errstate(all="ignore"):  # values an FMU sent (nan, inf) are gaps in the lines
-            return self.draw(*self.args)
+            return self.draw(*self.args, *used)
 
 
 def paper_figure_jobs(signals: RoleSignals, out_dir: Path, title: str) -> list[FigureJob]:
-    """The figures of :func:`paper_figures` as jobs, in the order it writes them."""
+    """The figures of :func:`paper_figures` as jobs, in the order it writes them: the
+    panels (:func:`paper_panel_tile`), then the overview tiled from their pixels."""
     panels = tuple(p for p in PAPER_PANELS if not signals.missing(*p.roles))
-    jobs = [FigureJob(paper_panel, (signals, panel, out_dir, title),
+    jobs = [FigureJob(paper_panel_tile, (signals, panel, out_dir, title),
                       2.5 if panel.y is Role.SWITCHING_FUNCTION else 1.0) for panel in panels]
     if panels:
-        jobs.append(FigureJob(overview, (signals, panels, out_dir, title), 0.8 * len(panels)))
+        jobs.append(FigureJob(overview, (out_dir / "overview.png", title), 0.3, uses=tuple(range(len(panels)))))
     return jobs
 
 
 def paper_figures(signals: RoleSignals, out_dir: Path, title: str) -> list[Path]:
-    """The paper's figures for one run, one PNG per panel plus an overview; returns paths.
+    """The paper's figures for one run, one PNG per panel plus an overview of them all;
+    returns their paths.
 
     Panels whose roles the scenario does not map (e.g. s for a PID run) are skipped
     (:func:`missing_panels` names them). ``title``: the run's (e.g. the scenario's
     description), on every figure.
     """
-    return [job() for job in paper_figure_jobs(signals, out_dir, title)]
+    return run_in_order(paper_figure_jobs(signals, out_dir, title))
 
 
 def paper_panel(signals: RoleSignals, panel: Panel, out_dir: Path, title: str) -> Path:
-    """``<out_dir>/<panel.file_stem>.png``: one paper panel with the run's ``title``."""
+    """``<out_dir>/<panel.file_stem>.png``: one paper panel under the run's ``title``."""
+    return paper_panel_tile(signals, panel, out_dir, title).path  # type: ignore[return-value]
+
+
+def paper_panel_tile(signals: RoleSignals, panel: Panel, out_dir: Path, title: str) -> Drawn:
+    """:func:`paper_panel`, and its pixels without the run's title (RGB, rows from the top:
+    its tile in :func:`overview`). The panel is drawn once: the run's title, the same on
+    every panel, is drawn ahead (:func:`title_band`) and laid on the top rows after."""
     fig, ax = _panel_shell(panel, title)
     _draw(ax, signals, panel, detail=True)
     _pin_title(ax, 10)
-    return save_figure(fig, out_dir / f"{panel.file_stem}.png")
+    pixels = rendered(fig, DPI)
+    band = _panel_band(title)
+    # the panel's title below the band, unless an offset (1e-9, +1e3) lifted it
+    title_top = pixels.shape[0] - math.ceil(ax.title.get_window_extent().y1) - 2
+    tile = pixels[max(0, min(band.shape[0], title_top)):, :, :3].copy()
+    top = pixels[:band.shape[0], :, :3]
+    np.minimum(top, band, out=top)  # dark text on white: what drawing it there gives
+    return Drawn(save_figure(fig, out_dir / f"{panel.file_stem}.png"), tile)
 
 
-def overview(signals: RoleSignals, panels: Sequence[Panel], out_dir: Path, title: str) -> Path:
-    """``<out_dir>/overview.png``: ``panels`` two a row (an odd last one spans the row)."""
-    fig, axes = _overview_shell(tuple(panels), title)
-    for ax, panel in zip(axes, panels):
-        _draw(ax, signals, panel, detail=True, inset=False)
-        _pin_title(ax, 9)
-    return save_figure(fig, out_dir / "overview.png")
+def overview(path: Path, title: str, *tiles: np.ndarray) -> Path:
+    """``path`` (a PNG): the run's ``title`` above ``tiles`` (the panels' pixels without it:
+    :func:`paper_panel_tile`), two a row, an odd last one centred; tiles of a row aligned
+    at their bottoms (their axes)."""
+    if not tiles:
+        raise ValueError(f"{path}: an overview needs at least one panel")
+    width = max(tile.shape[1] for tile in tiles)
+    band = _overview_band(title, width)
+    rows = [tiles[i:i + 2] for i in range(0, len(tiles), 2)]
+    heights = [max(tile.shape[0] for tile in row) for row in rows]
+    canvas = np.full((band.shape[0] + sum(heights), 2 * width, 3), 255, np.uint8)
+    canvas[:band.shape[0]] = band[:, :canvas.shape[1]]
+    top = band.shape[0]
+    for row, height in zip(rows, heights):
+        left = 0 if len(row) == 2 else width // 2  # an odd last panel centred
+        for tile in row:
+            rows_of, columns_of = tile.shape[:2]
+            canvas[top + height - rows_of:top + height, left:left + columns_of] = tile[..., :3]
+            left += width
+        top += height
+    return save_png(canvas, path, DPI)
+
+
+_PANEL = Margins()
+"""The margins of a paper panel (its title lines added: :func:`_panel_shell`)."""
+
+_PANEL_SIZE = (6.4, 4.0)
+"""A paper panel's size (in)."""
+
+
+def _band_height(title: str, fontsize: float) -> float:
+    """The height (in) of a band holding ``title`` at ``fontsize`` pt (its lines at
+    matplotlib's line spacing, 1.2, and 0.06 in of room)."""
+    return (plain_text(title).count("\n") + 1) * 1.2 * fontsize / 72.0 + 0.06
+
+
+def _panel_band(title: str) -> np.ndarray:
+    """The run's ``title`` as the top rows of a paper panel: centred over its axes."""
+    width = _PANEL_SIZE[0]
+    centre = (_PANEL.left + width - _PANEL.right) / 2 / width
+    return title_band(plain_text(title), 10.0, width, centre, _band_height(title, 10.0))
+
+
+def _overview_band(title: str, tile_width: int) -> np.ndarray:
+    """The run's ``title`` (12 pt) as the top rows of an overview of tiles ``tile_width``
+    pixels wide, two a row."""
+    return title_band(plain_text(title), 12.0, 2 * tile_width / DPI, 0.5, _band_height(title, 12.0))
+
+
+@lru_cache(maxsize=8)
+def title_band(text: str, fontsize: float, width: float, centre: float, height: float) -> np.ndarray:
+    """``text`` (shown as written: pass it through :func:`plain_text`) at ``fontsize``
+    pt centred at ``centre`` (a fraction of the width) of a white band ``width`` x
+    ``height`` in at :data:`DPI`: its pixels (RGB, read-only; drawn once per process)."""
+    fig = new_figure(width, height, layout=None, dpi=DPI)
+    fig.text(centre, 0.5, text, ha="center", va="center", fontsize=fontsize)
+    band = rendered(fig, DPI)[..., :3].copy()
+    band.flags.writeable = False
+    return band
 
 
 _SHELLS: dict[tuple, tuple] = {}
@@ -283,49 +430,45 @@ _TICKS = 12
 drawn, as matplotlib does anyway)."""
 
 
-def prepare_shells(panels: Sequence[Panel], title: str) -> None:
-    """Make the figures of :func:`paper_panel` and :func:`overview` for ``panels`` and
-    ``title`` ahead, up to their data (the figure process does this while the FMUs run:
-    creating an axes and its ticks is a third of drawing a panel). A call that finds no
-    shell makes its own, the same way: the files are the same."""
+def prepare_shells(panels: Sequence[Panel], title: str, plot_titles: Sequence[str] = ()) -> None:
+    """Make the figures of :func:`paper_panel` for ``panels`` and of :func:`scenario_plot`
+    for ``plot_titles`` ahead, up to their data, and the title bands of the panels and the
+    overview (the figure process does this while the FMUs run: creating an axes and its
+    ticks is a third of drawing a panel). A call that finds no shell makes its own, the
+    same way: the files are the same."""
     panels = tuple(panels)
     for panel in panels:
         _SHELLS[("panel", panel, title)] = _panel_shell(panel, title)
+    for plot_title in plot_titles:
+        _SHELLS[("plot", plot_title)] = _plot_shell(plot_title)
     if panels:
-        _SHELLS[("overview", panels, title)] = _overview_shell(panels, title)
+        _panel_band(title)
+        _overview_band(title, round(_PANEL_SIZE[0] * DPI))
 
 
 def _panel_shell(panel: Panel, title: str) -> tuple["Figure", "Axes"]:
+    """A paper panel up to its data: the axes under its title, room above for the run's."""
     made = _SHELLS.pop(("panel", panel, title), None)
     if made is not None:
         return made
-    fig = new_figure(layout=None)
-    heading = f"{panel.title}\n{plain_text(title)}"
-    Margins(title_lines=heading.count("\n") + 1).apply(fig)
+    fig = new_figure(*_PANEL_SIZE, layout=None, dpi=DPI)
+    Margins(title_lines=plain_text(title).count("\n") + 2).apply(fig)
     ax = fig.add_subplot()
-    ax.set_title(heading, fontsize=10)
+    ax.set_title(panel.title, fontsize=10)
     _make_ticks(ax)
     return fig, ax
 
 
-def _overview_shell(panels: tuple[Panel, ...], title: str) -> tuple["Figure", list["Axes"]]:
-    made = _SHELLS.pop(("overview", panels, title), None)
+def _plot_shell(title: str) -> tuple["Figure", "Axes"]:
+    """A :func:`scenario_plot` up to its data: a figure with one axes (its margins are set
+    once its units say whether it has a second y axis)."""
+    made = _SHELLS.pop(("plot", title), None)
     if made is not None:
         return made
-    rows = (len(panels) + 1) // 2
-    fig = new_figure(11, 2.9 * rows + 0.6, layout=None)
-    # the suptitle (12 pt) and the first panel's title (9 pt) above the grid
-    margins = Margins(left=0.85, title_lines=plain_text(title).count("\n") + 2)
-    grid = fig.add_gridspec(rows, 2, **margins.grid(fig, rows=rows, columns=2, gap_x=0.8, gap_y=0.75))
-    axes = []
-    for i, panel in enumerate(panels):
-        last_alone = i == len(panels) - 1 and len(panels) % 2 == 1
-        ax = fig.add_subplot(grid[i // 2, :] if last_alone else grid[i // 2, i % 2])
-        ax.set_title(panel.title, fontsize=9)
-        _make_ticks(ax)
-        axes.append(ax)
-    fig.suptitle(plain_text(title), y=1.0 - 0.06 / fig.get_size_inches()[1], va="top")
-    return fig, axes
+    fig = new_figure(layout=None, dpi=DPI)
+    ax = fig.add_subplot()
+    _make_ticks(ax)
+    return fig, ax
 
 
 def _make_ticks(ax: "Axes") -> None:
@@ -333,17 +476,18 @@ def _make_ticks(ax: "Axes") -> None:
     ax.yaxis.get_major_ticks(_TICKS)
 
 
-def _pin_title(ax: "Axes", fontsize: float) -> None:
+def _pin_title(ax: "Axes", fontsize: float | str, *twins: "Axes") -> None:
     """The title at the top of the axes (y = 1), as matplotlib places it there, without its
     automatic placement, which measures the y tick labels again at each draw (a seventh
-    of a panel's time); left automatic when the y axis shows an offset or a scale
-    (``1e-9``, ``+1e3``), above which matplotlib lifts the title. Call it once the data
-    are drawn (it fixes the axis limits)."""
-    formatter = ax.yaxis.get_major_formatter()
-    if hasattr(formatter, "set_locs") and hasattr(formatter, "get_offset"):
-        formatter.set_locs(ax.yaxis.get_majorticklocs())
-        if formatter.get_offset():
-            return
+    of a panel's time); left automatic when the y axis (or that of a twin sharing its x
+    axis) shows an offset or a scale (``1e-9``, ``+1e3``), above which matplotlib lifts the
+    title. Call it once the data are drawn (it fixes the axis limits)."""
+    for axes in (ax, *twins):
+        formatter = axes.yaxis.get_major_formatter()
+        if hasattr(formatter, "set_locs") and hasattr(formatter, "get_offset"):
+            formatter.set_locs(axes.yaxis.get_majorticklocs())
+            if formatter.get_offset():
+                return
     ax.set_title(ax.get_title(), fontsize=fontsize, y=1.0)
 
 
@@ -352,8 +496,6 @@ def warm_up() -> None:
     titles, a legend, the symmetric-log axis's mathtext) into memory: matplotlib's fonts,
     glyph caches and mathtext parser are then ready (a figure process does this while the
     FMUs run)."""
-    import io
-
     fig = new_figure(2.0, 1.5, layout=None)
     ax = fig.add_subplot()
     ax.plot([0.0, 1.0], [-1.0, 1.0], label="x")
@@ -364,13 +506,12 @@ def warm_up() -> None:
     _symlog(inset, 1e-3, 0.1)
     inset.set_title("µ", fontsize=6)
     fig.suptitle("w")
-    fig.savefig(io.BytesIO(), dpi=110, format="png", pil_kwargs={"compress_level": PNG_COMPRESSION})
+    png_bytes(rendered(fig, DPI), DPI)
 
 
-def _draw(ax: "Axes", signals: RoleSignals, panel: Panel, detail: bool = False,
-          inset: bool = True) -> None:
+def _draw(ax: "Axes", signals: RoleSignals, panel: Panel, detail: bool = False) -> None:
     """One panel; ``detail``: the reference and settling time on x, the reaching phase of
-    s (in an inset, or with ``inset=False`` on a symmetric-log axis: small panels)."""
+    s in an inset."""
     x = signals.time if panel.x is None else signals[panel.x]
     y = signals[panel.y]
     ax.plot(drawable(x * panel.x_scale), drawable(y * panel.y_scale), label=panel.y_label.split(" [")[0])
@@ -394,10 +535,7 @@ def _draw(ax: "Axes", signals: RoleSignals, panel: Panel, detail: bool = False,
         if Role.REFERENCE in signals:  # the reaching phase of the first step only
             later = np.flatnonzero(np.diff(signals[Role.REFERENCE])[1:] != 0.0)
             end = int(later[0]) + 2 if later.size else end
-        if inset:
-            _reaching_inset(ax, signals.time[:end], y[:end])
-        else:
-            _reaching_symlog(ax, signals.time[:end], y[:end])
+        _reaching_inset(ax, signals.time[:end], y[:end])
 
 
 def settled_at(time: np.ndarray, x: np.ndarray, reference: np.ndarray) -> tuple[float, float] | None:
@@ -409,23 +547,21 @@ def settled_at(time: np.ndarray, x: np.ndarray, reference: np.ndarray) -> tuple[
 
 
 def _symlog(ax: "Axes", band: float, largest: float) -> None:
-    """A symmetric-log y axis, linear within ``band``, ticks at 0 and the decades beyond it."""
+    """A symmetric-log y axis, linear within ``band``, ticks at 0 and the decades beyond it
+    (labelled ``10⁻²``, ``−10⁻¹``: plain text, as matplotlib's mathtext shows them)."""
     ax.set_yscale("symlog", linthresh=band)
-    decades = [10.0 ** k for k in range(math.ceil(math.log10(band)), math.ceil(math.log10(largest)) + 1)]
-    ax.set_yticks(sorted([0.0] + decades + [-d for d in decades]))
+    exponents = range(math.ceil(math.log10(band)), math.ceil(math.log10(largest)) + 1)
+    ticks = [(-(10.0 ** k), f"\u221210{_superscript(k)}") for k in reversed(exponents)] + [(0.0, "0")] + [
+        (10.0 ** k, f"10{_superscript(k)}") for k in exponents]
+    ax.set_yticks([tick for tick, _ in ticks], [label for _, label in ticks])
 
 
-def _reaching_symlog(ax: "Axes", time: np.ndarray, s: np.ndarray) -> None:
-    """s on a symmetric-log axis (linear within the reaching band), the reaching time of
-    the first step marked."""
-    t_reach = reaching_time(time, s)
-    if not math.isfinite(t_reach) or time.size < 3 or not np.any(s):
-        return
-    band = SETTLING_BAND * (abs(float(s[0])) or float(np.max(np.abs(s))))
-    _symlog(ax, band, float(np.max(np.abs(ax.lines[0].get_ydata()))))
-    ax.axhspan(-band, band, color="C2", alpha=0.15, lw=0)
-    ax.axvline(t_reach, color="C3", ls=":", lw=1, label=f"t_reach = {t_reach:.4f} s")
-    ax.legend(fontsize=7, loc="lower right")
+_SUPERSCRIPTS = str.maketrans("-0123456789", "\u207b\u2070\u00b9\u00b2\u00b3\u2074\u2075\u2076\u2077\u2078\u2079")
+
+
+def _superscript(exponent: int) -> str:
+    """``exponent`` in superscript digits (``-2`` -> ``⁻²``)."""
+    return str(exponent).translate(_SUPERSCRIPTS)
 
 
 def _reaching_inset(ax: "Axes", time: np.ndarray, s: np.ndarray) -> None:
@@ -447,6 +583,7 @@ def _reaching_inset(ax: "Axes", time: np.ndarray, s: np.ndarray) -> None:
                     f"from t_reach = {t_reach:.4f} s", fontsize=6)
     inset.tick_params(labelsize=6)
     inset.grid(True, alpha=0.3)
+    _pin_title(inset, 6)
     ax.axvline(t_reach, color="C3", ls=":", lw=1)
 
 
@@ -549,8 +686,7 @@ def scenario_plot(result: np.ndarray, x: Curve | None, ys: Sequence[Curve], path
     time (``x`` None) or one variable, each in the display unit of its quantity
     (:data:`DISPLAY_UNITS`); a second unit gets the right-hand axis, more are named in
     the axis labels."""
-    fig = new_figure(layout=None)
-    ax = fig.add_subplot()
+    fig, ax = _plot_shell(title)
     if x is None:
         xs, x_label = result["time"], TIME_LABEL
     else:
@@ -582,4 +718,5 @@ def scenario_plot(result: np.ndarray, x: Curve | None, ys: Sequence[Curve], path
     ax.set_title(plain_text(title))
     ax.grid(True, alpha=0.3)
     ax.legend(lines, [line.get_label() for line in lines], fontsize=8)
+    _pin_title(ax, "large", *axes[1:])  # matplotlib's default title size
     return save_figure(fig, path)

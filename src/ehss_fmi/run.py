@@ -391,7 +391,7 @@ def draw_figures(scenario: Scenario, result: np.ndarray, out_dir: Path,
         jobs.append(FigureJob(scenario_plot, (result, x,
                                               [_curve(system, y) for y in plot.y],
                                               out_dir / "figures" / f"{plot.name}.png",
-                                              f"{plot.name} - {scenario.name}"), 1.1))
+                                              _plot_title(scenario, plot)), 2.0))
     if workers is not None and result.nbytes > FIGURE_PROCESS_BYTES:
         workers.close()  # a copy of a result this large would double the run's memory
     return (workers or FigureWorkers(0)).draw(jobs)
@@ -407,15 +407,21 @@ def figure_title(scenario: Scenario) -> str:
     return f"{scenario.name}: {scenario.description}" if scenario.description else scenario.name
 
 
+def _plot_title(scenario: Scenario, plot) -> str:
+    """The title of a ``[[plots]]`` entry's figure."""
+    return f"{plot.name} - {scenario.name}"
+
+
 def _shells(scenario: Scenario) -> Callable[[], None]:
     """What a figure process makes ahead for ``scenario``: the paper figures of the roles
-    its ``[roles]`` declare (:func:`ehss_fmi.figures.prepare_shells`)."""
+    its ``[roles]`` declare and its ``[[plots]]`` (:func:`ehss_fmi.figures.prepare_shells`)."""
     from functools import partial
 
     from .figures import PAPER_PANELS, prepare_shells
 
     panels = [p for p in PAPER_PANELS if all(role in scenario.roles for role in p.roles)]
-    return partial(prepare_shells, panels, figure_title(scenario))
+    plot_titles = [_plot_title(scenario, plot) for plot in scenario.plots]
+    return partial(prepare_shells, panels, figure_title(scenario), plot_titles)
 
 
 def _curve(system, name: str):

@@ -22,7 +22,7 @@ import pytest
 from ehss_fmi import atomic, figures, interrupts
 from ehss_fmi.atomic import OutputDirectory
 from ehss_fmi.cli import main
-from ehss_fmi.figure_workers import WORKERS_ENV, FigureProcessDied, FigureWorkers, default_count
+from ehss_fmi.figure_workers import WORKERS_ENV, Drawn, FigureProcessDied, FigureWorkers, default_count, run_in_order
 from ehss_fmi import run as run_module
 from ehss_fmi.run import run_scenario
 from ehss_fmi.scenario import ScenarioFormatError, load_scenario, parse_scenario
@@ -81,6 +81,32 @@ class InterruptRun:
         return self.late
 
 
+@dataclass(frozen=True)
+class Tile:
+    """Writes its pid into ``path``; hands (its pid, ``value``) to the jobs that use it."""
+
+    path: Path
+    value: int
+    weight: float = 1.0
+
+    def __call__(self) -> Drawn:
+        self.path.write_text(str(os.getpid()))
+        return Drawn(self.path, (os.getpid(), self.value))
+
+
+@dataclass(frozen=True)
+class Combine:
+    """Writes its pid and the data of the jobs it uses into ``path``."""
+
+    path: Path
+    uses: tuple[int, ...]
+    weight: float = 1.0
+
+    def __call__(self, *data: tuple[int, int]) -> Path:
+        self.path.write_text(json.dumps({"pid": os.getpid(), "data": data}))
+        return self.path
+
+
 def _gone(pid: int) -> bool:
     try:
         os.kill(pid, 0)
@@ -100,6 +126,26 @@ def test_jobs_are_shared_between_processes_and_returned_in_order(tmp_path):
     # (largest first to the least loaded: {5}, {2.5}, {1, 1, 1})
     assert len(pids) == 3 and os.getpid() not in pids
     assert all(_gone(pid) for pid in pids)
+
+
+@pytest.mark.parametrize("count", [2, 0], ids=["processes", "here"])
+def test_a_job_gets_the_data_of_the_jobs_it_uses(tmp_path, count):
+    """The overview's pattern: jobs drawn in two processes hand their data (pixels) to a job
+    that uses them, run in the figure process once they are done; only paths come back."""
+    tiles = [Tile(tmp_path / f"{i}.txt", 10 * i, weight) for i, weight in enumerate((2.0, 1.0, 1.0))]
+    jobs = [*tiles, Combine(tmp_path / "combined.json", uses=(2, 0))]
+    with FigureWorkers(count) as workers:
+        figure_process = workers._pid
+        assert workers.draw(jobs) == [job.path for job in jobs]
+    combined = json.loads((tmp_path / "combined.json").read_text())
+    pids = [int(tile.path.read_text()) for tile in tiles]
+    assert combined["data"] == [[pids[2], 20], [pids[0], 0]]  # in the order of its uses
+    if count:  # {2.0} in the figure process, {1.0, 1.0} in its helper; the combination there
+        assert combined["pid"] == figure_process == pids[0] != pids[1] == pids[2]
+    else:
+        assert combined["pid"] == os.getpid() and set(pids) == {os.getpid()}
+    with pytest.raises(ValueError, match=r"^figure job 0 uses \(1,\): only jobs before it$"):
+        run_in_order([Combine(tmp_path / "early.json", uses=(1,)), tiles[0]])
 
 
 def test_without_processes_the_jobs_run_here(tmp_path):

@@ -49,10 +49,14 @@ def _texts(ax) -> list[str]:
     return [t.get_text() for t in ax.get_legend().get_texts()] if ax.get_legend() else []
 
 
-def test_paper_panels_overview_and_markers(drawn, tmp_path):
+def test_paper_panels_and_markers(drawn, tmp_path):
     tau = 0.06
-    figures.paper_figures(_signals(tau), tmp_path, "demo: 1 mm step")
-    assert set(drawn) == {"s.png", "x1.png", "x.png", "phase.png", "P_L.png", "F_L.png", "u.png", "overview.png"}
+    paths = figures.paper_figures(_signals(tau), tmp_path, "demo: 1 mm step")
+    stems = ["s", "x1", "x", "phase", "P_L", "F_L", "u"]
+    assert set(drawn) == {f"{stem}.png" for stem in stems}  # the panels, each saved once
+    assert paths == [tmp_path / f"{stem}.png" for stem in stems] + [tmp_path / "overview.png"]
+    titles = {name: fig.axes[0].get_title() for name, fig in drawn.items()}
+    assert titles == {f"{p.file_stem}.png": p.title for p in figures.PAPER_PANELS}  # the run's title: a band
     labels = {name: (fig.axes[0].get_xlabel(), fig.axes[0].get_ylabel()) for name, fig in drawn.items()}
     assert labels["x.png"] == ("time [s]", "x [mm]")
     assert labels["P_L.png"] == ("time [s]", "P_L [kPa]")
@@ -73,15 +77,109 @@ def test_paper_panels_overview_and_markers(drawn, tmp_path):
     assert len(inset) == 1 and inset[0].get_yscale() == "symlog"
     t_reach = math.ceil(round(tau / 10 * math.log(100.0) / H, 9)) * H  # |s| <= 1 % of |s(0)|
     assert f"t_reach = {t_reach:.4f} s" in inset[0].get_title()
-    # overview: 7 panels, the last one spanning the row (no empty slot), a real title
-    overview = drawn["overview.png"]
-    panels = [ax for ax in overview.axes if ax.get_subplotspec() is not None]
-    assert len(panels) == 7 and all(ax.has_data() for ax in panels)
-    assert panels[-1].get_subplotspec().colspan == range(0, 2)
-    assert overview._suptitle.get_text() == "demo: 1 mm step"
-    assert panels[0].get_ylabel() == "s [m/s²]" and panels[0].get_yscale() == "symlog"  # reaching visible
-    assert f"t_reach = {t_reach:.4f} s" in _texts(panels[0])
-    assert "x_ref" in _texts(next(ax for ax in panels if ax.get_ylabel() == "x [mm]"))
+    # its ticks: 0 and the decades from the band (1 % of |s(0)| = 0.006: 1e-2) to |s(0)| = 0.6
+    # (1e0), labelled in plain text (no mathtext to parse)
+    assert list(inset[0].get_yticks()) == [-1.0, -0.1, -0.01, 0.0, 0.01, 0.1, 1.0]
+    assert [t.get_text() for t in inset[0].get_yticklabels()] == [
+        "\u221210\u2070", "\u221210\u207b\u00b9", "\u221210\u207b\u00b2", "0",
+        "10\u207b\u00b2", "10\u207b\u00b9", "10\u2070"]
+
+
+def _png(path) -> np.ndarray:
+    from PIL import Image
+
+    with Image.open(path) as image:
+        return np.asarray(image.convert("RGB"))
+
+
+def _dark_columns(pixels: np.ndarray) -> np.ndarray:
+    """The columns of ``pixels`` that hold text (any channel darker than mid-grey)."""
+    return np.flatnonzero((pixels < 128).any(axis=2).any(axis=0))
+
+
+def test_the_overview_tiles_the_panels_pixels_under_the_runs_title(tmp_path):
+    """overview.png is the seven panels' own pixels below their run-title band, two a row,
+    the last one centred, with the run's title once above: decoded with Pillow and compared
+    pixel for pixel with the panels' files."""
+    signals = _signals(0.06)
+    figures.paper_figures(signals, tmp_path, "demo: 1 mm step")
+    overview = _png(tmp_path / "overview.png")
+    panels = [_png(tmp_path / f"{p.file_stem}.png") for p in figures.PAPER_PANELS]
+    height, width = panels[0].shape[:2]
+    assert (height, width) == (440, 704)  # 6.4 x 4 in at 110 dpi
+    assert all(panel.shape == (height, width, 3) for panel in panels)
+    band = figures._panel_band("demo: 1 mm step").shape[0]  # the run title's rows of a panel
+    tile = height - band
+    title = overview.shape[0] - 4 * tile  # the overview's title band: what is above four rows
+    assert overview.shape[1] == 2 * width and 0 < title < 60
+    for i, panel in enumerate(panels):
+        top = title + (i // 2) * tile
+        left = (i % 2) * width if i < 6 else width // 2  # the odd last one centred
+        assert np.array_equal(overview[top:top + tile, left:left + width], panel[band:]), i
+    assert (overview[title + 3 * tile:, :width // 2] == 255).all()  # white beside u
+    assert (overview[title + 3 * tile:, width // 2 + width:] == 255).all()
+    # the run's title, once, centred over the overview; on each panel centred over its axes
+    columns = _dark_columns(overview[:title])
+    assert columns.size > 50 and abs((columns[0] + columns[-1]) / 2 - width) <= 3
+    axes_centre = (0.8 + 6.4 - 0.15) / 2 * 110  # Margins: 0.8 in left, 0.15 in right
+    for panel in panels:
+        columns = _dark_columns(panel[:band])
+        assert columns.size > 50 and abs((columns[0] + columns[-1]) / 2 - axes_centre) <= 3
+        assert (panel[band:band + 3] == 255).all()  # the band's text ends above the panel's title
+
+
+def test_a_title_reaching_into_the_band_stays_in_its_tile(tmp_path, monkeypatch):
+    """A panel whose title reaches into the rows of the run's title (here: a blank band of
+    0.45 in, taller than the room above the titles) keeps its whole title in its tile: the
+    tile starts above it, and every row of it is in the overview."""
+    blank = np.full((round(0.45 * 110), 704, 3), 255, np.uint8)
+    monkeypatch.setattr(figures, "_panel_band", lambda title: blank)
+    figures.paper_figures(_signals(0.06), tmp_path, "run")
+    overview = _png(tmp_path / "overview.png")
+    title = figures._overview_band("run", 704).shape[0]
+    tile = (overview.shape[0] - title) // 4  # all panels' titles are at the same height
+    assert overview.shape[0] == title + 4 * tile and tile > 440 - blank.shape[0]
+    for i, p in enumerate(figures.PAPER_PANELS):
+        panel = _png(tmp_path / f"{p.file_stem}.png")
+        top, left = title + (i // 2) * tile, (i % 2) * 704 if i < 6 else 352
+        assert np.array_equal(overview[top:top + tile, left:left + 704], panel[440 - tile:]), p.file_stem
+        assert (panel[:440 - tile] == 255).all() and (panel[440 - tile:blank.shape[0]] < 128).any()
+
+
+def test_png_bytes_decode_to_the_pixels_given():
+    """Our PNG writer against Pillow's decoder: RGB, opaque RGBA (written as RGB),
+    translucent RGBA, a single row; the resolution in pHYs."""
+    from PIL import Image
+    import io
+
+    rng = np.random.default_rng(7)
+    rgb = rng.integers(0, 256, (37, 53, 3), dtype=np.uint8)  # every byte difference occurs
+    translucent = rng.integers(0, 256, (5, 4, 4), dtype=np.uint8)
+    opaque = np.concatenate([rgb, np.full((37, 53, 1), 255, np.uint8)], axis=2)
+    for pixels, mode, expected in ((rgb, "RGB", rgb), (opaque, "RGB", rgb), (translucent, "RGBA", translucent),
+                                   (rgb[:1], "RGB", rgb[:1])):
+        with Image.open(io.BytesIO(figures.png_bytes(pixels, 110))) as image:
+            assert image.mode == mode
+            assert np.array_equal(np.asarray(image), expected)
+            assert image.info["dpi"] == pytest.approx((110, 110), abs=0.01)
+    with pytest.raises(ValueError, match=r"^pixels of shape \(4, 4\) \(uint8\): want \(rows, columns, 3 or 4\) uint8$"):
+        figures.png_bytes(np.zeros((4, 4), np.uint8))
+
+
+def test_save_figure_writes_what_matplotlib_draws(tmp_path):
+    """save_figure's PNG has the pixels of matplotlib's own savefig at the same dpi, also when
+    the figure was drawn before at another dpi or changed after it was drawn."""
+    fig = figures.new_figure(3.0, 2.0, layout=None)
+    ax = fig.add_subplot()
+    ax.plot([0.0, 1.0, 2.0], [1.0, -1.0, 0.5])
+    ax.set_title("before")
+    fig.canvas.draw()  # at matplotlib's 100 dpi: not what is saved
+    ax.set_title("after")
+    figures.save_figure(fig, tmp_path / "ours.png")
+    fig.savefig(tmp_path / "matplotlib.png", dpi=110)
+    ours, theirs = _png(tmp_path / "ours.png"), _png(tmp_path / "matplotlib.png")
+    assert ours.shape == (220, 330, 3) and np.array_equal(ours, theirs)
+    assert fig.dpi == 100  # left as it was, as savefig does
 
 
 def test_position_comparison_shows_the_difference_in_um(drawn, tmp_path):
