@@ -108,6 +108,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--steps", type=int, default=2_000_000)
     parser.add_argument("--repeat", type=int, default=3, help="pairs of processes")
     args = parser.parse_args(argv)
+    from bytecode import compile_package
+
+    print(compile_package(ROOT / "src" / "ehss_fmi"))  # as an installed copy has it
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT / "src"), env.get("PYTHONPATH")]))
     with tempfile.TemporaryDirectory(prefix="ehss_c_fmu_overhead_") as tmp:

@@ -23,7 +23,8 @@ the same position, and prints each process's wall and CPU time (``--repeat`` rou
 four, each round back to back), ``run_cpu_ratio=`` and ``run_ratio=<run wall / loop wall>``
 (target <= 2.5), ``nofig_cpu_ratio=`` and ``nofig_ratio=<run --no-figures wall / loop
 wall>``, ``cpu_ratio=`` and, as its last line, ``ratio=<master wall / loop wall>``, medians
-over the repeats. ``ehss-fmi run`` draws its figures in two processes beside its own
+over the repeats. The package's modules are compiled first, as an installed copy has them
+(:mod:`bytecode`). ``ehss-fmi run`` draws its figures in two processes beside its own
 (ehss_fmi.figure_workers), so its wall time counts on a second free core, its CPU time
 (all its processes) does not. On a loaded machine the walls stretch unevenly; the CPU
 ratios are the steadier numbers.
@@ -150,8 +151,10 @@ def main(argv: list[str] | None = None) -> None:
         print(json.dumps(child_loop()))
         return
 
+    from bytecode import compile_package
     from ehss_fmi.fmu.build import Model, build_all
 
+    print(compile_package(ROOT / "src" / "ehss_fmi"))
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT / "src"), env.get("PYTHONPATH")]))
     with tempfile.TemporaryDirectory(prefix="ehss_fmu_overhead_") as tmp:
