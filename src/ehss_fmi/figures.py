@@ -320,11 +320,16 @@ def paper_figure_jobs(signals: RoleSignals, out_dir: Path, title: str) -> list[F
     """The figures of :func:`paper_figures` as jobs, in the order it writes them: the
     panels (:func:`paper_panel_tile`), then the overview tiled from their pixels."""
     panels = tuple(p for p in PAPER_PANELS if not signals.missing(*p.roles))
-    jobs = [FigureJob(paper_panel_tile, (signals, panel, out_dir, title),
-                      2.5 if panel.y is Role.SWITCHING_FUNCTION else 1.0) for panel in panels]
+    jobs = [FigureJob(paper_panel_tile, (signals, panel, out_dir, title), _WEIGHTS.get(panel.y, 1.0))
+            for panel in panels]
     if panels:
         jobs.append(FigureJob(overview, (out_dir / "overview.png", title), 0.3, uses=tuple(range(len(panels)))))
     return jobs
+
+
+_WEIGHTS = {Role.SWITCHING_FUNCTION: 2.5, Role.POSITION: 1.25}
+"""The panels that cost more than one (40 ms CPU with their shells made ahead): s with its
+inset (105 ms), x with the reference and its legend (51 ms)."""
 
 
 def paper_figures(signals: RoleSignals, out_dir: Path, title: str) -> list[Path]:
@@ -346,11 +351,12 @@ def paper_panel(signals: RoleSignals, panel: Panel, out_dir: Path, title: str) -
 def paper_panel_tile(signals: RoleSignals, panel: Panel, out_dir: Path, title: str) -> Drawn:
     """:func:`paper_panel`, and its pixels without the run's title (RGB, rows from the top:
     its tile in :func:`overview`). The panel is drawn once: the run's title, the same on
-    every panel, is drawn ahead (:func:`title_band`) and laid on the top rows after."""
+    every panel, is drawn ahead (:func:`title_band`) and laid on the top rows after, as
+    its time axis's labels when they were drawn ahead (:func:`prepare_shells`)."""
     fig, ax = _panel_shell(panel, title)
     _draw(ax, signals, panel, detail=True)
     _pin_title(ax, 10)
-    pixels = rendered(fig, DPI)
+    pixels = _rendered_with_x_strip(fig, ax)
     band = _panel_band(title)
     # the panel's title below the band, unless an offset (1e-9, +1e3) lifted it
     title_top = pixels.shape[0] - math.ceil(ax.title.get_window_extent().y1) - 2
@@ -430,12 +436,15 @@ _TICKS = 12
 drawn, as matplotlib does anyway)."""
 
 
-def prepare_shells(panels: Sequence[Panel], title: str, plot_titles: Sequence[str] = ()) -> None:
+def prepare_shells(panels: Sequence[Panel], title: str, plot_titles: Sequence[str] = (),
+                   time_range: tuple[float, float] | None = None) -> None:
     """Make the figures of :func:`paper_panel` for ``panels`` and of :func:`scenario_plot`
     for ``plot_titles`` ahead, up to their data, and the title bands of the panels and the
     overview (the figure process does this while the FMUs run: creating an axes and its
-    ticks is a third of drawing a panel). A call that finds no shell makes its own, the
-    same way: the files are the same."""
+    ticks is a third of drawing a panel); with ``time_range`` (the run's start and stop
+    time, s), also their time axis's tick labels and label (:func:`_draw_x_strip`: a
+    fifth of a panel). A call that finds no shell or strip makes its own figure, the same
+    way: the files are the same."""
     panels = tuple(panels)
     for panel in panels:
         _SHELLS[("panel", panel, title)] = _panel_shell(panel, title)
@@ -444,6 +453,61 @@ def prepare_shells(panels: Sequence[Panel], title: str, plot_titles: Sequence[st
     if panels:
         _panel_band(title)
         _overview_band(title, round(_PANEL_SIZE[0] * DPI))
+    if time_range is not None:
+        if any(panel.x is TIME for panel in panels):
+            _draw_x_strip(*_panel_figure(title), time_range)
+        for plot_title in plot_titles:  # as drawn with one unit (no second y axis)
+            fig = new_figure(layout=None, dpi=DPI)
+            Margins(title_lines=plain_text(plot_title).count("\n") + 1).apply(fig)
+            _draw_x_strip(fig, fig.add_subplot(), time_range)
+
+
+_X_STRIPS: dict[tuple, np.ndarray] = {}
+"""Time axes' tick labels and label drawn ahead (:func:`_draw_x_strip`), by
+:func:`_x_strip_key`."""
+
+
+def _x_strip_key(fig: "Figure", ax: "Axes") -> tuple:
+    """What a time axis's tick labels and label depend on: the figure's size and
+    resolution, the axes' place, the x range and label (and its scale)."""
+    return (tuple(fig.get_size_inches()), fig.dpi, ax.get_position().bounds, ax.get_xlim(),
+            ax.get_xlabel(), ax.get_xscale())
+
+
+def _draw_x_strip(fig: "Figure", ax: "Axes", time_range: tuple[float, float]) -> None:
+    """Draw ``ax``'s x tick labels and label (:data:`TIME_LABEL`) for lines from
+    ``time_range[0]`` to ``time_range[1]`` (matplotlib's margins added, as for the data),
+    alone on white, and keep the rows below the axes (:data:`_X_STRIPS`): the same on
+    every figure of that size and place, laid onto it by :func:`_rendered_with_x_strip`."""
+    ax.plot(list(time_range), [0.0, 0.0])[0].set_visible(False)  # the x range, as data give it
+    ax.set_xlabel(TIME_LABEL)
+    for spine in ax.spines.values():
+        spine.set_visible(False)
+    ax.patch.set_visible(False)
+    ax.yaxis.set_visible(False)
+    ax.tick_params(axis="x", color="none")  # the tick marks: the figure's own
+    key = _x_strip_key(fig, ax)
+    pixels = rendered(fig, fig.dpi)
+    below = math.floor(pixels.shape[0] * (1.0 - ax.get_position().y0))
+    strip = pixels[below:, :, :3].copy()
+    strip.flags.writeable = False
+    _X_STRIPS[key] = strip
+
+
+def _rendered_with_x_strip(fig: "Figure", ax: "Axes") -> np.ndarray:
+    """``fig``'s pixels at :data:`DPI` (:func:`rendered`); when ``ax``'s x tick labels and
+    label were drawn ahead for it (:func:`_draw_x_strip`), drawn without them and laid
+    over the rows below the axes (dark text on white: the same pixels). Call it once the
+    data are drawn (it fixes the axis limits)."""
+    strip = _X_STRIPS.get(_x_strip_key(fig, ax)) if fig.dpi == DPI else None
+    if strip is None:
+        return rendered(fig, DPI)
+    ax.xaxis.set_tick_params(labelbottom=False)
+    ax.xaxis.label.set_visible(False)
+    pixels = rendered(fig, DPI)
+    below = pixels[pixels.shape[0] - strip.shape[0]:, :, :3]
+    np.minimum(below, strip, out=below)
+    return pixels
 
 
 def _panel_shell(panel: Panel, title: str) -> tuple["Figure", "Axes"]:
@@ -451,12 +515,17 @@ def _panel_shell(panel: Panel, title: str) -> tuple["Figure", "Axes"]:
     made = _SHELLS.pop(("panel", panel, title), None)
     if made is not None:
         return made
-    fig = new_figure(*_PANEL_SIZE, layout=None, dpi=DPI)
-    Margins(title_lines=plain_text(title).count("\n") + 2).apply(fig)
-    ax = fig.add_subplot()
+    fig, ax = _panel_figure(title)
     ax.set_title(panel.title, fontsize=10)
     _make_ticks(ax)
     return fig, ax
+
+
+def _panel_figure(title: str) -> tuple["Figure", "Axes"]:
+    """A paper panel's figure and axes, within its margins (room for two title lines)."""
+    fig = new_figure(*_PANEL_SIZE, layout=None, dpi=DPI)
+    Margins(title_lines=plain_text(title).count("\n") + 2).apply(fig)
+    return fig, fig.add_subplot()
 
 
 def _plot_shell(title: str) -> tuple["Figure", "Axes"]:
@@ -719,4 +788,5 @@ def scenario_plot(result: np.ndarray, x: Curve | None, ys: Sequence[Curve], path
     ax.grid(True, alpha=0.3)
     ax.legend(lines, [line.get_label() for line in lines], fontsize=8)
     _pin_title(ax, "large", *axes[1:])  # matplotlib's default title size
+    _rendered_with_x_strip(fig, ax)  # drawn for save_figure
     return save_figure(fig, path)

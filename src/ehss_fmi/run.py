@@ -391,7 +391,7 @@ def draw_figures(scenario: Scenario, result: np.ndarray, out_dir: Path,
         jobs.append(FigureJob(scenario_plot, (result, x,
                                               [_curve(system, y) for y in plot.y],
                                               out_dir / "figures" / f"{plot.name}.png",
-                                              _plot_title(scenario, plot)), 2.0))
+                                              _plot_title(scenario, plot)), 1.6))  # 65 ms
     if workers is not None and result.nbytes > FIGURE_PROCESS_BYTES:
         workers.close()  # a copy of a result this large would double the run's memory
     return (workers or FigureWorkers(0)).draw(jobs)
@@ -421,7 +421,8 @@ def _shells(scenario: Scenario) -> Callable[[], None]:
 
     panels = [p for p in PAPER_PANELS if all(role in scenario.roles for role in p.roles)]
     plot_titles = [_plot_title(scenario, plot) for plot in scenario.plots]
-    return partial(prepare_shells, panels, figure_title(scenario), plot_titles)
+    time_range = (scenario.experiment.start, scenario.experiment.stop)
+    return partial(prepare_shells, panels, figure_title(scenario), plot_titles, time_range)
 
 
 def _curve(system, name: str):

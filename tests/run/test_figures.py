@@ -146,6 +146,42 @@ def test_a_title_reaching_into_the_band_stays_in_its_tile(tmp_path, monkeypatch)
         assert (panel[:440 - tile] == 255).all() and (panel[440 - tile:blank.shape[0]] < 128).any()
 
 
+class _Hits(dict):
+    """A dict that counts the lookups that found something."""
+
+    hits = 0
+
+    def get(self, key, default=None):
+        found = super().get(key, default)
+        self.hits += found is not None
+        return found
+
+
+def test_time_axes_drawn_ahead_give_the_same_files(tmp_path, monkeypatch):
+    """The figure process draws the time axis's tick labels and label ahead (one strip per
+    figure geometry, from the run's start and stop time); the panels and a [[plots]] figure
+    drawn with them are byte for byte those drawn without."""
+    signals = _signals(0.06)  # 0 to 1 s
+    t = signals.time
+    result = np.zeros(t.size, dtype=[("time", float), ("p.x", float)])
+    result["time"], result["p.x"] = t, signals[Role.POSITION]
+    curve = [figures.Curve("p.x", "load position x", units.KNOWN_UNITS["m"], "m")]
+
+    def draw(folder: str) -> dict[str, bytes]:
+        figures.paper_figures(signals, tmp_path / folder, "run")
+        figures.scenario_plot(result, None, curve, tmp_path / folder / "plot.png", "plot - run")
+        return {f.name: f.read_bytes() for f in (tmp_path / folder).iterdir()}
+
+    monkeypatch.setattr(figures, "_X_STRIPS", _Hits())
+    plain = draw("plain")
+    assert figures._X_STRIPS.hits == 0
+    figures.prepare_shells(figures.PAPER_PANELS, "run", ["plot - run"], time_range=(0.0, 1.0))
+    assert len(figures._X_STRIPS) == 2  # the panels' geometry, the plot's
+    ahead = draw("ahead")
+    assert figures._X_STRIPS.hits == 7  # six panels against time (not the phase plot), the plot
+    assert len(plain) == 9 and ahead == plain
+
+
 def test_png_bytes_decode_to_the_pixels_given():
     """Our PNG writer against Pillow's decoder: RGB, opaque RGBA (written as RGB),
     translucent RGBA, a single row; the resolution in pHYs."""
