@@ -38,7 +38,7 @@ import stat
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
-from typing import BinaryIO, Optional, Union
+from typing import BinaryIO, Callable, Optional, Union
 
 PathLike = Union[str, os.PathLike]
 
@@ -142,7 +142,7 @@ def _check_name(archive: PathLike, info: zipfile.ZipInfo, seen: dict[str, zipfil
         raise ArchiveLimitError(archive, name, "entry name contains a backslash or NUL")
     if name.startswith("/") or re.match(r"^[A-Za-z]:", name):
         raise ArchiveLimitError(archive, name, "absolute path")
-    parts = PurePosixPath(name).parts
+    parts = [p for p in name.split("/") if p not in ("", ".")]  # as PurePosixPath(name).parts
     if ".." in parts:
         raise ArchiveLimitError(archive, name, "path escapes the extraction folder ('..')")
     if info.create_system == 3 and stat.S_ISLNK(mode):
@@ -150,7 +150,7 @@ def _check_name(archive: PathLike, info: zipfile.ZipInfo, seen: dict[str, zipfil
     kind = stat.S_IFMT(mode)
     if info.create_system == 3 and kind and kind not in (stat.S_IFREG, stat.S_IFDIR):
         raise ArchiveLimitError(archive, name, f"not a regular file (mode {oct(mode)})")
-    norm = "/".join(p for p in parts if p not in ("", "."))
+    norm = "/".join(parts)
     first = seen.get(norm)
     if first is not None:
         if zf is not None and _same_bytes(zf, first, info):
@@ -312,8 +312,11 @@ def _copy(archive: PathLike, name: str, src: BinaryIO, dst: BinaryIO, budget: in
 
 
 def extract_zip(path: PathLike, dest: PathLike, limits: Optional[Limits] = None,
-                nested: bool = False) -> list[Path]:
+                nested: bool = False, select: Optional[Callable[[str], bool]] = None) -> list[Path]:
     """Check (:func:`check_zip`) and extract the archive ``path`` into the folder ``dest``.
+
+    ``select``: extract only the entries whose normalized name (``a/b/c``, folders
+    too) it accepts; the checks still cover every entry of the archive.
 
     Returns the extracted files. Raises :class:`ArchiveLimitError` (nothing is written
     when the checks fail) or ``zipfile.BadZipFile``.
@@ -327,8 +330,9 @@ def extract_zip(path: PathLike, dest: PathLike, limits: Optional[Limits] = None,
         budget = limits.total
         seen: dict[str, zipfile.ZipInfo] = {}
         for info in zf.infolist():
-            if _check_name(path, info, seen, zf) is None:
-                continue  # identical repeat (checked above)
+            norm = _check_name(path, info, seen, zf)
+            if norm is None or (select is not None and not select(norm)):
+                continue  # identical repeat (checked above), or not asked for
             # After _check_name, belt and braces, lexically: extraction writes only regular
             # files and folders into a folder of our own, so no symbolic link can redirect
             # a path (and no realpath per entry is needed).

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import os
 import sys
 from pathlib import Path
@@ -369,6 +370,7 @@ def _run(args: argparse.Namespace) -> int:
     from .run import FMU_LOG_NAME, run_scenario
     from .scenario import load_scenario
 
+    _resume_collector()  # the run's modules are imported (the FMUs' set-up runs with it)
     if args.scenario.suffix.lower() == ".ssp" and args.realtime is not None:
         print(f"ehss-fmi run: error: {args.scenario}: --realtime applies to scenario files (.toml), "
               "not to SSP archives", file=sys.stderr)
@@ -882,6 +884,8 @@ def _call_here(handler, args: argparse.Namespace) -> int:
     from .interrupts import handle_signals
 
     command = args.command
+    if handler is not _run:  # the run resumes it once its modules are imported
+        _resume_collector()
     signals = nullcontext() if command == "sweep" else handle_signals()
     try:
         with signals:
@@ -910,12 +914,46 @@ _ONLY_WAITED = [False]
 forked; the child loaded the FMUs and has exited)."""
 
 
+_COLLECTOR_PAUSED: list[bool] = []
+
+
+def _pause_collector() -> None:
+    """Pause the cyclic garbage collector while the command starts (:func:`entry` only).
+
+    Importing the modules a command needs creates some 400 000 objects that live as long
+    as the process and almost no garbage cycles; the collector would walk them some 90
+    times (about 16 ms of ``ehss-fmi run``). :func:`_resume_collector` ends the pause when
+    the command's handler starts (``run``: once its modules are imported), and, in a
+    process that forks the supervised child and then only waits for it, at the fork.
+    A collector the interpreter was started without (``gc.disable()`` in a startup
+    script) stays off."""
+    if not gc.isenabled():
+        return
+    gc.disable()
+    _COLLECTOR_PAUSED.append(True)
+    if hasattr(os, "register_at_fork"):  # POSIX
+        os.register_at_fork(after_in_parent=_resume_collector)
+
+
+def _resume_collector() -> None:
+    """End :func:`_pause_collector`'s pause (else nothing): what start-up created is
+    frozen (``gc.freeze``: moved to the permanent generation, which the collector never
+    walks; a garbage cycle among it would stay, once, as the imports made it), and the
+    collector runs again, for the run and everything after it."""
+    if _COLLECTOR_PAUSED:
+        _COLLECTOR_PAUSED.clear()
+        gc.freeze()
+        gc.enable()
+
+
 def entry() -> None:
     """The ``ehss-fmi`` console script: :func:`main`, and its status as the exit status:
     a normal interpreter exit where this process ran the command (docs/fmus.md, "Exit");
     where it only supervised it (no FMU was ever loaded here), its output and logs
     flushed, then ``os._exit``: the interpreter's shutdown of the modules it imported is
-    skipped (30 to 100 ms of each ``ehss-fmi run``)."""
+    skipped (30 to 100 ms of each ``ehss-fmi run``). The garbage collector is paused while
+    the command starts (:func:`_pause_collector`)."""
+    _pause_collector()
     try:
         code = main()
     except KeyboardInterrupt:  # before the handlers were installed (interpreter start-up)

@@ -194,6 +194,13 @@ def test_fmi3_fmu_behind_the_same_interface(fmus):
 
 
 def test_master_does_not_import_pythonfmu():
-    code = "import sys, ehss_fmi.master; print(sorted(m for m in sys.modules if m.startswith('pythonfmu')))"
+    # every submodule and public name (the package imports them when first used)
+    code = ("import pkgutil, sys, ehss_fmi.master as m\n"
+            "assert m._SUBMODULES == {i.name for i in pkgutil.iter_modules(m.__path__)}, m._SUBMODULES\n"
+            "for name in sorted(m._SUBMODULES): getattr(m, name)\n"
+            "from ehss_fmi.master import *\n"
+            "print(len([n for n in sys.modules if n.startswith('ehss_fmi.master.')]), "
+            "sorted(n for n in sys.modules if n.startswith('pythonfmu')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "[]"
+    count, _, imported = out.stdout.strip().partition(" ")
+    assert int(count) == 16 and imported == "[]"

@@ -5,14 +5,15 @@ project FMU (``EhssPlant.fmu``, ...; the FMI 3.0 ones in a folder named ``fmi3``
 rebuilt when it is missing, records another source hash or carries a native loader built
 from other loader sources; a file of a project name
 with no ehss-fmi build record (a vendor's FMU put in place of ours) is never touched.
-It needs both builders, so it lives here rather than in either.
+It needs both builders, so it lives here rather than in either; the FMI 3.0 builder (and
+pythonfmu3 with it) is imported only for a file in an ``fmi3`` folder.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from . import build, build3
+from . import build
 from .bundle import PathLike, recorded_source_hash
 from .native import loader_is_stale
 
@@ -25,6 +26,8 @@ def refresh_project_fmu(path: PathLike, *, check: bool = True) -> bool:
     """
     path = Path(path)
     fmi3 = path.parent.name == "fmi3"
+    if fmi3:
+        from . import build3
     models = {m.identifier: m for m in build.Model}
     if path.stem not in (dict(build3.MODELS) if fmi3 else models) or path.suffix != ".fmu":
         return False

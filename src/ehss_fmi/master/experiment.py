@@ -5,9 +5,12 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from .errors import DefinitionError
-from .system import VariableRef
+
+if TYPE_CHECKING:
+    from .system import VariableRef
 
 GRID_TOLERANCE = 1e-9
 """Relative tolerance when checking that an interval is an integer number of steps."""
@@ -96,7 +99,12 @@ class StepControl:
     min_shrink: float = 0.2
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "outputs", tuple(VariableRef.parse(o) for o in self.outputs))
+        outputs = tuple(self.outputs)
+        if outputs:  # imported here: the CLI reads Algorithm without FMPy (ehss_fmi.master)
+            from .system import VariableRef
+
+            outputs = tuple(VariableRef.parse(o) for o in outputs)
+        object.__setattr__(self, "outputs", outputs)
         for label in ("rel_tolerance", "abs_tolerance", "min_step", "safety", "max_growth", "min_shrink"):
             if _finite(label, getattr(self, label)) < 0:
                 raise DefinitionError(f"{label} = {getattr(self, label)!r}: must be >= 0")

@@ -900,11 +900,26 @@ def remove_stale_extractions(directory: str | Path | None = None) -> list[Path]:
     return removed
 
 
+_PLATFORM_FOLDERS = frozenset({fmpy.platform, fmpy.platform_tuple})
+"""The ``binaries/`` folders FMPy loads from here: FMI 2.0 ``linux64``, FMI 3.0 ``x86_64-linux``."""
+
+
+def needed_to_load(entry: str) -> bool:
+    """Whether an FMU's entry (a normalized name, ``a/b/c``) is extracted to load it:
+    every entry but ``documentation/`` and the ``binaries/`` of other platforms (FMPy
+    loads ``binaries/<platform>/<modelIdentifier>``, with that folder as the working
+    directory while it loads). The archive checks still cover every entry."""
+    top, _, rest = entry.partition("/")
+    if top == "documentation":
+        return False
+    return top != "binaries" or not rest or rest.partition("/")[0] in _PLATFORM_FOLDERS
+
+
 class FmuInstance:
     """One instantiated FMI 2.0 or 3.0 co-simulation FMU (use :func:`open_fmu`).
 
-    The FMU is extracted to a private temporary directory that :meth:`close`
-    removes; :meth:`close` is idempotent and also frees the FMI instance. The first
+    The FMU is extracted (what loading needs: :func:`needed_to_load`) to a private
+    temporary directory that :meth:`close` removes; :meth:`close` is idempotent and also frees the FMI instance. The first
     instance of a process removes the extraction folders that killed processes left
     (:func:`remove_stale_extractions`).
     """
@@ -932,7 +947,7 @@ class FmuInstance:
         self.early_return = False  # FMI 3.0: instantiate with earlyReturnAllowed
         self.events = 0            # event iterations handled (event mode)
         try:
-            extract_zip(description.path, self.unzip_dir)  # checked: names, sizes
+            extract_zip(description.path, self.unzip_dir, select=needed_to_load)  # checked: names, sizes
             supervision.enter(supervision.label(name, "loading its binary"), None)
             self._fmu = self._load()
             supervision.left()
