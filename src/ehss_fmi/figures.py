@@ -327,9 +327,9 @@ def paper_figure_jobs(signals: RoleSignals, out_dir: Path, title: str) -> list[F
     return jobs
 
 
-_WEIGHTS = {Role.SWITCHING_FUNCTION: 2.5, Role.POSITION: 1.25}
+_WEIGHTS = {Role.SWITCHING_FUNCTION: 2.2, Role.POSITION: 1.25}
 """The panels that cost more than one (40 ms CPU with their shells made ahead): s with its
-inset (105 ms), x with the reference and its legend (51 ms)."""
+inset (86 ms), x with the reference and its legend (50 ms)."""
 
 
 def paper_figures(signals: RoleSignals, out_dir: Path, title: str) -> list[Path]:
@@ -355,6 +355,8 @@ def paper_panel_tile(signals: RoleSignals, panel: Panel, out_dir: Path, title: s
     its time axis's labels when they were drawn ahead (:func:`prepare_shells`)."""
     fig, ax = _panel_shell(panel, title)
     _draw(ax, signals, panel, detail=True)
+    for inset in [child for child in ax.child_axes if not child.has_data()]:
+        inset.remove()  # made ahead (the shell of s), not needed: no reaching phase to show
     _pin_title(ax, 10)
     pixels = _rendered_with_x_strip(fig, ax)
     band = _panel_band(title)
@@ -518,6 +520,8 @@ def _panel_shell(panel: Panel, title: str) -> tuple["Figure", "Axes"]:
     fig, ax = _panel_figure(title)
     ax.set_title(panel.title, fontsize=10)
     _make_ticks(ax)
+    if panel.y is Role.SWITCHING_FUNCTION:
+        _make_inset(ax)  # for the reaching phase (removed if the data show none)
     return fig, ax
 
 
@@ -633,6 +637,13 @@ def _superscript(exponent: int) -> str:
     return str(exponent).translate(_SUPERSCRIPTS)
 
 
+def _make_inset(ax: "Axes") -> "Axes":
+    """The inset of :func:`_reaching_inset` in ``ax``, with its tick objects."""
+    inset = ax.inset_axes([0.42, 0.12, 0.55, 0.6])
+    _make_ticks(inset)
+    return inset
+
+
 def _reaching_inset(ax: "Axes", time: np.ndarray, s: np.ndarray) -> None:
     """The reaching phase of s (hidden by the t = 0 spike at full scale) in an inset on a
     symmetric-log axis, with the band of :func:`~ehss_fmi.metrics.reaching_time` shaded and
@@ -643,7 +654,7 @@ def _reaching_inset(ax: "Axes", time: np.ndarray, s: np.ndarray) -> None:
     band = SETTLING_BAND * (abs(float(s[0])) or float(np.max(np.abs(s))))
     until = min(float(time[-1]), max(4 * t_reach, 20 * float(time[1] - time[0])))
     inside = time <= until
-    inset = ax.inset_axes([0.42, 0.12, 0.55, 0.6])
+    inset = ax.child_axes[0] if ax.child_axes else _make_inset(ax)  # made ahead: its shell
     inset.plot(time[inside], s[inside])
     _symlog(inset, band, float(np.max(np.abs(s[inside]))))  # linear inside the band
     inset.axhspan(-band, band, color="C2", alpha=0.15, lw=0)
