@@ -112,7 +112,8 @@ def default_count() -> int:
 
 def _widen(fd: int) -> None:
     """Linux: a pipe buffer of 1 MiB (the figures' message, about 1.5 MB for the paper
-    scenario, then passes in two writes instead of two dozen)."""
+    scenario, then passes in two writes instead of two dozen; a helper's reply, 3.5 MB of
+    pixels, in four)."""
     try:
         import fcntl
 
@@ -333,6 +334,7 @@ def _draw_shared(jobs: list, count: int, reply_fd: int) -> tuple[bool, object]:
     try:
         for share in shares[1:]:
             read_fd, write_fd = os.pipe()
+            _widen(write_fd)  # its reply: the panels' pixels for the overview, about 1 MB each
             pid = os.fork()
             if pid == 0:
                 code = 0
