@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 import operator
 import xml.etree.ElementTree as ET
-from typing import Any, ClassVar, Dict, List, Optional, Tuple
+from typing import Any, Callable, ClassVar, Dict, List, Optional, Tuple
 
 from pythonfmu import Fmi2Slave, Integer, Real
 from pythonfmu.default_experiment import DefaultExperiment
@@ -49,6 +49,7 @@ STATE_FORMAT = 1
 
 entry_point = _rt.entry_point
 """The runtime guard every FMI entry point goes through (:mod:`.runtime`)."""
+_step_rejection = _models.step_rejection
 
 
 class EhssSlave(Fmi2Slave):
@@ -58,6 +59,7 @@ class EhssSlave(Fmi2Slave):
     MODEL_NAME: ClassVar[str] = ""
     DESCRIPTION: ClassVar[str] = ""
     VARIABLES: ClassVar[Tuple[Var, ...]] = ()
+    _OUTPUT_READERS: ClassVar[Dict[Any, Any]] = {}
     _READERS: ClassVar[Dict[Any, Any]] = {}
     _WRITERS: ClassVar[Dict[Any, Optional[Tuple[str, ...]]]] = {}
     """The FMI 2.0 variables, in value-reference order (the spec's without its locals)."""
@@ -75,7 +77,16 @@ class EhssSlave(Fmi2Slave):
     _REAL_INPUTS: ClassVar[Dict[int, str]] = {}
     _INTEGER_INPUTS: ClassVar[Dict[int, str]] = {}
     _INPUTS: ClassVar[Tuple[str, ...]] = ()
+    _STEP_INPUTS: ClassVar[_models.StepInputs] = _models.StepInputs(())
     _OUTPUTS: ClassVar[Tuple[str, ...]] = ()
+    _CORE_OUTPUTS: ClassVar[Tuple[str, ...]] = ()
+    """The outputs in the order the core computes them (``Core.OUTPUTS``)."""
+    _OUTPUT_INDEX: ClassVar[Dict[int, int]] = {}
+    """value reference of an output -> its index in :attr:`_CORE_OUTPUTS`."""
+    _NAN_OUTPUTS: ClassVar[Tuple[float, ...]] = ()
+    _ADVANCES: ClassVar[bool] = True
+    """False for a core without a state of its own (``Core.advance`` not overridden): its
+    steps only move the time."""
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -96,9 +107,21 @@ class EhssSlave(Fmi2Slave):
         cls._INTEGER_INPUTS = {vr: v.name for vr, v in table
                                if v.integer and v.causality is Causality.input}
         cls._INPUTS = tuple(v.name for v in cls.VARIABLES if v.causality is Causality.input)
+        cls._STEP_INPUTS = _models.StepInputs(cls._INPUTS)
         cls._OUTPUTS = tuple(v.name for v in cls.VARIABLES if v.causality is Causality.output)
-        # value-reference tuple -> reader of those Reals / names of those Real inputs (the
-        # native loader passes the same tuples at every call; lists are never cached)
+        cls._CORE_OUTPUTS = tuple(spec.core.OUTPUTS)
+        if sorted(cls._CORE_OUTPUTS) != sorted(cls._OUTPUTS):
+            raise ValueError(f"{spec.name}: the core computes the outputs {cls._CORE_OUTPUTS}, "
+                             f"the model declares {cls._OUTPUTS}")
+        position = {name: i for i, name in enumerate(cls._CORE_OUTPUTS)}
+        cls._OUTPUT_INDEX = {vr: position[v.name] for vr, v in table
+                             if v.causality is Causality.output and not v.integer}
+        cls._NAN_OUTPUTS = (math.nan,) * len(cls._CORE_OUTPUTS)
+        cls._ADVANCES = spec.core.advance is not _models.Core.advance
+        # value-reference tuple -> reader of those Reals (of the outputs' tuple if they are
+        # all outputs, else of the values) / names of those Real inputs (the native loader
+        # passes the same tuples at every call; lists are never cached)
+        cls._OUTPUT_READERS = {}
         cls._READERS = {}
         cls._WRITERS = {}
         # bytes that are not a state of this model decode to None: fmi2Error in the loader
@@ -133,6 +156,12 @@ class EhssSlave(Fmi2Slave):
         self._time = 0.0
         self._initialized = False
         self._failure: Optional[str] = None
+        # The outputs as last computed, in the core's order (_CORE_OUTPUTS), and whether
+        # _values holds them too: get_real reads this tuple and writes the values only when
+        # something else reads them (_synced_values). _stale: the inputs, the parameters,
+        # the state or the time changed since.
+        self._outputs: Any = tuple(values[name] for name in self._CORE_OUTPUTS)
+        self._synced = True
         self._stale = True
         # the side channel to the native loader that fronts this FMU (fmi2Error etc.)
         self._rt_channel = _rt.Channel.open(kwargs.get("resources"), self.MODEL_NAME,
@@ -151,8 +180,15 @@ class EhssSlave(Fmi2Slave):
         self.log(f"{self.MODEL_NAME}: {message}".replace("%", "%%"), status)
 
     def value(self, name: str) -> Any:
-        """Current value of a variable by name."""
-        return self._values[name]
+        """Current value of a variable by name (an output as last computed)."""
+        return self._synced_values()[name]
+
+    def _synced_values(self) -> Dict[str, Any]:
+        """The values, with the outputs last computed written into them."""
+        if not self._synced:
+            self._values.update(zip(self._CORE_OUTPUTS, self._outputs))
+            self._synced = True
+        return self._values
 
     def _rt_log(self, status: "_rt.Status", message: str) -> None:
         """How :mod:`.runtime` logs without the loader (through PythonFMU's log queue)."""
@@ -172,7 +208,7 @@ class EhssSlave(Fmi2Slave):
 
     def _refuse_set(self, name: str, value: Any) -> None:
         """A set of a variable that may not be set now: keep the old value, log an error."""
-        old = self._values[name]
+        old = self._synced_values()[name]
         if value == old:
             return
         if self._specs_by_name()[name].causality is Causality.output:
@@ -185,22 +221,25 @@ class EhssSlave(Fmi2Slave):
     def _specs_by_name(cls) -> Dict[str, Var]:
         return {v.name: v for v in cls.VARIABLES}
 
-    def _refresh(self) -> None:
-        """Outputs from the inputs currently set (direct feedthrough)."""
-        self._stale = False
+    def _refresh(self) -> Any:
+        """Outputs from the inputs currently set (direct feedthrough), as a tuple in the
+        core's order; kept until the inputs, parameters, state or time change."""
         values = self._values
         try:
             if self._initialized:
-                outputs = self._core.outputs(values, self._time)
+                outputs = self._core.output_values(values, self._time)
             else:  # before initialization: from the parameters set so far
                 core = self.SPEC.core()
                 core.setup(values, check=False)
                 core.start(values)
-                outputs = core.outputs(values, self._time)
+                outputs = core.output_values(values, self._time)
         except (ValueError, ArithmeticError, TypeError) as error:
             self._log(Fmi2Status.error, f"outputs not computable ({error}); set to NaN")
-            outputs = dict.fromkeys(self._OUTPUTS, math.nan)
-        values.update(outputs)
+            outputs = self._NAN_OUTPUTS
+        self._outputs = outputs
+        self._synced = False
+        self._stale = False
+        return outputs
 
     # --- FMI callbacks ------------------------------------------------------------------
 
@@ -238,15 +277,16 @@ class EhssSlave(Fmi2Slave):
             return self._reject_step(f"cannot step: {self._failure}" if self._failure
                                      else "do_step before exit_initialization_mode")
         values = self._values
-        problem = _models.step_rejection(values, self._INPUTS, self._time, current_time,
-                                         step_size)
+        problem = _step_rejection(values, self._STEP_INPUTS, self._time, current_time,
+                                  step_size)
         if problem is not None:
             return self._reject_step(problem)
-        try:
-            self._core.advance(values, current_time, step_size)
-        except (ValueError, ArithmeticError) as error:
-            return self._reject_step(f"step from t = {current_time!r} s over "
-                                     f"h = {step_size!r} s failed: {error}")
+        if self._ADVANCES:
+            try:
+                self._core.advance(values, current_time, step_size)
+            except (ValueError, ArithmeticError) as error:
+                return self._reject_step(f"step from t = {current_time!r} s over "
+                                         f"h = {step_size!r} s failed: {error}")
         self._time = current_time + step_size
         self._stale = True
         return True
@@ -257,28 +297,37 @@ class EhssSlave(Fmi2Slave):
 
     @entry_point(fallback=lambda self, vrs: [math.nan] * len(vrs))
     def get_real(self, vrs: List[int]) -> List[float]:
-        if self._stale:
-            self._refresh()
+        outputs = self._refresh() if self._stale else self._outputs
         try:
-            return self._READERS[vrs](self._values)
-        except (KeyError, TypeError):  # not seen yet, or a list (PythonFMU's binary)
+            return self._OUTPUT_READERS[vrs](outputs)
+        except (KeyError, TypeError):  # not seen yet, not all outputs, or a list
             return self._read_real(vrs)
 
-    def _read_real(self, vrs: Any) -> List[float]:
-        values, table = self._values, self._REAL
+    def _read_real(self, vrs: Any) -> Any:
+        """get_real of value references that are not a cached tuple of outputs: a tuple of
+        outputs is cached with a reader of the outputs' tuple, another tuple with one of
+        the values; a list (PythonFMU's binary) is read as it is."""
+        values, table = self._synced_values(), self._REAL
+        try:
+            return self._READERS[vrs](values)
+        except (KeyError, TypeError):
+            pass
         try:
             names = [table[vr] for vr in vrs]
         except KeyError:
             self._unknown(vrs, table, "Real")
             raise
-        if isinstance(vrs, tuple) and len(self._READERS) < _CACHED_TUPLES:
-            self._READERS[vrs] = (operator.itemgetter(*names) if len(names) > 1 else
-                                  lambda store, name=names[0]: (store[name],))
+        if isinstance(vrs, tuple) and len(self._OUTPUT_READERS) + len(self._READERS) < _CACHED_TUPLES:
+            index = self._OUTPUT_INDEX
+            if all(vr in index for vr in vrs):
+                self._OUTPUT_READERS[vrs] = _reader([index[vr] for vr in vrs])
+            else:
+                self._READERS[vrs] = _reader(names)
         return [values[n] for n in names]
 
     @entry_point(fallback=lambda self, vrs: [0] * len(vrs))
     def get_integer(self, vrs: List[int]) -> List[int]:
-        values, table = self._values, self._INTEGER
+        values, table = self._synced_values(), self._INTEGER
         try:
             return [values[table[vr]] for vr in vrs]
         except KeyError:
@@ -287,7 +336,7 @@ class EhssSlave(Fmi2Slave):
 
     def _set(self, vrs: List[int], values: List[Any], table: Dict[int, str],
              inputs: Dict[int, str], convert: type, kind: str) -> None:
-        store = self._values
+        store = self._synced_values()  # (an output set before initialization stays set)
         allowed = inputs if self._initialized else table
         for vr, value in zip(vrs, values):
             name = allowed.get(vr)
@@ -307,7 +356,10 @@ class EhssSlave(Fmi2Slave):
             except (KeyError, TypeError):  # not seen yet, or a list (PythonFMU's binary)
                 names = self._real_input_names(vrs)
             if names is not None:
-                self._values.update(zip(names, map(float, values)))
+                if len(names) == 1:
+                    self._values[names[0]] = float(values[0])
+                else:
+                    self._values.update(zip(names, map(float, values)))
                 self._stale = True
                 return
         self._set(vrs, values, self._REAL, self._REAL_INPUTS, float, "Real")
@@ -356,7 +408,7 @@ class EhssSlave(Fmi2Slave):
             "time": self._time,
             "initialized": self._initialized,
             "failure": self._failure,
-            "values": dict(self._values),
+            "values": dict(self._synced_values()),
             "internal": self._core.save(),
         }
 
@@ -366,7 +418,8 @@ class EhssSlave(Fmi2Slave):
                 and state.get("model") == self.MODEL_NAME):
             raise _rt.FmuStatusError(_rt.Status.ERROR, "FMU state of another model or format "
                                                        "refused")
-        self._values.update(state["values"])
+        self._synced_values().update(state["values"])
+        self._outputs = tuple(self._values[name] for name in self._CORE_OUTPUTS)
         self._time = state["time"]
         self._initialized = state["initialized"]
         self._failure = state["failure"]
@@ -494,8 +547,18 @@ class EhssSlave(Fmi2Slave):
         return root
 
 
+def _reader(keys: List[Any]) -> Callable[[Any], Tuple[Any, ...]]:
+    """``store -> (store[key] for key in keys)`` as a tuple, in one C call."""
+    if len(keys) > 1:
+        return operator.itemgetter(*keys)
+    key = keys[0]
+    return lambda store: (store[key],)
+
+
 class _Get:
-    """getter() -> values[name], without a reference to the slave."""
+    """getter() -> values[name], without a reference to the slave (PythonFMU's own
+    accessors, which the entry points do not use: an output reads as last written to the
+    values, see ``EhssSlave._synced_values``)."""
 
     __slots__ = ("_values", "_name")
 

@@ -108,6 +108,7 @@ class _Model(Fmi3SlaveBase, ModelExchange):
     DEFAULT_EXPERIMENT: ClassVar[Optional[DefaultExperiment]] = None
     CO_SIMULATION: ClassVar[bool] = False
     _INPUTS: ClassVar[Tuple[str, ...]] = ()
+    _STEP_INPUTS: ClassVar[_models.StepInputs] = _models.StepInputs(())
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -119,6 +120,7 @@ class _Model(Fmi3SlaveBase, ModelExchange):
         cls.VARIABLES = fmi3_variables(spec)
         cls.CO_SIMULATION = Interface.FMI3_CS in spec.interfaces
         cls._INPUTS = tuple(v.name for v in spec.variables if v.causality is Causality.input)
+        cls._STEP_INPUTS = _models.StepInputs(cls._INPUTS)
         cls._fmu_state_from_bytes = staticmethod(_rt.state_decoder(
             _interface.state_from_bytes, spec.name, STATE_FORMAT))
         e = spec.experiment
@@ -463,7 +465,7 @@ class _Model(Fmi3SlaveBase, ModelExchange):
         if not self._initialized:
             raise _rt.FmuStatusError(_rt.Status.ERROR, "do_step before exit_initialization_mode")
         values = self._values
-        problem = _models.step_rejection(values, self._INPUTS, self.time, current_time,
+        problem = _models.step_rejection(values, self._STEP_INPUTS, self.time, current_time,
                                          step_size)
         if problem is not None:
             return self._reject_step(problem)

@@ -19,6 +19,7 @@ import bisect
 import dataclasses
 import enum
 import math
+import operator
 from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple, Union
 
 from . import interface as _interface
@@ -48,22 +49,46 @@ TIME_EPSILON = 1e-9
 time (both bindings)."""
 
 
-def step_rejection(values: Mapping[str, Any], inputs: Sequence[str], fmu_time: float,
+class StepInputs:
+    """The inputs a co-simulation step checks: their ``names`` in the binding's values and
+    :attr:`read`, which gives their values in one call (``values -> tuple``)."""
+
+    __slots__ = ("names", "read")
+
+    def __init__(self, names: Sequence[str]) -> None:
+        self.names = tuple(names)
+        if len(self.names) > 1:
+            self.read = operator.itemgetter(*self.names)
+        elif self.names:
+            name = self.names[0]
+            self.read = lambda values: (values[name],)
+        else:
+            self.read = lambda values: ()
+
+
+def step_rejection(values: Mapping[str, Any], inputs: StepInputs, fmu_time: float,
                    current_time: float, step_size: float) -> Optional[str]:
     """Why a co-simulation step from ``current_time`` over ``step_size`` must be rejected
     (fmi2Discard / fmi3Discard, the FMU stays at ``fmu_time``), or None to take it: a
     non-finite time, a step that is not finite and > 0, a communication point that is not
-    the FMU's time, a non-finite input (``inputs``: their names in ``values``)."""
+    the FMU's time, a non-finite input (``inputs``: theirs in ``values``).
+
+    Called at every step, so the usual case is short: a communication point equal to the
+    FMU's time skips the tolerance test, and the inputs are checked through their sum
+    (a NaN or an infinity among them makes it non-finite; only then, or when finite
+    inputs overflow it, are they looked at one by one)."""
     if not (0.0 < step_size < _INF and _isfinite(current_time)):
         return (f"do_step(t = {current_time!r}, h = {step_size!r}) rejected: t must be finite "
                 "and h finite and > 0")
     t = fmu_time
-    if abs(current_time - t) > TIME_EPSILON * max(abs(t), abs(current_time), step_size):
+    if current_time != t and abs(current_time - t) > TIME_EPSILON * max(abs(t), abs(current_time),
+                                                                         step_size):
         return (f"currentCommunicationPoint = {current_time!r} s but the FMU is at t = {t!r} s; "
                 "step rejected")
-    for name in inputs:  # (on every step: no message built unless needed)
-        if not _isfinite(values[name]):
-            bad = ", ".join(f"{n} = {values[n]!r}" for n in inputs if not _isfinite(values[n]))
+    if inputs.names and not _isfinite(sum(inputs.read(values))):
+        names = inputs.names
+        bad = ", ".join(f"{n} = {values[n]!r}" for n in names if not _isfinite(values[n]))
+        if bad:
             return f"non-finite input {bad} at t = {current_time!r} s; step rejected"
     return None
 
@@ -155,6 +180,10 @@ class Core:
     exchange, the PID's integral) and the parameter objects built by :meth:`setup`.
     """
 
+    OUTPUTS: Tuple[str, ...] = ()
+    """The names of what :meth:`output_values` returns, in its order: every output of the
+    model once (the co-simulation cores)."""
+
     def setup(self, v: Mapping[str, Any], check: bool = True) -> None:
         """Build the physics objects from the parameters; with ``check``, validate them
         (raise :class:`ParameterError` naming the parameter and its value)."""
@@ -163,10 +192,15 @@ class Core:
     def start(self, v: Mapping[str, Any]) -> None:
         """Set the internal state to its initial value (end of initialization)."""
 
+    def output_values(self, v: Mapping[str, Any], t: float) -> Sequence[float]:
+        """Every output from the current inputs, parameters and state, in the order of
+        :attr:`OUTPUTS` (a tuple: the FMI 2.0 binding reads it as it is)."""
+        raise NotImplementedError
+
     def outputs(self, v: Mapping[str, Any], t: float) -> Outputs:
         """Every output from the current inputs, parameters and state: a mapping or an
         iterable of (name, value) pairs (what ``dict.update`` takes)."""
-        raise NotImplementedError
+        return zip(self.OUTPUTS, self.output_values(v, t))
 
     def advance(self, v: Mapping[str, Any], t: float, h: float) -> None:
         """Co-simulation: advance the internal state from t to t + h, inputs held."""
@@ -354,8 +388,10 @@ class PlantCore(_CylinderCore):
             raise ParameterError("rtol", rtol, "must be in (0, 1)")
         self.integrator = _plant.PlantIntegrator(self.p, rtol)
 
-    def outputs(self, v: Mapping[str, Any], t: float) -> Outputs:
-        return zip(_PLANT_OUTPUTS, _plant.outputs(self.p, self.state, v["u"], v["F_ext"]))
+    OUTPUTS = _PLANT_OUTPUTS
+
+    def output_values(self, v: Mapping[str, Any], t: float) -> _plant.PlantOutputs:
+        return _plant.outputs(self.p, self.state, v["u"], v["F_ext"])
 
     def advance(self, v: Mapping[str, Any], t: float, h: float) -> None:
         self.state = self.integrator.advance(self.state, v["u"], v["F_ext"], h)
@@ -413,6 +449,8 @@ _SMC_NOMINAL_NAMES = tuple(n for n in _PLANT_NAMES if n not in ("m", "tau_v"))
 _SMC_INPUTS = ("x", "v", "P_L", "a", "x_ref", "v_ref", "a_ref", "j_ref")
 _SMC_S_INPUTS = ("x", "v", "P_L", "a", "x_ref", "v_ref", "a_ref")
 _SMC_GAIN_INPUTS = ("x", "v", "P_L", "v_ref", "a_ref", "j_ref")
+_SMC_REFERENCE = operator.itemgetter("x_ref", "v_ref", "a_ref", "j_ref")  # a ReferenceSample's
+_new_tuple = tuple.__new__
 
 
 def _smc_parameters(v: Mapping[str, Any], nominal: PlantParameters,
@@ -451,10 +489,14 @@ class SmcCore(Core):
         nominal = _plant_parameters(v, _SMC_NOMINAL_NAMES, _SMC_DEFAULTS.nominal, False)
         self.c, self.measured = _smc_parameters(v, nominal, check)
 
-    def outputs(self, v: Mapping[str, Any], t: float) -> Outputs:
-        ref = _reference.ReferenceSample(v["x_ref"], v["v_ref"], v["a_ref"], v["j_ref"])
-        return zip(_SMC_OUTPUTS, _smc.control(self.c, v["x"], v["v"], v["P_L"], ref,
-                                              v["a"] if self.measured else None))
+    OUTPUTS = _SMC_OUTPUTS
+
+    def output_values(self, v: Mapping[str, Any], t: float) -> _smc.SmcOutputs:
+        # ReferenceSample(x_ref, v_ref, a_ref, j_ref), made in C (the named tuple's own
+        # __new__ is a Python function)
+        ref = _new_tuple(_reference.ReferenceSample, _SMC_REFERENCE(v))
+        return _smc.control(self.c, v["x"], v["v"], v["P_L"], ref,
+                            v["a"] if self.measured else None)
 
 
 SMC = ModelSpec(
@@ -510,10 +552,12 @@ class PidCore(Core):
     def start(self, v: Mapping[str, Any]) -> None:
         self.pid.integral = 0.0
 
-    def outputs(self, v: Mapping[str, Any], t: float) -> Outputs:
+    OUTPUTS = ("u", "e", "e_dot")
+
+    def output_values(self, v: Mapping[str, Any], t: float) -> Tuple[float, float, float]:
         x, x_ref, vel, v_ref = v["x"], v["x_ref"], v["v"], v["v_ref"]
         e, e_dot = self.pid.tracking_errors(x, x_ref, vel, v_ref)
-        return {"u": self.pid.output(x, x_ref, vel, v_ref), "e": e, "e_dot": e_dot}
+        return self.pid.output(x, x_ref, vel, v_ref), e, e_dot
 
     def advance(self, v: Mapping[str, Any], t: float, h: float) -> None:
         self.pid.advance(v["x"], v["x_ref"], h, v["v"], v["v_ref"])
@@ -571,9 +615,10 @@ class ReferenceCore(Core):
     def setup(self, v: Mapping[str, Any], check: bool = True) -> None:
         self.profile = _reference.profile_from_parameters(v, N_BREAKPOINTS)
 
-    def outputs(self, v: Mapping[str, Any], t: float) -> Outputs:
-        x, vel, a, j = self.profile.sample(t)
-        return {"x_ref": x, "v_ref": vel, "a_ref": a, "j_ref": j}
+    OUTPUTS = ("x_ref", "v_ref", "a_ref", "j_ref")
+
+    def output_values(self, v: Mapping[str, Any], t: float) -> _reference.ReferenceSample:
+        return self.profile.sample(t)
 
 
 REFERENCE = ModelSpec(

@@ -204,23 +204,33 @@ def warn(slave: Any, message: str) -> None:
 
 # --------------------------------------------------------------------------------------
 # SIGINT deferral, shared by every copy of this module in the process (each FMU bundles its
-# own copy under a hash-named package; one handler and one depth counter serve them all)
+# own copy under a hash-named package; one handler serves them all)
 
 _SHARED_NAME = "_ehss_fmi_runtime_sigint_v1"
+_GUARD_NAME = "_ehss_fmi_entry_point_guard"
+"""The code name of every guard of :func:`entry_point`: a frame of this name on the main
+thread's stack is an FMU call in progress (see :func:`_shared`)."""
 
 
 def _shared() -> Any:
+    """The process-wide deferral state: ``depth`` (calls in progress that count themselves:
+    guards of older copies of this module, and this copy's if an older copy made the
+    state), ``pending`` (a SIGINT arrived during a call), ``previous`` (the host's
+    handler) and ``handler``. The handler made here defers a SIGINT while ``depth`` > 0 or
+    while a frame named :data:`_GUARD_NAME` is on the stack it interrupts (``guard_name``
+    says it does; an older copy's handler only looks at ``depth``)."""
     shared = sys.modules.get(_SHARED_NAME)
     if shared is None:
         import types
 
         shared = types.ModuleType(_SHARED_NAME, "SIGINT deferral of ehss-fmi FMUs")
-        shared.depth = [0]          # FMU calls in progress on the main thread
+        shared.depth = [0]          # counted FMU calls in progress on the main thread
         shared.pending = [False]    # a SIGINT arrived during one
         shared.previous = [None]    # the host's handler, called outside FMU calls
+        shared.guard_name = _GUARD_NAME
 
         def handler(signum: int, frame: Any) -> None:
-            if shared.depth[0] > 0:
+            if shared.depth[0] > 0 or _in_guard(frame, _GUARD_NAME):
                 shared.pending[0] = True
                 return
             previous = shared.previous[0]
@@ -235,6 +245,15 @@ def _shared() -> Any:
     return shared
 
 
+def _in_guard(frame: Any, name: str) -> bool:
+    """True if ``frame`` or a frame it was called from runs a guard named ``name``."""
+    while frame is not None:
+        if frame.f_code.co_name == name:
+            return True
+        frame = frame.f_back
+    return False
+
+
 _S = _shared()
 _MAIN_IDENT = threading.main_thread().ident
 _get_ident = threading.get_ident
@@ -246,7 +265,10 @@ _SIGINT = signal.SIGINT
 
 def _install_handler() -> None:
     """Put the deferring handler in front of the host's Python SIGINT handler (if it has one:
-    SIG_DFL and SIG_IGN are left alone, there is nothing to defer then)."""
+    SIG_DFL and SIG_IGN are left alone, there is nothing to defer then). Only the main
+    thread can set a handler, and only there does a handler run."""
+    if _get_ident() != _MAIN_IDENT:
+        return
     current = _getsignal(_SIGINT)
     if current is _S.handler or not callable(current):
         return
@@ -295,85 +317,112 @@ def entry_point(fallback: Any = None, *, raise_without_loader: bool = False
       (PythonFMU then returns fmi2Fatal; see :func:`_raise_balanced`).
     - SIGINT during the call is deferred and re-delivered after it (see the module doc).
 
-    The guard runs around every FMI call, so it is kept to a few operations on the normal
-    path (names bound in the closure, no ``*args`` packing for the one- and two-argument
-    methods ``get_real``, ``set_real``, ``do_step``); the failure paths are in
-    :func:`_guard_failed`.
+    The guard runs around every FMI call, so its normal path is one check that the
+    deferring handler is in place, a ``try`` and one look at ``pending``: the handler finds
+    the call in progress by the guard's frame on the stack it interrupts (the code name
+    :data:`_GUARD_NAME`), so the guard keeps no count and asks for no thread identity; the
+    one- and two-argument methods ``get_real``, ``set_real``, ``do_step`` have guards
+    without ``*args`` packing; the failure paths are in :func:`_guard_failed` and
+    :func:`_pass_on`. Where an older copy of this module made the process's deferral state
+    (its handler looks only at the count), the guards count their calls as it expects
+    (:func:`_counting_guard`).
     """
 
     def decorate(method: Callable[..., Any]) -> Callable[..., Any]:
         name = method.__name__
-        depth, pending, handler = _S.depth, _S.pending, _S.handler
-        get_ident, main_ident, getsignal, sigint = _get_ident, _MAIN_IDENT, _getsignal, _SIGINT
+        pending, handler = _S.pending, _S.handler
+        getsignal, sigint, install, pass_on = _getsignal, _SIGINT, _install_handler, _pass_on
         arity = _fixed_arity(method)
 
         def failed(self: Any, error: BaseException, args: tuple) -> Any:
             return _guard_failed(self, name, error, fallback, args, raise_without_loader)
 
-        def deliver(self: Any) -> None:  # the outermost call is over: pass a SIGINT on
-            pending[0] = False
-            _deliver_later(_channel(self))
-
-        if arity == 1:
-            def guarded(self: Any, a: Any) -> Any:
-                if get_ident() != main_ident:
-                    try:
-                        return method(self, a)
-                    except BaseException as error:  # noqa: BLE001 - see _guard_failed
-                        return failed(self, error, (a,))
+        # each guard's code is named _GUARD_NAME (_ehss_fmi_entry_point_guard): the handler
+        # looks for that name on the stack
+        if getattr(_S, "guard_name", None) != _GUARD_NAME:
+            guarded = _counting_guard(method, failed)
+        elif arity == 1:
+            def _ehss_fmi_entry_point_guard(self: Any, a: Any) -> Any:
                 if getsignal(sigint) is not handler:
-                    _install_handler()
-                depth[0] += 1
+                    install()
                 try:
                     return method(self, a)
                 except BaseException as error:  # noqa: BLE001 - see _guard_failed
                     return failed(self, error, (a,))
                 finally:
-                    depth[0] -= 1
-                    if pending[0] and not depth[0]:
-                        deliver(self)
+                    if pending[0]:
+                        pass_on(self)
+            guarded = _ehss_fmi_entry_point_guard
         elif arity == 2:
-            def guarded(self: Any, a: Any, b: Any) -> Any:  # type: ignore[misc]
-                if get_ident() != main_ident:
-                    try:
-                        return method(self, a, b)
-                    except BaseException as error:  # noqa: BLE001 - see _guard_failed
-                        return failed(self, error, (a, b))
+            def _ehss_fmi_entry_point_guard(self: Any, a: Any, b: Any) -> Any:  # type: ignore[misc]
                 if getsignal(sigint) is not handler:
-                    _install_handler()
-                depth[0] += 1
+                    install()
                 try:
                     return method(self, a, b)
                 except BaseException as error:  # noqa: BLE001 - see _guard_failed
                     return failed(self, error, (a, b))
                 finally:
-                    depth[0] -= 1
-                    if pending[0] and not depth[0]:
-                        deliver(self)
+                    if pending[0]:
+                        pass_on(self)
+            guarded = _ehss_fmi_entry_point_guard
         else:
-            def guarded(self: Any, *args: Any, **kwargs: Any) -> Any:  # type: ignore[misc]
-                if get_ident() != main_ident:
-                    try:
-                        return method(self, *args, **kwargs)
-                    except BaseException as error:  # noqa: BLE001 - see _guard_failed
-                        return failed(self, error, args)
+            def _ehss_fmi_entry_point_guard(self: Any, *args: Any, **kwargs: Any) -> Any:  # type: ignore[misc]
                 if getsignal(sigint) is not handler:
-                    _install_handler()
-                depth[0] += 1
+                    install()
                 try:
                     return method(self, *args, **kwargs)
                 except BaseException as error:  # noqa: BLE001 - see _guard_failed
                     return failed(self, error, args)
                 finally:
-                    depth[0] -= 1
-                    if pending[0] and not depth[0]:
-                        deliver(self)
+                    if pending[0]:
+                        pass_on(self)
+            guarded = _ehss_fmi_entry_point_guard
 
         functools.update_wrapper(guarded, method)
         guarded._rt_entry_point = True  # type: ignore[attr-defined]
         return guarded
 
     return decorate
+
+
+def _pass_on(slave: Any) -> None:
+    """A SIGINT was deferred: pass it on if the guard that calls this ends the outermost
+    FMU call of the main thread (a call on another thread, or one inside another FMU
+    call, leaves it to the outermost call's guard)."""
+    if _get_ident() != _MAIN_IDENT or _S.depth[0] > 0:
+        return
+    if _in_guard(sys._getframe(2), _GUARD_NAME):  # 0: here, 1: the guard, 2: its caller
+        return
+    _S.pending[0] = False
+    _deliver_later(_channel(slave))
+
+
+def _counting_guard(method: Callable[..., Any],
+                    failed: Callable[[Any, BaseException, tuple], Any]) -> Callable[..., Any]:
+    """The guard where an older copy of this module made the deferral state: its handler
+    defers while ``depth`` > 0, so calls on the main thread count themselves."""
+    depth, pending, handler = _S.depth, _S.pending, _S.handler
+
+    def guarded(self: Any, *args: Any, **kwargs: Any) -> Any:
+        if _get_ident() != _MAIN_IDENT:
+            try:
+                return method(self, *args, **kwargs)
+            except BaseException as error:  # noqa: BLE001 - see _guard_failed
+                return failed(self, error, args)
+        if _getsignal(_SIGINT) is not handler:
+            _install_handler()
+        depth[0] += 1
+        try:
+            return method(self, *args, **kwargs)
+        except BaseException as error:  # noqa: BLE001 - see _guard_failed
+            return failed(self, error, args)
+        finally:
+            depth[0] -= 1
+            if pending[0] and not depth[0]:  # the outermost call is over: pass a SIGINT on
+                pending[0] = False
+                _deliver_later(_channel(self))
+
+    return guarded
 
 
 def _fixed_arity(method: Callable[..., Any]) -> int:

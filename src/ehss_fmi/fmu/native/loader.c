@@ -477,13 +477,15 @@ static fmi2Status ehss_fast_get_real(ehss_instance *inst, const fmi2ValueReferen
     if (result == NULL) {
         st = ehss_fast_failed(inst, fn, "get_real raised");
     } else {
-        /* a list (as PythonFMU expects) or a tuple (the slave's cached readers) */
-        ehss_py_object (*item)(ehss_py_object, ptrdiff_t) = ehss_py.list_get_item;
-        ptrdiff_t size = ehss_py.list_size(result);
+        /* a tuple (the slave's cached readers, every call but the first of a value-reference
+           array) or a list (as PythonFMU expects). The size of the other kind fails with a
+           Python error (SystemError, its message formatted), so the tuple is asked first. */
+        ehss_py_object (*item)(ehss_py_object, ptrdiff_t) = ehss_py.tuple_get_item;
+        ptrdiff_t size = ehss_py.tuple_size(result);
         if (size < 0) {
             ehss_py.err_clear();
-            item = ehss_py.tuple_get_item;
-            size = ehss_py.tuple_size(result);
+            item = ehss_py.list_get_item;
+            size = ehss_py.list_size(result);
         }
         if (size != (ptrdiff_t)n) {
             st = ehss_fast_failed(inst, fn, "get_real did not return a list of nvr values");
