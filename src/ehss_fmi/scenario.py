@@ -8,7 +8,6 @@ See docs/master.md for the format.
 
 from __future__ import annotations
 
-import difflib
 import math
 import re
 import sys
@@ -367,6 +366,8 @@ class _Parser:
             return {}
         for name in value:
             if name not in allowed:
+                import difflib  # here: only a misspelt key needs it
+
                 close = difflib.get_close_matches(str(name), sorted(allowed - set(value)), n=1)
                 hint = f"did you mean {close[0]!r}? " if close else ""
                 if close:  # no second line "required" for the key it meant

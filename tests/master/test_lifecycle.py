@@ -204,3 +204,21 @@ def test_master_does_not_import_pythonfmu():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     count, _, imported = out.stdout.strip().partition(" ")
     assert int(count) == 16 and imported == "[]"
+
+
+def test_master_names_come_from_the_submodules_the_package_lists():
+    """ehss_fmi.master imports its public names when first used (_EXPORTS); each is found
+    in the submodule listed, and the static-checker block imports the same names."""
+    import ast
+    import importlib
+
+    import ehss_fmi.master as master
+
+    for module, names in master._EXPORTS.items():
+        sub = importlib.import_module(f"ehss_fmi.master.{module}")
+        assert all(getattr(master, n) is getattr(sub, n) for n in names), module
+    tree = ast.parse(Path(master.__file__).read_text())
+    checked = {(node.module, a.name) for node in ast.walk(tree)
+               if isinstance(node, ast.ImportFrom) and node.level == 1 for a in node.names}
+    assert checked == {(m, n) for m, names in master._EXPORTS.items() for n in names}
+    assert sorted(master.__all__) == sorted(n for names in master._EXPORTS.values() for n in names)

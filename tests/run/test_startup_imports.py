@@ -20,10 +20,12 @@ NOT_WHEN_PARSED = ("numpy", "fmpy", "lxml", "ehss_fmi.master.fmi", "ehss_fmi.mas
 
 # A run of a scenario of the project's FMI 2.0 FMUs, without figures: no other command's
 # modules (ssp, sweep but its argument parser, validate, reproduce), no FMI 3.0 builder,
-# no plotting, Dask, scipy or progress bars.
+# no plotting, Dask, scipy or progress bars, and none of the master's options it does not
+# use (isolated FMUs, real-time pacing, variable steps).
 NOT_WHEN_RUN = ("matplotlib", "scipy", "dask", "distributed", "tqdm", "pythonfmu3",
                 "ehss_fmi.fmu.build3", "ehss_fmi.ssp", "ehss_fmi.validation", "ehss_fmi.reproduce",
-                "ehss_fmi.disturbance", "ehss_fmi.claims", "ehss_fmi.sweep.runner", "ehss_fmi.sweep.execute")
+                "ehss_fmi.disturbance", "ehss_fmi.claims", "ehss_fmi.sweep.runner", "ehss_fmi.sweep.execute",
+                "ehss_fmi.master.isolation", "ehss_fmi.master.pacing", "ehss_fmi.master.variable_step")
 
 _CODE = """
 import json, sys
@@ -53,3 +55,31 @@ def test_run_imports_only_what_it_uses(project_fmus, tmp_path):
     assert _imported(seen["ran"], NOT_WHEN_RUN) == []
     # the run did load what it needs (the lists above are not vacuous)
     assert {"numpy", "fmpy", "ehss_fmi.master.execution", "ehss_fmi.fmu.rebuild", "pythonfmu"} <= set(seen["ran"])
+
+
+def test_the_collector_paused_at_start_runs_again_after_it():
+    """entry() pauses the cyclic garbage collector while the command's modules import; the
+    resume freezes what start-up made (later collections skip it) and enables it again,
+    once; a collector the user had disabled stays disabled."""
+    import gc
+
+    from ehss_fmi import cli
+
+    assert gc.isenabled() and not cli._COLLECTOR_PAUSED
+    frozen = gc.get_freeze_count()
+    try:
+        cli._pause_collector()
+        assert not gc.isenabled()
+        cli._resume_collector()
+        assert gc.isenabled() and gc.get_freeze_count() > frozen
+        gc.unfreeze()
+        cli._resume_collector()  # nothing paused: nothing frozen
+        assert gc.isenabled() and gc.get_freeze_count() == 0
+        gc.disable()
+        cli._pause_collector()
+        cli._resume_collector()
+        assert not gc.isenabled()
+    finally:
+        gc.unfreeze()
+        gc.enable()
+        cli._COLLECTOR_PAUSED.clear()

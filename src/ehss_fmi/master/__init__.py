@@ -18,7 +18,22 @@ no longer imports (and tears down at exit) the whole master.
 from __future__ import annotations
 
 import importlib
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # the names as static checkers and readers see them
+    from .actions import Action, ActionKind, Noise, Ramp
+    from .dependencies import Dependencies, Group, analyze
+    from .errors import (AlgebraicLoopError, DefinitionError, FmuCallError, FmuCrashed, FmuLoadError,
+                         MasterError, ParameterRejectedError, Problem, StepDiscarded, StepSizeTooSmall,
+                         SystemConsistencyError, TerminationRequested)
+    from .execution import Execution, Outcome, simulate
+    from .experiment import Algorithm, Experiment, LoopSolver, StepControl
+    from .fmi import FmuDescription, FmuInstance, LogMessage, VariableInfo, describe_fmu, open_fmu
+    from .isolation import IsolatedFmu, open_isolated_fmu
+    from .observers import (Observer, ObserverBinding, ProgressReporter, Recorder, ResultFormat,
+                            ResultNotInMemory, ResultTooLarge)
+    from .pacing import PacingReport
+    from .system import Component, Connection, System, UnconnectedInput, ValidationReport, VariableRef
 
 _EXPORTS: dict[str, tuple[str, ...]] = {
     "actions": ("Action", "ActionKind", "Noise", "Ramp"),

@@ -8,7 +8,7 @@ import time as _clock
 from collections.abc import Sequence
 from dataclasses import dataclass
 from types import TracebackType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -29,12 +29,13 @@ from .errors import (
 )
 from .experiment import Algorithm, Experiment
 from .fmi import Channel, FmiType, FmuDescription, FmuInstance, Kind, VariableInfo, open_fmu
-from .isolation import IsolatedFmu
 from .observers import Observer, ObserverBinding
-from .pacing import Pacer, PacingReport
 from .schedule import Feed, Override, PlanBuilder, Plans, Slot, Unit
 from .system import System, VariableRef, resolve
-from .variable_step import VariableStepper
+
+if TYPE_CHECKING:  # imported where used: isolation, pacing and variable steps are options
+    from .isolation import IsolatedFmu
+    from .pacing import PacingReport
 
 _LOG = logging.getLogger(__name__)
 
@@ -78,7 +79,11 @@ class Execution:
         self.experiment = experiment
         self.actions = tuple(actions)
         self.noise = tuple(noise)
-        self.pacer = Pacer(realtime, experiment) if realtime is not None else None
+        self.pacer = None
+        if realtime is not None:
+            from .pacing import Pacer
+
+            self.pacer = Pacer(realtime, experiment)
         self.observers = tuple(observers) + ((self.pacer,) if self.pacer is not None else ())
         self.action_plan: ActionPlan | None = None
         self.instances: list[FmuInstance | IsolatedFmu] = []
@@ -289,6 +294,8 @@ class Execution:
     def _instantiate(self, descriptions: dict[str, FmuDescription]) -> None:
         self._converted = self.system.converted_connections()  # unit conversions, once
         isolated = self.system.isolated()
+        if isolated:
+            from .isolation import IsolatedFmu
         # the processes of isolated FMUs start (import FMPy) side by side, then instantiate in order
         started: dict[str, IsolatedFmu] = {}
         try:
@@ -479,6 +486,8 @@ class Execution:
 
     def _run_variable(self) -> Outcome:
         exp = self.experiment
+        from .variable_step import VariableStepper
+
         others = [store for (side, _), store in self.stores.items() if side == "out" and store is not self.values]
         stepper = VariableStepper(self.units, self.values, self._plans.full_exchange, exp, self.index, others)  # type: ignore[union-attr]
         plan = self.action_plan

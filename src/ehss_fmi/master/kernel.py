@@ -26,14 +26,16 @@ import subprocess
 import sys
 import tempfile
 from collections.abc import Sequence
-from fractions import Fraction
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .. import supervision
 from .errors import TerminationRequested
+
+if TYPE_CHECKING:
+    from fractions import Fraction
 
 _LOG = logging.getLogger(__name__)
 
@@ -51,6 +53,8 @@ def scale_header() -> str:
     ``k = floor(log10(2^(E - 1023))) - 16`` and ``M = floor(T 2^s)`` in [2^127, 2^128) with
     ``T = 2^(E - 1075) 10^-k 2^64``, so that ``m M / 2^s`` is ``m 2^(E - 1075) 10^-k`` with
     64 fraction bits (see kernel.c)."""
+    from fractions import Fraction  # here: only a build writes the header
+
     lines = ["typedef struct { unsigned long long hi, lo; int k, s; } EhssScale;",
              "static const EhssScale EHSS_SCALE[2047] = {", "    {0, 0, 0, 0},"]
     for biased in range(1, 2047):
@@ -73,6 +77,8 @@ def scale_header() -> str:
 
 def _floor_log10(x: Fraction) -> int:
     """The largest k with 10^k <= x (x > 0), exactly."""
+    from fractions import Fraction
+
     k = len(str(x.numerator)) - len(str(x.denominator))
     while Fraction(10) ** k > x:
         k -= 1

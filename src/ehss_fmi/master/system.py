@@ -240,6 +240,14 @@ class ValidationReport:
     warnings: tuple[Problem, ...] = field(default_factory=tuple)
 
 
+_RELATIVE: dict[int, tuple[FmuDescription, frozenset[str]]] = {}
+""":func:`units.relative_quantities` (which reads the model description's XML again) per
+description: :func:`describe_fmu` gives one object per version of a file, so the systems
+made of one scenario (its roles' and its run's) read each FMU once; the description is
+kept with its result, so its id is not reused while the entry exists."""
+_RELATIVE_KEPT = 64
+
+
 class System:
     """Components and connections; validated before the first step.
 
@@ -539,10 +547,12 @@ class System:
         return cache[key]
 
     def _relative_quantities(self, desc: FmuDescription) -> frozenset[str]:
-        cache = self.__dict__.setdefault("_relative", {})
-        if desc.path not in cache:
-            cache[desc.path] = units.relative_quantities(desc.path)
-        return cache[desc.path]
+        found = _RELATIVE.get(id(desc))
+        if found is None or found[0] is not desc:
+            if len(_RELATIVE) >= _RELATIVE_KEPT:
+                _RELATIVE.pop(next(iter(_RELATIVE)))
+            found = _RELATIVE[id(desc)] = (desc, units.relative_quantities(desc.path))
+        return found[1]
 
     def _declaration_problems(self, comp: Component, desc: FmuDescription) -> list[Problem]:
         problems = []
