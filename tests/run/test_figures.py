@@ -85,6 +85,20 @@ def test_paper_panels_and_markers(drawn, tmp_path):
         "10\u207b\u00b2", "10\u207b\u00b9", "10\u2070"]
 
 
+def test_an_inset_made_ahead_goes_when_s_shows_no_reaching_phase(drawn, tmp_path):
+    """The shell of s has its inset made ahead; an s that is zero throughout has no reaching
+    phase to show: the panel has no inset (and s drawn with a nan has none either)."""
+    signals = _signals(0.06)
+    for values in (0.0, np.nan):
+        result = signals.result.copy()
+        result["c.s"] = values
+        figures.prepare_shells(figures.PAPER_PANELS[:1], "flat")
+        figures.paper_figures(RoleSignals(result, signals.bindings), tmp_path, "flat")
+        assert drawn["s.png"].axes[0].child_axes == []
+    figures.paper_figures(signals, tmp_path, "flat")  # no shell made ahead: made with the figure
+    assert len(drawn["s.png"].axes[0].child_axes) == 1
+
+
 def _png(path) -> np.ndarray:
     from PIL import Image
 
@@ -144,6 +158,42 @@ def test_a_title_reaching_into_the_band_stays_in_its_tile(tmp_path, monkeypatch)
         top, left = title + (i // 2) * tile, (i % 2) * 704 if i < 6 else 352
         assert np.array_equal(overview[top:top + tile, left:left + 704], panel[440 - tile:]), p.file_stem
         assert (panel[:440 - tile] == 255).all() and (panel[440 - tile:blank.shape[0]] < 128).any()
+
+
+class _Hits(dict):
+    """A dict that counts the lookups that found something."""
+
+    hits = 0
+
+    def get(self, key, default=None):
+        found = super().get(key, default)
+        self.hits += found is not None
+        return found
+
+
+def test_time_axes_drawn_ahead_give_the_same_files(tmp_path, monkeypatch):
+    """The figure process draws the time axis's tick labels and label ahead (one strip per
+    figure geometry, from the run's start and stop time); the panels and a [[plots]] figure
+    drawn with them are byte for byte those drawn without."""
+    signals = _signals(0.06)  # 0 to 1 s
+    t = signals.time
+    result = np.zeros(t.size, dtype=[("time", float), ("p.x", float)])
+    result["time"], result["p.x"] = t, signals[Role.POSITION]
+    curve = [figures.Curve("p.x", "load position x", units.KNOWN_UNITS["m"], "m")]
+
+    def draw(folder: str) -> dict[str, bytes]:
+        figures.paper_figures(signals, tmp_path / folder, "run")
+        figures.scenario_plot(result, None, curve, tmp_path / folder / "plot.png", "plot - run")
+        return {f.name: f.read_bytes() for f in (tmp_path / folder).iterdir()}
+
+    monkeypatch.setattr(figures, "_X_STRIPS", _Hits())
+    plain = draw("plain")
+    assert figures._X_STRIPS.hits == 0
+    figures.prepare_shells(figures.PAPER_PANELS, "run", ["plot - run"], time_range=(0.0, 1.0))
+    assert len(figures._X_STRIPS) == 2  # the panels' geometry, the plot's
+    ahead = draw("ahead")
+    assert figures._X_STRIPS.hits == 7  # six panels against time (not the phase plot), the plot
+    assert len(plain) == 9 and ahead == plain
 
 
 def test_png_bytes_decode_to_the_pixels_given():
