@@ -88,14 +88,16 @@ def test_paper_panels_and_markers(drawn, tmp_path):
 def test_an_inset_made_ahead_goes_when_s_shows_no_reaching_phase(drawn, tmp_path):
     """The shell of s has its inset made ahead; an s that is zero throughout has no reaching
     phase to show: the panel has no inset (and s drawn with a nan has none either)."""
-    signals = _signals(0.06)
+    signals, s_panel = _signals(0.06), figures.PAPER_PANELS[0]
+    assert s_panel.y is Role.SWITCHING_FUNCTION
     for values in (0.0, np.nan):
         result = signals.result.copy()
         result["c.s"] = values
-        figures.prepare_shells(figures.PAPER_PANELS[:1], "flat")
-        figures.paper_figures(RoleSignals(result, signals.bindings), tmp_path, "flat")
+        figures.prepare_shells([s_panel], "flat")
+        assert figures.paper_panel(RoleSignals(result, signals.bindings), s_panel, tmp_path, "flat") == (
+            tmp_path / "s.png")
         assert drawn["s.png"].axes[0].child_axes == []
-    figures.paper_figures(signals, tmp_path, "flat")  # no shell made ahead: made with the figure
+    figures.paper_panel(signals, s_panel, tmp_path, "flat")  # no shell made ahead: made with the figure
     assert len(drawn["s.png"].axes[0].child_axes) == 1
 
 
