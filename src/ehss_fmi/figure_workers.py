@@ -33,8 +33,10 @@ from __future__ import annotations
 
 import os
 import pickle
+import select
 import signal
 import struct
+from functools import partial
 from typing import Callable, NamedTuple, Sequence
 
 from . import atomic, supervision
@@ -170,11 +172,13 @@ class FigureWorkers:
     figures, forks the others from itself (warm too: one process warming up beside the
     simulation takes no core from it on 2 CPUs, two would). With ``count`` 0 (or where
     ``fork`` fails), :meth:`draw` draws in this process. ``prepare``: called in the figure
-    process after the warm-up, while it waits (e.g. :func:`ehss_fmi.figures.prepare_shells`:
-    the figures made ahead up to their data); an exception it raises is ignored (the jobs
-    make what it did not)."""
+    process after the warm-up, while it waits, with a function that says whether the
+    figures have been handed over (e.g. :func:`ehss_fmi.figures.prepare_shells`: the
+    figures made ahead up to their data, which stops there: it only uses the time the
+    process would wait); an exception it raises is ignored (the jobs make what it did
+    not)."""
 
-    def __init__(self, count: int, prepare: Callable[[], object] | None = None) -> None:
+    def __init__(self, count: int, prepare: Callable[[Callable[[], bool]], object] | None = None) -> None:
         if count < 0:
             raise ValueError(f"count={count!r}: must be >= 0")
         self.count = count
@@ -292,7 +296,7 @@ class FigureWorkers:
             self._reap(block=True)
 
 
-def _serve(job_fd: int, reply_fd: int, parent: int, prepare: Callable[[], object] | None,
+def _serve(job_fd: int, reply_fd: int, parent: int, prepare: Callable[[Callable[[], bool]], object] | None,
            mask: set) -> None:
     """The figure process: warm up, prepare, read the jobs, draw them with its helpers,
     reply, exit."""
@@ -308,7 +312,7 @@ def _serve(job_fd: int, reply_fd: int, parent: int, prepare: Callable[[], object
         figures.warm_up()
         if prepare is not None:
             try:
-                prepare()
+                prepare(partial(_readable, job_fd))
             except Exception:  # noqa: BLE001 - only time is lost: each job makes its own figure
                 pass
         request = _receive_message(job_fd)
@@ -321,6 +325,11 @@ def _serve(job_fd: int, reply_fd: int, parent: int, prepare: Callable[[], object
         code = 1
     finally:
         os._exit(code)
+
+
+def _readable(fd: int) -> bool:
+    """Whether ``fd`` has something to read (or its end): the figures are being handed over."""
+    return bool(select.select([fd], [], [], 0.0)[0])
 
 
 def _draw_shared(jobs: list, count: int, reply_fd: int) -> tuple[bool, object]:

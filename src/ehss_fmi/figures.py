@@ -439,29 +439,39 @@ drawn, as matplotlib does anyway)."""
 
 
 def prepare_shells(panels: Sequence[Panel], title: str, plot_titles: Sequence[str] = (),
-                   time_range: tuple[float, float] | None = None) -> None:
+                   time_range: tuple[float, float] | None = None,
+                   stop: Callable[[], bool] | None = None) -> None:
     """Make the figures of :func:`paper_panel` for ``panels`` and of :func:`scenario_plot`
     for ``plot_titles`` ahead, up to their data, and the title bands of the panels and the
     overview (the figure process does this while the FMUs run: creating an axes and its
     ticks is a third of drawing a panel); with ``time_range`` (the run's start and stop
     time, s), also their time axis's tick labels and label (:func:`_draw_x_strip`: a
-    fifth of a panel). A call that finds no shell or strip makes its own figure, the same
-    way: the files are the same."""
+    fifth of a panel); then draws each figure once, empty (the first draw of a figure
+    costs more than the next: s 165 ms CPU without, 100 ms with). ``stop``: asked between
+    these steps; once it says True, the rest is left (the figures have been handed over:
+    each job makes what is missing). A call that finds no shell or strip makes its own
+    figure, the same way: the files are the same."""
+    stop = stop or (lambda: False)
     panels = tuple(panels)
-    for panel in panels:
-        _SHELLS[("panel", panel, title)] = _panel_shell(panel, title)
-    for plot_title in plot_titles:
-        _SHELLS[("plot", plot_title)] = _plot_shell(plot_title)
-    if panels:
+    shells = {("panel", panel, title): _panel_shell(panel, title) for panel in panels}
+    shells.update({("plot", plot_title): _plot_shell(plot_title) for plot_title in plot_titles})
+    _SHELLS.update(shells)
+    if panels and not stop():
         _panel_band(title)
         _overview_band(title, round(_PANEL_SIZE[0] * DPI))
     if time_range is not None:
-        if any(panel.x is TIME for panel in panels):
+        if any(panel.x is TIME for panel in panels) and not stop():
             _draw_x_strip(*_panel_figure(title), time_range)
         for plot_title in plot_titles:  # as drawn with one unit (no second y axis)
+            if stop():
+                return
             fig = new_figure(layout=None, dpi=DPI)
             Margins(title_lines=plain_text(plot_title).count("\n") + 1).apply(fig)
             _draw_x_strip(fig, fig.add_subplot(), time_range)
+    for fig, _ in shells.values():
+        if stop():
+            return
+        fig.canvas.draw()
 
 
 _X_STRIPS: dict[tuple, np.ndarray] = {}

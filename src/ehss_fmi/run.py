@@ -412,9 +412,11 @@ def _plot_title(scenario: Scenario, plot) -> str:
     return f"{plot.name} - {scenario.name}"
 
 
-def _shells(scenario: Scenario) -> Callable[[], None]:
-    """What a figure process makes ahead for ``scenario``: the paper figures of the roles
-    its ``[roles]`` declare and its ``[[plots]]`` (:func:`ehss_fmi.figures.prepare_shells`)."""
+def _shells(scenario: Scenario) -> Callable[..., None]:
+    """What a figure process makes ahead for ``scenario`` (until the figures are handed
+    over: the function it returns takes ``stop``): the paper figures of the roles its
+    ``[roles]`` declare and its ``[[plots]]``, and their time axes for its start and stop
+    time (:func:`ehss_fmi.figures.prepare_shells`)."""
     from functools import partial
 
     from .figures import PAPER_PANELS, prepare_shells

@@ -107,6 +107,20 @@ class Combine:
         return self.path
 
 
+@dataclass(frozen=True)
+class Prepare:
+    """Waits (up to 20 s) until ``stop()`` says the figures are there; writes what it saw."""
+
+    path: Path
+
+    def __call__(self, stop) -> None:
+        self.path.write_text("waiting" if not stop() else "stopped at once")
+        deadline = time.monotonic() + 20.0
+        while not stop() and time.monotonic() < deadline:
+            time.sleep(0.005)
+        self.path.write_text("stopped" if stop() else "timed out")
+
+
 def _gone(pid: int) -> bool:
     try:
         os.kill(pid, 0)
@@ -146,6 +160,21 @@ def test_a_job_gets_the_data_of_the_jobs_it_uses(tmp_path, count):
         assert combined["pid"] == os.getpid() and set(pids) == {os.getpid()}
     with pytest.raises(ValueError, match=r"^figure job 0 uses \(1,\): only jobs before it$"):
         run_in_order([Combine(tmp_path / "early.json", uses=(1,)), tiles[0]])
+
+
+def test_the_preparation_stops_when_the_figures_are_handed_over(tmp_path):
+    """``prepare`` runs while the process would wait, and is told when the jobs are there
+    (it stops, and the jobs are drawn at once, not after it)."""
+    seen = tmp_path / "prepare.txt"
+    with FigureWorkers(2, Prepare(seen)) as workers:
+        deadline = time.monotonic() + 20.0
+        while not seen.exists() and time.monotonic() < deadline:
+            time.sleep(0.005)
+        assert seen.read_text() == "waiting"  # nothing handed over yet
+        started = time.monotonic()
+        assert workers.draw([Write(tmp_path / "a.txt")]) == [tmp_path / "a.txt"]
+        assert time.monotonic() - started < 15.0  # not the preparation's 20 s
+    assert seen.read_text() == "stopped"
 
 
 def test_without_processes_the_jobs_run_here(tmp_path):

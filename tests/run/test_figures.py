@@ -162,6 +162,26 @@ def test_a_title_reaching_into_the_band_stays_in_its_tile(tmp_path, monkeypatch)
         assert (panel[:440 - tile] == 255).all() and (panel[440 - tile:blank.shape[0]] < 128).any()
 
 
+def test_prepare_shells_stops_when_asked(monkeypatch):
+    """The shells come first; the title bands, the time axes and the empty draws only while
+    ``stop`` says False (asked before each)."""
+    monkeypatch.setattr(figures, "_X_STRIPS", {})
+    monkeypatch.setattr(figures, "_SHELLS", {})
+    figures.title_band.cache_clear()
+    asked = []
+    figures.prepare_shells(figures.PAPER_PANELS, "stop", ["plot - stop"], (0.0, 1.0),
+                           stop=lambda: asked.append(1) or True)
+    assert len(figures._SHELLS) == 8 and figures._X_STRIPS == {} and asked
+    assert figures.title_band.cache_info().currsize == 0
+    shells = list(figures._SHELLS.values())
+    assert all(fig.stale for fig, _ in shells)  # none drawn
+    figures._SHELLS.clear()
+    figures.prepare_shells(figures.PAPER_PANELS, "stop", ["plot - stop"], (0.0, 1.0), stop=lambda: False)
+    assert len(figures._X_STRIPS) == 2 and figures.title_band.cache_info().currsize == 2
+    assert not any(fig.stale for fig, _ in figures._SHELLS.values())  # each drawn once, empty
+    figures._SHELLS.clear()
+
+
 class _Hits(dict):
     """A dict that counts the lookups that found something."""
 
