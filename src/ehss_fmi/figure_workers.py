@@ -6,7 +6,8 @@ mathtext parser) and making the figures' axes and ticks. :class:`FigureWorkers` 
 one *figure process* before the simulation: on the other core, while the FMUs run, it
 imports matplotlib, draws a small figure into memory (:func:`ehss_fmi.figures.warm_up`)
 and makes the run's figures up to their data (its ``prepare``:
-:func:`ehss_fmi.figures.prepare_shells`), then waits. When the run is over,
+:func:`ehss_fmi.figures.prepare_shells`, which stops as soon as the figures are handed
+over), then waits. When the run is over,
 :meth:`FigureWorkers.draw` hands it the figures (:class:`~ehss_fmi.figures.FigureJob`,
 pickled with the run's signals); it forks the other processes from itself (warm at once)
 and shares the figures with them by weight, the largest first. Each writes its figures
