@@ -920,13 +920,13 @@ _COLLECTOR_PAUSED: list[bool] = []
 def _pause_collector() -> None:
     """Pause the cyclic garbage collector while the command starts (:func:`entry` only).
 
-    Importing the modules a command needs creates some 400 000 objects that live as long
-    as the process and almost no garbage cycles; the collector would walk them some 90
-    times (about 16 ms of ``ehss-fmi run``). :func:`_resume_collector` ends the pause when
-    the command's handler starts (``run``: once its modules are imported), and, in a
-    process that forks the supervised child and then only waits for it, at the fork.
-    A collector the interpreter was started without (``gc.disable()`` in a startup
-    script) stays off."""
+    Importing the modules a command needs creates some 50 000 objects the collector
+    tracks, which live as long as the process, and almost no garbage cycles; it ran 94
+    times over them before the first step of ``ehss-fmi run`` (16 to 33 ms).
+    :func:`_resume_collector` ends the pause when the command's handler starts (``run``:
+    once its modules are imported), and, in a process that forks the supervised child
+    and then only waits for it, at the fork. A collector that was off already (a
+    ``gc.disable()`` in a startup script) stays off."""
     if not gc.isenabled():
         return
     gc.disable()

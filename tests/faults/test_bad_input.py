@@ -85,6 +85,37 @@ def test_unsafe_entry_names_in_an_fmu_are_refused(fmus, tmp_path, entry, reason)
     assert not (tmp_path / "evil.txt").exists()
 
 
+def test_an_fmu_is_extracted_without_documentation_and_other_platforms_binaries(tmp_path):
+    """What loading needs (master.fmi.needed_to_load): this platform's binaries (both
+    FMI 2.0's and 3.0's folder names), resources, sources, extra; the archive checks still
+    cover the entries not written: an unsafe name or the total limit refuses the archive."""
+    import fmpy
+
+    from ehss_fmi.archive_limits import ArchiveLimitError, Limits, extract_zip
+    from ehss_fmi.master.fmi import needed_to_load
+
+    kept = ["modelDescription.xml", f"binaries/{fmpy.platform}/m.so", f"binaries/{fmpy.platform_tuple}/m.so",
+            "resources/r.txt", "sources/m.c", "extra/e.txt"]
+    skipped = ["binaries/win64/m.dll", "binaries/darwin64/m.dylib", "documentation/index.html"]
+    fmu = tmp_path / "m.fmu"
+    with zipfile.ZipFile(fmu, "w") as zf:
+        for name in kept + skipped:
+            zf.writestr(name, "x" * 100)
+    for folder in "xyz":  # as FmuInstance's mkdtemp folder
+        (tmp_path / folder).mkdir()
+    files = extract_zip(fmu, tmp_path / "x", select=needed_to_load)
+    assert sorted(f.relative_to(tmp_path / "x").as_posix() for f in files) == sorted(kept)
+    assert not (tmp_path / "x" / "documentation").exists() and not (tmp_path / "x" / "binaries" / "win64").exists()
+    with pytest.raises(ArchiveLimitError, match=r"more than 800 bytes"):  # 900 bytes in all, 600 written
+        extract_zip(fmu, tmp_path / "y", Limits(entry=10**9, total=800), select=needed_to_load)
+    with zipfile.ZipFile(fmu, "a") as zf:
+        zf.writestr("documentation/../../evil.txt", "x")
+    with pytest.raises(ArchiveLimitError, match=r"escapes the extraction folder"):
+        extract_zip(fmu, tmp_path / "z", select=needed_to_load)
+    assert not any((tmp_path / "y").iterdir()) and not any((tmp_path / "z").iterdir())
+    assert not (tmp_path / "evil.txt").exists()
+
+
 @pytest.mark.parametrize("grid, key", [
     ('"plant.m" = { linspace = [20, 250, 100000000000] }', r'linspace\[2\] = 100000000000'),
     ('"plant.m" = { geomspace = [20, 250, 10000000000000] }', r'geomspace\[2\] = 10000000000000'),

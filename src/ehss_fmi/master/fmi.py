@@ -919,9 +919,9 @@ class FmuInstance:
     """One instantiated FMI 2.0 or 3.0 co-simulation FMU (use :func:`open_fmu`).
 
     The FMU is extracted (what loading needs: :func:`needed_to_load`) to a private
-    temporary directory that :meth:`close` removes; :meth:`close` is idempotent and also frees the FMI instance. The first
-    instance of a process removes the extraction folders that killed processes left
-    (:func:`remove_stale_extractions`).
+    temporary directory that :meth:`close` removes; :meth:`close` is idempotent and
+    also frees the FMI instance. The first instance of a process removes the extraction
+    folders that killed processes left (:func:`remove_stale_extractions`).
     """
 
     def __init__(self, description: FmuDescription, name: str, log_capacity: int) -> None:
