@@ -6,7 +6,8 @@ mathtext parser) and making the figures' axes and ticks. :class:`FigureWorkers` 
 one *figure process* before the simulation: on the other core, while the FMUs run, it
 imports matplotlib, draws a small figure into memory (:func:`ehss_fmi.figures.warm_up`)
 and makes the run's figures up to their data (its ``prepare``:
-:func:`ehss_fmi.figures.prepare_shells`), then waits. When the run is over,
+:func:`ehss_fmi.figures.prepare_shells`, which stops as soon as the figures are handed
+over), then waits. When the run is over,
 :meth:`FigureWorkers.draw` hands it the figures (:class:`~ehss_fmi.figures.FigureJob`,
 pickled with the run's signals); it forks the other processes from itself (warm at once)
 and shares the figures with them by weight, the largest first. Each writes its figures
@@ -33,8 +34,10 @@ from __future__ import annotations
 
 import os
 import pickle
+import select
 import signal
 import struct
+from functools import partial
 from typing import Callable, NamedTuple, Sequence
 
 from . import atomic, supervision
@@ -112,7 +115,8 @@ def default_count() -> int:
 
 def _widen(fd: int) -> None:
     """Linux: a pipe buffer of 1 MiB (the figures' message, about 1.5 MB for the paper
-    scenario, then passes in two writes instead of two dozen)."""
+    scenario, then passes in two writes instead of two dozen; a helper's reply, 3.5 MB of
+    pixels, in four)."""
     try:
         import fcntl
 
@@ -169,11 +173,13 @@ class FigureWorkers:
     figures, forks the others from itself (warm too: one process warming up beside the
     simulation takes no core from it on 2 CPUs, two would). With ``count`` 0 (or where
     ``fork`` fails), :meth:`draw` draws in this process. ``prepare``: called in the figure
-    process after the warm-up, while it waits (e.g. :func:`ehss_fmi.figures.prepare_shells`:
-    the figures made ahead up to their data); an exception it raises is ignored (the jobs
-    make what it did not)."""
+    process after the warm-up, while it waits, with a function that says whether the
+    figures have been handed over (e.g. :func:`ehss_fmi.figures.prepare_shells`: the
+    figures made ahead up to their data, which stops there: it only uses the time the
+    process would wait); an exception it raises is ignored (the jobs make what it did
+    not)."""
 
-    def __init__(self, count: int, prepare: Callable[[], object] | None = None) -> None:
+    def __init__(self, count: int, prepare: Callable[[Callable[[], bool]], object] | None = None) -> None:
         if count < 0:
             raise ValueError(f"count={count!r}: must be >= 0")
         self.count = count
@@ -291,7 +297,7 @@ class FigureWorkers:
             self._reap(block=True)
 
 
-def _serve(job_fd: int, reply_fd: int, parent: int, prepare: Callable[[], object] | None,
+def _serve(job_fd: int, reply_fd: int, parent: int, prepare: Callable[[Callable[[], bool]], object] | None,
            mask: set) -> None:
     """The figure process: warm up, prepare, read the jobs, draw them with its helpers,
     reply, exit."""
@@ -307,7 +313,7 @@ def _serve(job_fd: int, reply_fd: int, parent: int, prepare: Callable[[], object
         figures.warm_up()
         if prepare is not None:
             try:
-                prepare()
+                prepare(partial(_readable, job_fd))
             except Exception:  # noqa: BLE001 - only time is lost: each job makes its own figure
                 pass
         request = _receive_message(job_fd)
@@ -322,6 +328,11 @@ def _serve(job_fd: int, reply_fd: int, parent: int, prepare: Callable[[], object
         os._exit(code)
 
 
+def _readable(fd: int) -> bool:
+    """Whether ``fd`` has something to read (or its end): the figures are being handed over."""
+    return bool(select.select([fd], [], [], 0.0)[0])
+
+
 def _draw_shared(jobs: list, count: int, reply_fd: int) -> tuple[bool, object]:
     """(True, the jobs' paths in order) or (False, the first exception): the first
     share drawn here, each other one in a process forked for it (which does not keep
@@ -333,6 +344,7 @@ def _draw_shared(jobs: list, count: int, reply_fd: int) -> tuple[bool, object]:
     try:
         for share in shares[1:]:
             read_fd, write_fd = os.pipe()
+            _widen(write_fd)  # its reply: the panels' pixels for the overview, about 1 MB each
             pid = os.fork()
             if pid == 0:
                 code = 0

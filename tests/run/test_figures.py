@@ -88,14 +88,16 @@ def test_paper_panels_and_markers(drawn, tmp_path):
 def test_an_inset_made_ahead_goes_when_s_shows_no_reaching_phase(drawn, tmp_path):
     """The shell of s has its inset made ahead; an s that is zero throughout has no reaching
     phase to show: the panel has no inset (and s drawn with a nan has none either)."""
-    signals = _signals(0.06)
+    signals, s_panel = _signals(0.06), figures.PAPER_PANELS[0]
+    assert s_panel.y is Role.SWITCHING_FUNCTION
     for values in (0.0, np.nan):
         result = signals.result.copy()
         result["c.s"] = values
-        figures.prepare_shells(figures.PAPER_PANELS[:1], "flat")
-        figures.paper_figures(RoleSignals(result, signals.bindings), tmp_path, "flat")
+        figures.prepare_shells([s_panel], "flat")
+        assert figures.paper_panel(RoleSignals(result, signals.bindings), s_panel, tmp_path, "flat") == (
+            tmp_path / "s.png")
         assert drawn["s.png"].axes[0].child_axes == []
-    figures.paper_figures(signals, tmp_path, "flat")  # no shell made ahead: made with the figure
+    figures.paper_panel(signals, s_panel, tmp_path, "flat")  # no shell made ahead: made with the figure
     assert len(drawn["s.png"].axes[0].child_axes) == 1
 
 
@@ -158,6 +160,26 @@ def test_a_title_reaching_into_the_band_stays_in_its_tile(tmp_path, monkeypatch)
         top, left = title + (i // 2) * tile, (i % 2) * 704 if i < 6 else 352
         assert np.array_equal(overview[top:top + tile, left:left + 704], panel[440 - tile:]), p.file_stem
         assert (panel[:440 - tile] == 255).all() and (panel[440 - tile:blank.shape[0]] < 128).any()
+
+
+def test_prepare_shells_stops_when_asked(monkeypatch):
+    """The shells come first; the title bands, the time axes and the empty draws only while
+    ``stop`` says False (asked before each)."""
+    monkeypatch.setattr(figures, "_X_STRIPS", {})
+    monkeypatch.setattr(figures, "_SHELLS", {})
+    figures.title_band.cache_clear()
+    asked = []
+    figures.prepare_shells(figures.PAPER_PANELS, "stop", ["plot - stop"], (0.0, 1.0),
+                           stop=lambda: asked.append(1) or True)
+    assert len(figures._SHELLS) == 8 and figures._X_STRIPS == {} and asked
+    assert figures.title_band.cache_info().currsize == 0
+    shells = list(figures._SHELLS.values())
+    assert all(fig.stale for fig, _ in shells)  # none drawn
+    figures._SHELLS.clear()
+    figures.prepare_shells(figures.PAPER_PANELS, "stop", ["plot - stop"], (0.0, 1.0), stop=lambda: False)
+    assert len(figures._X_STRIPS) == 2 and figures.title_band.cache_info().currsize == 2
+    assert not any(fig.stale for fig, _ in figures._SHELLS.values())  # each drawn once, empty
+    figures._SHELLS.clear()
 
 
 class _Hits(dict):
