@@ -147,3 +147,31 @@ def test_an_exception_still_becomes_the_fallback(deliveries):
     probe = Probe()
     assert broken(probe, 2) == [-1.0, -1.0]
     assert probe.logged == [(3, "internal error in broken: ZeroDivisionError: division by zero")]
+
+
+def test_an_own_copy_has_its_own_code_and_the_same_guard():
+    @runtime.entry_point(fallback=lambda self, a: [-2.0] * a)
+    def broken(self, a):
+        raise ValueError("no")
+
+    class Probe:
+        logged = []
+
+        def _rt_log(self, status, message):
+            self.logged.append(message)
+
+    copy = runtime.own_copy(broken)
+    assert copy.__code__ is not broken.__code__  # the guard's code, specialized apart
+    assert copy.__wrapped__.__code__ is not broken.__wrapped__.__code__  # and the method's
+    assert copy.__code__.co_name == runtime._GUARD_NAME and copy.__name__ == "broken"
+    probe = Probe()
+    assert copy(probe, 3) == [-2.0] * 3 and probe.logged == ["internal error in broken: ValueError: no"]
+
+
+def test_every_model_class_steps_with_code_of_its_own():
+    from ehss_fmi.fmu.facades import SLAVES
+
+    for name in ("get_real", "set_real", "do_step"):
+        codes = {id(getattr(cls, name).__wrapped__.__code__) for cls in SLAVES}  # (equal, not the same)
+        assert len(codes) == len(SLAVES), name
+    assert len({id(cls._refresh.__code__) for cls in SLAVES}) == len(SLAVES)

@@ -50,6 +50,8 @@ STATE_FORMAT = 1
 entry_point = _rt.entry_point
 """The runtime guard every FMI entry point goes through (:mod:`.runtime`)."""
 _step_rejection = _models.step_rejection
+_PER_CLASS = ("get_real", "set_real", "do_step", "_refresh")
+"""Methods each model's slave class has a copy of (``__init_subclass__``)."""
 
 
 class EhssSlave(Fmi2Slave):
@@ -118,6 +120,10 @@ class EhssSlave(Fmi2Slave):
                              if v.causality is Causality.output and not v.integer}
         cls._NAN_OUTPUTS = (math.nan,) * len(cls._CORE_OUTPUTS)
         cls._ADVANCES = spec.core.advance is not _models.Core.advance
+        # the methods of every step, as this class's own code (specialized for it alone
+        # while the models run side by side; see runtime.own_copy)
+        for name in _PER_CLASS:
+            setattr(cls, name, _rt.own_copy(getattr(EhssSlave, name)))
         # value-reference tuple -> reader of those Reals (of the outputs' tuple if they are
         # all outputs, else of the values) / names of those Real inputs (the native loader
         # passes the same tuples at every call; lists are never cached)
@@ -163,6 +169,13 @@ class EhssSlave(Fmi2Slave):
         self._outputs: Any = tuple(values[name] for name in self._CORE_OUTPUTS)
         self._synced = True
         self._stale = True
+        # the class's tables of every call, as attributes of the instance (which the
+        # interpreter reads in a specialized instruction; a class attribute read through an
+        # instance is a generic look-up in CPython 3.11)
+        self._output_readers = self._OUTPUT_READERS
+        self._writers = self._WRITERS
+        self._step_inputs = self._STEP_INPUTS
+        self._advances = self._ADVANCES
         # the side channel to the native loader that fronts this FMU (fmi2Error etc.)
         self._rt_channel = _rt.Channel.open(kwargs.get("resources"), self.MODEL_NAME,
                                             hosted=self._hosted)
@@ -277,11 +290,11 @@ class EhssSlave(Fmi2Slave):
             return self._reject_step(f"cannot step: {self._failure}" if self._failure
                                      else "do_step before exit_initialization_mode")
         values = self._values
-        problem = _step_rejection(values, self._STEP_INPUTS, self._time, current_time,
+        problem = _step_rejection(values, self._step_inputs, self._time, current_time,
                                   step_size)
         if problem is not None:
             return self._reject_step(problem)
-        if self._ADVANCES:
+        if self._advances:
             try:
                 self._core.advance(values, current_time, step_size)
             except (ValueError, ArithmeticError) as error:
@@ -299,7 +312,7 @@ class EhssSlave(Fmi2Slave):
     def get_real(self, vrs: List[int]) -> List[float]:
         outputs = self._refresh() if self._stale else self._outputs
         try:
-            return self._OUTPUT_READERS[vrs](outputs)
+            return self._output_readers[vrs](outputs)
         except (KeyError, TypeError):  # not seen yet, not all outputs, or a list
             return self._read_real(vrs)
 
@@ -320,7 +333,7 @@ class EhssSlave(Fmi2Slave):
         if isinstance(vrs, tuple) and len(self._OUTPUT_READERS) + len(self._READERS) < _CACHED_TUPLES:
             index = self._OUTPUT_INDEX
             if all(vr in index for vr in vrs):
-                self._OUTPUT_READERS[vrs] = _reader([index[vr] for vr in vrs])
+                self._OUTPUT_READERS[vrs] = _output_reader([index[vr] for vr in vrs])
             else:
                 self._READERS[vrs] = _reader(names)
         return [values[n] for n in names]
@@ -352,7 +365,7 @@ class EhssSlave(Fmi2Slave):
     def set_real(self, vrs: List[int], values: List[float]) -> None:
         if self._initialized:  # the common case: inputs only
             try:
-                names = self._WRITERS[vrs]
+                names = self._writers[vrs]
             except (KeyError, TypeError):  # not seen yet, or a list (PythonFMU's binary)
                 names = self._real_input_names(vrs)
             if names is not None:
@@ -548,11 +561,21 @@ class EhssSlave(Fmi2Slave):
 
 
 def _reader(keys: List[Any]) -> Callable[[Any], Tuple[Any, ...]]:
-    """``store -> (store[key] for key in keys)`` as a tuple, in one C call."""
+    """``store -> (store[key] for key in keys)`` as a tuple (the values: a dictionary)."""
     if len(keys) > 1:
         return operator.itemgetter(*keys)
     key = keys[0]
     return lambda store: (store[key],)
+
+
+def _output_reader(indices: List[int]) -> Callable[[Tuple[Any, ...]], Tuple[Any, ...]]:
+    """``outputs -> (outputs[i] for i in indices)`` as a tuple, in one C call: a slice of
+    the outputs' tuple where the indices follow each other (the usual case: the value
+    references of a model's outputs in order), else an item per index."""
+    first = indices[0]
+    if indices == list(range(first, first + len(indices))):
+        return operator.itemgetter(slice(first, first + len(indices)))
+    return operator.itemgetter(*indices)
 
 
 class _Get:

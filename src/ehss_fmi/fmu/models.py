@@ -74,17 +74,22 @@ def step_rejection(values: Mapping[str, Any], inputs: StepInputs, fmu_time: floa
     the FMU's time, a non-finite input (``inputs``: theirs in ``values``).
 
     Called at every step, so the usual case is short: a communication point equal to the
-    FMU's time skips the tolerance test, and the inputs are checked through their sum
+    FMU's time, or within ``TIME_EPSILON * step_size`` of it, needs no more of the
+    tolerance test, and
+    the inputs are checked through their sum
     (a NaN or an infinity among them makes it non-finite; only then, or when finite
     inputs overflow it, are they looked at one by one)."""
     if not (0.0 < step_size < _INF and _isfinite(current_time)):
         return (f"do_step(t = {current_time!r}, h = {step_size!r}) rejected: t must be finite "
                 "and h finite and > 0")
     t = fmu_time
-    if current_time != t and abs(current_time - t) > TIME_EPSILON * max(abs(t), abs(current_time),
-                                                                         step_size):
-        return (f"currentCommunicationPoint = {current_time!r} s but the FMU is at t = {t!r} s; "
-                "step rejected")
+    if current_time != t:
+        drift = abs(current_time - t)
+        # (the tolerance is at least TIME_EPSILON * step_size: a smaller drift needs no max)
+        if drift > TIME_EPSILON * step_size and drift > TIME_EPSILON * max(
+                abs(t), abs(current_time), step_size):
+            return (f"currentCommunicationPoint = {current_time!r} s but the FMU is at "
+                    f"t = {t!r} s; step rejected")
     if inputs.names and not _isfinite(sum(inputs.read(values))):
         names = inputs.names
         bad = ", ".join(f"{n} = {values[n]!r}" for n in names if not _isfinite(values[n]))

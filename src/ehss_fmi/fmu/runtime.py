@@ -26,9 +26,11 @@ import os
 import signal
 import sys
 import threading
+import types
 from typing import Any, Callable, Optional
 
-__all__ = ["Status", "FmuStatusError", "Channel", "entry_point", "warn", "state_decoder"]
+__all__ = ["Status", "FmuStatusError", "Channel", "entry_point", "own_copy", "warn",
+           "state_decoder"]
 
 
 class Status(enum.IntEnum):
@@ -378,11 +380,37 @@ def entry_point(fallback: Any = None, *, raise_without_loader: bool = False
                         pass_on(self)
             guarded = _ehss_fmi_entry_point_guard
 
+        # a code object of its own: the interpreter specializes each instruction for what
+        # it meets (here: the one method it calls), see own_copy
+        guarded.__code__ = guarded.__code__.replace()
         functools.update_wrapper(guarded, method)
         guarded._rt_entry_point = True  # type: ignore[attr-defined]
+        guarded._rt_options = (fallback, raise_without_loader)  # type: ignore[attr-defined]
         return guarded
 
     return decorate
+
+
+def own_copy(function: Callable[..., Any]) -> Callable[..., Any]:
+    """A copy of ``function`` whose code object is its own (for an entry point made by
+    :func:`entry_point`: of the method, guarded anew with the same options).
+
+    CPython (3.11 and later) specializes each bytecode instruction in place for the types
+    and attributes it meets, and gives up where it meets several: a method that the slave
+    classes of several models share (get_real, set_real, do_step of the FMI 2.0 binding)
+    runs generic attribute look-ups and calls when those models run side by side, as in a
+    co-simulation. A copy per class keeps every one of them specialized."""
+    options = getattr(function, "_rt_options", None)
+    method = function.__wrapped__ if options is not None else function  # type: ignore[attr-defined]
+    copy = types.FunctionType(method.__code__.replace(), method.__globals__, method.__name__,
+                              method.__defaults__, method.__closure__)
+    copy.__kwdefaults__ = method.__kwdefaults__
+    functools.update_wrapper(copy, method)
+    del copy.__wrapped__  # a copy, not a wrapper
+    if options is None:
+        return copy
+    fallback, raise_without_loader = options
+    return entry_point(fallback, raise_without_loader=raise_without_loader)(copy)
 
 
 def _pass_on(slave: Any) -> None:
