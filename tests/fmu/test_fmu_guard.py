@@ -32,6 +32,16 @@ def _interrupt_here() -> None:
     runtime._S.handler(signal.SIGINT, sys._getframe(1))
 
 
+class Probe:
+    """A slave without a loader: what the guard logs (status, message)."""
+
+    def __init__(self):
+        self.logged = []
+
+    def _rt_log(self, status, message):
+        self.logged.append((int(status), message))
+
+
 class Slave:
     """A slave with the guard on a one-, a two- and a many-argument entry point."""
 
@@ -138,12 +148,6 @@ def test_an_exception_still_becomes_the_fallback(deliveries):
     def broken(self, a):
         raise ZeroDivisionError("division by zero")
 
-    class Probe:
-        logged = []
-
-        def _rt_log(self, status, message):
-            self.logged.append((int(status), message))
-
     probe = Probe()
     assert broken(probe, 2) == [-1.0, -1.0]
     assert probe.logged == [(3, "internal error in broken: ZeroDivisionError: division by zero")]
@@ -154,18 +158,13 @@ def test_an_own_copy_has_its_own_code_and_the_same_guard():
     def broken(self, a):
         raise ValueError("no")
 
-    class Probe:
-        logged = []
-
-        def _rt_log(self, status, message):
-            self.logged.append(message)
-
     copy = runtime.own_copy(broken)
     assert copy.__code__ is not broken.__code__  # the guard's code, specialized apart
     assert copy.__wrapped__.__code__ is not broken.__wrapped__.__code__  # and the method's
     assert copy.__code__.co_name == runtime._GUARD_NAME and copy.__name__ == "broken"
     probe = Probe()
-    assert copy(probe, 3) == [-2.0] * 3 and probe.logged == ["internal error in broken: ValueError: no"]
+    assert copy(probe, 3) == [-2.0] * 3
+    assert probe.logged == [(3, "internal error in broken: ValueError: no")]
 
 
 def test_every_model_class_steps_with_code_of_its_own():
