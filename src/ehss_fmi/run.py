@@ -84,13 +84,14 @@ def prepare_fmus(*scenarios: Scenario) -> list[Path]:
 
     built: list[Path] = []
     created: list[Path] = []
+    hashes: dict[bool, str] = {}  # the current source hashes: computed once for all files
     for scenario in scenarios:
         for comp in scenario.components:
             path = Path(comp.fmu_path)
             missing = not path.exists()
             if missing and (path.is_symlink() or not path.parent.is_dir()):
                 continue  # the master reports "no such FMU file" for this component
-            if path not in built and refresh_project_fmu(path):
+            if path not in built and refresh_project_fmu(path, hashes=hashes):
                 built.append(path)
                 if missing:
                     created.append(path)

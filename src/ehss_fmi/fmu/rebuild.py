@@ -18,11 +18,13 @@ from .bundle import PathLike, recorded_source_hash
 from .native import loader_is_stale
 
 
-def refresh_project_fmu(path: PathLike, *, check: bool = True) -> bool:
+def refresh_project_fmu(path: PathLike, *, check: bool = True, hashes: dict[bool, str] | None = None) -> bool:
     """Build the project FMU at ``path`` if it is missing or was built from other sources.
 
     Other names are left alone, and so is a project name that carries no ehss-fmi build
-    record. Returns True when it (re)built the file.
+    record. Returns True when it (re)built the file. ``hashes``: the current source
+    hashes by FMI version (key: FMI 3.0), filled when first needed; a caller that checks
+    several files passes one dict, so that the sources are read and hashed once.
     """
     path = Path(path)
     fmi3 = path.parent.name == "fmi3"
@@ -31,7 +33,10 @@ def refresh_project_fmu(path: PathLike, *, check: bool = True) -> bool:
     models = {m.identifier: m for m in build.Model}
     if path.stem not in (dict(build3.MODELS) if fmi3 else models) or path.suffix != ".fmu":
         return False
-    current = build3.source_hash() if fmi3 else build.source_hash()
+    hashes = {} if hashes is None else hashes
+    if fmi3 not in hashes:
+        hashes[fmi3] = build3.source_hash() if fmi3 else build.source_hash()
+    current = hashes[fmi3]
     if path.exists():
         recorded = recorded_source_hash(path)
         if recorded is None or (recorded == current and not loader_is_stale(path)):
