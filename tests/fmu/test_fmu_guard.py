@@ -174,3 +174,23 @@ def test_every_model_class_steps_with_code_of_its_own():
         codes = {id(getattr(cls, name).__wrapped__.__code__) for cls in SLAVES}  # (equal, not the same)
         assert len(codes) == len(SLAVES), name
     assert len({id(cls._refresh.__code__) for cls in SLAVES}) == len(SLAVES)
+
+
+def test_a_subclass_keeps_its_own_step_and_copies_what_it_inherits():
+    from ehss_fmi.fmu.facades import EhssPlant
+
+    class Counting(EhssPlant):
+        steps = 0
+
+        @runtime.entry_point(fallback=False)
+        def do_step(self, current_time, step_size):
+            Counting.steps += 1
+            return EhssPlant.do_step.__wrapped__(self, current_time, step_size)
+
+    assert Counting.__dict__["do_step"].__wrapped__.__name__ == "do_step"
+    assert id(Counting.get_real.__wrapped__.__code__) != id(EhssPlant.get_real.__wrapped__.__code__)
+    slave = Counting(instance_name="c")
+    slave.setup_experiment(0.0)
+    slave.enter_initialization_mode()
+    slave.exit_initialization_mode()
+    assert slave.do_step(0.0, 1e-4) is True and Counting.steps == 1

@@ -123,7 +123,8 @@ class EhssSlave(Fmi2Slave):
         # the methods of every step, as this class's own code (specialized for it alone
         # while the models run side by side; see runtime.own_copy)
         for name in _PER_CLASS:
-            setattr(cls, name, _rt.own_copy(getattr(EhssSlave, name)))
+            if name not in cls.__dict__:  # (a subclass's own definition is its own already)
+                setattr(cls, name, _rt.own_copy(getattr(cls, name)))
         # value-reference tuple -> reader of those Reals (of the outputs' tuple if they are
         # all outputs, else of the values) / names of those Real inputs (the native loader
         # passes the same tuples at every call; lists are never cached)

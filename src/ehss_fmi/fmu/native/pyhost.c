@@ -702,13 +702,15 @@ ehss_handle *ehss_find(ehss_registry *r, int (*match)(const ehss_handle *, const
 int ehss_mode_allows(void *inst, const ehss_machine *machine, int mode, const char *function,
                      unsigned allowed, const char *context)
 {
-    char list[256] = "";
+    char list[256]; /* the allowed states, for the message (set only if needed: every FMI
+                       call passes here) */
     if (mode == machine->fatal_mode) {
         ehss_log(inst, EHSS_ST_FATAL, "%s: the instance was corrupted by an earlier fatal error; "
                  "only %s is possible", function, machine->free_function);
         return EHSS_ST_FATAL;
     }
     if (allowed & M(mode)) return EHSS_ST_OK;
+    list[0] = '\0';
     for (int m = 0; m <= machine->error_mode; ++m)
         if (allowed & M(m))
             ehss_append(list, sizeof list, "%s%s", list[0] ? ", " : "", machine->names[m]);
