@@ -446,12 +446,12 @@ def prepare_shells(panels: Sequence[Panel], title: str, plot_titles: Sequence[st
     overview (the figure process does this while the FMUs run: creating an axes and its
     ticks is a third of drawing a panel); with ``time_range`` (the run's start and stop
     time, s), also their time axis's tick labels and label (:func:`_draw_x_strip`: a
-    fifth of a panel); then draws the first figure (s, when it is one) once, empty: the
-    first figure a process draws costs more than the next (s: 165 ms CPU without, 100
-    ms with; the others drawn ahead too gained little for their 40 ms each). ``stop``:
-    asked between these steps; once it says True, the rest is left (the figures have
-    been handed over: each job makes what is missing). A call that finds no shell or
-    strip makes its own figure, the same way: the files are the same."""
+    fifth of a panel); then draws each figure once, empty, s first: the first draw of a
+    figure costs more than the next (s: 165 ms CPU without, 100 ms with; the nine
+    figures' jobs 0.6 s CPU instead of 0.73, median of 5, for 0.3 s more beforehand).
+    ``stop``: asked between these steps; once it says True, the rest is left (the
+    figures have been handed over: each job makes what is missing). A call that finds
+    no shell or strip makes its own figure, the same way: the files are the same."""
     stop = stop or (lambda: False)
     panels = tuple(panels)
     shells = {("panel", panel, title): _panel_shell(panel, title) for panel in panels}
@@ -469,9 +469,10 @@ def prepare_shells(panels: Sequence[Panel], title: str, plot_titles: Sequence[st
             fig = new_figure(layout=None, dpi=DPI)
             Margins(title_lines=plain_text(plot_title).count("\n") + 1).apply(fig)
             _draw_x_strip(fig, fig.add_subplot(), time_range)
-    first = next(iter(shells.values()), None)
-    if first is not None and not stop():
-        first[0].canvas.draw()
+    for fig, _ in shells.values():
+        if stop():
+            return
+        fig.canvas.draw()
 
 
 _X_STRIPS: dict[tuple, np.ndarray] = {}

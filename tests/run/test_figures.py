@@ -178,8 +178,7 @@ def test_prepare_shells_stops_when_asked(monkeypatch):
     figures._SHELLS.clear()
     figures.prepare_shells(figures.PAPER_PANELS, "stop", ["plot - stop"], (0.0, 1.0), stop=lambda: False)
     assert len(figures._X_STRIPS) == 2 and figures.title_band.cache_info().currsize == 2
-    drawn_empty = [fig.stale for fig, _ in figures._SHELLS.values()]
-    assert drawn_empty == [False] + [True] * 7  # the first (s) drawn once, empty
+    assert not any(fig.stale for fig, _ in figures._SHELLS.values())  # each drawn once, empty
     figures._SHELLS.clear()
 
 
