@@ -211,7 +211,7 @@ def test_a_cluster_without_workers_stops_the_sweep_instead_of_hanging(write_spec
     spec = load_spec(write_spec(GRID, "grid.toml"))
     cases = [c for c in expand(spec) if c.variant == "smc"]
     store = store_for(spec, tmp_path / "workerless.csv")
-    with LocalCluster(n_workers=0, processes=False, dashboard_address=None) as cluster, \
+    with LocalCluster(n_workers=0, processes=False, dashboard_address=":0") as cluster, \
             Client(cluster) as client:
         started = time.monotonic()
         # the window of a cluster without threads: WINDOW_PER_THREAD runs submitted
