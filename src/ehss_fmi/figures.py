@@ -35,6 +35,7 @@ from .roles import Role, RoleSignals
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
+    from matplotlib.text import Text
 
 TIME = None
 """A panel's x axis when it is time."""
@@ -417,16 +418,70 @@ def _overview_band(title: str, tile_width: int) -> np.ndarray:
     return title_band(plain_text(title), 12.0, 2 * tile_width / DPI, 0.5, _band_height(title, 12.0))
 
 
+SMALLEST_TITLE_PT = 6.0
+"""Smallest font size (pt) a run's title is shrunk to so that it fits its figure's width;
+a line still too wide there is shortened with an ellipsis (the whole title is in
+summary.json and the scenario)."""
+
+TITLE_SIDE_ROOM = 0.05
+"""Room (in) kept free of a title at each side of its figure."""
+
+
 @lru_cache(maxsize=8)
 def title_band(text: str, fontsize: float, width: float, centre: float, height: float) -> np.ndarray:
     """``text`` (shown as written: pass it through :func:`plain_text`) at ``fontsize``
     pt centred at ``centre`` (a fraction of the width) of a white band ``width`` x
-    ``height`` in at :data:`DPI`: its pixels (RGB, read-only; drawn once per process)."""
+    ``height`` in at :data:`DPI`: its pixels (RGB, read-only; drawn once per process).
+    A text wider than the band is shown smaller (:data:`SMALLEST_TITLE_PT` at the least),
+    then each line still too wide ends in an ellipsis: nothing is cut off at the edges."""
     fig = new_figure(width, height, layout=None, dpi=DPI)
-    fig.text(centre, 0.5, text, ha="center", va="center", fontsize=fontsize)
+    shown = fig.text(centre, 0.5, text, ha="center", va="center", fontsize=fontsize)
+    _fit_width(shown, (width - 2 * TITLE_SIDE_ROOM) * DPI)
+    # centred at ``centre`` when it fits there, else as near to it as the edges allow
+    half = shown.get_window_extent(fig.canvas.get_renderer()).width / 2 / DPI / width
+    side = TITLE_SIDE_ROOM / width
+    shown.set_x(min(max(centre, side + half), 1.0 - side - half))
     band = rendered(fig, DPI)[..., :3].copy()
     band.flags.writeable = False
     return band
+
+
+def _fit_width(text: "Text", room: float) -> None:
+    """Make ``text`` (centred) at most ``room`` pixels wide: a smaller font, down to
+    :data:`SMALLEST_TITLE_PT`, then its too-wide lines shortened with an ellipsis."""
+    renderer = text.figure.canvas.get_renderer()
+
+    def width() -> float:
+        return text.get_window_extent(renderer).width
+
+    for _ in range(4):  # glyph widths do not scale exactly with the size: measure again
+        measured, size = width(), text.get_fontsize()
+        if measured <= room or size <= SMALLEST_TITLE_PT:
+            break
+        text.set_fontsize(max(SMALLEST_TITLE_PT, math.floor(size * room / measured * 10) / 10))
+    if width() <= room:
+        return
+    lines = text.get_text().split("\n")
+    for i, line in enumerate(lines):
+        text.set_text(line)
+        if width() <= room:
+            continue
+        keep_low, keep_high = 0, len(line)  # the longest start that fits with the ellipsis
+        while keep_low < keep_high:
+            keep = (keep_low + keep_high + 1) // 2
+            text.set_text(_shortened(line, keep))
+            if width() <= room:
+                keep_low = keep
+            else:
+                keep_high = keep - 1
+        lines[i] = _shortened(line, keep_low)
+    text.set_text("\n".join(lines))
+
+
+def _shortened(line: str, keep: int) -> str:
+    """The first ``keep`` characters of ``line`` and an ellipsis, never ending in the
+    backslash of an escaped ``$`` (:func:`plain_text`)."""
+    return line[:keep].rstrip().rstrip("\\") + "\u2026"
 
 
 _SHELLS: dict[tuple, tuple] = {}

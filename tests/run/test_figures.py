@@ -162,6 +162,48 @@ def test_a_title_reaching_into_the_band_stays_in_its_tile(tmp_path, monkeypatch)
         assert (panel[:440 - tile] == 255).all() and (panel[440 - tile:blank.shape[0]] < 128).any()
 
 
+def _ink_columns(band: np.ndarray) -> np.ndarray:
+    """The columns of a band (RGB) where the text put ink."""
+    return np.flatnonzero((band < 200).any(axis=(0, 2)))
+
+
+@pytest.mark.parametrize("length", [110, 2000])
+def test_a_title_wider_than_its_figure_is_shown_whole_or_shortened_never_cut(length):
+    """A run's title is its scenario's name and description, which can be long: shown
+    smaller to fit the figure's width (6.4 in at 110 dpi, 704 px, less 0.05 in a side),
+    at SMALLEST_TITLE_PT and shortened with an ellipsis when even that is too wide."""
+    words = ("load mass 200 kg, piecewise-constant desired position, SMC " * 40)[:length]
+    band = figures.title_band(words, 10.0, 6.4, 0.55, 0.3)
+    ink = _ink_columns(band)
+    side = figures.TITLE_SIDE_ROOM * figures.DPI
+    assert ink.size and ink[0] >= side - 1 and ink[-1] <= band.shape[1] - side, (ink[0], ink[-1])
+    fig = figures.new_figure(6.4, 0.3, layout=None, dpi=figures.DPI)
+    text = fig.text(0.5, 0.5, words, ha="center", fontsize=10.0)
+    room = (6.4 - 2 * figures.TITLE_SIDE_ROOM) * figures.DPI
+    figures._fit_width(text, room)
+    assert text.get_window_extent(fig.canvas.get_renderer()).width <= room
+    if length == 110:  # fits at a smaller size: the whole text, no smaller than needed
+        assert text.get_text() == words and figures.SMALLEST_TITLE_PT < text.get_fontsize() < 10.0
+        text.set_fontsize(text.get_fontsize() + 0.5)
+        assert text.get_window_extent(fig.canvas.get_renderer()).width > room * 0.97
+    else:  # too long at the smallest size: its start and an ellipsis
+        shown = text.get_text()
+        assert text.get_fontsize() == figures.SMALLEST_TITLE_PT
+        assert shown.endswith("\u2026") and words.startswith(shown[:-1]) and len(shown) < length
+
+
+def test_a_title_that_fits_keeps_its_size_and_place():
+    band = figures.title_band("run: 1 mm step", 10.0, 6.4, 0.55, 0.3)
+    fig = figures.new_figure(6.4, 0.3, layout=None, dpi=figures.DPI)
+    fig.text(0.55, 0.5, "run: 1 mm step", ha="center", va="center", fontsize=10.0)
+    assert np.array_equal(band, figures.rendered(fig, figures.DPI)[..., :3])
+
+
+def test_an_ellipsis_never_follows_the_backslash_of_an_escaped_dollar():
+    assert figures._shortened(figures.plain_text("cost $5 per run"), 6) == "cost \u2026"
+    assert figures._shortened("a\\$b", 2) == "a\u2026"
+
+
 def test_prepare_shells_stops_when_asked(monkeypatch):
     """The shells come first; the title bands, the time axes and the empty draws only while
     ``stop`` says False (asked before each)."""
