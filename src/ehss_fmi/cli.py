@@ -855,6 +855,12 @@ def _call(handler, args: argparse.Namespace) -> int:
     return outcome
 
 
+def _untouched(out: Path) -> str:
+    """``; OUT was left as it was`` (it is there), or ``; OUT was not created`` (it was
+    not there before the command, and nothing was published)."""
+    return f"; {out} was left as it was" if os.path.lexists(out) else f"; {out} was not created"
+
+
 def _report_abort(command: str, abort, source: Optional[Path]) -> int:
     """The one line for a supervised child that did not finish (:class:`~ehss_fmi.
     supervision.Abort`); exit status 1, or 128 + the signal after an interrupt."""
@@ -862,7 +868,7 @@ def _report_abort(command: str, abort, source: Optional[Path]) -> int:
 
     if abort.progress_open:
         print(file=sys.stderr)  # end the dead child's unfinished progress bar line
-    left = "".join(_earlier_run(o) or f"; {o} was left as it was" for o in abort.outputs)
+    left = "".join(_earlier_run(o) or _untouched(o) for o in abort.outputs)
     if abort.signum:
         name = Interrupted(abort.signum).signal_name
         if abort.forced:

@@ -251,7 +251,7 @@ def test_an_fmu_that_does_not_return_is_killed_after_the_grace(cfmu_kit, tmp_pat
     assert waited >= float(GRACE)  # the grace period (a lower bound: never flaky)
     lines = [line for line in err.splitlines() if line.startswith("ehss-fmi run:")]
     assert lines == ["ehss-fmi run: interrupted (SIGINT): component plant did not return from fmi2DoStep "
-                     f"at t = 0.005 s: killed {GRACE} s after the SIGINT; out was left as it was"]
+                     f"at t = 0.005 s: killed {GRACE} s after the SIGINT; out was not created"]
     assert not (tmp_path / "out").exists() and left_behind(tmp_path) == []
 
 
@@ -264,7 +264,7 @@ def test_a_second_interrupt_kills_a_hung_fmu_at_once(cfmu_kit, tmp_path):
     assert proc.returncode == 143  # the first signal's status
     lines = [line for line in err.splitlines() if line.startswith("ehss-fmi run:")]
     assert lines == ["ehss-fmi run: interrupted (SIGTERM, then SIGINT): component plant did not return "
-                     "from fmi2Terminate at t = 0.009 s: killed at once; out was left as it was"]
+                     "from fmi2Terminate at t = 0.009 s: killed at once; out was not created"]
     assert not (tmp_path / "out").exists() and left_behind(tmp_path) == []
 
 
@@ -414,7 +414,8 @@ def test_a_crash_in_validate_gives_one_line_and_leaves_nothing(cfmu_kit, tmp_pat
     """``validate --plant`` with the faulty plant (the FMU under test, stepped by the plant
     check before its CVode reference, so the fault comes within a second; an empty --fmus:
     check 1 validates the plant alone): one line naming the plant's file, the component and
-    the FMI call, exit status 1, --out unchanged (absent), no stage, lock or extraction
+    the FMI call, exit status 1, --out unchanged (absent: "not created"; an empty folder:
+    "left as it was"), no stage, lock or extraction
     folder (FMPy's included: the FMUs of validate are extracted into folders of ours)."""
     from ehss_fmi.cli import main
 
@@ -424,11 +425,16 @@ def test_a_crash_in_validate_gives_one_line_and_leaves_nothing(cfmu_kit, tmp_pat
     tmp.mkdir()
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(tempfile, "tempdir", str(tmp))
+    out_there = fault is Fault.EXIT  # an empty --out folder of the user's, or none
+    if out_there:
+        (tmp_path / "out").mkdir()
     argv = ["validate", "--quick", "--quiet", "--no-build", "--fmus", "fmus", "--plant", str(plant), "--out", "out"]
     assert main(argv) == 1
     err = capfd.readouterr().err
-    assert err.splitlines() == [f"ehss-fmi validate: error: {plant}: {crash_reason(fault, phase)}; out was left as it was"]
-    assert sorted(p.name for p in tmp_path.iterdir()) == [".tmp", "fmus"] and not list(tmp.iterdir())
+    left = "out was left as it was" if out_there else "out was not created"
+    assert err.splitlines() == [f"ehss-fmi validate: error: {plant}: {crash_reason(fault, phase)}; {left}"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".tmp", "fmus", *(["out"] if out_there else [])]
+    assert not list(tmp.iterdir()) and (not out_there or not list((tmp_path / "out").iterdir()))
 
 
 @pytest.mark.usefixtures("no_faulthandler")

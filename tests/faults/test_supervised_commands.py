@@ -50,6 +50,6 @@ def test_a_crash_during_reproduce_gives_one_line_and_publishes_nothing(tmp_path)
     (line,) = error_lines(done.stderr, "reproduce")
     # no FMI call under way (the stand-in crashes between them): the supervisor says so
     assert line == ("ehss-fmi reproduce: error: the process died outside any FMI call: SIGSEGV "
-                    "(segmentation fault); out was left as it was"), line
+                    "(segmentation fault); out was not created"), line
     assert sorted(p.name for p in tmp_path.iterdir()) == [".tmp"]  # no out, stage or lock
     assert list((tmp_path / ".tmp").iterdir()) == []
