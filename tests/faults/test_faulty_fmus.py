@@ -87,9 +87,11 @@ def crash_reason(fault: Fault, phase: Phase) -> str:
 def isolated_reason(fault: Fault, phase: Phase) -> str:
     """What an isolated run says of the crash of its FMU's process."""
     function, t = CALLS[phase]
-    at = "" if t is None else f" at t={t:g} s"
-    how = "exited with status 0" if fault is Fault.EXIT else f"was killed by {SIGNAL_NAMES[fault].split()[0]}"
-    return f"component 'plant': the process of its isolated FMU {how} in {function}{at}"
+    at = "" if t is None else f" at t = {t:g} s"
+    if fault is Fault.EXIT:
+        return (f"component plant ended its isolated process in {function}{at}: exit status 0 "
+                "(exit() called before the work was done)")
+    return f"component plant crashed its isolated process in {function}{at}: {SIGNAL_NAMES[fault]}"
 
 
 def stuck_reason(phase: Phase) -> str:
@@ -158,7 +160,7 @@ def test_each_fault_in_each_phase_gives_one_line_and_leaves_nothing(cfmu_kit, ea
             expected = [f"ehss-fmi run: error: {scenario}: {crash_reason(fault, phase)}{kept}"]
         else:
             partial = "" if phase in (Phase.INSTANTIATE, Phase.INITIALIZE) else (
-                f"; partial results up to t={0.005 if phase is Phase.DO_STEP else 0.01:g} s in out.partial")
+                f"; partial results up to t = {0.005 if phase is Phase.DO_STEP else 0.01:g} s in out.partial")
             expected = [f"ehss-fmi run: error: {scenario}: {isolated_reason(fault, phase)}{partial}{kept}"]
     assert capfd.readouterr().err.splitlines() == expected  # that line alone (--quiet)
     assert digest(tmp_path / "out") == before

@@ -328,7 +328,8 @@ def test_crash_of_an_isolated_fmu_is_one_line_naming_component_function_time_and
         with execution:
             execution.run()
     crash = info.value
-    assert str(crash) == "component 'b': the process of its isolated FMU was killed by SIGSEGV in fmi2SetReal at t=0.03 s"
+    assert str(crash) == ("component b crashed its isolated process in fmi2SetReal at t = 0.03 s: "
+                          "SIGSEGV (segmentation fault)")
     assert (crash.component, crash.function, crash.time, crash.signal, crash.exit_code) == (
         "b", "fmi2SetReal", 0.03, signal.SIGSEGV, None)
     assert (crash.reached, crash.steps) == (0.03, 3)
@@ -410,7 +411,7 @@ def test_a_hanging_isolated_fmu_is_named_and_killed_by_an_abort(cfmu_kit):
         master.join(60)
     assert not master.is_alive()
     assert len(raised) == 1 and isinstance(raised[0], FmuCrashed), raised
-    assert str(raised[0]) == "component 'plant': the process of its isolated FMU was killed by SIGKILL in fmi2DoStep at t=0.03 s"
+    assert str(raised[0]) == "component plant crashed its isolated process in fmi2DoStep at t = 0.03 s: SIGKILL (killed)"
     assert rec.result["time"][-1] == pytest.approx(0.03)
     assert all(i.closed and not i.unzip_dir.exists() for i in execution.closed_instances)
 

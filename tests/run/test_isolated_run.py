@@ -72,15 +72,16 @@ def test_crash_of_an_isolated_fmu_in_the_cli(cfmu_kit, tmp_path):
     assert done.returncode == 1
     partial = tmp_path / "out.partial"
     assert done.stderr.splitlines() == [
-        f"ehss-fmi run: error: {path}: component 'plant': the process of its isolated FMU was killed by "
-        f"SIGSEGV in fmi2DoStep at t=0.03 s; partial results up to t=0.03 s in {partial}"]
+        f"ehss-fmi run: error: {path}: component plant crashed its isolated process in fmi2DoStep at "
+        f"t = 0.03 s: SIGSEGV (segmentation fault); partial results up to t = 0.03 s in {partial}"]
     assert not out.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["faulty.toml", "out.partial"]
     assert sorted(p.name for p in partial.iterdir()) == ["manifest.json", "results.partial.csv", "summary.json"]
     summary = json.loads((partial / "summary.json").read_text())
     assert summary["partial"] is True and summary["outcome"]["completed"] is False
     assert summary["outcome"]["time"] == 0.03 and summary["outcome"]["steps"] == 3
-    assert summary["failure"].startswith("component 'plant': the process of its isolated FMU was killed by SIGSEGV")
+    assert summary["failure"].startswith("component plant crashed its isolated process in fmi2DoStep at t = 0.03 s: "
+                                         "SIGSEGV (segmentation fault)")
     assert summary["metrics_not_computed"] == "partial results of a failed run (up to t = 0.03 s)"
     with (partial / "results.partial.csv").open() as handle:
         rows = list(csv.reader(handle))
@@ -101,8 +102,9 @@ def test_exit_of_an_isolated_fmu_through_the_python_api(cfmu_kit, tmp_path):
     crash = info.value
     assert (crash.component, crash.function, crash.time, crash.signal, crash.exit_code) == (
         "plant", "fmi2DoStep", 0.03, None, 3)
-    assert str(crash) == ("component 'plant': the process of its isolated FMU exited with status 3 in fmi2DoStep "
-                          f"at t=0.03 s; partial results up to t=0.03 s in {tmp_path / 'out.partial'}")
+    assert str(crash) == ("component plant ended its isolated process in fmi2DoStep at t = 0.03 s: exit status 3 "
+                          "(exit() called before the work was done); partial results up to t = 0.03 s in "
+                          f"{tmp_path / 'out.partial'}")
     assert not (tmp_path / "out").exists()
 
 
@@ -194,8 +196,9 @@ def test_partial_results_of_an_earlier_run_are_named_never_taken_for_this_one(cf
     done = run_cli("run", str(early), "--out", str(out), "--quiet")
     assert done.returncode == 1
     (line,) = done.stderr.splitlines()
-    assert line.startswith(f"ehss-fmi run: error: {early}: component 'plant': the process of its isolated FMU "
-                           "was killed by SIGSEGV in fmi2ExitInitializationMode") and line.endswith("; " + earlier), line
+    assert line.startswith(f"ehss-fmi run: error: {early}: component plant crashed its isolated process in "
+                           "fmi2ExitInitializationMode") and line.endswith("; " + earlier), line
+    assert ": SIGSEGV (segmentation fault); " in line, line
     ok = _faulty(tmp_path, cfmu_kit, Fault.NONE, file="ok.toml")
     done = run_cli("run", str(ok), "--out", str(out))
     assert done.returncode == 0, done.stderr

@@ -115,8 +115,8 @@ def test_isolated_components_in_a_sweep_crash_alone_and_once_per_process_fmus_ru
     assert code == 1
     assert {k: r["status"] for k, r in rows.items()} == {
         ("segv", 200.0): "ok", ("segv", 300.0): "failed", ("twice", 200.0): "ok", ("twice", 300.0): "ok"}
-    reason = ("FmuCrashed: component 'plant': the process of its isolated FMU was killed by SIGSEGV in fmi2DoStep "
-              "at t=0.005 s")
+    reason = ("FmuCrashed: component plant crashed its isolated process in fmi2DoStep at t = 0.005 s: "
+              "SIGSEGV (segmentation fault)")
     assert rows["segv", 300.0]["error"] == reason
     assert rows["segv", 200.0]["max_abs_u"] == 1.0  # u held at 1 A
     # twice: plant.u = a.v, the lag from rest: v_n = 1 - 0.9^n (h = tau / 10), max at n = 10
@@ -140,8 +140,8 @@ def test_sweep_isolate_runs_every_component_isolated_and_a_timeout_kills_the_iso
     spec.write_text(SPEC.format(twice="").replace("[200.0, 300.0]", "[300.0]"))
     code, rows = _sweep(private_client, spec, tmp_path / "segv", "--isolate")
     assert code == 1 and rows["segv", 300.0]["error"] == (
-        "FmuCrashed: component 'plant': the process of its isolated FMU was killed by SIGSEGV in fmi2DoStep "
-        "at t=0.005 s")
+        "FmuCrashed: component plant crashed its isolated process in fmi2DoStep at t = 0.005 s: "
+        "SIGSEGV (segmentation fault)")
     spec.write_text(spec.read_text().replace('"plant.fault" = 1', '"plant.fault" = 4'))  # HANG
     code, rows = _sweep(private_client, spec, tmp_path / "hang", "--isolate", "--run-timeout", "1")
     error = rows["segv", 300.0]["error"]

@@ -165,11 +165,21 @@ class FmuCrashed(MasterError):
         return f"exit status {self.exit_code}"
 
     def __str__(self) -> str:
-        when = "" if self.time is None else f" at t={self.time:.12g} s"
-        how = f"was killed by {self.cause}" if self.signal is not None else f"exited with status {self.exit_code}"
-        text = f"component '{self.component}': the process of its isolated FMU {how} in {self.function}{when}"
+        """As the supervisor says it of an FMU that crashed the command's own process
+        (:meth:`ehss_fmi.supervision.Abort.cause`), its process named: ``component plant
+        crashed its isolated process in fmi2DoStep at t = 0.03 s: SIGSEGV (segmentation
+        fault)``, or ``... ended its isolated process ...: exit status 3 (exit() called
+        before the work was done)``."""
+        from ..supervision import describe_signal
+
+        when = "" if self.time is None else f" at t = {self.time:.12g} s"
+        if self.signal is not None:
+            verb, how = "crashed", describe_signal(self.signal)
+        else:
+            verb, how = "ended", f"exit status {self.exit_code} (exit() called before the work was done)"
+        text = f"component {self.component} {verb} its isolated process in {self.function}{when}: {how}"
         if self.partial is not None:
-            text += f"; partial results up to t={self.reached:.12g} s in {self.partial}"
+            text += f"; partial results up to t = {self.reached:.12g} s in {self.partial}"
         return text
 
 
