@@ -198,10 +198,7 @@ class Abort:
         """What ended the process, e.g. ``component plant crashed the process in fmi2DoStep
         at t = 0.01 s: SIGSEGV (segmentation fault)`` (for a crash or an exit)."""
         at = f" at t = {self.time:.6g} s" if self.time is not None else ""
-        if self.child_signal is not None:
-            how, verb = describe_signal(self.child_signal), "crashed"
-        else:
-            how, verb = f"exit status {self.exit_status} (exit() called before the work was done)", "ended"
+        verb, how = describe_death(self.child_signal, self.exit_status)
         if self.function is None:
             return f"the process died outside any FMI call: {how}"
         if self.component:
@@ -631,6 +628,16 @@ def _discard_pending(watched: set) -> None:
     parent's handlers when the mask is restored)."""
     while signal.sigtimedwait(watched, 0) is not None:
         pass
+
+
+def describe_death(signum: int | None, exit_status: int | None) -> tuple[str, str]:
+    """(verb, how) of a process that died in an FMU's call: ``("crashed", "SIGSEGV
+    (segmentation fault)")`` for a signal, else ``("ended", "exit status 3 (exit() called
+    before the work was done)")`` (the words of :meth:`Abort.cause` and of
+    :class:`ehss_fmi.master.FmuCrashed`, for an FMU in the command's process or its own)."""
+    if signum is not None:
+        return "crashed", describe_signal(signum)
+    return "ended", f"exit status {exit_status} (exit() called before the work was done)"
 
 
 def describe_signal(signum: int) -> str:

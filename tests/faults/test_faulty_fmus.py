@@ -74,24 +74,20 @@ def faulty_plant(cfmu_kit, fault: Fault, phase: Phase) -> tuple[Path, dict]:
     return cfmu_kit.faulty(2), {"fault": int(fault), "fault_phase": int(phase), "fault_time": 0.005}
 
 
-def crash_reason(fault: Fault, phase: Phase) -> str:
-    """What the supervisor says of this crash (in `run`'s line and a sweep's store)."""
+def crash_reason(fault: Fault, phase: Phase, process: str = "the process") -> str:
+    """What the supervisor says of this crash (in `run`'s line and a sweep's store); with
+    ``process="its isolated process"``, what an isolated run says of its FMU's process."""
     function, t = CALLS[phase]
     at = "" if t is None else f" at t = {t:g} s"
     if fault is Fault.EXIT:
-        return (f"component plant ended the process in {function}{at}: exit status 0 "
+        return (f"component plant ended {process} in {function}{at}: exit status 0 "
                 "(exit() called before the work was done)")
-    return f"component plant crashed the process in {function}{at}: {SIGNAL_NAMES[fault]}"
+    return f"component plant crashed {process} in {function}{at}: {SIGNAL_NAMES[fault]}"
 
 
 def isolated_reason(fault: Fault, phase: Phase) -> str:
     """What an isolated run says of the crash of its FMU's process."""
-    function, t = CALLS[phase]
-    at = "" if t is None else f" at t = {t:g} s"
-    if fault is Fault.EXIT:
-        return (f"component plant ended its isolated process in {function}{at}: exit status 0 "
-                "(exit() called before the work was done)")
-    return f"component plant crashed its isolated process in {function}{at}: {SIGNAL_NAMES[fault]}"
+    return crash_reason(fault, phase, "its isolated process")
 
 
 def stuck_reason(phase: Phase) -> str:

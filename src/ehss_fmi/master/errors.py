@@ -170,13 +170,10 @@ class FmuCrashed(MasterError):
         crashed its isolated process in fmi2DoStep at t = 0.03 s: SIGSEGV (segmentation
         fault)``, or ``... ended its isolated process ...: exit status 3 (exit() called
         before the work was done)``."""
-        from ..supervision import describe_signal
+        from ..supervision import describe_death
 
         when = "" if self.time is None else f" at t = {self.time:.12g} s"
-        if self.signal is not None:
-            verb, how = "crashed", describe_signal(self.signal)
-        else:
-            verb, how = "ended", f"exit status {self.exit_code} (exit() called before the work was done)"
+        verb, how = describe_death(self.signal, self.exit_code)
         text = f"component {self.component} {verb} its isolated process in {self.function}{when}: {how}"
         if self.partial is not None:
             text += f"; partial results up to t = {self.reached:.12g} s in {self.partial}"
