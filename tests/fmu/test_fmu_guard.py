@@ -118,6 +118,28 @@ def test_a_call_on_another_thread_never_passes_it_on(deliveries):
     assert done == [5] and deliveries == [] and runtime._S.pending[0] is True
 
 
+def test_a_native_host_calling_with_no_python_frame_below_gets_it_passed_on(deliveries, monkeypatch):
+    """A C host (the loader's fast path, PythonFMU's binary) calls the guarded method with
+    no Python frame under the guard's: the deferred SIGINT is still passed on once, and
+    the next call is not affected. The call runs as the first frame of a thread started
+    from C (``_thread.start_new_thread``), taken for the host's main thread."""
+    import _thread
+    import time
+
+    monkeypatch.setattr(runtime, "_get_ident", lambda: runtime._MAIN_IDENT)
+    slave = Slave()
+    for expected in (1, 2):
+        running = _thread._count()
+        _thread.start_new_thread(slave.one, (7,))
+        deadline = time.monotonic() + 30.0
+        while _thread._count() <= running and time.monotonic() < deadline and len(slave.seen) < expected:
+            time.sleep(0.001)  # started
+        while _thread._count() > running and time.monotonic() < deadline:
+            time.sleep(0.001)  # and ended
+        assert slave.seen == [True] * expected
+        assert len(deliveries) == expected and runtime._S.pending[0] is False
+
+
 def test_the_guard_code_carries_the_name_the_handler_looks_for():
     for method in (Slave.one, Slave.two, Slave.many):
         assert method.__code__.co_name == runtime._GUARD_NAME

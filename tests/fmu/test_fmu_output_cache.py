@@ -189,3 +189,17 @@ def test_communication_point_tolerance_is_relative_and_one_sided_checks_stay():
     assert models.step_rejection({"u": 0.5}, models.StepInputs(("u",)), 0.0, 0.0, H) is None
     assert "u = nan" in models.step_rejection({"u": math.nan}, models.StepInputs(("u",)), 0.0,
                                                0.0, H)
+
+
+def test_a_set_refused_after_earlier_values_were_stored_leaves_no_stale_outputs():
+    """fmi2SetReal with a valid input, then an unknown value reference: an error, but the
+    first value is stored (as PythonFMU's own set did); the outputs read next are the
+    core's for the stored input, not those cached before the call."""
+    slave, vr = _slave(EhssPlant, m=200.0)
+    outputs = tuple(vr[n] for n in PLANT_OUTPUTS)
+    p = PlantParameters(m=200.0).validate()
+    state = plant.PlantState()
+    assert list(slave.get_real(outputs)) == list(plant.outputs(p, state, 0.0, 0.0))  # cached
+    slave.set_real([vr["u"], len(EhssPlant.VARIABLES) + 100], [0.004, 1.0])  # refused: unknown vr
+    assert slave._values["u"] == 0.004
+    assert list(slave.get_real(outputs)) == list(plant.outputs(p, state, 0.004, 0.0))

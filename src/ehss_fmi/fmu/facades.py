@@ -352,6 +352,7 @@ class EhssSlave(Fmi2Slave):
              inputs: Dict[int, str], convert: type, kind: str) -> None:
         store = self._synced_values()  # (an output set before initialization stays set)
         allowed = inputs if self._initialized else table
+        self._stale = True  # first: a later value reference may be refused after earlier stores
         for vr, value in zip(vrs, values):
             name = allowed.get(vr)
             if name is not None:
@@ -360,7 +361,6 @@ class EhssSlave(Fmi2Slave):
                 self._refuse_set(table[vr], convert(value))
             else:
                 self._unknown(vrs, table, kind)
-        self._stale = True
 
     @entry_point()
     def set_real(self, vrs: List[int], values: List[float]) -> None:
@@ -432,8 +432,8 @@ class EhssSlave(Fmi2Slave):
                 and state.get("model") == self.MODEL_NAME):
             raise _rt.FmuStatusError(_rt.Status.ERROR, "FMU state of another model or format "
                                                        "refused")
+        self._stale = True  # first: a failing setup or restore must not leave old outputs served
         self._synced_values().update(state["values"])
-        self._outputs = tuple(self._values[name] for name in self._CORE_OUTPUTS)
         self._time = state["time"]
         self._initialized = state["initialized"]
         self._failure = state["failure"]
@@ -443,7 +443,6 @@ class EhssSlave(Fmi2Slave):
             except ParameterError as error:
                 self._failure = str(error)
         self._core.restore(state["internal"])
-        self._stale = True
 
     _fmu_state_to_bytes = staticmethod(_interface.state_to_bytes)
     _fmu_state_from_bytes = staticmethod(_interface.state_from_bytes)

@@ -419,7 +419,9 @@ def _pass_on(slave: Any) -> None:
     call, leaves it to the outermost call's guard)."""
     if _get_ident() != _MAIN_IDENT or _S.depth[0] > 0:
         return
-    if _in_guard(sys._getframe(2), _GUARD_NAME):  # 0: here, 1: the guard, 2: its caller
+    # 0: here, 1: the guard, its f_back: its caller (None when a C host called it directly:
+    # the loader's fast path or PythonFMU's binary, with no Python frame below)
+    if _in_guard(sys._getframe(1).f_back, _GUARD_NAME):
         return
     _S.pending[0] = False
     _deliver_later(_channel(slave))
