@@ -174,20 +174,10 @@ class Margins:
 
     def apply(self, fig: "Figure") -> None:
         """Place ``fig``'s subplot grid (one axes, or a twin pair) within the margins."""
-        fig.subplots_adjust(**self.grid(fig))
-
-    def grid(self, fig: "Figure", *, rows: int = 1, columns: int = 1, gap_x: float = 0.0,
-             gap_y: float = 0.0) -> dict[str, float]:
-        """``left, right, bottom, top, wspace, hspace`` (figure fractions) of a grid of
-        ``rows`` x ``columns`` axes with ``gap_x``/``gap_y`` inches between them (room
-        for the tick labels and labels of the axes beside and the title of the one below)."""
         width, height = fig.get_size_inches()
         right = self.right + (0.65 if self.twin else 0.0)
-        cell_w = (width - self.left - right - gap_x * (columns - 1)) / columns
-        cell_h = (height - self.bottom - self.top - gap_y * (rows - 1)) / rows
-        return {"left": self.left / width, "right": 1.0 - right / width,
-                "bottom": self.bottom / height, "top": 1.0 - self.top / height,
-                "wspace": gap_x / cell_w, "hspace": gap_y / cell_h}
+        fig.subplots_adjust(left=self.left / width, right=1.0 - right / width,
+                            bottom=self.bottom / height, top=1.0 - self.top / height)
 
 
 # --------------------------------------------------------------------------- units
@@ -303,9 +293,10 @@ class FigureJob:
     """One figure to draw: ``draw(*args)`` writes it and returns its path, or a
     :class:`~ehss_fmi.figure_workers.Drawn` (its path and data for other jobs) (a
     module-level function and picklable arguments, so that another process can draw it:
-    :mod:`ehss_fmi.figure_workers`); ``weight``: its rough cost, a single panel = 1;
-    ``uses``: the indexes of the jobs (of the same list, before it) whose data are passed
-    to ``draw`` after ``args`` (it runs once they are done)."""
+    :mod:`ehss_fmi.figure_workers`); ``weight``: its rough cost, a single panel = 1 (what
+    the drawing processes share); ``uses``: the indexes of the jobs (of the same list,
+    before it) whose data are passed to ``draw`` after ``args`` (it runs once they are
+    done, in the figure process: its weight is not shared)."""
 
     draw: Callable[..., Path | Drawn]
     args: tuple
@@ -324,7 +315,7 @@ def paper_figure_jobs(signals: RoleSignals, out_dir: Path, title: str) -> list[F
     jobs = [FigureJob(paper_panel_tile, (signals, panel, out_dir, title), _WEIGHTS.get(panel.y, 1.0))
             for panel in panels]
     if panels:
-        jobs.append(FigureJob(overview, (out_dir / "overview.png", title), 0.3, uses=tuple(range(len(panels)))))
+        jobs.append(FigureJob(overview, (out_dir / "overview.png", title), uses=tuple(range(len(panels)))))
     return jobs
 
 
@@ -366,7 +357,7 @@ def paper_panel_tile(signals: RoleSignals, panel: Panel, out_dir: Path, title: s
     tile = pixels[max(0, min(band.shape[0], title_top)):, :, :3].copy()
     top = pixels[:band.shape[0], :, :3]
     np.minimum(top, band, out=top)  # dark text on white: what drawing it there gives
-    return Drawn(save_figure(fig, out_dir / f"{panel.file_stem}.png"), tile)
+    return Drawn(save_figure(fig, out_dir / f"{panel.file_stem}.png"), tile)  # the canvas holds pixels
 
 
 def overview(path: Path, title: str, *tiles: np.ndarray) -> Path:
@@ -865,5 +856,6 @@ def scenario_plot(result: np.ndarray, x: Curve | None, ys: Sequence[Curve], path
     ax.grid(True, alpha=0.3)
     ax.legend(lines, [line.get_label() for line in lines], fontsize=8)
     _pin_title(ax, "large", *axes[1:])  # matplotlib's default title size
-    _rendered_with_x_strip(fig, ax)  # drawn for save_figure
-    return save_figure(fig, path)
+    if path.suffix.lower() == ".png":  # the canvas's pixels are saved: the strip laid on them
+        _rendered_with_x_strip(fig, ax)
+    return save_figure(fig, path)  # another format is drawn whole, its time axis with it

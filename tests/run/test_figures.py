@@ -260,6 +260,20 @@ def test_time_axes_drawn_ahead_give_the_same_files(tmp_path, monkeypatch):
     assert len(plain) == 9 and ahead == plain
 
 
+def test_a_plot_saved_as_svg_keeps_its_time_axis_when_a_strip_was_drawn_ahead(tmp_path, monkeypatch):
+    """The strips are laid on a PNG's pixels; a [[plots]] figure written in another format
+    is drawn whole by matplotlib, its time axis's tick labels and label with it."""
+    signals = _signals(0.06)
+    result = np.zeros(signals.time.size, dtype=[("time", float), ("p.x", float)])
+    result["time"], result["p.x"] = signals.time, signals[Role.POSITION]
+    curve = [figures.Curve("p.x", "load position x", units.KNOWN_UNITS["m"], "m")]
+    monkeypatch.setattr(figures, "_X_STRIPS", {})
+    figures.prepare_shells((), "run", ["plot - run"], time_range=(0.0, 1.0))
+    assert figures._X_STRIPS  # a strip for this plot's geometry
+    svg = figures.scenario_plot(result, None, curve, tmp_path / "plot.svg", "plot - run").read_text()
+    assert f"<!-- {figures.TIME_LABEL} -->" in svg and "<!-- 0.8 -->" in svg
+
+
 def test_png_bytes_decode_to_the_pixels_given():
     """Our PNG writer against Pillow's decoder: RGB, opaque RGBA (written as RGB),
     translucent RGBA, a single row; the resolution in pHYs."""
